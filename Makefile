@@ -1,0 +1,30 @@
+# Two entry points: `make test` (the suite) and `make demo` (the headless demo bake).
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: test test-fast bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required by bpy==5.0.1)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	touch $(STAMP)
+
+## The whole suite, slow tests included, headless.
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+## Everything except tests marked slow.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)
+	$(PY) scripts/bench_sh.py
+
+clean:
+	rm -rf $(VENV) dist out .pytest_cache

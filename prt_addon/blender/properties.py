@@ -1,0 +1,90 @@
+"""Scene settings at ``scene.prt`` (saved with the .blend file)."""
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+
+MAX_ORDER = 32  # the SH core is exact to at least this order
+
+
+def _preview_update(self, context):
+    from . import preview
+
+    preview.set_enabled(self.id_data, self.preview)
+
+
+class PRTSceneSettings(bpy.types.PropertyGroup):
+    order: IntProperty(
+        name="Order",
+        description=(
+            "SH order n (number of bands); n² coefficients per vertex. Higher orders hold "
+            "sharper shadows but cost more storage and per-frame work. Order 4 (16 coefficients) "
+            "fits EEVEE's attribute limit with room to spare"
+        ),
+        default=4,
+        min=1,
+        max=MAX_ORDER,
+    )
+    samples: IntProperty(
+        name="Samples",
+        description=(
+            "Rays per receiving vertex for shadowed and interreflected transfer. Noise falls "
+            "as 1/sqrt(samples); bake time grows linearly"
+        ),
+        default=256,
+        min=1,
+        max=1 << 16,
+    )
+    transfer: EnumProperty(
+        name="Transfer",
+        description="What the bake captures",
+        items=(
+            ("UNSHADOWED", "Unshadowed", "Clamped cosine only: exact, no rays, no shadows"),
+            ("SHADOWED", "Shadowed", "Soft shadows from every visible mesh, by ray casts"),
+            ("INTERREFLECTED", "Interreflected", "Shadows plus diffuse bounce light between surfaces"),
+        ),
+        default="SHADOWED",
+    )
+    bounces: IntProperty(
+        name="Bounces",
+        description="Diffuse bounces for interreflected transfer (stops early when a bounce adds almost nothing)",
+        default=2,
+        min=1,
+        max=16,
+    )
+    light_model: EnumProperty(
+        name="Light Model",
+        description="How Point lights are projected to SH",
+        items=(
+            ("LOCAL", "Local", "Evaluate each sphere light at every shading point (exact for sphere lights)"),
+            ("DISTANT", "Distant", "Classic PRT: one projection per object per frame at its centre"),
+        ),
+        default="LOCAL",
+    )
+    seed: IntProperty(
+        name="Seed",
+        description="Random seed of the ray directions; the same seed gives a bit-identical bake",
+        default=0,
+        min=0,
+    )
+    preview: BoolProperty(
+        name="PRT Preview",
+        description="Baked objects' materials output the PRT shading, in every render engine",
+        default=False,
+        update=_preview_update,
+    )
+    last_bake: StringProperty(
+        name="Last Bake",
+        description="Figures of the last bake (JSON)",
+        default="",
+    )
+
+
+CLASSES = (PRTSceneSettings,)
+
+
+def register():
+    bpy.types.Scene.prt = PointerProperty(type=PRTSceneSettings)
+
+
+def unregister():
+    del bpy.types.Scene.prt

@@ -1,0 +1,31 @@
+"""Shared fixtures. Tests run headless against the ``bpy`` module in one process."""
+
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+
+@pytest.fixture
+def empty_scene():
+    """A factory-empty Blender file (World zeroed is up to the test); returns the scene."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+@pytest.fixture
+def addon(empty_scene):
+    """The add-on registered on an empty file; unregistered afterwards."""
+    import prt_addon
+
+    prt_addon.register()
+    try:
+        yield empty_scene
+    finally:
+        prt_addon.unregister()
