@@ -30,6 +30,14 @@ def blender_ext_cli() -> Path:
     return hits[-1]
 
 
+def valid_tags_file() -> Path:
+    """Blender's own list of extension tags (what Blender passes to the tool when it runs it)."""
+    hits = sorted(blender_ext_cli().parents[3].glob("modules/_bpy_internal/extensions/tags.py"))
+    if not hits:
+        raise SystemExit("error: Blender's tags list was not found inside the bpy wheel")
+    return hits[-1]
+
+
 def stage_source(dest: Path) -> Path:
     """Copy the package and the manifest into ``dest`` (emptied first); return ``dest``."""
     dest = Path(dest)
@@ -49,7 +57,7 @@ def run_blender_ext(*args: str) -> subprocess.CompletedProcess:
 
 def validate(path: Path) -> None:
     """Validate a staged source folder or a built zip; raise SystemExit with the tool's words."""
-    result = run_blender_ext("validate", str(path))
+    result = run_blender_ext("validate", "--valid-tags", str(valid_tags_file()), str(path))
     if result.returncode != 0:
         raise SystemExit(f"error: {path} does not validate:\n{result.stdout}{result.stderr}")
 

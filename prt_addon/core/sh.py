@@ -48,22 +48,22 @@ def _check_order(order) -> int:
 
 
 def _check_directions(directions, what: str = "direction") -> np.ndarray:
-    """Return unit vectors of shape (..., 3); raise on bad shape, zero or non-finite input."""
+    """Return unit vectors of shape (..., 3); raise on bad shape, zero or non-finite input.
+
+    Each vector is first divided by its largest component, so neither huge (1e300) nor tiny
+    (1e-300) finite vectors overflow or underflow.
+    """
     d = np.asarray(directions, dtype=np.float64)
     if d.ndim == 0 or d.shape[-1] != 3:
         raise ValueError(f"{what}s must have shape (..., 3), got {d.shape}")
-    if not np.all(np.isfinite(d)):
-        bad = np.argwhere(~np.isfinite(d).all(axis=-1))[0]
-        raise ValueError(f"{what} at index {tuple(bad)} is not finite")
-    norm = np.sqrt(np.einsum("...k,...k->...", d, d))
-    if np.any(norm == 0.0):
-        bad = np.argwhere(norm == 0.0)[0]
-        raise ValueError(f"{what} at index {tuple(bad)} has zero length")
-    if np.any(~np.isfinite(norm)):  # overflow of |d|² for huge finite vectors
-        scale = np.max(np.abs(d), axis=-1, keepdims=True)
-        d = d / scale
-        norm = np.sqrt(np.einsum("...k,...k->...", d, d))
-    return d / norm[..., None]
+    finite = np.isfinite(d).all(axis=-1)
+    if not np.all(finite):
+        raise ValueError(f"{what} at index {tuple(np.argwhere(~finite)[0])} is not finite")
+    scale = np.max(np.abs(d), axis=-1)
+    if np.any(scale == 0.0):
+        raise ValueError(f"{what} at index {tuple(np.argwhere(scale == 0.0)[0])} has zero length")
+    d = d / scale[..., None]
+    return d / np.sqrt(np.einsum("...k,...k->...", d, d))[..., None]
 
 
 def n_coeffs(order: int) -> int:
