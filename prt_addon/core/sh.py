@@ -47,8 +47,8 @@ def _check_order(order) -> int:
     return int(order)
 
 
-def _check_directions(directions, what: str = "direction") -> np.ndarray:
-    """Return unit vectors of shape (..., 3); raise on bad shape, zero or non-finite input.
+def _unit_columns(directions, what: str = "direction"):
+    """Unit vectors as contiguous columns ``(x, y, z, lead_shape)``; raise on bad input.
 
     Each vector is first divided by its largest component, so neither huge (1e300) nor tiny
     (1e-300) finite vectors overflow or underflow.
@@ -56,14 +56,27 @@ def _check_directions(directions, what: str = "direction") -> np.ndarray:
     d = np.asarray(directions, dtype=np.float64)
     if d.ndim == 0 or d.shape[-1] != 3:
         raise ValueError(f"{what}s must have shape (..., 3), got {d.shape}")
-    finite = np.isfinite(d).all(axis=-1)
-    if not np.all(finite):
-        raise ValueError(f"{what} at index {tuple(np.argwhere(~finite)[0])} is not finite")
-    scale = np.max(np.abs(d), axis=-1)
+    lead = d.shape[:-1]
+    flat = d.reshape(-1, 3)
+    x, y, z = (np.array(flat[:, k]) for k in range(3))
+    scale = np.maximum(np.abs(x), np.abs(y))
+    np.maximum(scale, np.abs(z), out=scale)  # NaN propagates, inf stays inf
+    if not np.all(np.isfinite(scale)):
+        bad = np.unravel_index(int(np.argmax(~np.isfinite(scale))), lead)
+        raise ValueError(f"{what} at index {tuple(int(i) for i in bad)} is not finite")
     if np.any(scale == 0.0):
-        raise ValueError(f"{what} at index {tuple(np.argwhere(scale == 0.0)[0])} has zero length")
-    d = d / scale[..., None]
-    return d / np.sqrt(np.einsum("...k,...k->...", d, d))[..., None]
+        bad = np.unravel_index(int(np.argmax(scale == 0.0)), lead)
+        raise ValueError(f"{what} at index {tuple(int(i) for i in bad)} has zero length")
+    for c in (x, y, z):
+        c /= scale  # a division: the reciprocal of a subnormal scale would overflow
+    inv = x * x
+    inv += y * y
+    inv += z * z
+    np.sqrt(inv, out=inv)
+    np.divide(1.0, inv, out=inv)
+    for c in (x, y, z):
+        c *= inv
+    return x, y, z, lead
 
 
 def n_coeffs(order: int) -> int:
@@ -88,11 +101,8 @@ def eval_basis(directions, order: int) -> np.ndarray:
     (coefficient-major in memory), which numpy handles transparently.
     """
     order = _check_order(order)
-    d = _check_directions(directions)
-    lead = d.shape[:-1]
-    flat = d.reshape(-1, 3)
-    out = _basis_rows(flat[:, 0], flat[:, 1], flat[:, 2], order)  # (order², M)
-    return out.T.reshape(lead + (order * order,))
+    x, y, z, lead = _unit_columns(directions)
+    return _basis_rows(x, y, z, order).T.reshape(lead + (order * order,))
 
 
 def _basis_rows(x: np.ndarray, y: np.ndarray, z: np.ndarray, order: int) -> np.ndarray:
@@ -137,11 +147,20 @@ def zonal_to_coeffs(zonal, axes, order: int) -> np.ndarray:
     (order,) or (..., order) broadcast against the axes; the result is ``g_l · y_lm(axis)``.
     """
     order = _check_order(order)
-    basis = eval_basis(axes, order)
+    x, y, z, lead = _unit_columns(axes)
     zonal = np.asarray(zonal, dtype=np.float64)
     if zonal.shape[-1] != order:
         raise ValueError(f"zonal factors must have {order} bands, got shape {zonal.shape}")
-    return basis * zonal[..., band_of(order)]
+    factors = np.broadcast_to(zonal, lead + (order,)).reshape(-1, order).T  # (order, M)
+    return _zonal_product(factors, x, y, z, lead, order)
+
+
+def _zonal_product(factors, x, y, z, lead, order: int) -> np.ndarray:
+    """``factors[l] · y_lm`` for band factors as rows (order, M) → (..., order²)."""
+    rows = _basis_rows(x, y, z, order)
+    for l in range(order):
+        rows[l * l:(l + 1) * (l + 1)] *= factors[l]
+    return rows.T.reshape(lead + (order * order,))
 
 
 # --------------------------------------------------------------------------- transfer
@@ -173,6 +192,15 @@ def clamped_cosine_coeffs(normals, order: int) -> np.ndarray:
     return zonal_to_coeffs(clamped_cosine_zonal(order) / math.pi, normals, order)
 
 
+def _check_sin_alpha(sin_alpha) -> np.ndarray:
+    x = np.asarray(sin_alpha, dtype=np.float64)
+    if np.any(~np.isfinite(x)):
+        raise ValueError("sin_alpha must be finite (use a value >= 1 for a point inside the light)")
+    if np.any(x < 0.0):
+        raise ValueError("sin_alpha must be non-negative")
+    return x
+
+
 def cap_zonal(sin_alpha, order: int) -> np.ndarray:
     """``I_l = ∫_{cos α}^1 P_l(t) dt`` for a cap of half-angle α given ``sin α`` → (..., order).
 
@@ -181,25 +209,33 @@ def cap_zonal(sin_alpha, order: int) -> np.ndarray:
     (the point is inside the light): ``I_0 = 2`` and every other band 0.
     """
     order = _check_order(order)
-    x = np.asarray(sin_alpha, dtype=np.float64)
-    if np.any(~np.isfinite(x)):
-        raise ValueError("sin_alpha must be finite (use a value >= 1 for a point inside the light)")
-    if np.any(x < 0.0):
-        raise ValueError("sin_alpha must be non-negative")
+    x = _check_sin_alpha(sin_alpha)
+    return _cap_rows(x.ravel(), order).T.reshape(x.shape + (order,))
+
+
+def _cap_rows(x: np.ndarray, order: int) -> np.ndarray:
+    """``cap_zonal`` for a flat array of checked ``sin α`` values, as rows (order, M)."""
     inside = x >= 1.0
-    xs = np.where(inside, 0.0, x)
-    c = np.sqrt((1.0 - xs) * (1.0 + xs))
-    x2 = xs * xs
-    out = np.empty(x.shape + (order,))
-    out[..., 0] = np.where(inside, 2.0, x2 / (1.0 + c))
+    any_inside = bool(np.any(inside))
+    if any_inside:
+        x = np.where(inside, 0.0, x)
+    c = np.sqrt((1.0 - x) * (1.0 + x))
+    x2 = x * x
+    out = np.empty((order, x.shape[0]))
+    np.divide(x2, 1.0 + c, out=out[0])
     # P_l(c) and P_l'(c) by the forward recurrences, stable on [0, 1].
-    p_prev, p = np.ones_like(c), c.copy()  # P_0, P_1
+    p_prev, p = np.ones_like(c), c  # P_0, P_1
     dp_prev, dp = np.zeros_like(c), np.ones_like(c)  # P_0', P_1'
     for l in range(1, order):
-        out[..., l] = np.where(inside, 0.0, x2 * dp / (l * (l + 1.0)))
-        # P'_{l+1} = P'_{l-1} + (2l+1) P_l ;  (l+1) P_{l+1} = (2l+1) c P_l - l P_{l-1}
-        dp_prev, dp = dp, dp_prev + (2.0 * l + 1.0) * p
-        p_prev, p = p, ((2.0 * l + 1.0) * c * p - l * p_prev) / (l + 1.0)
+        np.multiply(x2, dp, out=out[l])
+        out[l] *= 1.0 / (l * (l + 1.0))
+        if l + 1 < order:
+            # P'_{l+1} = P'_{l-1} + (2l+1) P_l ;  (l+1) P_{l+1} = (2l+1) c P_l - l P_{l-1}
+            dp_prev, dp = dp, dp_prev + (2.0 * l + 1.0) * p
+            p_prev, p = p, ((2.0 * l + 1.0) / (l + 1.0)) * c * p - (l / (l + 1.0)) * p_prev
+    if any_inside:
+        out[:, inside] = 0.0
+        out[0, inside] = 2.0
     return out
 
 
@@ -216,8 +252,11 @@ def sphere_light_coeffs(directions, sin_alpha, order: int, radiance=1.0) -> np.n
     radiance = np.asarray(radiance, dtype=np.float64)
     if np.any(~np.isfinite(radiance)) or np.any(radiance < 0.0):
         raise ValueError("radiance must be finite and non-negative")
-    zonal = 2.0 * math.pi * cap_zonal(sin_alpha, order) * radiance[..., None]
-    return zonal_to_coeffs(zonal, directions, order)
+    x_dir, y_dir, z_dir, lead = _unit_columns(directions)
+    sin_alpha = np.broadcast_to(_check_sin_alpha(sin_alpha), lead).ravel()
+    factors = _cap_rows(sin_alpha, order)
+    factors *= (2.0 * math.pi) * np.broadcast_to(radiance, lead).ravel()
+    return _zonal_product(factors, x_dir, y_dir, z_dir, lead, order)
 
 
 # --------------------------------------------------------------------------- rotation
