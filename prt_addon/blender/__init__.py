@@ -10,6 +10,8 @@ import bpy
 
 _MODULES = (
     "properties",
+    "operators",
+    "ui",
 )
 
 

@@ -79,12 +79,25 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
     )
 
 
-CLASSES = (PRTSceneSettings,)
+class PRTObjectSettings(bpy.types.PropertyGroup):
+    exclude: BoolProperty(
+        name="Exclude from Bake All",
+        description=(
+            "Bake All Visible skips this object (it keeps any bake it has). It still casts "
+            "shadows on the others while it is visible"
+        ),
+        default=False,
+    )
+
+
+CLASSES = (PRTSceneSettings, PRTObjectSettings)
 
 
 def register():
     bpy.types.Scene.prt = PointerProperty(type=PRTSceneSettings)
+    bpy.types.Object.prt = PointerProperty(type=PRTObjectSettings)
 
 
 def unregister():
+    del bpy.types.Object.prt
     del bpy.types.Scene.prt

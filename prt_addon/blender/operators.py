@@ -1,0 +1,512 @@
+"""Operators: ``prt.bake``, ``prt.clear``, ``prt.add_light`` and ``prt.subdivide_for_bake``.
+
+``prt.bake`` has two paths:
+
+- *invoked* from the UI with a window: modal. The bake (``bake.bake_objects``) runs on a worker
+  thread that is driven like a coroutine: it only runs while the main thread waits for it inside
+  a timer event, and hands control back at the next progress call once its time slice (0.1 s)
+  is spent. So every bpy access happens while Blender's main loop is parked in this operator,
+  the viewport redraws and navigates between slices, progress and time left show in the status
+  bar and the 3D view's header, and Esc sets the cancel flag the core polls.
+- *executed* (a script, ``bpy.app.background``, or invoke without a window): blocking, progress
+  printed to the console.
+
+Both are all-or-nothing: ``bake_objects`` computes every object before writing any, so an error
+or a cancel leaves every object's previous bake and materials untouched.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+import traceback
+
+import bpy
+from bpy.props import EnumProperty, IntProperty, StringProperty
+from mathutils import Vector
+
+SCOPE_ITEMS = (
+    ("SELECTED", "Selected", "The selected mesh objects"),
+    ("VISIBLE", "All Visible", "Every visible mesh object in the view layer not excluded from the bake"),
+)
+
+SLICE_SECONDS = 0.1  # worker time per timer event: long enough to amortise, short enough to stay responsive
+TIMER_SECONDS = 0.02  # gap between slices in which Blender redraws and handles input
+
+# Events a running bake lets through: view navigation and redraws. Everything else is swallowed
+# so that data cannot change (delete, undo, edit) under the bake before it writes.
+_PASS_THROUGH = {
+    "MOUSEMOVE", "INBETWEEN_MOUSEMOVE", "MIDDLEMOUSE", "WHEELUPMOUSE", "WHEELDOWNMOUSE",
+    "WHEELINMOUSE", "WHEELOUTMOUSE", "TRACKPADPAN", "TRACKPADZOOM", "MOUSEROTATE",
+    "MOUSESMARTZOOM", "WINDOW_DEACTIVATE", "NDOF_MOTION",
+    "NUMPAD_0", "NUMPAD_1", "NUMPAD_2", "NUMPAD_3", "NUMPAD_4", "NUMPAD_5", "NUMPAD_6",
+    "NUMPAD_7", "NUMPAD_8", "NUMPAD_9", "NUMPAD_PERIOD", "NUMPAD_PLUS", "NUMPAD_MINUS",
+    "NUMPAD_SLASH", "NUMPAD_ASTERIX", "LEFT_SHIFT", "RIGHT_SHIFT", "LEFT_CTRL", "RIGHT_CTRL",
+    "LEFT_ALT", "RIGHT_ALT", "OSKEY", "TIMER_REPORT", "TIMERREGION",
+}
+
+ACTIVE_JOB = None  # the BakeJob of the running modal bake, read by the panel; None when idle
+
+
+# --- objects -------------------------------------------------------------------------------
+
+
+def bake_targets(context, scope: str):
+    """(mesh objects to bake, names of ignored non-mesh objects) for ``scope``.
+
+    SELECTED: the selected objects. VISIBLE: every object visible in the view layer whose
+    ``prt.exclude`` is off. Only MESH objects receive a bake (the attributes live on meshes).
+    """
+    view_layer = context.view_layer
+    if scope == "SELECTED":
+        candidates = [ob for ob in context.selected_objects]
+    else:
+        candidates = [ob for ob in view_layer.objects if ob.visible_get(view_layer=view_layer)]
+        candidates = [ob for ob in candidates if not _excluded(ob)]
+    meshes = [ob for ob in candidates if ob.type == "MESH"]
+    ignored = [ob.name for ob in candidates if ob.type != "MESH"]
+    if scope == "VISIBLE":
+        ignored = [name for name in ignored if view_layer.objects[name].type not in {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE"}]
+    return meshes, ignored
+
+
+def _excluded(ob) -> bool:
+    settings = getattr(ob, "prt", None)
+    return bool(settings is not None and settings.exclude)
+
+
+def _ignored_message(ignored) -> str:
+    shown = ", ".join(f"'{name}'" for name in ignored[:5])
+    more = f" and {len(ignored) - 5} more" if len(ignored) > 5 else ""
+    return f"Ignored {len(ignored)} object(s) that are not meshes: {shown}{more}"
+
+
+def format_seconds(seconds: float) -> str:
+    """'12 s', '3 min 05 s' or '1 h 02 min'."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return "?"
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {(seconds % 3600) // 60:02d} min"
+
+
+def progress_text(fraction: float, rays_per_s: float, seconds_left: float) -> str:
+    """One status line: percentage, throughput in Mrays/s, time left."""
+    parts = [f"PRT bake {100.0 * fraction:.0f}%"]
+    if rays_per_s and rays_per_s > 0:
+        parts.append(f"{rays_per_s / 1e6:.2f} Mrays/s")
+    if math.isfinite(seconds_left):
+        parts.append(f"{format_seconds(seconds_left)} left")
+    return " · ".join(parts)
+
+
+def _summary(report, count: int) -> str:
+    seconds = getattr(report, "seconds", None)
+    rays_per_s = getattr(report, "rays_per_s", None)
+    backend = getattr(report, "backend", None)
+    text = f"Baked {count} object(s)"
+    if seconds is not None:
+        text += f" in {format_seconds(seconds)}"
+    if rays_per_s:
+        text += f" ({rays_per_s / 1e6:.2f} Mrays/s"
+        text += f", {backend})" if backend else ")"
+    return text
+
+
+# --- the cooperative bake job ----------------------------------------------------------------
+
+
+class BakeJob:
+    """``bake_objects`` on a worker thread that runs only inside ``step()``.
+
+    ``step()`` lets the worker run until it reaches a progress call after ``slice_seconds`` (or
+    finishes) and then returns, so only one thread touches Blender data at any time and the main
+    thread decides when. ``request_cancel()`` sets the flag the core polls; the worker then raises
+    ``BakeCancelled`` inside the bake at its next poll, and ``bake_objects`` writes nothing.
+    """
+
+    def __init__(self, scene, objects, *, settings=None, backend=None, slice_seconds=SLICE_SECONDS, bake_fn=None):
+        self.scene = scene
+        self.objects = list(objects)
+        self.settings = settings
+        self.backend = backend
+        self.slice_seconds = slice_seconds
+        self._bake_fn = bake_fn
+        self.fraction = 0.0
+        self.rays_per_s = 0.0
+        self.started = None
+        self.done = False
+        self.cancelled = False
+        self.report = None
+        self.error = None  # one sentence for the user
+        self._cancel = False
+        self._go = threading.Semaphore(0)
+        self._back = threading.Semaphore(0)
+        self._slice_end = 0.0
+        self._thread = None
+
+    # worker side
+
+    def _run(self):
+        self._go.acquire()
+        try:
+            from . import bake
+            from ..core.transfer import BakeCancelled
+
+            fn = self._bake_fn or bake.bake_objects
+            try:
+                self.report = fn(
+                    self.scene, self.objects, settings=self.settings, progress=self._progress,
+                    cancel=self._is_cancelled, backend=self.backend,
+                )
+                self.fraction = 1.0
+            except BakeCancelled:
+                self.cancelled = True
+            except bake.PRTBakeError as exc:
+                self.error = str(exc)
+            except Exception as exc:  # noqa: BLE001 - shown as one sentence, traceback to the console
+                traceback.print_exc(file=sys.stderr)
+                self.error = f"The bake failed unexpectedly ({type(exc).__name__}: {exc})"
+        finally:
+            if self._cancel and self.report is None and self.error is None:
+                self.cancelled = True
+            self.done = True
+            self._back.release()
+
+    def _progress(self, fraction, rays_per_s=0.0):
+        self.fraction = min(max(float(fraction), 0.0), 1.0)
+        self.rays_per_s = float(rays_per_s or 0.0)
+        if threading.current_thread() is not self._thread:
+            return  # a call from a pool thread of the core: record it, never park that thread
+        if time.perf_counter() < self._slice_end:
+            return
+        self._back.release()
+        self._go.acquire()
+
+    def _is_cancelled(self) -> bool:
+        return self._cancel
+
+    # main-thread side
+
+    def start(self):
+        self.started = time.perf_counter()
+        self._thread = threading.Thread(target=self._run, name="prt-bake", daemon=True)
+        self._thread.start()
+
+    def step(self) -> bool:
+        """Run the worker for one slice; True once the bake is over (finished, failed or cancelled)."""
+        if self.done:
+            return True
+        self._slice_end = time.perf_counter() + self.slice_seconds
+        self._go.release()
+        self._back.acquire()
+        if self.done:
+            self._thread.join()
+        return self.done
+
+    def request_cancel(self):
+        self._cancel = True
+
+    def run_to_end(self):
+        while not self.step():
+            pass
+
+    @property
+    def elapsed(self) -> float:
+        return 0.0 if self.started is None else time.perf_counter() - self.started
+
+    @property
+    def seconds_left(self) -> float:
+        if self.fraction <= 0.0:
+            return math.inf
+        return self.elapsed * (1.0 - self.fraction) / self.fraction
+
+    def status(self) -> str:
+        return progress_text(self.fraction, self.rays_per_s, self.seconds_left) + " · Esc to cancel"
+
+
+class ConsoleProgress:
+    """A progress callback for the blocking path: a console line every 10 % or 2 s."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stdout
+        self.start = time.perf_counter()
+        self._last_time = -math.inf
+        self._last_fraction = -1.0
+        self.lines = 0
+
+    def __call__(self, fraction, rays_per_s=0.0):
+        now = time.perf_counter()
+        if fraction < 1.0 and fraction - self._last_fraction < 0.1 and now - self._last_time < 2.0:
+            return
+        self._last_time, self._last_fraction = now, fraction
+        elapsed = now - self.start
+        left = elapsed * (1.0 - fraction) / fraction if fraction > 0 else math.inf
+        print(progress_text(fraction, rays_per_s, left), file=self.stream, flush=True)
+        self.lines += 1
+
+
+# --- operators ---------------------------------------------------------------------------------
+
+
+class PRT_OT_bake(bpy.types.Operator):
+    """Bake PRT transfer into the mesh attributes (Esc cancels and keeps the previous bake)"""
+
+    bl_idname = "prt.bake"
+    bl_label = "Bake PRT"
+    bl_options = {"REGISTER", "UNDO"}
+
+    scope: EnumProperty(name="Scope", items=SCOPE_ITEMS, default="SELECTED")
+
+    @classmethod
+    def poll(cls, context):
+        if ACTIVE_JOB is not None:
+            cls.poll_message_set("A PRT bake is already running")
+            return False
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object Mode to bake")
+            return False
+        return context.scene is not None
+
+    def _targets(self, context):
+        objects, ignored = bake_targets(context, self.scope)
+        if ignored:
+            self.report({"INFO"}, _ignored_message(ignored))
+        if not objects:
+            what = "selected" if self.scope == "SELECTED" else "visible"
+            self.report({"ERROR"}, f"There are no {what} mesh objects to bake.")
+        return objects
+
+    def execute(self, context):
+        objects = self._targets(context)
+        if not objects:
+            return {"CANCELLED"}
+        from . import bake
+
+        printer = ConsoleProgress()
+        try:
+            report = bake.bake_objects(context.scene, objects, progress=printer)
+        except bake.PRTBakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, _summary(report, len(objects)))
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        objects = self._targets(context)
+        if not objects:
+            return {"CANCELLED"}
+        global ACTIVE_JOB
+        self._job = BakeJob(context.scene, objects)
+        self._area = context.area
+        self._count = len(objects)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(TIMER_SECONDS, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 1000)
+        ACTIVE_JOB = self._job
+        self._job.start()
+        self._show(context)
+        return {"RUNNING_MODAL"}
+
+    def _show(self, context):
+        text = self._job.status()
+        context.window_manager.progress_update(int(1000 * self._job.fraction))
+        if context.workspace is not None:
+            context.workspace.status_text_set(text)
+        if self._area is not None:
+            self._area.header_text_set(text)
+            self._area.tag_redraw()
+
+    def _finish(self, context):
+        global ACTIVE_JOB
+        ACTIVE_JOB = None
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        if self._area is not None:
+            self._area.header_text_set(None)
+            self._area.tag_redraw()
+        job = self._job
+        if job.error is not None:
+            self.report({"ERROR"}, job.error)
+            return {"CANCELLED"}
+        if job.cancelled:
+            self.report({"WARNING"}, "PRT bake cancelled; every object keeps its previous bake.")
+            return {"CANCELLED"}
+        self.report({"INFO"}, _summary(job.report, self._count))
+        return {"FINISHED"}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == "ESC" and event.value == "PRESS":
+            job.request_cancel()
+        if event.type == "TIMER" and event.timer == self._timer:
+            if job.step():
+                return self._finish(context)
+            self._show(context)
+            return {"RUNNING_MODAL"}
+        if event.type in _PASS_THROUGH:
+            return {"PASS_THROUGH"}
+        return {"RUNNING_MODAL"}
+
+    def cancel(self, context):
+        """Blender is closing the operator (file load, window closed): stop the worker cleanly."""
+        self._job.request_cancel()
+        self._job.run_to_end()
+        self._finish(context)
+
+
+class PRT_OT_clear(bpy.types.Operator):
+    """Remove the PRT bake (attributes and metadata) from mesh objects"""
+
+    bl_idname = "prt.clear"
+    bl_label = "Clear PRT Bake"
+    bl_options = {"REGISTER", "UNDO"}
+
+    scope: EnumProperty(name="Scope", items=SCOPE_ITEMS, default="SELECTED")
+
+    @classmethod
+    def poll(cls, context):
+        return ACTIVE_JOB is None and context.mode == "OBJECT"
+
+    def execute(self, context):
+        from . import bake
+
+        objects, _ignored = bake_targets(context, self.scope)
+        if not objects:
+            self.report({"ERROR"}, "There are no mesh objects to clear.")
+            return {"CANCELLED"}
+        try:
+            bake.clear_objects(objects)
+        except bake.PRTBakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Cleared the PRT bake of {len(objects)} object(s)")
+        return {"FINISHED"}
+
+
+def scene_bounds(context):
+    """World-space (min, max) corners of the visible mesh objects, or None for an empty scene."""
+    view_layer = context.view_layer
+    lo = Vector((math.inf,) * 3)
+    hi = Vector((-math.inf,) * 3)
+    found = False
+    for ob in view_layer.objects:
+        if ob.type != "MESH" or not ob.visible_get(view_layer=view_layer):
+            continue
+        for corner in ob.bound_box:
+            p = ob.matrix_world @ Vector(corner)
+            lo = Vector(map(min, lo, p))
+            hi = Vector(map(max, hi, p))
+            found = True
+    return (lo, hi) if found else None
+
+
+# Irradiance the new light gives the scene's centre, W/m² (like a Sun of strength 3: a well
+# exposed scene with the default Filmic/AgX view).
+ADD_LIGHT_IRRADIANCE = 3.0
+
+
+def light_placement(bounds):
+    """(location, radius in m, power in W) for a new PRT light over ``bounds``.
+
+    Above the top of the scene by half its size and off to one side, so that it sits outside
+    every occluder's bounds and casts readable shadows; radius 5 % of the scene size (PRT is low
+    frequency: soft lights suit it); power such that the irradiance P / (4π d²) at the scene's
+    centre is ``ADD_LIGHT_IRRADIANCE``.
+    """
+    if bounds is None:
+        lo, hi = Vector((-1.0, -1.0, 0.0)), Vector((1.0, 1.0, 0.0))
+    else:
+        lo, hi = bounds
+    centre = (lo + hi) / 2.0
+    size = max((hi - lo).length, 1e-6)
+    if bounds is None:
+        size = 2.0
+    location = Vector((centre.x + 0.25 * size, centre.y - 0.25 * size, hi.z + 0.5 * size))
+    radius = 0.05 * size
+    distance = (location - centre).length
+    power = 4.0 * math.pi * distance * distance * ADD_LIGHT_IRRADIANCE
+    return location, radius, power
+
+
+class PRT_OT_add_light(bpy.types.Operator):
+    """Add a Point light sized for the scene, above it and selected, ready to move"""
+
+    bl_idname = "prt.add_light"
+    bl_label = "Add PRT Light"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.mode == "OBJECT" and context.scene is not None
+
+    def execute(self, context):
+        location, radius, power = light_placement(scene_bounds(context))
+        data = bpy.data.lights.new("PRT Light", type="POINT")
+        data.shadow_soft_size = radius
+        data.energy = power
+        if hasattr(data, "use_soft_falloff"):
+            data.use_soft_falloff = soft_falloff_modelled()
+        ob = bpy.data.objects.new("PRT Light", data)
+        ob.location = location
+        collection = context.collection or context.scene.collection
+        collection.objects.link(ob)
+        for other in context.selected_objects:
+            other.select_set(False)
+        ob.select_set(True)
+        context.view_layer.objects.active = ob
+        self.report({"INFO"}, f"Added '{ob.name}': radius {radius:.3g} m, power {power:.3g} W")
+        return {"FINISHED"}
+
+
+def soft_falloff_modelled() -> bool:
+    """Whether the light projection models Blender's Soft Falloff (scene_lights says; default off)."""
+    try:
+        from . import scene_lights
+    except ImportError:
+        return False
+    return bool(getattr(scene_lights, "SOFT_FALLOFF_MODELLED", False))
+
+
+class PRT_OT_subdivide_for_bake(bpy.types.Operator):
+    """Add a Simple Subdivision modifier so the mesh has enough vertices to hold shadows"""
+
+    bl_idname = "prt.subdivide_for_bake"
+    bl_label = "Subdivide for PRT"
+    bl_options = {"REGISTER", "UNDO"}
+
+    object_name: StringProperty(name="Object", description="The mesh object to subdivide")
+    levels: IntProperty(name="Levels", description="Subdivision levels (each quadruples the face count)", default=2, min=1, max=6)
+
+    def execute(self, context):
+        from . import warnings
+
+        ob = context.scene.objects.get(self.object_name)
+        if ob is None or ob.type != "MESH":
+            self.report({"ERROR"}, f"'{self.object_name}' is not a mesh object in this scene.")
+            return {"CANCELLED"}
+        modifier = warnings.add_subdivision(ob, self.levels)
+        self.report({"INFO"}, f"Added '{modifier.name}' ({self.levels} levels) to '{ob.name}'; bake again")
+        return {"FINISHED"}
+
+
+CLASSES = (PRT_OT_bake, PRT_OT_clear, PRT_OT_add_light, PRT_OT_subdivide_for_bake)
+
+
+def unregister():
+    global ACTIVE_JOB
+    if ACTIVE_JOB is not None:
+        ACTIVE_JOB.request_cancel()
+        ACTIVE_JOB.run_to_end()
+        ACTIVE_JOB = None

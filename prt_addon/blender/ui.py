@@ -1,0 +1,221 @@
+"""The "PRT" tab of the 3D viewport's sidebar (N panel).
+
+One panel, top to bottom: bake settings, the bake buttons (or the running bake's progress),
+the preview toggle and Add PRT Light, the last bake's figures, the band-limit figure per light,
+the ray backend in use, and the warnings (a coarse mesh gets a one-click Subdivide button).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import textwrap
+
+import bpy
+
+from . import operators, warnings
+
+WRAP_PIXELS_PER_CHAR = 7.0  # rough width of a UI character at 1× scale, for wrapping labels
+DEFAULT_WRAP = 40
+
+
+def embreex_available() -> bool:
+    return importlib.util.find_spec("embreex") is not None
+
+
+def last_bake(scene) -> dict:
+    """The last bake's figures (``scene.prt.last_bake`` JSON), {} if none or unreadable."""
+    text = scene.prt.last_bake
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _number(value, fmt: str) -> str:
+    try:
+        return format(float(value), fmt)
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def bake_figures(data: dict) -> list[tuple[str, str]]:
+    """(label, value) rows for the panel from the last-bake JSON (keys written by ``bake``)."""
+    rows = []
+    if "seconds" in data:
+        rows.append(("Time", operators.format_seconds(float(data["seconds"]))))
+    if "rays_per_s" in data:
+        rows.append(("Rays/s", f"{float(data['rays_per_s']) / 1e6:.2f} M"))
+    if "backend" in data:
+        rows.append(("Backend", str(data["backend"])))
+    if "objects" in data:
+        count = data["objects"]
+        rows.append(("Objects", str(len(count) if isinstance(count, (list, dict)) else count)))
+    skipped = data.get("skipped", data.get("skipped_receivers"))
+    if skipped is not None:
+        rows.append(("Skipped receivers", str(len(skipped) if isinstance(skipped, (list, dict)) else skipped)))
+    error = data.get("standard_error", data.get("std_error"))
+    if error is not None:
+        rows.append(("Standard error", _number(error, ".3g")))
+    return rows
+
+
+def band_limits(scene, view_layer=None) -> list[tuple[str, float, float]]:
+    """(light name, energy share, negative lobe) per visible Point/Sun light at the scene's order.
+
+    ``preview.band_limit_report(scene)`` is used when it exists; otherwise each Point light is
+    taken as seen from the centre of the visible meshes (``sin α = r / d``) and a Sun by its
+    angular radius, through ``core.lights.band_limit``.
+    """
+    try:
+        from . import preview
+
+        report = getattr(preview, "band_limit_report", None)
+    except ImportError:
+        report = None
+    if report is not None:
+        return [(str(r[0]), float(r[1]), float(r[2])) if isinstance(r, (tuple, list))
+                else (str(r.name), float(r.energy_share), float(r.negative_lobe)) for r in report(scene)]
+    from ..core.lights import band_limit
+
+    objects = warnings.visible_objects(scene, view_layer)
+    meshes = [ob for ob in objects if ob.type == "MESH"]
+    centre = None
+    if meshes:
+        boxes = [warnings.world_bounds(ob) for ob in meshes]
+        lo = [min(b[0][i] for b in boxes) for i in range(3)]
+        hi = [max(b[1][i] for b in boxes) for i in range(3)]
+        centre = [(a + b) / 2.0 for a, b in zip(lo, hi)]
+    rows = []
+    for ob in objects:
+        if ob.type != "LIGHT":
+            continue
+        data = ob.data
+        if data.type == "SUN":
+            sin_alpha = math.sin(min(data.angle, math.pi) / 2.0)
+        elif data.type == "POINT" and centre is not None:
+            distance = math.dist(ob.matrix_world.translation, centre)
+            sin_alpha = 1.0 if distance <= data.shadow_soft_size else data.shadow_soft_size / distance
+        else:
+            continue
+        figure = band_limit(sin_alpha, int(scene.prt.order))
+        rows.append((ob.name, figure.energy_share, figure.negative_lobe))
+    return rows
+
+
+def _wrap(context, text: str) -> list[str]:
+    region = getattr(context, "region", None)
+    width = getattr(region, "width", 0) or 0
+    scale = getattr(getattr(context, "preferences", None), "system", None)
+    scale = getattr(scale, "ui_scale", 1.0) or 1.0
+    chars = int(width / (WRAP_PIXELS_PER_CHAR * scale)) - 2 if width else DEFAULT_WRAP
+    return textwrap.wrap(text, max(chars, 16)) or [""]
+
+
+def draw_wrapped(layout, context, text: str, icon: str = "NONE"):
+    col = layout.column(align=True)
+    for i, line in enumerate(_wrap(context, text)):
+        col.label(text=line, icon=icon if i == 0 else "BLANK1")
+
+
+class PRT_PT_panel(bpy.types.Panel):
+    bl_label = "PRT"
+    bl_idname = "PRT_PT_panel"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "PRT"
+
+    def draw(self, context):
+        layout = self.layout
+        scene = context.scene
+        settings = scene.prt
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+
+        job = operators.ACTIVE_JOB
+        col = layout.column()
+        col.enabled = job is None
+        col.prop(settings, "order")
+        col.prop(settings, "transfer")
+        sub = col.column()
+        sub.enabled = settings.transfer != "UNSHADOWED"
+        sub.prop(settings, "samples")
+        sub = col.column()
+        sub.enabled = settings.transfer == "INTERREFLECTED"
+        sub.prop(settings, "bounces")
+        col.prop(settings, "light_model")
+        col.prop(settings, "seed")
+
+        layout.separator()
+        if job is not None:
+            box = layout.box()
+            box.progress(factor=job.fraction, type="BAR", text=operators.progress_text(
+                job.fraction, job.rays_per_s, job.seconds_left))
+            box.label(text="Esc cancels and keeps the previous bake", icon="CANCEL")
+        else:
+            col = layout.column(align=True)
+            col.operator("prt.bake", text="Bake Selected", icon="RENDER_STILL").scope = "SELECTED"
+            col.operator("prt.bake", text="Bake All Visible", icon="SCENE_DATA").scope = "VISIBLE"
+            col.operator("prt.clear", text="Clear Bake", icon="TRASH").scope = "SELECTED"
+
+        row = layout.row(align=True)
+        row.prop(settings, "preview", toggle=True, icon="SHADING_RENDERED")
+        row.operator("prt.add_light", text="Add PRT Light", icon="LIGHT_POINT")
+
+        ob = context.active_object
+        if ob is not None and ob.type == "MESH" and hasattr(ob, "prt"):
+            layout.prop(ob.prt, "exclude")
+
+        self._draw_last_bake(layout, scene)
+        self._draw_lights(layout, context, scene)
+        self._draw_warnings(layout, context, scene)
+
+    def _draw_last_bake(self, layout, scene):
+        data = last_bake(scene)
+        box = layout.box()
+        box.label(text="Last Bake", icon="INFO")
+        rows = bake_figures(data)
+        if not rows:
+            box.label(text="No bake yet")
+        for name, value in rows:
+            split = box.split(factor=0.5)
+            split.label(text=name)
+            split.label(text=value)
+        if not embreex_available():
+            box.label(text="embreex not found: bakes use", icon="ERROR")
+            box.label(text="Blender's BVHTree (about 15× slower)", icon="BLANK1")
+
+    def _draw_lights(self, layout, context, scene):
+        rows = band_limits(scene, context.view_layer)
+        if not rows:
+            return
+        box = layout.box()
+        box.label(text=f"Band Limit at Order {scene.prt.order}", icon="LIGHT")
+        for name, share, lobe in rows:
+            split = box.split(factor=0.5)
+            split.label(text=name)
+            text = f"{100.0 * share:.0f}% held"
+            if lobe < -0.005:
+                text += f", ringing {100.0 * lobe:.0f}%"
+            split.label(text=text)
+
+    def _draw_warnings(self, layout, context, scene):
+        found = warnings.cached(scene, context.view_layer, context.evaluated_depsgraph_get())
+        if not found:
+            return
+        box = layout.box()
+        box.alert = True
+        box.label(text="Warnings", icon="ERROR")
+        for item in found:
+            draw_wrapped(box, context, item.message, icon="DOT")
+            if item.kind == "COARSE":
+                op = box.operator("prt.subdivide_for_bake", text=f"Subdivide '{item.object_name}'", icon="MOD_SUBSURF")
+                op.object_name = item.object_name
+                op.levels = item.levels
+
+
+CLASSES = (PRT_PT_panel,)

@@ -1,0 +1,289 @@
+"""Warnings that help: what would make a PRT bake look wrong, found before the artist wonders.
+
+``collect(scene, view_layer)`` returns a list of :class:`PRTWarning` (kind, one-sentence message,
+object name, and for a coarse mesh the suggested subdivision levels). Kinds:
+
+- ``STALE``: a baked object, or an occluder it saw, moved or its mesh changed since the bake —
+  compared against the hashes the bake stored in ``mesh["prt"]`` (``bake.staleness``).
+- ``COARSE``: a mesh whose vertices are spaced wider than 1/16 of the scene's size, too few to
+  hold a shadow (transfer lives at the vertices and is interpolated in between).
+- ``LIGHT_INSIDE``: a light inside an occluder's world-space bounding box; PRT's visibility
+  reaches to infinity, so in a closed room the light's own contribution goes dark.
+- ``SOFT_FALLOFF``: a Point light whose Soft Falloff differs from what the projection models.
+- ``EEVEE_LIMIT``: the bake's attributes plus the mesh's UV maps and colour attributes exceed
+  EEVEE's 14 geometry attributes per material (4 coefficients each).
+
+Checks are cheap: bounding boxes, polygon areas, attribute counts, and the bake's own hash
+function; ``cached(scene, view_layer)`` limits them to once per ``CACHE_SECONDS`` for redraws.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mathutils import Vector
+
+EEVEE_MAX_ATTRIBUTES = 14  # measured here: a material reading a 15th geometry attribute fails
+COEFFS_PER_ATTRIBUTE = 4  # FLOAT_COLOR: r, g, b, a
+COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
+TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
+MAX_SUGGESTED_LEVELS = 6
+CACHE_SECONDS = 0.5
+SUBDIVISION_NAME = "PRT Subdivision"
+_NON_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
+
+
+@dataclass(frozen=True)
+class PRTWarning:
+    kind: str
+    message: str
+    object_name: str = ""
+    levels: int = 0
+
+
+def _view_layer(scene, view_layer):
+    if view_layer is not None:
+        return view_layer
+    import bpy
+
+    if bpy.context.scene == scene and bpy.context.view_layer is not None:
+        return bpy.context.view_layer
+    return scene.view_layers[0]
+
+
+def visible_objects(scene, view_layer=None):
+    layer = _view_layer(scene, view_layer)
+    return [ob for ob in layer.objects if ob.visible_get(view_layer=layer)]
+
+
+def world_bounds(ob):
+    """World-space axis-aligned (min, max) of an object's bounding box."""
+    corners = [ob.matrix_world @ Vector(c) for c in ob.bound_box]
+    lo = Vector((min(c.x for c in corners), min(c.y for c in corners), min(c.z for c in corners)))
+    hi = Vector((max(c.x for c in corners), max(c.y for c in corners), max(c.z for c in corners)))
+    return lo, hi
+
+
+def scene_size(objects) -> float:
+    """Diagonal of the world bounds of ``objects`` (m); 0 when there are none."""
+    boxes = [world_bounds(ob) for ob in objects]
+    if not boxes:
+        return 0.0
+    lo = np.min([np.array(b[0]) for b in boxes], axis=0)
+    hi = np.max([np.array(b[1]) for b in boxes], axis=0)
+    return float(np.linalg.norm(hi - lo))
+
+
+# --- stale bake ------------------------------------------------------------------------------
+
+
+def stale_warnings(scene, meshes):
+    from . import bake, layout
+
+    out = []
+    for ob in meshes:
+        if not layout.has_transfer(ob.data):
+            continue
+        try:
+            meta = layout.read_meta(ob.data)
+        except layout.LayoutError as exc:
+            out.append(PRTWarning("STALE", str(exc), ob.name))
+            continue
+        reason = bake.staleness(scene, ob, meta)
+        if reason:
+            out.append(PRTWarning("STALE", f"The bake of '{ob.name}' is stale: {reason}; bake again.", ob.name))
+    return out
+
+
+# --- coarse mesh -----------------------------------------------------------------------------
+
+
+def _evaluated_mesh_counts(ob, depsgraph):
+    """(vertex count, world-space area in m²) of the evaluated mesh."""
+    evaluated = ob.evaluated_get(depsgraph) if depsgraph is not None else ob
+    mesh = evaluated.data if evaluated.type == "MESH" else None
+    if mesh is None or len(mesh.polygons) == 0:
+        return 0, 0.0
+    areas = np.empty(len(mesh.polygons), dtype=np.float64)
+    mesh.polygons.foreach_get("area", areas)
+    scale = abs(ob.matrix_world.to_3x3().determinant()) ** (2.0 / 3.0)
+    return len(mesh.vertices), float(areas.sum()) * scale
+
+
+def suggested_levels(spacing: float, size: float) -> int:
+    """Simple-subdivision levels (each halves the spacing) to bring ``spacing`` to the target."""
+    target = TARGET_FRACTION * size
+    if spacing <= target:
+        return 0
+    return int(min(MAX_SUGGESTED_LEVELS, math.ceil(math.log2(spacing / target))))
+
+
+def coarse_warnings(meshes, size, depsgraph=None):
+    out = []
+    if size <= 0.0:
+        return out
+    for ob in meshes:
+        count, area = _evaluated_mesh_counts(ob, depsgraph)
+        if count == 0 or area <= 0.0:
+            continue
+        spacing = math.sqrt(area / count)
+        if spacing > COARSE_FRACTION * size:
+            levels = max(1, suggested_levels(spacing, size))
+            out.append(PRTWarning(
+                "COARSE",
+                f"'{ob.name}' has {count} vertices over {area:.3g} m² (one every {spacing:.3g} m), "
+                f"too few to hold shadows; subdivide it ({levels} levels suggested).",
+                ob.name, levels))
+    return out
+
+
+def add_subdivision(ob, levels: int):
+    """Add (or update) a Simple Subdivision modifier named ``SUBDIVISION_NAME``; return it."""
+    modifier = ob.modifiers.get(SUBDIVISION_NAME)
+    if modifier is None or modifier.type != "SUBSURF":
+        modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
+    modifier.subdivision_type = "SIMPLE"
+    modifier.levels = levels
+    modifier.render_levels = levels
+    return modifier
+
+
+# --- lights ----------------------------------------------------------------------------------
+
+
+def light_inside_warnings(lights, occluders):
+    out = []
+    for light in lights:
+        p = light.matrix_world.translation
+        if light.data.type == "SUN":
+            continue
+        for ob in occluders:
+            lo, hi = world_bounds(ob)
+            if all(lo[i] < p[i] < hi[i] for i in range(3)):
+                out.append(PRTWarning(
+                    "LIGHT_INSIDE",
+                    f"Light '{light.name}' is inside the bounds of '{ob.name}': PRT's shadows reach to "
+                    f"infinity, so if '{ob.name}' encloses it the light goes dark there; move the light "
+                    f"outside or open the enclosure.",
+                    light.name))
+                break
+    return out
+
+
+def soft_falloff_modelled() -> bool:
+    """Whether the light projection models Soft Falloff (``scene_lights.SOFT_FALLOFF_MODELLED``)."""
+    try:
+        from . import scene_lights
+    except ImportError:
+        return False
+    return bool(getattr(scene_lights, "SOFT_FALLOFF_MODELLED", False))
+
+
+def soft_falloff_warnings(lights):
+    modelled = soft_falloff_modelled()
+    out = []
+    for light in lights:
+        data = light.data
+        if data.type != "POINT" or not hasattr(data, "use_soft_falloff"):
+            continue
+        if bool(data.use_soft_falloff) != modelled:
+            state = "on" if data.use_soft_falloff else "off"
+            want = "on" if modelled else "off"
+            out.append(PRTWarning(
+                "SOFT_FALLOFF",
+                f"Point light '{light.name}' has Soft Falloff {state}, but PRT models it {want}; "
+                f"turn it {want} so Cycles and the PRT preview agree (1–3 % apart near the light).",
+                light.name))
+    return out
+
+
+# --- EEVEE attribute limit -------------------------------------------------------------------
+
+
+def transfer_attribute_count(order: int, channels: int = 1) -> int:
+    return channels * -(-order * order // COEFFS_PER_ATTRIBUTE)
+
+
+def max_order_fitting(other_attributes: int, channels: int = 1) -> int:
+    """Highest order whose transfer fits EEVEE beside ``other_attributes`` attributes (0 if none)."""
+    free = EEVEE_MAX_ATTRIBUTES - other_attributes
+    slots = (free // channels) * COEFFS_PER_ATTRIBUTE
+    return int(math.isqrt(max(slots, 0)))
+
+
+def _other_attributes(mesh) -> int:
+    """UV maps and colour attributes that are not PRT transfer (they count against the limit)."""
+    from . import layout
+
+    ours = set()
+    if layout.has_transfer(mesh):
+        meta = mesh[layout.META_KEY]
+        ours = {str(n) for n in (meta.get("attributes") or ())}
+    colours = [a for a in mesh.color_attributes if a.name not in ours and not a.name.startswith("prt_t")]
+    return len(mesh.uv_layers) + len(colours)
+
+
+def eevee_limit_warnings(scene, meshes):
+    from . import layout
+
+    out = []
+    for ob in meshes:
+        mesh = ob.data
+        order, channels = int(scene.prt.order), 1
+        if layout.has_transfer(mesh):
+            meta = mesh[layout.META_KEY]
+            order = int(meta.get("order", order))
+            channels = int(meta.get("channels", 1))
+        other = _other_attributes(mesh)
+        needed = transfer_attribute_count(order, channels) + other
+        if needed > EEVEE_MAX_ATTRIBUTES:
+            fit = max_order_fitting(other, channels)
+            out.append(PRTWarning(
+                "EEVEE_LIMIT",
+                f"'{ob.name}' at order {order} needs {needed} attributes ({other} UV/colour) but EEVEE "
+                f"reads at most {EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
+                f"slower CPU path (order ≤ {fit} fits).",
+                ob.name))
+    return out
+
+
+# --- all of them -----------------------------------------------------------------------------
+
+
+def collect(scene, view_layer=None, depsgraph=None):
+    """Every warning for the visible objects of ``scene``, in a stable order."""
+    objects = visible_objects(scene, view_layer)
+    meshes = [ob for ob in objects if ob.type == "MESH"]
+    occluders = [ob for ob in objects if ob.type not in _NON_GEOMETRY]
+    lights = [ob for ob in objects if ob.type == "LIGHT"]
+    receivers = [ob for ob in meshes if not (getattr(ob, "prt", None) and ob.prt.exclude)]
+    size = scene_size(occluders)
+    out = []
+    out += stale_warnings(scene, meshes)
+    out += coarse_warnings(receivers, size, depsgraph)
+    out += light_inside_warnings(lights, occluders)
+    out += soft_falloff_warnings(lights)
+    out += eevee_limit_warnings(scene, receivers)
+    return out
+
+
+_cache: dict = {}
+
+
+def cached(scene, view_layer=None, depsgraph=None):
+    """``collect`` at most once per ``CACHE_SECONDS`` per scene (the panel redraws often)."""
+    key = scene.name_full
+    now = time.monotonic()
+    hit = _cache.get(key)
+    if hit is not None and now - hit[0] < CACHE_SECONDS:
+        return hit[1]
+    result = collect(scene, view_layer, depsgraph)
+    _cache[key] = (now, result)
+    return result
+
+
+def invalidate():
+    _cache.clear()
