@@ -1,0 +1,469 @@
+"""Evaluated scene → world-space arrays for the core bake (positions, normals, triangles, albedo).
+
+What goes in (decided here, documented in docs/blender_bake.md):
+
+* **Occluders**: every visible instance in the evaluated depsgraph whose object evaluates to a
+  mesh (MESH, CURVE, SURFACE, FONT, META), modifiers applied, instanced collections included,
+  at its world matrix. Lights, cameras, empties and other types never occlude. Objects whose
+  ``visible_shadow`` is off (Object > Visibility > Ray Visibility > Shadow) do not occlude.
+* **Rows**: one row per vertex for a mesh whose ``normals_domain`` is ``'POINT'``; otherwise one
+  row per distinct (vertex, corner normal) pair, so a sharp cube bakes 24 rows, not 36 corners.
+  Triangles index rows. Normals go to world space with the inverse-transpose of the matrix;
+  a mirrored (negative determinant) instance also has its triangle winding flipped, so the
+  winding still agrees with the normals.
+* **Receivers**: the rows of the objects being baked. A row without a normal (a loose vertex
+  or one used only by degenerate faces) receives nothing: its transfer is zero.
+* **Baked meshes**: the bake is stored on the original mesh, so its evaluated mesh must keep
+  the original topology: deforming modifiers (Armature, Displace, shape keys, …) are baked where
+  they are rendered; a modifier that changes the topology (Subdivision, Mirror, Array, …) is
+  refused with a message naming it.
+* **Albedo** per triangle (linear RGB in [0, 1]): the material's Principled BSDF (or Diffuse
+  BSDF) Base Color default value; a Base Color linked to an Image Texture is the mean of the
+  image's pixels (sRGB images decoded to linear); anything else falls back to the material's
+  viewport display colour with a note; no material is 0.8 grey. Values outside [0, 1] are
+  clamped with a warning.
+
+Units: Blender units; positions/normals float64, triangles int64.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+GEOMETRY_TYPES = frozenset({"MESH", "CURVE", "SURFACE", "FONT", "META"})
+DEFAULT_ALBEDO = 0.8
+DEFORM_ONLY_MODIFIERS = frozenset({
+    "ARMATURE", "CAST", "CORRECTIVE_SMOOTH", "CURVE", "DATA_TRANSFER", "DISPLACE", "HOOK",
+    "LAPLACIANDEFORM", "LAPLACIANSMOOTH", "LATTICE", "MESH_CACHE", "MESH_DEFORM", "NORMAL_EDIT",
+    "SHRINKWRAP", "SIMPLE_DEFORM", "SMOOTH", "SURFACE_DEFORM", "UV_PROJECT", "UV_WARP",
+    "VERTEX_WEIGHT_EDIT", "VERTEX_WEIGHT_MIX", "VERTEX_WEIGHT_PROXIMITY", "WARP", "WAVE",
+    "WEIGHTED_NORMAL",
+})
+
+
+class PRTBakeError(Exception):
+    """A bake that cannot run; the message is one sentence naming the object and the cause."""
+
+
+# --------------------------------------------------------------------------- mesh reading
+
+
+def _get(collection, name, width, dtype):
+    out = np.empty(len(collection) * width, dtype=dtype)
+    collection.foreach_get(name, out)
+    return out.reshape(-1, width) if width > 1 else out
+
+
+def mesh_positions(mesh) -> np.ndarray:
+    """(V, 3) float32 local vertex positions."""
+    return _get(mesh.vertices, "co", 3, np.float32)
+
+
+def corner_verts(mesh) -> np.ndarray:
+    """(L,) int32 vertex index of each face corner."""
+    return _get(mesh.loops, "vertex_index", 1, np.int32)
+
+
+def storage_domain(mesh) -> str:
+    """'POINT' when the mesh's normals do not split, else 'CORNER' (see module docstring)."""
+    return "POINT" if mesh.normals_domain == "POINT" else "CORNER"
+
+
+@dataclass
+class MeshRows:
+    """A mesh in local space as bake rows (see module docstring)."""
+
+    positions: np.ndarray       # (R, 3) float64
+    normals: np.ndarray         # (R, 3) float64, unit or zero
+    triangles: np.ndarray       # (T, 3) int64 row indices
+    material_index: np.ndarray  # (T,) int64
+    element_rows: np.ndarray    # (E,) int64: storage element (vertex or corner) → row
+    domain: str
+
+
+def mesh_rows(mesh) -> MeshRows:
+    """Rows of ``mesh``: vertices (POINT) or distinct (vertex, corner normal) pairs (CORNER)."""
+    co = mesh_positions(mesh).astype(np.float64)
+    verts = corner_verts(mesh).astype(np.int64)
+    tri_loops = _get(mesh.loop_triangles, "loops", 3, np.int32).astype(np.int64)
+    material = _get(mesh.loop_triangles, "material_index", 1, np.int32).astype(np.int64)
+    domain = storage_domain(mesh)
+    if domain == "POINT":
+        normals = _get(mesh.vertex_normals, "vector", 3, np.float32).astype(np.float64)
+        used = np.zeros(len(co), dtype=bool)
+        used[verts] = True
+        normals[~used] = 0.0
+        return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
+                        np.arange(len(co), dtype=np.int64), domain)
+    corner_normals = _get(mesh.corner_normals, "vector", 3, np.float32) + np.float32(0.0)
+    keys = np.empty((len(verts), 4), dtype=np.int32)
+    keys[:, 0] = verts
+    keys[:, 1:] = corner_normals.view(np.int32)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1).astype(np.int64)
+    return MeshRows(co[verts[first]], corner_normals[first].astype(np.float64),
+                    inverse[tri_loops].reshape(-1, 3), material, inverse, domain)
+
+
+def to_world(rows: MeshRows, matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World positions, unit world normals (zero stays zero) and triangles (winding fixed)."""
+    m = np.asarray(matrix, dtype=np.float64).reshape(4, 4)
+    linear, offset = m[:3, :3], m[:3, 3]
+    positions = rows.positions @ linear.T + offset
+    normals = rows.normals @ np.linalg.inv(linear)
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-12
+    normals[ok] /= length[ok, None]
+    normals[~ok] = 0.0
+    triangles = rows.triangles if np.linalg.det(linear) >= 0 else rows.triangles[:, [0, 2, 1]]
+    return positions, normals, triangles
+
+
+# --------------------------------------------------------------------------- hashes
+
+
+def _digest(*parts) -> str:
+    h = hashlib.blake2b(digest_size=8)
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).tobytes())
+    return h.hexdigest()
+
+
+def matrix_hash(matrix) -> str:
+    """Hash of a 4×4 world matrix (float32 bytes)."""
+    return _digest(np.asarray(matrix, dtype=np.float32).reshape(4, 4))
+
+
+def mesh_hash(mesh) -> str:
+    """Hash of a mesh's positions, corner→vertex map and normals domain (cheap: no normals)."""
+    return _digest(mesh_positions(mesh), corner_verts(mesh), mesh.normals_domain.encode())
+
+
+def _instance_key(instance) -> str:
+    ob = instance.object
+    key = ob.original.name_full if ob.original is not None else ob.name_full
+    return f"{key}|{tuple(instance.persistent_id) if instance.is_instance else ()}"
+
+
+def _occluding(instance) -> bool:
+    ob = instance.object
+    return ob.type in GEOMETRY_TYPES and getattr(ob, "visible_shadow", True)
+
+
+def _skipped(mesh, matrix) -> bool:
+    """An instance that cannot occlude: no mesh, no vertices, or a flat (rank < 3) matrix."""
+    return mesh is None or len(mesh.vertices) == 0 or np.linalg.matrix_rank(matrix[:3, :3]) < 3
+
+
+def occluder_hash(depsgraph) -> str:
+    """Hash over every occluding instance (key, world matrix, evaluated mesh) of ``depsgraph``.
+
+    The same value is stored as ``occluder_hash`` in each baked mesh's metadata, so a later call
+    that differs means an occluder moved, changed, appeared or vanished.
+    """
+    entries = []
+    for instance in depsgraph.object_instances:
+        if not _occluding(instance):
+            continue
+        matrix = np.array(instance.matrix_world, dtype=np.float64)
+        with _evaluated_mesh(instance.object) as mesh:
+            if _skipped(mesh, matrix):
+                continue
+            entries.append((_instance_key(instance), matrix_hash(instance.matrix_world), mesh_hash(mesh)))
+    entries.sort()
+    return _digest("\n".join("|".join(e) for e in entries).encode())
+
+
+class _evaluated_mesh:
+    """Context manager: the evaluated mesh of an evaluated object (to_mesh for curves etc.)."""
+
+    def __init__(self, ob):
+        self.ob = ob
+        self.temporary = False
+
+    def __enter__(self):
+        if self.ob.type == "MESH":
+            return self.ob.data
+        try:
+            mesh = self.ob.to_mesh()
+        except RuntimeError:
+            return None
+        self.temporary = mesh is not None
+        return mesh
+
+    def __exit__(self, *exc):
+        if self.temporary:
+            self.ob.to_mesh_clear()
+        return False
+
+
+# --------------------------------------------------------------------------- albedo
+
+
+def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def image_mean_color(image) -> np.ndarray | None:
+    """Mean linear RGB of an image's pixels, or None if it has no pixels."""
+    width, height = image.size[:]
+    channels = image.channels
+    if width * height == 0 or channels < 3:
+        return None
+    pixels = np.empty(width * height * channels, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    rgb = pixels.reshape(-1, channels)[:, :3].astype(np.float64)
+    if not image.is_float and image.colorspace_settings.name == "sRGB":
+        rgb = _srgb_to_linear(rgb)
+    return rgb.mean(axis=0)
+
+
+_BASE_COLOR_INPUTS = {"ShaderNodeBsdfPrincipled": "Base Color", "ShaderNodeBsdfDiffuse": "Color"}
+
+
+def material_albedo(material, notes: list | None = None) -> np.ndarray:
+    """Linear RGB albedo in [0, 1] of ``material`` (None → 0.8 grey); appends notes/warnings."""
+    notes = notes if notes is not None else []
+    if material is None:
+        return np.full(3, DEFAULT_ALBEDO)
+    rgb = None
+    tree = material.node_tree
+    output = tree.get_output_node("ALL") if tree is not None else None
+    surface = output.inputs.get("Surface") if output is not None else None
+    shader = surface.links[0].from_node if surface is not None and surface.is_linked else None
+    socket_name = _BASE_COLOR_INPUTS.get(shader.bl_idname) if shader is not None else None
+    if socket_name is not None:
+        socket = shader.inputs[socket_name]
+        if not socket.is_linked:
+            rgb = np.array(socket.default_value[:3], dtype=np.float64)
+        else:
+            source = socket.links[0].from_node
+            if source.bl_idname == "ShaderNodeTexImage" and source.image is not None:
+                rgb = image_mean_color(source.image)
+                if rgb is None:
+                    notes.append(f"Material '{material.name}': image '{source.image.name}' has no "
+                                 f"pixels; its viewport display colour is used as albedo.")
+                else:
+                    notes.append(f"Material '{material.name}': albedo is the mean of image "
+                                 f"'{source.image.name}'.")
+            else:
+                notes.append(f"Material '{material.name}': Base Color comes from a "
+                             f"'{source.name}' node; its viewport display colour is used as albedo.")
+    elif tree is not None:
+        notes.append(f"Material '{material.name}' has no Principled or Diffuse BSDF at its output; "
+                     f"its viewport display colour is used as albedo.")
+    if rgb is None:
+        rgb = np.array(material.diffuse_color[:3], dtype=np.float64)
+    if not np.all(np.isfinite(rgb)):
+        notes.append(f"Material '{material.name}' has a non-finite albedo; 0.8 grey is used.")
+        return np.full(3, DEFAULT_ALBEDO)
+    clamped = np.clip(rgb, 0.0, 1.0)
+    if np.any(clamped != rgb):
+        notes.append(f"Material '{material.name}' has albedo {tuple(round(float(x), 4) for x in rgb)} "
+                     f"outside [0, 1]; it is clamped for the bake.")
+    return clamped
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _topology_changers(obj) -> list[str]:
+    return [m.name for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
+
+
+def shared_mesh_users(obj) -> list[str]:
+    """Names of the other objects that use ``obj``'s mesh (linked duplicates)."""
+    return sorted(o.name for o in bpy.data.objects if o.data == obj.data and o != obj)
+
+
+def validate_receiver(obj, depsgraph) -> None:
+    """Raise PRTBakeError if the bake of ``obj`` (a MESH object) could not be stored correctly."""
+    mesh = obj.data
+    if obj.mode == "EDIT" or mesh.is_editmode:
+        raise PRTBakeError(f"Object '{obj.name}' is in Edit Mode; switch to Object Mode before baking.")
+    if obj.library is not None or mesh.library is not None or not mesh.is_editable:
+        source = (mesh.library or obj.library)
+        where = f" from '{source.filepath}'" if source is not None else ""
+        raise PRTBakeError(
+            f"Object '{obj.name}': its mesh '{mesh.name}' is linked{where} and cannot store the "
+            f"bake; make it local first (Object > Relations > Make Local).")
+    others = shared_mesh_users(obj)
+    if others:
+        raise PRTBakeError(
+            f"Object '{obj.name}' shares its mesh '{mesh.name}' with {', '.join(repr(o) for o in others)}, "
+            f"so one bake cannot be right for both; make it single-user first "
+            f"(Object > Relations > Make Single User > Object & Data).")
+    if len(mesh.vertices) == 0:
+        raise PRTBakeError(f"Object '{obj.name}' has an empty mesh; there is nothing to bake.")
+    if len(mesh.polygons) == 0:
+        raise PRTBakeError(f"Object '{obj.name}' has no faces, so it has no surface to bake.")
+    if not np.all(np.isfinite(mesh_positions(mesh))) or not np.all(np.isfinite(np.array(obj.matrix_world))):
+        raise PRTBakeError(
+            f"Object '{obj.name}' has non-finite vertex coordinates or transform (NaN or infinity); "
+            f"fix them before baking.")
+    evaluated = obj.evaluated_get(depsgraph).data
+    same = (len(evaluated.vertices) == len(mesh.vertices) and len(evaluated.loops) == len(mesh.loops)
+            and len(evaluated.polygons) == len(mesh.polygons)
+            and np.array_equal(corner_verts(evaluated), corner_verts(mesh)))
+    if not same:
+        names = _topology_changers(obj) or [m.name for m in obj.modifiers if m.show_viewport]
+        what = (f"the modifier{'s' if len(names) > 1 else ''} {', '.join(repr(n) for n in names)} "
+                f"change{'' if len(names) > 1 else 's'}") if names else "its evaluation changes"
+        raise PRTBakeError(
+            f"Object '{obj.name}': {what} its topology ({len(mesh.vertices)} → "
+            f"{len(evaluated.vertices)} vertices), so the bake could not be stored on its mesh; "
+            f"apply the modifier or turn it off in the viewport before baking.")
+    if np.linalg.matrix_rank(np.array(obj.matrix_world)[:3, :3]) < 3:
+        raise PRTBakeError(f"Object '{obj.name}' has a zero scale on some axis; fix its scale before baking.")
+
+
+# --------------------------------------------------------------------------- extraction
+
+
+@dataclass
+class ObjectSlice:
+    """Where one baked object's storage elements sit in the scene rows."""
+
+    name: str
+    obj: object                  # the original bpy Object
+    domain: str                  # 'POINT' | 'CORNER'
+    element_rows: np.ndarray     # (E,) int64 global row per storage element
+    rows: np.ndarray             # (R,) int64 the object's distinct global rows (sorted)
+    no_normal: int               # rows without a normal (zero transfer)
+    matrix_hash: str
+    mesh_hash: str
+    extra_instances: int = 0     # collection instances that display this same bake
+    occludes: bool = True
+
+
+@dataclass
+class SceneArrays:
+    """World-space bake input: all rows occlude through ``triangles``; ``receivers`` get transfer."""
+
+    positions: np.ndarray        # (V, 3) float64
+    normals: np.ndarray          # (V, 3) float64 (zero where a row has no normal)
+    triangles: np.ndarray        # (T, 3) int64
+    albedo: np.ndarray           # (T, 3) float64 linear RGB in [0, 1]
+    receivers: np.ndarray        # (N,) int64 sorted rows that get transfer
+    objects: list                # ObjectSlice per baked object, in the order given
+    occluders: list              # names of occluding objects/instances
+    occluder_hash: str
+    notes: list = field(default_factory=list)
+
+    def object_transfer(self, piece: ObjectSlice, transfer: np.ndarray) -> np.ndarray:
+        """Storage-domain transfer of ``piece`` from per-receiver ``transfer`` (zero: no normal)."""
+        shape = (len(piece.element_rows),) + transfer.shape[1:]
+        out = np.zeros(shape, dtype=transfer.dtype)
+        idx = np.searchsorted(self.receivers, piece.element_rows)
+        idx = np.minimum(idx, len(self.receivers) - 1)
+        ok = (piece.element_rows >= 0) & (self.receivers[idx] == piece.element_rows)
+        out[ok] = transfer[idx[ok]]
+        return out
+
+
+def extract(depsgraph, objects) -> SceneArrays:
+    """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``."""
+    wanted = {obj.name_full: obj for obj in objects}
+    positions, normals, triangles, albedo = [], [], [], []
+    occluders, notes, digests = [], [], []
+    found: dict[str, tuple] = {}
+    extra: dict[str, int] = {}
+    rows_cache: dict[int, tuple] = {}
+    albedo_cache: dict[str, np.ndarray] = {}
+    count = 0
+
+    def add_rows(rows: MeshRows, matrix, name: str, table: np.ndarray, occludes: bool):
+        nonlocal count
+        p, n, t = to_world(rows, matrix)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
+            raise PRTBakeError(
+                f"Object '{name}' has non-finite vertex coordinates or transform (NaN or infinity); "
+                f"fix them before baking.")
+        start = count
+        positions.append(p)
+        normals.append(n)
+        if occludes and len(t):
+            triangles.append(t + start)
+            albedo.append(table[np.clip(rows.material_index, 0, len(table) - 1)])
+        count += len(p)
+        return start
+
+    def slot_table(ob) -> np.ndarray:
+        table = []
+        for slot in ob.material_slots:
+            material = slot.material
+            key = material.name_full if material is not None else ""
+            if key not in albedo_cache:
+                albedo_cache[key] = material_albedo(material, notes)
+            table.append(albedo_cache[key])
+        return np.array(table) if table else np.full((1, 3), DEFAULT_ALBEDO)
+
+    for instance in depsgraph.object_instances:
+        if not _occluding(instance):
+            continue
+        ob = instance.object
+        original = ob.original
+        matrix = np.array(instance.matrix_world, dtype=np.float64)
+        own = (not instance.is_instance and ob.type == "MESH" and original is not None
+               and original.name_full in wanted)
+        name = original.name if original is not None else ob.name
+        if instance.is_instance and original is not None and original.name_full in wanted:
+            extra[original.name_full] = extra.get(original.name_full, 0) + 1
+        with _evaluated_mesh(ob) as mesh:
+            if _skipped(mesh, matrix):
+                continue
+            key = mesh.as_pointer() if ob.type == "MESH" else None
+            if key is not None and key in rows_cache:
+                rows, digest = rows_cache[key]
+            else:
+                rows, digest = mesh_rows(mesh), mesh_hash(mesh)
+                if key is not None:
+                    rows_cache[key] = (rows, digest)
+            start = add_rows(rows, matrix, name, slot_table(ob), True)
+        occluders.append(name)
+        digests.append((_instance_key(instance), matrix_hash(matrix), digest))
+        if own:
+            found[original.name_full] = (start, rows, matrix, digest, True)
+
+    for key, obj in wanted.items():
+        if key in found:
+            continue
+        with _evaluated_mesh(obj.evaluated_get(depsgraph)) as mesh:
+            rows = mesh_rows(mesh)
+            matrix = np.array(obj.matrix_world, dtype=np.float64)
+            start = add_rows(rows, matrix, obj.name, np.full((1, 3), DEFAULT_ALBEDO), False)
+            found[key] = (start, rows, matrix, mesh_hash(mesh), False)
+        notes.append(f"Object '{obj.name}' is hidden or casts no shadow: it is baked as a receiver only.")
+
+    pieces, receivers = [], []
+    all_normals = np.concatenate(normals) if normals else np.zeros((0, 3))
+    for obj in objects:
+        start, rows, matrix, digest, occludes = found[obj.name_full]
+        local = np.arange(len(rows.positions), dtype=np.int64) + start
+        has_normal = np.any(all_normals[local] != 0.0, axis=1)
+        element_rows = rows.element_rows + start
+        element_rows = np.where(has_normal[rows.element_rows], element_rows, -1)
+        receivers.append(local[has_normal])
+        n_extra = extra.get(obj.name_full, 0)
+        if n_extra:
+            notes.append(f"Object '{obj.name}' is also shown by {n_extra} collection instance(s), "
+                         f"which display this same bake.")
+        pieces.append(ObjectSlice(obj.name, obj, rows.domain, element_rows, local[has_normal],
+                                  int((~has_normal).sum()), matrix_hash(matrix), digest, n_extra,
+                                  occludes))
+    digests.sort()
+    return SceneArrays(
+        positions=np.concatenate(positions) if positions else np.zeros((0, 3)),
+        normals=all_normals,
+        triangles=np.concatenate(triangles) if triangles else np.zeros((0, 3), dtype=np.int64),
+        albedo=np.concatenate(albedo) if albedo else np.zeros((0, 3)),
+        receivers=np.unique(np.concatenate(receivers)) if receivers else np.zeros(0, dtype=np.int64),
+        objects=pieces,
+        occluders=occluders,
+        occluder_hash=_digest("\n".join("|".join(e) for e in digests).encode()),
+        notes=notes,
+    )
