@@ -184,6 +184,7 @@ def shadow_scene(*, floor_size=6.0, floor_cuts=24, sphere_radius=0.5, sphere_hei
         set_albedo(obj, albedo)
     light = add_point_light(scene, "Light", (0.0, 0.0, light_height), light_radius, light_power)
     cam = add_camera(scene, "Camera", (5.0, -5.0, 4.0), (0.0, 0.0, 0.5))
+    bpy.context.view_layer.update()  # world matrices of the new objects
     return SceneSpec("shadow", [floor.name], [sphere.name], light.name, cam.name)
 
 
@@ -199,6 +200,7 @@ def suzanne_scene(*, floor_size=4.0, floor_cuts=20, subdivisions=0, light_locati
         set_albedo(obj, albedo)
     light = add_point_light(scene, "Light", light_location, light_radius, light_power)
     cam = add_camera(scene, "Camera", (0.0, -5.0, 2.5), (0.0, 0.0, 0.6))
+    bpy.context.view_layer.update()  # world matrices of the new objects
     return SceneSpec("suzanne", [monkey.name, floor.name], [], light.name, cam.name)
 
 
@@ -224,6 +226,7 @@ def box_scene(*, size=2.0, cuts=10, light_height=2.6, light_offset=0.4, light_ra
     light = add_point_light(scene, "Light", (light_offset, -light_offset, light_height),
                             light_radius, light_power)
     cam = add_camera(scene, "Camera", (0.0, -4.5, 4.5), (0.0, 0.0, 0.6))
+    bpy.context.view_layer.update()  # world matrices of the new objects
     return SceneSpec("box", [w.name for w in walls], [], light.name, cam.name)
 
 
@@ -242,6 +245,7 @@ def demo_scene(*, floor_size=8.0, floor_cuts=48, light_location=(1.2, -0.8, 3.2)
     set_albedo(cube, (0.85, 0.75, 0.3))
     light = add_point_light(scene, "Light", light_location, light_radius, light_power)
     cam = add_camera(scene, "Camera", (6.0, -6.0, 4.5), (0.0, 0.0, 0.5), lens=40.0)
+    bpy.context.view_layer.update()  # world matrices of the new objects
     return SceneSpec("demo", [floor.name, sphere.name, monkey.name], [cube.name], light.name,
                      cam.name)
 
