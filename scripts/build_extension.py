@@ -108,11 +108,14 @@ def download_wheels(platform: str, python: str, cache: Path = WHEEL_CACHE) -> Pa
 
 
 def manifest_with_wheels(text: str, wheels: list[str], platforms: list[str]) -> str:
-    """``text`` with top-level ``platforms`` and ``wheels`` lists (before the first table)."""
+    """``text`` with top-level ``platforms`` and ``wheels`` lists (before the first table).
+
+    TOML keys after a ``[table]`` header belong to that table, so the lists go above it.
+    """
     text = re.sub(r"(?m)^(platforms|wheels)\s*=.*$\n?", "", text)
     block = "platforms = [{}]\nwheels = [\n{}]\n\n".format(
         ", ".join(f'"{p}"' for p in platforms), "".join(f'  "{w}",\n' for w in wheels))
-    table = re.search(r"(?m)^\[", text)
+    table = re.search(r"(?m)^(?:#.*\n)*\[", text)  # the first table and the comment above it
     at = table.start() if table else len(text)
     return text[:at] + block + text[at:]
 
