@@ -1,0 +1,83 @@
+"""CPU PRT shading: ``L_out = albedo · max(0, Σ_i L_i T_i)`` per channel (pure numpy).
+
+The sum over coefficients (and over lights) is clamped, never a single term. Transfer is
+``(N, n²)`` (grey) or ``(N, 3, n²)`` (coloured: one transfer vector per RGB channel). Light
+radiance coefficients are RGB: ``(n², 3)`` for distant light (Sun, World, or the DISTANT model's
+per-object projection) and per shading point for LOCAL sphere lights (see
+:func:`.lights.sphere_light_terms`). The result is outgoing radiance (N, 3), the value a Cycles
+``EMIT`` bake of the preview reads back; finite for every input (clamped to
+``lights.AMPLITUDE_MAX``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import lights as _lights
+from . import sh
+
+__all__ = ["transfer_order", "shade", "local_sum", "distant_sum"]
+
+
+def transfer_order(transfer) -> int:
+    """SH order of a transfer array (..., n²); raises if the last axis is not a square."""
+    t = np.asarray(transfer)
+    n = int(round(np.sqrt(t.shape[-1]))) if t.ndim else 0
+    if t.ndim not in (2, 3) or n < 1 or n * n != t.shape[-1] or (t.ndim == 3 and t.shape[1] != 3):
+        raise ValueError(f"transfer must have shape (N, n²) or (N, 3, n²), got {t.shape}")
+    return n
+
+
+def _dot(transfer: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``Σ_i w_i T_i`` per point; grey → (N,), coloured → (N, 3)."""
+    if transfer.ndim == 2:
+        return np.einsum("ni,ni->n", transfer, weights)
+    return np.einsum("nci,ni->nc", transfer, weights)
+
+
+def local_sum(transfer, positions, spheres, window=None) -> np.ndarray:
+    """``Σ_lights Σ_i L_i(p) T_i(p)`` for sphere lights evaluated at each point → (N, 3)."""
+    t = np.asarray(transfer, dtype=np.float64)
+    order = transfer_order(t)
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    if p.shape[0] != t.shape[0]:
+        raise ValueError(f"{p.shape[0]} positions for {t.shape[0]} transfer vectors")
+    out = np.zeros((t.shape[0], 3))
+    for light in spheres:
+        amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
+        s = _dot(t, sh.zonal_to_coeffs(shape, dirs, order))
+        out += amp * (s[:, None] if s.ndim == 1 else s)
+    return out
+
+
+def distant_sum(transfer, coeffs) -> np.ndarray:
+    """``Σ_i L_i T_i`` for one distant light vector ``coeffs`` (n², 3) → (N, 3)."""
+    t = np.asarray(transfer, dtype=np.float64)
+    order = transfer_order(t)
+    c = np.asarray(coeffs, dtype=np.float64)
+    if c.shape != (order * order, 3):
+        raise ValueError(f"distant coefficients must have shape ({order * order}, 3), got {c.shape}")
+    if t.ndim == 2:
+        return t @ c
+    return np.einsum("nci,ic->nc", t, c)
+
+
+def shade(transfer, albedo=1.0, *, positions=None, spheres=(), distant=None, window=None) -> np.ndarray:
+    """Shaded radiance (N, 3): ``albedo · max(0, local_sum + distant_sum)``.
+
+    ``albedo`` is a scalar, RGB (3,) or per point (N, 3); ``spheres`` are LOCAL sphere lights
+    (need ``positions``, world space); ``distant`` (n², 3) holds everything projected once.
+    """
+    t = np.asarray(transfer, dtype=np.float64)
+    transfer_order(t)
+    total = np.zeros((t.shape[0], 3))
+    if len(spheres):
+        if positions is None:
+            raise ValueError("LOCAL sphere lights need the shading positions")
+        total += local_sum(t, positions, spheres, window)
+    if distant is not None:
+        total += distant_sum(t, distant)
+    a = np.asarray(albedo, dtype=np.float64)
+    out = np.maximum(total, 0.0) * (np.broadcast_to(a, (3,)) if a.ndim <= 1 else a)
+    out = np.nan_to_num(out, nan=0.0, posinf=_lights.AMPLITUDE_MAX, neginf=0.0)
+    return np.minimum(out, _lights.AMPLITUDE_MAX)
