@@ -1,0 +1,164 @@
+"""Ray-casting backends behind one small, duck-typed interface (pure numpy + embreex).
+
+A *RayBackend* is any object with
+
+* ``name: str`` — ``"embreex"`` here, ``"bvhtree"`` for the Blender fallback in
+  ``prt_addon/blender/bvh_backend.py``;
+* ``occluded(origins, dirs) -> (K,) bool`` — True where the ray from ``origins[k]`` along
+  ``dirs[k]`` hits any triangle at distance ``0 < t < inf``;
+* ``intersect(origins, dirs) -> (prim, u, v)`` — the closest hit: ``prim`` (K,) int32 triangle
+  index into the ``triangle_vertices`` the backend was built from (``-1`` = miss), ``u``, ``v``
+  (K,) float32 barycentrics, the hit point being ``(1-u-v)·v0 + u·v1 + v·v2``.
+
+Inputs are float32 arrays of shape (K, 3), C-contiguous; directions need not be unit length but
+are unit length when they come from ``core.sampling``. Triangles are two-sided for both queries
+(what a back-face hit *means* is decided by the caller, see ``core.transfer``).
+
+``bake_transfer`` builds its backend through a *factory* ``make(triangle_vertices) -> RayBackend``
+so that it can hand the factory scene coordinates re-centred in float64 before the float32 cast
+(this keeps precision at coordinates far from the origin). ``make_backend`` is such a factory.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+__all__ = ["RayBackend", "EmbreeBackend", "make_backend", "BackendUnavailable"]
+
+#: Rays per embreex call; batches larger than this are split over the thread pool.
+EMBREE_CHUNK = 16384
+
+
+class BackendUnavailable(RuntimeError):
+    """The requested ray backend cannot be used on this system (e.g. embreex is not installed)."""
+
+
+class RayBackend:
+    """Documentation of the interface; backends need not inherit from it."""
+
+    name: str = "abstract"
+
+    def occluded(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def intersect(self, origins: np.ndarray, dirs: np.ndarray):  # pragma: no cover
+        raise NotImplementedError
+
+
+def _check_triangles(triangle_vertices) -> np.ndarray:
+    tv = np.asarray(triangle_vertices)
+    if tv.ndim != 3 or tv.shape[1:] != (3, 3):
+        raise ValueError(f"triangle vertices must have shape (T, 3, 3), got {tv.shape}")
+    if tv.shape[0] == 0:
+        raise ValueError("a ray backend needs at least one triangle")
+    tv = np.ascontiguousarray(tv, dtype=np.float32)
+    if not np.all(np.isfinite(tv)):
+        bad = int(np.argwhere(~np.isfinite(tv).all(axis=(1, 2)))[0, 0])
+        raise ValueError(f"triangle {bad} has a non-finite vertex coordinate")
+    return tv
+
+
+def _check_rays(origins, dirs):
+    o = np.ascontiguousarray(origins, dtype=np.float32)
+    d = np.ascontiguousarray(dirs, dtype=np.float32)
+    if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
+        raise ValueError(f"ray origins and directions must both be (K, 3), got {o.shape} and {d.shape}")
+    return o, d
+
+
+class EmbreeBackend:
+    """embreex scene over a triangle soup; batches run in chunks on a thread pool.
+
+    embreex releases the GIL inside ``EmbreeScene.run``, so ``threads`` chunks (default
+    ``os.cpu_count()``) proceed in parallel. Results do not depend on the thread count.
+    """
+
+    name = "embreex"
+
+    def __init__(self, triangle_vertices, threads: int | None = None, chunk: int = EMBREE_CHUNK):
+        try:
+            from embreex import mesh_construction, rtcore_scene
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise BackendUnavailable(
+                "embreex is not installed; install it or use the BVHTree backend"
+            ) from exc
+        tv = _check_triangles(triangle_vertices)
+        self.triangle_count = tv.shape[0]
+        self._scene = rtcore_scene.EmbreeScene()
+        self._mesh = mesh_construction.TriangleMesh(self._scene, tv)
+        self.threads = max(1, int(threads or os.cpu_count() or 1))
+        self.chunk = max(1, int(chunk))
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def close(self) -> None:
+        """Shut the thread pool down (also done when the backend is garbage-collected)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __del__(self):
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+    def _spans(self, k: int):
+        step = self.chunk
+        if self._pool is not None and k < step * self.threads:
+            step = max(1024, -(-k // self.threads))  # keep every thread busy on mid-sized batches
+        return [(s, min(k, s + step)) for s in range(0, k, step)]
+
+    def _map(self, fn, k: int):
+        spans = self._spans(k)
+        if self._pool is None or len(spans) == 1:
+            for s, e in spans:
+                fn(s, e)
+        else:
+            for f in [self._pool.submit(fn, s, e) for s, e in spans]:
+                f.result()
+
+    def occluded(self, origins, dirs) -> np.ndarray:
+        o, d = _check_rays(origins, dirs)
+        out = np.empty(o.shape[0], dtype=bool)
+
+        def work(s, e):
+            # query='OCCLUDED' returns the geometry id (0, one mesh here) when blocked, -1 when free.
+            out[s:e] = self._scene.run(o[s:e], d[s:e], query="OCCLUDED") != -1
+
+        self._map(work, o.shape[0])
+        return out
+
+    def intersect(self, origins, dirs):
+        o, d = _check_rays(origins, dirs)
+        k = o.shape[0]
+        prim = np.empty(k, dtype=np.int32)
+        u = np.empty(k, dtype=np.float32)
+        v = np.empty(k, dtype=np.float32)
+
+        def work(s, e):
+            res = self._scene.run(o[s:e], d[s:e], output=1)
+            prim[s:e] = res["primID"]
+            u[s:e] = res["u"]
+            v[s:e] = res["v"]
+
+        self._map(work, k)
+        miss = prim < 0
+        u[miss] = 0.0
+        v[miss] = 0.0
+        return prim, u, v
+
+
+def make_backend(triangle_vertices, prefer: str = "embreex", threads: int | None = None):
+    """Build a RayBackend over ``triangle_vertices`` (T, 3, 3).
+
+    Only ``"embreex"`` lives in the core; raises ``BackendUnavailable`` with a clear message when
+    embreex is not importable (the Blender layer then supplies its BVHTree backend).
+    """
+    if prefer != "embreex":
+        raise BackendUnavailable(
+            f"the core only provides the 'embreex' ray backend, not {prefer!r}; "
+            "the Blender layer supplies 'bvhtree'"
+        )
+    return EmbreeBackend(triangle_vertices, threads=threads)

@@ -1,0 +1,112 @@
+"""Cosine-weighted, low-discrepancy hemisphere direction sets (pure numpy).
+
+Every receiver uses the same R2 lattice ``(frac(0.5 + j/g), frac(0.5 + j/g²))``, ``j = 0..S-1``
+(``g`` the plastic number), shifted per receiver (Cranley–Patterson rotation) and mapped to the
+hemisphere about the receiver's normal by Malley's method (uniform disc → project up), so the
+density is ``cos θ / π``. The shift depends only on ``(seed, receiver global index)``; the angular
+part of the shift is quantised to ``2π/65536`` and read from a fixed table, so no per-receiver
+transcendental depends on batch length. Any chunking, thread count or receiver subset gives
+bit-identical directions for a receiver.
+
+Tangent frames follow Duff et al. 2017 ("Building an orthonormal basis, revisited"): branch-free,
+continuous except across ``z = 0``, exact for every unit normal including the poles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["r2_lattice", "receiver_shifts", "tangent_frames", "cosine_directions", "hash_uniform"]
+
+_PLASTIC = 1.32471795724474602596  # real root of x³ = x + 1
+_ANGLE_BITS = 16
+_ANGLES = 2.0 * math.pi * np.arange(1 << _ANGLE_BITS) / float(1 << _ANGLE_BITS)
+_COS_TABLE = np.cos(_ANGLES)
+_SIN_TABLE = np.sin(_ANGLES)
+_MASK64 = (1 << 64) - 1
+
+
+def r2_lattice(samples: int) -> np.ndarray:
+    """The R2 lattice of ``samples`` points in ``[0, 1)²`` → (S, 2) float64."""
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise ValueError(f"sample count must be a positive integer, got {samples!r}")
+    j = np.arange(int(samples), dtype=np.float64)
+    a = np.array([1.0 / _PLASTIC, 1.0 / (_PLASTIC * _PLASTIC)])
+    pts = 0.5 + j[:, None] * a[None, :]
+    return pts - np.floor(pts)
+
+
+def _splitmix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser on uint64 arrays (wrap-around arithmetic)."""
+    with np.errstate(over="ignore"):
+        z = x + np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
+
+
+def _hash(seed: int, ids) -> np.ndarray:
+    ids = np.asarray(ids, dtype=np.int64).astype(np.uint64)
+    s = _splitmix64(np.array([int(seed) & _MASK64], dtype=np.uint64))[0]
+    return _splitmix64(ids ^ s)
+
+
+def hash_uniform(seed: int, ids) -> np.ndarray:
+    """Uniform float64 in ``[0, 1)`` from ``(seed, id)`` only (53 bits of a SplitMix64 hash)."""
+    h = _hash(seed, ids)
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+def receiver_shifts(seed: int, ids):
+    """Per-receiver Cranley–Patterson shift: ``(s1 (R,) float64 in [0,1), k (R,) angle index)``.
+
+    The second lattice coordinate is shifted by ``k / 65536`` (read as a rotation about the
+    normal by ``2πk/65536``).
+    """
+    h = _hash(seed, ids)
+    s1 = (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+    k = (_splitmix64(h) & np.uint64((1 << _ANGLE_BITS) - 1)).astype(np.int64)
+    return s1, k
+
+
+def tangent_frames(normals: np.ndarray):
+    """Orthonormal tangents ``(t, b)`` (each (R, 3) float64) with ``t × b = n`` for unit normals."""
+    n = np.asarray(normals, dtype=np.float64)
+    x, y, z = n[:, 0], n[:, 1], n[:, 2]
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    t = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], axis=1)
+    bt = np.stack([b, sign + y * y * a, -y], axis=1)
+    return t, bt
+
+
+def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice=None) -> np.ndarray:
+    """Cosine-weighted directions about unit ``normals`` (R, 3) → float32 (R, S, 3).
+
+    ``ids`` (R,) are the receivers' global indices (they select the shift); ``lattice`` may pass a
+    precomputed ``r2_lattice(samples)``. Every direction has ``n·ω > 0`` before the float32 cast.
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    lat = r2_lattice(samples) if lattice is None else lattice
+    s1, k = receiver_shifts(seed, ids)
+    u1 = lat[None, :, 0] + s1[:, None]
+    u1 -= u1 >= 1.0
+    cos_j = np.cos(2.0 * math.pi * lat[:, 1])
+    sin_j = np.sin(2.0 * math.pi * lat[:, 1])
+    ck = _COS_TABLE[k][:, None]
+    sk = _SIN_TABLE[k][:, None]
+    rad = np.sqrt(u1)
+    lx = rad * (cos_j * ck - sin_j * sk)
+    ly = rad * (sin_j * ck + cos_j * sk)
+    lz = np.sqrt(1.0 - u1)
+    t, b = tangent_frames(n)
+    out = np.empty(u1.shape + (3,), dtype=np.float32)
+    for c in range(3):
+        w = lx * t[:, c : c + 1]
+        w += ly * b[:, c : c + 1]
+        w += lz * n[:, c : c + 1]
+        out[..., c] = w
+    return out

@@ -1,0 +1,553 @@
+"""Per-vertex SH transfer: UNSHADOWED, SHADOWED and INTERREFLECTED (pure numpy + a RayBackend).
+
+Transfer (albedo kept out) is ``T_i(p) = (1/π) ∫ V(p,ω) max(0, n·ω) y_i(ω) dω``; shading is
+``L_out = ρ · max(0, Σ L_i T_i)``.
+
+Estimator (SHADOWED): cosine-weighted R2 directions with a per-receiver shift
+(``core.sampling``); under the density ``cos θ/π`` the integrand is ``V·y_i``, and the analytic
+unshadowed transfer serves as a control variate, so only occluded rays are summed::
+
+    T = clamped_cosine_coeffs(n) − (1/S) Σ_{occluded ω} y(ω)
+
+An unoccluded receiver is therefore exact at any sample count. The per-receiver standard error is
+the i.i.d. estimate ``sqrt((p·n²/4π − |m|²)/(S−1))`` of the coefficient vector (``p`` the occluded
+fraction, ``m`` the occluded mean, ``Σ_i y_i² = n²/4π``); it is reported relative to the norm of the
+unoccluded transfer. The lattice is stratified, so the true error is usually smaller.
+
+Interreflection: bounce ``b+1`` at ``p`` is ``(1/S) Σ ρ(h)·T_b(h)`` over the first-pass rays that
+hit the *front* of a triangle, ``T_b(h)`` interpolated with the hit's barycentrics from the
+triangle's vertices, ``ρ`` the triangle's albedo. *Front* means the ray arrives against the hit
+point's interpolated vertex normal (``n_h·ω < 0``): that is the side the vertex transfer
+describes. A back-face hit occludes but reflects nothing (it is black). Transfer at the hit
+triangles' vertices is needed, so this mode bakes every vertex referenced by a triangle (plus the
+receivers) and returns the receivers' rows. First-pass hits ``(prim, u, v)`` are kept per chunk
+(12 bytes per contributing ray) when they fit in ``HIT_STORE_BYTES``; otherwise each bounce
+re-casts the same (deterministic) rays. Bouncing stops when a bounce adds less than
+``min_bounce_fraction`` of the uniform-light energy so far (``Σ T_0`` over baked vertices).
+
+Geometry: positions are world-space; the core re-centres them in float64 on the scene's bounding
+box before the float32 cast for the ray backend, and offsets every ray origin along its unit
+normal by ``RAY_OFFSET_REL × scene diagonal``, so the result is scale-invariant and holds far from
+the origin. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
+gets the exact unshadowed transfer with no rays (a lone convex object bakes with zero rays).
+Receivers with a zero-length normal get zero transfer (counted as ``degenerate_receivers``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import sampling, sh
+from .rays import make_backend
+
+__all__ = [
+    "KINDS",
+    "BakeStats",
+    "TransferBake",
+    "BakeCancelled",
+    "bake_transfer",
+    "RAY_OFFSET_REL",
+    "MAX_CHUNK_RAYS",
+    "HIT_STORE_BYTES",
+]
+
+KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
+
+#: Ray-origin offset along the normal, as a fraction of the scene's bounding-box diagonal.
+RAY_OFFSET_REL = 1e-5
+#: Upper bound on rays in flight per chunk (sets the peak chunk memory, see ``chunk_memory_bound``).
+MAX_CHUNK_RAYS = 1 << 18
+MIN_CHUNK_RAYS = 1 << 12
+#: Chunks are sized to take about this long, so progress and cancel stay responsive.
+TARGET_CHUNK_SECONDS = 0.08
+#: Progress is reported at most this often (and at least once per chunk after it elapses).
+PROGRESS_INTERVAL = 0.1
+#: Float64 elements per basis-evaluation / bounce-gather sub-batch (32 MB).
+GATHER_ELEMENTS = 1 << 22
+#: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
+HIT_STORE_BYTES = 1 << 30
+
+
+class BakeCancelled(Exception):
+    """Raised by ``bake_transfer`` when its ``cancel()`` callback returned True."""
+
+
+@dataclass
+class BakeStats:
+    """What a bake did. Times in seconds; errors relative to the unoccluded transfer's norm."""
+
+    kind: str
+    order: int
+    samples: int
+    backend: str
+    receivers: int
+    skipped_receivers: int = 0
+    degenerate_receivers: int = 0
+    baked_vertices: int = 0
+    rays: int = 0
+    seconds: float = 0.0
+    rays_per_s: float = 0.0
+    stderr_mean_rel: float = 0.0
+    stderr_max_rel: float = 0.0
+    bounces_done: int = 0
+    bounce_energy: list = field(default_factory=list)
+    channels: int = 1
+    chunk_memory_bytes: int = 0
+    ray_offset: float = 0.0
+    hits_stored: bool = False
+
+
+@dataclass
+class TransferBake:
+    """``transfer`` (N, n²) or (N, 3, n²) float64 per receiver; ``stderr`` (N,) absolute."""
+
+    transfer: np.ndarray
+    stats: BakeStats
+    stderr: np.ndarray | None = None
+
+
+def chunk_memory_bound(order: int, samples: int) -> int:
+    """Peak bytes of one chunk's temporaries (not counting inputs and the (N, n²) output).
+
+    About 160 bytes per ray in flight (float32 origins/directions, float64 sampling temporaries,
+    hit records) for at most ``max(MAX_CHUNK_RAYS, samples)`` rays, plus two gather sub-batches of
+    ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger).
+    """
+    rays = max(MAX_CHUNK_RAYS, samples)
+    gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
+    return int(160 * rays + 2 * 8 * gather)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _as_points(a, name: str, rows: int | None = None) -> np.ndarray:
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (V, 3), got {arr.shape}")
+    if rows is not None and arr.shape[0] != rows:
+        raise ValueError(f"{name} must have {rows} rows (one per position), got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.argwhere(~np.isfinite(arr).all(axis=1))[0, 0])
+        raise ValueError(f"{name} row {bad} is not finite")
+    return arr
+
+
+def _as_int(value, name: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _check_albedo(albedo, tri_count: int) -> np.ndarray:
+    if albedo is None:
+        raise ValueError("INTERREFLECTED transfer needs a per-triangle albedo (T, 3) or (T,)")
+    a = np.asarray(albedo, dtype=np.float64)
+    if a.ndim == 1:
+        a = np.repeat(a[:, None], 3, axis=1)
+    if a.shape != (tri_count, 3):
+        raise ValueError(f"albedo must have shape ({tri_count}, 3) or ({tri_count},), got {np.shape(albedo)}")
+    if not np.all(np.isfinite(a)) or np.any(a < 0.0) or np.any(a > 1.0):
+        bad = int(np.argwhere(~((a >= 0.0) & (a <= 1.0)).all(axis=1))[0, 0])
+        raise ValueError(f"albedo of triangle {bad} is {a[bad].tolist()}: it must be finite and in [0, 1]")
+    return a
+
+
+# --------------------------------------------------------------------------- skip rule
+
+
+def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
+    """True where no point of ``geo`` lies above the plane ``n·(q − p) = tol`` (exact test).
+
+    Points are Morton-sorted into an implicit binary tree of AABBs; (receiver, node) pairs are
+    pruned when the box is wholly below the plane, and a receiver is settled as soon as one real
+    point (a node's first point, or a leaf's points) is above it.
+    """
+    r_count = p.shape[0]
+    if r_count == 0:
+        return np.zeros(0, dtype=bool)
+    lo, hi = geo.min(axis=0), geo.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
+    code = np.zeros(geo.shape[0], dtype=np.uint64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((cell[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    g = geo[np.argsort(code, kind="stable")]
+    count = g.shape[0]
+    leaf_bits = 3
+    top_bits = max(leaf_bits, int(math.ceil(math.log2(max(count, 1)))) - 4)  # about 16 top nodes
+    levels = {}
+    for k in range(leaf_bits, top_bits + 1):
+        starts = np.arange(0, count, 1 << k)
+        levels[k] = (np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0))
+    empty = np.ones(r_count, dtype=bool)
+    block = 8192
+    for s in range(0, r_count, block):
+        poll()
+        e = min(r_count, s + block)
+        nn = n[s:e]
+        base = np.einsum("ij,ij->i", nn, p[s:e]) + tol
+        has = np.zeros(e - s, dtype=bool)
+        top = levels[top_bits][0].shape[0]
+        pr = np.repeat(np.arange(e - s), top)
+        node = np.tile(np.arange(top), e - s)
+        for k in range(top_bits, leaf_bits - 1, -1):
+            if pr.size == 0:
+                break
+            lo_k, hi_k = levels[k]
+            nv = nn[pr]
+            first = g[node << k]
+            above = np.einsum("ij,ij->i", nv, first) > base[pr]
+            has[pr[above]] = True
+            centre = 0.5 * (lo_k[node] + hi_k[node])
+            half = 0.5 * (hi_k[node] - lo_k[node])
+            ub = np.einsum("ij,ij->i", nv, centre) + np.einsum("ij,ij->i", np.abs(nv), half)
+            keep = (ub > base[pr]) & ~has[pr]
+            pr, node = pr[keep], node[keep]
+            if k == leaf_bits:
+                idx = (node[:, None] << k) + np.arange(1 << k)[None, :]
+                valid = idx < count
+                pts = g[np.minimum(idx, count - 1)]
+                above = (np.einsum("ijk,ik->ij", pts, nn[pr]) > base[pr][:, None]) & valid
+                has[pr[above.any(axis=1)]] = True
+            else:
+                child = np.concatenate([node << 1, (node << 1) + 1])
+                cpr = np.concatenate([pr, pr])
+                ok = (child << (k - 1)) < count
+                pr, node = cpr[ok], child[ok]
+        empty[s:e] = ~has
+    return empty
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Sum consecutive row segments of ``values`` (K, ...) of lengths ``counts`` (R,) → (R, ...).
+
+    Each segment is reduced on its own (``np.add.reduceat``), so a receiver's sum does not depend
+    on which other receivers share the batch.
+    """
+    out = np.zeros((counts.shape[0],) + values.shape[1:], dtype=np.float64)
+    nz = counts > 0
+    if np.any(nz):
+        starts = (np.cumsum(counts) - counts)[nz]
+        out[nz] = np.add.reduceat(values, starts, axis=0)
+    return out
+
+
+def _receiver_batches(counts: np.ndarray, per_ray: int):
+    """Split receivers into consecutive groups whose rays × ``per_ray`` stay near GATHER_ELEMENTS."""
+    limit = max(1, GATHER_ELEMENTS // max(1, per_ray))
+    csum = np.cumsum(counts)
+    s, r = 0, counts.shape[0]
+    while s < r:
+        offset = csum[s - 1] if s else 0
+        e = int(np.searchsorted(csum, offset + limit, side="right"))
+        e = min(r, max(e, s + 1))
+        yield s, e
+        s = e
+
+
+class _Clock:
+    """Progress/cancel bookkeeping shared by the passes of one bake."""
+
+    def __init__(self, progress, cancel, total_units: float):
+        self.progress, self.cancel = progress, cancel
+        self.total = max(total_units, 1.0)
+        self.done = 0.0
+        self.rays = 0
+        self.t0 = time.perf_counter()
+        self.last = self.t0
+
+    def poll(self):
+        if self.cancel is not None and self.cancel():
+            raise BakeCancelled("the bake was cancelled")
+
+    def rate(self) -> float:
+        dt = time.perf_counter() - self.t0
+        return self.rays / dt if dt > 0 else 0.0
+
+    def advance(self, units: float, rays: int):
+        self.done += units
+        self.rays += rays
+        now = time.perf_counter()
+        if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
+            self.last = now
+            self.progress(min(1.0, self.done / self.total), self.rate())
+        self.poll()
+
+    def tick(self):
+        """Report progress without new work (long set-up phases)."""
+        now = time.perf_counter()
+        if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
+            self.last = now
+            self.progress(min(1.0, self.done / self.total), self.rate())
+        self.poll()
+
+
+# --------------------------------------------------------------------------- the bake
+
+
+def bake_transfer(
+    positions,
+    normals,
+    triangles,
+    *,
+    order,
+    samples,
+    kind="SHADOWED",
+    bounces=0,
+    albedo=None,
+    seed=0,
+    receivers=None,
+    backend=None,
+    progress=None,
+    cancel=None,
+    min_bounce_fraction=1e-3,
+) -> TransferBake:
+    """Bake SH transfer for ``receivers`` (indices into ``positions``; default all).
+
+    ``positions``/``normals`` (V, 3) world-space; ``triangles`` (T, 3) vertex indices: every
+    triangle occludes. ``order`` SH bands, ``samples`` rays per receiver, ``kind`` one of
+    ``KINDS``, ``bounces`` interreflection bounces, ``albedo`` (T, 3) or (T,) in [0, 1] per
+    triangle (INTERREFLECTED only), ``seed`` selects the per-receiver shifts.
+
+    ``backend``: None (embreex), a factory ``make(triangle_vertices (T,3,3) float64) -> backend``
+    (given re-centred coordinates — preferred), or a backend instance built over the world-space
+    triangles. ``progress(fraction, rays_per_s)`` is called at least every ``PROGRESS_INTERVAL`` s
+    of work; ``cancel()`` is polled between chunks (each about ``TARGET_CHUNK_SECONDS``) and a True
+    raises ``BakeCancelled``.
+
+    Returns ``TransferBake``: transfer (N, n²), or (N, 3, n²) for interreflection with non-grey
+    albedo, float64, in receiver order.
+    """
+    t_start = time.perf_counter()
+    order = sh._check_order(order)
+    samples = _as_int(samples, "samples", 1)
+    bounces = _as_int(bounces, "bounces", 0)
+    if kind not in KINDS:
+        raise ValueError(f"transfer kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    pos = _as_points(positions, "positions")
+    nrm = _as_points(normals, "normals", pos.shape[0])
+    v_count = pos.shape[0]
+    tris = np.asarray(triangles)
+    if tris.size == 0:
+        tris = np.zeros((0, 3), dtype=np.int64)
+    if tris.ndim != 2 or tris.shape[1] != 3 or not np.issubdtype(tris.dtype, np.integer):
+        raise ValueError(f"triangles must be an integer array of shape (T, 3), got {tris.dtype} {tris.shape}")
+    tris = tris.astype(np.int64)
+    if tris.size and (tris.min() < 0 or tris.max() >= v_count):
+        raise ValueError(f"triangle indices must lie in 0..{v_count - 1}")
+    if receivers is None:
+        recv = np.arange(v_count, dtype=np.int64)
+    else:
+        recv = np.asarray(receivers)
+        if recv.ndim != 1 or (recv.size and not np.issubdtype(recv.dtype, np.integer)):
+            raise ValueError("receivers must be a 1-D array of vertex indices")
+        recv = recv.astype(np.int64)
+        if recv.size and (recv.min() < 0 or recv.max() >= v_count):
+            raise ValueError(f"receiver indices must lie in 0..{v_count - 1}")
+    if not (isinstance(min_bounce_fraction, (int, float)) and 0.0 <= min_bounce_fraction < 1.0):
+        raise ValueError(f"min_bounce_fraction must be in [0, 1), got {min_bounce_fraction!r}")
+    n_sq = order * order
+
+    length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+    degenerate = length == 0.0
+    unit = nrm / np.where(degenerate, 1.0, length)[:, None]
+
+    colour = False
+    rho = None
+    do_bounce = False
+    if kind == "INTERREFLECTED":
+        rho = _check_albedo(albedo, tris.shape[0])
+        do_bounce = bounces > 0 and tris.shape[0] > 0 and float(rho.max()) > 0.0
+        colour = do_bounce and not bool(np.all((rho[:, 0] == rho[:, 1]) & (rho[:, 1] == rho[:, 2])))
+    channels = 3 if colour else 1
+
+    stats = BakeStats(
+        kind=kind, order=order, samples=samples, backend="none", receivers=int(recv.size),
+        channels=channels, chunk_memory_bytes=chunk_memory_bound(order, samples),
+    )
+
+    # Vertices to bake: the receivers, plus every triangle vertex when bounces need them.
+    bake_ids = np.unique(np.concatenate([recv, tris.ravel()]) if do_bounce else recv)
+    m_count = bake_ids.size
+    stats.baked_vertices = int(m_count)
+    stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
+    direct = np.zeros((m_count, n_sq))
+    ok = ~degenerate[bake_ids]
+    if np.any(ok):
+        direct[ok] = sh.clamped_cosine_coeffs(unit[bake_ids[ok]], order)
+    stderr = np.zeros(m_count)
+
+    def finish(total, clock_rays):
+        where = np.searchsorted(bake_ids, recv)
+        stats.seconds = time.perf_counter() - t_start
+        stats.rays = int(clock_rays)
+        stats.rays_per_s = stats.rays / stats.seconds if stats.seconds > 0 else 0.0
+        norm_un = _unshadowed_norm(order)
+        rel = stderr[where] / norm_un
+        finite = rel[np.isfinite(rel)]
+        stats.stderr_mean_rel = float(finite.mean()) if finite.size else float("nan")
+        stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
+        if progress is not None:
+            progress(1.0, stats.rays_per_s)
+        return TransferBake(transfer=total[where], stats=stats, stderr=stderr[where])
+
+    if kind == "UNSHADOWED" or tris.shape[0] == 0:
+        stats.skipped_receivers = int(np.count_nonzero(~degenerate[recv])) if kind != "UNSHADOWED" else 0
+        total = direct if not colour else np.repeat(direct[:, None, :], 3, axis=1)
+        return finish(total, 0)
+
+    # Scene frame: re-centre in float64, then every ray quantity is relative to the centre.
+    used = np.unique(np.concatenate([tris.ravel(), bake_ids]))
+    lo, hi = pos[used].min(axis=0), pos[used].max(axis=0)
+    centre = 0.5 * (lo + hi)
+    diag = float(np.linalg.norm(hi - lo))
+    eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
+    stats.ray_offset = eps
+
+    if backend is None:
+        backend = make_backend
+    if hasattr(backend, "occluded") and hasattr(backend, "intersect"):
+        shift = np.zeros(3)  # a ready backend was built over world-space triangles
+        rb = backend
+    elif callable(backend):
+        shift = centre
+        rb = backend(pos[tris] - shift)
+    else:
+        raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
+    stats.backend = str(getattr(rb, "name", type(rb).__name__))
+    rel_pos = pos - shift
+
+    clock = _Clock(progress, cancel, 1.0)
+    clock.poll()
+    geo = (pos[np.unique(tris.ravel())] - centre)
+    cand = np.flatnonzero(ok)
+    empty = _empty_hemispheres(pos[bake_ids[cand]] - centre, unit[bake_ids[cand]], geo, 0.5 * eps, clock.tick)
+    active = cand[~empty]  # positions in bake_ids that need rays
+    stats.skipped_receivers = int(np.count_nonzero(np.isin(recv, bake_ids[cand[empty]])))
+
+    store_ok = do_bounce and active.size * samples * 12 <= HIT_STORE_BYTES
+    stats.hits_stored = bool(store_ok)
+    direct_rays = active.size * samples
+    bounce_units = bounces * (0.15 if store_ok else 1.0) if do_bounce else 0.0
+    clock.total = max(1.0, direct_rays * (1.0 + bounce_units))
+    lattice = sampling.r2_lattice(samples)
+    tri_unit = unit[tris]  # (T, 3, 3) for the front-face test
+
+    def cast_chunk(rows, with_hits):
+        """Cast one chunk's rays; returns (occluded flat indices or hit records, dirs)."""
+        ids = bake_ids[rows]
+        n = unit[ids]
+        dirs = sampling.cosine_directions(n, ids, samples, seed, lattice).reshape(-1, 3)
+        org = np.repeat((rel_pos[ids] + eps * n).astype(np.float32), samples, axis=0)
+        if not with_hits:
+            return np.flatnonzero(rb.occluded(org, dirs)), dirs, None
+        prim, u, v = rb.intersect(org, dirs)
+        hit = np.flatnonzero(prim >= 0)
+        ph, uh, vh = prim[hit], u[hit].astype(np.float64), v[hit].astype(np.float64)
+        w0 = np.maximum(0.0, 1.0 - uh - vh)
+        nh = tri_unit[ph, 0] * w0[:, None] + tri_unit[ph, 1] * uh[:, None] + tri_unit[ph, 2] * vh[:, None]
+        front = np.einsum("ij,ij->i", nh, dirs[hit].astype(np.float64)) < 0.0
+        fh = hit[front]
+        counts = np.bincount(fh // samples, minlength=rows.size)
+        return hit, dirs, (counts, prim[fh], u[fh], v[fh])
+
+    chunk_rays = 1 << 15
+    hit_store = []
+    i = 0
+    while i < active.size:
+        rc = max(1, chunk_rays // samples)
+        rows = active[i : i + rc]
+        t0 = time.perf_counter()
+        occ, dirs, hits = cast_chunk(rows, do_bounce)
+        counts = np.bincount(occ // samples, minlength=rows.size)
+        sums = np.zeros((rows.size, n_sq))
+        for s, e in _receiver_batches(counts, n_sq):
+            lo_r = int(counts[:s].sum())
+            hi_r = lo_r + int(counts[s:e].sum())
+            if hi_r > lo_r:
+                y = sh.eval_basis(dirs[occ[lo_r:hi_r]], order)
+                sums[s:e] = _segment_sums(y, counts[s:e])
+        direct[rows] -= sums / samples
+        if samples > 1:
+            frac = counts / samples
+            var = frac * (n_sq / (4.0 * math.pi)) - np.einsum("ij,ij->i", sums, sums) / samples**2
+            stderr[rows] = np.sqrt(np.maximum(var, 0.0) / (samples - 1))
+        else:
+            stderr[rows] = np.where(counts > 0, np.inf, 0.0)
+        if hits is not None and store_ok:
+            hit_store.append((rows, hits))
+        i += rows.size
+        k = rows.size * samples
+        dt = time.perf_counter() - t0
+        if dt > 0:
+            chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, k / dt * TARGET_CHUNK_SECONDS)))
+        clock.advance(k, k)
+
+    total = direct.copy() if not colour else np.repeat(direct[:, None, :], 3, axis=1)
+    if do_bounce and active.size:
+        vpos = np.full(v_count, -1, dtype=np.int64)
+        vpos[bake_ids] = np.arange(m_count)
+        tri_rows = vpos[tris]  # every triangle vertex is baked in this mode
+        grey = rho[:, 0]
+        prev = direct
+        energy_total = float(direct[:, 0].sum())
+
+        def chunks_for_bounce():
+            if store_ok:
+                yield from hit_store
+                return
+            j, step = 0, max(1, chunk_rays // samples)
+            while j < active.size:
+                rows = active[j : j + step]
+                _, _, hits = cast_chunk(rows, True)
+                clock.rays += rows.size * samples
+                yield rows, hits
+                j += rows.size
+
+        for b in range(1, bounces + 1):
+            new = np.zeros((m_count, channels, n_sq) if colour else (m_count, n_sq))
+            for rows, (counts, prim, u, v) in chunks_for_bounce():
+                per_ray = 3 * channels * n_sq
+                offs = np.concatenate([[0], np.cumsum(counts)])
+                for s, e in _receiver_batches(counts, per_ray):
+                    a, z = int(offs[s]), int(offs[e])
+                    if z == a:
+                        continue
+                    p, uu, vv = prim[a:z], u[a:z].astype(np.float64), v[a:z].astype(np.float64)
+                    w0 = np.maximum(0.0, 1.0 - uu - vv)
+                    tv = tri_rows[p]
+                    if prev.ndim == 2:
+                        val = prev[tv[:, 0]] * w0[:, None] + prev[tv[:, 1]] * uu[:, None] + prev[tv[:, 2]] * vv[:, None]
+                    else:
+                        val = (prev[tv[:, 0]] * w0[:, None, None] + prev[tv[:, 1]] * uu[:, None, None]
+                               + prev[tv[:, 2]] * vv[:, None, None])
+                    if colour:
+                        val = (val[:, None, :] if val.ndim == 2 else val) * rho[p][:, :, None]
+                    else:
+                        val = val * grey[p][:, None]
+                    new[rows[s:e]] = _segment_sums(val, counts[s:e]) / samples
+                clock.advance(rows.size * samples * (0.15 if store_ok else 1.0), 0)
+            energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
+            total += new
+            stats.bounces_done = b
+            stats.bounce_energy.append(energy / energy_total if energy_total > 0 else 0.0)
+            if energy <= min_bounce_fraction * energy_total:
+                break
+            energy_total += energy
+            prev = new
+
+    return finish(total, clock.rays)
+
+
+def _unshadowed_norm(order: int) -> float:
+    """Euclidean norm of ``clamped_cosine_coeffs(n, order)``, the same for every unit normal."""
+    return float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), order)))
