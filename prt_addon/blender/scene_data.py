@@ -354,15 +354,23 @@ class SceneArrays:
     occluder_hash: str
     notes: list = field(default_factory=list)
 
-    def object_transfer(self, piece: ObjectSlice, transfer: np.ndarray) -> np.ndarray:
-        """Storage-domain transfer of ``piece`` from per-receiver ``transfer`` (zero: no normal)."""
-        shape = (len(piece.element_rows),) + transfer.shape[1:]
-        out = np.zeros(shape, dtype=transfer.dtype)
-        idx = np.searchsorted(self.receivers, piece.element_rows)
-        idx = np.minimum(idx, len(self.receivers) - 1)
-        ok = (piece.element_rows >= 0) & (self.receivers[idx] == piece.element_rows)
-        out[ok] = transfer[idx[ok]]
+
+
+def object_transfer(piece: ObjectSlice, transfer: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+    """Storage-domain values of ``piece`` from ``transfer`` given for sorted ``rows``.
+
+    ``rows`` defaults to ``piece.rows``. Elements without a normal (``element_rows == -1``) get
+    zero transfer.
+    """
+    transfer = np.asarray(transfer)
+    rows = piece.rows if rows is None else np.asarray(rows)
+    out = np.zeros((len(piece.element_rows),) + transfer.shape[1:], dtype=transfer.dtype)
+    if len(rows) == 0:
         return out
+    idx = np.minimum(np.searchsorted(rows, piece.element_rows), len(rows) - 1)
+    ok = (piece.element_rows >= 0) & (rows[idx] == piece.element_rows)
+    out[ok] = transfer[idx[ok]]
+    return out
 
 
 def extract(depsgraph, objects) -> SceneArrays:
