@@ -135,9 +135,9 @@ def write_transfer(mesh, transfer, meta: dict) -> list[str]:
         raise LayoutError(
             f"Mesh '{mesh.name}': transfer of shape {t.shape} does not fit order {order} on "
             f"{expected} {domain.lower()} elements.")
-    packed = pack(t, order)
-    if not np.all(np.isfinite(packed)):
+    if not (np.all(np.isfinite(t)) and np.all(np.abs(t) <= np.finfo(np.float32).max)):
         raise LayoutError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
+    packed = pack(t, order)
     names = attribute_names(order, channels)
     for name in names:
         other = mesh.attributes.get(name)
