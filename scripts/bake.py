@@ -37,6 +37,8 @@ import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRANSFERS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 SUMMARY_VERSION = 1
@@ -289,3 +291,404 @@ class ProgressBar:
         if self.tty:
             self.stream.write("\n")
             self.stream.flush()
+
+
+# --------------------------------------------------------------------------- Blender side
+
+
+def max_order() -> int:
+    """The highest SH order the add-on accepts (``scene.prt.order``'s maximum)."""
+    if ROOT not in sys.path:
+        sys.path.insert(0, ROOT)
+    from prt_addon.blender.properties import MAX_ORDER
+
+    return MAX_ORDER
+
+
+def inside_blender() -> bool:
+    """True when run by a Blender executable (``blender -b -P``), False with the bpy module."""
+    import bpy
+
+    return bool(bpy.app.binary_path)
+
+
+def load_addon():
+    """The PRT package, registered: the installed extension if Blender runs it, else this repo's."""
+    import bpy
+
+    scene = getattr(bpy.context, "scene", None)
+    settings = getattr(scene, "prt", None) if scene is not None else None
+    if settings is not None:  # already registered (an enabled extension inside Blender)
+        module = type(settings).__module__
+        return __import__(module.rsplit(".blender.", 1)[0], fromlist=["blender"])
+    if ROOT not in sys.path:
+        sys.path.insert(0, ROOT)
+    import prt_addon
+
+    prt_addon.register()
+    return prt_addon
+
+
+def open_blend(path: str):
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    return bpy.context.scene
+
+
+def resolve_objects(scene, names, path):
+    """The mesh objects to bake in ``scene`` (named, or every visible mesh); CLIError if none."""
+    where = f"scene '{scene.name}' of '{path}'"
+    meshes = [o for o in scene.objects if o.type == "MESH"]
+    if not meshes:
+        raise CLIError(f"{where} has no mesh objects")
+    if not names:
+        visible = [o for o in meshes if o.visible_get()]
+        if not visible:
+            raise CLIError(f"{where} has no visible mesh objects; name them with --objects")
+        return visible
+    missing = [n for n in names if n not in scene.objects]
+    if missing:
+        raise CLIError(f"{where} has no object named {', '.join(repr(n) for n in missing)}")
+    wrong = [scene.objects[n] for n in names if scene.objects[n].type != "MESH"]
+    if wrong:
+        raise CLIError(f"object '{wrong[0].name}' in {where} is a {wrong[0].type}, not a mesh")
+    return [scene.objects[n] for n in dict.fromkeys(names)]
+
+
+def effective_settings(scene, args) -> dict:
+    """Bake settings: the options given, the rest from the file's ``scene.prt``."""
+    prt = scene.prt
+    out = {}
+    for key in ("order", "samples", "transfer", "bounces", "seed"):
+        value = getattr(args, key)
+        out[key] = getattr(prt, key) if value is None else value
+    return out
+
+
+def _bake_error(exc, path):
+    return CLIError(f"{os.path.basename(path)}: {exc}")
+
+
+def bake_file(addon, path, out, args, label) -> dict:
+    """Bake one input into ``out`` (a .blend, or a shard file with ``--shard``); its summary."""
+    from importlib import import_module
+
+    bake = import_module(f"{addon.__name__}.blender.bake")
+    t0 = time.perf_counter()
+    scene = open_blend(path)
+    objects = resolve_objects(scene, args.objects, path)
+    settings = effective_settings(scene, args)
+    for key, value in settings.items():
+        setattr(scene.prt, key, value)
+    bar = ProgressBar(label)
+    try:
+        if args.shard:
+            entry = bake_shard(addon, scene, objects, settings, args.shard, path, out, bar)
+        else:
+            report = bake.bake_objects(scene, objects, progress=bar)
+            entry = {"objects": [dict(vars(o)) for o in report.objects], "notes": report.notes}
+            if args.preview:
+                scene.prt.preview = True
+            save_blend(out)
+    except bake.PRTBakeError as exc:
+        raise _bake_error(exc, path) from None
+    finally:
+        bar.done()
+    entry = {"input": path, "output": out, "scene": scene.name, "settings": settings, **entry}
+    entry["seconds"] = time.perf_counter() - t0
+    entry["rays"] = sum(o["rays"] for o in entry["objects"])
+    return entry
+
+
+def check_file(path, args) -> None:
+    """Open ``path`` and check its objects and settings before anything is baked."""
+    scene = open_blend(path)
+    resolve_objects(scene, args.objects, path)
+    if args.shard and effective_settings(scene, args)["transfer"] == "INTERREFLECTED":
+        print(f"bake.py: note: {os.path.basename(path)}: INTERREFLECTED bounces need transfer at every "
+              f"vertex, so each shard bakes the whole scene (sharding saves no time)", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- shards
+
+
+def shard_rows(pieces, index, count):
+    """Receiver rows of shard ``index`` of ``count`` per object: contiguous slices of all rows."""
+    sizes = np.array([len(p.rows) for p in pieces], dtype=np.int64)
+    total = int(sizes.sum())
+    lo, hi = index * total // count, (index + 1) * total // count
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    out = []
+    for piece, a in zip(pieces, starts[:-1]):
+        s, e = max(lo - a, 0), min(hi - a, len(piece.rows))
+        out.append(piece.rows[s:e] if e > s else piece.rows[:0])
+    return out
+
+
+def bake_shard(addon, scene, objects, settings, shard, path, out, bar) -> dict:
+    """Bake this shard's receivers with exactly the inputs ``bake_objects`` uses; write an .npz.
+
+    Like ``bake_objects``, SHADOWED/UNSHADOWED bake object by object and INTERREFLECTED in one
+    pass (its bounces need every vertex); per-receiver values do not depend on the other
+    receivers of a call, so the merged rows equal an unsharded bake bit for bit.
+    """
+    from importlib import import_module
+
+    bake = import_module(f"{addon.__name__}.blender.bake")
+    scene_data = import_module(f"{addon.__name__}.blender.scene_data")
+    transfer_mod = import_module(f"{addon.__name__}.core.transfer")
+    config = bake.resolve_settings(scene, settings)
+    meshes, _ = bake.split_objects(objects)
+    depsgraph = bake._depsgraph(scene)
+    for obj in meshes:
+        scene_data.validate_receiver(obj, depsgraph)
+    arrays = scene_data.extract(depsgraph, meshes)
+    index, count = shard
+    parts = shard_rows(arrays.objects, index, count)
+    if config["transfer"] == "INTERREFLECTED":
+        jobs = [(list(range(len(parts))), np.unique(np.concatenate(parts)))]
+    else:
+        jobs = [([k], rows) for k, rows in enumerate(parts)]
+    notes = list(arrays.notes)
+    backends = bake._Backends(None, notes)
+    total = max(1, sum(len(r) for r in parts))
+    done = 0
+    payload, figures = {}, [None] * len(parts)
+    try:
+        for j, (members, rows) in enumerate(jobs):
+            t0 = time.perf_counter()
+            stats = None
+            transfer = np.zeros((0, config["order"] ** 2))
+            if len(rows):
+                def forward(fraction, rays_per_s=0.0, _done=done, _n=len(rows)):
+                    bar((_done + min(max(fraction, 0.0), 1.0) * _n) / total, rays_per_s)
+
+                baked = transfer_mod.bake_transfer(
+                    arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
+                    samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
+                    albedo=arrays.albedo, seed=config["seed"], receivers=rows, backend=backends,
+                    progress=forward)
+                transfer, stats = np.asarray(baked.transfer), baked.stats
+            done += len(rows)
+            seconds = time.perf_counter() - t0
+            payload[f"rows_{j}"] = np.asarray(rows, dtype=np.int64)
+            payload[f"transfer_{j}"] = transfer
+            for k in members:
+                share = len(parts[k]) / max(1, len(rows))
+                piece = arrays.objects[k]
+                rays = int(round(bake._stat(stats, "rays") * share))
+                figures[k] = {
+                    "name": piece.name, "domain": piece.domain, "vertices": len(piece.obj.data.vertices),
+                    "receivers": int(len(parts[k])), "rays": rays, "seconds": seconds * share,
+                    "rays_per_s": rays / (seconds * share) if seconds * share > 0 else 0.0,
+                    "backend": str(bake._stat(stats, "backend", "none")),
+                    "skipped": int(round(bake._stat(stats, "skipped_receivers") * share)),
+                    "stderr_mean_rel": float(bake._stat(stats, "stderr_mean_rel", 0.0)),
+                    "stderr_max_rel": float(bake._stat(stats, "stderr_max_rel", 0.0))}
+    finally:
+        backends.close()
+    header = {"version": SHARD_VERSION, "input": path, "input_sha256": file_digest(path),
+              "scene": scene.name, "index": index, "count": count, "settings": config,
+              "objects": [p.name for p in arrays.objects], "jobs": len(jobs),
+              "object_rows": [int(len(p.rows)) for p in arrays.objects], "figures": figures}
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, header=np.array(json.dumps(header)), **payload)
+
+    atomic_write(out, write)
+    bar(1.0)
+    return {"shard": [index, count], "objects": figures, "notes": notes}
+
+
+def _read_shard(path):
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(str(data["header"]))
+            arrays = {k: data[k] for k in data.files if k != "header"}
+    except (OSError, ValueError, KeyError) as exc:
+        raise CLIError(f"'{path}' is not a PRT shard file ({exc.__class__.__name__})") from None
+    if header.get("version") != SHARD_VERSION:
+        raise CLIError(f"'{path}' is a shard of format {header.get('version')!r}; this tool reads {SHARD_VERSION}")
+    return header, arrays
+
+
+def merge_shards(args) -> dict:
+    """Combine every shard of one input into the baked .blend ``args.output``."""
+    from importlib import import_module
+
+    shards = []
+    for path in args.shards:
+        if not os.path.isfile(path):
+            raise CLIError(f"shard '{path}' does not exist")
+        shards.append((path,) + _read_shard(path))
+    first = shards[0][1]
+    count = first["count"]
+    for path, header, _ in shards:
+        for key in ("input_sha256", "count", "settings", "objects", "object_rows", "scene"):
+            if header[key] != first[key]:
+                raise CLIError(f"shard '{path}' belongs to another bake than '{shards[0][0]}' ({key} differs)")
+    indices = sorted(h["index"] for _, h, _ in shards)
+    if indices != list(range(count)):
+        missing = sorted(set(range(count)) - set(indices))
+        dup = sorted({i for i in indices if indices.count(i) > 1})
+        what = f"missing shard(s) {missing}" if missing else f"shard(s) {dup} given twice"
+        raise CLIError(f"cannot merge: {what} of {count}")
+    source = first["input"]
+    if not os.path.isfile(source) or file_digest(source) != first["input_sha256"]:
+        raise CLIError(f"the shards were baked from '{source}', which is missing or has changed since")
+    out = os.path.abspath(args.output)
+    if _same_file(out, source):
+        raise CLIError(f"output '{args.output}' would overwrite the input '{source}'")
+    if os.path.exists(out) and os.path.isdir(out):
+        raise CLIError(f"output '{args.output}' is a folder; give the .blend file to write")
+    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+        raise CLIError(f"folder of --json '{args.json}' does not exist")
+
+    t0 = time.perf_counter()
+    addon = load_addon()
+    bake = import_module(f"{addon.__name__}.blender.bake")
+    scene_data = import_module(f"{addon.__name__}.blender.scene_data")
+    scene = open_blend(source)
+    if scene.name != first["scene"]:
+        raise CLIError(f"'{source}' opens scene '{scene.name}', but the shards baked scene '{first['scene']}'")
+    objects = [scene.objects[n] for n in first["objects"]]
+    config = first["settings"]
+    try:
+        depsgraph = bake._depsgraph(scene)
+        arrays = scene_data.extract(depsgraph, objects)
+        shards.sort(key=lambda s: s[1]["index"])
+        rows = np.concatenate([a[f"rows_{j}"] for _, h, a in shards for j in range(h["jobs"])])
+        values = np.concatenate([a[f"transfer_{j}"] for _, h, a in shards for j in range(h["jobs"])])
+        order = np.argsort(rows, kind="stable")
+        rows, values = rows[order], values[order]
+        if not np.array_equal(rows, arrays.receivers):
+            raise CLIError(f"the shards do not cover the receivers of '{source}' exactly once")
+        results, figures = [], []
+        for k, piece in enumerate(arrays.objects):
+            stats = _merged_stats(piece, [h["figures"][k] for _, h, _ in shards])
+            figures.append(stats)
+            results.append((piece, scene_data.object_transfer(piece, values, rows),
+                            _Backend(stats["backend"]), stats["seconds"]))
+        bake._write_all(results, config, arrays.occluder_hash)
+    except bake.PRTBakeError as exc:
+        raise _bake_error(exc, source) from None
+    for key, value in config.items():
+        setattr(scene.prt, key, value)
+    scene.prt.last_bake = json.dumps({"settings": config, "objects": figures, "shards": count})
+    if args.preview:
+        scene.prt.preview = True
+    save_blend(out)
+    return {"input": source, "output": out, "scene": scene.name, "settings": config,
+            "shards": count, "objects": figures, "rays": sum(f["rays"] for f in figures),
+            "seconds": time.perf_counter() - t0}
+
+
+class _Backend:
+    def __init__(self, name):
+        self.backend = name
+
+
+def _merged_stats(piece, per) -> dict:
+    receivers = sum(f["receivers"] for f in per)
+    rays = sum(f["rays"] for f in per)
+    seconds = sum(f["seconds"] for f in per)
+    weighted = sum(f["stderr_mean_rel"] * f["receivers"] for f in per)
+    backends = sorted({f["backend"] for f in per if f["backend"] != "none"})
+    return {"name": piece.name, "domain": piece.domain, "vertices": per[0]["vertices"],
+            "receivers": receivers, "rays": rays, "seconds": seconds,
+            "rays_per_s": rays / seconds if seconds > 0 else 0.0,
+            "backend": ", ".join(backends) or "none", "skipped": sum(f["skipped"] for f in per),
+            "stderr_mean_rel": weighted / receivers if receivers else 0.0,
+            "stderr_max_rel": max(f["stderr_max_rel"] for f in per)}
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def _child_command(path, args, json_path):
+    """The command that bakes one file in its own process (same interpreter or Blender)."""
+    options = [path, "-o", args.output] if not args.in_place else [path, "--in-place"]
+    for key in ("order", "samples", "transfer", "bounces", "seed"):
+        value = getattr(args, key)
+        if value is not None:
+            options += [f"--{key}", str(value)]
+    if args.objects:
+        options += ["--objects", *args.objects]
+    if not args.preview:
+        options.append("--no-preview")
+    options += ["--json", json_path]
+    if inside_blender():
+        import bpy
+
+        return [bpy.app.binary_path, "-b", "--factory-startup", "-P", os.path.abspath(__file__), "--", *options]
+    return [sys.executable, os.path.abspath(__file__), *options]
+
+
+def run_parallel(plan, args) -> list:
+    """Bake each file in its own process, ``args.jobs`` at a time; summaries in input order."""
+    with tempfile.TemporaryDirectory(prefix="prt-bake-") as tmp:
+        def work(item):
+            k, (path, _out) = item
+            json_path = os.path.join(tmp, f"{k}.json")
+            done = subprocess.run(_child_command(path, args, json_path), stdout=subprocess.DEVNULL)
+            if done.returncode != 0 or not os.path.exists(json_path):
+                return None
+            with open(json_path, encoding="utf-8") as fh:
+                return json.load(fh)["files"][0]
+
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            entries = list(pool.map(work, enumerate(plan)))
+    failed = [path for (path, _), e in zip(plan, entries) if e is None]
+    if failed:
+        raise CLIError(f"the bake of {', '.join(os.path.basename(p) for p in failed)} failed (see above)")
+    return entries
+
+
+def run_bake(args) -> dict:
+    plan = plan_outputs(args)
+    addon = load_addon()
+    t0 = time.perf_counter()
+    if args.jobs > 1 and len(plan) > 1:
+        for path, _ in plan:
+            check_file(path, args)
+        files = run_parallel(plan, args)
+    else:
+        for path, _ in plan:
+            check_file(path, args)
+        files = [bake_file(addon, path, out, args, f"[{k + 1}/{len(plan)}] {os.path.basename(path)}")
+                 for k, (path, out) in enumerate(plan)]
+    return {"version": SUMMARY_VERSION, "tool": "prt-bake", "seconds": time.perf_counter() - t0,
+            "files": files}
+
+
+def main(argv=None) -> int:
+    """Entry point for both invocations; returns the exit code."""
+    try:
+        import bpy
+
+        in_blender = inside_blender()
+        options, opened = split_invocation(sys.argv if argv is None else argv, inside_blender=in_blender,
+                                           opened_file=bpy.data.filepath if in_blender else "")
+        if options and options[0] == "merge":
+            args = merge_parser().parse_args(options[1:])
+            summary = {"version": SUMMARY_VERSION, "tool": "prt-bake merge", "files": [merge_shards(args)]}
+        else:
+            args = parse_bake_args(options, opened_file=opened, max_order=max_order())
+            summary = run_bake(args)
+        if args.json:
+            write_json(os.path.abspath(args.json), summary)
+        for entry in summary["files"]:
+            print(f"baked {entry['input']} → {entry['output']}: {entry['rays']} rays in {entry['seconds']:.1f} s",
+                  file=sys.stderr)
+        return 0
+    except CLIError as exc:
+        print(f"bake.py: error: {exc}", file=sys.stderr)
+        return exc.code
+
+
+if __name__ == "__main__":
+    code = main()
+    if code:
+        sys.exit(code)
