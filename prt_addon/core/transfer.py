@@ -4,15 +4,24 @@ Transfer (albedo kept out) is ``T_i(p) = (1/π) ∫ V(p,ω) max(0, n·ω) y_i(ω
 ``L_out = ρ · max(0, Σ L_i T_i)``.
 
 Estimator (SHADOWED): cosine-weighted R2 directions with a per-receiver shift
-(``core.sampling``); under the density ``cos θ/π`` the integrand is ``V·y_i``, and the analytic
-unshadowed transfer serves as a control variate, so only occluded rays are summed::
+(``core.sampling``); under the density ``cos θ/π`` the integrand is ``V·y_i``. Two unbiased forms
+are combined per receiver by its occluded fraction ``p``::
 
-    T = clamped_cosine_coeffs(n) − (1/S) Σ_{occluded ω} y(ω)
+    A = clamped_cosine_coeffs(n) − (1/S) Σ_{occluded ω} y(ω)     (control variate)
+    B = (1/S) Σ_{free ω} y(ω)
+    T = (1 − w)·A + w·B,   w = clip((p − 1/4) / (1/2), 0, 1)
 
-An unoccluded receiver is therefore exact at any sample count. The per-receiver standard error is
-the i.i.d. estimate ``sqrt((p·n²/4π − |m|²)/(S−1))`` of the coefficient vector (``p`` the occluded
-fraction, ``m`` the occluded mean, ``Σ_i y_i² = n²/4π``); it is reported relative to the norm of the
-unoccluded transfer. The lattice is stratified, so the true error is usually smaller.
+``A − B`` is the lattice's quadrature error of the clamped cosine (measured 2 % of its norm at 256
+samples, 23 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
+An unoccluded receiver (``p = 0``) is exact at any sample count, a fully enclosed one (``p = 1``)
+is exactly zero, and only rays of the smaller set are evaluated outside the blend band. Because
+``w`` is read from the same rays the blend has a second-order bias (a product of two lattice
+errors); at one sample a receiver gets either its unshadowed transfer or zero.
+
+The per-receiver standard error is the i.i.d. estimate of the coefficient vector's error,
+``sqrt(((1−w)² var_A + w² var_B)/(S−1))`` with ``var_A = p·n²/4π − |m_occ|²`` (``Σ_i y_i² =
+n²/4π``) and likewise for ``B``; it is reported relative to the norm of the unoccluded transfer.
+The lattice is stratified, so the true error is usually smaller.
 
 Interreflection: bounce ``b+1`` at ``p`` is ``(1/S) Σ ρ(h)·T_b(h)`` over the first-pass rays that
 hit the *front* of a triangle, ``T_b(h)`` interpolated with the hit's barycentrics from the
@@ -68,6 +77,8 @@ TARGET_CHUNK_SECONDS = 0.08
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per basis-evaluation / bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
+#: Occluded fractions between which the estimator blends its two forms (see module docstring).
+_BLEND_LO, _BLEND_HI = 0.25, 0.75
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
 HIT_STORE_BYTES = 1 << 30
 
@@ -103,11 +114,14 @@ class BakeStats:
 
 @dataclass
 class TransferBake:
-    """``transfer`` (N, n²) or (N, 3, n²) float64 per receiver; ``stderr`` (N,) absolute."""
+    """Per receiver: ``transfer`` (N, n²) or (N, 3, n²) float64; ``stderr`` (N,) absolute
+    standard error of the direct transfer vector; ``visibility`` (N,) fraction of unoccluded
+    rays (1 for skipped receivers, 0 for degenerate ones) — ambient occlusion for free."""
 
     transfer: np.ndarray
     stats: BakeStats
     stderr: np.ndarray | None = None
+    visibility: np.ndarray | None = None
 
 
 def chunk_memory_bound(order: int, samples: int) -> int:
@@ -239,6 +253,18 @@ def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
         starts = (np.cumsum(counts) - counts)[nz]
         out[nz] = np.add.reduceat(values, starts, axis=0)
     return out
+
+
+def _basis_sums(dirs, pick, samples, r_count, order) -> np.ndarray:
+    """Per-receiver sums of ``y(dirs[pick])`` → (R, n²); ``pick`` sorted flat ray indices."""
+    counts = np.bincount(pick // samples, minlength=r_count)
+    sums = np.zeros((r_count, order * order))
+    offs = np.concatenate([[0], np.cumsum(counts)])
+    for s, e in _receiver_batches(counts, order * order):
+        a, z = int(offs[s]), int(offs[e])
+        if z > a:
+            sums[s:e] = _segment_sums(sh.eval_basis(dirs[pick[a:z]], order), counts[s:e])
+    return sums
 
 
 def _receiver_batches(counts: np.ndarray, per_ray: int):
@@ -385,6 +411,8 @@ def bake_transfer(
     if np.any(ok):
         direct[ok] = sh.clamped_cosine_coeffs(unit[bake_ids[ok]], order)
     stderr = np.zeros(m_count)
+    visible = np.ones(m_count)
+    visible[~ok] = 0.0
 
     def finish(total, clock_rays):
         where = np.searchsorted(bake_ids, recv)
@@ -398,7 +426,7 @@ def bake_transfer(
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
         if progress is not None:
             progress(1.0, stats.rays_per_s)
-        return TransferBake(transfer=total[where], stats=stats, stderr=stderr[where])
+        return TransferBake(transfer=total[where], stats=stats, stderr=stderr[where], visibility=visible[where])
 
     if kind == "UNSHADOWED" or tris.shape[0] == 0:
         stats.skipped_receivers = int(np.count_nonzero(~degenerate[recv])) if kind != "UNSHADOWED" else 0
@@ -468,21 +496,28 @@ def bake_transfer(
         rows = active[i : i + rc]
         t0 = time.perf_counter()
         occ, dirs, hits = cast_chunk(rows, do_bounce)
-        counts = np.bincount(occ // samples, minlength=rows.size)
-        sums = np.zeros((rows.size, n_sq))
-        for s, e in _receiver_batches(counts, n_sq):
-            lo_r = int(counts[:s].sum())
-            hi_r = lo_r + int(counts[s:e].sum())
-            if hi_r > lo_r:
-                y = sh.eval_basis(dirs[occ[lo_r:hi_r]], order)
-                sums[s:e] = _segment_sums(y, counts[s:e])
-        direct[rows] -= sums / samples
+        occ_mask = np.zeros(rows.size * samples, dtype=bool)
+        occ_mask[occ] = True
+        n_occ = np.bincount(occ // samples, minlength=rows.size)
+        frac = n_occ / samples
+        w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
+        ray_w = np.repeat(w, samples)
+        pick_occ = np.flatnonzero(occ_mask & (ray_w < 1.0))
+        pick_free = np.flatnonzero(~occ_mask & (ray_w > 0.0))
+        sum_occ = _basis_sums(dirs, pick_occ, samples, rows.size, order)
+        sum_free = _basis_sums(dirs, pick_free, samples, rows.size, order)
+        est_a = direct[rows] - sum_occ / samples  # control variate: exact when nothing is hit
+        est_b = sum_free / samples  # free rays only: exact (zero) when everything is hit
+        direct[rows] = (1.0 - w)[:, None] * est_a + w[:, None] * est_b
+        visible[rows] = 1.0 - frac
         if samples > 1:
-            frac = counts / samples
-            var = frac * (n_sq / (4.0 * math.pi)) - np.einsum("ij,ij->i", sums, sums) / samples**2
-            stderr[rows] = np.sqrt(np.maximum(var, 0.0) / (samples - 1))
+            y2 = n_sq / (4.0 * math.pi)  # Σ_i y_i(ω)² for every ω
+            var_a = frac * y2 - np.einsum("ij,ij->i", sum_occ, sum_occ) / samples**2
+            var_b = (1.0 - frac) * y2 - np.einsum("ij,ij->i", est_b, est_b)
+            var = (1.0 - w) ** 2 * np.maximum(var_a, 0.0) + w**2 * np.maximum(var_b, 0.0)
+            stderr[rows] = np.sqrt(var / (samples - 1))
         else:
-            stderr[rows] = np.where(counts > 0, np.inf, 0.0)
+            stderr[rows] = np.where((n_occ > 0) & (n_occ < samples), np.inf, 0.0)
         if hits is not None and store_ok:
             hit_store.append((rows, hits))
         i += rows.size
