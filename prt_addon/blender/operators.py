@@ -47,6 +47,8 @@ _PASS_THROUGH = {
     "LEFT_ALT", "RIGHT_ALT", "OSKEY", "TIMER_REPORT", "TIMERREGION",
 }
 
+_NOT_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
+
 ACTIVE_JOB = None  # the BakeJob of the running modal bake, read by the panel; None when idle
 
 
@@ -66,9 +68,8 @@ def bake_targets(context, scope: str):
         candidates = [ob for ob in view_layer.objects if ob.visible_get(view_layer=view_layer)]
         candidates = [ob for ob in candidates if not _excluded(ob)]
     meshes = [ob for ob in candidates if ob.type == "MESH"]
-    ignored = [ob.name for ob in candidates if ob.type != "MESH"]
-    if scope == "VISIBLE":
-        ignored = [name for name in ignored if view_layer.objects[name].type not in {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE"}]
+    quiet = _NOT_GEOMETRY if scope == "VISIBLE" else set()  # nobody expects lights to be baked
+    ignored = [ob.name for ob in candidates if ob.type != "MESH" and ob.type not in quiet]
     return meshes, ignored
 
 
@@ -84,9 +85,11 @@ def _ignored_message(ignored) -> str:
 
 
 def format_seconds(seconds: float) -> str:
-    """'12 s', '3 min 05 s' or '1 h 02 min'."""
+    """'0.42 s', '12 s', '3 min 05 s' or '1 h 02 min'."""
     if not math.isfinite(seconds) or seconds < 0:
         return "?"
+    if seconds < 10:
+        return f"{seconds:.2g} s" if seconds >= 0.01 else f"{seconds * 1000:.2g} ms"
     seconds = int(round(seconds))
     if seconds < 60:
         return f"{seconds} s"
@@ -116,6 +119,17 @@ def _summary(report, count: int) -> str:
         text += f" ({rays_per_s / 1e6:.2f} Mrays/s"
         text += f", {backend})" if backend else ")"
     return text
+
+
+def unexpected_error(exc: BaseException) -> str:
+    """One sentence for an exception the bake did not anticipate; the traceback goes to stderr."""
+    traceback.print_exception(exc, file=sys.stderr)
+    return f"The PRT bake failed unexpectedly ({type(exc).__name__}: {exc}); nothing was written."
+
+
+def report_notes(operator, report) -> None:
+    for note in getattr(report, "notes", ()) or ():
+        operator.report({"WARNING"}, str(note))
 
 
 # --- the cooperative bake job ----------------------------------------------------------------
@@ -170,8 +184,7 @@ class BakeJob:
             except bake.PRTBakeError as exc:
                 self.error = str(exc)
             except Exception as exc:  # noqa: BLE001 - shown as one sentence, traceback to the console
-                traceback.print_exc(file=sys.stderr)
-                self.error = f"The bake failed unexpectedly ({type(exc).__name__}: {exc})"
+                self.error = unexpected_error(exc)
         finally:
             if self._cancel and self.report is None and self.error is None:
                 self.cancelled = True
@@ -242,6 +255,8 @@ class ConsoleProgress:
 
     def __call__(self, fraction, rays_per_s=0.0):
         now = time.perf_counter()
+        if fraction <= self._last_fraction:
+            return
         if fraction < 1.0 and fraction - self._last_fraction < 0.1 and now - self._last_time < 2.0:
             return
         self._last_time, self._last_fraction = now, fraction
@@ -294,7 +309,12 @@ class PRT_OT_bake(bpy.types.Operator):
         except bake.PRTBakeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        except Exception as exc:  # noqa: BLE001 - one sentence for the user, traceback to stderr
+            self.report({"ERROR"}, unexpected_error(exc))
+            return {"CANCELLED"}
+        report_notes(self, report)
         self.report({"INFO"}, _summary(report, len(objects)))
+        _invalidate_warnings()
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -303,39 +323,22 @@ class PRT_OT_bake(bpy.types.Operator):
         objects = self._targets(context)
         if not objects:
             return {"CANCELLED"}
-        global ACTIVE_JOB
-        self._job = BakeJob(context.scene, objects)
-        self._area = context.area
-        self._count = len(objects)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(TIMER_SECONDS, window=context.window)
-        wm.modal_handler_add(self)
-        wm.progress_begin(0, 1000)
-        ACTIVE_JOB = self._job
-        self._job.start()
-        self._show(context)
+        self._start(context, BakeJob(context.scene, objects), WindowProgress(context), len(objects))
         return {"RUNNING_MODAL"}
 
-    def _show(self, context):
-        text = self._job.status()
-        context.window_manager.progress_update(int(1000 * self._job.fraction))
-        if context.workspace is not None:
-            context.workspace.status_text_set(text)
-        if self._area is not None:
-            self._area.header_text_set(text)
-            self._area.tag_redraw()
+    def _start(self, context, job, ui, count):
+        global ACTIVE_JOB
+        self._job, self._ui, self._count = job, ui, count
+        ACTIVE_JOB = job
+        job.start()
+        if ui.window is not None:
+            context.window_manager.modal_handler_add(self)
+        ui.update(job)
 
     def _finish(self, context):
         global ACTIVE_JOB
         ACTIVE_JOB = None
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        if self._area is not None:
-            self._area.header_text_set(None)
-            self._area.tag_redraw()
+        self._ui.end()
         job = self._job
         if job.error is not None:
             self.report({"ERROR"}, job.error)
@@ -343,17 +346,20 @@ class PRT_OT_bake(bpy.types.Operator):
         if job.cancelled:
             self.report({"WARNING"}, "PRT bake cancelled; every object keeps its previous bake.")
             return {"CANCELLED"}
+        report_notes(self, job.report)
         self.report({"INFO"}, _summary(job.report, self._count))
+        _invalidate_warnings()
         return {"FINISHED"}
 
     def modal(self, context, event):
         job = self._job
         if event.type == "ESC" and event.value == "PRESS":
             job.request_cancel()
-        if event.type == "TIMER" and event.timer == self._timer:
+            return {"RUNNING_MODAL"}
+        if event.type == "TIMER" and event.timer == self._ui.timer:
             if job.step():
                 return self._finish(context)
-            self._show(context)
+            self._ui.update(job)
             return {"RUNNING_MODAL"}
         if event.type in _PASS_THROUGH:
             return {"PASS_THROUGH"}
@@ -364,6 +370,42 @@ class PRT_OT_bake(bpy.types.Operator):
         self._job.request_cancel()
         self._job.run_to_end()
         self._finish(context)
+
+
+class WindowProgress:
+    """The modal bake's window side: its timer, the status bar, the 3D view header, the cursor."""
+
+    def __init__(self, context):
+        self.window = context.window
+        self.window_manager = context.window_manager
+        self.workspace = context.workspace
+        self.area = context.area
+        self.timer = self.window_manager.event_timer_add(TIMER_SECONDS, window=self.window)
+        self.window_manager.progress_begin(0, 1000)
+
+    def update(self, job):
+        text = job.status()
+        self.window_manager.progress_update(int(1000 * job.fraction))
+        if self.workspace is not None:
+            self.workspace.status_text_set(text)
+        if self.area is not None:
+            self.area.header_text_set(text)
+            self.area.tag_redraw()
+
+    def end(self):
+        self.window_manager.event_timer_remove(self.timer)
+        self.window_manager.progress_end()
+        if self.workspace is not None:
+            self.workspace.status_text_set(None)
+        if self.area is not None:
+            self.area.header_text_set(None)
+            self.area.tag_redraw()
+
+
+def _invalidate_warnings():
+    from . import warnings
+
+    warnings.invalidate()
 
 
 class PRT_OT_clear(bpy.types.Operator):
@@ -480,7 +522,7 @@ def soft_falloff_modelled() -> bool:
 
 
 class PRT_OT_subdivide_for_bake(bpy.types.Operator):
-    """Add a Simple Subdivision modifier so the mesh has enough vertices to hold shadows"""
+    """Subdivide the mesh (Simple, shape unchanged) so it has enough vertices to hold shadows"""
 
     bl_idname = "prt.subdivide_for_bake"
     bl_label = "Subdivide for PRT"
@@ -489,6 +531,10 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
     object_name: StringProperty(name="Object", description="The mesh object to subdivide")
     levels: IntProperty(name="Levels", description="Subdivision levels (each quadruples the face count)", default=2, min=1, max=6)
 
+    @classmethod
+    def poll(cls, context):
+        return ACTIVE_JOB is None and context.mode == "OBJECT"
+
     def execute(self, context):
         from . import warnings
 
@@ -496,8 +542,16 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
         if ob is None or ob.type != "MESH":
             self.report({"ERROR"}, f"'{self.object_name}' is not a mesh object in this scene.")
             return {"CANCELLED"}
-        modifier = warnings.add_subdivision(ob, self.levels)
-        self.report({"INFO"}, f"Added '{modifier.name}' ({self.levels} levels) to '{ob.name}'; bake again")
+        if ob.data.library is not None or ob.data.users > 1:
+            self.report({"ERROR"}, f"'{ob.name}': its mesh is linked or shared, so it cannot be subdivided in place.")
+            return {"CANCELLED"}
+        try:
+            before, after = warnings.subdivide(ob, self.levels, context)
+        except RuntimeError as exc:
+            self.report({"ERROR"}, f"'{ob.name}' could not be subdivided: {exc}")
+            return {"CANCELLED"}
+        warnings.invalidate()
+        self.report({"INFO"}, f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices); bake again")
         return {"FINISHED"}
 
 

@@ -44,23 +44,30 @@ def _number(value, fmt: str) -> str:
 
 
 def bake_figures(data: dict) -> list[tuple[str, str]]:
-    """(label, value) rows for the panel from the last-bake JSON (keys written by ``bake``)."""
+    """(label, value) rows for the panel from the last-bake JSON (``bake.BakeReport.to_dict``)."""
+    if not data:
+        return []
+    objects = [o for o in data.get("objects", ()) if isinstance(o, dict)]
+    settings = data.get("settings", {})
     rows = []
-    if "seconds" in data:
-        rows.append(("Time", operators.format_seconds(float(data["seconds"]))))
-    if "rays_per_s" in data:
-        rows.append(("Rays/s", f"{float(data['rays_per_s']) / 1e6:.2f} M"))
-    if "backend" in data:
-        rows.append(("Backend", str(data["backend"])))
-    if "objects" in data:
-        count = data["objects"]
-        rows.append(("Objects", str(len(count) if isinstance(count, (list, dict)) else count)))
-    skipped = data.get("skipped", data.get("skipped_receivers"))
-    if skipped is not None:
-        rows.append(("Skipped receivers", str(len(skipped) if isinstance(skipped, (list, dict)) else skipped)))
-    error = data.get("standard_error", data.get("std_error"))
-    if error is not None:
-        rows.append(("Standard error", _number(error, ".3g")))
+    if settings:
+        rows.append(("Settings", f"{settings.get('transfer', '?').title()}, order {settings.get('order', '?')}, "
+                                 f"{settings.get('samples', '?')} spp"))
+    rows.append(("Time", operators.format_seconds(float(data.get("seconds", 0.0)))))
+    rays_per_s = float(data.get("rays_per_s", 0.0))
+    rows.append(("Rays/s", f"{rays_per_s / 1e6:.2f} M" if rays_per_s > 0 else "no rays"))
+    rows.append(("Backend", str(data.get("backend", "none"))))
+    rows.append(("Objects", str(len(objects))))
+    skipped = sum(int(o.get("skipped", 0)) for o in objects)
+    receivers = sum(int(o.get("receivers", 0)) for o in objects)
+    rows.append(("Skipped receivers", f"{skipped} of {receivers}"))
+    measured = [o for o in objects if math.isfinite(float(o.get("stderr_mean_rel", math.nan)))
+                and int(o.get("rays", 0)) > 0]
+    if measured:
+        worst = [float(o.get("stderr_max_rel", 0.0)) for o in measured]
+        weights = [max(1, int(o.get("receivers", 0))) for o in measured]
+        mean = sum(float(o["stderr_mean_rel"]) * w for o, w in zip(measured, weights)) / sum(weights)
+        rows.append(("Standard error", f"{100.0 * mean:.1f}% mean, {100.0 * max(worst):.1f}% max"))
     return rows
 
 
@@ -182,9 +189,11 @@ class PRT_PT_panel(bpy.types.Panel):
         if not rows:
             box.label(text="No bake yet")
         for name, value in rows:
-            split = box.split(factor=0.5)
+            split = box.split(factor=0.4)
             split.label(text=name)
             split.label(text=value)
+        for note in data.get("notes", ()) or ():
+            draw_wrapped(box, bpy.context, str(note), icon="INFO")
         if not embreex_available():
             box.label(text="embreex not found: bakes use", icon="ERROR")
             box.label(text="Blender's BVHTree (about 15× slower)", icon="BLANK1")

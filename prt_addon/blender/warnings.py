@@ -4,9 +4,11 @@
 object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 
 - ``STALE``: a baked object, or an occluder it saw, moved or its mesh changed since the bake —
-  compared against the hashes the bake stored in ``mesh["prt"]`` (``bake.staleness``).
+  compared against the hashes the bake stored in ``mesh["prt"]`` with ``scene_data``'s hash
+  functions (``staleness``).
 - ``COARSE``: a mesh whose vertices are spaced wider than 1/16 of the scene's size, too few to
-  hold a shadow (transfer lives at the vertices and is interpolated in between).
+  hold a shadow (transfer lives at the vertices and is interpolated in between); ``subdivide``
+  is the one-click fix (operator ``prt.subdivide_for_bake``).
 - ``LIGHT_INSIDE``: a light inside an occluder's world-space bounding box; PRT's visibility
   reaches to infinity, so in a closed room the light's own contribution goes dark.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff differs from what the projection models.
@@ -54,6 +56,13 @@ def _view_layer(scene, view_layer):
     return scene.view_layers[0]
 
 
+def scene_depsgraph(scene, view_layer):
+    """The evaluated depsgraph of ``view_layer`` (updated)."""
+    depsgraph = view_layer.depsgraph
+    depsgraph.update()
+    return depsgraph
+
+
 def visible_objects(scene, view_layer=None):
     layer = _view_layer(scene, view_layer)
     return [ob for ob in layer.objects if ob.visible_get(view_layer=layer)]
@@ -80,10 +89,39 @@ def scene_size(objects) -> float:
 # --- stale bake ------------------------------------------------------------------------------
 
 
-def stale_warnings(scene, meshes):
-    from . import bake, layout
+def staleness(ob, meta, depsgraph, occluders_now=None) -> str:
+    """Why the bake of ``ob`` no longer matches the scene ('' if it still does).
+
+    Compares the hashes the bake stored (``scene_data.matrix_hash`` of the world matrix,
+    ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance) with
+    the same hashes now. ``occluders_now`` is the current occluder hash, computed once per scene.
+    """
+    from . import scene_data
+
+    stored_matrix = meta.get("matrix_hash")
+    if stored_matrix is not None and stored_matrix != scene_data.matrix_hash(ob.matrix_world):
+        return "it moved"
+    stored_mesh = meta.get("mesh_hash")
+    if stored_mesh is not None:
+        evaluated = ob.evaluated_get(depsgraph) if depsgraph is not None else ob
+        if stored_mesh != scene_data.mesh_hash(evaluated.data):
+            return "its mesh changed"
+    stored_occluders = meta.get("occluder_hash")
+    if meta.get("transfer") == "UNSHADOWED":
+        return ""  # no rays: nothing else in the scene affects it
+    if stored_occluders is not None and depsgraph is not None:
+        if occluders_now is None:
+            occluders_now = scene_data.occluder_hash(depsgraph)
+        if stored_occluders != occluders_now:
+            return "an object that casts shadows on it moved, changed, appeared or vanished"
+    return ""
+
+
+def stale_warnings(meshes, depsgraph):
+    from . import layout, scene_data
 
     out = []
+    occluders_now = None
     for ob in meshes:
         if not layout.has_transfer(ob.data):
             continue
@@ -92,7 +130,10 @@ def stale_warnings(scene, meshes):
         except layout.LayoutError as exc:
             out.append(PRTWarning("STALE", str(exc), ob.name))
             continue
-        reason = bake.staleness(scene, ob, meta)
+        if (occluders_now is None and depsgraph is not None and meta.get("occluder_hash") is not None
+                and meta.get("transfer") != "UNSHADOWED"):
+            occluders_now = scene_data.occluder_hash(depsgraph)
+        reason = staleness(ob, meta, depsgraph, occluders_now)
         if reason:
             out.append(PRTWarning("STALE", f"The bake of '{ob.name}' is stale: {reason}; bake again.", ob.name))
     return out
@@ -140,15 +181,25 @@ def coarse_warnings(meshes, size, depsgraph=None):
     return out
 
 
-def add_subdivision(ob, levels: int):
-    """Add (or update) a Simple Subdivision modifier named ``SUBDIVISION_NAME``; return it."""
-    modifier = ob.modifiers.get(SUBDIVISION_NAME)
-    if modifier is None or modifier.type != "SUBSURF":
-        modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
+def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
+    """Subdivide ``ob``'s mesh in place with a Simple Subdivision of ``levels``.
+
+    The bake is stored on the original mesh and refuses modifiers that change the topology, so
+    the modifier (``SUBDIVISION_NAME``, Simple: the shape does not change) is added first in the
+    stack and applied at once. Returns (vertices before, vertices after).
+    """
+    import bpy
+
+    before = len(ob.data.vertices)
+    modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
     modifier.subdivision_type = "SIMPLE"
     modifier.levels = levels
     modifier.render_levels = levels
-    return modifier
+    name = modifier.name
+    with (context or bpy.context).temp_override(object=ob, active_object=ob):
+        bpy.ops.object.modifier_move_to_index(modifier=name, index=0)
+        bpy.ops.object.modifier_apply(modifier=name)
+    return before, len(ob.data.vertices)
 
 
 # --- lights ----------------------------------------------------------------------------------
@@ -254,15 +305,21 @@ def eevee_limit_warnings(scene, meshes):
 
 
 def collect(scene, view_layer=None, depsgraph=None):
-    """Every warning for the visible objects of ``scene``, in a stable order."""
-    objects = visible_objects(scene, view_layer)
+    """Every warning for the visible objects of ``scene``, in a stable order.
+
+    ``depsgraph``: the evaluated depsgraph of ``view_layer`` (fetched when omitted).
+    """
+    layer = _view_layer(scene, view_layer)
+    if depsgraph is None:
+        depsgraph = scene_depsgraph(scene, layer)
+    objects = visible_objects(scene, layer)
     meshes = [ob for ob in objects if ob.type == "MESH"]
     occluders = [ob for ob in objects if ob.type not in _NON_GEOMETRY]
     lights = [ob for ob in objects if ob.type == "LIGHT"]
     receivers = [ob for ob in meshes if not (getattr(ob, "prt", None) and ob.prt.exclude)]
     size = scene_size(occluders)
     out = []
-    out += stale_warnings(scene, meshes)
+    out += stale_warnings(meshes, depsgraph)
     out += coarse_warnings(receivers, size, depsgraph)
     out += light_inside_warnings(lights, occluders)
     out += soft_falloff_warnings(lights)

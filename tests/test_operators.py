@@ -1,0 +1,402 @@
+"""prt.bake / prt.clear / prt.add_light / prt.subdivide_for_bake through bpy.ops and the modal job.
+
+Headless there is no window, so Blender never drives a modal operator: the invoke path falls
+back to the blocking bake (tested through ``bpy.ops``), and the modal logic (time slices, Esc,
+finish) is tested by calling the operator's own ``modal`` method with stand-in events and a
+recording progress UI instead of the window's status bar. What stays untested here is Blender
+delivering real timer and key events to the operator.
+"""
+
+import math
+import types
+
+import bpy  # noqa: I001 - bpy first: it makes bmesh importable
+import bmesh
+import numpy as np
+import pytest
+
+from prt_addon.blender import layout, operators
+
+
+def _grid(name, size=4.0, cuts=12, location=(0.0, 0.0, 0.0)):
+    mesh = bpy.data.meshes.new(name)
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=cuts, y_segments=cuts, size=size / 2.0)
+    bm.to_mesh(mesh)
+    bm.free()
+    for p in mesh.polygons:
+        p.use_smooth = True
+    ob = bpy.data.objects.new(name, mesh)
+    ob.location = location
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def _ball(name, location, radius=0.4):
+    mesh = bpy.data.meshes.new(name)
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=12, v_segments=6, radius=radius)
+    bm.to_mesh(mesh)
+    bm.free()
+    for p in mesh.polygons:
+        p.use_smooth = True
+    ob = bpy.data.objects.new(name, mesh)
+    ob.location = location
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def _material(ob, color):
+    mat = bpy.data.materials.new(f"{ob.name}-mat")
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
+    ob.data.materials.append(mat)
+    return mat
+
+
+def _material_signature(ob):
+    """Everything about an object's materials a bake or preview could touch."""
+    out = []
+    for slot in ob.material_slots:
+        mat = slot.material
+        nodes = sorted((n.name, n.bl_idname) for n in mat.node_tree.nodes)
+        links = sorted((l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier)
+                       for l in mat.node_tree.links)
+        out.append((mat.name, tuple(nodes), tuple(links)))
+    return out
+
+
+def _select(objects):
+    for ob in bpy.context.view_layer.objects:
+        ob.select_set(False)
+    for ob in objects:
+        ob.select_set(True)
+    bpy.context.view_layer.objects.active = objects[0] if objects else None
+
+
+@pytest.fixture
+def five(addon):
+    """Five small meshes over a floor-less row, a light above, settings kept cheap."""
+    scene = addon
+    scene.prt.samples = 16
+    scene.prt.order = 3
+    objects = [_ball(f"Ball{i}", (1.1 * i, 0.0, 0.5 + 0.3 * (i % 2))) for i in range(5)]
+    for i, ob in enumerate(objects):
+        _material(ob, (0.2 * i, 0.5, 0.8))
+    bpy.ops.prt.add_light()
+    _select(objects)
+    return scene, objects
+
+
+def _state(objects):
+    return [(layout.snapshot(ob.data), _material_signature(ob)) for ob in objects]
+
+
+def _assert_same_state(before, after):
+    for (snap_a, mats_a), (snap_b, mats_b) in zip(before, after):
+        assert snap_a["meta"] == snap_b["meta"]
+        assert (snap_a["active"], snap_a["default"]) == (snap_b["active"], snap_b["default"])
+        assert [(n, d) for n, d, _ in snap_a["attributes"]] == [(n, d) for n, d, _ in snap_b["attributes"]]
+        for (_, _, va), (_, _, vb) in zip(snap_a["attributes"], snap_b["attributes"]):
+            assert va.tobytes() == vb.tobytes()  # byte-identical, not just close
+        assert mats_a == mats_b
+
+
+def test_exec_bakes_selected_meshes_and_prints_progress(five, capfd):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    out = capfd.readouterr().out
+    assert "PRT bake 100%" in out  # the blocking path prints progress to the console
+    assert "Baked 5 object(s)" in out
+    for ob in objects:
+        transfer, meta = layout.read_transfer(ob.data)
+        assert meta["order"] == 3 and meta["samples"] == 16
+        assert transfer.shape == (len(ob.data.vertices), 9)
+        assert np.all(np.isfinite(transfer)) and np.any(transfer != 0.0)
+    assert '"objects"' in scene.prt.last_bake
+
+
+def test_invoke_headless_falls_back_to_the_blocking_bake(five):
+    _scene, objects = five
+    assert bpy.app.background
+    assert bpy.ops.prt.bake("INVOKE_DEFAULT", scope="SELECTED") == {"FINISHED"}
+    assert all(layout.has_transfer(ob.data) for ob in objects)
+    assert operators.ACTIVE_JOB is None
+
+
+def test_visible_scope_skips_excluded_objects_and_ignores_lights_quietly(five, capfd):
+    _scene, objects = five
+    objects[1].prt.exclude = True
+    _select([])
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert [layout.has_transfer(ob.data) for ob in objects] == [True, False, True, True, True]
+    assert "not meshes" not in capfd.readouterr().out  # lights are never announced as ignored
+
+
+def test_non_mesh_objects_are_ignored_with_a_message(five, capfd):
+    _scene, objects = five
+    curve = bpy.data.objects.new("Path", bpy.data.curves.new("Path", "CURVE"))
+    bpy.context.scene.collection.objects.link(curve)
+    _select([objects[0], curve])
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    assert "Ignored 1 object(s) that are not meshes: 'Path'" in capfd.readouterr().out
+    assert layout.has_transfer(objects[0].data)
+
+
+def test_nothing_to_bake_is_one_sentence(five):
+    _select([bpy.data.objects["PRT Light"]])
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.prt.bake(scope="SELECTED")
+    message = str(info.value)
+    assert "There are no selected mesh objects to bake." in message
+    assert "Traceback" not in message
+
+
+def test_error_on_third_of_five_changes_none(five):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 4  # a different bake would replace every attribute
+    before = _state(objects)
+    objects[2].data.vertices[0].co.x = math.nan
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.prt.bake(scope="SELECTED")
+    assert "Ball2" in str(info.value) and "non-finite" in str(info.value)
+    _assert_same_state(before, _state(objects))
+
+
+def test_unexpected_failure_in_the_third_objects_rays_changes_none(five, monkeypatch):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 4
+    before = _state(objects)
+    import prt_addon.core.transfer as transfer
+
+    real = transfer.bake_transfer
+    calls = []
+
+    def failing(*args, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise MemoryError("out of memory in the ray cast")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(transfer, "bake_transfer", failing)
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.prt.bake(scope="SELECTED")
+    assert len(calls) == 3
+    assert "failed unexpectedly (MemoryError: out of memory in the ray cast); nothing was written." in str(info.value)
+    _assert_same_state(before, _state(objects))
+
+
+# --- the modal path ----------------------------------------------------------------------------
+
+
+class _RecordingUI:
+    """Stands in for WindowProgress: records what the status bar and header would show."""
+
+    window = None
+
+    def __init__(self):
+        self.timer = object()
+        self.texts = []
+        self.ended = False
+
+    def update(self, job):
+        self.texts.append(job.status())
+
+    def end(self):
+        self.ended = True
+
+
+class _Op:
+    """A stand-in ``self`` for PRT_OT_bake's methods (an Operator cannot be made outside Blender)."""
+
+    _start = operators.PRT_OT_bake._start
+    _finish = operators.PRT_OT_bake._finish
+    modal = operators.PRT_OT_bake.modal
+
+    def __init__(self):
+        self.reports = []
+
+    def report(self, kind, message):
+        self.reports.append((set(kind), message))
+
+
+def _event(kind, op=None):
+    return types.SimpleNamespace(type=kind, value="PRESS", timer=op._ui.timer if op else None)
+
+
+def _modal_op(scene, objects, slice_seconds=0.0):
+    op = _Op()
+    op._start(bpy.context, operators.BakeJob(scene, objects, slice_seconds=slice_seconds), _RecordingUI(), len(objects))
+    return op
+
+
+def test_modal_bake_runs_in_slices_and_finishes(five):
+    scene, objects = five
+    op = _modal_op(scene, objects)
+    assert operators.ACTIVE_JOB is op._job
+    results = []
+    for _ in range(10000):
+        result = op.modal(bpy.context, _event("TIMER", op))
+        results.append(result)
+        if result != {"RUNNING_MODAL"}:
+            break
+        assert op.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}  # navigation goes on
+        assert op.modal(bpy.context, _event("X")) == {"RUNNING_MODAL"}  # data edits are held off
+    assert results[-1] == {"FINISHED"}
+    assert len(results) >= 5  # a slice of 0 s yields at every progress call: at least once per object
+    assert op._ui.ended and operators.ACTIVE_JOB is None
+    fractions = [float(t.split("%")[0].split()[-1]) for t in op._ui.texts]
+    assert fractions == sorted(fractions) and 0.0 <= fractions[0] < 100.0
+    assert all("Esc to cancel" in t for t in op._ui.texts)
+    assert any("Baked 5 object(s)" in m for _k, m in op.reports)
+    assert all(layout.has_transfer(ob.data) for ob in objects)
+
+
+def test_modal_bake_matches_the_blocking_bake_bit_for_bit(five):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    blocking = [layout.read_transfer(ob.data)[0] for ob in objects]
+    op = _modal_op(scene, objects)
+    while op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}:
+        pass
+    for ob, reference in zip(objects, blocking):
+        assert layout.read_transfer(ob.data)[0].tobytes() == reference.tobytes()
+
+
+def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 5
+    before = _state(objects)
+    op = _modal_op(scene, objects)
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+    assert 0.0 < op._job.fraction < 1.0  # really mid-bake
+    assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
+    result = {"RUNNING_MODAL"}
+    while result == {"RUNNING_MODAL"}:
+        result = op.modal(bpy.context, _event("TIMER", op))
+    assert result == {"CANCELLED"}
+    assert op._job.cancelled and op._job.error is None
+    assert any("cancelled" in m for _k, m in op.reports)
+    _assert_same_state(before, _state(objects))
+    assert operators.ACTIVE_JOB is None
+
+
+def test_job_reports_bake_errors_as_one_sentence(five):
+    scene, objects = five
+    objects[3].data.vertices[0].co.y = math.nan  # RNA clamps inf to FLT_MAX; NaN gets through
+    assert math.isnan(objects[3].data.vertices[0].co.y)
+    op = _modal_op(scene, objects)
+    result = {"RUNNING_MODAL"}
+    while result == {"RUNNING_MODAL"}:
+        result = op.modal(bpy.context, _event("TIMER", op))
+    assert result == {"CANCELLED"}
+    kinds, message = op.reports[-1]
+    assert kinds == {"ERROR"} and "Ball3" in message and message.count(".") <= 2
+    assert not any(layout.has_transfer(ob.data) for ob in objects)
+
+
+def test_poll_refuses_a_second_bake_while_one_runs(five):
+    scene, objects = five
+    op = _modal_op(scene, objects)
+    assert not bpy.ops.prt.bake.poll()
+    op._job.request_cancel()
+    while op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}:
+        pass
+    assert bpy.ops.prt.bake.poll()
+
+
+def test_time_left_estimate():
+    assert operators.progress_text(0.25, 2.5e6, 30.0) == "PRT bake 25% · 2.50 Mrays/s · 30 s left"
+    assert operators.format_seconds(185) == "3 min 05 s"
+    assert operators.format_seconds(0.42) == "0.42 s"
+    job = operators.BakeJob(None, [])
+    job.started = 0.0
+    job.fraction = 0.0
+    assert math.isinf(job.seconds_left)
+
+
+# --- undo ----------------------------------------------------------------------------------------
+
+
+def test_undo_after_bake_restores_previous_bake_and_redo_reapplies(five):
+    scene, objects = five
+    names = [ob.name for ob in objects]
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="SELECTED") == {"FINISHED"}
+    first = [layout.read_transfer(bpy.data.objects[n].data)[0].tobytes() for n in names]
+    scene.prt.order = 2
+    bpy.ops.ed.undo_push(message="order 2")
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="SELECTED") == {"FINISHED"}
+    assert layout.read_meta(bpy.data.objects[names[0]].data)["order"] == 2
+    bpy.ops.ed.undo()
+    # memfile undo reloads the data: look objects up again by name
+    assert [layout.read_transfer(bpy.data.objects[n].data)[0].tobytes() for n in names] == first
+    bpy.ops.ed.redo()
+    assert layout.read_meta(bpy.data.objects[names[0]].data)["order"] == 2
+
+
+def test_undo_of_the_first_bake_removes_it(five):
+    _scene, objects = five
+    names = [ob.name for ob in objects]
+    bpy.ops.ed.undo_push(message="before bake")
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="SELECTED") == {"FINISHED"}
+    bpy.ops.ed.undo()
+    assert not any(layout.has_transfer(bpy.data.objects[n].data) for n in names)
+
+
+# --- clear, add light, subdivide ---------------------------------------------------------------
+
+
+def test_clear_removes_the_bake_of_selected_only(five):
+    _scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    _select(objects[:2])
+    assert bpy.ops.prt.clear() == {"FINISHED"}
+    assert [layout.has_transfer(ob.data) for ob in objects] == [False, False, True, True, True]
+    assert not any(a.name.startswith("prt_t") for a in objects[0].data.attributes)
+
+
+def test_clear_with_nothing_selected_is_an_error(five):
+    _select([])
+    with pytest.raises(RuntimeError, match="There are no mesh objects to clear."):
+        bpy.ops.prt.clear()
+
+
+def test_add_light_is_sized_for_the_scene_and_selected(addon):
+    floor = _grid("Floor", size=20.0, cuts=4)
+    ball = _ball("Ball", (0.0, 0.0, 1.0))
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    light = bpy.context.active_object
+    assert light.type == "LIGHT" and light.data.type == "POINT" and light.select_get()
+    assert not floor.select_get() and not ball.select_get()
+    lo, hi = operators.scene_bounds(bpy.context)
+    size = (hi - lo).length
+    assert light.data.shadow_soft_size == pytest.approx(0.05 * size, rel=1e-6)
+    assert light.location.z > hi.z  # above everything: outside every occluder's bounds
+    centre = (lo + hi) / 2.0
+    irradiance = light.data.energy / (4.0 * math.pi * (light.location - centre).length ** 2)
+    assert irradiance == pytest.approx(operators.ADD_LIGHT_IRRADIANCE, rel=1e-5)  # float32 energy
+    assert light.data.use_soft_falloff == operators.soft_falloff_modelled()
+
+
+def test_add_light_in_an_empty_scene(addon):
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    light = bpy.context.active_object
+    assert math.isfinite(light.data.energy) and light.data.energy > 0
+    assert light.data.shadow_soft_size == pytest.approx(0.1)
+
+
+def test_subdivide_for_bake_adds_vertices_and_keeps_the_shape(addon):
+    plane = _grid("Plane", size=10.0, cuts=1)
+    assert len(plane.data.vertices) == 4
+    lo_before = [tuple(c) for c in plane.bound_box]
+    assert bpy.ops.prt.subdivide_for_bake(object_name="Plane", levels=2) == {"FINISHED"}
+    assert len(plane.data.vertices) == 25  # (2² + 1)² for a quad at 2 Simple levels
+    assert len(plane.modifiers) == 0  # applied: the bake refuses topology-changing modifiers
+    # Simple subdivision only interpolates: same bounds to float32 round-off (1 ulp at 5 m ≈ 5e-7)
+    assert np.allclose([tuple(c) for c in plane.bound_box], lo_before, rtol=0, atol=2e-6)
+    assert all(v.co.z == 0.0 for v in plane.data.vertices)
+    with pytest.raises(RuntimeError, match="'Nope' is not a mesh object in this scene."):
+        bpy.ops.prt.subdivide_for_bake(object_name="Nope")
