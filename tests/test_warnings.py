@@ -1,0 +1,225 @@
+"""Each warning fires on a scene built to trigger it and stays silent on a clean scene."""
+
+import math
+
+import bpy  # noqa: I001 - bpy first: it makes bmesh importable
+import bmesh
+import pytest
+
+from prt_addon.blender import warnings
+
+
+def _link(name, bm, location=(0.0, 0.0, 0.0), smooth=True):
+    mesh = bpy.data.meshes.new(name)
+    bm.to_mesh(mesh)
+    bm.free()
+    for p in mesh.polygons:
+        p.use_smooth = smooth
+    ob = bpy.data.objects.new(name, mesh)
+    ob.location = location
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def _grid(name, size, cuts, location=(0.0, 0.0, 0.0)):
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=cuts, y_segments=cuts, size=size / 2.0)
+    return _link(name, bm, location)
+
+
+def _ball(name, location, radius=0.5):
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=16, v_segments=8, radius=radius)
+    return _link(name, bm, location)
+
+
+def _room(name, size):
+    """A closed box (a room) centred on the origin."""
+    bm = bmesh.new()
+    bmesh.ops.create_cube(bm, size=size)
+    return _link(name, bm, smooth=False)
+
+
+def _kinds(scene):
+    bpy.context.view_layer.update()
+    return [(w.kind, w.object_name) for w in warnings.collect(scene)]
+
+
+@pytest.fixture
+def clean(addon):
+    """A floor dense enough for shadows, a ball, a PRT light above, baked: no warning at all."""
+    scene = addon
+    scene.prt.order = 4
+    scene.prt.samples = 16
+    floor = _grid("Floor", 4.0, 24)
+    ball = _ball("Ball", (0.0, 0.0, 1.0))
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    for ob in (floor, ball):
+        ob.select_set(True)
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    return scene, floor, ball, bpy.data.objects["PRT Light"]
+
+
+def test_clean_scene_is_silent(clean):
+    scene, *_ = clean
+    assert _kinds(scene) == []
+
+
+def test_unbaked_clean_scene_is_silent(addon):
+    _grid("Floor", 4.0, 24)
+    _ball("Ball", (0.0, 0.0, 1.0))
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    assert _kinds(addon) == []
+
+
+def test_moving_a_baked_object_makes_it_and_what_it_shadows_stale(clean):
+    scene, floor, ball, _light = clean
+    ball.location.z += 0.25
+    found = {(w.kind, w.object_name): w.message for w in (warnings.collect(scene))}
+    assert "it moved" in found[("STALE", "Ball")]
+    assert "casts shadows on it" in found[("STALE", "Floor")]
+    ball.location.z -= 0.25
+    assert _kinds(scene) == []  # back where it was baked: fresh again
+
+
+def test_editing_a_mesh_makes_its_bake_stale(clean):
+    scene, floor, _ball, _light = clean
+    floor.data.vertices[5].co.z += 0.01
+    floor.data.update()
+    found = {(w.kind, w.object_name): w.message for w in warnings.collect(scene)}
+    assert "its mesh changed" in found[("STALE", "Floor")]
+
+
+def test_moving_the_light_does_not_make_the_bake_stale(clean):
+    scene, _floor, _ball, light = clean
+    light.location.x += 0.7  # the whole point of PRT: lights move freely
+    assert _kinds(scene) == []
+
+
+def test_unshadowed_bake_ignores_other_objects_moving(clean):
+    scene, floor, ball, _light = clean
+    scene.prt.transfer = "UNSHADOWED"
+    floor.select_set(True)
+    ball.select_set(False)
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    ball.location.x += 1.0
+    assert ("STALE", "Floor") not in _kinds(scene)
+
+
+def test_coarse_mesh_fires_with_suggested_levels_and_the_fix_clears_it(clean):
+    scene, *_ = clean
+    _grid("Ground", 10.0, 1, location=(0.0, 0.0, -0.01))
+    found = [w for w in warnings.collect(scene) if w.kind == "COARSE"]
+    assert [w.object_name for w in found] == ["Ground"]
+    assert "4 vertices over 100 m²" in found[0].message
+    levels = found[0].levels
+    assert levels >= 1
+    assert bpy.ops.prt.subdivide_for_bake(object_name="Ground", levels=levels) == {"FINISHED"}
+    assert "COARSE" not in [k for k, _ in _kinds(scene)]
+
+
+def test_suggested_levels_reach_the_target_spacing():
+    size = 48.0
+    assert warnings.suggested_levels(1.0, size) == 0  # already at the 1/48 target
+    assert warnings.suggested_levels(4.0, size) == 2  # 4 → 2 → 1
+    assert warnings.suggested_levels(1e6, size) == warnings.MAX_SUGGESTED_LEVELS
+
+
+def test_light_inside_a_closed_room_fires(clean):
+    scene, _floor, _ball, light = clean
+    _room("Room", 8.0)
+    light.location = (0.5, -0.5, 2.0)
+    found = [w for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"]
+    assert [w.object_name for w in found] == [light.name]
+    assert "'Room'" in found[0].message
+    light.location = (0.5, -0.5, 6.0)  # outside the room's bounds again
+    assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+
+
+def test_a_hidden_room_does_not_count(clean):
+    scene, _floor, _ball, light = clean
+    room = _room("Room", 8.0)
+    room.hide_set(True)
+    assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+
+
+def test_soft_falloff_mismatch_fires(clean):
+    scene, _floor, _ball, light = clean
+    light.data.use_soft_falloff = not warnings.soft_falloff_modelled()
+    found = [w for w in warnings.collect(scene) if w.kind == "SOFT_FALLOFF"]
+    assert [w.object_name for w in found] == [light.name]
+
+
+def test_a_new_blender_point_light_has_soft_falloff_on_and_is_flagged(addon):
+    data = bpy.data.lights.new("Lamp", "POINT")
+    ob = bpy.data.objects.new("Lamp", data)
+    addon.collection.objects.link(ob)
+    ob.location = (0.0, 0.0, 3.0)
+    assert data.use_soft_falloff  # Blender 4+ default
+    kinds = _kinds(addon)
+    assert (("SOFT_FALLOFF", "Lamp") in kinds) == (not warnings.soft_falloff_modelled())
+
+
+@pytest.mark.parametrize("order, uv_maps, fires", [
+    (7, 0, False),  # 13 attributes
+    (7, 1, False),  # 13 + 1 = 14: exactly at the limit
+    (7, 2, True),   # 15
+    (8, 0, True),   # 16
+])
+def test_eevee_attribute_limit(addon, order, uv_maps, fires):
+    ob = _grid("Floor", 4.0, 24)
+    for i in range(uv_maps):
+        ob.data.uv_layers.new(name=f"UV{i}")
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    addon.prt.order = order
+    found = [w for w in warnings.collect(addon) if w.kind == "EEVEE_LIMIT"]
+    assert bool(found) == fires
+    if fires:
+        assert f"order {order}" in found[0].message and "'Floor'" in found[0].message
+
+
+def test_eevee_limit_counts_colour_attributes_and_coloured_transfer():
+    assert warnings.transfer_attribute_count(4, 1) == 4
+    assert warnings.transfer_attribute_count(4, 3) == 12
+    assert warnings.max_order_fitting(0, 1) == 7  # 14 × 4 = 56 ≥ 49
+    assert warnings.max_order_fitting(0, 3) == 4  # 4 attributes per channel: 16 coefficients
+    assert warnings.max_order_fitting(14, 1) == 0
+
+
+def test_eevee_limit_uses_the_baked_order_and_ignores_prt_attributes(clean):
+    scene, floor, _ball, _light = clean
+    floor.data.color_attributes.new("paint", "FLOAT_COLOR", "POINT")
+    scene.prt.order = 4
+    assert len(floor.data.uv_layers) == 0
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]  # 4 PRT + 1 paint = 5
+    for i in range(9):
+        floor.data.color_attributes.new(f"paint{i}", "FLOAT_COLOR", "POINT")
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]  # 4 + 10 = 14: at the limit
+    floor.data.color_attributes.new("one_too_many", "BYTE_COLOR", "CORNER")
+    found = [w for w in warnings.collect(scene) if w.kind == "EEVEE_LIMIT"]
+    assert [w.object_name for w in found] == ["Floor"]
+    assert "needs 15 attributes (11 UV/colour)" in found[0].message
+
+
+def test_cached_results_are_reused_then_refreshed(clean, monkeypatch):
+    scene, *_ = clean
+    warnings.invalidate()
+    calls = []
+    real = warnings.collect
+    monkeypatch.setattr(warnings, "collect", lambda *a, **k: calls.append(1) or real(*a, **k))
+    warnings.cached(scene)
+    warnings.cached(scene)
+    assert len(calls) == 1
+    warnings.invalidate()
+    warnings.cached(scene)
+    assert len(calls) == 2
+
+
+def test_world_bounds_follow_the_transform(addon):
+    ob = _grid("Tile", 2.0, 1)
+    ob.location = (10.0, 0.0, 0.0)
+    ob.rotation_euler = (math.pi / 2.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    lo, hi = warnings.world_bounds(ob)
+    assert tuple(lo) == pytest.approx((9.0, 0.0, -1.0), abs=1e-6)
+    assert tuple(hi) == pytest.approx((11.0, 0.0, 1.0), abs=1e-6)
