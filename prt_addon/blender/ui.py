@@ -1,7 +1,8 @@
 """The "PRT" tab of the 3D viewport's sidebar (N panel).
 
 One panel, top to bottom: bake settings, the bake buttons (or the running bake's progress),
-the preview toggle and Add PRT Light, the last bake's figures, the band-limit figure per light,
+the preview toggle and Add PRT Light, the last bake's figures, the band-limit figure per light
+(``preview.band_limit_report``),
 the ray backend in use, and the warnings (a coarse mesh gets a one-click Subdivide button).
 """
 
@@ -71,47 +72,12 @@ def bake_figures(data: dict) -> list[tuple[str, str]]:
     return rows
 
 
-def band_limits(scene, view_layer=None) -> list[tuple[str, float, float]]:
-    """(light name, energy share, negative lobe) per visible Point/Sun light at the scene's order.
+def band_limits(scene) -> list[dict]:
+    """``preview.band_limit_report(scene)``: per light ``light``, ``order``, ``energy_share``,
+    ``negative_lobe`` (the order is the bake's when there is one, else the scene setting)."""
+    from . import preview
 
-    ``preview.band_limit_report(scene)`` is used when it exists; otherwise each Point light is
-    taken as seen from the centre of the visible meshes (``sin α = r / d``) and a Sun by its
-    angular radius, through ``core.lights.band_limit``.
-    """
-    try:
-        from . import preview
-
-        report = getattr(preview, "band_limit_report", None)
-    except ImportError:
-        report = None
-    if report is not None:
-        return [(str(r[0]), float(r[1]), float(r[2])) if isinstance(r, (tuple, list))
-                else (str(r.name), float(r.energy_share), float(r.negative_lobe)) for r in report(scene)]
-    from ..core.lights import band_limit
-
-    objects = warnings.visible_objects(scene, view_layer)
-    meshes = [ob for ob in objects if ob.type == "MESH"]
-    centre = None
-    if meshes:
-        boxes = [warnings.world_bounds(ob) for ob in meshes]
-        lo = [min(b[0][i] for b in boxes) for i in range(3)]
-        hi = [max(b[1][i] for b in boxes) for i in range(3)]
-        centre = [(a + b) / 2.0 for a, b in zip(lo, hi)]
-    rows = []
-    for ob in objects:
-        if ob.type != "LIGHT":
-            continue
-        data = ob.data
-        if data.type == "SUN":
-            sin_alpha = math.sin(min(data.angle, math.pi) / 2.0)
-        elif data.type == "POINT" and centre is not None:
-            distance = math.dist(ob.matrix_world.translation, centre)
-            sin_alpha = 1.0 if distance <= data.shadow_soft_size else data.shadow_soft_size / distance
-        else:
-            continue
-        figure = band_limit(sin_alpha, int(scene.prt.order))
-        rows.append((ob.name, figure.energy_share, figure.negative_lobe))
-    return rows
+    return preview.band_limit_report(scene)
 
 
 def _wrap(context, text: str) -> list[str]:
@@ -177,54 +143,61 @@ class PRT_PT_panel(bpy.types.Panel):
         if ob is not None and ob.type == "MESH" and hasattr(ob, "prt"):
             layout.prop(ob.prt, "exclude")
 
-        self._draw_last_bake(layout, scene)
-        self._draw_lights(layout, context, scene)
-        self._draw_warnings(layout, context, scene)
+        draw_last_bake(layout, context, scene)
+        draw_lights(layout, context, scene)
+        draw_warnings(layout, context, scene)
 
-    def _draw_last_bake(self, layout, scene):
-        data = last_bake(scene)
-        box = layout.box()
-        box.label(text="Last Bake", icon="INFO")
-        rows = bake_figures(data)
-        if not rows:
-            box.label(text="No bake yet")
-        for name, value in rows:
-            split = box.split(factor=0.4)
-            split.label(text=name)
-            split.label(text=value)
-        for note in data.get("notes", ()) or ():
-            draw_wrapped(box, bpy.context, str(note), icon="INFO")
-        if not embreex_available():
-            box.label(text="embreex not found: bakes use", icon="ERROR")
-            box.label(text="Blender's BVHTree (about 15× slower)", icon="BLANK1")
 
-    def _draw_lights(self, layout, context, scene):
-        rows = band_limits(scene, context.view_layer)
-        if not rows:
-            return
-        box = layout.box()
-        box.label(text=f"Band Limit at Order {scene.prt.order}", icon="LIGHT")
-        for name, share, lobe in rows:
-            split = box.split(factor=0.5)
-            split.label(text=name)
-            text = f"{100.0 * share:.0f}% held"
-            if lobe < -0.005:
-                text += f", ringing {100.0 * lobe:.0f}%"
-            split.label(text=text)
+def draw_last_bake(layout, context, scene):
+    """The last bake's figures and notes, and which ray backend bakes use."""
+    data = last_bake(scene)
+    box = layout.box()
+    box.label(text="Last Bake", icon="INFO")
+    rows = bake_figures(data)
+    if not rows:
+        box.label(text="No bake yet")
+    for name, value in rows:
+        split = box.split(factor=0.4)
+        split.label(text=name)
+        split.label(text=value)
+    for note in data.get("notes", ()) or ():
+        draw_wrapped(box, context, str(note), icon="INFO")
+    if not embreex_available():
+        box.label(text="embreex not found: bakes use", icon="ERROR")
+        box.label(text="Blender's BVHTree (about 15× slower)", icon="BLANK1")
 
-    def _draw_warnings(self, layout, context, scene):
-        found = warnings.cached(scene, context.view_layer, context.evaluated_depsgraph_get())
-        if not found:
-            return
-        box = layout.box()
-        box.alert = True
-        box.label(text="Warnings", icon="ERROR")
-        for item in found:
-            draw_wrapped(box, context, item.message, icon="DOT")
-            if item.kind == "COARSE":
-                op = box.operator("prt.subdivide_for_bake", text=f"Subdivide '{item.object_name}'", icon="MOD_SUBSURF")
-                op.object_name = item.object_name
-                op.levels = item.levels
+
+def draw_lights(layout, context, scene):
+    """Per light: the share of its energy the order holds, and its ringing."""
+    rows = band_limits(scene)
+    if not rows:
+        return
+    box = layout.box()
+    box.label(text=f"Band Limit at Order {rows[0]['order']}", icon="LIGHT")
+    for row in rows:
+        split = box.split(factor=0.5)
+        split.label(text=str(row["light"]))
+        text = f"{100.0 * float(row['energy_share']):.0f}% held"
+        lobe = float(row["negative_lobe"])
+        if lobe < -0.005:
+            text += f", ringing {100.0 * lobe:.0f}%"
+        split.label(text=text)
+
+
+def draw_warnings(layout, context, scene):
+    """Every warning, wrapped; a coarse mesh gets its Subdivide button."""
+    found = warnings.cached(scene, context.view_layer, context.evaluated_depsgraph_get())
+    if not found:
+        return
+    box = layout.box()
+    box.alert = True
+    box.label(text="Warnings", icon="ERROR")
+    for item in found:
+        draw_wrapped(box, context, item.message, icon="DOT")
+        if item.kind == "COARSE":
+            op = box.operator("prt.subdivide_for_bake", text=f"Subdivide '{item.object_name}'", icon="MOD_SUBSURF")
+            op.object_name = item.object_name
+            op.levels = item.levels
 
 
 CLASSES = (PRT_PT_panel,)

@@ -22,6 +22,7 @@ function; ``cached(scene, view_layer)`` limits them to once per ``CACHE_SECONDS`
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass
 
@@ -35,6 +36,7 @@ TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
 MAX_SUGGESTED_LEVELS = 6
 CACHE_SECONDS = 0.5
 SUBDIVISION_NAME = "PRT Subdivision"
+_TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")  # layout v1 attribute names
 _NON_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
 
 
@@ -273,8 +275,17 @@ def _other_attributes(mesh) -> int:
     if layout.has_transfer(mesh):
         meta = mesh[layout.META_KEY]
         ours = {str(n) for n in (meta.get("attributes") or ())}
-    colours = [a for a in mesh.color_attributes if a.name not in ours and not a.name.startswith("prt_t")]
+    ours.add(_cpu_preview_attribute())
+    colours = [a for a in mesh.color_attributes if a.name not in ours and not _TRANSFER_NAME.match(a.name)]
     return len(mesh.uv_layers) + len(colours)
+
+
+def _cpu_preview_attribute() -> str:
+    try:
+        from . import preview
+    except ImportError:
+        return ""
+    return str(getattr(preview, "CPU_ATTRIBUTE", ""))
 
 
 def eevee_limit_warnings(scene, meshes):

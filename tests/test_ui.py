@@ -1,0 +1,252 @@
+"""The PRT sidebar panel draws in every state: no bake, baking, baked, stale.
+
+Headless there is no window, so no real ``UILayout`` can be made. The panel's ``draw`` is
+called with the real ``bpy.context`` and a recording layout that behaves like a strict
+UILayout: ``prop`` fails on a property the data does not have (Blender would draw an error
+there), ``operator`` fails on an unknown operator and returns the operator's real property
+group so that assigning an unknown or wrongly typed property fails too.
+"""
+
+import json
+
+import bpy  # noqa: I001 - bpy first: it makes bmesh importable
+import bmesh
+import pytest
+
+from prt_addon.blender import operators, ui, warnings
+
+
+class _OperatorProperties:
+    """Accepts only the properties the operator really has, with values of the right kind."""
+
+    def __init__(self, idname):
+        self._rna = getattr(getattr(bpy.ops, idname.split(".")[0]), idname.split(".")[1]).get_rna_type()
+        self._values = {}
+
+    def __setattr__(self, name, value):
+        if name.startswith("_"):
+            return object.__setattr__(self, name, value)
+        prop = self._rna.properties.get(name)
+        assert prop is not None, f"operator has no property {name!r}"
+        if prop.type == "ENUM":
+            assert value in {item.identifier for item in prop.enum_items}, f"{name}={value!r} not an item"
+        elif prop.type == "INT":
+            assert isinstance(value, int) and prop.hard_min <= value <= prop.hard_max
+        elif prop.type == "STRING":
+            assert isinstance(value, str)
+        self._values[name] = value
+
+
+class RecordingLayout:
+    """A UILayout stand-in that records every call (kind, text/prop/operator, extras)."""
+
+    def __init__(self, root=None):
+        self.calls = [] if root is None else root.calls
+        self.enabled = True
+        self.active = True
+        self.alert = False
+        self.use_property_split = False
+        self.use_property_decorate = True
+
+    def _child(self, kind):
+        self.calls.append((kind,))
+        return RecordingLayout(self)
+
+    def row(self, **kw):
+        return self._child("row")
+
+    def column(self, **kw):
+        return self._child("column")
+
+    def box(self):
+        return self._child("box")
+
+    def split(self, factor=0.0, **kw):
+        assert 0.0 <= factor <= 1.0
+        return self._child("split")
+
+    def separator(self, **kw):
+        self.calls.append(("separator",))
+
+    def label(self, *, text="", icon="NONE"):
+        assert icon in _ICONS, f"unknown icon {icon!r}"
+        self.calls.append(("label", text))
+
+    def prop(self, data, prop, **kw):
+        assert data.bl_rna.properties.get(prop) is not None, f"{data!r} has no property {prop!r}"
+        if "icon" in kw:
+            assert kw["icon"] in _ICONS
+        self.calls.append(("prop", prop, self.enabled))
+
+    def operator(self, idname, *, text="", icon="NONE"):
+        assert icon in _ICONS, f"unknown icon {icon!r}"
+        props = _OperatorProperties(idname)  # raises for an unknown operator
+        self.calls.append(("operator", idname, text, props))
+        return props
+
+    def progress(self, *, factor=0.0, type="BAR", text=""):
+        assert 0.0 <= factor <= 1.0 and type in {"BAR", "RING"}
+        self.calls.append(("progress", factor, text))
+
+    # queries
+
+    def labels(self):
+        return [c[1] for c in self.calls if c[0] == "label"]
+
+    def operators(self):
+        return [(c[1], c[2], c[3]._values) for c in self.calls if c[0] == "operator"]
+
+    def text(self):
+        return "\n".join(self.labels())
+
+
+_ICONS = set(bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys())
+
+
+def _draw(context=None):
+    panel = type("PanelSelf", (), {})()  # a Panel cannot be made outside Blender: a stand-in self
+    panel.layout = RecordingLayout()
+    warnings.invalidate()
+    ui.PRT_PT_panel.draw(panel, context or bpy.context)
+    return panel.layout
+
+
+def _link(name, bm, location=(0.0, 0.0, 0.0)):
+    mesh = bpy.data.meshes.new(name)
+    bm.to_mesh(mesh)
+    bm.free()
+    for p in mesh.polygons:
+        p.use_smooth = True
+    ob = bpy.data.objects.new(name, mesh)
+    ob.location = location
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+@pytest.fixture
+def scene(addon):
+    addon.prt.samples = 16
+    addon.prt.order = 3
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=16, y_segments=16, size=2.0)
+    floor = _link("Floor", bm)
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=12, v_segments=6, radius=0.4)
+    ball = _link("Ball", bm, (0.0, 0.0, 0.8))
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    for ob in (floor, ball):
+        ob.select_set(True)
+    bpy.context.view_layer.objects.active = floor
+    return addon, floor, ball
+
+
+def test_panel_is_registered_in_the_sidebar_tab(scene):
+    assert ui.PRT_PT_panel.is_registered
+    assert (ui.PRT_PT_panel.bl_space_type, ui.PRT_PT_panel.bl_region_type, ui.PRT_PT_panel.bl_category) == (
+        "VIEW_3D", "UI", "PRT")
+
+
+def test_draw_without_a_bake(scene):
+    layout = _draw()
+    props = [c[1] for c in layout.calls if c[0] == "prop"]
+    for name in ("order", "samples", "transfer", "bounces", "light_model", "seed", "preview", "exclude"):
+        assert name in props
+    ops = layout.operators()
+    assert ("prt.bake", "Bake Selected", {"scope": "SELECTED"}) in ops
+    assert ("prt.bake", "Bake All Visible", {"scope": "VISIBLE"}) in ops
+    assert ("prt.clear", "Clear Bake", {"scope": "SELECTED"}) in ops
+    assert ("prt.add_light", "Add PRT Light", {}) in ops
+    assert "No bake yet" in layout.labels()
+    assert "Band Limit at Order 3" in layout.labels()
+    assert "Warnings" not in layout.labels()
+    bounces = [c for c in layout.calls if c[0] == "prop" and c[1] == "bounces"]
+    assert bounces[0][2] is False  # greyed out unless the transfer is interreflected
+
+
+def test_draw_while_baking_shows_progress_instead_of_buttons(scene):
+    sc, floor, ball = scene
+    job = operators.BakeJob(sc, [floor, ball], slice_seconds=0.0)
+    operators.ACTIVE_JOB = job
+    try:
+        job.start()
+        job.step()
+        assert not job.done
+        layout = _draw()
+        progress = [c for c in layout.calls if c[0] == "progress"]
+        assert len(progress) == 1 and progress[0][1] == job.fraction
+        assert progress[0][2].startswith("PRT bake ")
+        assert not any(idname == "prt.bake" for idname, _t, _v in layout.operators())
+        assert any("Esc cancels" in text for text in layout.labels())
+        settings = [c for c in layout.calls if c[0] == "prop" and c[1] == "order"]
+        assert settings[0][2] is False  # settings are locked while a bake runs
+    finally:
+        job.request_cancel()
+        job.run_to_end()
+        operators.ACTIVE_JOB = None
+    assert job.cancelled
+
+
+def test_draw_after_a_bake_shows_its_figures(scene):
+    sc, *_ = scene
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    data = json.loads(sc.prt.last_bake)
+    layout = _draw()
+    labels = layout.labels()
+    assert "No bake yet" not in labels
+    for name in ("Time", "Rays/s", "Backend", "Skipped receivers", "Standard error"):
+        assert name in labels
+    assert data["backend"] in labels
+    receivers = sum(o["receivers"] for o in data["objects"])
+    skipped = sum(o["skipped"] for o in data["objects"])
+    assert 0 < skipped < receivers  # the ball's top sees no geometry: no rays needed there
+    assert f"{skipped} of {receivers}" in labels
+    assert "Warnings" not in labels
+
+
+def test_draw_with_a_stale_bake_lists_the_warning(scene):
+    _sc, _floor, ball = scene
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    ball.location.x += 0.3
+    bpy.context.view_layer.update()
+    text = _draw().text()
+    assert "Warnings" in text
+    assert "The bake of 'Ball' is stale" in text.replace("\n", " ")
+
+
+def test_coarse_mesh_warning_offers_the_subdivide_button(scene):
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=1, y_segments=1, size=5.0)
+    _link("Ground", bm, (0.0, 0.0, -0.05))
+    layout = _draw()
+    subdivide = [(t, v) for idname, t, v in layout.operators() if idname == "prt.subdivide_for_bake"]
+    assert subdivide and subdivide[0][1]["object_name"] == "Ground" and subdivide[0][1]["levels"] >= 1
+
+
+def test_missing_embreex_is_said_in_the_panel(scene, monkeypatch):
+    monkeypatch.setattr(ui, "embreex_available", lambda: False)
+    assert "embreex not found: bakes use" in _draw().labels()
+    monkeypatch.setattr(ui, "embreex_available", lambda: True)
+    assert "embreex not found: bakes use" not in _draw().labels()
+
+
+def test_a_broken_last_bake_record_draws_as_no_bake(scene):
+    sc, *_ = scene
+    sc.prt.last_bake = "{not json"
+    assert "No bake yet" in _draw().labels()
+
+
+def test_band_limit_row_per_light(scene):
+    sc, *_ = scene
+    layout = _draw()
+    labels = layout.labels()
+    assert "Band Limit at Order 3" in labels and "PRT Light" in labels
+    held = [t for t in labels if t.endswith("% held") or "% held," in t]
+    assert len(held) == 1
+    sc.prt.order = 8
+    held8 = [t for t in _draw().labels() if "% held" in t]
+    assert int(held8[0].split("%")[0]) > int(held[0].split("%")[0])  # more bands hold more
+
+
+def test_long_messages_wrap():
+    lines = ui._wrap(bpy.context, "word " * 40)
+    assert len(lines) > 1 and all(len(line) <= ui.DEFAULT_WRAP for line in lines)
