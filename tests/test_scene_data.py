@@ -396,10 +396,10 @@ def test_empty_mesh_and_faceless_mesh_are_refused(empty_scene):
 def test_non_finite_coordinates_are_refused_for_receivers_and_occluders(empty_scene):
     ob = _flat_cube()
     ob.data.vertices[3].co.x = float("nan")
-    with pytest.raises(PRTBakeError, match=r"Object 'Cube' has non-finite vertex coordinates"):
+    with pytest.raises(PRTBakeError, match=r"Object 'Cube' has non-finite or overflowing vertex coordinates"):
         sd.validate_receiver(ob, _depsgraph())
     floor = _flat_cube("Floor", location=(5, 0, 0))
-    with pytest.raises(PRTBakeError, match=r"Object 'Cube' has non-finite"):
+    with pytest.raises(PRTBakeError, match=r"Object 'Cube' has non-finite or overflowing"):
         _extract([floor])
 
 

@@ -45,6 +45,19 @@ DEFORM_ONLY_MODIFIERS = frozenset({
 })
 
 
+#: World coordinates beyond this are treated as overflowed (Blender clamps ``co = inf`` to FLT_MAX).
+MAX_COORDINATE = 1e20
+
+
+def _bad_coordinates(*arrays) -> bool:
+    return any(not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_COORDINATE) for a in arrays)
+
+
+def _non_finite_message(name: str) -> str:
+    return (f"Object '{name}' has non-finite or overflowing vertex coordinates or transform "
+            f"(NaN, infinity or beyond ±{MAX_COORDINATE:.0e}); fix them before baking.")
+
+
 class PRTBakeError(Exception):
     """A bake that cannot run; the message is one sentence naming the object and the cause."""
 
@@ -301,10 +314,8 @@ def validate_receiver(obj, depsgraph) -> None:
         raise PRTBakeError(f"Object '{obj.name}' has an empty mesh; there is nothing to bake.")
     if len(mesh.polygons) == 0:
         raise PRTBakeError(f"Object '{obj.name}' has no faces, so it has no surface to bake.")
-    if not np.all(np.isfinite(mesh_positions(mesh))) or not np.all(np.isfinite(np.array(obj.matrix_world))):
-        raise PRTBakeError(
-            f"Object '{obj.name}' has non-finite vertex coordinates or transform (NaN or infinity); "
-            f"fix them before baking.")
+    if _bad_coordinates(mesh_positions(mesh), np.array(obj.matrix_world)):
+        raise PRTBakeError(_non_finite_message(obj.name))
     evaluated = obj.evaluated_get(depsgraph).data
     same = (len(evaluated.vertices) == len(mesh.vertices) and len(evaluated.loops) == len(mesh.loops)
             and len(evaluated.polygons) == len(mesh.polygons)
@@ -387,10 +398,8 @@ def extract(depsgraph, objects) -> SceneArrays:
     def add_rows(rows: MeshRows, matrix, name: str, table: np.ndarray, occludes: bool):
         nonlocal count
         p, n, t = to_world(rows, matrix)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
-            raise PRTBakeError(
-                f"Object '{name}' has non-finite vertex coordinates or transform (NaN or infinity); "
-                f"fix them before baking.")
+        if _bad_coordinates(p, n):
+            raise PRTBakeError(_non_finite_message(name))
         start = count
         positions.append(p)
         normals.append(n)

@@ -1,0 +1,447 @@
+"""bake_objects / clear_objects on real scenes: transforms, occluder set, backends, all-or-nothing,
+cancel, bad inputs, report, staleness and undo."""
+
+import json
+
+import bpy
+import numpy as np
+import pytest
+
+from prt_addon.blender import bake, layout
+from prt_addon.blender import scene_data as sd
+from prt_addon.blender.bake import PRTBakeError
+from prt_addon.core import sh
+from prt_addon.core.transfer import BakeCancelled
+
+SHADOWED = {"order": 3, "samples": 32, "transfer": "SHADOWED", "seed": 3}
+
+
+def _floor(name="Floor", size=4.0, cuts=3):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=cuts, y_subdivisions=cuts, size=size)
+    ob = bpy.context.object
+    ob.name = ob.data.name = name
+    return ob
+
+
+def _sphere(name="Ball", location=(0.0, 0.0, 0.8), radius=0.5, jitter=0.0):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=5, radius=radius, location=location)
+    ob = bpy.context.object
+    ob.name = ob.data.name = name
+    if jitter:
+        co = sd.mesh_positions(ob.data).astype(np.float64)
+        co += np.random.default_rng(11).uniform(-jitter, jitter, co.shape)
+        ob.data.vertices.foreach_set("co", co.astype(np.float32).ravel())
+    for polygon in ob.data.polygons:
+        polygon.use_smooth = True
+    ob.data.update()
+    return ob
+
+
+def _state(ob):
+    """Everything the bake may write on ``ob``'s mesh, as comparable bytes."""
+    snap = layout.snapshot(ob.data)
+    return (snap["meta"], [(n, d, v.tobytes()) for n, d, v in snap["attributes"]],
+            snap["active"], snap["default"])
+
+
+def _transfer(ob):
+    return layout.read_transfer(ob.data)[0]
+
+
+# --------------------------------------------------------------------------- basic bakes
+
+
+def test_unshadowed_bake_is_the_clamped_cosine(addon):
+    floor = _floor()
+    ball = _sphere()
+    report = bake.bake_objects(addon, [floor, ball], settings={"order": 4, "transfer": "UNSHADOWED"})
+    assert report.rays == 0
+    normals = np.empty(3 * len(ball.data.vertices), np.float32)
+    ball.data.vertex_normals.foreach_get("vector", normals)
+    expected = sh.clamped_cosine_coeffs(normals.reshape(-1, 3).astype(np.float64), 4)
+    # float32 storage of the normals and of the result: 1e-6.
+    assert np.allclose(_transfer(ball), expected, atol=1e-6)
+    meta = layout.read_meta(floor.data)
+    assert meta["domain"] == "CORNER" and layout.read_meta(ball.data)["domain"] == "POINT"
+
+
+def test_shadowed_bake_matches_the_analytic_cap_under_a_ball(addon):
+    floor = _floor(cuts=4)  # 5 × 5 vertices: one at the origin, under the ball
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, radius=0.5, location=(0, 0, 0.8))
+    report = bake.bake_objects(addon, [floor], settings={**SHADOWED, "samples": 256})
+    t = _transfer(floor)
+    corners = sd.mesh_positions(floor.data)[sd.corner_verts(floor.data)]
+    centre = np.argmin(np.linalg.norm(corners, axis=1))
+    assert np.linalg.norm(corners[centre]) < 1e-6
+    y00 = sh.clamped_cosine_coeffs(np.array([[0.0, 0.0, 1.0]]), 3)[0, 0]
+    # A cap of half-angle α straight overhead hides sin²α of the cosine-weighted hemisphere;
+    # sin α = r/d = 0.5/0.8. Tolerance: 3 standard errors (as reported) plus 1 % for the
+    # 32-segment polygon standing in for the sphere.
+    visible = t[centre, 0] / y00
+    stderr = report.objects[0].stderr_max_rel
+    assert 0.0 < stderr < 0.2
+    assert abs(visible - (1.0 - 0.625 ** 2)) < 3.0 * stderr + 0.01
+    assert report.rays > 0 and report.objects[0].backend == "embreex"
+    summary = json.loads(addon.prt.last_bake)
+    assert summary["rays"] == report.rays and summary["objects"][0]["name"] == "Floor"
+    assert summary["settings"]["samples"] == 256
+
+
+def test_settings_default_to_scene_prt(addon):
+    floor = _floor()
+    addon.prt.order = 2
+    addon.prt.samples = 8
+    addon.prt.transfer = "SHADOWED"
+    addon.prt.seed = 5
+    report = bake.bake_objects(addon, [floor])
+    meta = layout.read_meta(floor.data)
+    assert (meta["order"], meta["samples"], meta["transfer"], meta["seed"]) == (2, 8, "SHADOWED", 5)
+    assert report.settings["order"] == 2 and layout.read_meta(floor.data)["attributes"] == ["prt_t0"]
+
+
+def test_bad_settings_are_refused(addon):
+    floor = _floor()
+    with pytest.raises(PRTBakeError, match="SH order must be between 1 and 32, not 0"):
+        bake.bake_objects(addon, [floor], settings={"order": 0})
+    with pytest.raises(PRTBakeError, match="transfer type must be one of"):
+        bake.bake_objects(addon, [floor], settings={"transfer": "GLOSSY"})
+    assert not layout.has_transfer(floor.data)
+
+
+def test_non_meshes_are_ignored_by_name(addon):
+    floor = _floor()
+    bpy.ops.object.light_add(type="POINT", location=(0, 0, 2))
+    light = bpy.context.object
+    bpy.ops.object.text_add()
+    text = bpy.context.object
+    report = bake.bake_objects(addon, [floor, light, text], settings={"order": 2, "transfer": "UNSHADOWED"})
+    assert report.ignored == [light.name, text.name]
+    assert [o.name for o in report.objects] == ["Floor"]
+    with pytest.raises(PRTBakeError, match=r"no mesh objects to bake \(ignored: Point, Text\)"):
+        bake.bake_objects(addon, [light, text])
+
+
+def test_loose_vertices_bake_to_zero(addon):
+    mesh = bpy.data.meshes.new("Loose")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0), (3, 3, 3)], [], [(0, 1, 2)])
+    for polygon in mesh.polygons:
+        polygon.use_smooth = True
+    ob = bpy.data.objects.new("Loose", mesh)
+    addon.collection.objects.link(ob)
+    report = bake.bake_objects(addon, [ob], settings={"order": 2, "transfer": "UNSHADOWED"})
+    t = _transfer(ob)
+    assert np.array_equal(t[3], np.zeros(4)) and t[0, 0] > 0.28
+    assert report.objects[0].no_normal == 1
+
+
+# --------------------------------------------------------------------------- transforms and occluders
+
+
+def _bake_receiver(build, settings=SHADOWED):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    _floor(cuts=4)
+    _sphere("Blocker", location=(0.6, 0.3, 1.3), radius=0.4)
+    ob = build()
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [ob], settings=settings)
+    return _transfer(ob)
+
+
+def _applied(name, matrix, base):
+    mesh = base.data.copy()
+    mesh.name = name
+    mesh.transform(matrix)
+    if np.linalg.det(np.array(matrix)[:3, :3]) < 0:
+        mesh.flip_normals()
+    ob = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.data.objects.remove(base)
+    return ob
+
+
+def test_mirrored_object_bakes_like_the_equivalent_unmirrored_mesh(addon):
+    matrix = None
+
+    def mirrored():
+        nonlocal matrix
+        ob = _sphere("Receiver", location=(0.0, 0.0, 0.0), jitter=0.05)
+        ob.location = (-0.3, 0.2, 0.55)
+        ob.scale = (-1.0, 1.0, 1.0)
+        ob.rotation_euler = (0.0, 0.0, 0.4)
+        bpy.context.view_layer.update()
+        matrix = ob.matrix_world.copy()
+        return ob
+
+    def unmirrored():
+        base = _sphere("Receiver", location=(0.0, 0.0, 0.0), jitter=0.05)
+        return _applied("Receiver", matrix, base)
+
+    a = _bake_receiver(mirrored)
+    b = _bake_receiver(unmirrored)
+    # Same rows in the same order and the same seed: the only difference is float round-off in
+    # the world positions (≈1e-7 m), which moves each ray by as much; no ray of this scene grazes
+    # an edge that closely (the bake is deterministic), so the transfer agrees to float32
+    # storage (1e-6; measured 7e-8). A wrong normal or winding would change it by > 1e-2.
+    assert np.allclose(a, b, atol=1e-6)
+    assert np.ptp(a[:, 0]) > 0.1  # the receiver is really shadowed (not a trivial constant)
+
+
+def test_parented_object_bakes_like_its_world_placement(addon):
+    matrix = None
+
+    def parented():
+        nonlocal matrix
+        parent = bpy.data.objects.new("Rig", None)
+        bpy.context.scene.collection.objects.link(parent)
+        parent.location = (0.2, -0.1, 0.3)
+        parent.rotation_euler = (0.2, 0.0, 0.7)
+        parent.scale = (1.5, 1.5, 1.5)
+        ob = _sphere("Receiver", location=(0.0, 0.0, 0.0), jitter=0.05)
+        ob.parent = parent
+        ob.location = (-0.3, 0.2, 0.2)
+        bpy.context.view_layer.update()
+        matrix = ob.matrix_world.copy()
+        return ob
+
+    def placed():
+        ob = _sphere("Receiver", location=(0.0, 0.0, 0.0), jitter=0.05)
+        ob.matrix_world = matrix
+        return ob
+
+    a = _bake_receiver(parented)
+    b = _bake_receiver(placed)
+    assert np.allclose(a, b, atol=1e-6)  # tolerance as in the mirrored test (measured 3e-8)
+
+
+def test_lights_do_not_occlude(addon):
+    floor = _floor()
+    bake.bake_objects(addon, [floor], settings=SHADOWED)
+    before = _transfer(floor)
+    for kind, z in (("POINT", 0.5), ("AREA", 1.0), ("SPOT", 1.5), ("SUN", 2.0)):
+        bpy.ops.object.light_add(type=kind, location=(0, 0, z))
+    bpy.ops.object.camera_add(location=(0, 0, 0.3))
+    bpy.ops.object.empty_add(location=(0, 0, 0.2))
+    bake.bake_objects(addon, [floor], settings=SHADOWED)
+    assert np.array_equal(_transfer(floor), before)
+
+
+def test_bvhtree_and_embreex_agree(addon):
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    settings = {"order": 3, "samples": 32, "transfer": "SHADOWED", "seed": 1}
+    r1 = bake.bake_objects(addon, [floor, ball], settings=settings, backend="embreex")
+    a = [_transfer(floor), _transfer(ball)]
+    r2 = bake.bake_objects(addon, [floor, ball], settings=settings, backend="bvhtree")
+    b = [_transfer(floor), _transfer(ball)]
+    assert r1.backend == "embreex" and r2.backend == "bvhtree"
+    assert {o.backend for o in r2.objects} == {"bvhtree"}
+    assert r1.rays == r2.rays
+    # Same rays in float32: both are exact two-sided tests, so visibility can differ only for a
+    # ray grazing an edge; we require equality to float32 storage (1e-6) everywhere.
+    for x, y in zip(a, b):
+        assert np.allclose(x, y, atol=1e-6)
+
+
+def test_interreflected_bake_brightens_and_stores_its_settings(addon):
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    bake.bake_objects(addon, [floor, ball], settings=SHADOWED)
+    shadowed = _transfer(floor)
+    report = bake.bake_objects(addon, [floor, ball], settings={**SHADOWED, "transfer": "INTERREFLECTED", "bounces": 2})
+    lit = _transfer(floor)
+    # Grey albedo 0.8 (no materials): one channel; bounce light adds DC energy where occluded.
+    assert lit.shape == shadowed.shape
+    assert np.all(lit[:, 0] >= shadowed[:, 0] - 1e-12) and np.any(lit[:, 0] > shadowed[:, 0] + 1e-3)
+    meta = layout.read_meta(floor.data)
+    assert meta["transfer"] == "INTERREFLECTED" and meta["bounces"] == 2
+    assert any("one pass" in note for note in report.notes)
+
+
+# --------------------------------------------------------------------------- all or nothing
+
+
+def _five(addon):
+    objects = [_sphere(f"Ball{k}", location=(1.2 * k, 0.0, 0.8)) for k in range(5)]
+    _floor(size=12.0)
+    bake.bake_objects(addon, objects, settings={"order": 2, "transfer": "UNSHADOWED"})
+    return objects, [_state(ob) for ob in objects]
+
+
+def test_validation_error_on_the_third_of_five_changes_none(addon):
+    objects, before = _five(addon)
+    objects[2].modifiers.new("Subdivision", "SUBSURF")
+    last = addon.prt.last_bake
+    with pytest.raises(PRTBakeError, match="Object 'Ball2': the modifier 'Subdivision' changes its topology"):
+        bake.bake_objects(addon, objects, settings=SHADOWED)
+    assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
+
+
+def test_compute_error_on_the_third_of_five_changes_none(addon, monkeypatch):
+    objects, before = _five(addon)
+    from prt_addon.core import transfer as core_transfer
+
+    real = core_transfer.bake_transfer
+    calls = []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("simulated failure in the third object")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(core_transfer, "bake_transfer", failing)
+    with pytest.raises(RuntimeError, match="third object"):
+        bake.bake_objects(addon, objects, settings=SHADOWED)
+    assert len(calls) == 3
+    assert [_state(ob) for ob in objects] == before
+
+
+def test_write_error_on_the_third_of_five_restores_the_first_two(addon, monkeypatch):
+    objects, before = _five(addon)
+    real = layout.write_transfer
+    calls = []
+
+    def failing(mesh, transfer, meta):
+        calls.append(mesh.name)
+        if len(calls) == 3:
+            raise layout.LayoutError(f"Mesh '{mesh.name}': simulated write failure.")
+        return real(mesh, transfer, meta)
+
+    monkeypatch.setattr(layout, "write_transfer", failing)
+    with pytest.raises(PRTBakeError, match="Mesh 'Ball2': simulated write failure"):
+        bake.bake_objects(addon, objects, settings=SHADOWED)
+    assert calls == ["Ball0", "Ball1", "Ball2"]
+    assert [_state(ob) for ob in objects] == before
+
+
+def test_cancel_changes_none(addon):
+    objects, before = _five(addon)
+    last = addon.prt.last_bake
+    polls = []
+
+    def cancel():
+        polls.append(1)
+        return len(polls) > 4  # flips during the bake, after a few objects have been computed
+
+    with pytest.raises(BakeCancelled):
+        bake.bake_objects(addon, objects, settings={**SHADOWED, "samples": 64}, cancel=cancel)
+    assert len(polls) > 4
+    assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
+
+
+def test_progress_is_monotonic_and_reaches_one(addon):
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    seen = []
+    bake.bake_objects(addon, [floor, ball], settings=SHADOWED, progress=lambda f, r=0.0: seen.append(f))
+    assert seen and seen[-1] == pytest.approx(1.0)
+    assert all(b >= a - 1e-12 for a, b in zip(seen, seen[1:]))
+
+
+# --------------------------------------------------------------------------- bad inputs
+
+
+def _assert_refused(addon, objects, pattern):
+    before = [_state(ob) for ob in objects if ob.type == "MESH"]
+    with pytest.raises(PRTBakeError, match=pattern):
+        bake.bake_objects(addon, objects, settings=SHADOWED)
+    assert [_state(ob) for ob in objects if ob.type == "MESH"] == before
+
+
+def test_bad_inputs_name_the_object_and_write_nothing(addon):
+    floor = _floor()
+    twin = bpy.data.objects.new("Twin", floor.data)
+    addon.collection.objects.link(twin)
+    _assert_refused(addon, [floor], r"Object 'Floor' shares its mesh 'Floor' with 'Twin'")
+    bpy.data.objects.remove(twin)
+    empty = bpy.data.objects.new("Nothing", bpy.data.meshes.new("Nothing"))
+    addon.collection.objects.link(empty)
+    _assert_refused(addon, [floor, empty], r"Object 'Nothing' has an empty mesh")
+    ball = _sphere()
+    co = sd.mesh_positions(ball.data)
+    bad = co.copy()
+    bad[0, 2] = np.inf
+    ball.data.vertices.foreach_set("co", bad.ravel())
+    _assert_refused(addon, [floor, ball], r"Object 'Ball' has non-finite or overflowing vertex coordinates")
+    ball.data.vertices[0].co.z = float("inf")  # Blender clamps this to FLT_MAX, still refused
+    assert np.isfinite(sd.mesh_positions(ball.data)[0, 2])
+    _assert_refused(addon, [floor, ball], r"Object 'Ball' has non-finite or overflowing")
+    ball.data.vertices.foreach_set("co", co.ravel())
+    bpy.context.view_layer.objects.active = ball
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        _assert_refused(addon, [floor, ball], r"Object 'Ball' is in Edit Mode")
+        with pytest.raises(PRTBakeError, match="Object 'Ball' is in Edit Mode"):
+            bake.clear_objects([ball])
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    assert not layout.has_transfer(floor.data) and not layout.has_transfer(ball.data)
+
+
+def test_nan_in_an_occluder_is_refused_naming_it(addon):
+    floor = _floor()
+    ball = _sphere()
+    ball.data.vertices[0].co.x = float("nan")
+    _assert_refused(addon, [floor], r"Object 'Ball' has non-finite or overflowing vertex coordinates")
+
+
+def test_library_linked_object_is_refused(addon, tmp_path):
+    _sphere("LibBall")
+    path = str(tmp_path / "lib.blend")
+    bpy.data.libraries.write(path, {bpy.data.objects["LibBall"]})
+    bpy.data.objects.remove(bpy.data.objects["LibBall"])
+    with bpy.data.libraries.load(path, link=True) as (_src, dst):
+        dst.objects = ["LibBall"]
+    linked = dst.objects[0]
+    addon.collection.objects.link(linked)
+    floor = _floor()
+    _assert_refused(addon, [floor, linked], r"Object 'LibBall': its mesh 'LibBall' is linked from")
+    with pytest.raises(PRTBakeError, match="linked from a library"):
+        bake.clear_objects([linked])
+
+
+# --------------------------------------------------------------------------- clear, staleness, undo
+
+
+def test_clear_objects(addon):
+    floor = _floor()
+    ball = _sphere()
+    bake.bake_objects(addon, [floor, ball], settings={"order": 2, "transfer": "UNSHADOWED"})
+    assert bake.clear_objects([floor, ball]) == ["Floor", "Ball"]
+    assert not layout.has_transfer(floor.data) and not layout.has_transfer(ball.data)
+    assert not [a.name for a in floor.data.attributes if a.name.startswith("prt_")]
+    assert bake.clear_objects([floor]) == []
+
+
+def test_staleness_follows_object_mesh_and_occluder_changes(addon):
+    floor = _floor()
+    ball = _sphere()
+    bake.bake_objects(addon, [floor, ball], settings=SHADOWED)
+    assert bake.staleness(addon, floor, layout.read_meta(floor.data)) is None
+    bpy.ops.object.light_add(type="POINT", location=(0, 0, 3))
+    bpy.context.object.location.x = 1.0
+    bpy.context.view_layer.update()
+    assert bake.staleness(addon, floor, layout.read_meta(floor.data)) is None  # lights don't matter
+    ball.location.x += 0.25
+    bpy.context.view_layer.update()
+    assert "moved" in bake.staleness(addon, ball, layout.read_meta(ball.data))
+    assert "shadow it changed" in bake.staleness(addon, floor, layout.read_meta(floor.data))
+    ball.location.x -= 0.25
+    floor.data.vertices[0].co.z += 0.1
+    floor.data.update()
+    bpy.context.view_layer.update()
+    assert "mesh changed" in bake.staleness(addon, floor, layout.read_meta(floor.data))
+
+
+def test_undo_and_redo_after_bake(addon):
+    """Headless undo works with the bpy module once steps are pushed (ed.undo_push)."""
+    floor = _floor()
+    bpy.ops.ed.undo_push(message="before bake")
+    bake.bake_objects(addon, [floor], settings=SHADOWED)
+    baked = _transfer(bpy.data.objects["Floor"])
+    bpy.ops.ed.undo_push(message="PRT bake")
+    assert bpy.ops.ed.undo() == {"FINISHED"}
+    assert not layout.has_transfer(bpy.data.objects["Floor"].data)
+    assert bpy.ops.ed.redo() == {"FINISHED"}
+    assert np.array_equal(_transfer(bpy.data.objects["Floor"]), baked)
