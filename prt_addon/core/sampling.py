@@ -90,6 +90,8 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice
     precomputed ``r2_lattice(samples)``. Every direction has ``n·ω > 0`` before the float32 cast.
     """
     n = np.asarray(normals, dtype=np.float64)
+    if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
+        raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
     lat = r2_lattice(samples) if lattice is None else lattice
     s1, k = receiver_shifts(seed, ids)
     u1 = lat[None, :, 0] + s1[:, None]
