@@ -1,0 +1,266 @@
+"""The scene's own lights and World → core light descriptions (``core/lights.py``).
+
+What counts (so a Cycles or EEVEE render of the same scene is the reference):
+
+* **Point** lights that are visible in the view layer (``visible_get``) and not disabled for
+  renders (``hide_render``): a sphere light at the object's world-space location, radius
+  ``shadow_soft_size``, power ``energy`` [W], colour ``color``. Radius 0 is the point limit.
+  Soft Falloff is *not* modelled (``SOFT_FALLOFF_MODELLED``): turn it off for a 1–3 % closer
+  match near the light (``warnings.py`` says so per light).
+* **Sun** lights (same visibility rule): direction = the object's world +Z (a Sun shines down
+  its local −Z), strength ``energy`` [W/m²], angular diameter ``angle``.
+* **Spot** and **Area** lights are not PRT lights (a cone or a rectangle is not a zonal cap):
+  they are left out and named in :attr:`SceneLights.notes`.
+* The **World**: its Background node's Color × Strength when the Color is unlinked; an
+  Environment Texture (equirectangular image, optionally behind a Mapping node whose rotation is
+  applied) projected to SH; anything else is left out with a note. No World: black.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core import lights as core_lights
+
+SOFT_FALLOFF_MODELLED = False
+ENV_MAX_WIDTH = 512  # larger environment images are box-filtered down before projection
+
+_env_cache: dict = {}
+
+
+@dataclass
+class SceneLights:
+    """Light descriptions of one scene at one SH order."""
+
+    order: int
+    spheres: list = field(default_factory=list)  # core SphereLight, in sphere_names order
+    sphere_names: list = field(default_factory=list)  # object names (driver targets)
+    suns: list = field(default_factory=list)
+    world: np.ndarray | None = None  # (n², 3) or None
+    notes: list = field(default_factory=list)
+
+    def distant(self) -> np.ndarray:
+        """Sun + World coefficients (n², 3): what every shading point shares."""
+        return core_lights.project_distant(self.order, (), self.suns, self.world)
+
+
+def _counts(ob, view_layer) -> bool:
+    try:
+        visible = ob.visible_get(view_layer=view_layer) if view_layer is not None else ob.visible_get()
+    except (RuntimeError, TypeError):
+        visible = not ob.hide_get() and not ob.hide_viewport
+    return bool(visible) and not ob.hide_render
+
+
+def light_objects(scene, view_layer=None):
+    """Light objects of ``scene`` that count (visible, enabled), sorted by name."""
+    if view_layer is None:
+        view_layer = scene.view_layers[0] if len(scene.view_layers) else None
+    obs = [ob for ob in scene.objects if ob.type == "LIGHT" and _counts(ob, view_layer)]
+    return sorted(obs, key=lambda ob: ob.name)
+
+
+def sphere_light(ob) -> core_lights.SphereLight:
+    data = ob.data
+    return core_lights.SphereLight(
+        position=np.array(ob.matrix_world.translation, dtype=np.float64),
+        radius=float(data.shadow_soft_size),
+        power=float(data.energy),
+        color=np.array(data.color[:3], dtype=np.float64),
+        name=ob.name,
+        soft_falloff=bool(getattr(data, "use_soft_falloff", False)),
+    )
+
+
+def sun_light(ob) -> core_lights.SunLight:
+    data = ob.data
+    z = np.array(ob.matrix_world.to_3x3().col[2], dtype=np.float64)
+    return core_lights.SunLight(
+        direction=z,
+        angle=float(data.angle),
+        strength=float(data.energy),
+        color=np.array(data.color[:3], dtype=np.float64),
+        name=ob.name,
+    )
+
+
+def collect(scene, order: int, view_layer=None) -> SceneLights:
+    """Every PRT light of ``scene`` at SH ``order`` (see module docstring for what counts)."""
+    out = SceneLights(order=int(order))
+    for ob in light_objects(scene, view_layer):
+        kind = ob.data.type
+        try:
+            if kind == "POINT":
+                out.spheres.append(sphere_light(ob))
+                out.sphere_names.append(ob.name)
+            elif kind == "SUN":
+                out.suns.append(sun_light(ob))
+            else:
+                out.notes.append(f"{kind.title()} light '{ob.name}' is not a PRT light (only Point and "
+                                 f"Sun lights and the World are); it is left out of the preview.")
+        except ValueError as exc:
+            out.notes.append(f"Light '{ob.name}' is left out: {exc}.")
+    out.world = world_sh(scene.world, order, out.notes)
+    return out
+
+
+# --------------------------------------------------------------------------- World
+
+
+def _background(world):
+    tree = getattr(world, "node_tree", None)
+    if tree is None:
+        return None
+    outputs = [n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld"]
+    output = next((n for n in outputs if n.is_active_output), outputs[0] if outputs else None)
+    if output is None:
+        return None
+    surface = output.inputs.get("Surface")
+    if surface is None or not surface.is_linked:
+        return None
+    return surface.links[0].from_node
+
+
+def _rgb_socket(socket) -> np.ndarray:
+    return np.array(socket.default_value[:3], dtype=np.float64)
+
+
+def world_sh(world, order: int, notes: list | None = None) -> np.ndarray | None:
+    """The World's radiance as SH (n², 3), or ``None`` when it is black or absent."""
+    notes = notes if notes is not None else []
+    if world is None:
+        return None
+    bg = _background(world)
+    if bg is None:
+        if getattr(world, "node_tree", None) is None:
+            return core_lights.world_sh(np.array(world.color[:3]), 1.0, order)
+        return None
+    if bg.bl_idname != "ShaderNodeBackground":
+        notes.append(f"World '{world.name}': its output is a '{bg.name}' node, not a Background; "
+                     f"the World is left out of the preview.")
+        return None
+    strength_socket = bg.inputs["Strength"]
+    if strength_socket.is_linked:
+        notes.append(f"World '{world.name}': a linked Strength is not evaluated; 1 is used.")
+        strength = 1.0
+    else:
+        strength = max(float(strength_socket.default_value), 0.0)
+    color = bg.inputs["Color"]
+    if not color.is_linked:
+        return core_lights.world_sh(_rgb_socket(color), strength, order)
+    source = color.links[0].from_node
+    if source.bl_idname == "ShaderNodeTexEnvironment" and source.image is not None:
+        if source.projection != "EQUIRECTANGULAR":
+            notes.append(f"World '{world.name}': only equirectangular environment images are "
+                         f"projected; the World is left out.")
+            return None
+        rotation = _mapping_rotation(source, world, notes)
+        return _environment_sh(source.image, order, rotation, strength, notes)
+    notes.append(f"World '{world.name}': Color comes from a '{source.name}' node, which is not "
+                 f"evaluated; the World is left out of the preview.")
+    return None
+
+
+def _mapping_rotation(env_node, world, notes):
+    vector = env_node.inputs.get("Vector")
+    if vector is None or not vector.is_linked:
+        return None
+    node = vector.links[0].from_node
+    if node.bl_idname != "ShaderNodeMapping":
+        if node.bl_idname != "ShaderNodeTexCoord":
+            notes.append(f"World '{world.name}': the environment's Vector comes from '{node.name}', "
+                         f"which is not evaluated; no rotation is applied.")
+        return None
+    from mathutils import Euler
+
+    rot = node.inputs.get("Rotation")
+    if rot is None or rot.is_linked:
+        return None
+    m = np.array(Euler(rot.default_value[:3], "XYZ").to_matrix(), dtype=np.float64)
+    return m.T if node.vector_type in ("TEXTURE",) else m
+
+
+def image_pixels(image) -> np.ndarray | None:
+    """Linear RGB pixels (H, W, 3) of ``image`` (row 0 at the bottom), or ``None``."""
+    w, h = (int(s) for s in image.size)
+    if w == 0 or h == 0:
+        return None
+    px = np.empty(w * h * image.channels, dtype=np.float32)
+    image.pixels.foreach_get(px)
+    px = px.reshape(h, w, image.channels).astype(np.float64)
+    if px.shape[2] < 3:
+        px = np.repeat(px[:, :, :1], 3, axis=2)
+    rgb = px[:, :, :3]
+    if not image.is_float and image.colorspace_settings.name == "sRGB":
+        rgb = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    return rgb
+
+
+def _downsample(rgb: np.ndarray) -> np.ndarray:
+    """Box-filter by integer factors until the width is at most ``ENV_MAX_WIDTH``."""
+    h, w = rgb.shape[:2]
+    f = 1
+    while w // f > ENV_MAX_WIDTH:
+        f *= 2
+    if f == 1:
+        return rgb
+    hh, ww = h // f, w // f
+    if hh == 0:
+        return rgb
+    # Rows are weighted by their solid angle inside each block so the projection stays unbiased.
+    from ..core.lights import equirect_solid_angles
+
+    wts = equirect_solid_angles(h, w)[: hh * f, : ww * f, None]
+    block = (rgb[: hh * f, : ww * f] * wts).reshape(hh, f, ww, f, 3).sum(axis=(1, 3))
+    norm = wts.reshape(hh, f, ww, f, 1).sum(axis=(1, 3))
+    return block / np.maximum(norm, 1e-300)
+
+
+def _environment_sh(image, order, rotation, strength, notes):
+    key = (image.name_full, tuple(image.size), int(order), None if rotation is None else rotation.tobytes(),
+           float(strength), image.is_dirty)
+    hit = _env_cache.get(key)
+    if hit is not None:
+        return hit
+    rgb = image_pixels(image)
+    if rgb is None:
+        notes.append(f"Environment image '{image.name}' has no pixels; the World is left out.")
+        return None
+    coeffs = core_lights.equirect_sh(_downsample(rgb), order, rotation=rotation, strength=strength)
+    _env_cache.clear()
+    _env_cache[key] = coeffs
+    return coeffs
+
+
+def signature(scene, view_layer=None) -> tuple:
+    """A cheap, hashable fingerprint of everything :func:`collect` reads (for change checks)."""
+    parts = []
+    for ob in light_objects(scene, view_layer):
+        d = ob.data
+        parts.append((ob.name, d.type, tuple(round(v, 9) for row in ob.matrix_world for v in row),
+                      float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
+                      float(getattr(d, "angle", 0.0))))
+    world = scene.world
+    if world is not None:
+        bg = _background(world)
+        if bg is not None:
+            vals = []
+            for s in bg.inputs:
+                if s.is_linked:
+                    vals.append(("linked", s.links[0].from_node.name))
+                elif hasattr(s, "default_value"):
+                    v = s.default_value
+                    vals.append(tuple(v) if hasattr(v, "__len__") else float(v))
+            env = [n for n in world.node_tree.nodes if n.bl_idname in ("ShaderNodeTexEnvironment", "ShaderNodeMapping")]
+            for n in env:
+                if n.bl_idname == "ShaderNodeMapping":
+                    vals.append(tuple(tuple(s.default_value) for s in n.inputs if hasattr(s, "default_value")
+                                      and hasattr(s.default_value, "__len__")))
+                else:
+                    vals.append((n.image.name_full if n.image else "", n.projection))
+            parts.append(("world", world.name, tuple(vals)))
+        else:
+            parts.append(("world", world.name, tuple(world.color)))
+    return tuple(parts)
