@@ -8,9 +8,10 @@ the ray backend in use, and the warnings (a coarse mesh gets a one-click Subdivi
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
 import math
+import sys
 import textwrap
 
 import bpy
@@ -22,7 +23,14 @@ DEFAULT_WRAP = 40
 
 
 def embreex_available() -> bool:
-    return importlib.util.find_spec("embreex") is not None
+    """True if embreex imports (a wheel for another platform or Python is found but fails)."""
+    if "embreex" in sys.modules:
+        return True
+    try:
+        importlib.import_module("embreex")
+    except ImportError:
+        return False
+    return True
 
 
 def last_bake(scene) -> dict:
