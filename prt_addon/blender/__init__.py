@@ -10,6 +10,9 @@ import bpy
 
 _MODULES = (
     "properties",
+    "scene_lights",
+    "preview",
+    "handlers",
     "operators",
     "ui",
 )
