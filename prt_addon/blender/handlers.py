@@ -1,0 +1,149 @@
+"""Persistent handlers that keep the PRT preview live (DISTANT projection, CPU preview).
+
+* ``depsgraph_update_post`` and ``frame_change_post``: when the preview is on and something the
+  preview reads changed (a light's transform, power, colour, radius, angle or visibility; the
+  World; a baked object's transform or bake), write the distant inputs (Sun, World, DISTANT
+  Point lights, once per baked object at its centre) and the CPU preview; when the *structure*
+  changed (lights added/removed/hidden, a bake's order or layout, the light model) rebuild
+  through ``preview.refresh``. LOCAL Point lights need no Python: drivers carry them.
+* ``load_post``: forget everything cached (no references survive a file load) and re-sync.
+* ``undo_post`` / ``redo_post``: forget the cache so the next update re-checks.
+
+Re-entrancy: writing node inputs or attributes inside a handler triggers another update; a
+module flag drops nested calls and the signature check drops the follow-up call. Nothing is
+cached but names and numbers. During a render (``bpy.app.is_job_running('RENDER')``) only values
+are written — never nodes, drivers or materials — so the render thread sees no structural edits.
+"""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+from bpy.app.handlers import persistent
+
+from . import layout, preview, scene_lights
+
+_busy = False
+_state: dict = {}  # scene name → (structure signature, value signature)
+stats = {"calls": 0, "skipped": 0, "writes": 0, "rebuilds": 0, "last_ms": 0.0}
+
+
+def _bake_signature(scene) -> tuple:
+    parts = []
+    for ob in preview.baked_objects(scene):
+        meta = ob.data.get(layout.META_KEY)
+        get = meta.get if meta is not None and hasattr(meta, "get") else (lambda k, d=None: d)
+        parts.append((ob.name, ob.data.name, get("order"), get("channels"), get("domain"),
+                      tuple(str(a) for a in (get("attributes") or ())), get("mesh_hash"),
+                      len(ob.material_slots)))
+    return tuple(parts)
+
+
+def _signatures(scene):
+    """(structure, point-light values, Sun/World values, baked-object transforms)."""
+    lights = scene_lights.signature(scene)
+    model, window = preview._settings(scene)
+    structure = (model, window, _bake_signature(scene),
+                 tuple((p[0], p[1]) for p in lights if p[0] != "world"))
+    points = tuple(p for p in lights if p[0] != "world" and p[1] == "POINT")
+    distant = tuple(p for p in lights if p[0] == "world" or p[1] != "POINT")
+    objects = tuple((ob.name, tuple(round(v, 9) for row in ob.matrix_world for v in row))
+                    for ob in preview.baked_objects(scene))
+    return structure, points, distant, objects
+
+
+def forget(*_args) -> None:
+    """Drop every cached signature (after load, undo, redo, or unregister)."""
+    _state.clear()
+
+
+def sync(scene, force: bool = False) -> str:
+    """Bring ``scene``'s preview up to date; returns what was done ("skip", "values", "rebuild")."""
+    global _busy
+    if _busy or scene is None or getattr(scene, "prt", None) is None or not scene.prt.preview:
+        return "off"
+    _busy = True
+    start = time.perf_counter()
+    try:
+        stats["calls"] += 1
+        new = _signatures(scene)
+        key = scene.name_full
+        old = _state.get(key)
+        if not force and old is not None and old == new:
+            stats["skipped"] += 1
+            return "skip"
+        if force or old is None or old[0] != new[0] or not preview.is_enabled(scene):
+            if bpy.app.is_job_running("RENDER"):
+                return "deferred"
+            preview.refresh(scene)
+            stats["rebuilds"] += 1
+            done = "rebuild"
+        else:
+            # LOCAL Point lights live in drivers: only Sun/World changes need the distant inputs.
+            local = preview._settings(scene)[0] == "LOCAL"
+            light_sets: dict = {}
+            done = "skip"
+            if not local or old[2] != new[2]:
+                preview.write_distant(scene, light_sets)
+                done = "values"
+            if preview.write_cpu(scene, False, light_sets):
+                done = "values"
+            stats["writes" if done == "values" else "skipped"] += 1
+        _state[key] = _signatures(scene)
+        return done
+    finally:
+        stats["last_ms"] = 1000.0 * (time.perf_counter() - start)
+        _busy = False
+
+
+@persistent
+def on_depsgraph_update(scene, depsgraph=None):
+    sync(scene)
+
+
+@persistent
+def on_frame_change(scene, depsgraph=None):
+    sync(scene)
+
+
+@persistent
+def on_load(*_args):
+    forget()
+    for scene in bpy.data.scenes:
+        if getattr(scene, "prt", None) is not None and scene.prt.preview:
+            sync(scene, force=True)
+
+
+@persistent
+def on_undo(*_args):
+    forget()
+
+
+_HANDLERS = (
+    ("depsgraph_update_post", on_depsgraph_update),
+    ("frame_change_post", on_frame_change),
+    ("load_post", on_load),
+    ("undo_post", on_undo),
+    ("redo_post", on_undo),
+)
+
+
+def _ours(fn) -> bool:
+    return getattr(fn, "__module__", None) == __name__
+
+
+def register():
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        for old in [h for h in lst if _ours(h) and h.__name__ == fn.__name__]:
+            lst.remove(old)
+        lst.append(fn)
+
+
+def unregister():
+    for name, _fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        for old in [h for h in lst if _ours(h)]:
+            lst.remove(old)
+    forget()
