@@ -54,15 +54,15 @@ def _material(ob, color):
 
 
 def _material_signature(ob):
-    """Everything about an object's materials a bake or preview could touch."""
+    """Everything about an object's materials (every slot, both links) a bake or preview could touch."""
     out = []
     for slot in ob.material_slots:
-        mat = slot.material
-        nodes = sorted((n.name, n.bl_idname) for n in mat.node_tree.nodes)
-        links = sorted((l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier)
-                       for l in mat.node_tree.links)
-        out.append((mat.name, tuple(nodes), tuple(links)))
-    return out
+        for mat in {slot.material, ob.data.materials[slot.slot_index]} - {None}:
+            nodes = sorted((n.name, n.bl_idname, str(getattr(n, "node_tree", None))) for n in mat.node_tree.nodes)
+            links = sorted((l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier)
+                           for l in mat.node_tree.links)
+            out.append((slot.link, mat.name, tuple(nodes), tuple(links)))
+    return sorted(out)
 
 
 def _select(objects):
@@ -264,9 +264,14 @@ def test_modal_bake_matches_the_blocking_bake_bit_for_bit(five):
         assert layout.read_transfer(ob.data)[0].tobytes() == reference.tobytes()
 
 
-def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five):
+@pytest.mark.parametrize("preview", [False, True])
+def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, preview):
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.preview = preview  # with the preview on, the slots show the PRT preview materials
+    bpy.context.view_layer.update()
+    if preview:
+        assert all(" PRT " in ob.material_slots[0].material.name for ob in objects)
     scene.prt.order = 5
     before = _state(objects)
     op = _modal_op(scene, objects)
