@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: test test-fast bench venv clean
+.PHONY: test test-fast bench demo report venv clean
 
 venv: $(STAMP)
 
@@ -22,6 +22,14 @@ test: $(STAMP)
 ## Everything except tests marked slow.
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
+
+## The headless demo: builds, bakes and renders a scene into out/ (under 5 minutes).
+demo: $(STAMP)
+	$(PY) scripts/demo.py --out out
+
+## The error-versus-run-time report against Cycles, written to docs/report/.
+report: $(STAMP)
+	$(PY) scripts/report.py
 
 bench: $(STAMP)
 	$(PY) scripts/bench_sh.py

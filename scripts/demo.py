@@ -84,7 +84,7 @@ def main(argv=None):
     summary_path = os.path.join(out, "demo_bake.json")
     cmd = [sys.executable, os.path.join(HERE, "bake.py"), source, "-o", out,
            "--order", str(args.order), "--samples", str(args.samples), "--transfer", "SHADOWED",
-           "--objects", *spec.receivers, "--json", summary_path]
+           "--objects", *spec.receivers, *spec.occluders, "--json", summary_path]
     t0 = time.perf_counter()
     done = subprocess.run(cmd)
     if done.returncode != 0:
@@ -102,6 +102,7 @@ def main(argv=None):
     try:
         scene = bpy.context.scene
         figures = {"bake": bake_summary, "bake_command_seconds": bake_seconds}
+        scene.prt.preview = False  # the Cycles DIFFUSE bake needs the real materials
         figures["floor_error"] = floor_error(scene, spec, args.order)
         log("rendering the PRT preview with EEVEE (the first render compiles shaders)")
         scene.prt.preview = True

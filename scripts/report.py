@@ -89,7 +89,7 @@ class Arrays:
 
 def _albedo(obj) -> np.ndarray:
     mats = [m for m in obj.data.materials if m is not None]
-    if not mats or not mats[0].use_nodes:
+    if not mats or mats[0].node_tree is None:
         return np.full(3, 0.8)
     bsdf = next((n for n in mats[0].node_tree.nodes if n.type == "BSDF_PRINCIPLED"), None)
     return np.array(bsdf.inputs["Base Color"].default_value[:3]) if bsdf else np.full(3, 0.8)
