@@ -61,8 +61,9 @@ def test_unshadowed_bake_is_the_clamped_cosine(addon):
     expected = sh.clamped_cosine_coeffs(normals.reshape(-1, 3).astype(np.float64), 4)
     # float32 storage of the normals and of the result: 1e-6.
     assert np.allclose(_transfer(ball), expected, atol=1e-6)
-    meta = layout.read_meta(floor.data)
-    assert meta["domain"] == "CORNER" and layout.read_meta(ball.data)["domain"] == "POINT"
+    # The flat grid's normals do not split, so it is stored per vertex like the smooth ball.
+    assert layout.read_meta(floor.data)["domain"] == "POINT"
+    assert layout.read_meta(ball.data)["domain"] == "POINT"
 
 
 def test_shadowed_bake_matches_the_analytic_cap_under_a_ball(addon):
@@ -70,9 +71,10 @@ def test_shadowed_bake_matches_the_analytic_cap_under_a_ball(addon):
     bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, radius=0.5, location=(0, 0, 0.8))
     report = bake.bake_objects(addon, [floor], settings={**SHADOWED, "samples": 256})
     t = _transfer(floor)
-    corners = sd.mesh_positions(floor.data)[sd.corner_verts(floor.data)]
-    centre = np.argmin(np.linalg.norm(corners, axis=1))
-    assert np.linalg.norm(corners[centre]) < 1e-6
+    assert layout.read_meta(floor.data)["domain"] == "POINT"
+    vertices = sd.mesh_positions(floor.data)
+    centre = np.argmin(np.linalg.norm(vertices, axis=1))
+    assert np.linalg.norm(vertices[centre]) < 1e-6
     y00 = sh.clamped_cosine_coeffs(np.array([[0.0, 0.0, 1.0]]), 3)[0, 0]
     # A cap of half-angle α straight overhead hides sin²α of the cosine-weighted hemisphere;
     # sin α = r/d = 0.5/0.8. Tolerance: 3 standard errors (as reported) plus 1 % for the
@@ -85,6 +87,30 @@ def test_shadowed_bake_matches_the_analytic_cap_under_a_ball(addon):
     summary = json.loads(addon.prt.last_bake)
     assert summary["rays"] == report.rays and summary["objects"][0]["name"] == "Floor"
     assert summary["settings"]["samples"] == 256
+
+
+def test_corner_storage_gives_each_corner_its_own_normal(addon):
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.object
+    cube.rotation_euler = (0.4, 0.1, -0.3)
+    bpy.context.view_layer.update()
+    bake.bake_objects(addon, [cube], settings={"order": 3, "transfer": "UNSHADOWED"})
+    assert layout.read_meta(cube.data)["domain"] == "CORNER"
+    normals = np.empty(3 * len(cube.data.loops), np.float32)
+    cube.data.corner_normals.foreach_get("vector", normals)
+    world = normals.reshape(-1, 3).astype(np.float64) @ np.array(cube.matrix_world)[:3, :3].T
+    # Rotation only: world normals are the rotated corner normals (1e-6: float32 storage).
+    assert np.allclose(_transfer(cube), sh.clamped_cosine_coeffs(world, 3), atol=1e-6)
+
+
+def test_baking_a_subset_gives_bit_identical_values(addon):
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    bake.bake_objects(addon, [floor, ball], settings=SHADOWED)
+    together = (_transfer(floor), _transfer(ball))
+    bake.bake_objects(addon, [ball], settings=SHADOWED)
+    bake.bake_objects(addon, [floor], settings=SHADOWED)
+    assert np.array_equal(_transfer(floor), together[0]) and np.array_equal(_transfer(ball), together[1])
 
 
 def test_settings_default_to_scene_prt(addon):

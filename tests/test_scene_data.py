@@ -70,6 +70,15 @@ def test_sharp_cube_uses_corner_domain_deduplicated(empty_scene):
     assert len(piece.rows) == 24          # 8 vertices × 3 face normals: every corner distinct
 
 
+def test_flat_plane_whose_normals_do_not_split_is_stored_per_vertex(empty_scene):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=3, y_subdivisions=2)
+    ob = bpy.context.object
+    assert ob.data.normals_domain == "FACE"
+    piece = _extract([ob]).objects[0]
+    assert piece.domain == "POINT"
+    assert len(piece.element_rows) == len(piece.rows) == len(ob.data.vertices)
+
+
 def test_cylinder_with_smooth_side_and_flat_caps_dedups_corners(empty_scene):
     n = 8
     bpy.ops.mesh.primitive_cylinder_add(vertices=n)

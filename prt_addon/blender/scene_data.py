@@ -7,7 +7,9 @@ What goes in (decided here, documented in docs/blender_bake.md):
   at its world matrix. Lights, cameras, empties and other types never occlude. Objects whose
   ``visible_shadow`` is off (Object > Visibility > Ray Visibility > Shadow) do not occlude.
 * **Rows**: one row per vertex for a mesh whose ``normals_domain`` is ``'POINT'``; otherwise one
-  row per distinct (vertex, corner normal) pair, so a sharp cube bakes 24 rows, not 36 corners.
+  row per distinct (vertex, corner normal) pair, so a sharp cube bakes 24 rows (stored on its 24
+  corners). When no vertex has more than one distinct normal (a flat-shaded plane) the mesh is
+  stored per vertex after all (``'POINT'``): same values, a quarter of the storage.
   Triangles index rows. Normals go to world space with the inverse-transpose of the matrix;
   a mirrored (negative determinant) instance also has its triangle winding flipped, so the
   winding still agrees with the normals.
@@ -45,6 +47,9 @@ DEFORM_ONLY_MODIFIERS = frozenset({
 })
 
 
+#: Corner normals of one vertex closer than 1/NORMAL_QUANTUM_INV per component share a row
+#: (Blender's face normals of one flat plane differ in the last float32 bit).
+NORMAL_QUANTUM_INV = 65536.0
 #: World coordinates beyond this are treated as overflowed (Blender clamps ``co = inf`` to FLT_MAX).
 MAX_COORDINATE = 1e20
 
@@ -82,7 +87,8 @@ def corner_verts(mesh) -> np.ndarray:
 
 
 def storage_domain(mesh) -> str:
-    """'POINT' when the mesh's normals do not split, else 'CORNER' (see module docstring)."""
+    """'POINT' when ``normals_domain`` is 'POINT', else 'CORNER' (``mesh_rows`` may still pick
+    'POINT' for a mesh whose corner normals turn out not to split)."""
     return "POINT" if mesh.normals_domain == "POINT" else "CORNER"
 
 
@@ -112,13 +118,21 @@ def mesh_rows(mesh) -> MeshRows:
         normals[~used] = 0.0
         return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
                         np.arange(len(co), dtype=np.int64), domain)
-    corner_normals = _get(mesh.corner_normals, "vector", 3, np.float32) + np.float32(0.0)
+    corner_normals = _get(mesh.corner_normals, "vector", 3, np.float32)
     keys = np.empty((len(verts), 4), dtype=np.int32)
     keys[:, 0] = verts
-    keys[:, 1:] = corner_normals.view(np.int32)
+    keys[:, 1:] = np.rint(corner_normals * NORMAL_QUANTUM_INV)  # equal to ~1.5e-5: one row
     _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    del keys
+    first_verts = verts[first]
+    if len(first) == len(np.unique(first_verts)):
+        # The normals do not actually split (e.g. a flat-shaded plane): store per vertex.
+        normals = np.zeros_like(co)
+        normals[first_verts] = corner_normals[first]
+        return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
+                        np.arange(len(co), dtype=np.int64), "POINT")
     inverse = inverse.reshape(-1).astype(np.int64)
-    return MeshRows(co[verts[first]], corner_normals[first].astype(np.float64),
+    return MeshRows(co[first_verts], corner_normals[first].astype(np.float64),
                     inverse[tri_loops].reshape(-1, 3), material, inverse, domain)
 
 
@@ -376,11 +390,18 @@ def object_transfer(piece: ObjectSlice, transfer: np.ndarray, rows: np.ndarray |
     transfer = np.asarray(transfer)
     rows = piece.rows if rows is None else np.asarray(rows)
     out = np.zeros((len(piece.element_rows),) + transfer.shape[1:], dtype=transfer.dtype)
-    if len(rows) == 0:
+    valid = piece.element_rows >= 0
+    if len(rows) == 0 or not np.any(valid):
         return out
-    idx = np.minimum(np.searchsorted(rows, piece.element_rows), len(rows) - 1)
-    ok = (piece.element_rows >= 0) & (rows[idx] == piece.element_rows)
-    out[ok] = transfer[idx[ok]]
+    lo, hi = int(rows[0]), int(rows[-1])
+    lookup = np.full(hi - lo + 1, -1, dtype=np.int64)
+    lookup[rows - lo] = np.arange(len(rows))
+    wanted = piece.element_rows[valid] - lo
+    inside = (wanted >= 0) & (wanted <= hi - lo)
+    index = np.full(len(wanted), -1, dtype=np.int64)
+    index[inside] = lookup[wanted[inside]]
+    targets = np.flatnonzero(valid)[index >= 0]
+    out[targets] = transfer[index[index >= 0]]
     return out
 
 
