@@ -66,7 +66,8 @@ def zero_world(scene, color=(0.0, 0.0, 0.0), strength=1.0) -> bpy.types.World:
     """Give ``scene`` a World whose Background is ``color`` × ``strength`` (black by default)."""
     world = scene.world or bpy.data.worlds.new("World")
     scene.world = world
-    world.use_nodes = True
+    if world.node_tree is None:  # Blender < 5 creates the tree only on request
+        world.use_nodes = True
     background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
     background.inputs["Color"].default_value = (*color, 1.0)
     background.inputs["Strength"].default_value = strength
@@ -152,7 +153,8 @@ def set_albedo(obj, albedo) -> bpy.types.Material:
     """Give ``obj`` one Principled material with Base Color ``albedo`` (RGB or grey)."""
     rgb = (albedo,) * 3 if np.isscalar(albedo) else tuple(albedo)
     mat = bpy.data.materials.new(f"{obj.name}_albedo")
-    mat.use_nodes = True
+    if mat.node_tree is None:
+        mat.use_nodes = True
     bsdf = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Base Color"].default_value = (*rgb, 1.0)
     bsdf.inputs["Roughness"].default_value = 1.0

@@ -1,0 +1,293 @@
+"""The batch CLI ``scripts/bake.py``: headless bakes, JSON summary, bad inputs, shards, jobs.
+
+The CLI runs as a subprocess with this interpreter (the ``bpy`` module), exactly as a user runs
+it; the outputs are then opened in-process and read through the attribute layout.
+"""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCRIPTS = os.path.join(ROOT, "scripts")
+BAKE = os.path.join(SCRIPTS, "bake.py")
+if SCRIPTS not in sys.path:
+    sys.path.insert(0, SCRIPTS)
+
+import bake as cli  # noqa: E402  (scripts/bake.py: the argument handling is importable)
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, BAKE, *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd or ROOT, timeout=300)
+
+
+def digest(path):
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).hexdigest()
+
+
+def tree_state(folder):
+    """{relative path: sha256} of every file under ``folder`` (to prove nothing changed)."""
+    state = {}
+    for base, _dirs, files in os.walk(folder):
+        for name in files:
+            path = os.path.join(base, name)
+            state[os.path.relpath(path, folder)] = digest(path)
+    return state
+
+
+def error_line(done):
+    lines = [ln for ln in done.stderr.splitlines() if ln.startswith("bake.py: error:")]
+    assert len(lines) == 1, done.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def blend_dir(tmp_path_factory):
+    """Tiny generated .blend files: a shadow scene, a second copy, a file without meshes."""
+    import bpy
+
+    import scenes
+
+    folder = tmp_path_factory.mktemp("blends")
+    scenes.shadow_scene(floor_cuts=4, sphere_segments=8)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "shadow.blend"))
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "second.blend"))
+    scene = scenes.reset()
+    scenes.add_point_light(scene, "Lamp", (0, 0, 2), 0.1, 100.0)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "nomesh.blend"))
+    (folder / "notes.blend").write_text("not a blend file\n")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return folder
+
+
+def read_bakes(path):
+    """{object name: (transfer float32, meta)} of every baked mesh in ``path``, and the scene."""
+    import bpy
+
+    from prt_addon.blender import layout
+
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    out = {o.name: layout.read_transfer(o.data) for o in bpy.data.objects
+           if o.type == "MESH" and layout.has_transfer(o.data)}
+    return out, bpy.context.scene
+
+
+# --------------------------------------------------------------------------- argument handling
+
+
+def test_blender_invocation_takes_options_after_double_dash_and_the_opened_file():
+    argv = ["blender", "-b", "/data/shot.blend", "-P", "scripts/bake.py", "--", "-o", "/out",
+            "--order", "3", "--samples", "8", "--objects", "Floor", "Sphere"]
+    options, opened = cli.split_invocation(argv, inside_blender=True, opened_file="/data/shot.blend")
+    assert options == argv[6:]
+    args = cli.parse_bake_args(options, opened_file=opened)
+    assert args.inputs == ["/data/shot.blend"]  # no input after "--": the file Blender opened
+    assert (args.order, args.samples, args.objects, args.output) == (3, 8, ["Floor", "Sphere"], "/out")
+    # Blender's own arguments (-b, -P) never reach the parser, and inputs after "--" win.
+    options, opened = cli.split_invocation(argv[:6] + ["/data/b.blend", "--in-place"], inside_blender=True,
+                                           opened_file="/data/shot.blend")
+    args = cli.parse_bake_args(options, opened_file=opened)
+    assert args.inputs == ["/data/b.blend"] and args.in_place
+    # Without "--" inside Blender there are no options: the missing -o is reported.
+    options, opened = cli.split_invocation(argv[:5], inside_blender=True, opened_file="/data/shot.blend")
+    with pytest.raises(cli.CLIError, match="give -o OUT_DIR"):
+        cli.parse_bake_args(options, opened_file=opened)
+
+
+def test_module_invocation_uses_everything_after_the_script():
+    options, opened = cli.split_invocation(["scripts/bake.py", "a.blend", "-o", "o"], inside_blender=False)
+    assert options == ["a.blend", "-o", "o"] and opened == ""
+
+
+@pytest.mark.parametrize("options, message", [
+    (["a.blend", "-o", "o", "--order", "0"], "order must be between 1 and 32, got 0"),
+    (["a.blend", "-o", "o", "--samples", "many"], "samples must be an integer, got 'many'"),
+    (["a.blend", "-o", "o", "--transfer", "GLOSSY"], "transfer must be one of"),
+    (["a.blend", "-o", "o", "--bounces", "0"], "bounces must be between 1 and 16"),
+    (["a.blend", "-o", "o", "--jobs", "0"], "jobs must be at least 1"),
+    (["a.blend", "-o", "o", "--shard", "3/2"], "0 ≤ i < N"),
+    (["a.blend", "-o", "o", "--shard", "half"], "shard must look like i/N"),
+    (["a.blend", "b.blend", "-o", "o", "--shard", "0/2"], "one input file at a time"),
+    (["a.blend", "-o", "o", "--in-place"], "exclude each other"),
+    (["a.blend"], "give -o OUT_DIR"),
+    ([], "no input .blend file given"),
+])
+def test_bad_options_are_one_sentence(options, message):
+    with pytest.raises(cli.CLIError) as info:
+        cli.parse_bake_args(options)
+    assert message in str(info.value) and "\n" not in str(info.value)
+    assert info.value.code == 2
+
+
+def test_atomic_write_leaves_the_target_untouched_when_writing_fails(tmp_path):
+    target = tmp_path / "out.blend"
+    target.write_bytes(b"previous bake")
+
+    def crash(tmp):
+        with open(tmp, "wb") as fh:
+            fh.write(b"half a file")
+        raise RuntimeError("crash in the middle of a save")
+
+    with pytest.raises(RuntimeError):
+        cli.atomic_write(str(target), crash)
+    assert target.read_bytes() == b"previous bake"
+    assert sorted(os.listdir(tmp_path)) == ["out.blend"]  # no temporary file left behind
+
+
+def test_shard_rows_partition_the_receivers_in_order():
+    class Piece:
+        def __init__(self, rows):
+            self.rows = np.asarray(rows)
+
+    pieces = [Piece(np.arange(0, 7)), Piece(np.arange(10, 13)), Piece(np.arange(20, 30))]
+    every = np.concatenate([p.rows for p in pieces])
+    for count in (1, 2, 3, 7, 20, 25):
+        parts = [cli.shard_rows(pieces, i, count) for i in range(count)]
+        joined = np.concatenate([np.concatenate(p) for p in parts])
+        assert np.array_equal(joined, every)  # each receiver exactly once, in order
+        sizes = [sum(len(r) for r in p) for p in parts]
+        assert max(sizes) - min(sizes) <= 1  # balanced
+
+
+# --------------------------------------------------------------------------- headless bakes
+
+
+@pytest.mark.slow
+def test_cli_bakes_a_generated_file_with_attributes_preview_and_a_consistent_summary(blend_dir, tmp_path):
+    source = blend_dir / "shadow.blend"
+    before = digest(source)
+    out = tmp_path / "out"
+    summary = tmp_path / "summary.json"
+    done = run(source, "-o", out, "--order", "3", "--samples", "16", "--json", summary)
+    assert done.returncode == 0, done.stderr
+    assert "Mrays/s" in done.stderr and "s left" in done.stderr  # the progress bar
+    assert digest(source) == before  # the input is never written
+
+    data = json.loads(summary.read_text())
+    (entry,) = data["files"]
+    assert entry["input"] == str(source) and entry["output"] == str(out / "shadow.blend")
+    assert entry["settings"]["order"] == 3 and entry["settings"]["samples"] == 16
+    names = {o["name"] for o in entry["objects"]}
+    assert names == {"Floor", "Sphere"}  # every visible mesh by default
+    for o in entry["objects"]:
+        assert o["rays"] == (o["receivers"] - o["skipped"]) * 16
+        assert o["backend"] == "embreex"
+        assert o["vertices"] > 0 and o["seconds"] >= 0 and 0 <= o["stderr_mean_rel"] <= o["stderr_max_rel"]
+    assert entry["rays"] == sum(o["rays"] for o in entry["objects"])
+
+    bakes, scene = read_bakes(out / "shadow.blend")
+    assert set(bakes) == {"Floor", "Sphere"}
+    import bpy
+
+    from prt_addon.blender import preview
+
+    for name, (transfer, meta) in bakes.items():
+        assert transfer.shape == (len(bpy.data.objects[name].data.vertices), 9)
+        assert (meta["order"], meta["samples"], meta["transfer"]) == (3, 16, "SHADOWED")
+        assert np.all(np.isfinite(transfer)) and np.any(transfer != 0)
+        ob = bpy.data.objects[name]
+        assert preview.RECORD_KEY in ob.keys()  # preview materials are in place
+        assert any(n.name == preview.GROUP_NODE for n in ob.active_material.node_tree.nodes)
+    import prt_addon
+
+    prt_addon.register()
+    try:
+        assert bpy.context.scene.prt.preview is True
+    finally:
+        prt_addon.unregister()
+
+
+@pytest.mark.slow
+def test_each_bad_input_exits_non_zero_with_its_message_and_touches_nothing(blend_dir, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "shadow.blend").write_bytes(b"an earlier output")
+    cases = [
+        ([blend_dir / "missing.blend"], "does not exist"),
+        ([blend_dir / "notes.blend"], "is not a .blend file"),
+        ([blend_dir / "nomesh.blend"], "has no mesh objects"),
+        ([blend_dir / "shadow.blend", "--objects", "Floor", "Teapot"], "has no object named 'Teapot'"),
+        ([blend_dir / "shadow.blend", "--objects", "Light"], "is a LIGHT, not a mesh"),
+        ([blend_dir / "shadow.blend", "--order", "99"], "order must be between 1 and 32"),
+        # a bad second input stops the run before the first is baked
+        ([blend_dir / "shadow.blend", blend_dir / "nomesh.blend"], "has no mesh objects"),
+    ]
+    inputs_before = tree_state(blend_dir)
+    outputs_before = tree_state(out)
+    for options, message in cases:
+        done = run(*options, "-o", out, "--samples", "4", "--json", tmp_path / "s.json")
+        assert done.returncode != 0, options
+        assert message in error_line(done), done.stderr
+        assert "Traceback" not in done.stderr
+        assert tree_state(blend_dir) == inputs_before
+        assert tree_state(out) == outputs_before
+        assert not (tmp_path / "s.json").exists()
+    # writing next to the input without --in-place would overwrite it
+    done = run(blend_dir / "shadow.blend", "-o", blend_dir, "--samples", "4")
+    assert done.returncode != 0 and "would overwrite an input" in error_line(done)
+    assert tree_state(blend_dir) == inputs_before
+
+
+@pytest.mark.slow
+def test_in_place_rewrites_the_input(blend_dir, tmp_path):
+    import shutil
+
+    source = tmp_path / "copy.blend"
+    shutil.copy(blend_dir / "shadow.blend", source)
+    done = run(source, "--in-place", "--order", "2", "--samples", "4", "--objects", "Floor")
+    assert done.returncode == 0, done.stderr
+    bakes, _ = read_bakes(source)
+    assert set(bakes) == {"Floor"} and bakes["Floor"][1]["order"] == 2
+    assert sorted(os.listdir(tmp_path)) == ["copy.blend"]  # no temp file or .blend1 backup
+
+
+@pytest.mark.slow
+def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
+    source = blend_dir / "shadow.blend"
+    common = ["--order", "4", "--samples", "32", "--seed", "5"]
+    assert run(source, "-o", tmp_path / "single", *common).returncode == 0
+    shards = []
+    for i in range(3):
+        done = run(source, "-o", tmp_path / "shards", "--shard", f"{i}/3", *common)
+        assert done.returncode == 0, done.stderr
+        shards.append(tmp_path / "shards" / f"shadow.shard-{i}-of-3.npz")
+    merged = tmp_path / "merged.blend"
+    # a missing shard is refused and nothing is written
+    done = run("merge", shards[0], shards[2], "-o", merged)
+    assert done.returncode != 0 and "missing shard(s) [1] of 3" in error_line(done)
+    assert not merged.exists()
+    done = run("merge", *reversed(shards), "-o", merged, "--json", tmp_path / "m.json")
+    assert done.returncode == 0, done.stderr
+
+    single, _ = read_bakes(tmp_path / "single" / "shadow.blend")
+    joined, _ = read_bakes(merged)
+    assert set(single) == set(joined) == {"Floor", "Sphere"}
+    for name in single:
+        a, meta_a = single[name]
+        b, meta_b = joined[name]
+        assert a.dtype == b.dtype == np.float32
+        assert np.array_equal(a.view(np.uint32), b.view(np.uint32))  # bit for bit
+        assert meta_a == meta_b
+    summary = json.loads((tmp_path / "m.json").read_text())["files"][0]
+    for o in summary["objects"]:
+        assert o["rays"] == (o["receivers"] - o["skipped"]) * 32
+
+
+@pytest.mark.slow
+def test_jobs_bake_files_in_parallel_processes(blend_dir, tmp_path):
+    out = tmp_path / "out"
+    done = run(blend_dir / "shadow.blend", blend_dir / "second.blend", "-o", out, "--jobs", "2",
+               "--order", "2", "--samples", "4", "--json", tmp_path / "s.json")
+    assert done.returncode == 0, done.stderr
+    files = json.loads((tmp_path / "s.json").read_text())["files"]
+    assert [os.path.basename(f["output"]) for f in files] == ["shadow.blend", "second.blend"]
+    for name in ("shadow.blend", "second.blend"):
+        bakes, _ = read_bakes(out / name)
+        assert set(bakes) == {"Floor", "Sphere"}
