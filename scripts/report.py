@@ -496,18 +496,18 @@ def write_markdown(results, out_dir, plots):
 def full_config():
     return {
         "scenes": ["shadow", "demo", "suzanne", "box"],
-        "scene_kwargs": {"shadow": {"floor_cuts": 32}, "demo": {"floor_cuts": 32},
-                         "suzanne": {"floor_cuts": 16}, "box": {"cuts": 8}},
+        "scene_kwargs": {"shadow": {"floor_cuts": 64}, "demo": {"floor_cuts": 80},
+                         "suzanne": {"floor_cuts": 48, "subdivisions": 2}, "box": {"cuts": 24}},
         "orders": [2, 3, 4, 5, 6, 7, 8],
         "samples": 512,
-        "sweep_order": 6,
+        "sweep_order": 4,
         "samples_sweep": [16, 32, 64, 128, 256, 512, 1024],
         "reference_samples": 8192,
         "truth_samples": 4096,
         "bounces": 3,
         "radius_scenes": ["shadow"],
         "radius_orders": [2, 4, 6, 8],
-        "radii": [0.1, 0.25, 0.5, 1.0],
+        "radii": [0.05, 0.1, 0.25, 0.5, 1.0],
     }
 
 
