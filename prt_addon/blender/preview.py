@@ -485,7 +485,8 @@ def _new_preview_material(ob, original, index):
         mat = original.copy()
     else:
         mat = bpy.data.materials.new("PRT")
-        mat.use_nodes = True
+        if mat.node_tree is None:  # Blender 4.x; Blender 5 materials always have nodes
+            mat.use_nodes = True
         principled = next((n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
         if principled is not None:
             principled.inputs["Base Color"].default_value = (0.8, 0.8, 0.8, 1.0)
@@ -520,7 +521,7 @@ def _enable_object(ob):
     mesh = ob.data
     if record is None:
         added = False
-        if len(ob.material_slots) == 0:
+        if len(mesh.materials) == 0:
             mesh.materials.append(None)
             mesh[ADDED_SLOT_KEY] = 1
             added = True
@@ -566,7 +567,7 @@ def _disable_object(ob) -> None:
             bpy.data.materials.remove(preview)
     if record.get("added_slot") and mesh.get(ADDED_SLOT_KEY) and len(mesh.materials) == 1 \
             and mesh.materials[0] is None:
-        mesh.materials.pop()
+        mesh.materials.clear()  # unlike pop(), clear() also drops the objects' slot (measured)
         del mesh[ADDED_SLOT_KEY]
     del ob[RECORD_KEY]
     if CPU_ATTRIBUTE in mesh.attributes:

@@ -1,0 +1,462 @@
+"""The GPU/driver preview against the numpy maths (Cycles EMIT bakes), material restore, fallback.
+
+Cycles' vertex-colour bake evaluates each vertex slightly inside its triangles (measured here:
+offsets ~1.5e-4 of the grid spacing), so the reference is the core shading at the positions
+Cycles actually bakes (read back by an EMIT bake of the Position), with a transfer field that is
+affine in position (barycentric interpolation reproduces it exactly). Against the plain
+per-vertex CPU preview the same bakes agree to ~4e-4 (the inset alone).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from prt_addon.core import sh, shading
+
+
+
+def grid(bpy, subdiv=12, size=4.0, name="Floor"):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=subdiv, y_subdivisions=subdiv, size=size)
+    ob = bpy.context.active_object
+    ob.name = name
+    return ob
+
+
+def affine_transfer(order, seed=0, scale=0.05):
+    """A transfer field affine in position: T(p) = clamped_cosine(+z) + p·A.
+
+    Barycentric interpolation reproduces an affine field exactly, so the transfer Cycles reads
+    at its bake points (slightly inside each triangle) is T(p_bake) with no interpolation error.
+    """
+    rng = np.random.default_rng(seed)
+    base = sh.clamped_cosine_coeffs([0.0, 0.0, 1.0], order)
+    a = rng.normal(size=(3, order * order)) * scale * np.abs(base).max()
+
+    def field(p):
+        return base[None, :] + np.asarray(p, dtype=np.float64) @ a
+
+    return field
+
+
+def vertex_positions(ob):
+    me = ob.data
+    co = np.empty(len(me.vertices) * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    m = np.array(ob.matrix_world)
+    return co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+
+
+def write_affine(ob, order, seed=0):
+    from prt_addon.blender import layout
+
+    field = affine_transfer(order, seed)
+    layout.write_transfer(ob.data, field(vertex_positions(ob)), {"order": order, "domain": "POINT"})
+    return field
+
+
+def material(bpy, ob, rgb=(0.8, 0.5, 0.3), name="Paint"):
+    mat = bpy.data.materials.new(name)
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = tuple(rgb) + (1.0,)
+    ob.data.materials.append(mat)
+    return mat
+
+
+def point(bpy, loc, radius=0.2, power=300.0, color=(1.0, 1.0, 1.0), soft=False):
+    bpy.ops.object.light_add(type="POINT", location=loc)
+    ob = bpy.context.active_object
+    ob.data.shadow_soft_size = radius
+    ob.data.energy = power
+    ob.data.color = color
+    if hasattr(ob.data, "use_soft_falloff"):
+        ob.data.use_soft_falloff = soft
+    return ob
+
+
+def world(bpy, scene, rgb=(0.0, 0.0, 0.0), strength=1.0):
+    w = bpy.data.worlds.new("World")
+    scene.world = w
+    bg = w.node_tree.nodes["Background"]
+    bg.inputs["Color"].default_value = tuple(rgb) + (1.0,)
+    bg.inputs["Strength"].default_value = strength
+    return w
+
+
+def cycles(scene, samples=1):
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = samples
+    scene.cycles.device = "CPU"
+    scene.render.bake.target = "VERTEX_COLORS"
+
+
+def bake(bpy, ob, kind="EMIT", **kw):
+    """Cycles bake of ``ob`` to a FLOAT_COLOR POINT attribute → (V, 3) float64."""
+    me = ob.data
+    attr = me.attributes.get("_bake")
+    if attr is None:
+        attr = me.attributes.new("_bake", "FLOAT_COLOR", "POINT")
+    me.attributes.active_color = attr
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    ob.select_set(True)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.bake(type=kind, **kw)
+    out = np.empty(len(me.vertices) * 4, dtype=np.float32)
+    attr.data.foreach_get("color", out)
+    return out.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def bake_positions(bpy, ob):
+    """World positions where Cycles' vertex-colour bake evaluates each vertex (slightly inset)."""
+    mat = bpy.data.materials.new("_position")
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    em = nt.nodes.new("ShaderNodeEmission")
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    nt.links.new(geo.outputs["Position"], em.inputs["Color"])
+    nt.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    me = ob.data
+    added = len(me.materials) == 0
+    if added:
+        me.materials.append(mat)
+        keep = None
+    else:
+        keep = me.materials[0]
+        me.materials[0] = mat
+    try:
+        return bake(bpy, ob)
+    finally:
+        if added:
+            me.materials.pop()
+        else:
+            me.materials[0] = keep
+        bpy.data.materials.remove(mat)
+
+
+def rel_err(got, ref, floor=1e-3):
+    """Per-value relative error, with a floor of ``floor`` × the largest reference value."""
+    ref = np.asarray(ref)
+    return np.abs(np.asarray(got) - ref) / np.maximum(np.abs(ref), floor * np.abs(ref).max())
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+LIGHTS3 = [((0.5, 0.3, 1.5), 0.3, 300.0, (1.0, 0.9, 0.7)),
+           ((-1.0, 0.5, 0.7), 0.0, 50.0, (0.4, 0.6, 1.0)),
+           ((1.0, -1.2, 0.45), 0.8, 100.0, (1.0, 0.2, 0.2))]
+
+
+def preview_scene(bpy, scene, order, model, n_lights, with_world=True, subdiv=12, sun=False):
+    cycles(scene)
+    scene.prt.light_model = model
+    scene.prt.order = order
+    ob = grid(bpy, subdiv)
+    field = write_affine(ob, order)
+    material(bpy, ob)
+    lights = [point(bpy, *spec) for spec in LIGHTS3[:n_lights]]
+    world(bpy, scene, (0.1, 0.2, 0.3) if with_world else (0.0, 0.0, 0.0))
+    if sun:
+        bpy.ops.object.light_add(type="SUN", rotation=(0.4, 0.2, 0.0))
+        bpy.context.active_object.data.energy = 2.0
+        bpy.context.active_object.data.angle = 0.2
+    return ob, field, lights
+
+
+def reference(bpy, scene, ob, field, pb):
+    """Core shading at Cycles' bake points ``pb`` with the affine transfer."""
+    from prt_addon.blender import preview, scene_lights
+
+    ls = scene_lights.collect(scene, int(ob.data["prt"]["order"]))
+    model = scene.prt.light_model
+    return shading.shade(field(pb), preview.element_albedo(ob, "POINT"), positions=pb,
+                         spheres=ls.spheres if model == "LOCAL" else (),
+                         distant=preview.object_distant(ls, ob, model))
+
+
+# --------------------------------------------------------------------------- node maths = numpy maths
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("order", [2, 3, 4, 5, 6, 7])
+@pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
+@pytest.mark.parametrize("n_lights", [1, 3])
+def test_emit_bake_equals_numpy(addon, order, model, n_lights):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, field, _ = preview_scene(bpy, scene, order, model, n_lights, with_world=n_lights == 3,
+                                 sun=(n_lights == 3 and order == 4))
+    pb = bake_positions(bpy, ob)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    got = bake(bpy, ob)
+    ref = reference(bpy, scene, ob, field, pb)
+    assert ref.max() > 0.05
+    # 1e-4 relative (float32 node maths and attributes vs float64); floor 1e-3 of the peak for
+    # values near a zero of the clamped sum.
+    err = rel_err(got, ref)
+    assert err.max() < 1e-4, f"max relative error {err.max():.2e}"
+    # Against the per-vertex CPU preview the inset bake points alone move values by ≲ 1e-3.
+    cpu = preview.cpu_shade(scene, ob)
+    assert rel_err(got, cpu).max() < 2e-3
+
+
+def test_moving_a_light_updates_without_rebake(addon):
+    import bpy
+
+    from prt_addon.blender import layout, preview
+
+    scene = addon
+    for model in ("LOCAL", "DISTANT"):
+        scene.prt.preview = False
+        for o in list(bpy.data.objects):
+            bpy.data.objects.remove(o)
+        ob, field, (lamp,) = preview_scene(bpy, scene, 4, model, 1, subdiv=6)
+        pb = bake_positions(bpy, ob)
+        scene.prt.preview = True
+        bpy.context.view_layer.update()
+        before = bake(bpy, ob)
+        stored = layout.read_transfer(ob.data)[0].copy()
+        lamp.location = (-1.2, -0.8, 1.1)
+        lamp.data.energy = 500.0
+        bpy.context.view_layer.update()
+        after = bake(bpy, ob)
+        ref = reference(bpy, scene, ob, field, pb)
+        assert rel_err(after, ref).max() < 1e-4, model
+        assert np.abs(after - before).max() > 0.1 * before.max(), model
+        np.testing.assert_array_equal(layout.read_transfer(ob.data)[0], stored)  # no re-bake
+        assert preview.is_enabled(scene)
+
+
+def test_animated_light_per_frame(addon):
+    import bpy
+
+    scene = addon
+    for model in ("LOCAL", "DISTANT"):
+        scene.prt.preview = False
+        for o in list(bpy.data.objects):
+            bpy.data.objects.remove(o)
+        ob, field, (lamp,) = preview_scene(bpy, scene, 3, model, 1, subdiv=6)
+        pb = bake_positions(bpy, ob)
+        lamp.location = (1.5, 0.0, 1.0)
+        lamp.keyframe_insert("location", frame=1)
+        lamp.location = (-1.5, 0.5, 2.0)
+        lamp.keyframe_insert("location", frame=11)
+        scene.prt.preview = True
+        values = []
+        for frame in (1, 6, 11):
+            scene.frame_set(frame)
+            got = bake(bpy, ob)
+            assert rel_err(got, reference(bpy, scene, ob, field, pb)).max() < 1e-4, (model, frame)
+            values.append(got)
+        assert np.abs(values[0] - values[2]).max() > 0.1 * values[0].max()
+
+
+# --------------------------------------------------------------------------- materials
+
+
+def tree_snapshot(tree):
+    nodes = []
+    for n in sorted(tree.nodes, key=lambda n: n.name):
+        ins = []
+        for s in n.inputs:
+            v = getattr(s, "default_value", None)
+            ins.append((s.identifier, tuple(v) if hasattr(v, "__len__") else v))
+        nodes.append((n.name, n.bl_idname, tuple(n.location), tuple(ins)))
+    links = sorted((l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier)
+                   for l in tree.links)
+    return nodes, links
+
+
+def scene_snapshot(bpy):
+    return {
+        "materials": sorted(m.name for m in bpy.data.materials),
+        "groups": sorted(g.name for g in bpy.data.node_groups),
+        "slots": {o.name: [(s.link, s.material.name if s.material else None) for s in o.material_slots]
+                  for o in bpy.data.objects},
+        "mesh_mats": {m.name: [x.name if x else None for x in m.materials] for m in bpy.data.meshes},
+        "trees": {m.name: tree_snapshot(m.node_tree) for m in bpy.data.materials if m.node_tree},
+        "attrs": {m.name: sorted(a.name for a in m.attributes) for m in bpy.data.meshes},
+    }
+
+
+def test_toggle_restores_materials_exactly_and_never_duplicates(addon):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, _, _ = preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=4)
+    # A second object sharing the mesh (linked duplicate) and one with no material at all.
+    twin = ob.copy()
+    scene.collection.objects.link(twin)
+    twin.location.x = 5
+    bare = grid(bpy, 3, name="Bare")
+    write_affine(bare, 4)
+    # An object-linked slot with its own material.
+    ob.material_slots[0].link = "OBJECT"
+    ob.material_slots[0].material = bpy.data.materials.new("ObjectLevel")
+    snap = scene_snapshot(bpy)
+    for _ in range(2):
+        scene.prt.preview = True
+        preview.refresh(scene)
+        bpy.context.view_layer.update()
+        groups = [g for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
+        assert len(groups) == 1
+        for o in (ob, twin, bare):
+            mats = [s.material for s in o.material_slots]
+            assert all(m is not None and preview.MATERIAL_KEY in m.keys() for m in mats)
+            for m in mats:
+                names = [n.name for n in m.node_tree.nodes]
+                assert names.count(preview.GROUP_NODE) == 1 and names.count(preview.EMISSION_NODE) == 1
+        previews = [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
+        assert len(previews) == 3
+        scene.prt.preview = False
+        assert scene_snapshot(bpy) == snap
+
+
+def test_rebake_with_another_order_switches_group(addon):
+    import bpy
+
+    from prt_addon.blender import handlers, preview
+
+    scene = addon
+    ob, _, _ = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    write_affine(ob, 5, seed=3)
+    handlers.sync(scene)
+    groups = [g.name for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
+    assert groups == [preview.group_name(5, 1, 1)]
+    node = ob.material_slots[0].material.node_tree.nodes[preview.GROUP_NODE]
+    assert node.node_tree.name == groups[0]
+
+
+def test_albedo_follows_base_color_link(addon):
+    import bpy
+
+    scene = addon
+    ob, field, _ = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4)
+    mat = ob.data.materials[0]
+    rgb = mat.node_tree.nodes.new("ShaderNodeRGB")
+    rgb.outputs[0].default_value = (0.2, 0.9, 0.4, 1.0)
+    mat.node_tree.links.new(rgb.outputs[0], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    pb = bake_positions(bpy, ob)
+    scene.prt.preview = True
+    got = bake(bpy, ob)
+    ref = reference(bpy, scene, ob, field, pb)
+    # element_albedo reads the linked node's colour only through the viewport colour (scene_data
+    # rules), so rescale the reference to the RGB node's value.
+    ref = ref / preview_albedo(ob) * np.array([0.2, 0.9, 0.4])
+    assert rel_err(got, ref).max() < 1e-4
+    node = ob.material_slots[0].material.node_tree.nodes["PRT Preview"]
+    assert node.inputs["Albedo"].is_linked
+
+
+def preview_albedo(ob):
+    from prt_addon.blender import preview
+
+    return preview.element_albedo(ob, "POINT")
+
+
+def test_eevee_limit_falls_back_to_cpu_with_message(addon):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, field, _ = preview_scene(bpy, scene, 8, "LOCAL", 1, subdiv=6)  # 64 coefficients: 16 attributes
+    msgs = preview.set_enabled(scene, True)
+    assert any("'Floor'" in m and "order 8" in m and "CPU" in m for m in msgs), msgs
+    assert preview.messages["Floor"] == next(m for m in msgs if "'Floor'" in m)
+    scene.prt.preview = True  # the property turns the handlers' live updates on
+    mat = ob.material_slots[0].material
+    assert mat.node_tree.nodes.get(preview.GROUP_NODE) is None
+    attr = ob.data.attributes[preview.CPU_ATTRIBUTE]
+    vals = np.empty(len(attr.data) * 4, dtype=np.float32)
+    attr.data.foreach_get("color", vals)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], preview.cpu_shade(scene, ob), rtol=1e-6)
+    # The CPU path follows a moved light through the handler.
+    lamp = next(o for o in scene.objects if o.type == "LIGHT")
+    lamp.location = (-1.0, -1.0, 1.0)
+    bpy.context.view_layer.update()
+    attr.data.foreach_get("color", vals)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], preview.cpu_shade(scene, ob), rtol=1e-6)
+    # Order 7 (13 attributes) fits — until the albedo branch reads two UV-mapped images.
+    scene.prt.preview = False
+    write_affine(ob, 7)
+    assert not [m for m in preview.set_enabled(scene, True) if "'Floor'" in m]
+    preview.set_enabled(scene, False)
+    nt = ob.data.materials[0].node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    uv.uv_map = "Other"
+    mix = nt.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    nt.links.new(uv.outputs[0], tex.inputs["Vector"])
+    tex2 = nt.nodes.new("ShaderNodeTexImage")
+    nt.links.new(tex.outputs["Color"], mix.inputs[6])
+    nt.links.new(tex2.outputs["Color"], mix.inputs[7])
+    nt.links.new(mix.outputs[2], nt.nodes["Principled BSDF"].inputs["Base Color"])
+    msgs = preview.set_enabled(scene, True)
+    assert any("'Floor' at order 7 needs 15" in m for m in msgs), msgs
+
+
+def test_extreme_lights_give_finite_node_output(addon):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, field, _ = preview_scene(bpy, scene, 6, "LOCAL", 0, with_world=False, subdiv=4)
+    verts = vertex_positions(ob)
+    cases = [dict(loc=tuple(verts[5]), radius=0.0, power=1000.0),      # at a vertex, point light
+             dict(loc=tuple(verts[5] + [0, 0, 0.1]), radius=0.5, power=100.0),  # vertex inside
+             dict(loc=(0.0, 0.0, 1e6), radius=1.0, power=1e6),          # very far
+             dict(loc=(0.3, 0.2, 1.0), radius=1e-9, power=1e30),        # tiny and huge
+             dict(loc=(0.3, 0.2, 1.0), radius=0.2, power=0.0),          # off
+             dict(loc=(0.3, 0.2, 1.0), radius=0.2, power=100.0, color=(0, 0, 0))]
+    lamp = point(bpy, (0, 0, 1))
+    scene.prt.preview = True
+    for case in cases:
+        lamp.location = case["loc"]
+        lamp.data.shadow_soft_size = case["radius"]
+        lamp.data.energy = case["power"]
+        lamp.data.color = case.get("color", (1, 1, 1))
+        bpy.context.view_layer.update()
+        got = bake(bpy, ob)
+        cpu = preview.cpu_shade(scene, ob)
+        assert np.all(np.isfinite(got)) and np.all(got >= 0), case
+        assert np.all(np.isfinite(cpu.astype(np.float32))), case
+        if case["power"] == 0.0 or case.get("color") == (0, 0, 0):
+            assert not np.any(got) and not np.any(cpu)
+    # Very far light: 1e6 m, power 1e6 W → a delta of irradiance E = P/(4π d²) ≈ 8e-8 from +z;
+    # the nodes keep these tiny values to float32 precision.
+    lamp.location, lamp.data.shadow_soft_size, lamp.data.energy = (0, 0, 1e6), 1.0, 1e6
+    lamp.data.color = (1, 1, 1)
+    bpy.context.view_layer.update()
+    got = bake(bpy, ob)
+    e = 1e6 / (4 * math.pi * 1e12)
+    t = field(vertex_positions(ob))
+    expect = np.maximum(t @ (e * sh.eval_basis([0, 0, 1.0], 6)), 0)[:, None] * preview.element_albedo(ob, "POINT")
+    assert rel_err(got, expect).max() < 2e-3  # 2e-3: the inset bake points (module docstring)
+
+
+def test_band_limit_report(addon):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=4, sun=True)
+    rows = preview.band_limit_report(scene)
+    assert {r["light"] for r in rows} == {o.name for o in scene.objects if o.type == "LIGHT"}
+    for r in rows:
+        assert 0.0 <= r["energy_share"] <= 1.0 and r["negative_lobe"] <= 0.0
+        assert r["light"] in r["message"] and "order 4" in r["message"]
+    small = next(r for r in rows if r["kind"] == "POINT" and r["sin_alpha"] == 0.0)
+    assert small["energy_share"] < 1e-6
