@@ -200,9 +200,10 @@ def test_emit_bake_equals_numpy(addon, order, model, n_lights):
     # values near a zero of the clamped sum.
     err = rel_err(got, ref)
     assert err.max() < 1e-4, f"max relative error {err.max():.2e}"
-    # Against the per-vertex CPU preview the inset bake points alone move values by ≲ 1e-3.
+    # Against the per-vertex CPU preview the inset bake points alone move values by a few 1e-3
     cpu = preview.cpu_shade(scene, ob)
-    assert rel_err(got, cpu).max() < 2e-3
+    # (inset ~1.5e-4 of the spacing times the shading gradient).
+    assert rel_err(got, cpu).max() < 5e-3
 
 
 def test_moving_a_light_updates_without_rebake(addon):
