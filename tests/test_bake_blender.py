@@ -303,23 +303,29 @@ def test_validation_error_on_the_third_of_five_changes_none(addon):
     assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
 
 
-def test_compute_error_on_the_third_of_five_changes_none(addon, monkeypatch):
+def test_error_while_casting_rays_changes_none(addon):
     objects, before = _five(addon)
-    from prt_addon.core import transfer as core_transfer
+    from prt_addon.core.rays import make_backend
 
-    real = core_transfer.bake_transfer
-    calls = []
+    class Failing:
+        name = "failing"
 
-    def failing(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 3:
-            raise RuntimeError("simulated failure in the third object")
-        return real(*args, **kwargs)
+        def __init__(self, triangle_vertices):
+            self.inner = make_backend(triangle_vertices)
+            self.calls = 0
 
-    monkeypatch.setattr(core_transfer, "bake_transfer", failing)
-    with pytest.raises(RuntimeError, match="third object"):
-        bake.bake_objects(addon, objects, settings=SHADOWED)
-    assert len(calls) == 3
+        def occluded(self, origins, dirs):
+            self.calls += 1
+            if self.calls == 2:
+                raise RuntimeError("simulated failure in the middle of the ray casting")
+            return self.inner.occluded(origins, dirs)
+
+        def intersect(self, origins, dirs):
+            return self.inner.intersect(origins, dirs)
+
+    settings = {**SHADOWED, "samples": 4096}  # enough rays for several chunks
+    with pytest.raises(RuntimeError, match="middle of the ray casting"):
+        bake.bake_objects(addon, objects, settings=settings, backend=Failing)
     assert [_state(ob) for ob in objects] == before
 
 
@@ -348,11 +354,11 @@ def test_cancel_changes_none(addon):
 
     def cancel():
         polls.append(1)
-        return len(polls) > 4  # flips during the bake, after a few objects have been computed
+        return len(polls) >= 3  # the first polls pass, so the core is mid-bake when it flips
 
     with pytest.raises(BakeCancelled):
-        bake.bake_objects(addon, objects, settings={**SHADOWED, "samples": 64}, cancel=cancel)
-    assert len(polls) > 4
+        bake.bake_objects(addon, objects, settings={**SHADOWED, "samples": 4096}, cancel=cancel)
+    assert len(polls) >= 3
     assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
 
 

@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, field
 import bpy
 import numpy as np
 
+from ..core import sh
 from . import layout, scene_data
 from .scene_data import PRTBakeError
 
@@ -209,65 +210,54 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
         raise PRTBakeError(f"Object '{meshes[0].name}' has no occluding geometry to cast rays against.")
     backends = _Backends(backend, report.notes)
-    if config["transfer"] == "INTERREFLECTED":
-        jobs = [(list(arrays.objects), arrays.receivers)]  # one pass: bounces need every vertex
-    else:
-        jobs = [([piece], piece.rows) for piece in arrays.objects]
-    weights = np.array([max(1, len(rows)) for _, rows in jobs], dtype=np.float64)
-    offsets = np.concatenate([[0.0], np.cumsum(weights)]) / weights.sum()
-    results = []
+    rows = arrays.receivers
     try:
-        for index, (pieces, rows) in enumerate(jobs):
-            if cancel is not None and cancel():
-                raise BakeCancelled("the bake was cancelled")
-
-            def forward(fraction, rays_per_s=0.0, _i=index):
-                if progress is not None:
-                    span = offsets[_i + 1] - offsets[_i]
-                    progress(float(offsets[_i] + span * min(max(fraction, 0.0), 1.0)), rays_per_s)
-
-            t0 = time.perf_counter()
-            if len(rows):
-                baked = bake_transfer(
-                    arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
-                    samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
-                    albedo=arrays.albedo, seed=config["seed"], receivers=rows,
-                    backend=backends, progress=forward, cancel=cancel)
-                transfer, stats = np.asarray(baked.transfer), baked.stats
-            else:
-                transfer, stats = np.zeros((0, config["order"] ** 2)), None
-            seconds = time.perf_counter() - t0
-            total = max(1, len(rows))
-            for piece in pieces:
-                share = len(piece.rows) / total
-                values = scene_data.object_transfer(piece, transfer, rows)
-                results.append((piece, values, stats, seconds * share, share))
-            forward(1.0)
+        if cancel is not None and cancel():
+            raise BakeCancelled("the bake was cancelled")
+        if len(rows):
+            # One core call for every object: the core's per-call setup is proportional to the
+            # scene, and interreflection needs every vertex anyway.
+            baked = bake_transfer(
+                arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
+                samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
+                albedo=arrays.albedo, seed=config["seed"], receivers=rows,
+                backend=backends, progress=progress, cancel=cancel)
+            transfer, stats, stderr = np.asarray(baked.transfer), baked.stats, baked.stderr
+        else:
+            transfer, stats, stderr = np.zeros((0, config["order"] ** 2)), None, None
     finally:
         backends.close()
-
-    for piece, values, stats, seconds, share in results:
+    seconds = float(_stat(stats, "seconds", 0.0))
+    total = max(1, len(rows))
+    unit_norm = float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), config["order"])))
+    results = []
+    for piece in arrays.objects:
+        share = len(piece.rows) / total
+        values = scene_data.object_transfer(piece, transfer, rows)
+        mean_rel = max_rel = 0.0
+        if stderr is not None and len(piece.rows):
+            rel = np.asarray(stderr)[np.searchsorted(rows, piece.rows)] / unit_norm
+            rel = rel[np.isfinite(rel)]
+            if rel.size:
+                mean_rel, max_rel = float(rel.mean()), float(rel.max())
         rays = int(round(_stat(stats, "rays") * share))
-        mesh = piece.obj.data
         report.objects.append(ObjectReport(
-            name=piece.name, domain=piece.domain, vertices=len(mesh.vertices),
+            name=piece.name, domain=piece.domain, vertices=len(piece.obj.data.vertices),
             elements=len(piece.element_rows), receivers=len(piece.rows), rays=rays,
-            seconds=seconds, rays_per_s=rays / seconds if seconds > 0 else 0.0,
+            seconds=seconds * share, rays_per_s=float(_stat(stats, "rays_per_s", 0.0)),
             backend=str(_stat(stats, "backend", "none")),
             skipped=int(round(_stat(stats, "skipped_receivers") * share)), no_normal=piece.no_normal,
-            stderr_mean_rel=float(_stat(stats, "stderr_mean_rel", 0.0)),
-            stderr_max_rel=float(_stat(stats, "stderr_max_rel", 0.0)),
+            stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
-    if len(jobs) == 1 and len(jobs[0][0]) > 1:
-        report.notes.append("Interreflection is baked in one pass over the whole scene: per-object "
-                            "rays, seconds and skipped receivers are shares by receiver count.")
+        results.append((piece, values, stats))
+    if len(arrays.objects) > 1:
+        report.notes.append("All objects are baked in one pass: per-object rays, seconds and skipped "
+                            "receivers are shares by receiver count; standard errors are per object.")
     _write_all(results, config, arrays.occluder_hash)
-    report.rays = sum(o.rays for o in report.objects)
+    report.rays = int(_stat(stats, "rays"))
     report.seconds = time.perf_counter() - start
-    ray_seconds = sum(o.seconds for o in report.objects)
-    report.rays_per_s = report.rays / ray_seconds if ray_seconds > 0 else 0.0
-    used = sorted({o.backend for o in report.objects if o.backend != "none"})
-    report.backend = ", ".join(used) if used else "none"
+    report.rays_per_s = float(_stat(stats, "rays_per_s", 0.0))
+    report.backend = str(_stat(stats, "backend", "none"))
     prt = getattr(scene, "prt", None)
     if prt is not None:
         prt.last_bake = report.to_json()
@@ -279,7 +269,7 @@ def _write_all(results, config, occluder_hash) -> None:
     snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, *_ in results]
     written = []
     try:
-        for piece, values, stats, *_rest in results:
+        for piece, values, stats in results:
             meta = {
                 "samples": config["samples"], "transfer": config["transfer"],
                 "bounces": config["bounces"] if config["transfer"] == "INTERREFLECTED" else 0,
