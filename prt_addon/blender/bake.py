@@ -22,6 +22,10 @@ Public interface (used by the operators and the batch CLI; keep it stable):
     the names of those that had one. Refuses (PRTBakeError, nothing changed) if any of them is
     in Edit Mode or linked from a library.
 
+``write_results(results, config, occluder_hash)``, ``depsgraph_of(scene)``
+    The write step and the evaluated depsgraph ``bake_objects`` uses, for callers that run the
+    core themselves on ``scene_data.extract`` arrays (the batch CLI's shards).
+
 ``staleness(scene, obj, meta) -> str | None``
     Why the stored bake of ``obj`` no longer matches the scene (object moved, mesh changed,
     occluders changed), or None. Uses the hashes stored in ``mesh["prt"]``.
@@ -40,7 +44,8 @@ from ..core import sh
 from . import layout, scene_data
 from .scene_data import PRTBakeError
 
-__all__ = ["bake_objects", "clear_objects", "staleness", "BakeReport", "ObjectReport", "PRTBakeError"]
+__all__ = ["bake_objects", "clear_objects", "staleness", "write_results", "depsgraph_of",
+           "resolve_settings", "split_objects", "BakeReport", "ObjectReport", "PRTBakeError"]
 
 TRANSFER_KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 _DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0}
@@ -265,11 +270,16 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
 
 
 def _write_all(results, config, occluder_hash) -> None:
-    """Write every object's bake; on any failure put every mesh back as it was and raise."""
+    """Write every object's bake; on any failure put every mesh back as it was and raise.
+
+    ``results``: tuples ``(ObjectSlice, storage-domain values, stats-or-None, ...)`` (extra
+    items are ignored; ``stats.backend`` names the backend), ``config`` from
+    :func:`resolve_settings`. Also used by the batch CLI's shard merge.
+    """
     snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, *_ in results]
     written = []
     try:
-        for piece, values, stats in results:
+        for piece, values, stats, *_extra in results:
             meta = {
                 "samples": config["samples"], "transfer": config["transfer"],
                 "bounces": config["bounces"] if config["transfer"] == "INTERREFLECTED" else 0,
@@ -311,3 +321,7 @@ def staleness(scene, obj, meta) -> str | None:
     if meta.get("transfer") != "UNSHADOWED" and meta.get("occluder_hash") != scene_data.occluder_hash(depsgraph):
         return "the objects that shadow it changed since the bake"
     return None
+
+
+write_results = _write_all
+depsgraph_of = _depsgraph
