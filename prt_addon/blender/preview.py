@@ -385,11 +385,12 @@ def _output_nodes(tree):
 
 def _albedo_source(tree):
     """(linked output socket or None, RGBA default) of the Base Color feeding the output."""
+    shaders = []
     for out in sorted(_output_nodes(tree), key=lambda n: not n.is_active_output):
         surface = out.inputs.get("Surface")
-        if surface is None or not surface.is_linked:
-            continue
-        shader = surface.links[0].from_node
+        if surface is not None and surface.is_linked:
+            shaders.append(surface.links[0].from_node)
+    for shader in shaders:
         name = _BASE_COLOR.get(shader.bl_idname)
         if name is None:
             continue
@@ -398,6 +399,27 @@ def _albedo_source(tree):
             return socket.links[0].from_socket, None
         return None, tuple(socket.default_value)
     return None, None
+
+
+def _preview_albedo_source(material):
+    """The albedo for a preview copy, read from its original (the copy's output is rewired).
+
+    Node names survive ``Material.copy()``, so the original's Base Color link is found again in
+    the copy by node name and socket identifier.
+    """
+    tree = material.node_tree
+    original = bpy.data.materials.get(str(material.get(MATERIAL_KEY, "")) or "")
+    if original is None or original.node_tree is None:
+        principled = next((n for n in tree.nodes if n.bl_idname in _BASE_COLOR), None)
+        if principled is None:
+            return None, None
+        return None, tuple(principled.inputs[_BASE_COLOR[principled.bl_idname]].default_value)
+    source, default = _albedo_source(original.node_tree)
+    if source is None:
+        return None, default
+    node = tree.nodes.get(source.node.name)
+    match = next((o for o in node.outputs if o.identifier == source.identifier), None) if node else None
+    return match, (None if match is not None else tuple(original.diffuse_color))
 
 
 _ATTRIBUTE_READERS = {"ShaderNodeAttribute", "ShaderNodeVertexColor", "ShaderNodeUVMap"}
@@ -448,7 +470,7 @@ def _wire_preview(material, group, fallback):
     """Rewire ``material`` (a preview copy) so every output shows the PRT shading."""
     tree = material.node_tree
     _clear_prt_nodes(tree)
-    source, default = _albedo_source(tree)
+    source, default = _preview_albedo_source(material)
     emission = tree.nodes.new("ShaderNodeEmission")
     emission.name = emission.label = EMISSION_NODE
     emission.inputs["Strength"].default_value = 1.0
@@ -767,7 +789,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
             lights = light_sets[order] = scene_lights.collect(scene, order)
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         materials = _enable_object(ob)
-        budget = max((attribute_budget(order, channels, _albedo_source(m.node_tree)[0])[0]
+        budget = max((attribute_budget(order, channels, _preview_albedo_source(m)[0])[0]
                       for m in materials if m.node_tree is not None), default=0)
         fallback = budget > EEVEE_MAX_ATTRIBUTES
         group = None

@@ -1,0 +1,137 @@
+"""Preview handlers: exact registration, skip when nothing changed, re-entrancy, load/undo."""
+
+import bpy
+import numpy as np
+import pytest
+
+from tests.test_preview import bake, grid, material, point, preview_scene, rel_err, world, write_affine
+
+NAMES = ("depsgraph_update_post", "frame_change_post", "load_post", "undo_post", "redo_post")
+
+
+def handler_lists():
+    return {n: list(getattr(bpy.app.handlers, n)) for n in NAMES}
+
+
+def test_register_unregister_leave_nothing_behind(empty_scene):
+    import prt_addon
+    from prt_addon.blender import handlers
+
+    before = handler_lists()
+    for _ in range(2):  # registering twice must not add twice
+        prt_addon.register()
+        now = handler_lists()
+        for n in NAMES:
+            ours = [h for h in now[n] if getattr(h, "__module__", "") == handlers.__name__]
+            assert len(ours) == 1, n
+        prt_addon.unregister()
+        assert handler_lists() == before
+
+
+def update():
+    """``view_layer.update()`` (which runs depsgraph_update_post) → what the handler did."""
+    from prt_addon.blender import handlers
+
+    before = dict(handlers.stats)
+    bpy.context.view_layer.update()
+    delta = {k: handlers.stats[k] - before[k] for k in ("skipped", "writes", "rebuilds")}
+    return [k for k, v in delta.items() if v] or ["none"]
+
+
+def test_skip_when_nothing_changed_and_values_path(addon):
+    from prt_addon.blender import handlers
+
+    scene = addon
+    preview_scene(bpy, scene, 3, "DISTANT", 1, subdiv=4)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert handlers.sync(scene) == "skip"
+    assert update() in (["skipped"], ["none"])
+    lamp = next(o for o in scene.objects if o.type == "LIGHT")
+    lamp.location.z += 0.5
+    assert "writes" in update()  # DISTANT: the per-object projection is rewritten
+    assert handlers.sync(scene) == "skip"
+    scene.prt.light_model = "LOCAL"  # a Python property write tags nothing: sync directly
+    assert handlers.sync(scene) == "rebuild"  # the group changes (one Point-light slot)
+    lamp.location.z += 0.5
+    assert "writes" not in update()  # LOCAL: drivers carry Point lights, no Python work
+    assert handlers.sync(scene) == "skip"
+    scene.world.node_tree.nodes["Background"].inputs["Strength"].default_value = 3.0
+    assert "writes" in update()  # the World is distant light in both models
+
+
+def test_reentrant_call_is_dropped(addon, monkeypatch):
+    from prt_addon.blender import handlers, preview
+
+    scene = addon
+    preview_scene(bpy, scene, 2, "DISTANT", 1, subdiv=3)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    inner = []
+    real = preview.write_distant
+
+    def nested(*a, **k):
+        inner.append(handlers.sync(scene))
+        return real(*a, **k)
+
+    monkeypatch.setattr(preview, "write_distant", nested)
+    next(o for o in scene.objects if o.type == "LIGHT").location.x += 1.0
+    assert "writes" in update()
+    assert inner == ["off"]  # the nested call returned at once
+    assert not handlers._busy
+
+
+def test_adding_hiding_deleting_lights_updates_shading(addon):
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, field, (lamp,) = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4, with_world=False)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    one = bake(bpy, ob)
+    second = point(bpy, (-1.0, 1.0, 1.0), power=200.0)
+    bpy.context.view_layer.update()
+    two = bake(bpy, ob)
+    assert np.all(two >= one - 1e-6) and (two - one).max() > 0.05
+    assert preview.group_name(3, 1, 2) in bpy.data.node_groups
+    second.hide_render = True
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(bake(bpy, ob), one, rtol=1e-5, atol=1e-7)
+    bpy.data.objects.remove(lamp)
+    second.hide_render = False
+    bpy.context.view_layer.update()
+    cpu = preview.cpu_shade(scene, ob)
+    assert rel_err(bake(bpy, ob), cpu).max() < 5e-3  # inset bake points, see test_preview
+    bpy.data.objects.remove(second)
+    bpy.context.view_layer.update()
+    assert not np.any(bake(bpy, ob))  # no lights, black World: black
+    assert [g.name for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)] == \
+        [preview.group_name(3, 1, 0)]
+
+
+def test_deleting_a_baked_object_while_live(addon):
+    from prt_addon.blender import handlers, preview
+
+    scene = addon
+    ob, _, _ = preview_scene(bpy, scene, 3, "DISTANT", 1, subdiv=4)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    bpy.data.objects.remove(ob)
+    bpy.context.view_layer.update()
+    assert handlers.sync(scene) in ("skip", "rebuild")
+    preview.set_enabled(scene, False)
+    assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
+    assert not [g for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
+
+
+def test_undo_and_load_forget_the_cache(addon):
+    from prt_addon.blender import handlers
+
+    scene = addon
+    preview_scene(bpy, scene, 2, "LOCAL", 1, subdiv=3)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert handlers._state
+    handlers.on_undo()
+    assert not handlers._state
+    assert handlers.sync(scene) == "rebuild"  # re-checked from scratch, nothing stale used
