@@ -10,6 +10,9 @@ A *RayBackend* is any object with
   index into the ``triangle_vertices`` the backend was built from (``-1`` = miss), ``u``, ``v``
   (K,) float32 barycentrics, the hit point being ``(1-u-v)·v0 + u·v1 + v·v2``.
 
+A backend may set ``concurrent = True`` when its calls release the GIL and may run in a worker
+thread; ``bake_transfer`` then prepares the next chunk of rays while one is being cast.
+
 Inputs are float32 arrays of shape (K, 3), C-contiguous; directions need not be unit length but
 are unit length when they come from ``core.sampling``. Triangles are two-sided for both queries
 (what a back-face hit *means* is decided by the caller, see ``core.transfer``).
@@ -77,18 +80,33 @@ class EmbreeBackend:
     """
 
     name = "embreex"
+    #: Calls may run in a worker thread while the caller computes (embreex releases the GIL).
+    concurrent = True
 
-    def __init__(self, triangle_vertices, threads: int | None = None, chunk: int = EMBREE_CHUNK):
+    def __init__(self, triangle_vertices, threads: int | None = None, chunk: int = EMBREE_CHUNK,
+                 indices=None):
+        """``triangle_vertices`` (T, 3, 3); or, with ``indices`` (T, 3), shared vertices (V, 3)."""
         try:
             from embreex import mesh_construction, rtcore_scene
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise BackendUnavailable(
                 "embreex is not installed; install it or use the BVHTree backend"
             ) from exc
-        tv = _check_triangles(triangle_vertices)
-        self.triangle_count = tv.shape[0]
         self._scene = rtcore_scene.EmbreeScene()
-        self._mesh = mesh_construction.TriangleMesh(self._scene, tv)
+        if indices is None:
+            tv = _check_triangles(triangle_vertices)
+            self.triangle_count = tv.shape[0]
+            self._mesh = mesh_construction.TriangleMesh(self._scene, tv)
+        else:
+            # Shared vertices: a third of the data to copy (embreex copies element by element).
+            verts = np.ascontiguousarray(triangle_vertices, dtype=np.float32)
+            idx = np.ascontiguousarray(indices, dtype=np.int32)
+            if verts.ndim != 2 or verts.shape[1] != 3 or idx.ndim != 2 or idx.shape[1] != 3 or idx.shape[0] == 0:
+                raise ValueError(f"need (V, 3) vertices and (T >= 1, 3) indices, got {verts.shape} and {idx.shape}")
+            if idx.min() < 0 or idx.max() >= verts.shape[0] or not np.all(np.isfinite(verts[np.unique(idx)])):
+                raise ValueError("triangle indices must address finite vertices")
+            self.triangle_count = idx.shape[0]
+            self._mesh = mesh_construction.TriangleMesh(self._scene, verts, idx)
         self.threads = max(1, int(threads or os.cpu_count() or 1))
         self.chunk = max(1, int(chunk))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None

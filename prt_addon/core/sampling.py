@@ -94,21 +94,32 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice
         raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
     lat = r2_lattice(samples) if lattice is None else lattice
     s1, k = receiver_shifts(seed, ids)
-    u1 = lat[None, :, 0] + s1[:, None]
-    u1 -= u1 >= 1.0
-    cos_j = np.cos(2.0 * math.pi * lat[:, 1])
-    sin_j = np.sin(2.0 * math.pi * lat[:, 1])
+    # Per-ray work in float32 (the backend casts rays in float32 anyway); the angular shift
+    # rotates each receiver's tangent frame instead of every sample.
+    u1 = lat[:, 0].astype(np.float32)[None, :] + s1.astype(np.float32)[:, None]
+    u1 -= u1 >= np.float32(1.0)
+    np.minimum(u1, np.float32(1.0 - 2.0**-24), out=u1)  # keep 1 - u1 > 0 after rounding
+    lz = np.float32(1.0) - u1
+    np.sqrt(lz, out=lz)
+    rad = np.sqrt(u1, out=u1)
+    phi = 2.0 * math.pi * lat[:, 1]
+    cos_j = np.cos(phi).astype(np.float32)
+    sin_j = np.sin(phi).astype(np.float32)
+    lx = rad * cos_j
+    ly = rad * sin_j
+    t, b = tangent_frames(n)
     ck = _COS_TABLE[k][:, None]
     sk = _SIN_TABLE[k][:, None]
-    rad = np.sqrt(u1)
-    lx = rad * (cos_j * ck - sin_j * sk)
-    ly = rad * (sin_j * ck + cos_j * sk)
-    lz = np.sqrt(1.0 - u1)
-    t, b = tangent_frames(n)
+    t_rot = (ck * t + sk * b).astype(np.float32)
+    b_rot = (ck * b - sk * t).astype(np.float32)
+    n32 = n.astype(np.float32)
     out = np.empty(u1.shape + (3,), dtype=np.float32)
+    w = np.empty_like(lx)
     for c in range(3):
-        w = lx * t[:, c : c + 1]
-        w += ly * b[:, c : c + 1]
-        w += lz * n[:, c : c + 1]
-        out[..., c] = w
+        o = out[..., c]
+        np.multiply(lx, t_rot[:, c : c + 1], out=o)
+        np.multiply(ly, b_rot[:, c : c + 1], out=w)
+        o += w
+        np.multiply(lz, n32[:, c : c + 1], out=w)
+        o += w
     return out

@@ -46,12 +46,14 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import wait as concurrent_wait
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import sampling, sh
-from .rays import make_backend
+from .rays import EmbreeBackend
 
 __all__ = [
     "KINDS",
@@ -79,6 +81,8 @@ PROGRESS_INTERVAL = 0.1
 GATHER_ELEMENTS = 1 << 22
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.25, 0.75
+#: Progress weight of a bounce over stored hits, relative to casting the rays.
+_STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
 HIT_STORE_BYTES = 1 << 30
 
@@ -442,8 +446,9 @@ def bake_transfer(
     stats.ray_offset = eps
 
     if backend is None:
-        backend = make_backend
-    if hasattr(backend, "occluded") and hasattr(backend, "intersect"):
+        shift = centre
+        rb = EmbreeBackend(pos - shift, indices=tris)
+    elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
         shift = np.zeros(3)  # a ready backend was built over world-space triangles
         rb = backend
     elif callable(backend):
@@ -454,30 +459,45 @@ def bake_transfer(
     stats.backend = str(getattr(rb, "name", type(rb).__name__))
     rel_pos = pos - shift
 
+    # The next chunk's rays are generated (and the last one's accumulated) while the backend
+    # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
+    ahead = ThreadPoolExecutor(1) if getattr(rb, "concurrent", False) else None
+    if ahead is not None:  # embree builds its BVH on the first query: overlap it with the skip test
+        far = np.array([[0.0, 0.0, 0.0]], dtype=np.float32)
+        ahead.submit(rb.occluded, far, np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
     clock = _Clock(progress, cancel, 1.0)
-    clock.poll()
-    geo = (pos[np.unique(tris.ravel())] - centre)
+    geo = pos[np.unique(tris.ravel())] - centre
     cand = np.flatnonzero(ok)
-    empty = _empty_hemispheres(pos[bake_ids[cand]] - centre, unit[bake_ids[cand]], geo, 0.5 * eps, clock.tick)
+    try:
+        clock.poll()
+        empty = _empty_hemispheres(pos[bake_ids[cand]] - centre, unit[bake_ids[cand]], geo, 0.5 * eps, clock.tick)
+    except BaseException:
+        if ahead is not None:
+            ahead.shutdown(wait=True)
+        raise
     active = cand[~empty]  # positions in bake_ids that need rays
     stats.skipped_receivers = int(np.count_nonzero(np.isin(recv, bake_ids[cand[empty]])))
 
     store_ok = do_bounce and active.size * samples * 12 <= HIT_STORE_BYTES
     stats.hits_stored = bool(store_ok)
     direct_rays = active.size * samples
-    bounce_units = bounces * (0.15 if store_ok else 1.0) if do_bounce else 0.0
+    bounce_units = bounces * (_STORED_BOUNCE_COST if store_ok else 1.0) if do_bounce else 0.0
     clock.total = max(1.0, direct_rays * (1.0 + bounce_units))
     lattice = sampling.r2_lattice(samples)
     tri_unit = unit[tris]  # (T, 3, 3) for the front-face test
 
-    def cast_chunk(rows, with_hits):
-        """Cast one chunk's rays; returns (occluded flat indices or hit records, dirs)."""
+    def prepare(rows):
+        """One chunk's rays: float32 origins (offset along the normal) and directions."""
         ids = bake_ids[rows]
         n = unit[ids]
         dirs = sampling.cosine_directions(n, ids, samples, seed, lattice).reshape(-1, 3)
         org = np.repeat((rel_pos[ids] + eps * n).astype(np.float32), samples, axis=0)
+        return rows, dirs, org
+
+    def cast(rows, dirs, org, with_hits):
+        """Occluded flat ray indices, plus front-face hit records when bounces need them."""
         if not with_hits:
-            return np.flatnonzero(rb.occluded(org, dirs)), dirs, None
+            return np.flatnonzero(rb.occluded(org, dirs)), None
         prim, u, v = rb.intersect(org, dirs)
         hit = np.flatnonzero(prim >= 0)
         ph, uh, vh = prim[hit], u[hit].astype(np.float64), v[hit].astype(np.float64)
@@ -486,16 +506,9 @@ def bake_transfer(
         front = np.einsum("ij,ij->i", nh, dirs[hit].astype(np.float64)) < 0.0
         fh = hit[front]
         counts = np.bincount(fh // samples, minlength=rows.size)
-        return hit, dirs, (counts, prim[fh], u[fh], v[fh])
+        return hit, (counts, prim[fh], u[fh], v[fh])
 
-    chunk_rays = 1 << 15
-    hit_store = []
-    i = 0
-    while i < active.size:
-        rc = max(1, chunk_rays // samples)
-        rows = active[i : i + rc]
-        t0 = time.perf_counter()
-        occ, dirs, hits = cast_chunk(rows, do_bounce)
+    def accumulate(rows, dirs, occ):
         occ_mask = np.zeros(rows.size * samples, dtype=bool)
         occ_mask[occ] = True
         n_occ = np.bincount(occ // samples, minlength=rows.size)
@@ -518,69 +531,115 @@ def bake_transfer(
             stderr[rows] = np.sqrt(var / (samples - 1))
         else:
             stderr[rows] = np.where((n_occ > 0) & (n_occ < samples), np.inf, 0.0)
+
+    chunk = {"rays": 1 << 15}
+    hit_store = []
+
+    def run_pass(with_hits, on_result):
+        """Cast every active receiver's rays once, in chunks; ``on_result(rows, dirs, result)``."""
+        i, pending, t_last = 0, None, time.perf_counter()
+        try:
+            while i < active.size or pending is not None:
+                job = None
+                if i < active.size:
+                    rows = active[i : i + max(1, chunk["rays"] // samples)]
+                    i += rows.size
+                    job = prepare(rows)
+                done = None
+                if pending is not None:
+                    done = (pending[0], pending[1], pending[2].result() if ahead else pending[2])
+                if job is not None:
+                    pending = (job[0], job[1], ahead.submit(cast, *job, with_hits) if ahead
+                               else cast(*job, with_hits))
+                else:
+                    pending = None
+                if done is not None:
+                    on_result(*done)
+                    k = done[0].size * samples
+                    now = time.perf_counter()
+                    if now > t_last:
+                        rate = k / (now - t_last)
+                        chunk["rays"] = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
+                    t_last = now
+                    clock.advance(k * unit_cost[0], k)
+        finally:
+            if pending is not None and ahead is not None:
+                pending[2].cancel()
+                concurrent_wait([pending[2]])
+
+    def on_direct(rows, dirs, result):
+        occ, hits = result
+        accumulate(rows, dirs, occ)
         if hits is not None and store_ok:
             hit_store.append((rows, hits))
-        i += rows.size
-        k = rows.size * samples
-        dt = time.perf_counter() - t0
-        if dt > 0:
-            chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, k / dt * TARGET_CHUNK_SECONDS)))
-        clock.advance(k, k)
 
-    total = direct.copy() if not colour else np.repeat(direct[:, None, :], 3, axis=1)
-    if do_bounce and active.size:
-        vpos = np.full(v_count, -1, dtype=np.int64)
-        vpos[bake_ids] = np.arange(m_count)
-        tri_rows = vpos[tris]  # every triangle vertex is baked in this mode
-        grey = rho[:, 0]
-        prev = direct
-        energy_total = float(direct[:, 0].sum())
-
-        def chunks_for_bounce():
-            if store_ok:
-                yield from hit_store
-                return
-            j, step = 0, max(1, chunk_rays // samples)
-            while j < active.size:
-                rows = active[j : j + step]
-                _, _, hits = cast_chunk(rows, True)
-                clock.rays += rows.size * samples
-                yield rows, hits
-                j += rows.size
-
-        for b in range(1, bounces + 1):
-            new = np.zeros((m_count, channels, n_sq) if colour else (m_count, n_sq))
-            for rows, (counts, prim, u, v) in chunks_for_bounce():
-                per_ray = 3 * channels * n_sq
-                offs = np.concatenate([[0], np.cumsum(counts)])
-                for s, e in _receiver_batches(counts, per_ray):
-                    a, z = int(offs[s]), int(offs[e])
-                    if z == a:
-                        continue
-                    p, uu, vv = prim[a:z], u[a:z].astype(np.float64), v[a:z].astype(np.float64)
-                    w0 = np.maximum(0.0, 1.0 - uu - vv)
-                    tv = tri_rows[p]
-                    if prev.ndim == 2:
-                        val = prev[tv[:, 0]] * w0[:, None] + prev[tv[:, 1]] * uu[:, None] + prev[tv[:, 2]] * vv[:, None]
-                    else:
-                        val = (prev[tv[:, 0]] * w0[:, None, None] + prev[tv[:, 1]] * uu[:, None, None]
-                               + prev[tv[:, 2]] * vv[:, None, None])
-                    if colour:
-                        val = (val[:, None, :] if val.ndim == 2 else val) * rho[p][:, :, None]
-                    else:
-                        val = val * grey[p][:, None]
-                    new[rows[s:e]] = _segment_sums(val, counts[s:e]) / samples
-                clock.advance(rows.size * samples * (0.15 if store_ok else 1.0), 0)
-            energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
-            total += new
-            stats.bounces_done = b
-            stats.bounce_energy.append(energy / energy_total if energy_total > 0 else 0.0)
-            if energy <= min_bounce_fraction * energy_total:
-                break
-            energy_total += energy
-            prev = new
-
+    unit_cost = [1.0]
+    try:
+        run_pass(do_bounce, on_direct)
+        total = direct.copy() if not colour else np.repeat(direct[:, None, :], 3, axis=1)
+        if do_bounce and active.size:
+            _bounce_passes(dict(
+                direct=direct, total=total, bake_ids=bake_ids, v_count=v_count, tris=tris, rho=rho,
+                colour=colour, channels=channels, n_sq=n_sq, samples=samples, bounces=bounces,
+                store_ok=store_ok, hit_store=hit_store, clock=clock, stats=stats,
+                min_bounce_fraction=min_bounce_fraction, unit_cost=unit_cost,
+            ), lambda fn: run_pass(True, lambda rows, dirs, result: fn(rows, result[1])))
+    finally:
+        if ahead is not None:
+            ahead.shutdown(wait=True)
     return finish(total, clock.rays)
+
+
+def _bounce_passes(ctx, recast_pass):
+    """Add interreflection bounces into ``ctx['total']`` (see the module docstring)."""
+    direct, total, samples, n_sq = ctx["direct"], ctx["total"], ctx["samples"], ctx["n_sq"]
+    colour, channels, rho, clock, stats = ctx["colour"], ctx["channels"], ctx["rho"], ctx["clock"], ctx["stats"]
+    m_count = direct.shape[0]
+    vpos = np.full(ctx["v_count"], -1, dtype=np.int64)
+    vpos[ctx["bake_ids"]] = np.arange(m_count)
+    tri_rows = vpos[ctx["tris"]]  # every triangle vertex is baked in this mode
+    grey = rho[:, 0]
+    energy_total = float(direct[:, 0].sum())
+    prev = direct
+    ctx["unit_cost"][0] = 1.0 if not ctx["store_ok"] else _STORED_BOUNCE_COST
+
+    for b in range(1, ctx["bounces"] + 1):
+        new = np.zeros((m_count, channels, n_sq) if colour else (m_count, n_sq))
+
+        def gather(rows, hits):
+            counts, prim, u, v = hits
+            offs = np.concatenate([[0], np.cumsum(counts)])
+            for s, e in _receiver_batches(counts, 3 * channels * n_sq):
+                a, z = int(offs[s]), int(offs[e])
+                if z == a:
+                    continue
+                p, uu, vv = prim[a:z], u[a:z].astype(np.float64), v[a:z].astype(np.float64)
+                w0 = np.maximum(0.0, 1.0 - uu - vv)
+                tv = tri_rows[p]
+                shape = (-1,) + (1,) * (prev.ndim - 1)
+                val = (prev[tv[:, 0]] * w0.reshape(shape) + prev[tv[:, 1]] * uu.reshape(shape)
+                       + prev[tv[:, 2]] * vv.reshape(shape))
+                if colour:
+                    val = (val[:, None, :] if val.ndim == 2 else val) * rho[p][:, :, None]
+                else:
+                    val = val * grey[p][:, None]
+                new[rows[s:e]] = _segment_sums(val, counts[s:e]) / samples
+
+        if ctx["store_ok"]:
+            for rows, hits in ctx["hit_store"]:
+                gather(rows, hits)
+                k = rows.size * samples
+                clock.advance(k * _STORED_BOUNCE_COST, 0)
+        else:
+            recast_pass(gather)
+        energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
+        total += new
+        stats.bounces_done = b
+        stats.bounce_energy.append(energy / energy_total if energy_total > 0 else 0.0)
+        if energy <= ctx["min_bounce_fraction"] * energy_total:
+            break
+        energy_total += energy
+        prev = new
 
 
 def _unshadowed_norm(order: int) -> float:

@@ -1,0 +1,238 @@
+"""Benchmark the transfer bake: throughput vs raw embreex, sample efficiency vs the seed, memory.
+
+Run from the repository root::
+
+    .venv/bin/python scripts/bench_bake.py            # all three parts
+    .venv/bin/python scripts/bench_bake.py --parts a  # throughput only (a, b, c or any mix)
+
+(a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
+    raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
+    timed in the same run on all cores; runs are interleaved and medians reported.
+(b) RMS transfer error at equal rays per receiver against a 32768-sample reference on a floor
+    under a sphere at order 4: the seed's estimator (uniform sphere directions, one shared set for
+    all vertices, no control variate; its below-horizon directions count in its budget) against
+    this bake (cosine R2 lattice, per-receiver shift, blended control variate).
+(c) Peak resident memory (``resource.getrusage``) of a 1M-vertex order-4 256-sample shadowed bake,
+    run in a fresh subprocess.
+
+Prints a Markdown table and the command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+from prt_addon.core import sampling, sh  # noqa: E402
+from prt_addon.core.rays import EmbreeBackend  # noqa: E402
+from prt_addon.core.transfer import RAY_OFFSET_REL, bake_transfer  # noqa: E402
+
+
+# --------------------------------------------------------------------------- scenes
+
+
+def grid(n, size, z=0.0):
+    h = size / 2
+    s = np.linspace(-h, h, n)
+    X, Y = np.meshgrid(s, s, indexing="ij")
+    p = np.stack([X.ravel(), Y.ravel(), np.full(n * n, z)], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return p, np.tile([0.0, 0.0, 1.0], (n * n, 1)), np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
+def sphere(nu, nv, r, centre):
+    th = np.linspace(0.0, math.pi, nv)
+    ph = np.linspace(0.0, 2 * math.pi, nu, endpoint=False)
+    TH, PH = np.meshgrid(th, ph, indexing="ij")
+    n = np.stack([np.sin(TH) * np.cos(PH), np.sin(TH) * np.sin(PH), np.cos(TH)], -1).reshape(-1, 3)
+    idx = np.arange(nv * nu).reshape(nv, nu)
+    nxt = np.roll(idx, -1, axis=1)
+    a, b, c, d = idx[:-1].ravel(), nxt[:-1].ravel(), nxt[1:].ravel(), idx[1:].ravel()
+    return n * r + np.asarray(centre, float), n, np.concatenate([np.stack([a, c, b], 1), np.stack([a, d, c], 1)])
+
+
+def merge(*parts):
+    ps, ns, ts, off = [], [], [], 0
+    for p, n, t in parts:
+        ps.append(p)
+        ns.append(n)
+        ts.append(t + off)
+        off += p.shape[0]
+    return np.concatenate(ps), np.concatenate(ns), np.concatenate(ts)
+
+
+def throughput_scene():
+    """~100k vertices: a 250² floor, four 96×48 spheres and a 120×60 sphere floating above."""
+    parts = [grid(250, 8.0)]
+    for cx, cy in ((-2, -2), (2, -2), (-2, 2), (2, 2)):
+        parts.append(sphere(96, 48, 0.8, (cx, cy, 0.8)))
+    parts.append(sphere(120, 60, 1.0, (0.0, 0.0, 2.2)))
+    return merge(*parts)
+
+
+def efficiency_scene(n_floor=24):
+    """The DESIGN.md shape: a floor (receivers) under a sphere occluder."""
+    return merge(grid(n_floor, 3.0), sphere(48, 24, 0.5, (0.0, 0.0, 1.0)))
+
+
+# --------------------------------------------------------------------------- (a) throughput
+
+
+def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18):
+    """Yield (origins, dirs) float32 chunks: the rays ``bake_transfer`` casts (same recipe)."""
+    used = np.unique(t.ravel())
+    lo, hi = p[used].min(axis=0), p[used].max(axis=0)
+    centre = 0.5 * (lo + hi)
+    eps = RAY_OFFSET_REL * float(np.linalg.norm(hi - lo))
+    assert math.isclose(eps, stats.ray_offset)
+    lattice = sampling.r2_lattice(samples)
+    ids = np.arange(p.shape[0])
+    step = max(1, chunk // samples)
+    for s in range(0, ids.size, step):
+        r = ids[s : s + step]
+        d = sampling.cosine_directions(n[r], r, samples, seed, lattice).reshape(-1, 3)
+        o = np.repeat((p[r] - centre + eps * n[r]).astype(np.float32), samples, axis=0)
+        yield o, d
+
+
+def part_a(repeats=3):
+    p, n, t = throughput_scene()
+    samples = 256
+    backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
+    rows = []
+    for _ in range(repeats):
+        res = bake_transfer(p, n, t, order=4, samples=samples, seed=0)
+        raw_s, raw_rays = 0.0, 0
+        for o, d in rays_like_the_bake(p, n, t, samples, 0, res.stats):
+            t0 = time.perf_counter()
+            backend.occluded(o, d)
+            raw_s += time.perf_counter() - t0
+            raw_rays += o.shape[0]
+        rows.append((res.stats.rays / res.stats.seconds, raw_rays / raw_s, res.stats))
+    bake_rate = statistics.median(r[0] for r in rows)
+    raw_rate = statistics.median(r[1] for r in rows)
+    ratios = [r[0] / r[1] for r in rows]
+    st = rows[0][2]
+    return {
+        "vertices": p.shape[0],
+        "triangles": t.shape[0],
+        "rays": st.rays,
+        "skipped": st.skipped_receivers,
+        "bake_rate": bake_rate,
+        "raw_rate": raw_rate,
+        "ratio": statistics.median(ratios),
+        "ratios": ratios,
+        "threads": backend.threads,
+    }
+
+
+# --------------------------------------------------------------------------- (b) sample efficiency
+
+
+def seed_estimator(p, n, t, recv, order, count, seed=0):
+    """The seed's estimator: one shared set of ``count`` uniform sphere directions for all vertices,
+    ``T = (4π/N) Σ V max(0, n·ω) y(ω) / π``, no control variate."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(count, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    y = sh.eval_basis(d, order)  # (N, n²)
+    used = np.unique(t.ravel())
+    centre = 0.5 * (p[used].min(0) + p[used].max(0))
+    eps = RAY_OFFSET_REL * float(np.linalg.norm(p[used].max(0) - p[used].min(0)))
+    backend = EmbreeBackend(p[t] - centre)
+    out = np.zeros((recv.size, order * order))
+    for s in range(0, recv.size, 256):
+        r = recv[s : s + 256]
+        cos = n[r] @ d.T  # (R, N)
+        up = cos > 0.0
+        o = np.repeat((p[r] - centre + eps * n[r]).astype(np.float32), count, axis=0)
+        dirs = np.tile(d.astype(np.float32), (r.size, 1))
+        vis = ~backend.occluded(o, dirs).reshape(r.size, count)
+        w = np.where(up & vis, cos, 0.0) * (4.0 / count)  # (4π/N)·cos/π
+        out[s : s + r.size] = w @ y
+    return out
+
+
+def part_b(counts=(64, 256)):
+    p, n, t = efficiency_scene()
+    recv = np.arange(24 * 24)
+    ref = bake_transfer(p, n, t, order=4, samples=32768, receivers=recv, seed=12345).transfer
+    rows = []
+    for c in counts:
+        seed_rms = math.sqrt(np.mean((seed_estimator(p, n, t, recv, 4, c) - ref) ** 2))
+        ours = bake_transfer(p, n, t, order=4, samples=c, receivers=recv, seed=1).transfer
+        ours_rms = math.sqrt(np.mean((ours - ref) ** 2))
+        rows.append((c, seed_rms, ours_rms, seed_rms / ours_rms))
+    return rows
+
+
+# --------------------------------------------------------------------------- (c) memory
+
+
+def part_c_child():
+    import resource
+
+    p, n, t = merge(grid(1000, 20.0), sphere(64, 32, 1.0, (0.0, 0.0, 1.5)))
+    t0 = time.perf_counter()
+    res = bake_transfer(p, n, t, order=4, samples=256, seed=0)
+    dt = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
+    print(f"{p.shape[0]} {res.stats.rays} {dt:.3f} {rss} {res.stats.chunk_memory_bytes}")
+
+
+def part_c():
+    out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child-c"], capture_output=True,
+                         text=True, check=True).stdout.split()
+    verts, rays, secs, rss, bound = int(out[0]), int(out[1]), float(out[2]), int(out[3]), int(out[4])
+    return {"vertices": verts, "rays": rays, "seconds": secs, "rss": rss, "bound": bound}
+
+
+# --------------------------------------------------------------------------- report
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c)")
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats for part a")
+    ap.add_argument("--child-c", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child_c:
+        part_c_child()
+        return
+    print(f"command: {os.path.relpath(sys.executable)} scripts/bench_bake.py --parts {args.parts}"
+          f" --repeats {args.repeats}  (cpu_count={os.cpu_count()})\n")
+    print("| measurement | value | target |")
+    print("| --- | --- | --- |")
+    if "a" in args.parts:
+        a = part_a(args.repeats)
+        print(f"| (a) scene | {a['vertices']} vertices, {a['triangles']} triangles, {a['rays'] / 1e6:.1f} M rays"
+              f" ({a['skipped']} receivers skipped), {a['threads']} threads | ~100k vertices |")
+        print(f"| (a) bake throughput (median of {args.repeats}) | {a['bake_rate'] / 1e6:.2f} Mrays/s | |")
+        print(f"| (a) raw embreex occluded, same rays | {a['raw_rate'] / 1e6:.2f} Mrays/s | |")
+        print(f"| (a) bake / raw (median; runs {', '.join(f'{r:.0%}' for r in a['ratios'])}) | "
+              f"**{a['ratio']:.0%}** | ≥ 80 % |")
+    if "b" in args.parts:
+        for c, seed_rms, ours_rms, gain in part_b():
+            print(f"| (b) RMS error at {c} rays/receiver: seed / this bake | {seed_rms:.2e} / {ours_rms:.2e}"
+                  f" = **{gain:.1f}×** | ≥ 3× |")
+    if "c" in args.parts:
+        c = part_c()
+        print(f"| (c) {c['vertices'] / 1e6:.2f} M-vertex order-4 256-sample bake | {c['rays'] / 1e6:.0f} M rays in"
+              f" {c['seconds']:.1f} s | |")
+        print(f"| (c) peak RSS (chunk bound {c['bound'] / 2**20:.0f} MiB) | **{c['rss'] / 2**30:.2f} GiB** | < 2 GB |")
+
+
+if __name__ == "__main__":
+    main()
