@@ -113,6 +113,21 @@ def test_baking_a_subset_gives_bit_identical_values(addon):
     assert np.array_equal(_transfer(floor), together[0]) and np.array_equal(_transfer(ball), together[1])
 
 
+def test_per_object_figures_add_up_to_the_totals(addon):
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    bpy.ops.mesh.primitive_cube_add(location=(3.0, 0.0, 0.5), size=0.5)
+    box = bpy.context.object
+    report = bake.bake_objects(addon, [floor, ball, box], settings=SHADOWED)
+    assert sum(o.rays for o in report.objects) == report.rays > 0
+    for o in report.objects:
+        assert o.rays == (o.receivers - o.skipped) * SHADOWED["samples"]
+        assert 0.0 <= o.stderr_mean_rel <= o.stderr_max_rel
+    assert report.objects[1].stderr_max_rel > 0.0  # the ball's underside is shadowed by the floor
+    assert any("shares by receiver count" in note for note in report.notes)
+    assert bake._apportion(10, [1, 1, 1]) == [4, 3, 3] and bake._apportion(0, [5, 2]) == [0, 0]
+
+
 def test_settings_default_to_scene_prt(addon):
     floor = _floor()
     addon.prt.order = 2

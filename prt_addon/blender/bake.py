@@ -189,6 +189,18 @@ def split_objects(objects):
 # --------------------------------------------------------------------------- bake
 
 
+def _apportion(total: int, counts) -> list[int]:
+    """Split an integer ``total`` over ``counts`` proportionally (largest remainder, exact sum)."""
+    counts = np.asarray(counts, dtype=np.float64)
+    if total <= 0 or counts.sum() <= 0:
+        return [0] * len(counts)
+    exact = total * counts / counts.sum()
+    base = np.floor(exact).astype(np.int64)
+    extra = np.argsort(-(exact - base), kind="stable")[: total - int(base.sum())]
+    base[extra] += 1
+    return base.tolist()
+
+
 def _stat(stats, name, default=0):
     value = getattr(stats, name, default)
     return default if value is None else value
@@ -235,8 +247,15 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
     seconds = float(_stat(stats, "seconds", 0.0))
     total = max(1, len(rows))
     unit_norm = float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), config["order"])))
+    counts = [len(piece.rows) for piece in arrays.objects]
+    skipped = _apportion(int(_stat(stats, "skipped_receivers")), counts)
+    if config["transfer"] == "SHADOWED":
+        # Every receiver that is not skipped casts exactly ``samples`` rays.
+        ray_counts = [(c - k) * config["samples"] for c, k in zip(counts, skipped)]
+    else:
+        ray_counts = _apportion(int(_stat(stats, "rays")), counts)
     results = []
-    for piece in arrays.objects:
+    for index, piece in enumerate(arrays.objects):
         share = len(piece.rows) / total
         values = scene_data.object_transfer(piece, transfer, rows)
         mean_rel = max_rel = 0.0
@@ -245,13 +264,13 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
             rel = rel[np.isfinite(rel)]
             if rel.size:
                 mean_rel, max_rel = float(rel.mean()), float(rel.max())
-        rays = int(round(_stat(stats, "rays") * share))
+        rays = int(ray_counts[index])
         report.objects.append(ObjectReport(
             name=piece.name, domain=piece.domain, vertices=len(piece.obj.data.vertices),
             elements=len(piece.element_rows), receivers=len(piece.rows), rays=rays,
             seconds=seconds * share, rays_per_s=float(_stat(stats, "rays_per_s", 0.0)),
             backend=str(_stat(stats, "backend", "none")),
-            skipped=int(round(_stat(stats, "skipped_receivers") * share)), no_normal=piece.no_normal,
+            skipped=int(skipped[index]), no_normal=piece.no_normal,
             stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
         results.append((piece, values, stats))
