@@ -551,7 +551,7 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
             self.report({"ERROR"}, f"'{ob.name}' could not be subdivided: {exc}")
             return {"CANCELLED"}
         warnings.invalidate()
-        self.report({"INFO"}, f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices); bake again")
+        self.report({"INFO"}, f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices)")
         return {"FINISHED"}
 
 
