@@ -1,0 +1,112 @@
+"""The PRT preview against Cycles itself (the renderer the artist compares with).
+
+Ground-truth scenes use a **Diffuse BSDF**: Cycles' Principled BSDF puts a specular layer over
+its diffuse one (IOR 1.5: F0 = 4 %), which measured 3–4 % darker than Base Color × irradiance/π
+here, while PRT treats Base Color as the diffuse albedo. Soft Falloff is off and the World is
+zeroed (a new World in Blender 5 is 0.05 grey) unless the World is the light under test.
+"""
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from prt_addon.core import sh
+from tests.test_preview import bake, cycles, grid, point, vertex_positions, world
+
+
+def diffuse(ob, rgb=(0.8, 0.8, 0.8)):
+    mat = bpy.data.materials.new("Diffuse")
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    bsdf.inputs["Color"].default_value = tuple(rgb) + (1.0,)
+    nt.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    ob.data.materials.append(mat)
+    return mat
+
+
+def direct_diffuse(scene, ob):
+    b = scene.render.bake
+    b.use_pass_direct, b.use_pass_indirect, b.use_pass_color = True, False, True
+    return bake(bpy, ob, "DIFFUSE")
+
+
+def unshadowed(ob, order):
+    from prt_addon.blender import layout
+
+    n = len(ob.data.vertices)
+    layout.write_transfer(ob.data, sh.clamped_cosine_coeffs(np.tile([0.0, 0.0, 1.0], (n, 1)), order),
+                          {"order": order, "domain": "POINT"})
+
+
+def rel_rms(got, ref):
+    return float(np.sqrt(np.mean((got - ref) ** 2)) / np.sqrt(np.mean(ref**2)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("light", ["point", "sun", "world"])
+def test_units_match_cycles(addon, light):
+    from prt_addon.blender import preview
+
+    scene = addon
+    cycles(scene, samples=16)
+    ob = grid(bpy, 10, size=4.0)
+    diffuse(ob, (0.8, 0.6, 0.4))
+    # Order 16: the SH truncation of the clamped cosine against these lights is ≤ 0.3 % (measured:
+    # 0.8 % at order 8), so what remains is units and Cycles' 16-sample noise (~0.3 %).
+    unshadowed(ob, 16)
+    world(bpy, scene)
+    if light == "point":
+        point(bpy, (0.3, 0.2, 2.0), radius=0.5, power=500.0)
+    elif light == "sun":
+        bpy.ops.object.light_add(type="SUN", rotation=(0.5, 0.3, 0.0))
+        bpy.context.active_object.data.energy = 3.0
+    else:
+        world(bpy, scene, (0.3, 0.5, 0.7), 1.5)
+    ref = direct_diffuse(scene, ob)
+    cpu = preview.cpu_shade(scene, ob)
+    err = float(np.sqrt(np.mean(((cpu - ref) / ref) ** 2)))
+    print(f"{light}: per-vertex relative RMS vs Cycles {100 * err:.2f} %")
+    assert err < 0.02
+
+
+def occluder_scene(scene):
+    cycles(scene, samples=64)
+    floor = grid(bpy, 24, size=4.0)
+    diffuse(floor)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.4, location=(0.0, 0.0, 0.8), segments=32, ring_count=16)
+    bpy.ops.object.shade_smooth()
+    world(bpy, scene)
+    point(bpy, (0.2, 0.1, 2.5), radius=0.5, power=1000.0)
+    return floor
+
+
+@pytest.mark.slow
+def test_shadowed_order6_agrees_with_cycles_and_local_beats_distant(addon):
+    from prt_addon.blender import bake as prt_bake
+    from prt_addon.blender import preview
+
+    scene = addon
+    floor = occluder_scene(scene)
+    ref = direct_diffuse(scene, floor)
+    prt_bake.bake_objects(scene, [floor], settings={"order": 6, "samples": 256, "transfer": "SHADOWED"})
+    errs = {}
+    for model in ("LOCAL", "DISTANT"):
+        scene.prt.light_model = model
+        errs[model] = rel_rms(preview.cpu_shade(scene, floor), ref)
+    print(f"order 6 relative RMS vs Cycles DIFFUSE: LOCAL {100 * errs['LOCAL']:.1f} %, "
+          f"DISTANT {100 * errs['DISTANT']:.1f} %")
+    # Measured here: LOCAL 10.0 %, DISTANT 74 % (the floor's centre is a poor stand-in for a
+    # light 2.5 m above a 4 m floor). The error is band-limiting of the shadow (umbra filled in,
+    # grazing vertices), not units: without the occluder the same setup agrees to 1.4 %.
+    assert errs["LOCAL"] < 0.12
+    assert errs["DISTANT"] > 3 * errs["LOCAL"]
+    # The GPU preview shows the same values (EMIT bake of the node setup).
+    scene.prt.light_model = "LOCAL"
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    emit = bake(bpy, floor)
+    assert rel_rms(emit, preview.cpu_shade(scene, floor)) < 1e-3
