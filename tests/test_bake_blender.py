@@ -267,6 +267,45 @@ def test_lights_do_not_occlude(addon):
     assert np.array_equal(_transfer(floor), before)
 
 
+def test_a_flattened_occluder_still_casts_its_shadow(addon):
+    floor = _floor(cuts=4)
+    bake.bake_objects(addon, [floor], settings=SHADOWED)
+    open_sky = _transfer(floor)
+    bpy.ops.mesh.primitive_cube_add(size=2.0, location=(0.0, 0.0, 1.0))
+    sheet = bpy.context.object
+    sheet.scale = (1.0, 1.0, 0.0)  # a 2 × 2 square floating at z = 1
+    bpy.context.view_layer.update()
+    report = bake.bake_objects(addon, [floor], settings=SHADOWED)
+    centre = np.argmin(np.linalg.norm(sd.mesh_positions(floor.data), axis=1))
+    # The square subtends a large part of the cosine lobe overhead (more than half of it).
+    assert _transfer(floor)[centre, 0] < 0.5 * open_sky[centre, 0]
+    assert sheet.name in [name for name in sd.extract(bpy.context.evaluated_depsgraph_get(), [floor]).occluders]
+    with pytest.raises(PRTBakeError, match=f"Object '{sheet.name}' has a zero scale"):
+        bake.bake_objects(addon, [sheet], settings=SHADOWED)
+    assert report.rays > 0
+
+
+def test_receiver_only_and_instanced_objects_are_reported(addon):
+    floor = _floor()
+    ball = _sphere()
+    ball.visible_shadow = False
+    collection = bpy.data.collections.new("Set")
+    addon.collection.children.link(collection)
+    collection.objects.link(floor)
+    instancer = bpy.data.objects.new("Copy", None)
+    instancer.instance_type = "COLLECTION"
+    instancer.instance_collection = collection
+    instancer.location = (10.0, 0.0, 0.0)
+    addon.collection.objects.link(instancer)
+    report = bake.bake_objects(addon, [floor, ball], settings=SHADOWED)
+    assert any("Object 'Ball' is hidden or casts no shadow" in note for note in report.notes)
+    assert any("Object 'Floor' is also shown by 1 collection instance" in note for note in report.notes)
+    # The ball does not shadow the floor: every floor vertex sees the open sky.
+    unshadowed = sh.clamped_cosine_coeffs(np.array([[0.0, 0.0, 1.0]]), 3)[0]
+    assert np.allclose(_transfer(floor), unshadowed, atol=1e-6)
+    assert layout.has_transfer(ball.data)
+
+
 def test_bvhtree_and_embreex_agree(addon):
     floor = _floor(cuts=4)
     ball = _sphere()

@@ -137,10 +137,15 @@ def mesh_rows(mesh) -> MeshRows:
 
 
 def to_world(rows: MeshRows, matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """World positions, unit world normals (zero stays zero) and triangles (winding fixed)."""
+    """World positions, unit world normals (zero stays zero; all zero for a singular matrix) and
+    triangles (winding flipped for a mirroring matrix)."""
     m = np.asarray(matrix, dtype=np.float64).reshape(4, 4)
     linear, offset = m[:3, :3], m[:3, 3]
     positions = rows.positions @ linear.T + offset
+    if np.linalg.matrix_rank(linear) < 3:
+        # A flattened instance (zero scale on an axis) still occludes but has no defined
+        # normals: its rows get zero normals, hence zero transfer if anything samples them.
+        return positions, np.zeros_like(positions), rows.triangles
     normals = rows.normals @ np.linalg.inv(linear)
     length = np.linalg.norm(normals, axis=1)
     ok = length > 1e-12
@@ -182,8 +187,8 @@ def _occluding(instance) -> bool:
 
 
 def _skipped(mesh, matrix) -> bool:
-    """An instance that cannot occlude: no mesh, no vertices, or a flat (rank < 3) matrix."""
-    return mesh is None or len(mesh.vertices) == 0 or np.linalg.matrix_rank(matrix[:3, :3]) < 3
+    """An instance that cannot occlude: no mesh or no vertices."""
+    return mesh is None or len(mesh.vertices) == 0
 
 
 def occluder_hash(depsgraph) -> str:
