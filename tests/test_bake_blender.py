@@ -162,6 +162,17 @@ def test_non_meshes_are_ignored_by_name(addon):
         bake.bake_objects(addon, [light, text])
 
 
+def test_high_order_is_stored_completely_with_a_note(addon):
+    floor = _floor(cuts=2)
+    report = bake.bake_objects(addon, [floor], settings={"order": 8, "transfer": "UNSHADOWED"})
+    t, meta = layout.read_transfer(floor.data)
+    assert t.shape[1] == 64 and len(meta["attributes"]) == 16
+    assert np.allclose(t, sh.clamped_cosine_coeffs(np.array([[0.0, 0.0, 1.0]]), 8), atol=1e-6)
+    assert any("needs 16 attributes" in note and "EEVEE" in note for note in report.notes)
+    report = bake.bake_objects(addon, [floor], settings={"order": 4, "transfer": "UNSHADOWED"})
+    assert not any("EEVEE" in note for note in report.notes)
+
+
 def test_loose_vertices_bake_to_zero(addon):
     mesh = bpy.data.meshes.new("Loose")
     mesh.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0), (3, 3, 3)], [], [(0, 1, 2)])
@@ -321,6 +332,23 @@ def test_bvhtree_and_embreex_agree(addon):
     # ray grazing an edge; we require equality to float32 storage (1e-6) everywhere.
     for x, y in zip(a, b):
         assert np.allclose(x, y, atol=1e-6)
+
+
+def test_missing_embreex_falls_back_to_bvhtree_and_says_so(addon, monkeypatch):
+    from prt_addon.core import rays
+
+    def unavailable(*args, **kwargs):
+        raise rays.BackendUnavailable("embreex is not installed")
+
+    monkeypatch.setattr(rays, "make_backend", unavailable)
+    floor = _floor()
+    _sphere()
+    report = bake.bake_objects(addon, [floor], settings=SHADOWED)
+    assert report.backend == "bvhtree" and report.rays > 0
+    assert layout.read_meta(floor.data)["backend"] == "bvhtree"
+    assert any("BVHTree" in note and "slower" in note for note in report.notes)
+    with pytest.raises(PRTBakeError, match="embreex ray backend is not available"):
+        bake.bake_objects(addon, [floor], settings=SHADOWED, backend="embreex")
 
 
 def test_interreflected_bake_brightens_and_stores_its_settings(addon):

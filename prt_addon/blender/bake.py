@@ -48,6 +48,8 @@ __all__ = ["bake_objects", "clear_objects", "staleness", "write_results", "depsg
            "resolve_settings", "split_objects", "BakeReport", "ObjectReport", "PRTBakeError"]
 
 TRANSFER_KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
+#: Geometry attributes an EEVEE material can read (measured, see DESIGN.md §4).
+EEVEE_MAX_ATTRIBUTES = 14
 _DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0}
 
 
@@ -274,6 +276,13 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
             stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
         results.append((piece, values, stats))
+    channels = max((o.channels for o in report.objects), default=1)
+    needed = len(layout.attribute_names(config["order"], channels))
+    if needed > EEVEE_MAX_ATTRIBUTES:
+        report.notes.append(
+            f"Order {config['order']} needs {needed} attributes per mesh, more than the "
+            f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
+            f"cannot show all of it.")
     if len(arrays.objects) > 1:
         report.notes.append("All objects are baked in one pass: per-object rays, seconds and skipped "
                             "receivers are shares by receiver count; standard errors are per object.")
