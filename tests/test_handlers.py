@@ -135,3 +135,40 @@ def test_undo_and_load_forget_the_cache(addon):
     handlers.on_undo()
     assert not handlers._state
     assert handlers.sync(scene) == "rebuild"  # re-checked from scratch, nothing stale used
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
+def test_save_reload_with_and_without_addon(empty_scene, tmp_path, model):
+    import prt_addon
+    from prt_addon.blender import handlers, preview
+
+    prt_addon.register()
+    try:
+        scene = empty_scene
+        ob, _, (lamp,) = preview_scene(bpy, scene, 4, model, 1, subdiv=5)
+        scene.prt.preview = True
+        bpy.context.view_layer.update()
+        saved = bake(bpy, ob)
+        path = str(tmp_path / "prt.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=path)
+
+        # With the add-on: the preview is live again after loading (load_post re-syncs).
+        bpy.ops.wm.open_mainfile(filepath=path)
+        scene = bpy.context.scene
+        ob = scene.objects["Floor"]
+        np.testing.assert_allclose(bake(bpy, ob), saved, rtol=1e-6, atol=1e-9)
+        assert handlers._state  # synced from load_post, no stale state from before the load
+        scene.objects["Point"].location = (-1.0, 1.0, 1.2)
+        bpy.context.view_layer.update()
+        moved = bake(bpy, ob)
+        assert np.abs(moved - saved).max() > 0.1 * saved.max()
+        assert rel_err(moved, preview.cpu_shade(scene, ob)).max() < 5e-3  # inset, see test_preview
+    finally:
+        prt_addon.unregister()
+
+    # Without the add-on: the file opens and renders the last saved state.
+    bpy.ops.wm.open_mainfile(filepath=path)
+    ob = bpy.context.scene.objects["Floor"]
+    assert not hasattr(bpy.context.scene, "prt")
+    np.testing.assert_allclose(bake(bpy, ob), saved, rtol=1e-6, atol=1e-9)
