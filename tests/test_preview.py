@@ -461,3 +461,46 @@ def test_band_limit_report(addon):
         assert r["light"] in r["message"] and "order 4" in r["message"]
     small = next(r for r in rows if r["kind"] == "POINT" and r["sin_alpha"] == 0.0)
     assert small["energy_share"] < 1e-6
+
+
+@pytest.mark.slow
+def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
+    """EEVEE (headless, software GL) shows the PRT preview: EXR pixels vs numpy at pixel centres."""
+    import bpy
+
+    from prt_addon.blender import preview, scene_lights
+
+    scene = addon
+    ob, field, _ = preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=8)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    scene.render.engine = "BLENDER_EEVEE"
+    res = 32
+    scene.render.resolution_x = scene.render.resolution_y = res
+    scene.render.resolution_percentage = 100
+    scene.render.filter_size = 0.0
+    scene.eevee.taa_render_samples = 1
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    bpy.ops.object.camera_add(location=(0.0, 0.0, 5.0), rotation=(0.0, 0.0, 0.0))
+    cam = bpy.context.active_object
+    cam.data.type = "ORTHO"
+    cam.data.ortho_scale = 4.0  # the 4 m floor fills the frame: pixel (i, j) ↔ world (x, y)
+    scene.camera = cam
+    scene.render.filepath = str(tmp_path / "eevee.exr")
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(scene.render.filepath)
+    px = np.array(img.pixels[:], dtype=np.float32).reshape(res, res, 4)[..., :3]
+    c = (np.arange(res) + 0.5) / res * 4.0 - 2.0
+    x, y = np.meshgrid(c, c)
+    p = np.column_stack([x.ravel(), y.ravel(), np.zeros(res * res)])
+    ls = scene_lights.collect(scene, 4)
+    ref = shading.shade(field(p), preview.element_albedo(ob, "POINT")[0], positions=p, spheres=ls.spheres,
+                        distant=preview.object_distant(ls, ob, "LOCAL")).reshape(res, res, 3)
+    inner = slice(2, res - 2)  # away from the frame edge
+    err = rel_err(px[inner, inner], ref[inner, inner])
+    # Measured: max 9.4e-4, median 3.5e-4 — EEVEE's render buffers are half floats
+    # (2^-11 ≈ 4.9e-4 relative); a wrong coefficient or unit would be off by > 1e-2.
+    assert err.max() < 2e-3, err.max()
