@@ -74,11 +74,22 @@ def _select(objects):
 
 
 @pytest.fixture
-def five(addon):
-    """Five small meshes over a floor-less row, a light above, settings kept cheap."""
+def five(addon, monkeypatch):
+    """Five small balls over a floor (the floor only casts shadows), a light above.
+
+    The core reports progress by time (every 0.1 s) in chunks sized by time; these bakes take a
+    few milliseconds, so the tests make it report after every chunk of at most 1024 rays, which
+    gives the modal bake dozens of slices, deterministically.
+    """
+    import prt_addon.core.transfer as transfer
+
+    monkeypatch.setattr(transfer, "PROGRESS_INTERVAL", 0.0)
+    monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1024)
+    monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
     scene = addon
-    scene.prt.samples = 16
+    scene.prt.samples = 128
     scene.prt.order = 3
+    _grid("Ground", size=8.0, cuts=8, location=(2.2, 0.0, 0.0))
     objects = [_ball(f"Ball{i}", (1.1 * i, 0.0, 0.5 + 0.3 * (i % 2))) for i in range(5)]
     for i, ob in enumerate(objects):
         _material(ob, (0.2 * i, 0.5, 0.8))
@@ -109,7 +120,7 @@ def test_exec_bakes_selected_meshes_and_prints_progress(five, capfd):
     assert "Baked 5 object(s)" in out
     for ob in objects:
         transfer, meta = layout.read_transfer(ob.data)
-        assert meta["order"] == 3 and meta["samples"] == 16
+        assert meta["order"] == 3 and meta["samples"] == 128
         assert transfer.shape == (len(ob.data.vertices), 9)
         assert np.all(np.isfinite(transfer)) and np.any(transfer != 0.0)
     assert '"objects"' in scene.prt.last_bake
@@ -163,7 +174,31 @@ def test_error_on_third_of_five_changes_none(five):
     _assert_same_state(before, _state(objects))
 
 
-def test_unexpected_failure_in_the_third_objects_rays_changes_none(five, monkeypatch):
+def test_unexpected_failure_writing_the_third_object_changes_none(five, monkeypatch):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 4
+    before = _state(objects)
+    real = layout.write_transfer
+    calls = []
+
+    def failing(mesh, transfer, meta):
+        calls.append(mesh.name)
+        if len(calls) == 3:
+            raise MemoryError("out of memory writing the attributes")
+        return real(mesh, transfer, meta)
+
+    monkeypatch.setattr(layout, "write_transfer", failing)
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.prt.bake(scope="SELECTED")
+    assert calls == ["Ball0", "Ball1", "Ball2"]  # two written, then the failure: both put back
+    message = str(info.value)
+    assert "failed unexpectedly (MemoryError: out of memory writing the attributes); nothing was written." in message
+    assert "Traceback" not in message
+    _assert_same_state(before, _state(objects))
+
+
+def test_unexpected_failure_in_the_rays_changes_none(five, monkeypatch):
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
     scene.prt.order = 4
@@ -171,19 +206,18 @@ def test_unexpected_failure_in_the_third_objects_rays_changes_none(five, monkeyp
     import prt_addon.core.transfer as transfer
 
     real = transfer.bake_transfer
-    calls = []
 
-    def failing(*args, **kw):
-        calls.append(1)
-        if len(calls) == 3:
-            raise MemoryError("out of memory in the ray cast")
-        return real(*args, **kw)
+    def failing(*args, progress=None, **kw):
+        def exploding(fraction, rays_per_s=0.0):
+            if fraction > 0.5:
+                raise MemoryError("out of memory in the ray cast")
+            progress(fraction, rays_per_s)
+
+        return real(*args, progress=exploding, **kw)
 
     monkeypatch.setattr(transfer, "bake_transfer", failing)
-    with pytest.raises(RuntimeError) as info:
+    with pytest.raises(RuntimeError, match="MemoryError: out of memory in the ray cast"):
         bpy.ops.prt.bake(scope="SELECTED")
-    assert len(calls) == 3
-    assert "failed unexpectedly (MemoryError: out of memory in the ray cast); nothing was written." in str(info.value)
     _assert_same_state(before, _state(objects))
 
 
@@ -244,7 +278,7 @@ def test_modal_bake_runs_in_slices_and_finishes(five):
         assert op.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}  # navigation goes on
         assert op.modal(bpy.context, _event("X")) == {"RUNNING_MODAL"}  # data edits are held off
     assert results[-1] == {"FINISHED"}
-    assert len(results) >= 5  # a slice of 0 s yields at every progress call: at least once per object
+    assert len(results) >= 3  # a slice of 0 s yields at every progress call (every chunk here)
     assert op._ui.ended and operators.ACTIVE_JOB is None
     fractions = [float(t.split("%")[0].split()[-1]) for t in op._ui.texts]
     assert fractions == sorted(fractions) and 0.0 <= fractions[0] < 100.0

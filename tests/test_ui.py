@@ -163,8 +163,16 @@ def test_draw_without_a_bake(scene):
     assert bounces[0][2] is False  # greyed out unless the transfer is interreflected
 
 
-def test_draw_while_baking_shows_progress_instead_of_buttons(scene):
+def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch):
+    import prt_addon.core.transfer as transfer
+
+    # a bake of a few ms: make the core report after every chunk of ≤ 1024 rays so that the
+    # job is really caught mid-way (see tests/test_operators.py)
+    monkeypatch.setattr(transfer, "PROGRESS_INTERVAL", 0.0)
+    monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1024)
+    monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
     sc, floor, ball = scene
+    sc.prt.samples = 256
     job = operators.BakeJob(sc, [floor, ball], slice_seconds=0.0)
     operators.ACTIVE_JOB = job
     try:
