@@ -444,6 +444,19 @@ def test_cancel_changes_none(addon):
     assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
 
 
+def test_cancel_requested_during_the_last_chunk_still_cancels(addon):
+    objects, before = _five(addon)
+    cancelled = []
+
+    def progress(fraction, rays_per_s=0.0):
+        if fraction >= 1.0:
+            cancelled.append(True)  # Esc arrives as the core reports its end
+
+    with pytest.raises(BakeCancelled):
+        bake.bake_objects(addon, objects, settings=SHADOWED, progress=progress, cancel=lambda: bool(cancelled))
+    assert cancelled and [_state(ob) for ob in objects] == before
+
+
 def test_progress_is_monotonic_and_reaches_one(addon):
     floor = _floor(cuts=4)
     ball = _sphere()

@@ -244,6 +244,8 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
             transfer, stats, stderr = np.asarray(baked.transfer), baked.stats, baked.stderr
         else:
             transfer, stats, stderr = np.zeros((0, config["order"] ** 2)), None, None
+        if cancel is not None and cancel():
+            raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     finally:
         backends.close()
     seconds = float(_stat(stats, "seconds", 0.0))
