@@ -248,6 +248,8 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
             raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     finally:
         backends.close()
+    with np.errstate(over="ignore"):  # stored as float32; an overflow becomes inf, which the layout refuses
+        transfer = transfer.astype(np.float32)
     seconds = float(_stat(stats, "seconds", 0.0))
     total = max(1, len(rows))
     unit_norm = float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), config["order"])))
@@ -256,7 +258,7 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
     if config["transfer"] == "SHADOWED":
         # Every receiver that is not skipped casts exactly ``samples`` rays.
         ray_counts = [(c - k) * config["samples"] for c, k in zip(counts, skipped)]
-    else:
+    if config["transfer"] != "SHADOWED" or sum(ray_counts) != int(_stat(stats, "rays")):
         ray_counts = _apportion(int(_stat(stats, "rays")), counts)
     results = []
     for index, piece in enumerate(arrays.objects):
@@ -278,6 +280,7 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
             stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
         results.append((piece, values, stats))
+    del transfer
     channels = max((o.channels for o in report.objects), default=1)
     needed = len(layout.attribute_names(config["order"], channels))
     if needed > EEVEE_MAX_ATTRIBUTES:
