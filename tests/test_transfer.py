@@ -175,6 +175,24 @@ def test_floor_beside_a_big_wall_matches_half_hemisphere_visibility():
         assert abs(res.visibility.mean() - 0.5) < 0.02
 
 
+def test_floor_edge_at_the_foot_of_a_wall_sees_the_free_half_space():
+    # The floor's last row of vertices lies on the wall's plane x = 0 (a floor meeting a wall, two
+    # walls meeting in a corner). Offsetting along the normal alone leaves those origins on the
+    # wall, where hits at distance 0 count or not by round-off; the tangential nudge gives the
+    # limit from inside the floor: the wall blocks ω_x > 0, the other half is free.
+    extent = 100.0
+    wall = quad_grid(2, (0.0, -extent, 0.0), (0.0, 2 * extent, 0.0), (0.0, 0.0, extent))
+    ground = quad_grid(41, (-1.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 2.0, 0.0))
+    p, n, t = merge(ground, wall)
+    edge = np.flatnonzero(np.isclose(p[:, 0], 0.0) & (np.arange(p.shape[0]) < ground[0].shape[0]))
+    edge = edge[np.abs(p[edge, 1]) < 0.9]  # away from the floor's own corners
+    exact = half_hemisphere_transfer(4)
+    res = bake_transfer(p, n, t, order=4, samples=256, receivers=edge)
+    assert edge.size >= 30
+    assert abs(res.visibility.mean() - 0.5) < 0.02
+    assert np.all(np.linalg.norm(res.transfer - exact, axis=1) <= 3 * res.stderr)
+
+
 @pytest.mark.parametrize("scale", [1e-4, 1e4])
 def test_scaling_the_scene_changes_nothing_beyond_float32_round_off(scale):
     p, n, t = shadow_scene()

@@ -36,8 +36,13 @@ re-casts the same (deterministic) rays. Bouncing stops when a bounce adds less t
 
 Geometry: positions are world-space; the core re-centres them in float64 on the scene's bounding
 box before the float32 cast for the ray backend, and offsets every ray origin along its unit
-normal by ``RAY_OFFSET_REL × scene diagonal``, so the result is scale-invariant and holds far from
-the origin. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
+normal by ``ε = RAY_OFFSET_REL × scene diagonal``, so the result is scale-invariant and holds far
+from the origin. The origin also moves up to ``4ε`` along the tangent plane towards the centroid of
+the vertex's own triangles: a vertex on a mesh boundary that touches another surface (a floor's edge
+at the foot of a wall, two walls meeting in a corner) then sees the limit from inside its own face
+(the wall blocks one half-space, the other is free) instead of starting its rays on the other
+surface, where a hit at distance 0 would count or not by round-off. On the inside of a regular mesh
+the centroid is the vertex itself and nothing moves. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
 gets the exact unshadowed transfer with no rays (a lone convex object bakes with zero rays).
 Receivers with a zero-length normal get zero transfer (counted as ``degenerate_receivers``).
 """
@@ -243,6 +248,33 @@ def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _surface_nudge(p, n, tris, reach) -> np.ndarray:
+    """Tangential origin offsets (V, 3): towards the area-weighted centroid of each vertex's
+    triangles, ``reach`` long for a boundary vertex, at most a quarter of the way to the centroid."""
+    v_count = p.shape[0]
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    cen = (a + b + c) / 3.0
+    wsum = np.zeros(v_count)
+    acc = np.zeros((v_count, 3))
+    dist = np.zeros(v_count)
+    for k in range(3):
+        idx = tris[:, k]
+        wsum += np.bincount(idx, weights=area, minlength=v_count)
+        dist += np.bincount(idx, weights=area * np.linalg.norm(cen - p[idx], axis=1), minlength=v_count)
+        for axis in range(3):
+            acc[:, axis] += np.bincount(idx, weights=area * cen[:, axis], minlength=v_count)
+    has = wsum > 0.0
+    out = np.zeros((v_count, 3))
+    d = acc[has] / wsum[has, None] - p[has]
+    nn = n[has]
+    d -= np.einsum("ij,ij->i", d, nn)[:, None] * nn
+    mean_dist = dist[has] / wsum[has]
+    scale = np.minimum(0.25, reach / np.where(mean_dist > 0.0, mean_dist, np.inf))
+    out[has] = d * scale[:, None]
+    return out
 
 
 def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -458,6 +490,7 @@ def bake_transfer(
         raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
     stats.backend = str(getattr(rb, "name", type(rb).__name__))
     rel_pos = pos - shift
+    nudge = _surface_nudge(pos - centre, unit, tris, 4.0 * eps)
 
     # The next chunk's rays are generated (and the last one's accumulated) while the backend
     # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
@@ -491,7 +524,7 @@ def bake_transfer(
         ids = bake_ids[rows]
         n = unit[ids]
         dirs = sampling.cosine_directions(n, ids, samples, seed, lattice).reshape(-1, 3)
-        org = np.repeat((rel_pos[ids] + eps * n).astype(np.float32), samples, axis=0)
+        org = np.repeat((rel_pos[ids] + eps * n + nudge[ids]).astype(np.float32), samples, axis=0)
         return rows, dirs, org
 
     def cast(rows, dirs, org, with_hits):
