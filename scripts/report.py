@@ -44,6 +44,7 @@ from prt_addon.core import lights, sh, shading  # noqa: E402
 from prt_addon.core.rays import make_backend  # noqa: E402
 from prt_addon.core.transfer import bake_transfer  # noqa: E402
 
+PLOTS = ("error_vs_order_and_samples.png", "error_vs_cost.png", "error_vs_radius.png")  # key plot first
 EEVEE_ATTRIBUTE_LIMIT = 14  # DESIGN.md §4: geometry attributes one EEVEE material may read
 
 
@@ -144,7 +145,7 @@ def errors(pred, truth):
     return rel_rms, rel_max
 
 
-def update_time(arrays, transfer, light, order, model, repeats=5):
+def update_time(arrays, transfer, light, order, model, repeats=7):
     """Median seconds of one light update: project the light, shade every receiver."""
     times = []
     for _ in range(repeats):
@@ -387,9 +388,9 @@ def make_plots(results, out_dir):
     for name in names:
         rows = results["scenes"][name]["orders"]
         for model, style in (("local", "o-"), ("distant", "x--")):
-            ax.semilogx([1000 * r[f"{model}_update_s"] for r in rows], [100 * r[f"{model}_rms"] for r in rows],
-                        style, color=colours[name], label=f"{name} {model.upper()}")
-    ax.set_xlabel("per-frame update time [ms] (orders 2 … 8)")
+            ax.plot([1000 * r[f"{model}_update_s"] for r in rows], [100 * r[f"{model}_rms"] for r in rows],
+                    style, color=colours[name], label=f"{name} {model.upper()}")
+    ax.set_xlabel("per-frame update time, CPU [ms] (orders 2 … 8)")
     ax.set_ylabel("relative RMS error [%]")
     ax.set_title("Error vs per-frame update")
     ax.grid(alpha=0.3, which="both")
@@ -442,6 +443,53 @@ def _pct(x):
     return f"{100 * x:.1f} %"
 
 
+def _row(rows, **match):
+    return next((r for r in rows if all(r.get(k) == v for k, v in match.items())), None)
+
+
+def summary_lines(results):
+    """The key figures: defaults, estimator against the seed's, DESIGN.md §2's order sweep."""
+    cfg = results["config"]
+    scenes_ = results["scenes"]
+    lines = ["## Summary", ""]
+    default_order, default_samples = 4, 256
+    lines += [f"Defaults (`scene.prt`): order {default_order} ({storage_bytes(default_order)[0]} attributes, "
+              f"{storage_bytes(default_order)[1]} bytes per vertex), {default_samples} samples.", "",
+              f"| scene | vertices | rel. RMS at the defaults | noise part (vs converged PRT) | order 8, {cfg['samples']} samples "
+              "| bake at the defaults [s] |",
+              "|---|---|---|---|---|---|"]
+    for name, res in scenes_.items():
+        s = _row(res["samples"], samples=default_samples, order=default_order)
+        o8 = _row(res["orders"], order=8)
+        if s is None:
+            continue
+        lines.append(f"| {name} | {res['vertices']} | {_pct(s['ours_rms'])} | {_pct(s['ours_noise_rms'])} | "
+                     f"{_pct(o8['local_rms']) if o8 else '–'} | {s['ours_bake_s']:.2f} |")
+    lines.append("")
+    ratios = []
+    for name, res in scenes_.items():
+        for n in (64, 256):
+            r = _row(res["samples"], samples=n)
+            if r is not None and "seed_noise_rms" in r and r["ours_noise_rms"] > 0:
+                ratios.append(f"{name} {n} rays: {r['seed_noise_rms'] / r['ours_noise_rms']:.1f}×")
+    if ratios:
+        lines += [f"Estimator noise, the seed's estimator over ours at equal rays (order {cfg['sweep_order']}): "
+                  + "; ".join(ratios) + ".", ""]
+    shadow = scenes_.get("shadow")
+    if shadow:
+        design = {2: 30, 3: 16, 4: 13, 6: 8, 8: 6}
+        cells = [(o, _row(shadow["orders"], order=o)) for o in design]
+        cells = [(o, r) for o, r in cells if r is not None]
+        if cells:
+            lines += ["DESIGN.md §2's figures (floor under a sphere occluder, light radius 0.5 at height 2.5, "
+                      "LOCAL) against this run's `shadow` scene:", "",
+                      "| order | " + " | ".join(str(o) for o, _ in cells) + " |",
+                      "|---|" + "---|" * len(cells),
+                      "| DESIGN.md | " + " | ".join(f"{design[o]} %" for o, _ in cells) + " |",
+                      "| this report | " + " | ".join(_pct(r["local_rms"]) for _, r in cells) + " |", ""]
+    return lines
+
+
 def write_markdown(results, out_dir, plots):
     cfg = results["config"]
     lines = ["# PRT error against run time", "",
@@ -449,6 +497,7 @@ def write_markdown(results, out_dir, plots):
              f"(Blender {bpy.app.version_string}). Errors are against a Cycles DIFFUSE vertex bake at "
              f"{cfg['truth_samples']} samples (colour pass off, World as built, Soft Falloff off): relative "
              "RMS `‖p−g‖/‖g‖` and max error `max|p−g| / max g` over the receiving vertices.", ""]
+    lines += summary_lines(results)
     for name in plots:
         lines += [f"![{name}]({name})", ""]
     for scene_name, res in results["scenes"].items():
@@ -518,8 +567,8 @@ def quick_config():
         "orders": [2, 4, 6],
         "samples": 64,
         "sweep_order": 4,
-        "samples_sweep": [16, 64],
-        "reference_samples": 1024,
+        "samples_sweep": [16, 64, 256],
+        "reference_samples": 2048,
         "truth_samples": 512,
         "bounces": 2,
         "radius_scenes": [],
@@ -544,7 +593,7 @@ def main(argv=None):
     config["seconds"] = 0.0
     results = run(config, out, log)
     config["seconds"] = time.perf_counter() - t0
-    write_markdown(results, out, [f for f in sorted(os.listdir(out)) if f.endswith(".png")])
+    write_markdown(results, out, [f for f in PLOTS if os.path.exists(os.path.join(out, f))])
     with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as fh:
         json.dump(results, fh, indent=1)
     log(f"report written to {out} in {config['seconds']:.1f} s")
