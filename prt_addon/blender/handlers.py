@@ -48,7 +48,7 @@ def _signatures(scene):
                  tuple((p[0], p[1]) for p in lights if p[0] != "world"))
     points = tuple(p for p in lights if p[0] != "world" and p[1] == "POINT")
     distant = tuple(p for p in lights if p[0] == "world" or p[1] != "POINT")
-    objects = tuple((ob.name, tuple(round(v, 9) for row in ob.matrix_world for v in row))
+    objects = tuple((ob.name, tuple(map(tuple, ob.matrix_world)))
                     for ob in preview.baked_objects(scene))
     return structure, points, distant, objects
 

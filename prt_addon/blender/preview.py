@@ -255,8 +255,10 @@ def build_group(order, channels, n_points, window="none"):
     tree.interface.clear()
     n2 = order * order
     tree.interface.new_socket("Color", in_out="OUTPUT", socket_type="NodeSocketColor")
-    albedo_socket = tree.interface.new_socket("Albedo", in_out="INPUT", socket_type="NodeSocketColor")
-    albedo_socket.default_value = (0.8, 0.8, 0.8, 1.0)
+    # Every input is a 3-vector so ``inputs.foreach_set`` writes them all in one call (a socket
+    # write through RNA costs ~30 µs; the handler's 1 ms budget cannot afford n² of them).
+    albedo_socket = tree.interface.new_socket("Albedo", in_out="INPUT", socket_type="NodeSocketVector")
+    albedo_socket.default_value = (0.8, 0.8, 0.8)
     for i in range(n2):
         # Vector, not Color: group colour inputs clamp negative values, SH coefficients are signed.
         s = tree.interface.new_socket(f"L{i}", in_out="INPUT", socket_type="NodeSocketVector")
@@ -495,7 +497,7 @@ def _wire_preview(material, group, fallback):
             tree.links.new(source, node.inputs["Albedo"])
         else:
             rgba = default if default is not None else tuple(material.diffuse_color)
-            node.inputs["Albedo"].default_value = tuple(max(0.0, min(1.0, float(v))) for v in rgba[:3]) + (1.0,)
+            node.inputs["Albedo"].default_value = tuple(max(0.0, min(1.0, float(v))) for v in rgba[:3])
         tree.links.new(node.outputs["Color"], emission.inputs["Color"])
     for out in outs:
         tree.links.new(emission.outputs["Emission"], out.inputs["Surface"])
@@ -733,8 +735,11 @@ def write_distant(scene, light_sets=None) -> int:
         coeffs = object_distant(lights, ob, model, window)
         coeffs = np.clip(np.nan_to_num(coeffs), -core_lights.AMPLITUDE_MAX, core_lights.AMPLITUDE_MAX)
         for node in nodes:
-            for i, c in enumerate(coeffs):
-                node.inputs[i + 1].default_value = (float(c[0]), float(c[1]), float(c[2]))
+            values = np.empty(3 * len(node.inputs), dtype=np.float32)
+            node.inputs.foreach_get("default_value", values)
+            values[3:3 + coeffs.size] = coeffs.ravel()
+            node.inputs.foreach_set("default_value", values)
+            node.id_data.update_tag()
             written += 1
     return written
 

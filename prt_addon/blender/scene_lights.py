@@ -239,7 +239,7 @@ def signature(scene, view_layer=None) -> tuple:
     parts = []
     for ob in light_objects(scene, view_layer):
         d = ob.data
-        parts.append((ob.name, d.type, tuple(round(v, 9) for row in ob.matrix_world for v in row),
+        parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
                       float(getattr(d, "angle", 0.0))))
     world = scene.world

@@ -154,16 +154,23 @@ def sphere_light_terms(light: SphereLight, points, order: int, window=None):
     """
     order = sh._check_order(order)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    dirs = light.position[None, :] - p
+    n = p.shape[0]
+    return _terms(light.position[None, :] - p, np.full(n, light.radius),
+                  np.broadcast_to(light.amplitude_factor, (n, 3)), order, window)
+
+
+def _terms(dirs, radius, phi, order, window):
+    """Shared core of the sphere-light factorisation for M (light, point) pairs."""
+    dirs = np.array(dirs, dtype=np.float64)
     dirs[:, 2] += _DZ
     d = np.sqrt(np.einsum("nk,nk->n", dirs, dirs))
     d_eff = np.maximum(d, DIST_MIN)
-    x = light.radius / d_eff
+    x = radius / d_eff
     shape = _cap_shape(x, order)
     if window is not None:
         shape = shape * _window_factors(window, order)
-    reach = np.maximum(d_eff, light.radius)
-    amp = np.minimum(light.amplitude_factor[None, :] / (reach * reach)[:, None], AMPLITUDE_MAX)
+    reach = np.maximum(d_eff, radius)
+    amp = np.minimum(phi / (reach * reach)[:, None], AMPLITUDE_MAX)
     return amp, shape, dirs
 
 
@@ -248,9 +255,13 @@ def project_distant(order: int, spheres=(), suns=(), world=None, center=(0.0, 0.
     """
     order = sh._check_order(order)
     out = np.zeros((order * order, 3))
-    c = np.asarray(center, dtype=np.float64).reshape(1, 3)
-    for light in spheres:
-        out += sphere_light_sh(light, c, order, window)[0]
+    c = np.asarray(center, dtype=np.float64).reshape(3)
+    if len(spheres):
+        pos = np.array([light.position for light in spheres])
+        radius = np.array([light.radius for light in spheres])
+        phi = np.array([light.amplitude_factor for light in spheres])
+        amp, shape, dirs = _terms(pos - c, radius, phi, order, window)  # all lights in one pass
+        out += sh.zonal_to_coeffs(shape, dirs, order).T @ amp
     for sun in suns:
         out += sun_sh(sun, order, window)
     if world is not None:
