@@ -504,3 +504,61 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
     # Measured: max 9.4e-4, median 3.5e-4 — EEVEE's render buffers are half floats
     # (2^-11 ≈ 4.9e-4 relative); a wrong coefficient or unit would be off by > 1e-2.
     assert err.max() < 2e-3, err.max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("order,window", [(3, "none"), (2, "hanning")])
+def test_coloured_transfer_and_window_in_nodes(addon, order, window):
+    import bpy
+
+    from prt_addon.blender import layout, preview
+
+    scene = addon
+    ob, _, _ = preview_scene(bpy, scene, order, "LOCAL", 2, with_world=True)
+    scene["prt_window"] = window
+    fields = [affine_transfer(order, seed=s) for s in (1, 2, 3)]
+    p = vertex_positions(ob)
+    layout.write_transfer(ob.data, np.stack([f(p) * (0.6 + 0.2 * k) for k, f in enumerate(fields)], axis=1),
+                          {"order": order, "domain": "POINT"})
+    assert int(ob.data["prt"]["channels"]) == 3
+    pb = bake_positions(bpy, ob)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert preview.group_name(order, 3, 2, window) in bpy.data.node_groups
+    got = bake(bpy, ob)
+    from prt_addon.blender import scene_lights
+
+    ls = scene_lights.collect(scene, order)
+    tc = np.stack([f(pb) * (0.6 + 0.2 * k) for k, f in enumerate(fields)], axis=1)
+    win = None if window == "none" else window
+    ref = shading.shade(tc, preview.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
+                        distant=preview.object_distant(ls, ob, "LOCAL", window), window=win)
+    assert rel_err(got, ref).max() < 1e-4  # as test_emit_bake_equals_numpy
+
+
+def test_spot_and_area_lights_are_named_and_left_out(addon):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, _, _ = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4)
+    bpy.ops.object.light_add(type="SPOT", location=(0, 0, 2))
+    bpy.context.active_object.name = "Cone"
+    msgs = preview.set_enabled(scene, True)
+    assert any("Spot light 'Cone'" in m and "left out" in m for m in msgs), msgs
+    assert preview.group_name(3, 1, 1) in bpy.data.node_groups  # the Spot takes no slot
+
+
+def test_original_material_lookup(addon):
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, _, _ = preview_scene(bpy, scene, 2, "LOCAL", 1, subdiv=3)
+    paint = ob.data.materials[0]
+    scene.prt.preview = True
+    shown = ob.material_slots[0].material
+    assert shown is not paint and preview.original_material(shown) is paint
+    assert preview.original_material(paint) is paint

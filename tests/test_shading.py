@@ -88,3 +88,16 @@ def test_bad_shapes_are_refused_with_a_message():
         shading.shade(np.zeros((4, 5)), 1.0)
     with pytest.raises(ValueError, match="positions"):
         shading.shade(np.zeros((4, 4)), 1.0, spheres=[lights.SphereLight((0, 0, 1))])
+
+
+@pytest.mark.parametrize("order", [2, 3, 4, 6, 8])
+def test_light_behind_the_surface_is_dark_not_negative(order):
+    # A light straight below a floor: the exact answer is 0; the band-limited sum rings slightly
+    # (at most a few % of the same light mirrored above) and the clamp keeps it non-negative.
+    pos, t = floor(8, order=order)
+    below = lights.SphereLight((0.0, 0.0, -1.0), radius=0.1, power=100.0)
+    above = lights.SphereLight((0.0, 0.0, 1.0), radius=0.1, power=100.0)
+    c = np.zeros((1, 3))
+    dark = shading.shade(t[:1], 1.0, positions=c, spheres=[below])
+    lit = shading.shade(t[:1], 1.0, positions=c, spheres=[above])
+    assert np.all(dark >= 0) and dark.max() <= 0.05 * lit.max()

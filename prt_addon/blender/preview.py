@@ -521,6 +521,18 @@ def _new_preview_material(ob, original, index):
     return mat
 
 
+def original_material(material):
+    """The user's material behind a preview copy (or ``material`` itself if it is not one).
+
+    Code that reads materials while the preview is on (e.g. the bake's albedo) should go
+    through this: a preview copy's output is the PRT emission, not the user's BSDF.
+    """
+    if material is None or MATERIAL_KEY not in material.keys():
+        return material
+    name = str(material[MATERIAL_KEY])
+    return bpy.data.materials.get(name) if name else None
+
+
 def _record(ob) -> dict | None:
     import json
 
