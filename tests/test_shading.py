@@ -92,12 +92,19 @@ def test_bad_shapes_are_refused_with_a_message():
 
 @pytest.mark.parametrize("order", [2, 3, 4, 6, 8])
 def test_light_behind_the_surface_is_dark_not_negative(order):
-    # A light straight below a floor: the exact answer is 0; the band-limited sum rings slightly
-    # (at most a few % of the same light mirrored above) and the clamp keeps it non-negative.
+    # A light straight below a floor: the exact answer is 0. The band-limited clamped cosine
+    # leaks Σ_l (-1)^l (2l+1) A_l / Σ_l (2l+1) A_l of the mirrored light: 5.9 % at orders 3–4,
+    # 1.9 % at 7–8, and a negative sum (clamped to 0) at orders 2, 5, 6 — a property of SH
+    # truncation, not of the light code; the clamp keeps it non-negative.
     pos, t = floor(8, order=order)
-    below = lights.SphereLight((0.0, 0.0, -1.0), radius=0.1, power=100.0)
-    above = lights.SphereLight((0.0, 0.0, 1.0), radius=0.1, power=100.0)
+    below = lights.SphereLight((0.0, 0.0, -1.0), radius=0.01, power=100.0)
+    above = lights.SphereLight((0.0, 0.0, 1.0), radius=0.01, power=100.0)
     c = np.zeros((1, 3))
     dark = shading.shade(t[:1], 1.0, positions=c, spheres=[below])
     lit = shading.shade(t[:1], 1.0, positions=c, spheres=[above])
-    assert np.all(dark >= 0) and dark.max() <= 0.05 * lit.max()
+    assert np.all(dark >= 0) and dark.max() <= 0.065 * lit.max()
+    a = sh.clamped_cosine_zonal(order)
+    l = np.arange(order)
+    leak = max(0.0, np.sum((-1.0) ** l * (2 * l + 1) * a) / np.sum((2 * l + 1) * a))
+    # The light is small (sin α = 0.01): its bands differ from a point's by O(l² α²) < 1e-3.
+    assert dark.max() == pytest.approx(leak * lit.max(), rel=0.02, abs=1e-12)
