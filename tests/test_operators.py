@@ -259,10 +259,33 @@ def _event(kind, op=None):
     return types.SimpleNamespace(type=kind, value="PRESS", timer=op._ui.timer if op else None)
 
 
-def _modal_op(scene, objects, slice_seconds=0.0):
+def _modal_op(scene, objects, slice_seconds=0.0, concurrent=False, bake_fn=None):
+    """The operator's modal state as invoke leaves it. ``concurrent=False`` (worker only inside
+    each timer event, a slice per progress call) makes the event sequence deterministic."""
     op = _Op()
-    op._start(bpy.context, operators.BakeJob(scene, objects, slice_seconds=slice_seconds), _RecordingUI(), len(objects))
+    job = operators.BakeJob(scene, objects, slice_seconds=slice_seconds, concurrent=concurrent, bake_fn=bake_fn)
+    op._start(bpy.context, job, _RecordingUI(), len(objects))
     return op
+
+
+def _gated_bake():
+    """A bake_objects whose core waits, after its first progress call, until ``gate`` is set:
+    the test then looks at the job while the core is certainly still running."""
+    import threading
+
+    from prt_addon.blender import bake
+
+    gate = threading.Event()
+
+    def bake_fn(scene, objects, *, progress, **kw):
+        def gated(fraction, rays_per_s=0.0):
+            progress(fraction, rays_per_s)
+            if fraction < 1.0:
+                assert gate.wait(30.0)
+
+        return bake.bake_objects(scene, objects, progress=gated, **kw)
+
+    return gate, bake_fn
 
 
 def test_modal_bake_runs_in_slices_and_finishes(five):
@@ -321,6 +344,58 @@ def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, pr
     assert any("cancelled" in m for _k, m in op.reports)
     _assert_same_state(before, _state(objects))
     assert operators.ACTIVE_JOB is None
+
+
+def test_concurrent_job_casts_rays_alongside_the_main_thread(five):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    blocking = [layout.read_transfer(ob.data)[0].tobytes() for ob in objects]
+    scene.prt.order = 2
+    bpy.ops.prt.bake(scope="SELECTED")
+    scene.prt.order = 3
+    gate, bake_fn = _gated_bake()
+    op = _modal_op(scene, objects, concurrent=True, bake_fn=bake_fn)
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+    job = op._job
+    assert job.running_alongside and not job.done  # the core runs; the main thread is free
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}  # returns at once
+    assert layout.read_meta(objects[0].data)["order"] == 2  # nothing written while the core runs
+    gate.set()
+    result = {"RUNNING_MODAL"}
+    while result == {"RUNNING_MODAL"}:
+        result = op.modal(bpy.context, _event("TIMER", op))
+    assert result == {"FINISHED"}
+    assert [layout.read_transfer(ob.data)[0].tobytes() for ob in objects] == blocking
+
+
+def test_esc_while_the_core_runs_alongside_changes_nothing(five):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 4
+    before = _state(objects)
+    gate, bake_fn = _gated_bake()
+    op = _modal_op(scene, objects, concurrent=True, bake_fn=bake_fn)
+    op.modal(bpy.context, _event("TIMER", op))
+    assert op._job.running_alongside
+    assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
+    gate.set()
+    result = {"RUNNING_MODAL"}
+    while result == {"RUNNING_MODAL"}:
+        result = op.modal(bpy.context, _event("TIMER", op))
+    assert result == {"CANCELLED"} and op._job.cancelled
+    _assert_same_state(before, _state(objects))
+
+
+def test_run_to_end_waits_for_a_core_running_alongside(five):
+    scene, objects = five
+    gate, bake_fn = _gated_bake()
+    job = operators.BakeJob(scene, objects, bake_fn=bake_fn)
+    job.start()
+    assert not job.step() and job.running_alongside
+    gate.set()
+    job.run_to_end()
+    assert job.done and job.error is None and not job.cancelled
+    assert all(layout.has_transfer(ob.data) for ob in objects)
 
 
 def test_job_reports_bake_errors_as_one_sentence(five):

@@ -173,7 +173,7 @@ def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch)
     monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
     sc, floor, ball = scene
     sc.prt.samples = 256
-    job = operators.BakeJob(sc, [floor, ball], slice_seconds=0.0)
+    job = operators.BakeJob(sc, [floor, ball], slice_seconds=0.0, concurrent=False)  # deterministic
     operators.ACTIVE_JOB = job
     try:
         job.start()

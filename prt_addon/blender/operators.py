@@ -3,11 +3,11 @@
 ``prt.bake`` has two paths:
 
 - *invoked* from the UI with a window: modal. The bake (``bake.bake_objects``) runs on a worker
-  thread that is driven like a coroutine: it only runs while the main thread waits for it inside
-  a timer event, and hands control back at the next progress call once its time slice (0.1 s)
-  is spent. So every bpy access happens while Blender's main loop is parked in this operator,
-  the viewport redraws and navigates between slices, progress and time left show in the status
-  bar and the 3D view's header, and Esc sets the cancel flag the core polls.
+  thread (:class:`BakeJob`) that takes turns with the main thread: it reads the scene and, at
+  the end, writes the attributes only while Blender's main loop is parked in this operator's
+  timer event; while the core casts rays (pure numpy, no Blender data) it runs alongside, so the
+  viewport redraws and navigates at full speed. Progress and time left show in the status bar
+  and the 3D view's header; Esc sets the cancel flag the core polls.
 - *executed* (a script, ``bpy.app.background``, or invoke without a window): blocking, progress
   printed to the console.
 
@@ -136,21 +136,48 @@ def report_notes(operator, report) -> None:
 # --- the cooperative bake job ----------------------------------------------------------------
 
 
-class BakeJob:
-    """``bake_objects`` on a worker thread that runs only inside ``step()``.
+def _called_from_core(depth: int = 4) -> bool:
+    """True if one of the ``depth`` callers of the progress callback is in ``prt_addon.core``.
 
-    ``step()`` lets the worker run until it reaches a progress call after ``slice_seconds`` (or
-    finishes) and then returns, so only one thread touches Blender data at any time and the main
-    thread decides when. ``request_cancel()`` sets the flag the core polls; the worker then raises
-    ``BakeCancelled`` inside the bake at its next poll, and ``bake_objects`` writes nothing.
+    The core is pure numpy: while it runs, the bake touches no Blender data (bake.py reads the
+    scene before calling it and writes the attributes after it returns).
+    """
+    frame = sys._getframe(2)  # 0: this function, 1: the progress callback, 2: its caller
+    for _ in range(depth):
+        if frame is None:
+            return False
+        if str(frame.f_globals.get("__name__", "")).startswith(_CORE_PACKAGE):
+            return True
+        frame = frame.f_back
+    return False
+
+
+_CORE_PACKAGE = __package__.rsplit(".", 1)[0] + ".core"
+
+
+class BakeJob:
+    """``bake_objects`` on a worker thread that takes turns with the main thread.
+
+    Blender data may only be touched while the main thread waits inside ``step()``: the worker
+    runs the bake's scene reading (and, at the end, its writes) only in its turn. Once the bake
+    is inside the core — a progress call coming from ``prt_addon.core`` — the worker gives the
+    turn back and runs *alongside* the main thread (``concurrent``): Blender redraws and
+    navigates at full speed while the rays are cast on another core. The core's last progress
+    call (fraction 1) parks the worker again until ``step()`` grants it the turn to write.
+
+    With ``concurrent=False`` the worker only ever runs inside ``step()``, for a slice of at
+    least ``slice_seconds`` ending at the next progress call. ``request_cancel()`` sets the flag
+    the core polls; the bake then raises ``BakeCancelled`` and writes nothing.
     """
 
-    def __init__(self, scene, objects, *, settings=None, backend=None, slice_seconds=SLICE_SECONDS, bake_fn=None):
+    def __init__(self, scene, objects, *, settings=None, backend=None, slice_seconds=SLICE_SECONDS,
+                 concurrent=True, bake_fn=None):
         self.scene = scene
         self.objects = list(objects)
         self.settings = settings
         self.backend = backend
         self.slice_seconds = slice_seconds
+        self.concurrent = concurrent
         self._bake_fn = bake_fn
         self.fraction = 0.0
         self.rays_per_s = 0.0
@@ -160,15 +187,17 @@ class BakeJob:
         self.report = None
         self.error = None  # one sentence for the user
         self._cancel = False
-        self._go = threading.Semaphore(0)
-        self._back = threading.Semaphore(0)
+        self._cond = threading.Condition()
+        self._turn = "main"  # who may touch Blender data now: "main" or "worker"
+        self._free = False  # the worker is inside the core, running alongside the main thread
         self._slice_end = 0.0
         self._thread = None
 
     # worker side
 
     def _run(self):
-        self._go.acquire()
+        with self._cond:
+            self._cond.wait_for(lambda: self._turn == "worker")
         try:
             from . import bake
             from ..core.transfer import BakeCancelled
@@ -187,20 +216,33 @@ class BakeJob:
             except Exception as exc:  # noqa: BLE001 - shown as one sentence, traceback to the console
                 self.error = unexpected_error(exc)
         finally:
-            if self._cancel and self.report is None and self.error is None:
-                self.cancelled = True
-            self.done = True
-            self._back.release()
+            with self._cond:
+                if self._cancel and self.report is None and self.error is None:
+                    self.cancelled = True
+                self.done = True
+                self._free = False
+                self._turn = "main"
+                self._cond.notify_all()
 
     def _progress(self, fraction, rays_per_s=0.0):
         self.fraction = min(max(float(fraction), 0.0), 1.0)
         self.rays_per_s = float(rays_per_s or 0.0)
         if threading.current_thread() is not self._thread:
             return  # a call from a pool thread of the core: record it, never park that thread
-        if time.perf_counter() < self._slice_end:
+        if self.concurrent and self.fraction < 1.0 and _called_from_core():
+            if not self._free:
+                with self._cond:
+                    self._free = True
+                    self._turn = "main"
+                    self._cond.notify_all()
             return
-        self._back.release()
-        self._go.acquire()
+        if not self._free and time.perf_counter() < self._slice_end:
+            return
+        with self._cond:  # wait for a turn: before leaving the core, or at the end of a slice
+            self._free = False
+            self._turn = "main"
+            self._cond.notify_all()
+            self._cond.wait_for(lambda: self._turn == "worker")
 
     def _is_cancelled(self) -> bool:
         return self._cancel
@@ -213,22 +255,33 @@ class BakeJob:
         self._thread.start()
 
     def step(self) -> bool:
-        """Run the worker for one slice; True once the bake is over (finished, failed or cancelled)."""
-        if self.done:
-            return True
-        self._slice_end = time.perf_counter() + self.slice_seconds
-        self._go.release()
-        self._back.acquire()
+        """Give the worker its turn if it needs one; True once the bake is over.
+
+        Returns at once while the worker runs alongside in the core; otherwise waits until the
+        worker enters the core, ends its slice or finishes.
+        """
+        with self._cond:
+            if not self.done and not self._free:
+                self._slice_end = time.perf_counter() + self.slice_seconds
+                self._turn = "worker"
+                self._cond.notify_all()
+                self._cond.wait_for(lambda: self._turn == "main")
         if self.done:
             self._thread.join()
         return self.done
+
+    @property
+    def running_alongside(self) -> bool:
+        return self._free
 
     def request_cancel(self):
         self._cancel = True
 
     def run_to_end(self):
+        """Step until the bake is over (blocking; used when Blender stops the operator)."""
         while not self.step():
-            pass
+            with self._cond:
+                self._cond.wait_for(lambda: self.done or not self._free)
 
     @property
     def elapsed(self) -> float:

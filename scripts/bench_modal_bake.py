@@ -1,0 +1,109 @@
+"""How responsive the modal bake keeps Blender, and what the time slicing costs.
+
+    .venv/bin/python scripts/bench_modal_bake.py [--cuts 150] [--samples 128] [--repeats 3]
+
+Bakes one scene (a grid floor with ``cuts``² quads under a subdivided Suzanne and a sphere)
+``repeats`` times each way and prints medians:
+
+* blocking: ``bake_objects`` called directly (what ``prt.bake`` does from a script);
+* modal: ``operators.BakeJob`` stepped the way the operator's timer does (one ``step()`` per
+  timer event, ``TIMER_SECONDS`` of idle main thread in between, where Blender would redraw and
+  handle input). The worker holds the main thread while the bake reads the scene and writes
+  the attributes, and runs alongside it while the core casts rays. Reported: the longest and
+  the median time one timer event holds the main thread (what the viewport feels), the hold
+  summed over events against the blocking bake, and the wall time against the blocking bake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for path in (HERE, ROOT):
+    if path not in sys.path:
+        sys.path.insert(0, path)
+
+import bpy  # noqa: E402
+
+import scenes  # noqa: E402
+
+
+def build(cuts):
+    scene = scenes.reset()
+    scenes.zero_world(scene)
+    floor = scenes.add_grid(scene, "Floor", 6.0, cuts)
+    monkey = scenes.add_suzanne(scene, "Suzanne", (0.0, 0.0, 0.8), subdivisions=2)
+    sphere = scenes.add_sphere(scene, "Sphere", 0.5, (1.5, 0.5, 0.6), segments=48, rings=24)
+    scenes.add_point_light(scene, "Light", (1.0, -1.0, 3.0), 0.4, 800.0)
+    bpy.context.view_layer.update()
+    return scene, [floor, monkey, sphere]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--cuts", type=int, default=150)
+    p.add_argument("--samples", type=int, default=128)
+    p.add_argument("--order", type=int, default=4)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args(argv)
+
+    scene, objects = build(args.cuts)
+    import prt_addon
+    from prt_addon.blender import bake, operators
+
+    prt_addon.register()
+    try:
+        scene.prt.samples, scene.prt.order = args.samples, args.order
+        vertices = sum(len(ob.data.vertices) for ob in objects)
+        blocking = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            bake.bake_objects(scene, objects)
+            blocking.append(time.perf_counter() - t0)
+        steps_max, steps_median, worker, wall, counts = [], [], [], [], []
+        for _ in range(args.repeats):
+            job = operators.BakeJob(scene, objects)
+            t0 = time.perf_counter()
+            job.start()
+            durations = []
+            while True:
+                s0 = time.perf_counter()
+                done = job.step()
+                durations.append(time.perf_counter() - s0)
+                if done:
+                    break
+                time.sleep(operators.TIMER_SECONDS)
+            wall.append(time.perf_counter() - t0)
+            if job.error or job.cancelled:
+                raise SystemExit(f"error: the modal bake did not finish: {job.error}")
+            steps_max.append(max(durations))
+            steps_median.append(statistics.median(durations))
+            worker.append(sum(durations))
+            counts.append(len(durations))
+    finally:
+        prt_addon.unregister()
+
+    block = statistics.median(blocking)
+    print(f"scene: {vertices} vertices, order {args.order}, {args.samples} samples, "
+          f"{args.repeats} runs each (medians); slice {operators.SLICE_SECONDS * 1000:.0f} ms, "
+          f"timer gap {operators.TIMER_SECONDS * 1000:.0f} ms")
+    print("| path | figure | value |")
+    print("|---|---|---|")
+    print(f"| blocking | bake time | {block:.3f} s |")
+    print(f"| modal | timer events | {statistics.median(counts):.0f} |")
+    print(f"| modal | longest hold of the main thread per event | {1000 * statistics.median(steps_max):.0f} ms |")
+    print(f"| modal | median hold per event | {1000 * statistics.median(steps_median):.0f} ms |")
+    print(f"| modal | main-thread hold, summed / blocking time | {statistics.median(worker) / block:.3f} |")
+    print(f"| modal | wall time / blocking time | {statistics.median(wall) / block:.3f} |")
+    print(f"command: .venv/bin/python scripts/bench_modal_bake.py --cuts {args.cuts} "
+          f"--samples {args.samples} --order {args.order} --repeats {args.repeats}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
