@@ -266,6 +266,26 @@ def test_parented_object_bakes_like_its_world_placement(addon):
     assert np.allclose(a, b, atol=1e-6)  # tolerance as in the mirrored test (measured 3e-8)
 
 
+def test_scene_far_from_the_origin_bakes_like_at_the_origin(addon):
+    def build(offset):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        floor = _floor(cuts=4)
+        ball = _sphere()
+        for ob in (floor, ball):
+            ob.location.x += offset
+        bpy.context.view_layer.update()
+        bake.bake_objects(bpy.context.scene, [floor, ball], settings=SHADOWED)
+        return _transfer(floor), _transfer(ball)
+
+    near = build(0.0)
+    far = build(1e5)  # float32 spacing there is 8 mm: world positions must stay float64
+    # Object-space data and float32 matrices are exact at 1e5; the core re-centres in float64,
+    # so the rays are the same to ~1e-11 m: agreement to float32 storage (1e-6).
+    for a, b in zip(near, far):
+        assert np.allclose(a, b, atol=1e-6)
+    assert np.ptp(near[0][:, 0]) > 0.05  # the floor is really shadowed
+
+
 def test_lights_do_not_occlude(addon):
     floor = _floor()
     bake.bake_objects(addon, [floor], settings=SHADOWED)
