@@ -343,9 +343,22 @@ def clear_objects(objects) -> list[str]:
     return [obj.name for obj in meshes if layout.clear_transfer(obj.data)]
 
 
+def _current_depsgraph(scene):
+    """The view layer's depsgraph as last evaluated (no evaluation forced: safe in draw code)."""
+    context = bpy.context
+    view_layer = getattr(context, "view_layer", None)
+    if getattr(context, "scene", None) != scene or view_layer is None:
+        view_layer = scene.view_layers[0]
+    return view_layer.depsgraph
+
+
 def staleness(scene, obj, meta) -> str | None:
-    """Why ``obj``'s stored bake (``meta`` from ``layout.read_meta``) is stale, or None."""
-    depsgraph = _depsgraph(scene)
+    """Why ``obj``'s stored bake (``meta`` from ``layout.read_meta``) is stale, or None.
+
+    Reads the depsgraph as last evaluated (cheap, safe in a panel's draw); costs about 0.25 s
+    per million occluder vertices (the occluder hash).
+    """
+    depsgraph = _current_depsgraph(scene)
     evaluated = obj.evaluated_get(depsgraph)
     if meta.get("matrix_hash") != scene_data.matrix_hash(evaluated.matrix_world):
         return "the object moved since the bake"
