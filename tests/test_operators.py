@@ -514,3 +514,44 @@ def test_subdivide_for_bake_adds_vertices_and_keeps_the_shape(addon):
     assert all(v.co.z == 0.0 for v in plane.data.vertices)
     with pytest.raises(RuntimeError, match="'Nope' is not a mesh object in this scene."):
         bpy.ops.prt.subdivide_for_bake(object_name="Nope")
+
+
+def test_window_progress_uses_real_blender_calls_and_cleans_up():
+    """The window side of the modal bake, with a recording context (no window headless).
+
+    Every call it makes is checked to exist on Blender's real types, so a typo cannot hide
+    behind the stand-ins."""
+    calls = []
+
+    class Recorder:
+        def __init__(self, kind):
+            self.kind = kind
+
+        def __getattr__(self, name):
+            rna = {"wm": bpy.types.WindowManager, "workspace": bpy.types.WorkSpace, "area": bpy.types.Area}[self.kind]
+            assert name in rna.bl_rna.functions or hasattr(rna, name), f"{rna.__name__} has no {name}"
+
+            def call(*args, **kw):
+                calls.append((self.kind, name, args))
+                return "timer" if name == "event_timer_add" else None
+
+            return call
+
+    context = types.SimpleNamespace(window="window", window_manager=Recorder("wm"),
+                                    workspace=Recorder("workspace"), area=Recorder("area"))
+    ui = operators.WindowProgress(context)
+    job = operators.BakeJob(None, [])
+    job.started, job.fraction, job.rays_per_s = 0.0, 0.5, 2e6
+    ui.update(job)
+    ui.end()
+    names = [(kind, name) for kind, name, _ in calls]
+    assert names == [
+        ("wm", "event_timer_add"), ("wm", "progress_begin"),
+        ("wm", "progress_update"), ("workspace", "status_text_set"), ("area", "header_text_set"), ("area", "tag_redraw"),
+        ("wm", "event_timer_remove"), ("wm", "progress_end"), ("workspace", "status_text_set"),
+        ("area", "header_text_set"), ("area", "tag_redraw"),
+    ]
+    assert calls[2][2] == (500,)
+    assert calls[3][2][0].startswith("PRT bake 50% · 2.00 Mrays/s")
+    assert calls[6][2] == ("timer",)
+    assert calls[8][2] == (None,) and calls[9][2] == (None,)  # status bar and header cleared
