@@ -82,9 +82,10 @@ def throughput_scene():
     return merge(*parts)
 
 
-def efficiency_scene(n_floor=24):
-    """The DESIGN.md shape: a floor (receivers) under a sphere occluder."""
-    return merge(grid(n_floor, 3.0), sphere(48, 24, 0.5, (0.0, 0.0, 1.0)))
+def efficiency_scene(n_floor=25):
+    """DESIGN.md's shape (``scripts/scenes.py`` shadow scene): a 6 m floor of 24 × 24 quads under a
+    sphere of radius 0.5 at height 1 (24 segments, 12 rings)."""
+    return merge(grid(n_floor, 6.0), sphere(24, 13, 0.5, (0.0, 0.0, 1.0)))
 
 
 # --------------------------------------------------------------------------- (a) throughput
@@ -113,14 +114,18 @@ def part_a(repeats=3):
     backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
     rows = []
     for _ in range(repeats):
+        c0 = time.process_time()
         res = bake_transfer(p, n, t, order=4, samples=samples, seed=0)
-        raw_s, raw_rays = 0.0, 0
+        bake_cpu = time.process_time() - c0
+        raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
         for o, d in rays_like_the_bake(p, n, t, samples, 0, res.stats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             backend.occluded(o, d)
             raw_s += time.perf_counter() - t0
+            raw_cpu += time.process_time() - c0
             raw_rays += o.shape[0]
-        rows.append((res.stats.rays / res.stats.seconds, raw_rays / raw_s, res.stats))
+        rows.append((res.stats.rays / res.stats.seconds, raw_rays / raw_s, res.stats,
+                     (raw_cpu / raw_rays) / (bake_cpu / res.stats.rays)))
     bake_rate = statistics.median(r[0] for r in rows)
     raw_rate = statistics.median(r[1] for r in rows)
     ratios = [r[0] / r[1] for r in rows]
@@ -135,6 +140,7 @@ def part_a(repeats=3):
         "ratio": statistics.median(ratios),
         "ratios": ratios,
         "threads": backend.threads,
+        "cpu_ratio": statistics.median(r[3] for r in rows),
     }
 
 
@@ -167,7 +173,7 @@ def seed_estimator(p, n, t, recv, order, count, seed=0):
 
 def part_b(counts=(64, 256)):
     p, n, t = efficiency_scene()
-    recv = np.arange(24 * 24)
+    recv = np.arange(25 * 25)
     ref = bake_transfer(p, n, t, order=4, samples=32768, receivers=recv, seed=12345).transfer
     rows = []
     for c in counts:
@@ -223,6 +229,7 @@ def main(argv=None):
         print(f"| (a) raw embreex occluded, same rays | {a['raw_rate'] / 1e6:.2f} Mrays/s | |")
         print(f"| (a) bake / raw (median; runs {', '.join(f'{r:.0%}' for r in a['ratios'])}) | "
               f"**{a['ratio']:.0%}** | ≥ 80 % |")
+        print(f"| (a) CPU time per ray, raw / bake (load-independent) | {a['cpu_ratio']:.0%} | |")
     if "b" in args.parts:
         for c, seed_rms, ours_rms, gain in part_b():
             print(f"| (b) RMS error at {c} rays/receiver: seed / this bake | {seed_rms:.2e} / {ours_rms:.2e}"

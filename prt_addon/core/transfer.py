@@ -9,7 +9,7 @@ are combined per receiver by its occluded fraction ``p``::
 
     A = clamped_cosine_coeffs(n) − (1/S) Σ_{occluded ω} y(ω)     (control variate)
     B = (1/S) Σ_{free ω} y(ω)
-    T = (1 − w)·A + w·B,   w = clip((p − 1/4) / (1/2), 0, 1)
+    T = (1 − w)·A + w·B,   w = clip((p − 0.4) / 0.2, 0, 1)
 
 ``A − B`` is the lattice's quadrature error of the clamped cosine (measured 2 % of its norm at 256
 samples, 23 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
@@ -85,7 +85,7 @@ PROGRESS_INTERVAL = 0.1
 #: Float64 elements per basis-evaluation / bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
-_BLEND_LO, _BLEND_HI = 0.25, 0.75
+_BLEND_LO, _BLEND_HI = 0.4, 0.6
 #: Progress weight of a bounce over stored hits, relative to casting the rays.
 _STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
@@ -542,14 +542,18 @@ def bake_transfer(
         return hit, (counts, prim[fh], u[fh], v[fh])
 
     def accumulate(rows, dirs, occ):
-        occ_mask = np.zeros(rows.size * samples, dtype=bool)
-        occ_mask[occ] = True
-        n_occ = np.bincount(occ // samples, minlength=rows.size)
+        owner = occ // samples
+        n_occ = np.bincount(owner, minlength=rows.size)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        ray_w = np.repeat(w, samples)
-        pick_occ = np.flatnonzero(occ_mask & (ray_w < 1.0))
-        pick_free = np.flatnonzero(~occ_mask & (ray_w > 0.0))
+        pick_occ = occ[w[owner] < 1.0]  # occluded rays of receivers that use form A
+        use_b = np.flatnonzero(w > 0.0)
+        pick_free = occ[:0]
+        if use_b.size:  # free rays of receivers that use form B (a minority)
+            occ_mask = np.zeros(rows.size * samples, dtype=bool)
+            occ_mask[occ] = True
+            cand = (use_b[:, None] * samples + np.arange(samples)[None, :]).ravel()
+            pick_free = cand[~occ_mask[cand]]
         sum_occ = _basis_sums(dirs, pick_occ, samples, rows.size, order)
         sum_free = _basis_sums(dirs, pick_free, samples, rows.size, order)
         est_a = direct[rows] - sum_occ / samples  # control variate: exact when nothing is hit
