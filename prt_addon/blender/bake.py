@@ -209,7 +209,11 @@ def _stat(stats, name, default=0):
 
 
 def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None) -> BakeReport:
-    """Bake and store transfer for the MESH objects in ``objects`` (module docstring)."""
+    """Bake and store transfer for the MESH objects in ``objects`` (module docstring).
+
+    Blender data is read before the core runs and written after it returns; while the core runs
+    (between its first and last progress calls) nothing here touches Blender data.
+    """
     from ..core.transfer import BakeCancelled, bake_transfer
 
     start = time.perf_counter()
@@ -272,7 +276,7 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
                 mean_rel, max_rel = float(rel.mean()), float(rel.max())
         rays = int(ray_counts[index])
         report.objects.append(ObjectReport(
-            name=piece.name, domain=piece.domain, vertices=len(piece.obj.data.vertices),
+            name=piece.name, domain=piece.domain, vertices=piece.vertices,
             elements=len(piece.element_rows), receivers=len(piece.rows), rays=rays,
             seconds=seconds * share, rays_per_s=float(_stat(stats, "rays_per_s", 0.0)),
             backend=str(_stat(stats, "backend", "none")),

@@ -368,6 +368,7 @@ class ObjectSlice:
     mesh_hash: str
     extra_instances: int = 0     # collection instances that display this same bake
     occludes: bool = True
+    vertices: int = 0            # vertices of the original mesh
 
 
 @dataclass
@@ -497,7 +498,7 @@ def extract(depsgraph, objects) -> SceneArrays:
                          f"which display this same bake.")
         pieces.append(ObjectSlice(obj.name, obj, rows.domain, element_rows, local[has_normal],
                                   int((~has_normal).sum()), matrix_hash(matrix), digest, n_extra,
-                                  occludes))
+                                  occludes, len(obj.data.vertices)))
     digests.sort()
     return SceneArrays(
         positions=np.concatenate(positions) if positions else np.zeros((0, 3)),
