@@ -172,3 +172,50 @@ def test_save_reload_with_and_without_addon(empty_scene, tmp_path, model):
     ob = bpy.context.scene.objects["Floor"]
     assert not hasattr(bpy.context.scene, "prt")
     np.testing.assert_allclose(bake(bpy, ob), saved, rtol=1e-6, atol=1e-9)
+
+
+def test_hiding_a_light_in_the_viewport_removes_it(addon):
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, _, (lamp,) = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4, with_world=False)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    lit = bake(bpy, ob)
+    assert lit.max() > 0.05
+    lamp.hide_set(True)  # the eye icon (view-layer visibility)
+    bpy.context.view_layer.update()
+    assert not np.any(bake(bpy, ob))
+    assert preview.group_name(3, 1, 0) in bpy.data.node_groups
+    lamp.hide_set(False)
+    lamp.hide_viewport = True  # disabled in viewports (monitor icon)
+    bpy.context.view_layer.update()
+    assert not np.any(bake(bpy, ob))
+    lamp.hide_viewport = False
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(bake(bpy, ob), lit, rtol=1e-6, atol=1e-9)
+
+
+def test_live_cpu_preview_for_every_object(addon):
+    from prt_addon.blender import handlers, preview
+
+    scene = addon
+    ob, _, (lamp,) = preview_scene(bpy, scene, 4, "LOCAL", 1, subdiv=4)
+    scene["prt_cpu_preview"] = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+
+    def stored():
+        a = ob.data.attributes[preview.CPU_ATTRIBUTE]
+        v = np.empty(len(a.data) * 4, dtype=np.float32)
+        a.data.foreach_get("color", v)
+        return v.reshape(-1, 4)[:, :3]
+
+    np.testing.assert_allclose(stored(), preview.cpu_shade(scene, ob), rtol=1e-6)
+    lamp.location = (1.0, -1.0, 0.8)
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(stored(), preview.cpu_shade(scene, ob), rtol=1e-6)
+    assert ob.material_slots[0].material.node_tree.nodes.get(preview.GROUP_NODE) is not None  # GPU too
+    del scene["prt_cpu_preview"]
+    handlers.sync(scene)
+    assert preview.CPU_ATTRIBUTE not in ob.data.attributes

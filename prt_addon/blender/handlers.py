@@ -44,7 +44,7 @@ def _signatures(scene):
     """(structure, point-light values, Sun/World values, baked-object transforms)."""
     lights = scene_lights.signature(scene)
     model, window = preview._settings(scene)
-    structure = (model, window, _bake_signature(scene),
+    structure = (model, window, preview.cpu_for_all(scene), _bake_signature(scene),
                  tuple((p[0], p[1]) for p in lights if p[0] != "world"))
     points = tuple(p for p in lights if p[0] != "world" and p[1] == "POINT")
     distant = tuple(p for p in lights if p[0] == "world" or p[1] != "POINT")

@@ -19,7 +19,8 @@ How it is wired (docs/shading.md has the user-facing version):
 * **EEVEE's 14 attributes.** When the transfer attributes plus what the albedo branch reads do
   not fit, the object falls back to the **CPU preview**: the same maths in numpy written to the
   colour attribute ``prt_shaded`` (any order) and emitted from there; a message names the object
-  and order. ``refresh(scene, cpu_all=True)`` writes ``prt_shaded`` for every baked object.
+  and order. ``refresh(scene, cpu_all=True)`` writes ``prt_shaded`` for every baked object once;
+  ``scene["prt_cpu_preview"] = True`` keeps it live for all of them (Solid mode, exports).
 """
 
 from __future__ import annotations
@@ -761,8 +762,14 @@ def _preview_materials(ob):
     return [m for m in (bpy.data.materials.get(e["preview"]) for e in record["slots"]) if m is not None]
 
 
+def cpu_for_all(scene) -> bool:
+    """True when ``scene["prt_cpu_preview"]`` asks for a live CPU preview of every baked object."""
+    return bool(scene.get("prt_cpu_preview", False))
+
+
 def write_cpu(scene, cpu_all=False, light_sets=None) -> int:
     """Recompute ``prt_shaded`` for fallback objects (or every baked object with ``cpu_all``)."""
+    cpu_all = cpu_all or cpu_for_all(scene)
     light_sets = {} if light_sets is None else light_sets
     count = 0
     for ob in baked_objects(scene):
@@ -790,9 +797,9 @@ def refresh(scene, cpu_all=False) -> list[str]:
     groups or nodes: running it twice changes nothing.
     """
     model, window = _settings(scene)
+    cpu_all = cpu_all or cpu_for_all(scene)
     light_sets: dict = {}
     out = []
-    used_groups = set()
     for ob in baked_objects(scene):
         try:
             meta = layout.read_meta(ob.data)
@@ -819,7 +826,6 @@ def refresh(scene, cpu_all=False) -> list[str]:
         else:
             messages.pop(ob.name, None)
             group = build_group(order, channels, n_points, window)
-            used_groups.add(group.name)
             target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in materials:
             node = _group_node(mat)
