@@ -177,7 +177,9 @@ def part_b(counts=(64, 256)):
     ref = bake_transfer(p, n, t, order=4, samples=32768, receivers=recv, seed=12345).transfer
     rows = []
     for c in counts:
-        seed_rms = math.sqrt(np.mean((seed_estimator(p, n, t, recv, 4, c) - ref) ** 2))
+        # The seed's error depends on its one shared set: root-mean-square over three draws.
+        seed_rms = math.sqrt(np.mean([np.mean((seed_estimator(p, n, t, recv, 4, c, seed=k) - ref) ** 2)
+                                      for k in range(3)]))
         ours = bake_transfer(p, n, t, order=4, samples=c, receivers=recv, seed=1).transfer
         ours_rms = math.sqrt(np.mean((ours - ref) ** 2))
         rows.append((c, seed_rms, ours_rms, seed_rms / ours_rms))

@@ -160,6 +160,30 @@ def test_centre_of_a_closed_sphere_has_zero_transfer():
         assert np.all(res.transfer == 0.0)  # and the free-ray form makes the transfer exactly 0
 
 
+def test_inside_of_a_closed_box_sees_nothing():
+    # Six separate face grids meeting at edges and corners: every vertex of the inside, including
+    # the corner and edge vertices (nudged into their own face), is fully occluded — no ray slips
+    # through a seam — and its transfer is exactly zero.
+    p, n, t = box(9, 2.0, top=True)
+    res = bake_transfer(p, n, t, order=4, samples=256)
+    assert res.stats.skipped_receivers == 0
+    assert np.all(res.visibility == 0.0) and np.all(res.transfer == 0.0)
+
+
+def test_degenerate_triangles_and_duplicate_vertices_stay_finite():
+    fl = floor(6, 2.0)
+    extra = np.array([[0, 0, 0.5], [0, 0, 0.5], [1e-9, 0, 0.5],  # duplicate vertex, needle
+                      [0.3, 0.3, 0.6], [0.3, 0.30000001, 0.6], [0.9, 0.3, 0.6]])  # sliver
+    p = np.concatenate([fl[0], extra])
+    n = np.concatenate([fl[1], np.tile([0.0, 0.0, -1.0], (6, 1))])
+    v = fl[0].shape[0]
+    t = np.concatenate([fl[2], [[v, v + 1, v + 2], [v, v, v + 1], [v + 3, v + 4, v + 5]]])  # zero-area too
+    for kw in (dict(), dict(kind="INTERREFLECTED", bounces=2, albedo=np.full(t.shape[0], 0.5))):
+        res = bake_transfer(p, n, t, order=4, samples=64, **kw)
+        assert np.all(np.isfinite(res.transfer)) and np.all(np.isfinite(res.stderr))
+        assert res.stats.rays > 0
+
+
 def test_floor_beside_a_big_wall_matches_half_hemisphere_visibility():
     p, n, t, recv = wall_scene(count=40)
     for order, samples in ((4, 64), (4, 1024), (16, 256)):
