@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from prt_addon.core import sh
-from tests.test_preview import bake, cycles, grid, point, vertex_positions, world
+from tests.test_preview import bake, cycles, grid, point, world
 
 
 def diffuse(ob, rgb=(0.8, 0.8, 0.8)):

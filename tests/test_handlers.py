@@ -4,7 +4,7 @@ import bpy
 import numpy as np
 import pytest
 
-from tests.test_preview import bake, grid, material, point, preview_scene, rel_err, world, write_affine
+from tests.test_preview import bake, point, preview_scene, rel_err
 
 NAMES = ("depsgraph_update_post", "frame_change_post", "load_post", "undo_post", "redo_post")
 

@@ -425,9 +425,6 @@ def _preview_albedo_source(material):
     return match, (None if match is not None else tuple(original.diffuse_color))
 
 
-_ATTRIBUTE_READERS = {"ShaderNodeAttribute", "ShaderNodeVertexColor", "ShaderNodeUVMap"}
-
-
 def _upstream_attributes(socket) -> set:
     """Geometry attributes a branch reads (what EEVEE counts): UV maps, colour/named attributes."""
     seen, names, stack = set(), set(), [socket.node] if socket is not None else []
