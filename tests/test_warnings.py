@@ -201,18 +201,56 @@ def test_eevee_limit_uses_the_baked_order_and_ignores_prt_attributes(clean):
     assert "needs 15 attributes (11 UV/colour)" in found[0].message
 
 
-def test_cached_results_are_reused_then_refreshed(clean, monkeypatch):
-    scene, *_ = clean
-    warnings.invalidate()
+def test_panel_cache_redoes_geometry_checks_only_after_geometry_changes(clean, monkeypatch):
+    scene, _floor, ball, light = clean
     calls = []
-    real = warnings.collect
-    monkeypatch.setattr(warnings, "collect", lambda *a, **k: calls.append(1) or real(*a, **k))
-    warnings.cached(scene)
-    warnings.cached(scene)
-    assert len(calls) == 1
+    real = warnings._geometry_warnings
+    monkeypatch.setattr(warnings, "_geometry_warnings", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(warnings, "CACHE_SECONDS", 0.0)
     warnings.invalidate()
-    warnings.cached(scene)
-    assert len(calls) == 2
+    assert warnings.cached(scene) == ([], True)
+    assert warnings.cached(scene) == ([], True)
+    assert len(calls) == 1  # nothing changed: the O(vertices) checks are not redone
+
+    light.location.x += 0.5  # a light moving is not a geometry change ...
+    light.data.use_soft_falloff = not warnings.soft_falloff_modelled()
+    bpy.context.view_layer.update()
+    found, fresh = warnings.cached(scene)
+    assert len(calls) == 1 and fresh
+    assert [w.kind for w in found] == ["SOFT_FALLOFF"]  # ... but the light checks are redone
+
+    ball.location.z += 0.3  # the depsgraph handler marks the geometry checks due
+    bpy.context.view_layer.update()
+    found, fresh = warnings.cached(scene)
+    assert len(calls) == 2 and fresh
+    assert ("STALE", "Ball") in [(w.kind, w.object_name) for w in found]
+
+
+def test_panel_cache_throttles_while_an_object_is_dragged(clean, monkeypatch):
+    scene, _floor, ball, _light = clean
+    monkeypatch.setattr(warnings, "CACHE_SECONDS", 1e9)
+    warnings.invalidate()
+    assert warnings.cached(scene) == ([], True)
+    ball.location.z += 0.3
+    bpy.context.view_layer.update()
+    found, fresh = warnings.cached(scene)
+    assert found == [] and not fresh  # the last result, flagged as due (the panel redraws later)
+    monkeypatch.setattr(warnings, "CACHE_SECONDS", 0.0)
+    found, fresh = warnings.cached(scene)
+    assert fresh and ("STALE", "Ball") in [(w.kind, w.object_name) for w in found]
+
+
+def test_handlers_are_removed_on_unregister(addon):
+    from prt_addon.blender import ui
+
+    for name, fn in ui._HANDLERS:
+        assert getattr(bpy.app.handlers, name).count(fn) == 1
+    ui.unregister()
+    try:
+        for name, fn in ui._HANDLERS:
+            assert fn not in getattr(bpy.app.handlers, name)
+    finally:
+        ui.register()
 
 
 def test_world_bounds_follow_the_transform(addon):

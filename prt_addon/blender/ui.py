@@ -15,6 +15,7 @@ import sys
 import textwrap
 
 import bpy
+from bpy.app.handlers import persistent
 
 from . import operators, warnings
 
@@ -194,7 +195,9 @@ def draw_lights(layout, context, scene):
 
 def draw_warnings(layout, context, scene):
     """Every warning, wrapped; a coarse mesh gets its Subdivide button."""
-    found = warnings.cached(scene, context.view_layer, context.evaluated_depsgraph_get())
+    found, up_to_date = warnings.cached(scene, context.view_layer)
+    if not up_to_date:
+        _redraw_later()
     if not found:
         return
     box = layout.box()
@@ -206,6 +209,59 @@ def draw_warnings(layout, context, scene):
             op = box.operator("prt.subdivide_for_bake", text=f"Subdivide '{item.object_name}'", icon="MOD_SUBSURF")
             op.object_name = item.object_name
             op.levels = item.levels
+
+
+def _redraw_sidebars():
+    for window in getattr(bpy.context.window_manager, "windows", ()):
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                for region in area.regions:
+                    if region.type == "UI":
+                        region.tag_redraw()
+    return None  # a one-shot timer
+
+
+def _redraw_later():
+    """Redraw the sidebars once the throttled warning checks are due (GUI only)."""
+    if not bpy.app.background and not bpy.app.timers.is_registered(_redraw_sidebars):
+        bpy.app.timers.register(_redraw_sidebars, first_interval=warnings.CACHE_SECONDS)
+
+
+@persistent
+def on_depsgraph_update(scene, depsgraph=None):
+    if depsgraph is not None:
+        warnings.note_updates(depsgraph)
+
+
+@persistent
+def on_reset(*_args):
+    warnings.invalidate()
+
+
+_HANDLERS = (
+    ("depsgraph_update_post", on_depsgraph_update),
+    ("load_post", on_reset),
+    ("undo_post", on_reset),
+    ("redo_post", on_reset),
+)
+
+
+def register():
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        if fn not in handlers:
+            handlers.append(fn)
+    warnings.invalidate()
+
+
+def unregister():
+    for name, fn in _HANDLERS:
+        handlers = getattr(bpy.app.handlers, name)
+        while fn in handlers:
+            handlers.remove(fn)
+    if bpy.app.timers.is_registered(_redraw_sidebars):
+        bpy.app.timers.unregister(_redraw_sidebars)
+    warnings.invalidate()
 
 
 CLASSES = (PRT_PT_panel,)

@@ -315,43 +315,108 @@ def eevee_limit_warnings(scene, meshes):
 # --- all of them -----------------------------------------------------------------------------
 
 
-def collect(scene, view_layer=None, depsgraph=None):
-    """Every warning for the visible objects of ``scene``, in a stable order.
-
-    ``depsgraph``: the evaluated depsgraph of ``view_layer`` (fetched when omitted).
-    """
+def _groups(scene, view_layer):
     layer = _view_layer(scene, view_layer)
-    if depsgraph is None:
-        depsgraph = scene_depsgraph(scene, layer)
     objects = visible_objects(scene, layer)
     meshes = [ob for ob in objects if ob.type == "MESH"]
     occluders = [ob for ob in objects if ob.type not in _NON_GEOMETRY]
     lights = [ob for ob in objects if ob.type == "LIGHT"]
     receivers = [ob for ob in meshes if not (getattr(ob, "prt", None) and ob.prt.exclude)]
-    size = scene_size(occluders)
-    out = []
-    out += stale_warnings(meshes, depsgraph)
-    out += coarse_warnings(receivers, size, depsgraph)
-    out += light_inside_warnings(lights, occluders)
-    out += soft_falloff_warnings(lights)
-    out += eevee_limit_warnings(scene, receivers)
-    return out
+    return layer, meshes, occluders, lights, receivers
 
 
-_cache: dict = {}
+def _geometry_warnings(meshes, occluders, receivers, depsgraph):
+    """The checks that read every vertex (stale hashes, coarse areas)."""
+    return stale_warnings(meshes, depsgraph) + coarse_warnings(receivers, scene_size(occluders), depsgraph)
+
+
+def _light_warnings(scene, occluders, lights, receivers):
+    """The checks that read only bounding boxes, light settings and attribute counts."""
+    return (light_inside_warnings(lights, occluders) + soft_falloff_warnings(lights)
+            + eevee_limit_warnings(scene, receivers))
+
+
+def _order(found):
+    rank = {kind: i for i, kind in enumerate(KINDS)}
+    return sorted(found, key=lambda w: rank[w.kind])
+
+
+KINDS = ("STALE", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "EEVEE_LIMIT")
+
+
+def collect(scene, view_layer=None, depsgraph=None):
+    """Every warning for the visible objects of ``scene``, in a stable order (``KINDS``).
+
+    ``depsgraph``: the evaluated depsgraph of ``view_layer`` (fetched when omitted).
+    """
+    layer, meshes, occluders, lights, receivers = _groups(scene, view_layer)
+    if depsgraph is None:
+        depsgraph = scene_depsgraph(scene, layer)
+    return _order(_geometry_warnings(meshes, occluders, receivers, depsgraph)
+                  + _light_warnings(scene, occluders, lights, receivers))
+
+
+# What the panel draws from. The geometry checks cost O(vertices) (about 0.4 s for 500k
+# vertices here), so they are redone only when a depsgraph update touched geometry or a
+# transform of a geometry object (``note_updates``, from a depsgraph handler), when the set of
+# visible objects or their bakes changed, or on ``invalidate()`` — and at most once per
+# ``CACHE_SECONDS`` while such updates keep coming (an object being dragged). The light checks
+# are redone on every call.
+_state = {"dirty": True}
+_geometry: dict = {}  # scene name → (time, structure key, geometry warnings)
+
+
+def _structure_key(meshes, occluders, receivers, scene):
+    from . import layout
+
+    bakes = []
+    for ob in meshes:
+        meta = ob.data.get(layout.META_KEY) if layout.has_transfer(ob.data) else None
+        get = meta.get if meta is not None and hasattr(meta, "get") else (lambda k, d=None: d)
+        bakes.append((ob.name, ob.data.name, get("matrix_hash"), get("mesh_hash"), get("occluder_hash")))
+    return (tuple(ob.name for ob in occluders), tuple(ob.name for ob in receivers), tuple(bakes),
+            int(scene.prt.order))
 
 
 def cached(scene, view_layer=None, depsgraph=None):
-    """``collect`` at most once per ``CACHE_SECONDS`` per scene (the panel redraws often)."""
-    key = scene.name_full
+    """The warnings for the panel: ``collect`` with the geometry checks reused while nothing
+    relevant changed. Returns (warnings, up_to_date) — False while a throttled refresh is due."""
+    layer, meshes, occluders, lights, receivers = _groups(scene, view_layer)
+    key = _structure_key(meshes, occluders, receivers, scene)
     now = time.monotonic()
-    hit = _cache.get(key)
-    if hit is not None and now - hit[0] < CACHE_SECONDS:
-        return hit[1]
-    result = collect(scene, view_layer, depsgraph)
-    _cache[key] = (now, result)
-    return result
+    hit = _geometry.get(scene.name_full)
+    fresh = hit is not None and hit[1] == key and not _state["dirty"]
+    throttled = hit is not None and not fresh and now - hit[0] < CACHE_SECONDS
+    if fresh or throttled:
+        geometry = hit[2]
+    else:
+        if depsgraph is None:
+            depsgraph = scene_depsgraph(scene, layer)
+        geometry = _geometry_warnings(meshes, occluders, receivers, depsgraph)
+        _geometry[scene.name_full] = (now, key, geometry)
+        _state["dirty"] = False
+    return _order(geometry + _light_warnings(scene, occluders, lights, receivers)), not throttled
 
 
-def invalidate():
-    _cache.clear()
+_GEOMETRY_IDS = ("Mesh", "Curve", "TextCurve", "MetaBall", "Collection", "Scene")
+
+
+def note_updates(depsgraph) -> None:
+    """Mark the geometry checks due if ``depsgraph``'s updates moved or changed any geometry."""
+    import bpy
+
+    for update in depsgraph.updates:
+        block = update.id
+        if isinstance(block, bpy.types.Object):
+            if block.type not in _NON_GEOMETRY and (update.is_updated_transform or update.is_updated_geometry):
+                _state["dirty"] = True
+                return
+        elif type(block).__name__ in _GEOMETRY_IDS and update.is_updated_geometry:
+            _state["dirty"] = True
+            return
+
+
+def invalidate(*_args):
+    """Forget every cached result (after a bake, a load, an undo)."""
+    _geometry.clear()
+    _state["dirty"] = True
