@@ -82,7 +82,11 @@ out["last_bake"] = json.loads(scene.prt.last_bake)
 
 repos = bpy.context.preferences.extensions.repos
 index = next(i for i, r in enumerate(repos) if r.module == "user_default")
+site = os.path.join(USER, "extensions", ".local", "lib", f"python{sys.version_info[0]}.{sys.version_info[1]}",
+                    "site-packages")
+out["wheels_installed"] = sorted(os.listdir(site)) if os.path.isdir(site) else []
 out["uninstall"] = sorted(bpy.ops.extensions.package_uninstall(repo_index=index, pkg_id="prt_addon"))
+out["wheels_after"] = sorted(os.listdir(site)) if os.path.isdir(site) else []
 out["enabled_after"] = sorted(k for k in bpy.context.preferences.addons.keys() if "prt" in k)
 out["operator_after"] = hasattr(bpy.types, "PRT_OT_bake")
 out["scene_prop_after"] = hasattr(bpy.types.Scene, "prt")
@@ -146,6 +150,7 @@ def test_installed_zip_enables_bakes_with_the_bundled_embreex_and_uninstalls(tmp
     assert out["uninstall"] == ["FINISHED"]
     assert out["enabled_after"] == [] and not out["operator_after"] and not out["scene_prop_after"]
     assert not (user / "extensions" / "user_default" / "prt_addon").exists()
+    assert "embreex" in out["wheels_installed"] and out["wheels_after"] == []  # the wheel goes too
 
 
 def test_without_embreex_the_installed_addon_bakes_with_bvhtree_and_says_so(tmp_path, linux_zip):

@@ -129,8 +129,9 @@ def unexpected_error(exc: BaseException) -> str:
 
 
 def report_notes(operator, report) -> None:
+    """The bake's notes (fallbacks, clamped albedo, …) as INFO reports; the panel lists them too."""
     for note in getattr(report, "notes", ()) or ():
-        operator.report({"WARNING"}, str(note))
+        operator.report({"INFO"}, str(note))
 
 
 # --- the cooperative bake job ----------------------------------------------------------------
