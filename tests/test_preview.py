@@ -564,3 +564,53 @@ def test_original_material_lookup(addon):
     shown = ob.material_slots[0].material
     assert shown is not paint and preview.original_material(shown) is paint
     assert preview.original_material(paint) is paint
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
+def test_animation_render_has_right_values_per_frame(addon, tmp_path, model):
+    """A Cycles animation render (its own depsgraph per frame) shows each frame's lights."""
+    import bpy
+
+    from prt_addon.blender import preview, scene_lights
+
+    scene = addon
+    ob, field, (lamp,) = preview_scene(bpy, scene, 3, model, 1, subdiv=8)
+    lamp.location = (1.5, 0.0, 1.0)
+    lamp.keyframe_insert("location", frame=1)
+    lamp.location = (-1.5, 0.5, 2.0)
+    lamp.keyframe_insert("location", frame=3)
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.prt.preview = True
+    res = 16
+    scene.render.resolution_x = scene.render.resolution_y = res
+    scene.render.resolution_percentage = 100
+    scene.cycles.filter_width = 0.01  # no pixel filter: a pixel is its centre's value
+    scene.cycles.use_denoising = False
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    bpy.ops.object.camera_add(location=(0.0, 0.0, 5.0))
+    cam = bpy.context.active_object
+    cam.data.type, cam.data.ortho_scale = "ORTHO", 4.0
+    scene.camera = cam
+    scene.render.filepath = str(tmp_path / "frame_")
+    scene.frame_set(2)  # the UI stands on another frame than the one being rendered
+    bpy.ops.render.render(animation=True)
+    c = (np.arange(res) + 0.5) / res * 4.0 - 2.0
+    x, y = np.meshgrid(c, c)
+    p = np.column_stack([x.ravel(), y.ravel(), np.zeros(res * res)])
+    frames = []
+    for frame in (1, 2, 3):
+        img = bpy.data.images.load(str(tmp_path / f"frame_{frame:04d}.exr"))
+        px = np.array(img.pixels[:], dtype=np.float32).reshape(res, res, 4)[..., :3]
+        scene.frame_set(frame)
+        ls = scene_lights.collect(scene, 3)
+        ref = shading.shade(field(p), preview.element_albedo(ob, "POINT")[0], positions=p,
+                            spheres=ls.spheres if model == "LOCAL" else (),
+                            distant=preview.object_distant(ls, ob, model)).reshape(res, res, 3)
+        # Measured ≤ 2.5e-6 (float32); with stale lights (the bug this guards) the error is > 1.
+        assert rel_err(px[2:-2, 2:-2], ref[2:-2, 2:-2]).max() < 1e-4, frame
+        frames.append(px)
+    assert np.abs(frames[0] - frames[2]).max() > 0.1 * frames[0].max()

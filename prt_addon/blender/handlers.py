@@ -40,15 +40,15 @@ def _bake_signature(scene) -> tuple:
     return tuple(parts)
 
 
-def _signatures(scene):
+def _signatures(scene, depsgraph=None):
     """(structure, point-light values, Sun/World values, baked-object transforms)."""
-    lights = scene_lights.signature(scene)
+    lights = scene_lights.signature(scene, depsgraph=depsgraph)
     model, window = preview._settings(scene)
     structure = (model, window, preview.cpu_for_all(scene), _bake_signature(scene),
                  tuple((p[0], p[1]) for p in lights if p[0] != "world"))
     points = tuple(p for p in lights if p[0] != "world" and p[1] == "POINT")
     distant = tuple(p for p in lights if p[0] == "world" or p[1] != "POINT")
-    objects = tuple((ob.name, tuple(map(tuple, ob.matrix_world)))
+    objects = tuple((ob.name, tuple(map(tuple, scene_lights.evaluated(ob, depsgraph).matrix_world)))
                     for ob in preview.baked_objects(scene))
     return structure, points, distant, objects
 
@@ -58,8 +58,12 @@ def forget(*_args) -> None:
     _state.clear()
 
 
-def sync(scene, force: bool = False) -> str:
-    """Bring ``scene``'s preview up to date; returns what was done ("skip", "values", "rebuild")."""
+def sync(scene, force: bool = False, depsgraph=None) -> str:
+    """Bring ``scene``'s preview up to date; returns what was done ("skip", "values", "rebuild").
+
+    ``depsgraph`` (the one a handler receives) is where light and object transforms are read:
+    during an animation render it is the render's own, whose frame the originals do not show.
+    """
     global _busy
     if _busy or scene is None or getattr(scene, "prt", None) is None or not scene.prt.preview:
         return "off"
@@ -67,7 +71,7 @@ def sync(scene, force: bool = False) -> str:
     start = time.perf_counter()
     try:
         stats["calls"] += 1
-        new = _signatures(scene)
+        new = _signatures(scene, depsgraph)
         key = scene.name_full
         old = _state.get(key)
         if not force and old is not None and old == new:
@@ -85,12 +89,12 @@ def sync(scene, force: bool = False) -> str:
             light_sets: dict = {}
             done = "skip"
             if not local or old[2] != new[2]:
-                preview.write_distant(scene, light_sets)
+                preview.write_distant(scene, light_sets, depsgraph)
                 done = "values"
-            if preview.write_cpu(scene, False, light_sets):
+            if preview.write_cpu(scene, False, light_sets, depsgraph):
                 done = "values"
             stats["writes" if done == "values" else "skipped"] += 1
-        _state[key] = _signatures(scene)
+        _state[key] = _signatures(scene, depsgraph)
         return done
     finally:
         stats["last_ms"] = 1000.0 * (time.perf_counter() - start)
@@ -99,12 +103,16 @@ def sync(scene, force: bool = False) -> str:
 
 @persistent
 def on_depsgraph_update(scene, depsgraph=None):
-    sync(scene)
+    sync(scene, depsgraph=depsgraph)
 
 
 @persistent
 def on_frame_change(scene, depsgraph=None):
-    sync(scene)
+    done = sync(scene, depsgraph=depsgraph)
+    if done == "values" and depsgraph is not None:
+        # The depsgraph was evaluated before this handler ran; re-evaluate the values just
+        # written so this frame shows them (an animation render reads them right after).
+        depsgraph.update()
 
 
 @persistent

@@ -622,7 +622,7 @@ def _cleanup():
 # --------------------------------------------------------------------------- CPU shading
 
 
-def _world_positions(ob, domain) -> np.ndarray:
+def _world_positions(ob, domain, matrix=None) -> np.ndarray:
     mesh = ob.data
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
     mesh.vertices.foreach_get("co", co)
@@ -631,7 +631,7 @@ def _world_positions(ob, domain) -> np.ndarray:
         idx = np.empty(len(mesh.loops), dtype=np.int32)
         mesh.loops.foreach_get("vertex_index", idx)
         co = co[idx]
-    m = np.array(ob.matrix_world, dtype=np.float64)
+    m = np.array(ob.matrix_world, dtype=np.float64) if matrix is None else matrix
     return co @ m[:3, :3].T + m[:3, 3]
 
 
@@ -680,17 +680,19 @@ def object_distant(scene_light_set, ob, model, window="none") -> np.ndarray:
                                        center=object_center(ob), window=win)
 
 
-def cpu_shade(scene, ob, light_set=None) -> np.ndarray:
+def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     """The CPU preview of ``ob`` (E, 3): the same maths as the node group, in float64."""
     transfer, meta = layout.read_transfer(ob.data)
     order = int(meta["order"])
     model, window = _settings(scene)
     if light_set is None or light_set.order != order:
-        light_set = scene_lights.collect(scene, order)
+        light_set = scene_lights.collect(scene, order, depsgraph=depsgraph)
     domain = str(meta["domain"])
-    distant = object_distant(light_set, ob, model, window)
+    placed = scene_lights.evaluated(ob, depsgraph)
+    distant = object_distant(light_set, placed, model, window)
     spheres = light_set.spheres if model == "LOCAL" else ()
-    return shading.shade(transfer, element_albedo(ob, domain), positions=_world_positions(ob, domain),
+    positions = _world_positions(ob, domain, np.array(placed.matrix_world, dtype=np.float64))
+    return shading.shade(transfer, element_albedo(ob, domain), positions=positions,
                          spheres=spheres, distant=distant, window=None if window == "none" else window)
 
 
@@ -720,7 +722,7 @@ def _group_node(mat):
     return tree.nodes.get(GROUP_NODE) if tree is not None else None
 
 
-def write_distant(scene, light_sets=None) -> int:
+def write_distant(scene, light_sets=None, depsgraph=None) -> int:
     """Write the distant inputs of every preview material (Sun, World, DISTANT Point lights).
 
     Cheap (no node or driver changes): what the handlers call per update. Returns the number
@@ -741,8 +743,8 @@ def write_distant(scene, light_sets=None) -> int:
             continue
         lights = light_sets.get(order)
         if lights is None:
-            lights = light_sets[order] = scene_lights.collect(scene, order)
-        coeffs = object_distant(lights, ob, model, window)
+            lights = light_sets[order] = scene_lights.collect(scene, order, depsgraph=depsgraph)
+        coeffs = object_distant(lights, scene_lights.evaluated(ob, depsgraph), model, window)
         coeffs = np.clip(np.nan_to_num(coeffs), -core_lights.AMPLITUDE_MAX, core_lights.AMPLITUDE_MAX)
         for node in nodes:
             values = np.empty(3 * len(node.inputs), dtype=np.float32)
@@ -764,7 +766,7 @@ def cpu_for_all(scene) -> bool:
     return bool(scene.get("prt_cpu_preview", False))
 
 
-def write_cpu(scene, cpu_all=False, light_sets=None) -> int:
+def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None) -> int:
     """Recompute ``prt_shaded`` for fallback objects (or every baked object with ``cpu_all``)."""
     cpu_all = cpu_all or cpu_for_all(scene)
     light_sets = {} if light_sets is None else light_sets
@@ -778,8 +780,8 @@ def write_cpu(scene, cpu_all=False, light_sets=None) -> int:
             order = int(meta["order"])
             lights = light_sets.get(order)
             if lights is None:
-                lights = light_sets[order] = scene_lights.collect(scene, order)
-            write_cpu_preview(ob, cpu_shade(scene, ob, lights), str(meta["domain"]))
+                lights = light_sets[order] = scene_lights.collect(scene, order, depsgraph=depsgraph)
+            write_cpu_preview(ob, cpu_shade(scene, ob, lights, depsgraph), str(meta["domain"]))
             count += 1
         except layout.LayoutError as exc:
             messages[ob.name] = str(exc)

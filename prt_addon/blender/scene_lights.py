@@ -62,6 +62,12 @@ def light_objects(scene, view_layer=None):
     return sorted(obs, key=lambda ob: ob.name)
 
 
+def evaluated(ob, depsgraph=None):
+    """``ob`` as evaluated in ``depsgraph`` (a render's own depsgraph during an animation
+    render, where the original's ``matrix_world`` is not updated), or ``ob`` itself."""
+    return ob.evaluated_get(depsgraph) if depsgraph is not None else ob
+
+
 def sphere_light(ob) -> core_lights.SphereLight:
     data = ob.data
     return core_lights.SphereLight(
@@ -86,15 +92,19 @@ def sun_light(ob) -> core_lights.SunLight:
     )
 
 
-def collect(scene, order: int, view_layer=None) -> SceneLights:
-    """Every PRT light of ``scene`` at SH ``order`` (see module docstring for what counts)."""
+def collect(scene, order: int, view_layer=None, depsgraph=None) -> SceneLights:
+    """Every PRT light of ``scene`` at SH ``order`` (see module docstring for what counts).
+
+    With ``depsgraph`` the lights' transforms and values are read from their evaluated copies.
+    """
     out = SceneLights(order=int(order))
-    for ob in light_objects(scene, view_layer):
+    for original in light_objects(scene, view_layer):
+        ob = evaluated(original, depsgraph)
         kind = ob.data.type
         try:
             if kind == "POINT":
                 out.spheres.append(sphere_light(ob))
-                out.sphere_names.append(ob.name)
+                out.sphere_names.append(original.name)
             elif kind == "SUN":
                 out.suns.append(sun_light(ob))
             else:
@@ -234,10 +244,11 @@ def _environment_sh(image, order, rotation, strength, notes):
     return coeffs
 
 
-def signature(scene, view_layer=None) -> tuple:
+def signature(scene, view_layer=None, depsgraph=None) -> tuple:
     """A cheap, hashable fingerprint of everything :func:`collect` reads (for change checks)."""
     parts = []
-    for ob in light_objects(scene, view_layer):
+    for original in light_objects(scene, view_layer):
+        ob = evaluated(original, depsgraph)
         d = ob.data
         parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
