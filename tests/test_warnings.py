@@ -136,6 +136,63 @@ def test_light_inside_a_closed_room_fires(clean):
     assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
 
 
+def _plane(name, size, location, rotation=(0.0, 0.0, 0.0)):
+    ob = _grid(name, size, 2, location)
+    ob.rotation_euler = rotation
+    return ob
+
+
+def test_a_room_of_six_separate_walls_encloses_the_light(clean):
+    scene, _floor, _ball, light = clean
+    h, q = 5.0, math.pi / 2.0
+    for name, loc, rot in [("Down", (0, 0, -h), (0, 0, 0)), ("Up", (0, 0, h), (0, 0, 0)),
+                           ("E", (h, 0, 0), (0, q, 0)), ("W", (-h, 0, 0), (0, q, 0)),
+                           ("N", (0, h, 0), (q, 0, 0)), ("S", (0, -h, 0), (q, 0, 0))]:
+        _plane(name, 2 * h, loc, rot)
+    bpy.context.view_layer.update()
+    found = [w for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"]
+    assert [w.object_name for w in found] == [light.name]  # no single wall's box holds the light
+    assert "100% of the directions" in found[0].message
+
+
+def test_a_light_under_a_table_top_is_flagged_and_above_an_open_box_is_not(clean):
+    scene, floor, _ball, light = clean
+    top = _plane("TableTop", 40.0, (0.0, 0.0, 4.0))  # wide: it covers the upper hemisphere
+    _plane("Ground", 40.0, (0.0, 0.0, -0.01))
+    light.location = (0.3, 0.2, 2.5)
+    bpy.context.view_layer.update()
+    assert ("LIGHT_INSIDE", light.name) in _kinds(scene)
+    top.location.z = -0.5  # now everything is below the light: half the sphere is free
+    bpy.context.view_layer.update()
+    assert ("LIGHT_INSIDE", light.name) not in _kinds(scene)
+
+
+def test_enclosure_fraction_of_a_half_space():
+    import bpy as _bpy
+
+    _bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = _bpy.context.scene
+    _plane("Ground", 1000.0, (0.0, 0.0, 0.0))
+    _bpy.context.view_layer.update()
+    fraction, names = warnings.enclosure(scene, _bpy.context.evaluated_depsgraph_get(), (0.0, 0.0, 1.0))
+    # a huge plane 1 m below covers the lower hemisphere: half of 64 evenly spread directions
+    # (the Fibonacci lattice is symmetric in z), less the few near the horizon that pass beyond
+    # its edge 500 m away (none at this ratio)
+    assert fraction == pytest.approx(0.5, abs=1.0 / 64) and names == ["Ground"]
+
+
+def test_a_room_that_casts_no_shadow_does_not_count(clean):
+    scene, _floor, _ball, light = clean
+    room = _room("Room", 8.0)
+    light.location = (0.9, -0.9, 0.7)  # inside the floor and ball's joint box: rays are cast
+    room.visible_shadow = False  # Object › Visibility › Ray Visibility › Shadow: not an occluder
+    bpy.context.view_layer.update()
+    assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+    room.visible_shadow = True
+    bpy.context.view_layer.update()
+    assert ("LIGHT_INSIDE", light.name) in _kinds(scene)
+
+
 def test_a_hidden_room_does_not_count(clean):
     scene, _floor, _ball, light = clean
     room = _room("Room", 8.0)

@@ -9,14 +9,15 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``COARSE``: a mesh whose vertices are spaced wider than 1/16 of the scene's size, too few to
   hold a shadow (transfer lives at the vertices and is interpolated in between); ``subdivide``
   is the one-click fix (operator ``prt.subdivide_for_bake``).
-- ``LIGHT_INSIDE``: a light inside an occluder's world-space bounding box; PRT's visibility
-  reaches to infinity, so in a closed room the light's own contribution goes dark.
+- ``LIGHT_INSIDE``: a light that geometry surrounds (≥ 90 % of 64 directions from it hit
+  something, tested only for lights inside the occluders' joint bounding box); PRT's visibility
+  reaches past the light to infinity, so in a closed room the light's contribution goes dark.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff differs from what the projection models.
 - ``EEVEE_LIMIT``: the bake's attributes plus the mesh's UV maps and colour attributes exceed
   EEVEE's 14 geometry attributes per material (4 coefficients each).
 
-Checks are cheap: bounding boxes, polygon areas, attribute counts, and the bake's own hash
-function; ``cached(scene, view_layer)`` limits them to once per ``CACHE_SECONDS`` for redraws.
+``collect`` runs every check; ``cached`` (what the panel draws) redoes the O(vertices) ones
+only after geometry changed (see ``note_updates``).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene 
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
 MAX_SUGGESTED_LEVELS = 6
 CACHE_SECONDS = 0.5
+ENCLOSURE_RAYS = 64  # directions tested from a light inside the occluders' joint bounds
+ENCLOSED_FRACTION = 0.9  # a light whose directions hit geometry this often is enclosed
 SUBDIVISION_NAME = "PRT Subdivision"
 _TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")  # layout v1 attribute names
 _NON_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
@@ -207,22 +210,76 @@ def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
 # --- lights ----------------------------------------------------------------------------------
 
 
-def light_inside_warnings(lights, occluders):
+def _sphere_directions(count: int) -> np.ndarray:
+    """``count`` unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+_DIRECTIONS = _sphere_directions(ENCLOSURE_RAYS)
+_PASS_LIMIT = 8
+_enclosure_cache: dict = {}  # (scene, light name, position, geometry generation) → (fraction, names)
+
+
+def enclosure(scene, depsgraph, point) -> tuple[float, list[str]]:
+    """(share of directions from ``point`` that hit geometry, names of the objects hit).
+
+    ``ENCLOSURE_RAYS`` rays through ``scene.ray_cast`` (Blender's own BVH of the evaluated
+    meshes, cached by Blender until the geometry changes).
+    """
+    origin = Vector(point)
+    hits, names = 0, {}
+    for d in _DIRECTIONS:
+        direction = Vector(d)
+        start = origin
+        for _ in range(_PASS_LIMIT):  # objects that cast no shadow (Ray Visibility) are passed through
+            found, location, _nrm, _index, ob, _matrix = scene.ray_cast(depsgraph, start, direction)
+            if not found or getattr(ob, "visible_shadow", True):
+                break
+            start = location + direction * (1e-5 * max(1.0, location.length))
+        if found:
+            hits += 1
+            name = ob.original.name if ob.original is not None else ob.name
+            names[name] = names.get(name, 0) + 1
+    return hits / len(_DIRECTIONS), sorted(names, key=lambda n: -names[n])
+
+
+def light_inside_warnings(scene, lights, occluders, depsgraph):
+    """Lights that geometry surrounds in ≥ ``ENCLOSED_FRACTION`` of all directions.
+
+    Only a light inside the occluders' joint bounding box can be surrounded (outside it, a whole
+    half-space of directions is free), so only those lights cast rays.
+    """
     out = []
+    boxes = [world_bounds(ob) for ob in occluders if getattr(ob, "visible_shadow", True)]
+    if not boxes or depsgraph is None:
+        return out
+    lo = [min(b[0][i] for b in boxes) for i in range(3)]
+    hi = [max(b[1][i] for b in boxes) for i in range(3)]
     for light in lights:
-        p = light.matrix_world.translation
         if light.data.type == "SUN":
             continue
-        for ob in occluders:
-            lo, hi = world_bounds(ob)
-            if all(lo[i] < p[i] < hi[i] for i in range(3)):
-                out.append(PRTWarning(
-                    "LIGHT_INSIDE",
-                    f"Light '{light.name}' is inside the bounds of '{ob.name}': PRT's shadows reach to "
-                    f"infinity, so if '{ob.name}' encloses it the light goes dark there; move the light "
-                    f"outside or open the enclosure.",
-                    light.name))
-                break
+        p = light.matrix_world.translation
+        if not all(lo[i] < p[i] < hi[i] for i in range(3)):
+            continue
+        key = (scene.name_full, light.name, tuple(round(c, 9) for c in p), _state["generation"])
+        if key not in _enclosure_cache:
+            if len(_enclosure_cache) > 256:  # a light being dragged leaves a trail of positions
+                _enclosure_cache.clear()
+            _enclosure_cache[key] = enclosure(scene, depsgraph, p)
+        fraction, names = _enclosure_cache[key]
+        if fraction >= ENCLOSED_FRACTION:
+            shown = ", ".join(f"'{n}'" for n in names[:3])
+            out.append(PRTWarning(
+                "LIGHT_INSIDE",
+                f"Light '{light.name}' is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions "
+                f"from it hit geometry): PRT's shadows reach past the light, so surfaces with geometry "
+                f"behind the light get nothing from it (a light in a closed room lights nothing); move "
+                f"it out or open the enclosure.",
+                light.name))
     return out
 
 
@@ -330,9 +387,10 @@ def _geometry_warnings(meshes, occluders, receivers, depsgraph):
     return stale_warnings(meshes, depsgraph) + coarse_warnings(receivers, scene_size(occluders), depsgraph)
 
 
-def _light_warnings(scene, occluders, lights, receivers):
-    """The checks that read only bounding boxes, light settings and attribute counts."""
-    return (light_inside_warnings(lights, occluders) + soft_falloff_warnings(lights)
+def _light_warnings(scene, occluders, lights, receivers, depsgraph):
+    """The checks that follow lights: bounds, a few rays per light (cached per light position
+    and geometry state), light settings and attribute counts."""
+    return (light_inside_warnings(scene, lights, occluders, depsgraph) + soft_falloff_warnings(lights)
             + eevee_limit_warnings(scene, receivers))
 
 
@@ -352,8 +410,9 @@ def collect(scene, view_layer=None, depsgraph=None):
     layer, meshes, occluders, lights, receivers = _groups(scene, view_layer)
     if depsgraph is None:
         depsgraph = scene_depsgraph(scene, layer)
+    _state["generation"] += 1  # a full check: no cached enclosure either
     return _order(_geometry_warnings(meshes, occluders, receivers, depsgraph)
-                  + _light_warnings(scene, occluders, lights, receivers))
+                  + _light_warnings(scene, occluders, lights, receivers, depsgraph))
 
 
 # What the panel draws from. The geometry checks cost O(vertices) (about 0.4 s for 500k
@@ -362,7 +421,7 @@ def collect(scene, view_layer=None, depsgraph=None):
 # visible objects or their bakes changed, or on ``invalidate()`` — and at most once per
 # ``CACHE_SECONDS`` while such updates keep coming (an object being dragged). The light checks
 # are redone on every call.
-_state = {"dirty": True}
+_state = {"dirty": True, "generation": 0}
 _geometry: dict = {}  # scene name → (time, structure key, geometry warnings)
 
 
@@ -387,15 +446,19 @@ def cached(scene, view_layer=None, depsgraph=None):
     hit = _geometry.get(scene.name_full)
     fresh = hit is not None and hit[1] == key and not _state["dirty"]
     throttled = hit is not None and not fresh and now - hit[0] < CACHE_SECONDS
+    if depsgraph is None:
+        depsgraph = layer.depsgraph
     if fresh or throttled:
         geometry = hit[2]
     else:
-        if depsgraph is None:
-            depsgraph = scene_depsgraph(scene, layer)
+        depsgraph.update()
+        _state["generation"] += 1
+        _enclosure_cache.clear()
         geometry = _geometry_warnings(meshes, occluders, receivers, depsgraph)
         _geometry[scene.name_full] = (now, key, geometry)
         _state["dirty"] = False
-    return _order(geometry + _light_warnings(scene, occluders, lights, receivers)), not throttled
+    light = _light_warnings(scene, occluders, lights, receivers, depsgraph)
+    return _order(geometry + light), not throttled
 
 
 _GEOMETRY_IDS = ("Mesh", "Curve", "TextCurve", "MetaBall", "Collection", "Scene")
@@ -419,4 +482,5 @@ def note_updates(depsgraph) -> None:
 def invalidate(*_args):
     """Forget every cached result (after a bake, a load, an undo)."""
     _geometry.clear()
+    _enclosure_cache.clear()
     _state["dirty"] = True
