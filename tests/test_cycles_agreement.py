@@ -47,7 +47,7 @@ def rel_rms(got, ref):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("light", ["point", "sun", "world"])
+@pytest.mark.parametrize("light", ["point", "point_soft_near", "sun", "world"])
 def test_units_match_cycles(addon, light):
     from prt_addon.blender import preview
 
@@ -56,11 +56,15 @@ def test_units_match_cycles(addon, light):
     ob = grid(bpy, 10, size=4.0)
     diffuse(ob, (0.8, 0.6, 0.4))
     # Order 16: the SH truncation of the clamped cosine against these lights is ≤ 0.3 % (measured:
-    # 0.8 % at order 8), so what remains is units and Cycles' 16-sample noise (~0.3 %).
+    # 0.8 % at order 8), so what remains is units and Cycles' sample noise (~0.3 %).
     unshadowed(ob, 16)
     world(bpy, scene)
     if light == "point":
         point(bpy, (0.3, 0.2, 2.0), radius=0.5, power=500.0)
+    elif light == "point_soft_near":
+        # Soft Falloff on, 0.7 m above the floor: Cycles is 18 % darker than a hard sphere here
+        # (11 % relative RMS); the disk model agrees to 0.24 %.
+        point(bpy, (0.3, 0.2, 0.7), radius=0.5, power=500.0, soft=True)
     elif light == "sun":
         bpy.ops.object.light_add(type="SUN", rotation=(0.5, 0.3, 0.0))
         bpy.context.active_object.data.energy = 3.0

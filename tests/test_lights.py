@@ -207,3 +207,22 @@ def test_bad_light_input_messages():
         lights.SphereLight((0, 0, 0), radius=-1.0, name="Lamp")
     with pytest.raises(ValueError, match="sun 'S'"):
         lights.SunLight((0, 0, 0), name="S")
+
+
+def test_soft_falloff_is_a_disk_facing_the_receiver():
+    # Soft Falloff: a disk of radius r facing the receiver, i.e. the cap tan α = r/d. That is
+    # exactly a hard sphere light of the same radius and power at distance q = √(d² + r²).
+    pts = RNG.normal(size=(30, 3)) * 0.5
+    soft = lights.SphereLight((0.2, 0.1, 0.9), radius=0.6, power=400.0, soft_falloff=True)
+    got = lights.sphere_light_sh(soft, pts, 6)
+    for k, p in enumerate(pts):
+        v = soft.position - p
+        d = np.linalg.norm(v)
+        hard = lights.SphereLight(p + v / d * math.hypot(d, 0.6), radius=0.6, power=400.0)
+        np.testing.assert_allclose(got[k], lights.sphere_light_sh(hard, p[None], 6)[0], rtol=1e-10,
+                                   atol=1e-12 * np.abs(got[k]).max())
+    # The cap grows to a hemisphere as d → 0 (α = 45° at d = r); only d = 0 exactly counts as
+    # inside (x = 1). Finite throughout.
+    for d in (0.6, 1e-3, 0.0):
+        c = lights.sphere_light_sh(soft, soft.position[None] - [0, 0, d], 3)[0]
+        assert np.all(np.isfinite(c)) and c[0, 0] > 0

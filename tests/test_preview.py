@@ -145,7 +145,7 @@ def rel_err(got, ref, floor=1e-3):
 
 LIGHTS3 = [((0.5, 0.3, 1.5), 0.3, 300.0, (1.0, 0.9, 0.7)),
            ((-1.0, 0.5, 0.7), 0.0, 50.0, (0.4, 0.6, 1.0)),
-           ((1.0, -1.2, 0.45), 0.8, 100.0, (1.0, 0.2, 0.2))]
+           ((1.0, -1.2, 0.45), 0.8, 100.0, (1.0, 0.2, 0.2), True)]  # Soft Falloff on
 
 
 def preview_scene(bpy, scene, order, model, n_lights, with_world=True, subdiv=12, sun=False):

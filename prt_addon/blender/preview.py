@@ -12,7 +12,8 @@ How it is wired (docs/shading.md has the user-facing version):
   Point light evaluates the sphere light's SH **in the node tree** at every shading point from
   its world position, radius and ``Φ = colour·power/(2π)``, which drivers copy from the light
   (simple expressions: no Python auto-run needed, right in renders). The factorisation is the
-  one of ``core/lights.py``: ``L_lm = Φ/max(d, r)² · f_l(sin α) · y_lm(ω̂)``.
+  one of ``core/lights.py``: ``L_lm = Φ/max(q, r)² · f_l(sin α) · y_lm(ω̂)``, ``sin α = r/q``,
+  ``q² = d² + s·r²`` with ``s`` = the light's Soft Falloff (a driver too).
 * **Distant light** (Sun, World, and Point lights under the DISTANT model) enters through the
   group's ``L0 … L{n²-1}`` vector (RGB) inputs on each preview material, written by ``refresh`` and the
   handlers (the DISTANT projection is per object, at its world bounding-box centre).
@@ -291,9 +292,12 @@ def build_group(order, channels, n_points, window="none"):
         pos = g.new("ShaderNodeCombineXYZ", name=f"light{j}_pos", label=f"light {j} position")
         rad = g.new("ShaderNodeValue", name=f"light{j}_radius", label=f"light {j} radius")
         phi = g.new("ShaderNodeCombineXYZ", name=f"light{j}_phi", label=f"light {j} colour·power/2π")
+        soft = g.new("ShaderNodeValue", name=f"light{j}_soft", label=f"light {j} soft falloff")
         d_vec = g.vec("ADD", g.vec("SUBTRACT", pos.outputs[0], position), (0.0, 0.0, _DIR_EPS))
-        d = g.vec("LENGTH", d_vec, out=1)
-        d_eff = g.math("MAXIMUM", d, core_lights.DIST_MIN)
+        d2 = g.vec("DOT_PRODUCT", d_vec, d_vec, out=1)
+        r = rad.outputs[0]
+        q = g.math("SQRT", g.math("MULTIPLY_ADD", soft.outputs[0], g.mul(r, r), d2))
+        d_eff = g.math("MAXIMUM", q, core_lights.DIST_MIN)
         x = g.math("DIVIDE", rad.outputs[0], d_eff)
         f = _cap_shape(g, x, order, sigma)
         ux, uy, uz = g.separate(g.vec("NORMALIZE", d_vec))
@@ -372,6 +376,9 @@ def target_lights(tree, light_objects) -> None:
             _drive(tree, pos.format(k), None, "v", [("v", "TRANSFORMS", ob, f"LOC_{axis}")])
         _drive(tree, f'nodes["light{j}_radius"].outputs[0].default_value', None, "r",
                [("r", "SINGLE_PROP", ob.data, "shadow_soft_size")])
+        if hasattr(ob.data, "use_soft_falloff"):
+            _drive(tree, f'nodes["light{j}_soft"].outputs[0].default_value', None, "s",
+                   [("s", "SINGLE_PROP", ob.data, "use_soft_falloff")])
         for k in range(3):
             _drive(tree, f'nodes["light{j}_phi"].inputs[{k}].default_value', None,
                    f"e*c/{_TWO_PI}",

@@ -5,8 +5,9 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
 * **Point** lights that are visible in the view layer (``visible_get``) and not disabled for
   renders (``hide_render``): a sphere light at the object's world-space location, radius
   ``shadow_soft_size``, power ``energy`` [W], colour ``color``. Radius 0 is the point limit.
-  Soft Falloff is *not* modelled (``SOFT_FALLOFF_MODELLED``): turn it off for a 1–3 % closer
-  match near the light (``warnings.py`` says so per light).
+  **Soft Falloff** (on by default since Blender 4) is modelled: Cycles then lights like a disk
+  of radius r facing the receiver, i.e. the cap ``tan α = r/d`` (measured against Cycles: 0.1 %
+  at 2 m and 0.24 % at 0.7 m from a 0.5 m light, where the sphere model is 4 % and 11 % off).
 * **Sun** lights (same visibility rule): direction = the object's world +Z (a Sun shines down
   its local −Z), strength ``energy`` [W/m²], angular diameter ``angle``.
 * **Spot** and **Area** lights are not PRT lights (a cone or a rectangle is not a zonal cap):
@@ -24,7 +25,6 @@ import numpy as np
 
 from ..core import lights as core_lights
 
-SOFT_FALLOFF_MODELLED = False
 ENV_MAX_WIDTH = 512  # larger environment images are box-filtered down before projection
 
 _env_cache: dict = {}
@@ -252,7 +252,7 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
         d = ob.data
         parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
-                      float(getattr(d, "angle", 0.0))))
+                      float(getattr(d, "angle", 0.0)), bool(getattr(d, "use_soft_falloff", False))))
     world = scene.world
     if world is not None:
         bg = _background(world)

@@ -156,15 +156,22 @@ def sphere_light_terms(light: SphereLight, points, order: int, window=None):
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
     return _terms(light.position[None, :] - p, np.full(n, light.radius),
-                  np.broadcast_to(light.amplitude_factor, (n, 3)), order, window)
+                  np.broadcast_to(light.amplitude_factor, (n, 3)), order, window,
+                  np.full(n, float(light.soft_falloff)))
 
 
-def _terms(dirs, radius, phi, order, window):
-    """Shared core of the sphere-light factorisation for M (light, point) pairs."""
+def _terms(dirs, radius, phi, order, window, soft=0.0):
+    """Shared core of the sphere-light factorisation for M (light, point) pairs.
+
+    ``soft`` (0 or 1 per pair) is Blender's Soft Falloff: the light then acts as a disk of radius
+    r facing the receiver, which from the receiver is the cap ``tan α = r/d``: ``q² = d² + r²``
+    takes the place of ``d²`` (``sin α = r/q``, amplitude ``Φ/q²``), and it is never "inside".
+    """
     dirs = np.array(dirs, dtype=np.float64)
     dirs[:, 2] += _DZ
-    d = np.sqrt(np.einsum("nk,nk->n", dirs, dirs))
-    d_eff = np.maximum(d, DIST_MIN)
+    d2 = np.einsum("nk,nk->n", dirs, dirs)
+    q = np.sqrt(d2 + soft * radius * radius)
+    d_eff = np.maximum(q, DIST_MIN)
     x = radius / d_eff
     shape = _cap_shape(x, order)
     if window is not None:
@@ -260,7 +267,8 @@ def project_distant(order: int, spheres=(), suns=(), world=None, center=(0.0, 0.
         pos = np.array([light.position for light in spheres])
         radius = np.array([light.radius for light in spheres])
         phi = np.array([light.amplitude_factor for light in spheres])
-        amp, shape, dirs = _terms(pos - c, radius, phi, order, window)  # all lights in one pass
+        soft = np.array([float(light.soft_falloff) for light in spheres])
+        amp, shape, dirs = _terms(pos - c, radius, phi, order, window, soft)  # all lights at once
         out += sh.zonal_to_coeffs(shape, dirs, order).T @ amp
     for sun in suns:
         out += sun_sh(sun, order, window)
