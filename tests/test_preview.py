@@ -614,3 +614,38 @@ def test_animation_render_has_right_values_per_frame(addon, tmp_path, model):
         assert rel_err(px[2:-2, 2:-2], ref[2:-2, 2:-2]).max() < 1e-4, frame
         frames.append(px)
     assert np.abs(frames[0] - frames[2]).max() > 0.1 * frames[0].max()
+
+
+def test_corner_domain_transfer_flat_cube(addon):
+    """A flat-shaded mesh stores transfer per face corner; the preview reads it the same way."""
+    import bpy
+
+    from prt_addon.blender import layout, preview
+
+    scene = addon
+    cycles(scene)
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.5))
+    ob = bpy.context.active_object
+    bpy.ops.object.shade_flat()
+    me = ob.data
+    assert me.normals_domain != "POINT"
+    field = affine_transfer(4)
+    corners = np.array([loop.vertex_index for loop in me.loops])
+    layout.write_transfer(me, field(vertex_positions(ob)[corners]), {"order": 4, "domain": "CORNER"})
+    material(bpy, ob)
+    point(bpy, (0.8, 0.6, 2.0), 0.3, 300.0)
+    world(bpy, scene, (0.1, 0.1, 0.1))
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    target = me.attributes.new("_corner_bake", "FLOAT_COLOR", "CORNER")
+    me.attributes.active_color = target
+    for other in bpy.context.view_layer.objects:
+        other.select_set(other is ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.bake(type="EMIT")
+    got = np.empty(len(me.loops) * 4, dtype=np.float32)
+    target.data.foreach_get("color", got)
+    cpu = preview.cpu_shade(scene, ob)
+    assert cpu.shape == (24, 3)
+    # Measured 1.6e-4 (the inset bake points, module docstring).
+    assert rel_err(got.reshape(-1, 4)[:, :3], cpu).max() < 2e-3
