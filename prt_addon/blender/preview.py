@@ -3,7 +3,7 @@
 How it is wired (docs/shading.md has the user-facing version):
 
 * **Preview materials.** For every material slot of a baked object the preview makes a copy of
-  the slot's material (``"<name> PRT"``), rewires the copy's outputs to an Emission of the PRT
+  the slot's material (``"<name> PRT <object>"``), rewires the copy's outputs to an Emission of the PRT
   node group (albedo = the Principled/Diffuse Base Color's link or value) and shows it through an
   object-linked slot. The original materials are never edited, so turning the preview off
   restores them exactly (the slot's link and material are recorded in ``ob["prt_preview"]``).
