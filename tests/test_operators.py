@@ -332,8 +332,10 @@ def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, pr
     scene.prt.order = 5
     before = _state(objects)
     op = _modal_op(scene, objects)
-    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
-    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+    for _ in range(1000):  # slices until the rays are really under way (set-up reports 0 %)
+        assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+        if op._job.fraction > 0.0:
+            break
     assert 0.0 < op._job.fraction < 1.0  # really mid-bake
     assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
     result = {"RUNNING_MODAL"}
