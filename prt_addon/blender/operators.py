@@ -549,12 +549,14 @@ class PRT_OT_add_light(bpy.types.Operator):
         return context.mode == "OBJECT" and context.scene is not None
 
     def execute(self, context):
+        from . import warnings
+
         location, radius, power = light_placement(scene_bounds(context))
         data = bpy.data.lights.new("PRT Light", type="POINT")
         data.shadow_soft_size = radius
         data.energy = power
         if hasattr(data, "use_soft_falloff"):
-            data.use_soft_falloff = soft_falloff_modelled()
+            data.use_soft_falloff = warnings.soft_falloff_modelled()
         ob = bpy.data.objects.new("PRT Light", data)
         ob.location = location
         collection = context.collection or context.scene.collection
@@ -565,15 +567,6 @@ class PRT_OT_add_light(bpy.types.Operator):
         context.view_layer.objects.active = ob
         self.report({"INFO"}, f"Added '{ob.name}': radius {radius:.3g} m, power {power:.3g} W")
         return {"FINISHED"}
-
-
-def soft_falloff_modelled() -> bool:
-    """Whether the light projection models Blender's Soft Falloff (scene_lights says; default off)."""
-    try:
-        from . import scene_lights
-    except ImportError:
-        return False
-    return bool(getattr(scene_lights, "SOFT_FALLOFF_MODELLED", False))
 
 
 class PRT_OT_subdivide_for_bake(bpy.types.Operator):

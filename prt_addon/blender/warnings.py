@@ -285,11 +285,9 @@ def light_inside_warnings(scene, lights, occluders, depsgraph):
 
 def soft_falloff_modelled() -> bool:
     """Whether the light projection models Soft Falloff (``scene_lights.SOFT_FALLOFF_MODELLED``)."""
-    try:
-        from . import scene_lights
-    except ImportError:
-        return False
-    return bool(getattr(scene_lights, "SOFT_FALLOFF_MODELLED", False))
+    from . import scene_lights
+
+    return bool(scene_lights.SOFT_FALLOFF_MODELLED)
 
 
 def soft_falloff_warnings(lights):
@@ -326,23 +324,15 @@ def max_order_fitting(other_attributes: int, channels: int = 1) -> int:
 
 def _other_attributes(mesh) -> int:
     """UV maps and colour attributes that are not PRT transfer (they count against the limit)."""
-    from . import layout
+    from . import layout, preview
 
     ours = set()
     if layout.has_transfer(mesh):
         meta = mesh[layout.META_KEY]
         ours = {str(n) for n in (meta.get("attributes") or ())}
-    ours.add(_cpu_preview_attribute())
+    ours.add(preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
     colours = [a for a in mesh.color_attributes if a.name not in ours and not _TRANSFER_NAME.match(a.name)]
     return len(mesh.uv_layers) + len(colours)
-
-
-def _cpu_preview_attribute() -> str:
-    try:
-        from . import preview
-    except ImportError:
-        return ""
-    return str(getattr(preview, "CPU_ATTRIBUTE", ""))
 
 
 def eevee_limit_warnings(scene, meshes):
