@@ -494,7 +494,7 @@ def test_add_light_is_sized_for_the_scene_and_selected(addon):
     centre = (lo + hi) / 2.0
     irradiance = light.data.energy / (4.0 * math.pi * (light.location - centre).length ** 2)
     assert irradiance == pytest.approx(operators.ADD_LIGHT_IRRADIANCE, rel=1e-5)  # float32 energy
-    assert light.data.use_soft_falloff == warnings.soft_falloff_modelled()
+    assert light.data.use_soft_falloff in warnings.soft_falloff_modelled()
 
 
 def test_add_light_in_an_empty_scene(addon):

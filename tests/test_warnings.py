@@ -200,21 +200,34 @@ def test_a_hidden_room_does_not_count(clean):
     assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
 
 
-def test_soft_falloff_mismatch_fires(clean):
+def test_soft_falloff_is_modelled_both_ways_so_both_are_silent(clean):
     scene, _floor, _ball, light = clean
-    light.data.use_soft_falloff = not warnings.soft_falloff_modelled()
+    assert warnings.soft_falloff_modelled() == {False, True}  # scene_lights models the disk too
+    for setting in (False, True):
+        light.data.use_soft_falloff = setting
+        assert "SOFT_FALLOFF" not in [k for k, _ in _kinds(scene)]
+
+
+def test_soft_falloff_fires_where_the_projection_does_not_model_it(clean, monkeypatch):
+    scene, _floor, _ball, light = clean
+    monkeypatch.setattr(warnings, "soft_falloff_modelled", lambda: frozenset({False}))
+    light.data.use_soft_falloff = True
     found = [w for w in warnings.collect(scene) if w.kind == "SOFT_FALLOFF"]
-    assert [w.object_name for w in found] == [light.name]
+    assert [w.object_name for w in found] == [light.name] and "turn it off" in found[0].message
+    light.data.use_soft_falloff = False
+    assert "SOFT_FALLOFF" not in [k for k, _ in _kinds(scene)]
 
 
-def test_a_new_blender_point_light_has_soft_falloff_on_and_is_flagged(addon):
-    data = bpy.data.lights.new("Lamp", "POINT")
-    ob = bpy.data.objects.new("Lamp", data)
-    addon.collection.objects.link(ob)
-    ob.location = (0.0, 0.0, 3.0)
-    assert data.use_soft_falloff  # Blender 4+ default
-    kinds = _kinds(addon)
-    assert (("SOFT_FALLOFF", "Lamp") in kinds) == (not warnings.soft_falloff_modelled())
+@pytest.mark.parametrize("kind", ["SPOT", "AREA"])
+def test_spot_and_area_lights_are_named_as_left_out(clean, kind):
+    scene, *_ = clean
+    ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", kind))
+    scene.collection.objects.link(ob)
+    ob.location = (0.0, 0.0, 5.0)
+    found = [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
+    assert [w.object_name for w in found] == ["Odd"] and kind.title() in found[0].message
+    ob.hide_set(True)
+    assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
 
 
 @pytest.mark.parametrize("order, uv_maps, fires", [
@@ -270,11 +283,12 @@ def test_panel_cache_redoes_geometry_checks_only_after_geometry_changes(clean, m
     assert len(calls) == 1  # nothing changed: the O(vertices) checks are not redone
 
     light.location.x += 0.5  # a light moving is not a geometry change ...
-    light.data.use_soft_falloff = not warnings.soft_falloff_modelled()
+    light.data.type = "SPOT"
     bpy.context.view_layer.update()
     found, fresh = warnings.cached(scene)
     assert len(calls) == 1 and fresh
-    assert [w.kind for w in found] == ["SOFT_FALLOFF"]  # ... but the light checks are redone
+    assert [w.kind for w in found] == ["UNSUPPORTED_LIGHT"]  # ... but the light checks are redone
+    light.data.type = "POINT"
 
     ball.location.z += 0.3  # the depsgraph handler marks the geometry checks due
     bpy.context.view_layer.update()

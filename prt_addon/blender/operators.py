@@ -555,8 +555,8 @@ class PRT_OT_add_light(bpy.types.Operator):
         data = bpy.data.lights.new("PRT Light", type="POINT")
         data.shadow_soft_size = radius
         data.energy = power
-        if hasattr(data, "use_soft_falloff"):
-            data.use_soft_falloff = warnings.soft_falloff_modelled()
+        if hasattr(data, "use_soft_falloff") and data.use_soft_falloff not in warnings.soft_falloff_modelled():
+            data.use_soft_falloff = not data.use_soft_falloff
         ob = bpy.data.objects.new("PRT Light", data)
         ob.location = location
         collection = context.collection or context.scene.collection

@@ -12,7 +12,9 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``LIGHT_INSIDE``: a light that geometry surrounds (≥ 90 % of 64 directions from it hit
   something, tested only for lights inside the occluders' joint bounding box); PRT's visibility
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
-- ``SOFT_FALLOFF``: a Point light whose Soft Falloff differs from what the projection models.
+- ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
+  (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
+- ``UNSUPPORTED_LIGHT``: a Spot or Area light, which the PRT preview leaves out.
 - ``EEVEE_LIMIT``: the bake's attributes plus the mesh's UV maps and colour attributes exceed
   EEVEE's 14 geometry attributes per material (4 coefficients each).
 
@@ -283,11 +285,16 @@ def light_inside_warnings(scene, lights, occluders, depsgraph):
     return out
 
 
-def soft_falloff_modelled() -> bool:
-    """Whether the light projection models Soft Falloff (``scene_lights.SOFT_FALLOFF_MODELLED``)."""
-    from . import scene_lights
+def soft_falloff_modelled() -> frozenset:
+    """The Soft Falloff settings the light projection models.
 
-    return bool(scene_lights.SOFT_FALLOFF_MODELLED)
+    Both, when ``core.lights.SphereLight`` carries ``soft_falloff`` (Soft Falloff on is modelled
+    as a disk facing the receiver, off as a sphere: see ``scene_lights``); otherwise off only.
+    """
+    from ..core import lights
+
+    fields = getattr(lights.SphereLight, "__dataclass_fields__", {})
+    return frozenset({False, True}) if "soft_falloff" in fields else frozenset({False})
 
 
 def soft_falloff_warnings(lights):
@@ -297,15 +304,24 @@ def soft_falloff_warnings(lights):
         data = light.data
         if data.type != "POINT" or not hasattr(data, "use_soft_falloff"):
             continue
-        if bool(data.use_soft_falloff) != modelled:
+        if bool(data.use_soft_falloff) not in modelled:
             state = "on" if data.use_soft_falloff else "off"
-            want = "on" if modelled else "off"
+            want = "off" if data.use_soft_falloff else "on"
             out.append(PRTWarning(
                 "SOFT_FALLOFF",
-                f"Point light '{light.name}' has Soft Falloff {state}, but PRT models it {want}; "
-                f"turn it {want} so Cycles and the PRT preview agree (1–3 % apart near the light).",
+                f"Point light '{light.name}' has Soft Falloff {state}, which PRT does not model; "
+                f"turn it {want} so Cycles and the PRT preview agree (1–11 % apart near the light).",
                 light.name))
     return out
+
+
+def unsupported_light_warnings(lights):
+    """Spot and Area lights: not zonal caps, so not PRT lights (the preview leaves them out)."""
+    return [PRTWarning(
+        "UNSUPPORTED_LIGHT",
+        f"{light.data.type.title()} light '{light.name}' is left out of the PRT preview: only Point "
+        f"and Sun lights and the World are PRT lights; use a Point light instead.",
+        light.name) for light in lights if light.data.type in {"SPOT", "AREA"}]
 
 
 # --- EEVEE attribute limit -------------------------------------------------------------------
@@ -381,7 +397,7 @@ def _light_warnings(scene, occluders, lights, receivers, depsgraph):
     """The checks that follow lights: bounds, a few rays per light (cached per light position
     and geometry state), light settings and attribute counts."""
     return (light_inside_warnings(scene, lights, occluders, depsgraph) + soft_falloff_warnings(lights)
-            + eevee_limit_warnings(scene, receivers))
+            + unsupported_light_warnings(lights) + eevee_limit_warnings(scene, receivers))
 
 
 def _order(found):
@@ -389,7 +405,7 @@ def _order(found):
     return sorted(found, key=lambda w: rank[w.kind])
 
 
-KINDS = ("STALE", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "EEVEE_LIMIT")
+KINDS = ("STALE", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
 
 
 def collect(scene, view_layer=None, depsgraph=None):
