@@ -458,6 +458,62 @@ def test_backend_instance_in_world_space_matches_the_recentred_factory():
     assert np.sqrt(np.mean((via_factory.transfer - via_instance.transfer) ** 2)) < 1e-3
 
 
+# --------------------------------------------------------------------------- ray backend
+
+
+def _closest_hits(tv, o, d):
+    """Brute-force Möller–Trumbore closest hit (float64): prim (-1 = miss), u, v."""
+    e1, e2 = tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0]
+    prim = np.full(o.shape[0], -1)
+    best = np.full(o.shape[0], np.inf)
+    uu, vv = np.zeros(o.shape[0]), np.zeros(o.shape[0])
+    for k in range(tv.shape[0]):
+        pv = np.cross(d, e2[k])
+        det = pv @ e1[k]
+        tvec = o - tv[k, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.einsum("ij,ij->i", tvec, pv) / det
+            qv = np.cross(tvec, e1[k])
+            v = np.einsum("ij,ij->i", qv, d) / det
+            t = (qv @ e2[k]) / det
+        ok = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < best)
+        prim[ok], best[ok], uu[ok], vv[ok] = k, t[ok], u[ok], v[ok]
+    return prim, uu, vv
+
+
+def test_embree_backend_matches_brute_force_in_pieces_and_threads(monkeypatch):
+    from prt_addon.core import rays
+
+    monkeypatch.setattr(rays, "BUILD_CHUNK", 7)  # several embree geometries: ids must map back
+    rng = np.random.default_rng(4)
+    tv = rng.uniform(-1, 1, size=(40, 3, 3))
+    o = rng.uniform(-2, 2, size=(3000, 3))
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    prim_ref, u_ref, v_ref = _closest_hits(tv, o, d)
+    for backend in (EmbreeBackend(tv, threads=1), EmbreeBackend(tv.reshape(-1, 3), threads=2, chunk=256,
+                                                                 indices=np.arange(120).reshape(40, 3))):
+        prim, u, v = backend.intersect(o.astype(np.float32), d.astype(np.float32))
+        occ = backend.occluded(o.astype(np.float32), d.astype(np.float32))
+        agree = prim == prim_ref
+        # float32 vs float64: only rays grazing an edge within ~1e-6 may disagree.
+        assert agree.mean() > 0.999 and (prim >= 0).sum() > 200
+        assert np.array_equal(occ, prim >= 0)
+        assert np.allclose(u[agree & (prim >= 0)], u_ref[agree & (prim >= 0)], atol=1e-4)
+        assert np.allclose(v[agree & (prim >= 0)], v_ref[agree & (prim >= 0)], atol=1e-4)
+        assert np.all(u[prim < 0] == 0) and backend.name == "embreex"
+        backend.close()
+
+
+def test_make_backend_refuses_unknown_backends_clearly():
+    from prt_addon.core.rays import BackendUnavailable
+
+    with pytest.raises(BackendUnavailable, match="only provides the 'embreex'"):
+        make_backend(np.zeros((1, 3, 3)), prefer="optix")
+    with pytest.raises(ValueError, match="non-finite"):
+        make_backend(np.full((1, 3, 3), np.nan))
+
+
 # --------------------------------------------------------------------------- control and input
 
 

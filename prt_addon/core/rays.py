@@ -33,6 +33,8 @@ __all__ = ["RayBackend", "EmbreeBackend", "make_backend", "BackendUnavailable"]
 
 #: Rays per embreex call; batches larger than this are split over the thread pool.
 EMBREE_CHUNK = 16384
+#: Triangles per embree geometry handed over in one embreex call (see ``EmbreeBackend``).
+BUILD_CHUNK = 1 << 16
 
 
 class BackendUnavailable(RuntimeError):
@@ -84,8 +86,14 @@ class EmbreeBackend:
     concurrent = True
 
     def __init__(self, triangle_vertices, threads: int | None = None, chunk: int = EMBREE_CHUNK,
-                 indices=None):
-        """``triangle_vertices`` (T, 3, 3); or, with ``indices`` (T, 3), shared vertices (V, 3)."""
+                 indices=None, poll=None):
+        """``triangle_vertices`` (T, 3, 3); or, with ``indices`` (T, 3), shared vertices (V, 3).
+
+        The mesh is handed to embree in pieces of ``BUILD_CHUNK`` triangles (embreex copies them
+        element by element, about 1 s per million triangles here) and ``poll()``, when given, is
+        called between pieces so a caller can report progress or cancel (by raising). The BVH
+        itself is built by embree on the first query, in one call.
+        """
         try:
             from embreex import mesh_construction, rtcore_scene
         except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -93,20 +101,33 @@ class EmbreeBackend:
                 "embreex is not installed; install it or use the BVHTree backend"
             ) from exc
         self._scene = rtcore_scene.EmbreeScene()
+        self._meshes = []
         if indices is None:
             tv = _check_triangles(triangle_vertices)
-            self.triangle_count = tv.shape[0]
-            self._mesh = mesh_construction.TriangleMesh(self._scene, tv)
+            count = tv.shape[0]
         else:
-            # Shared vertices: a third of the data to copy (embreex copies element by element).
             verts = np.ascontiguousarray(triangle_vertices, dtype=np.float32)
-            idx = np.ascontiguousarray(indices, dtype=np.int32)
+            idx = np.asarray(indices)
             if verts.ndim != 2 or verts.shape[1] != 3 or idx.ndim != 2 or idx.shape[1] != 3 or idx.shape[0] == 0:
                 raise ValueError(f"need (V, 3) vertices and (T >= 1, 3) indices, got {verts.shape} and {idx.shape}")
             if idx.min() < 0 or idx.max() >= verts.shape[0] or not np.all(np.isfinite(verts[np.unique(idx)])):
                 raise ValueError("triangle indices must address finite vertices")
-            self.triangle_count = idx.shape[0]
-            self._mesh = mesh_construction.TriangleMesh(self._scene, verts, idx)
+            count = idx.shape[0]
+        self.triangle_count = count
+        # Piece g starts at triangle base[g]; embree reports (geomID = g, primID within the piece).
+        self._base = np.arange(0, count, BUILD_CHUNK, dtype=np.int64)
+        for s in range(0, count, BUILD_CHUNK):
+            if poll is not None:
+                poll()
+            e = min(count, s + BUILD_CHUNK)
+            if indices is None:
+                mesh = mesh_construction.TriangleMesh(self._scene, tv[s:e])
+            else:
+                # Shared vertices: a third of the data of a triangle soup to copy.
+                used, local = np.unique(idx[s:e], return_inverse=True)
+                mesh = mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(verts[used]),
+                                                      local.reshape(-1, 3).astype(np.int32))
+            self._meshes.append(mesh)
         self.threads = max(1, int(threads or os.cpu_count() or 1))
         self.chunk = max(1, int(chunk))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
@@ -142,7 +163,7 @@ class EmbreeBackend:
         out = np.empty(o.shape[0], dtype=bool)
 
         def work(s, e):
-            # query='OCCLUDED' returns the geometry id (0, one mesh here) when blocked, -1 when free.
+            # query='OCCLUDED' returns the blocking geometry's id (>= 0) when blocked, -1 when free.
             out[s:e] = self._scene.run(o[s:e], d[s:e], query="OCCLUDED") != -1
 
         self._map(work, o.shape[0])
@@ -157,7 +178,9 @@ class EmbreeBackend:
 
         def work(s, e):
             res = self._scene.run(o[s:e], d[s:e], output=1)
-            prim[s:e] = res["primID"]
+            geom = res["geomID"]
+            hit = geom >= 0
+            prim[s:e] = np.where(hit, self._base[np.where(hit, geom, 0)] + res["primID"], -1)
             u[s:e] = res["u"]
             v[s:e] = res["v"]
 

@@ -186,9 +186,11 @@ def _check_albedo(albedo, tri_count: int) -> np.ndarray:
 def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
     """True where no point of ``geo`` lies above the plane ``n·(q − p) = tol`` (exact test).
 
-    Points are Morton-sorted into an implicit binary tree of AABBs; (receiver, node) pairs are
-    pruned when the box is wholly below the plane, and a receiver is settled as soon as one real
-    point (a node's first point, or a leaf's points) is above it.
+    Receivers that see one of the geometry's 64 extreme points above their plane are settled first
+    (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
+    AABBs: the top level (≤ 64 boxes) is a matrix product, below it only undecided (receiver, box)
+    pairs descend. A pair is dropped when the box lies wholly below the plane; a receiver is
+    settled as soon as one real point (a box's first point, or a leaf's points) lies above it.
     """
     r_count = p.shape[0]
     if r_count == 0:
@@ -197,41 +199,63 @@ def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
     span = np.where(hi > lo, hi - lo, 1.0)
     cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
     code = np.zeros(geo.shape[0], dtype=np.uint64)
-    for bit in range(10):
-        for axis in range(3):
-            code |= ((cell[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    for axis in range(3):  # interleave 10 bits per axis (Morton order)
+        x = cell[:, axis]
+        for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+            x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+        code |= x << np.uint64(axis)
+    poll()
     g = geo[np.argsort(code, kind="stable")]
     count = g.shape[0]
     leaf_bits = 3
-    top_bits = max(leaf_bits, int(math.ceil(math.log2(max(count, 1)))) - 4)  # about 16 top nodes
+    top_bits = max(leaf_bits, int(math.ceil(math.log2(max(count, 1)))) - 6)  # at most 64 top boxes
     levels = {}
     for k in range(leaf_bits, top_bits + 1):
+        poll()
         starts = np.arange(0, count, 1 << k)
-        levels[k] = (np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0))
+        lo_k, hi_k = np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0)
+        levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
+    centre_t, half_t, _ = levels[top_bits]
+    # First a cheap pass: the geometry's extreme points along 64 spread directions are real
+    # points, so a receiver that sees one of them above its plane is settled at once.
+    k_dir = np.arange(64) + 0.5
+    zc = 1.0 - 2.0 * k_dir / 64.0
+    ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
+    rc = np.sqrt(1.0 - zc * zc)
+    spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
+    best_val = np.full(spread.shape[0], -np.inf)
+    best_idx = np.zeros(spread.shape[0], dtype=np.int64)
+    for s in range(0, count, 1 << 16):
+        proj = spread @ g[s : s + (1 << 16)].T  # (64, chunk)
+        arg = proj.argmax(axis=1)
+        val = proj[np.arange(spread.shape[0]), arg]
+        better = val > best_val
+        best_val[better], best_idx[better] = val[better], arg[better] + s
+    reps = g[np.unique(best_idx)]
+    poll()
     empty = np.ones(r_count, dtype=bool)
-    block = 8192
+    block = 16384
     for s in range(0, r_count, block):
         poll()
         e = min(r_count, s + block)
         nn = n[s:e]
         base = np.einsum("ij,ij->i", nn, p[s:e]) + tol
-        has = np.zeros(e - s, dtype=bool)
-        top = levels[top_bits][0].shape[0]
-        pr = np.repeat(np.arange(e - s), top)
-        node = np.tile(np.arange(top), e - s)
+        has = (nn @ reps.T > base[:, None]).any(axis=1)
+        rest = np.flatnonzero(~has)
+        ub = nn[rest] @ centre_t.T + np.abs(nn[rest]) @ half_t.T  # (R', top) bounds of n·q per box
+        pr, node = np.nonzero(ub > base[rest, None])
+        pr = rest[pr]
         for k in range(top_bits, leaf_bits - 1, -1):
             if pr.size == 0:
                 break
-            lo_k, hi_k = levels[k]
-            nv = nn[pr]
-            first = g[node << k]
-            above = np.einsum("ij,ij->i", nv, first) > base[pr]
-            has[pr[above]] = True
-            centre = 0.5 * (lo_k[node] + hi_k[node])
-            half = 0.5 * (hi_k[node] - lo_k[node])
-            ub = np.einsum("ij,ij->i", nv, centre) + np.einsum("ij,ij->i", np.abs(nv), half)
-            keep = (ub > base[pr]) & ~has[pr]
-            pr, node = pr[keep], node[keep]
+            if k < top_bits:
+                centre_k, half_k, first_k = levels[k]
+                nv = nn[pr]
+                above = np.einsum("ij,ij->i", nv, first_k[node]) > base[pr]
+                has[pr[above]] = True
+                ub = np.einsum("ij,ij->i", nv, centre_k[node]) + np.einsum("ij,ij->i", np.abs(nv), half_k[node])
+                keep = (ub > base[pr]) & ~has[pr]
+                pr, node = pr[keep], node[keep]
             if k == leaf_bits:
                 idx = (node[:, None] << k) + np.arange(1 << k)[None, :]
                 valid = idx < count
@@ -241,7 +265,7 @@ def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
             else:
                 child = np.concatenate([node << 1, (node << 1) + 1])
                 cpr = np.concatenate([pr, pr])
-                ok = (child << (k - 1)) < count
+                ok = ((child << (k - 1)) < count) & ~has[cpr]
                 pr, node = cpr[ok], child[ok]
         empty[s:e] = ~has
     return empty
@@ -250,29 +274,35 @@ def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
 # --------------------------------------------------------------------------- helpers
 
 
-def _surface_nudge(p, n, tris, reach) -> np.ndarray:
+def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
     """Tangential origin offsets (V, 3): towards the area-weighted centroid of each vertex's
-    triangles, ``reach`` long for a boundary vertex, at most a quarter of the way to the centroid."""
+    triangles, scaled so a boundary vertex moves about ``reach`` and never more than a quarter of
+    the way to the centroid (the local size is the RMS size of the adjacent triangles)."""
     v_count = p.shape[0]
-    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    cen = (a + b + c) / 3.0
-    wsum = np.zeros(v_count)
-    acc = np.zeros((v_count, 3))
-    dist = np.zeros(v_count)
-    for k in range(3):
-        idx = tris[:, k]
-        wsum += np.bincount(idx, weights=area, minlength=v_count)
-        dist += np.bincount(idx, weights=area * np.linalg.norm(cen - p[idx], axis=1), minlength=v_count)
-        for axis in range(3):
-            acc[:, axis] += np.bincount(idx, weights=area * cen[:, axis], minlength=v_count)
+    acc = np.zeros(5 * v_count)  # per vertex: Σ area, Σ area², Σ area · centroid (3)
+    step = 1 << 16
+    lanes = np.arange(5)
+    for s in range(0, tris.shape[0], step):
+        if poll is not None:
+            poll()
+        tt = tris[s : s + step]
+        a, b, c = p[tt[:, 0]], p[tt[:, 1]], p[tt[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        w = np.empty((tt.shape[0], 5))
+        w[:, 0] = area
+        w[:, 1] = area * area
+        w[:, 2:] = (a + b + c) * (area / 3.0)[:, None]
+        slot = (tt.T[:, :, None] * 5 + lanes).ravel()  # the three corners of every triangle
+        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=5 * v_count)
+    acc = acc.reshape(v_count, 5)
+    wsum = acc[:, 0]
     has = wsum > 0.0
     out = np.zeros((v_count, 3))
-    d = acc[has] / wsum[has, None] - p[has]
+    d = acc[has, 2:] / wsum[has, None] - p[has]
     nn = n[has]
     d -= np.einsum("ij,ij->i", d, nn)[:, None] * nn
-    mean_dist = dist[has] / wsum[has]
-    scale = np.minimum(0.25, reach / np.where(mean_dist > 0.0, mean_dist, np.inf))
+    size = np.sqrt(acc[has, 1] / wsum[has])  # √(area-weighted mean area) ~ edge length / √2
+    scale = np.minimum(0.25, reach / np.where(size > 0.0, size, np.inf))
     out[has] = d * scale[:, None]
     return out
 
@@ -390,6 +420,7 @@ def bake_transfer(
     albedo, float64, in receiver order.
     """
     t_start = time.perf_counter()
+    clock = _Clock(progress, cancel, 1.0)
     order = sh._check_order(order)
     samples = _as_int(samples, "samples", 1)
     bounces = _as_int(bounces, "bounces", 0)
@@ -418,6 +449,7 @@ def bake_transfer(
     if not (isinstance(min_bounce_fraction, (int, float)) and 0.0 <= min_bounce_fraction < 1.0):
         raise ValueError(f"min_bounce_fraction must be in [0, 1), got {min_bounce_fraction!r}")
     n_sq = order * order
+    clock.tick()
 
     length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     degenerate = length == 0.0
@@ -438,14 +470,23 @@ def bake_transfer(
     )
 
     # Vertices to bake: the receivers, plus every triangle vertex when bounces need them.
-    bake_ids = np.unique(np.concatenate([recv, tris.ravel()]) if do_bounce else recv)
+    in_tris = np.zeros(v_count, dtype=bool)
+    in_tris[tris.ravel()] = True
+    wanted = np.zeros(v_count, dtype=bool)
+    wanted[recv] = True
+    if do_bounce:
+        wanted |= in_tris
+    bake_ids = np.flatnonzero(wanted)  # sorted, unique
     m_count = bake_ids.size
     stats.baked_vertices = int(m_count)
     stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
     direct = np.zeros((m_count, n_sq))
     ok = ~degenerate[bake_ids]
-    if np.any(ok):
-        direct[ok] = sh.clamped_cosine_coeffs(unit[bake_ids[ok]], order)
+    for s in range(0, m_count, 1 << 16):
+        rows = np.flatnonzero(ok[s : s + (1 << 16)]) + s
+        if rows.size:
+            direct[rows] = sh.clamped_cosine_coeffs(unit[bake_ids[rows]], order)
+        clock.tick()
     stderr = np.zeros(m_count)
     visible = np.ones(m_count)
     visible[~ok] = 0.0
@@ -470,16 +511,18 @@ def bake_transfer(
         return finish(total, 0)
 
     # Scene frame: re-centre in float64, then every ray quantity is relative to the centre.
-    used = np.unique(np.concatenate([tris.ravel(), bake_ids]))
+    used = in_tris | wanted
     lo, hi = pos[used].min(axis=0), pos[used].max(axis=0)
     centre = 0.5 * (lo + hi)
     diag = float(np.linalg.norm(hi - lo))
+    clock.tick()
     eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
     stats.ray_offset = eps
 
+    clock.tick()
     if backend is None:
         shift = centre
-        rb = EmbreeBackend(pos - shift, indices=tris)
+        rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick)
     elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
         shift = np.zeros(3)  # a ready backend was built over world-space triangles
         rb = backend
@@ -488,9 +531,11 @@ def bake_transfer(
         rb = backend(pos[tris] - shift)
     else:
         raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
+    clock.tick()
     stats.backend = str(getattr(rb, "name", type(rb).__name__))
     rel_pos = pos - shift
-    nudge = _surface_nudge(pos - centre, unit, tris, 4.0 * eps)
+    nudge = _surface_nudge(pos - centre, unit, tris, 4.0 * eps, clock.tick)
+    clock.tick()
 
     # The next chunk's rays are generated (and the last one's accumulated) while the backend
     # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
@@ -498,8 +543,7 @@ def bake_transfer(
     if ahead is not None:  # embree builds its BVH on the first query: overlap it with the skip test
         far = np.array([[0.0, 0.0, 0.0]], dtype=np.float32)
         ahead.submit(rb.occluded, far, np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
-    clock = _Clock(progress, cancel, 1.0)
-    geo = pos[np.unique(tris.ravel())] - centre
+    geo = pos[in_tris] - centre
     cand = np.flatnonzero(ok)
     try:
         clock.poll()
