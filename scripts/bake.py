@@ -396,6 +396,8 @@ def bake_file(addon, path, out, args, label) -> dict:
             save_blend(out)
     except bake.PRTBakeError as exc:
         raise _bake_error(exc, path) from None
+    except (OSError, RuntimeError, ValueError) as exc:  # e.g. a full disk or a failed save
+        raise CLIError(f"{os.path.basename(path)}: the bake failed ({exc.__class__.__name__}: {exc})") from None
     finally:
         bar.done()
     entry = {"input": path, "output": out, "scene": scene.name, "settings": settings, **entry}
@@ -689,6 +691,12 @@ def main(argv=None) -> int:
     except CLIError as exc:
         print(f"bake.py: error: {exc}", file=sys.stderr)
         return exc.code
+    except OSError as exc:  # the file system refused a read or write (permissions, full disk)
+        print(f"bake.py: error: {exc.strerror or exc}: '{exc.filename}'", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("bake.py: error: interrupted; files already finished are kept, nothing half-written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
