@@ -106,6 +106,17 @@ def test_unshadowed_bake_ignores_other_objects_moving(clean):
     assert ("STALE", "Floor") not in _kinds(scene)
 
 
+def test_changed_settings_are_named_until_the_next_bake(clean):
+    scene, floor, ball, _light = clean
+    scene.prt.order = 6
+    scene.prt.bounces = 5  # not used by a Shadowed bake: not named
+    found = [w for w in warnings.collect(scene) if w.kind == "SETTINGS"]
+    assert sorted(w.object_name for w in found) == ["Ball", "Floor"]
+    assert "(order 4 → 6)" in found[0].message
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert "SETTINGS" not in [k for k, _ in _kinds(scene)]
+
+
 def test_coarse_mesh_fires_with_suggested_levels_and_the_fix_clears_it(clean):
     scene, *_ = clean
     _grid("Ground", 10.0, 1, location=(0.0, 0.0, -0.01))

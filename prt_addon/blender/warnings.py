@@ -15,6 +15,7 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
 - ``UNSUPPORTED_LIGHT``: a Spot or Area light, which the PRT preview leaves out.
+- ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
 - ``EEVEE_LIMIT``: the bake's attributes plus the mesh's UV maps and colour attributes exceed
   EEVEE's 14 geometry attributes per material (4 coefficients each).
 
@@ -324,6 +325,37 @@ def unsupported_light_warnings(lights):
         light.name) for light in lights if light.data.type in {"SPOT", "AREA"}]
 
 
+# --- settings changed since the bake -----------------------------------------------------------
+
+
+_SETTINGS = (("order", "order"), ("transfer", "transfer"), ("samples", "samples"), ("bounces", "bounces"),
+             ("seed", "seed"))
+
+
+def settings_warnings(scene, meshes):
+    """Baked objects whose bake used other settings than the panel shows now (one line each)."""
+    from . import layout
+
+    prt = scene.prt
+    out = []
+    for ob in meshes:
+        if not layout.has_transfer(ob.data):
+            continue
+        meta = ob.data[layout.META_KEY]
+        baked = {key: meta.get(key) for key, _ in _SETTINGS}
+        if baked.get("transfer") == "UNSHADOWED":
+            baked.pop("samples"), baked.pop("seed")
+        if baked.get("transfer") != "INTERREFLECTED":
+            baked.pop("bounces")
+        changed = [f"{name} {baked[key]} → {getattr(prt, key)}" for key, name in _SETTINGS
+                   if key in baked and baked[key] is not None and str(baked[key]) != str(getattr(prt, key))]
+        if changed:
+            out.append(PRTWarning(
+                "SETTINGS", f"'{ob.name}' was baked with other settings ({', '.join(changed)}); bake "
+                f"again to use the new ones.", ob.name))
+    return out
+
+
 # --- EEVEE attribute limit -------------------------------------------------------------------
 
 
@@ -397,7 +429,8 @@ def _light_warnings(scene, occluders, lights, receivers, depsgraph):
     """The checks that follow lights: bounds, a few rays per light (cached per light position
     and geometry state), light settings and attribute counts."""
     return (light_inside_warnings(scene, lights, occluders, depsgraph) + soft_falloff_warnings(lights)
-            + unsupported_light_warnings(lights) + eevee_limit_warnings(scene, receivers))
+            + unsupported_light_warnings(lights) + settings_warnings(scene, receivers)
+            + eevee_limit_warnings(scene, receivers))
 
 
 def _order(found):
@@ -405,7 +438,7 @@ def _order(found):
     return sorted(found, key=lambda w: rank[w.kind])
 
 
-KINDS = ("STALE", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
+KINDS = ("STALE", "SETTINGS", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
 
 
 def collect(scene, view_layer=None, depsgraph=None):
