@@ -192,19 +192,36 @@ def part_b(counts=(64, 256)):
 def part_c_child():
     import resource
 
+    from prt_addon.core.transfer import BakeCancelled
+
     p, n, t = merge(grid(1000, 20.0), sphere(64, 32, 1.0, (0.0, 0.0, 1.5)))
+    stamps = []
     t0 = time.perf_counter()
-    res = bake_transfer(p, n, t, order=4, samples=256, seed=0)
+    res = bake_transfer(p, n, t, order=4, samples=256, seed=0,
+                        progress=lambda f, r: stamps.append(time.perf_counter()))
     dt = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
-    print(f"{p.shape[0]} {res.stats.rays} {dt:.3f} {rss} {res.stats.chunk_memory_bytes}")
+    gap = float(np.max(np.diff([t0] + stamps)))
+    # Cancel once a third is done: how long until BakeCancelled arrives.
+    flip = {}
+
+    def progress(fraction, rate):
+        if fraction >= 1 / 3 and "t" not in flip:
+            flip["t"] = time.perf_counter()
+
+    try:
+        bake_transfer(p, n, t, order=4, samples=256, seed=0, progress=progress, cancel=lambda: "t" in flip)
+        latency = float("nan")
+    except BakeCancelled:
+        latency = time.perf_counter() - flip["t"]
+    print(f"{p.shape[0]} {res.stats.rays} {dt:.3f} {rss} {res.stats.chunk_memory_bytes} {gap:.3f} {latency:.3f}")
 
 
 def part_c():
     out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child-c"], capture_output=True,
                          text=True, check=True).stdout.split()
-    verts, rays, secs, rss, bound = int(out[0]), int(out[1]), float(out[2]), int(out[3]), int(out[4])
-    return {"vertices": verts, "rays": rays, "seconds": secs, "rss": rss, "bound": bound}
+    return {"vertices": int(out[0]), "rays": int(out[1]), "seconds": float(out[2]), "rss": int(out[3]),
+            "bound": int(out[4]), "gap": float(out[5]), "latency": float(out[6])}
 
 
 # --------------------------------------------------------------------------- report
@@ -241,6 +258,8 @@ def main(argv=None):
         print(f"| (c) {c['vertices'] / 1e6:.2f} M-vertex order-4 256-sample bake | {c['rays'] / 1e6:.0f} M rays in"
               f" {c['seconds']:.1f} s | |")
         print(f"| (c) peak RSS (chunk bound {c['bound'] / 2**20:.0f} MiB) | **{c['rss'] / 2**30:.2f} GiB** | < 2 GB |")
+        print(f"| (c) longest gap between progress calls | {c['gap']:.2f} s | ≤ 0.25 s |")
+        print(f"| (c) cancel (at one third) to BakeCancelled | {c['latency']:.2f} s | ≤ 0.5 s |")
 
 
 if __name__ == "__main__":

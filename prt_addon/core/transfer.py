@@ -419,7 +419,6 @@ def bake_transfer(
     Returns ``TransferBake``: transfer (N, n²), or (N, 3, n²) for interreflection with non-grey
     albedo, float64, in receiver order.
     """
-    t_start = time.perf_counter()
     clock = _Clock(progress, cancel, 1.0)
     order = sh._check_order(order)
     samples = _as_int(samples, "samples", 1)
@@ -448,144 +447,180 @@ def bake_transfer(
             raise ValueError(f"receiver indices must lie in 0..{v_count - 1}")
     if not (isinstance(min_bounce_fraction, (int, float)) and 0.0 <= min_bounce_fraction < 1.0):
         raise ValueError(f"min_bounce_fraction must be in [0, 1), got {min_bounce_fraction!r}")
-    n_sq = order * order
+    rho = _check_albedo(albedo, tris.shape[0]) if kind == "INTERREFLECTED" else None
     clock.tick()
+    job = _Bake(pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_bounce_fraction)
+    return job.run(backend)
 
-    length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
-    degenerate = length == 0.0
-    unit = nrm / np.where(degenerate, 1.0, length)[:, None]
 
-    colour = False
-    rho = None
-    do_bounce = False
-    if kind == "INTERREFLECTED":
-        rho = _check_albedo(albedo, tris.shape[0])
-        do_bounce = bounces > 0 and tris.shape[0] > 0 and float(rho.max()) > 0.0
-        colour = do_bounce and not bool(np.all((rho[:, 0] == rho[:, 1]) & (rho[:, 1] == rho[:, 2])))
-    channels = 3 if colour else 1
+class _Bake:
+    """One bake: the validated inputs, the per-vertex state and the passes over chunks of rays.
 
-    stats = BakeStats(
-        kind=kind, order=order, samples=samples, backend="none", receivers=int(recv.size),
-        channels=channels, chunk_memory_bytes=chunk_memory_bound(order, samples),
-    )
+    Rows of the state arrays are *baked vertices* ``bake_ids`` (sorted vertex indices): the
+    receivers, plus every triangle vertex when bounces need them.
+    """
 
-    # Vertices to bake: the receivers, plus every triangle vertex when bounces need them.
-    in_tris = np.zeros(v_count, dtype=bool)
-    in_tris[tris.ravel()] = True
-    wanted = np.zeros(v_count, dtype=bool)
-    wanted[recv] = True
-    if do_bounce:
-        wanted |= in_tris
-    bake_ids = np.flatnonzero(wanted)  # sorted, unique
-    m_count = bake_ids.size
-    stats.baked_vertices = int(m_count)
-    stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
-    direct = np.zeros((m_count, n_sq))
-    ok = ~degenerate[bake_ids]
-    for s in range(0, m_count, 1 << 16):
-        rows = np.flatnonzero(ok[s : s + (1 << 16)]) + s
-        if rows.size:
-            direct[rows] = sh.clamped_cosine_coeffs(unit[bake_ids[rows]], order)
-        clock.tick()
-    stderr = np.zeros(m_count)
-    visible = np.ones(m_count)
-    visible[~ok] = 0.0
+    def __init__(self, pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_fraction):
+        self.pos, self.tris, self.recv = pos, tris, recv
+        self.order, self.samples, self.kind, self.seed = order, samples, kind, seed
+        self.n_sq = order * order
+        self.clock, self.min_fraction = clock, min_fraction
+        v_count = pos.shape[0]
+        length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        degenerate = length == 0.0
+        self.unit = nrm / np.where(degenerate, 1.0, length)[:, None]
 
-    def finish(total, clock_rays):
-        where = np.searchsorted(bake_ids, recv)
-        stats.seconds = time.perf_counter() - t_start
-        stats.rays = int(clock_rays)
+        self.rho, self.bounces = rho, bounces
+        self.do_bounce = rho is not None and bounces > 0 and tris.shape[0] > 0 and float(rho.max()) > 0.0
+        self.colour = self.do_bounce and not bool(np.all((rho[:, 0] == rho[:, 1]) & (rho[:, 1] == rho[:, 2])))
+        self.channels = 3 if self.colour else 1
+        self.stats = BakeStats(
+            kind=kind, order=order, samples=samples, backend="none", receivers=int(recv.size),
+            channels=self.channels, chunk_memory_bytes=chunk_memory_bound(order, samples),
+        )
+
+        self.in_tris = np.zeros(v_count, dtype=bool)
+        self.in_tris[tris.ravel()] = True
+        wanted = np.zeros(v_count, dtype=bool)
+        wanted[recv] = True
+        if self.do_bounce:
+            wanted |= self.in_tris
+        self.wanted = wanted
+        self.bake_ids = np.flatnonzero(wanted)  # sorted, unique
+        m_count = self.bake_ids.size
+        self.stats.baked_vertices = int(m_count)
+        self.stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
+        self.ok = ~degenerate[self.bake_ids]
+        # Direct transfer starts as the unshadowed clamped cosine (the control variate).
+        self.direct = np.zeros((m_count, self.n_sq))
+        for s in range(0, m_count, 1 << 16):
+            rows = np.flatnonzero(self.ok[s : s + (1 << 16)]) + s
+            if rows.size:
+                self.direct[rows] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], order)
+            clock.tick()
+        self.stderr = np.zeros(m_count)
+        self.visible = np.where(self.ok, 1.0, 0.0)
+        self.chunk_rays = 1 << 15
+        self.hit_store = []
+        self.ahead = None
+
+    # ----------------------------------------------------------------- driver
+
+    def run(self, backend) -> TransferBake:
+        if self.kind == "UNSHADOWED" or self.tris.shape[0] == 0:
+            if self.kind != "UNSHADOWED":
+                self.stats.skipped_receivers = int(np.count_nonzero(self.ok[np.searchsorted(self.bake_ids, self.recv)]))
+            return self._finish(self.direct)
+        self._set_up_rays(backend)
+        try:
+            self._find_active()
+            self._run_pass(self.do_bounce, self._on_direct)
+            total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
+            if self.do_bounce and self.active.size:
+                self._bounce(total)
+        finally:
+            if self.ahead is not None:
+                self.ahead.shutdown(wait=True)
+        return self._finish(total)
+
+    def _finish(self, total) -> TransferBake:
+        stats, clock = self.stats, self.clock
+        where = np.searchsorted(self.bake_ids, self.recv)
+        stats.seconds = time.perf_counter() - clock.t0
+        stats.rays = int(clock.rays)
         stats.rays_per_s = stats.rays / stats.seconds if stats.seconds > 0 else 0.0
-        norm_un = _unshadowed_norm(order)
-        rel = stderr[where] / norm_un
+        rel = self.stderr[where] / _unshadowed_norm(self.order)
         finite = rel[np.isfinite(rel)]
         stats.stderr_mean_rel = float(finite.mean()) if finite.size else float("nan")
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
-        if progress is not None:
-            progress(1.0, stats.rays_per_s)
-        return TransferBake(transfer=total[where], stats=stats, stderr=stderr[where], visibility=visible[where])
+        if clock.progress is not None:
+            clock.progress(1.0, stats.rays_per_s)
+        return TransferBake(transfer=total[where], stats=stats, stderr=self.stderr[where],
+                            visibility=self.visible[where])
 
-    if kind == "UNSHADOWED" or tris.shape[0] == 0:
-        stats.skipped_receivers = int(np.count_nonzero(~degenerate[recv])) if kind != "UNSHADOWED" else 0
-        total = direct if not colour else np.repeat(direct[:, None, :], 3, axis=1)
-        return finish(total, 0)
+    # ----------------------------------------------------------------- set-up
 
-    # Scene frame: re-centre in float64, then every ray quantity is relative to the centre.
-    used = in_tris | wanted
-    lo, hi = pos[used].min(axis=0), pos[used].max(axis=0)
-    centre = 0.5 * (lo + hi)
-    diag = float(np.linalg.norm(hi - lo))
-    clock.tick()
-    eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
-    stats.ray_offset = eps
+    def _set_up_rays(self, backend):
+        """Scene frame, ray offsets, backend; re-centred in float64 before any float32 cast."""
+        pos, tris, clock = self.pos, self.tris, self.clock
+        used = self.in_tris | self.wanted
+        lo, hi = pos[used].min(axis=0), pos[used].max(axis=0)
+        self.centre = 0.5 * (lo + hi)
+        diag = float(np.linalg.norm(hi - lo))
+        self.eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
+        self.stats.ray_offset = self.eps
+        clock.tick()
+        if backend is None:
+            shift = self.centre
+            self.rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick)
+        elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
+            shift = np.zeros(3)  # a ready backend was built over world-space triangles
+            self.rb = backend
+        elif callable(backend):
+            shift = self.centre
+            self.rb = backend(pos[tris] - shift)
+        else:
+            raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
+        clock.tick()
+        self.stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
+        self.rel_pos = pos - shift
+        self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, 4.0 * self.eps, clock.tick)
+        clock.tick()
+        self.tri_unit = self.unit[tris]  # (T, 3, 3) for the front-face test
+        self.lattice = sampling.r2_lattice(self.samples)
+        # The next chunk's rays are generated (and the last one's accumulated) while the backend
+        # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
+        if getattr(self.rb, "concurrent", False):
+            self.ahead = ThreadPoolExecutor(1)
+            # embree builds its BVH on the first query: start it now, before the skip test.
+            origin = np.zeros((1, 3), dtype=np.float32)
+            self.ahead.submit(self.rb.occluded, origin, np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
 
-    clock.tick()
-    if backend is None:
-        shift = centre
-        rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick)
-    elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
-        shift = np.zeros(3)  # a ready backend was built over world-space triangles
-        rb = backend
-    elif callable(backend):
-        shift = centre
-        rb = backend(pos[tris] - shift)
-    else:
-        raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
-    clock.tick()
-    stats.backend = str(getattr(rb, "name", type(rb).__name__))
-    rel_pos = pos - shift
-    nudge = _surface_nudge(pos - centre, unit, tris, 4.0 * eps, clock.tick)
-    clock.tick()
-
-    # The next chunk's rays are generated (and the last one's accumulated) while the backend
-    # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
-    ahead = ThreadPoolExecutor(1) if getattr(rb, "concurrent", False) else None
-    if ahead is not None:  # embree builds its BVH on the first query: overlap it with the skip test
-        far = np.array([[0.0, 0.0, 0.0]], dtype=np.float32)
-        ahead.submit(rb.occluded, far, np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
-    geo = pos[in_tris] - centre
-    cand = np.flatnonzero(ok)
-    try:
+    def _find_active(self):
+        """Apply the skip rule; size the progress bar; decide whether hits are stored."""
+        clock, samples = self.clock, self.samples
+        geo = self.pos[self.in_tris] - self.centre
+        cand = np.flatnonzero(self.ok)
+        ids = self.bake_ids[cand]
         clock.poll()
-        empty = _empty_hemispheres(pos[bake_ids[cand]] - centre, unit[bake_ids[cand]], geo, 0.5 * eps, clock.tick)
-    except BaseException:
-        if ahead is not None:
-            ahead.shutdown(wait=True)
-        raise
-    active = cand[~empty]  # positions in bake_ids that need rays
-    stats.skipped_receivers = int(np.count_nonzero(np.isin(recv, bake_ids[cand[empty]])))
+        empty = _empty_hemispheres(self.pos[ids] - self.centre, self.unit[ids], geo, 0.5 * self.eps, clock.tick)
+        self.active = cand[~empty]  # rows that need rays
+        self.stats.skipped_receivers = int(np.count_nonzero(np.isin(self.recv, ids[empty])))
+        self.store_ok = self.do_bounce and self.active.size * samples * 12 <= HIT_STORE_BYTES
+        self.stats.hits_stored = bool(self.store_ok)
+        bounce_units = self.bounces * (_STORED_BOUNCE_COST if self.store_ok else 1.0) if self.do_bounce else 0.0
+        clock.total = max(1.0, self.active.size * samples * (1.0 + bounce_units))
+        self.unit_cost = 1.0
 
-    store_ok = do_bounce and active.size * samples * 12 <= HIT_STORE_BYTES
-    stats.hits_stored = bool(store_ok)
-    direct_rays = active.size * samples
-    bounce_units = bounces * (_STORED_BOUNCE_COST if store_ok else 1.0) if do_bounce else 0.0
-    clock.total = max(1.0, direct_rays * (1.0 + bounce_units))
-    lattice = sampling.r2_lattice(samples)
-    tri_unit = unit[tris]  # (T, 3, 3) for the front-face test
+    # ----------------------------------------------------------------- one chunk
 
-    def prepare(rows):
-        """One chunk's rays: float32 origins (offset along the normal) and directions."""
-        ids = bake_ids[rows]
-        n = unit[ids]
-        dirs = sampling.cosine_directions(n, ids, samples, seed, lattice).reshape(-1, 3)
-        org = np.repeat((rel_pos[ids] + eps * n + nudge[ids]).astype(np.float32), samples, axis=0)
-        return rows, dirs, org
+    def _prepare(self, rows):
+        """One chunk's rays: float32 origins (offset and nudged) and directions."""
+        ids = self.bake_ids[rows]
+        n = self.unit[ids]
+        dirs = sampling.cosine_directions(n, ids, self.samples, self.seed, self.lattice).reshape(-1, 3)
+        origin = self.rel_pos[ids] + self.eps * n + self.nudge[ids]
+        return rows, dirs, np.repeat(origin.astype(np.float32), self.samples, axis=0)
 
-    def cast(rows, dirs, org, with_hits):
+    def _cast(self, rows, dirs, org, with_hits):
         """Occluded flat ray indices, plus front-face hit records when bounces need them."""
         if not with_hits:
-            return np.flatnonzero(rb.occluded(org, dirs)), None
-        prim, u, v = rb.intersect(org, dirs)
+            return np.flatnonzero(self.rb.occluded(org, dirs)), None
+        prim, u, v = self.rb.intersect(org, dirs)
         hit = np.flatnonzero(prim >= 0)
         ph, uh, vh = prim[hit], u[hit].astype(np.float64), v[hit].astype(np.float64)
         w0 = np.maximum(0.0, 1.0 - uh - vh)
-        nh = tri_unit[ph, 0] * w0[:, None] + tri_unit[ph, 1] * uh[:, None] + tri_unit[ph, 2] * vh[:, None]
+        tu = self.tri_unit
+        nh = tu[ph, 0] * w0[:, None] + tu[ph, 1] * uh[:, None] + tu[ph, 2] * vh[:, None]
         front = np.einsum("ij,ij->i", nh, dirs[hit].astype(np.float64)) < 0.0
         fh = hit[front]
-        counts = np.bincount(fh // samples, minlength=rows.size)
+        counts = np.bincount(fh // self.samples, minlength=rows.size)
         return hit, (counts, prim[fh], u[fh], v[fh])
 
-    def accumulate(rows, dirs, occ):
+    def _on_direct(self, rows, dirs, result):
+        """Direct transfer of one chunk: blend of the control-variate and free-ray forms."""
+        occ, hits = result
+        samples, order, n_sq = self.samples, self.order, self.n_sq
         owner = occ // samples
         n_occ = np.bincount(owner, minlength=rows.size)
         frac = n_occ / samples
@@ -600,127 +635,103 @@ def bake_transfer(
             pick_free = cand[~occ_mask[cand]]
         sum_occ = _basis_sums(dirs, pick_occ, samples, rows.size, order)
         sum_free = _basis_sums(dirs, pick_free, samples, rows.size, order)
-        est_a = direct[rows] - sum_occ / samples  # control variate: exact when nothing is hit
+        est_a = self.direct[rows] - sum_occ / samples  # control variate: exact when nothing is hit
         est_b = sum_free / samples  # free rays only: exact (zero) when everything is hit
-        direct[rows] = (1.0 - w)[:, None] * est_a + w[:, None] * est_b
-        visible[rows] = 1.0 - frac
+        self.direct[rows] = (1.0 - w)[:, None] * est_a + w[:, None] * est_b
+        self.visible[rows] = 1.0 - frac
         if samples > 1:
             y2 = n_sq / (4.0 * math.pi)  # Σ_i y_i(ω)² for every ω
             var_a = frac * y2 - np.einsum("ij,ij->i", sum_occ, sum_occ) / samples**2
             var_b = (1.0 - frac) * y2 - np.einsum("ij,ij->i", est_b, est_b)
             var = (1.0 - w) ** 2 * np.maximum(var_a, 0.0) + w**2 * np.maximum(var_b, 0.0)
-            stderr[rows] = np.sqrt(var / (samples - 1))
+            self.stderr[rows] = np.sqrt(var / (samples - 1))
         else:
-            stderr[rows] = np.where((n_occ > 0) & (n_occ < samples), np.inf, 0.0)
+            self.stderr[rows] = np.where((n_occ > 0) & (n_occ < samples), np.inf, 0.0)
+        if hits is not None and self.store_ok:
+            self.hit_store.append((rows, hits))
 
-    chunk = {"rays": 1 << 15}
-    hit_store = []
+    # ----------------------------------------------------------------- passes
 
-    def run_pass(with_hits, on_result):
+    def _run_pass(self, with_hits, on_result):
         """Cast every active receiver's rays once, in chunks; ``on_result(rows, dirs, result)``."""
+        active, samples, ahead, clock = self.active, self.samples, self.ahead, self.clock
         i, pending, t_last = 0, None, time.perf_counter()
         try:
             while i < active.size or pending is not None:
                 job = None
                 if i < active.size:
-                    rows = active[i : i + max(1, chunk["rays"] // samples)]
+                    rows = active[i : i + max(1, self.chunk_rays // samples)]
                     i += rows.size
-                    job = prepare(rows)
+                    job = self._prepare(rows)
                 done = None
                 if pending is not None:
                     done = (pending[0], pending[1], pending[2].result() if ahead else pending[2])
+                pending = None
                 if job is not None:
-                    pending = (job[0], job[1], ahead.submit(cast, *job, with_hits) if ahead
-                               else cast(*job, with_hits))
-                else:
-                    pending = None
+                    cast = ahead.submit(self._cast, *job, with_hits) if ahead else self._cast(*job, with_hits)
+                    pending = (job[0], job[1], cast)
                 if done is not None:
                     on_result(*done)
                     k = done[0].size * samples
                     now = time.perf_counter()
-                    if now > t_last:
+                    if now > t_last:  # size the next chunks to TARGET_CHUNK_SECONDS at this rate
                         rate = k / (now - t_last)
-                        chunk["rays"] = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
+                        self.chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
                     t_last = now
-                    clock.advance(k * unit_cost[0], k)
+                    clock.advance(k * self.unit_cost, k)
         finally:
             if pending is not None and ahead is not None:
                 pending[2].cancel()
                 concurrent_wait([pending[2]])
 
-    def on_direct(rows, dirs, result):
-        occ, hits = result
-        accumulate(rows, dirs, occ)
-        if hits is not None and store_ok:
-            hit_store.append((rows, hits))
+    def _bounce(self, total):
+        """Add interreflection bounces into ``total`` (see the module docstring)."""
+        direct, samples, n_sq, rho, stats = self.direct, self.samples, self.n_sq, self.rho, self.stats
+        colour, channels = self.colour, self.channels
+        m_count = direct.shape[0]
+        vpos = np.full(self.pos.shape[0], -1, dtype=np.int64)
+        vpos[self.bake_ids] = np.arange(m_count)
+        tri_rows = vpos[self.tris]  # every triangle vertex is baked in this mode
+        grey = rho[:, 0]
+        energy_total = float(direct[:, 0].sum())
+        prev = direct
+        self.unit_cost = _STORED_BOUNCE_COST if self.store_ok else 1.0
+        for b in range(1, self.bounces + 1):
+            new = np.zeros((m_count, channels, n_sq) if colour else (m_count, n_sq))
 
-    unit_cost = [1.0]
-    try:
-        run_pass(do_bounce, on_direct)
-        total = direct.copy() if not colour else np.repeat(direct[:, None, :], 3, axis=1)
-        if do_bounce and active.size:
-            _bounce_passes(dict(
-                direct=direct, total=total, bake_ids=bake_ids, v_count=v_count, tris=tris, rho=rho,
-                colour=colour, channels=channels, n_sq=n_sq, samples=samples, bounces=bounces,
-                store_ok=store_ok, hit_store=hit_store, clock=clock, stats=stats,
-                min_bounce_fraction=min_bounce_fraction, unit_cost=unit_cost,
-            ), lambda fn: run_pass(True, lambda rows, dirs, result: fn(rows, result[1])))
-    finally:
-        if ahead is not None:
-            ahead.shutdown(wait=True)
-    return finish(total, clock.rays)
+            def gather(rows, hits, prev=prev, new=new):
+                counts, prim, u, v = hits
+                offs = np.concatenate([[0], np.cumsum(counts)])
+                for s, e in _receiver_batches(counts, 3 * channels * n_sq):
+                    a, z = int(offs[s]), int(offs[e])
+                    if z == a:
+                        continue
+                    p, uu, vv = prim[a:z], u[a:z].astype(np.float64), v[a:z].astype(np.float64)
+                    w0 = np.maximum(0.0, 1.0 - uu - vv)
+                    tv = tri_rows[p]
+                    shape = (-1,) + (1,) * (prev.ndim - 1)
+                    val = (prev[tv[:, 0]] * w0.reshape(shape) + prev[tv[:, 1]] * uu.reshape(shape)
+                           + prev[tv[:, 2]] * vv.reshape(shape))
+                    if colour:
+                        val = (val[:, None, :] if val.ndim == 2 else val) * rho[p][:, :, None]
+                    else:
+                        val = val * grey[p][:, None]
+                    new[rows[s:e]] = _segment_sums(val, counts[s:e]) / samples
 
-
-def _bounce_passes(ctx, recast_pass):
-    """Add interreflection bounces into ``ctx['total']`` (see the module docstring)."""
-    direct, total, samples, n_sq = ctx["direct"], ctx["total"], ctx["samples"], ctx["n_sq"]
-    colour, channels, rho, clock, stats = ctx["colour"], ctx["channels"], ctx["rho"], ctx["clock"], ctx["stats"]
-    m_count = direct.shape[0]
-    vpos = np.full(ctx["v_count"], -1, dtype=np.int64)
-    vpos[ctx["bake_ids"]] = np.arange(m_count)
-    tri_rows = vpos[ctx["tris"]]  # every triangle vertex is baked in this mode
-    grey = rho[:, 0]
-    energy_total = float(direct[:, 0].sum())
-    prev = direct
-    ctx["unit_cost"][0] = 1.0 if not ctx["store_ok"] else _STORED_BOUNCE_COST
-
-    for b in range(1, ctx["bounces"] + 1):
-        new = np.zeros((m_count, channels, n_sq) if colour else (m_count, n_sq))
-
-        def gather(rows, hits):
-            counts, prim, u, v = hits
-            offs = np.concatenate([[0], np.cumsum(counts)])
-            for s, e in _receiver_batches(counts, 3 * channels * n_sq):
-                a, z = int(offs[s]), int(offs[e])
-                if z == a:
-                    continue
-                p, uu, vv = prim[a:z], u[a:z].astype(np.float64), v[a:z].astype(np.float64)
-                w0 = np.maximum(0.0, 1.0 - uu - vv)
-                tv = tri_rows[p]
-                shape = (-1,) + (1,) * (prev.ndim - 1)
-                val = (prev[tv[:, 0]] * w0.reshape(shape) + prev[tv[:, 1]] * uu.reshape(shape)
-                       + prev[tv[:, 2]] * vv.reshape(shape))
-                if colour:
-                    val = (val[:, None, :] if val.ndim == 2 else val) * rho[p][:, :, None]
-                else:
-                    val = val * grey[p][:, None]
-                new[rows[s:e]] = _segment_sums(val, counts[s:e]) / samples
-
-        if ctx["store_ok"]:
-            for rows, hits in ctx["hit_store"]:
-                gather(rows, hits)
-                k = rows.size * samples
-                clock.advance(k * _STORED_BOUNCE_COST, 0)
-        else:
-            recast_pass(gather)
-        energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
-        total += new
-        stats.bounces_done = b
-        stats.bounce_energy.append(energy / energy_total if energy_total > 0 else 0.0)
-        if energy <= ctx["min_bounce_fraction"] * energy_total:
-            break
-        energy_total += energy
-        prev = new
+            if self.store_ok:
+                for rows, hits in self.hit_store:
+                    gather(rows, hits)
+                    self.clock.advance(rows.size * samples * _STORED_BOUNCE_COST, 0)
+            else:
+                self._run_pass(True, lambda rows, dirs, result: gather(rows, result[1]))
+            energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
+            total += new
+            stats.bounces_done = b
+            stats.bounce_energy.append(energy / energy_total if energy_total > 0 else 0.0)
+            if energy <= self.min_fraction * energy_total:
+                break
+            energy_total += energy
+            prev = new
 
 
 def _unshadowed_norm(order: int) -> float:
