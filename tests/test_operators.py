@@ -255,8 +255,21 @@ class _Op:
         self.reports.append((set(kind), message))
 
 
+class _Event:
+    """A stand-in event that only has what ``bpy.types.Event`` has (reading more fails)."""
+
+    _FIELDS = set(bpy.types.Event.bl_rna.properties.keys())
+
+    def __init__(self, kind, value="PRESS"):
+        self._values = {"type": kind, "value": value}
+
+    def __getattr__(self, name):
+        assert name in self._FIELDS, f"bpy.types.Event has no attribute {name!r}"
+        return self._values.get(name)
+
+
 def _event(kind, op=None):
-    return types.SimpleNamespace(type=kind, value="PRESS", timer=op._ui.timer if op else None)
+    return _Event(kind)
 
 
 def _modal_op(scene, objects, slice_seconds=0.0, concurrent=False, bake_fn=None):
@@ -296,7 +309,7 @@ def test_modal_bake_runs_in_slices_and_finishes(five):
     for _ in range(10000):
         result = op.modal(bpy.context, _event("TIMER", op))
         results.append(result)
-        if result != {"RUNNING_MODAL"}:
+        if result != {"PASS_THROUGH"}:
             break
         assert op.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}  # navigation goes on
         assert op.modal(bpy.context, _event("X")) == {"RUNNING_MODAL"}  # data edits are held off
@@ -315,7 +328,7 @@ def test_modal_bake_matches_the_blocking_bake_bit_for_bit(five):
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
     blocking = [layout.read_transfer(ob.data)[0] for ob in objects]
     op = _modal_op(scene, objects)
-    while op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}:
+    while op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}:
         pass
     for ob, reference in zip(objects, blocking):
         assert layout.read_transfer(ob.data)[0].tobytes() == reference.tobytes()
@@ -333,13 +346,13 @@ def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, pr
     before = _state(objects)
     op = _modal_op(scene, objects)
     for _ in range(1000):  # slices until the rays are really under way (set-up reports 0 %)
-        assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+        assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}
         if op._job.fraction > 0.0:
             break
     assert 0.0 < op._job.fraction < 1.0  # really mid-bake
     assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
-    result = {"RUNNING_MODAL"}
-    while result == {"RUNNING_MODAL"}:
+    result = {"PASS_THROUGH"}
+    while result == {"PASS_THROUGH"}:
         result = op.modal(bpy.context, _event("TIMER", op))
     assert result == {"CANCELLED"}
     assert op._job.cancelled and op._job.error is None
@@ -357,14 +370,14 @@ def test_concurrent_job_casts_rays_alongside_the_main_thread(five):
     scene.prt.order = 3
     gate, bake_fn = _gated_bake()
     op = _modal_op(scene, objects, concurrent=True, bake_fn=bake_fn)
-    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}
     job = op._job
     assert job.running_alongside and not job.done  # the core runs; the main thread is free
-    assert op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}  # returns at once
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}  # returns at once
     assert layout.read_meta(objects[0].data)["order"] == 2  # nothing written while the core runs
     gate.set()
-    result = {"RUNNING_MODAL"}
-    while result == {"RUNNING_MODAL"}:
+    result = {"PASS_THROUGH"}
+    while result == {"PASS_THROUGH"}:
         result = op.modal(bpy.context, _event("TIMER", op))
     assert result == {"FINISHED"}
     assert [layout.read_transfer(ob.data)[0].tobytes() for ob in objects] == blocking
@@ -381,8 +394,8 @@ def test_esc_while_the_core_runs_alongside_changes_nothing(five):
     assert op._job.running_alongside
     assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
     gate.set()
-    result = {"RUNNING_MODAL"}
-    while result == {"RUNNING_MODAL"}:
+    result = {"PASS_THROUGH"}
+    while result == {"PASS_THROUGH"}:
         result = op.modal(bpy.context, _event("TIMER", op))
     assert result == {"CANCELLED"} and op._job.cancelled
     _assert_same_state(before, _state(objects))
@@ -405,8 +418,8 @@ def test_job_reports_bake_errors_as_one_sentence(five):
     objects[3].data.vertices[0].co.y = math.nan  # RNA clamps inf to FLT_MAX; NaN gets through
     assert math.isnan(objects[3].data.vertices[0].co.y)
     op = _modal_op(scene, objects)
-    result = {"RUNNING_MODAL"}
-    while result == {"RUNNING_MODAL"}:
+    result = {"PASS_THROUGH"}
+    while result == {"PASS_THROUGH"}:
         result = op.modal(bpy.context, _event("TIMER", op))
     assert result == {"CANCELLED"}
     kinds, message = op.reports[-1]
@@ -419,7 +432,7 @@ def test_poll_refuses_a_second_bake_while_one_runs(five):
     op = _modal_op(scene, objects)
     assert not bpy.ops.prt.bake.poll()
     op._job.request_cancel()
-    while op.modal(bpy.context, _event("TIMER", op)) == {"RUNNING_MODAL"}:
+    while op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}:
         pass
     assert bpy.ops.prt.bake.poll()
 

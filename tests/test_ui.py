@@ -2,9 +2,10 @@
 
 Headless there is no window, so no real ``UILayout`` can be made. The panel's ``draw`` is
 called with the real ``bpy.context`` and a recording layout that behaves like a strict
-UILayout: ``prop`` fails on a property the data does not have (Blender would draw an error
-there), ``operator`` fails on an unknown operator and returns the operator's real property
-group so that assigning an unknown or wrongly typed property fails too.
+UILayout: every method, keyword and attribute is checked against UILayout's RNA, ``prop``
+fails on a property the data does not have (Blender would draw an error there), ``operator``
+fails on an unknown operator and returns a stand-in of the operator's properties that refuses
+unknown or wrongly typed ones.
 """
 
 import json
@@ -37,56 +38,75 @@ class _OperatorProperties:
         self._values[name] = value
 
 
+_UI = bpy.types.UILayout.bl_rna
+
+
+def _check_call(name, kw):
+    """The keyword arguments must be parameters of UILayout's real function ``name``."""
+    params = {p.identifier for p in _UI.functions[name].parameters}
+    unknown = set(kw) - params
+    assert not unknown, f"UILayout.{name} has no parameter(s) {sorted(unknown)}"
+    if "icon" in kw:
+        assert kw["icon"] in _ICONS, f"unknown icon {kw['icon']!r}"
+
+
 class RecordingLayout:
-    """A UILayout stand-in that records every call (kind, text/prop/operator, extras)."""
+    """A UILayout stand-in that records every call (kind, text/prop/operator, extras).
+
+    Every method and keyword it accepts is checked against ``bpy.types.UILayout``'s RNA, and so
+    is every attribute set on it."""
 
     def __init__(self, root=None):
-        self.calls = [] if root is None else root.calls
-        self.enabled = True
-        self.active = True
-        self.alert = False
-        self.use_property_split = False
-        self.use_property_decorate = True
+        object.__setattr__(self, "calls", [] if root is None else root.calls)
+        for name, value in (("enabled", True), ("active", True), ("alert", False),
+                            ("use_property_split", False), ("use_property_decorate", True)):
+            setattr(self, name, value)
 
-    def _child(self, kind):
+    def __setattr__(self, name, value):
+        assert name in _UI.properties, f"UILayout has no attribute {name!r}"
+        object.__setattr__(self, name, value)
+
+    def _child(self, kind, kw):
+        _check_call(kind, kw)
         self.calls.append((kind,))
         return RecordingLayout(self)
 
     def row(self, **kw):
-        return self._child("row")
+        return self._child("row", kw)
 
     def column(self, **kw):
-        return self._child("column")
+        return self._child("column", kw)
 
-    def box(self):
-        return self._child("box")
+    def box(self, **kw):
+        return self._child("box", kw)
 
-    def split(self, factor=0.0, **kw):
-        assert 0.0 <= factor <= 1.0
-        return self._child("split")
+    def split(self, **kw):
+        assert 0.0 <= kw.get("factor", 0.0) <= 1.0
+        return self._child("split", kw)
 
     def separator(self, **kw):
+        _check_call("separator", kw)
         self.calls.append(("separator",))
 
-    def label(self, *, text="", icon="NONE"):
-        assert icon in _ICONS, f"unknown icon {icon!r}"
-        self.calls.append(("label", text))
+    def label(self, **kw):
+        _check_call("label", kw)
+        self.calls.append(("label", kw.get("text", "")))
 
     def prop(self, data, prop, **kw):
+        _check_call("prop", kw)
         assert data.bl_rna.properties.get(prop) is not None, f"{data!r} has no property {prop!r}"
-        if "icon" in kw:
-            assert kw["icon"] in _ICONS
         self.calls.append(("prop", prop, self.enabled))
 
-    def operator(self, idname, *, text="", icon="NONE"):
-        assert icon in _ICONS, f"unknown icon {icon!r}"
+    def operator(self, idname, **kw):
+        _check_call("operator", kw)
         props = _OperatorProperties(idname)  # raises for an unknown operator
-        self.calls.append(("operator", idname, text, props))
+        self.calls.append(("operator", idname, kw.get("text", ""), props))
         return props
 
-    def progress(self, *, factor=0.0, type="BAR", text=""):
-        assert 0.0 <= factor <= 1.0 and type in {"BAR", "RING"}
-        self.calls.append(("progress", factor, text))
+    def progress(self, **kw):
+        _check_call("progress", kw)
+        assert 0.0 <= kw.get("factor", 0.0) <= 1.0 and kw.get("type", "BAR") in {"BAR", "RING"}
+        self.calls.append(("progress", kw.get("factor", 0.0), kw.get("text", "")))
 
     # queries
 

@@ -45,8 +45,8 @@ _PASS_THROUGH = {
     "NUMPAD_7", "NUMPAD_8", "NUMPAD_9", "NUMPAD_PERIOD", "NUMPAD_PLUS", "NUMPAD_MINUS",
     "NUMPAD_SLASH", "NUMPAD_ASTERIX", "LEFT_SHIFT", "RIGHT_SHIFT", "LEFT_CTRL", "RIGHT_CTRL",
     "LEFT_ALT", "RIGHT_ALT", "OSKEY",
-    "TIMER", "TIMER0", "TIMER1", "TIMER2", "TIMER_JOBS", "TIMER_AUTOSAVE", "TIMER_REPORT", "TIMERREGION",
-}  # other timers' events (not this bake's) go on to their owners
+    "TIMER0", "TIMER1", "TIMER2", "TIMER_JOBS", "TIMER_AUTOSAVE", "TIMER_REPORT", "TIMERREGION",
+}  # other timers' events go on to their owners
 
 _NOT_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
 
@@ -411,11 +411,11 @@ class PRT_OT_bake(bpy.types.Operator):
         if event.type == "ESC" and event.value == "PRESS":
             job.request_cancel()
             return {"RUNNING_MODAL"}
-        if event.type == "TIMER" and event.timer == self._ui.timer:
+        if event.type == "TIMER":  # ours or another timer's (an Event does not say): step, pass it on
             if job.step():
                 return self._finish(context)
             self._ui.update(job)
-            return {"RUNNING_MODAL"}
+            return {"PASS_THROUGH"}
         if event.type in _PASS_THROUGH:
             return {"PASS_THROUGH"}
         return {"RUNNING_MODAL"}
