@@ -1,4 +1,4 @@
-"""How responsive the modal bake keeps Blender, and what the time slicing costs.
+"""How responsive the UI stays: the modal bake, and the panel's warnings on every redraw.
 
     .venv/bin/python scripts/bench_modal_bake.py [--cuts 150] [--samples 128] [--repeats 3]
 
@@ -12,6 +12,8 @@ Bakes one scene (a grid floor with ``cuts``² quads under a subdivided Suzanne a
   the attributes, and runs alongside it while the core casts rays. Reported: the longest and
   the median time one timer event holds the main thread (what the viewport feels), the hold
   summed over events against the blocking bake, and the wall time against the blocking bake.
+* panel: ``warnings.collect`` (every check, what a redraw would cost without the cache) against
+  ``warnings.cached`` when nothing changed (what a redraw costs), on the baked scene.
 """
 
 from __future__ import annotations
@@ -85,6 +87,20 @@ def main(argv=None) -> int:
             steps_median.append(statistics.median(durations))
             worker.append(sum(durations))
             counts.append(len(durations))
+        from prt_addon.blender import warnings
+
+        bpy.context.view_layer.update()
+        full, reuse = [], []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            warnings.collect(scene)
+            full.append(time.perf_counter() - t0)
+        warnings.invalidate()
+        warnings.cached(scene)
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            warnings.cached(scene)
+            reuse.append(time.perf_counter() - t0)
     finally:
         prt_addon.unregister()
 
@@ -100,6 +116,8 @@ def main(argv=None) -> int:
     print(f"| modal | median hold per event | {1000 * statistics.median(steps_median):.0f} ms |")
     print(f"| modal | main-thread hold, summed / blocking time | {statistics.median(worker) / block:.3f} |")
     print(f"| modal | wall time / blocking time | {statistics.median(wall) / block:.3f} |")
+    print(f"| panel | all warning checks (no cache) | {1000 * statistics.median(full):.1f} ms |")
+    print(f"| panel | warnings per redraw, nothing changed | {1000 * statistics.median(reuse):.2f} ms |")
     print(f"command: .venv/bin/python scripts/bench_modal_bake.py --cuts {args.cuts} "
           f"--samples {args.samples} --order {args.order} --repeats {args.repeats}")
     return 0
