@@ -466,6 +466,27 @@ def test_undo_after_bake_restores_previous_bake_and_redo_reapplies(five):
     assert layout.read_meta(bpy.data.objects[names[0]].data)["order"] == 2
 
 
+def test_undo_and_redo_with_the_preview_on(five):
+    scene, objects = five
+    names = [ob.name for ob in objects]
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="SELECTED") == {"FINISHED"}
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    bpy.ops.ed.undo_push(message="preview on")
+    first = [layout.read_transfer(bpy.data.objects[n].data)[0].tobytes() for n in names]
+    scene.prt.order = 2
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="SELECTED") == {"FINISHED"}
+    bpy.context.view_layer.update()
+    bpy.ops.ed.undo()
+    bpy.context.view_layer.update()  # the preview's handlers run on the restored data
+    assert [layout.read_transfer(bpy.data.objects[n].data)[0].tobytes() for n in names] == first
+    assert all(" PRT " in bpy.data.objects[n].material_slots[0].material.name for n in names)
+    bpy.ops.ed.redo()
+    bpy.context.view_layer.update()
+    assert layout.read_meta(bpy.data.objects[names[0]].data)["order"] == 2
+    assert bpy.context.scene.prt.preview
+
+
 def test_undo_of_the_first_bake_removes_it(five):
     _scene, objects = five
     names = [ob.name for ob in objects]
