@@ -82,7 +82,8 @@ def _excluded(ob) -> bool:
 def _ignored_message(ignored) -> str:
     shown = ", ".join(f"'{name}'" for name in ignored[:5])
     more = f" and {len(ignored) - 5} more" if len(ignored) > 5 else ""
-    return f"Ignored {len(ignored)} object(s) that are not meshes: {shown}{more}"
+    return (f"Ignored {len(ignored)} object(s) that are not meshes: {shown}{more} (only meshes store a "
+            f"bake; visible curves, text and metaballs still cast shadows)")
 
 
 def format_seconds(seconds: float) -> str:
