@@ -1,9 +1,10 @@
 """The "PRT" tab of the 3D viewport's sidebar (N panel).
 
 One panel, top to bottom: bake settings, the bake buttons (or the running bake's progress),
-the preview toggle and Add PRT Light, the last bake's figures, the band-limit figure per light
-(``preview.band_limit_report``),
-the ray backend in use, and the warnings (a coarse mesh gets a one-click Subdivide button).
+the preview toggle and Add PRT Light, the active object's exclusion, the last bake's figures and
+the ray backend in use, the band-limit figure per light (``preview.band_limit_report``), and
+the warnings (``warnings.cached``; a coarse mesh gets a one-click Subdivide button). A
+depsgraph handler registered here tells the warnings when geometry changed.
 """
 
 from __future__ import annotations
@@ -44,13 +45,6 @@ def last_bake(scene) -> dict:
     except ValueError:
         return {}
     return data if isinstance(data, dict) else {}
-
-
-def _number(value, fmt: str) -> str:
-    try:
-        return format(float(value), fmt)
-    except (TypeError, ValueError):
-        return str(value)
 
 
 def bake_figures(data: dict) -> list[tuple[str, str]]:
