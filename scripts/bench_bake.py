@@ -11,7 +11,7 @@ Run from the repository root::
 (b) RMS transfer error at equal rays per receiver against a 32768-sample reference on a floor
     under a sphere at order 4: the seed's estimator (uniform sphere directions, one shared set for
     all vertices, no control variate; its below-horizon directions count in its budget) against
-    this bake (cosine R2 lattice, per-receiver shift, blended control variate).
+    this bake (cosine Fibonacci lattice, per-receiver shift, blended control variate).
 (c) Peak resident memory (``resource.getrusage``) of a 1M-vertex order-4 256-sample shadowed bake,
     run in a fresh subprocess.
 
@@ -98,7 +98,7 @@ def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18):
     centre = 0.5 * (lo + hi)
     eps = RAY_OFFSET_REL * float(np.linalg.norm(hi - lo))
     assert math.isclose(eps, stats.ray_offset)
-    lattice = sampling.r2_lattice(samples)
+    lattice = sampling.fibonacci_lattice(samples)
     ids = np.arange(p.shape[0])
     step = max(1, chunk // samples)
     for s in range(0, ids.size, step):

@@ -39,22 +39,22 @@ def test_directions_are_unit_and_above_the_surface():
 
 
 def test_density_is_cosine_weighted():
-    # Under the density cos/π the mean of y_i is the clamped-cosine transfer; the R2 lattice
-    # reaches it at ~S^-1: 5e-3 relative mean error at 1024 samples (measured 5.4e-3 on random
-    # normals at order 4), far below the 1/sqrt(S) = 3 % of an i.i.d. set.
+    # Under the density cos/π the mean of y_i is the clamped-cosine transfer; the shifted lattice
+    # reaches it at ~S^-1: measured 2.5e-3 mean, 5.4e-3 worst relative error at 1024 samples on
+    # random normals at order 4, far below the 1/sqrt(S) = 3 % of an i.i.d. set.
     n = _normals(300)
     d = sampling.cosine_directions(n, np.arange(n.shape[0]), 1024, seed=7)
     mean = sh.eval_basis(d, 4).mean(axis=1)
     exact = sh.clamped_cosine_coeffs(n, 4)
     rel = np.linalg.norm(mean - exact, axis=1) / np.linalg.norm(exact[0])
-    assert rel.mean() < 8e-3
-    assert rel.max() < 2e-2
+    assert rel.mean() < 4e-3
+    assert rel.max() < 1e-2
 
 
 def test_lattice_is_low_discrepancy_compared_with_random():
     # Star discrepancy proxy: the worst error of anchored-box counts over a grid of boxes.
     s = 1024
-    pts = sampling.r2_lattice(s)
+    pts = sampling.fibonacci_lattice(s)
     rng = np.random.default_rng(0)
     rnd = rng.random((s, 2))
     edges = np.linspace(0.05, 1.0, 20)
@@ -90,4 +90,4 @@ def test_hash_uniform_is_uniform():
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True, "8"])
 def test_bad_sample_counts_are_refused(bad):
     with pytest.raises(ValueError, match="sample count"):
-        sampling.r2_lattice(bad)
+        sampling.fibonacci_lattice(bad)

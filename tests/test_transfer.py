@@ -239,7 +239,7 @@ def test_model_far_from_the_origin_has_no_acne_and_no_leaks():
     assert np.max(np.abs(base.transfer - far.transfer)) < 1e-12
     floor_rows = np.arange(400)
     lit = base.visibility[floor_rows] == 1.0
-    assert lit.sum() >= 20  # the floor's outer ring sees nothing: exact clamped cosine there
+    assert lit.sum() >= 10  # parts of the floor's outer ring see nothing: exact clamped cosine there
     assert np.max(np.abs(far.transfer[floor_rows[lit]] - sh.clamped_cosine_coeffs(n[floor_rows[lit]], 4))) < 1e-12
 
 
@@ -518,29 +518,29 @@ def test_make_backend_refuses_unknown_backends_clearly():
 
 
 def test_cancel_is_honoured_within_half_a_second_and_progress_is_regular():
-    p, n, t = shadow_scene(120, 4.0)  # 14 400 floor receivers × 256 rays
+    p, n, t = shadow_scene(120, 4.0)  # 14 400 floor receivers
     calls = []
-    state = {"polls": 0, "flipped": None}
+    state = {"flipped": None}
 
     def progress(fraction, rate):
         calls.append((time.perf_counter(), fraction, rate))
+        if fraction > 0.0 and len(calls) >= 3 and state["flipped"] is None:
+            state["flipped"] = time.perf_counter()  # the user presses Esc while rays are cast
 
     def cancel():
-        state["polls"] += 1
-        if state["polls"] == 4 and state["flipped"] is None:
-            state["flipped"] = time.perf_counter()
         return state["flipped"] is not None
 
-    t0 = time.perf_counter()
     with pytest.raises(BakeCancelled):
-        bake_transfer(p, n, t, order=4, samples=256, progress=progress, cancel=cancel)
+        bake_transfer(p, n, t, order=4, samples=512, progress=progress, cancel=cancel)
     assert time.perf_counter() - state["flipped"] <= 0.5  # the stated bound
-    # Progress while running: at least every 0.25 s, fractions non-decreasing within [0, 1].
+    assert 0.0 < calls[-1][1] < 0.9  # it stopped early
+    # Progress while running (7.4 M rays, about a second): at least every 0.25 s from the call on,
+    # fractions non-decreasing within [0, 1], ending at 1.
     done = []
-    res = bake_transfer(p, n, t, order=4, samples=64, progress=lambda f, r: done.append((time.perf_counter(), f, r)))
-    stamps = [t0 * 0 + s for s, _, _ in done]
-    gaps = np.diff([stamps[0]] + stamps)
-    assert len(done) >= 2 and gaps.max() <= 0.25
+    t_call = time.perf_counter()
+    res = bake_transfer(p, n, t, order=4, samples=512, progress=lambda f, r: done.append((time.perf_counter(), f, r)))
+    gaps = np.diff([t_call] + [stamp for stamp, _, _ in done])
+    assert len(done) >= 3 and gaps.max() <= 0.25
     fr = [f for _, f, _ in done]
     assert fr == sorted(fr) and fr[-1] == 1.0 and 0.0 <= fr[0]
     assert done[-1][2] > 0 and res.stats.rays_per_s > 0

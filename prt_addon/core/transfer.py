@@ -3,7 +3,7 @@
 Transfer (albedo kept out) is ``T_i(p) = (1/π) ∫ V(p,ω) max(0, n·ω) y_i(ω) dω``; shading is
 ``L_out = ρ · max(0, Σ L_i T_i)``.
 
-Estimator (SHADOWED): cosine-weighted R2 directions with a per-receiver shift
+Estimator (SHADOWED): cosine-weighted Fibonacci-lattice directions with a per-receiver shift
 (``core.sampling``); under the density ``cos θ/π`` the integrand is ``V·y_i``. Two unbiased forms
 are combined per receiver by its occluded fraction ``p``::
 
@@ -11,8 +11,8 @@ are combined per receiver by its occluded fraction ``p``::
     B = (1/S) Σ_{free ω} y(ω)
     T = (1 − w)·A + w·B,   w = clip((p − 0.4) / 0.2, 0, 1)
 
-``A − B`` is the lattice's quadrature error of the clamped cosine (measured 2 % of its norm at 256
-samples, 23 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
+``A − B`` is the lattice's quadrature error of the clamped cosine (measured 1 % of its norm at 256
+samples, 13 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
 An unoccluded receiver (``p = 0``) is exact at any sample count, a fully enclosed one (``p = 1``)
 is exactly zero, and only rays of the smaller set are evaluated outside the blend band. Because
 ``w`` is read from the same rays the blend has a second-order bias (a product of two lattice
@@ -567,7 +567,7 @@ class _Bake:
         self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, 4.0 * self.eps, clock.tick)
         clock.tick()
         self.tri_unit = self.unit[tris]  # (T, 3, 3) for the front-face test
-        self.lattice = sampling.r2_lattice(self.samples)
+        self.lattice = sampling.fibonacci_lattice(self.samples)
         # The next chunk's rays are generated (and the last one's accumulated) while the backend
         # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
         if getattr(self.rb, "concurrent", False):
