@@ -578,6 +578,16 @@ def test_zero_normals_get_zero_transfer_and_are_counted():
     assert np.all(res.transfer[[0, 5]] == 0.0) and np.all(np.isfinite(res.transfer))
 
 
+def test_empty_and_repeated_receiver_lists():
+    p, n, t = shadow_scene(6, 2.0)
+    none = bake_transfer(p, n, t, order=3, samples=16, receivers=np.array([], dtype=np.int64))
+    assert none.transfer.shape == (0, 9) and none.stats.rays == 0
+    twice = bake_transfer(p, n, t, order=3, samples=16, receivers=np.array([7, 3, 7]))
+    once = bake_transfer(p, n, t, order=3, samples=16, receivers=np.array([3, 7]))
+    assert np.array_equal(twice.transfer[[0, 2]], once.transfer[[1, 1]])
+    assert np.array_equal(twice.transfer[1], once.transfer[0])
+
+
 def test_unshadowed_needs_no_rays_and_no_backend():
     p, n, t = shadow_scene(6, 2.0)
 

@@ -503,6 +503,7 @@ class _Bake:
         self.chunk_rays = 1 << 15
         self.hit_store = []
         self.ahead = None
+        self.own_backend = False
 
     # ----------------------------------------------------------------- driver
 
@@ -521,6 +522,8 @@ class _Bake:
         finally:
             if self.ahead is not None:
                 self.ahead.shutdown(wait=True)
+            if self.own_backend:
+                self.rb.close()
         return self._finish(total)
 
     def _finish(self, total) -> TransferBake:
@@ -550,6 +553,7 @@ class _Bake:
         self.eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
         self.stats.ray_offset = self.eps
         clock.tick()
+        self.own_backend = backend is None
         if backend is None:
             shift = self.centre
             self.rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick)
