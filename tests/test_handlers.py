@@ -51,8 +51,10 @@ def test_skip_when_nothing_changed_and_values_path(addon):
     lamp.location.z += 0.5
     assert "writes" in update()  # DISTANT: the per-object projection is rewritten
     assert handlers.sync(scene) == "skip"
-    scene.prt.light_model = "LOCAL"  # a Python property write tags nothing: sync directly
-    assert handlers.sync(scene) == "rebuild"  # the group changes (one Point-light slot)
+    rebuilds = handlers.stats["rebuilds"]
+    scene.prt.light_model = "LOCAL"  # the property's update syncs: the group changes
+    assert handlers.stats["rebuilds"] == rebuilds + 1
+    assert handlers.sync(scene) == "skip"
     lamp.location.z += 0.5
     assert "writes" not in update()  # LOCAL: drivers carry Point lights, no Python work
     assert handlers.sync(scene) == "skip"
@@ -201,7 +203,7 @@ def test_live_cpu_preview_for_every_object(addon):
 
     scene = addon
     ob, _, (lamp,) = preview_scene(bpy, scene, 4, "LOCAL", 1, subdiv=4)
-    scene["prt_cpu_preview"] = True
+    scene.prt.cpu_preview = True
     scene.prt.preview = True
     bpy.context.view_layer.update()
 
@@ -216,6 +218,5 @@ def test_live_cpu_preview_for_every_object(addon):
     bpy.context.view_layer.update()
     np.testing.assert_allclose(stored(), preview.cpu_shade(scene, ob), rtol=1e-6)
     assert ob.material_slots[0].material.node_tree.nodes.get(preview.GROUP_NODE) is not None  # GPU too
-    del scene["prt_cpu_preview"]
-    handlers.sync(scene)
+    scene.prt.cpu_preview = False  # its update syncs the preview
     assert preview.CPU_ATTRIBUTE not in ob.data.attributes

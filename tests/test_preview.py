@@ -517,7 +517,7 @@ def test_coloured_transfer_and_window_in_nodes(addon, order, window):
 
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, order, "LOCAL", 2, with_world=True)
-    scene["prt_window"] = window
+    scene.prt.window = window.upper()
     fields = [affine_transfer(order, seed=s) for s in (1, 2, 3)]
     p = vertex_positions(ob)
     layout.write_transfer(ob.data, np.stack([f(p) * (0.6 + 0.2 * k) for k, f in enumerate(fields)], axis=1),

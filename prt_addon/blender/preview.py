@@ -21,7 +21,7 @@ How it is wired (docs/shading.md has the user-facing version):
   not fit, the object falls back to the **CPU preview**: the same maths in numpy written to the
   colour attribute ``prt_shaded`` (any order) and emitted from there; a message names the object
   and order. ``refresh(scene, cpu_all=True)`` writes ``prt_shaded`` for every baked object once;
-  ``scene["prt_cpu_preview"] = True`` keeps it live for all of them (Solid mode, exports).
+  ``scene.prt.cpu_preview = True`` keeps it live for all of them (Solid mode, exports).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ messages: dict[str, str] = {}
 def _settings(scene):
     prt = getattr(scene, "prt", None)
     model = str(getattr(prt, "light_model", "LOCAL")) if prt is not None else "LOCAL"
-    window = str(scene.get("prt_window", "none")).lower()
+    window = str(getattr(prt, "window", "NONE")).lower() if prt is not None else "none"
     return model, window
 
 
@@ -769,8 +769,9 @@ def _preview_materials(ob):
 
 
 def cpu_for_all(scene) -> bool:
-    """True when ``scene["prt_cpu_preview"]`` asks for a live CPU preview of every baked object."""
-    return bool(scene.get("prt_cpu_preview", False))
+    """True when ``scene.prt.cpu_preview`` asks for a live CPU preview of every baked object."""
+    prt = getattr(scene, "prt", None)
+    return bool(getattr(prt, "cpu_preview", False))
 
 
 def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None) -> int:

@@ -12,6 +12,13 @@ def _preview_update(self, context):
     preview.set_enabled(self.id_data, self.preview)
 
 
+def _shading_update(self, context):
+    """A setting the preview reads changed: bring the preview up to date (no-op when off)."""
+    from . import handlers
+
+    handlers.sync(self.id_data)
+
+
 class PRTSceneSettings(bpy.types.PropertyGroup):
     order: IntProperty(
         name="Order",
@@ -59,6 +66,31 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
             ("DISTANT", "Distant", "Classic PRT: one projection per object per frame at its centre"),
         ),
         default="LOCAL",
+        update=_shading_update,
+    )
+    window: EnumProperty(
+        name="Window",
+        description=(
+            "Per-band ringing suppression of the lights' SH: removes the negative lobes a small "
+            "light has at low order, but blurs it (the error report measures it as a net loss, "
+            "so it is off by default)"
+        ),
+        items=(
+            ("NONE", "None", "Exact band-limited lights"),
+            ("HANNING", "Hanning", "σ_l = (1 + cos(π l / n)) / 2"),
+            ("LANCZOS", "Lanczos", "σ_l = sinc(l / n)"),
+        ),
+        default="NONE",
+        update=_shading_update,
+    )
+    cpu_preview: BoolProperty(
+        name="CPU Preview",
+        description=(
+            "Also write the PRT shading into the colour attribute 'prt_shaded' of every baked "
+            "object, kept live (for Solid mode, exports and orders above EEVEE's limit)"
+        ),
+        default=False,
+        update=_shading_update,
     )
     seed: IntProperty(
         name="Seed",

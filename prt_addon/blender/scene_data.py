@@ -258,8 +258,15 @@ _BASE_COLOR_INPUTS = {"ShaderNodeBsdfPrincipled": "Base Color", "ShaderNodeBsdfD
 
 
 def material_albedo(material, notes: list | None = None) -> np.ndarray:
-    """Linear RGB albedo in [0, 1] of ``material`` (None → 0.8 grey); appends notes/warnings."""
+    """Linear RGB albedo in [0, 1] of ``material`` (None → 0.8 grey); appends notes/warnings.
+
+    A PRT preview copy stands for the user's material behind it (its output is the PRT
+    emission, not the BSDF), so re-baking with the preview on reads the same albedo.
+    """
+    from .preview import original_material
+
     notes = notes if notes is not None else []
+    material = original_material(material)
     if material is None:
         return np.full(3, DEFAULT_ALBEDO)
     rgb = None

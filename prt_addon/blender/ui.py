@@ -124,6 +124,8 @@ class PRT_PT_panel(bpy.types.Panel):
         sub.enabled = settings.transfer == "INTERREFLECTED"
         sub.prop(settings, "bounces")
         col.prop(settings, "light_model")
+        col.prop(settings, "window")
+        col.prop(settings, "cpu_preview")
         col.prop(settings, "seed")
 
         layout.separator()
