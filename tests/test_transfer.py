@@ -184,6 +184,21 @@ def test_degenerate_triangles_and_duplicate_vertices_stay_finite():
         assert res.stats.rays > 0
 
 
+def test_flipped_normals_and_non_manifold_edges():
+    # A closed sphere whose normals point inwards: every vertex looks into the sphere and gets
+    # exactly zero (not the outside's unshadowed light).
+    p, n, t = uv_sphere(24, 12, 0.5, (0.0, 0.0, 0.0))
+    flipped = bake_transfer(p, -n, t, order=4, samples=64)
+    assert flipped.stats.skipped_receivers == 0 and np.all(flipped.transfer == 0.0)
+    # Three fins sharing one edge (a non-manifold edge) on a floor: finite everywhere, and the
+    # floor's vertices between the fins are shadowed.
+    fins = [quad_grid(4, (0.0, 0.0, 0.0), (c, s_, 0.0), (0.0, 0.0, 1.0))
+            for c, s_ in ((1.0, 0.0), (-0.5, 0.866), (-0.5, -0.866))]
+    p, n, t = merge(floor(9, 3.0), *fins)
+    res = bake_transfer(p, n, t, order=3, samples=64)
+    assert np.all(np.isfinite(res.transfer)) and res.visibility[:81].min() < 0.9
+
+
 def test_floor_beside_a_big_wall_matches_half_hemisphere_visibility():
     p, n, t, recv = wall_scene(count=40)
     for order, samples in ((4, 64), (4, 1024), (16, 256)):

@@ -37,7 +37,7 @@ re-casts the same (deterministic) rays. Bouncing stops when a bounce adds less t
 Geometry: positions are world-space; the core re-centres them in float64 on the scene's bounding
 box before the float32 cast for the ray backend, and offsets every ray origin along its unit
 normal by ``ε = RAY_OFFSET_REL × scene diagonal``, so the result is scale-invariant and holds far
-from the origin. The origin also moves up to ``4ε`` along the tangent plane towards the centroid of
+from the origin. The origin also moves up to ``ε`` along the tangent plane towards the centroid of
 the vertex's own triangles: a vertex on a mesh boundary that touches another surface (a floor's edge
 at the foot of a wall, two walls meeting in a corner) then sees the limit from inside its own face
 (the wall blocks one half-space, the other is free) instead of starting its rays on the other
@@ -275,34 +275,32 @@ def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
 
 
 def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
-    """Tangential origin offsets (V, 3): towards the area-weighted centroid of each vertex's
-    triangles, scaled so a boundary vertex moves about ``reach`` and never more than a quarter of
-    the way to the centroid (the local size is the RMS size of the adjacent triangles)."""
+    """Tangential origin offsets (V, 3) towards the area-weighted centroid of each vertex's
+    triangles, ``min(reach, distance / 4)`` long: a boundary vertex moves ``reach``, a vertex inside
+    a regular mesh (centroid on itself) does not move."""
     v_count = p.shape[0]
-    acc = np.zeros(5 * v_count)  # per vertex: Σ area, Σ area², Σ area · centroid (3)
+    acc = np.zeros(4 * v_count)  # per vertex: Σ area, Σ area · centroid (3)
     step = 1 << 16
-    lanes = np.arange(5)
+    lanes = np.arange(4)
     for s in range(0, tris.shape[0], step):
         if poll is not None:
             poll()
         tt = tris[s : s + step]
         a, b, c = p[tt[:, 0]], p[tt[:, 1]], p[tt[:, 2]]
         area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        w = np.empty((tt.shape[0], 5))
+        w = np.empty((tt.shape[0], 4))
         w[:, 0] = area
-        w[:, 1] = area * area
-        w[:, 2:] = (a + b + c) * (area / 3.0)[:, None]
-        slot = (tt.T[:, :, None] * 5 + lanes).ravel()  # the three corners of every triangle
-        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=5 * v_count)
-    acc = acc.reshape(v_count, 5)
-    wsum = acc[:, 0]
-    has = wsum > 0.0
+        w[:, 1:] = (a + b + c) * (area / 3.0)[:, None]
+        slot = (tt.T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
+        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * v_count)
+    acc = acc.reshape(v_count, 4)
+    has = acc[:, 0] > 0.0
     out = np.zeros((v_count, 3))
-    d = acc[has, 2:] / wsum[has, None] - p[has]
+    d = acc[has, 1:] / acc[has, :1] - p[has]
     nn = n[has]
     d -= np.einsum("ij,ij->i", d, nn)[:, None] * nn
-    size = np.sqrt(acc[has, 1] / wsum[has])  # √(area-weighted mean area) ~ edge length / √2
-    scale = np.minimum(0.25, reach / np.where(size > 0.0, size, np.inf))
+    dist = np.linalg.norm(d, axis=1)
+    scale = np.minimum(0.25, reach / np.where(dist > 0.0, dist, np.inf))
     out[has] = d * scale[:, None]
     return out
 
@@ -568,7 +566,7 @@ class _Bake:
         clock.tick()
         self.stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
         self.rel_pos = pos - shift
-        self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, 4.0 * self.eps, clock.tick)
+        self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
         self.tri_unit = self.unit[tris]  # (T, 3, 3) for the front-face test
         self.lattice = sampling.fibonacci_lattice(self.samples)
