@@ -5,7 +5,8 @@ A *RayBackend* is any object with
 * ``name: str`` — ``"embreex"`` here, ``"bvhtree"`` for the Blender fallback in
   ``prt_addon/blender/bvh_backend.py``;
 * ``occluded(origins, dirs) -> (K,) bool`` — True where the ray from ``origins[k]`` along
-  ``dirs[k]`` hits any triangle at distance ``0 < t < inf``;
+  ``dirs[k]`` hits any triangle at a distance ``t ≥ 0`` (embree's ``tnear`` is 0, so a surface
+  through the origin may count: callers offset their origins);
 * ``intersect(origins, dirs) -> (prim, u, v)`` — the closest hit: ``prim`` (K,) int32 triangle
   index into the ``triangle_vertices`` the backend was built from (``-1`` = miss), ``u``, ``v``
   (K,) float32 barycentrics, the hit point being ``(1-u-v)·v0 + u·v1 + v·v2``.
@@ -20,6 +21,12 @@ are unit length when they come from ``core.sampling``. Triangles are two-sided f
 ``bake_transfer`` builds its backend through a *factory* ``make(triangle_vertices) -> RayBackend``
 so that it can hand the factory scene coordinates re-centred in float64 before the float32 cast
 (this keeps precision at coordinates far from the origin). ``make_backend`` is such a factory.
+
+embreex semantics (checked on a one-triangle scene): ``EmbreeScene.run(o, d, query='OCCLUDED')``
+returns the blocking geometry's id (≥ 0) or -1; ``run(o, d, output=1)`` returns a dict with
+``primID``, ``geomID`` (-1 on a miss), ``u``, ``v`` (``u`` weights the second vertex), ``tfar`` and
+``Ng``. Each call is one thread and releases the GIL; the scene's BVH is built inside the first
+call, which holds the GIL.
 """
 
 from __future__ import annotations

@@ -88,7 +88,8 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice
     """Cosine-weighted directions about unit ``normals`` (R, 3) → float32 (R, S, 3).
 
     ``ids`` (R,) are the receivers' global indices (they select the shift); ``lattice`` may pass a
-    precomputed ``fibonacci_lattice(samples)``. Every direction has ``n·ω > 0`` before the float32 cast.
+    precomputed ``fibonacci_lattice(samples)``. Per-ray work is float32; every direction has
+``n·ω ≥ 2.4e-4`` (up to float32 round-off of the frame).
     """
     n = np.asarray(normals, dtype=np.float64)
     if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
