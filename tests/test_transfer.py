@@ -211,7 +211,7 @@ def test_floor_beside_a_big_wall_matches_half_hemisphere_visibility():
         # ... and no bias: the mean over 40 independent shifts within 3 standard errors of a mean.
         mean_err = np.linalg.norm(res.transfer.mean(axis=0) - exact)
         assert mean_err <= 3 * math.sqrt(np.mean(res.stderr**2) / recv.size)
-        assert abs(res.visibility.mean() - 0.5) < 0.02
+        assert abs(res.visibility.mean() - 0.5) < 0.02  # a binomial mean of 40 × 64 rays: σ = 0.01
 
 
 def test_floor_edge_at_the_foot_of_a_wall_sees_the_free_half_space():
