@@ -100,25 +100,25 @@ class BakeCancelled(Exception):
 class BakeStats:
     """What a bake did. Times in seconds; errors relative to the unoccluded transfer's norm."""
 
-    kind: str
+    kind: str  #: the transfer kind baked
     order: int
-    samples: int
-    backend: str
-    receivers: int
-    skipped_receivers: int = 0
-    degenerate_receivers: int = 0
-    baked_vertices: int = 0
-    rays: int = 0
+    samples: int  #: rays per receiver
+    backend: str  #: "embreex", "bvhtree", … or "none" when no ray was needed
+    receivers: int  #: rows returned
+    skipped_receivers: int = 0  #: receivers the skip rule gave exact unshadowed transfer, no rays
+    degenerate_receivers: int = 0  #: receivers with a zero-length normal (zero transfer)
+    baked_vertices: int = 0  #: vertices baked (INTERREFLECTED also bakes every triangle vertex)
+    rays: int = 0  #: rays cast, re-cast bounces included
     seconds: float = 0.0
     rays_per_s: float = 0.0
-    stderr_mean_rel: float = 0.0
-    stderr_max_rel: float = 0.0
+    stderr_mean_rel: float = 0.0  #: mean over receivers of the direct transfer's standard error
+    stderr_max_rel: float = 0.0  #: its maximum
     bounces_done: int = 0
-    bounce_energy: list = field(default_factory=list)
-    channels: int = 1
-    chunk_memory_bytes: int = 0
-    ray_offset: float = 0.0
-    hits_stored: bool = False
+    bounce_energy: list = field(default_factory=list)  #: per bounce, its uniform-light energy / total so far
+    channels: int = 1  #: 1 (grey albedo or no bounces) or 3
+    chunk_memory_bytes: int = 0  #: bound on one chunk's temporaries (``chunk_memory_bound``)
+    ray_offset: float = 0.0  #: ε, the origin offset along the normal (world units)
+    hits_stored: bool = False  #: interreflection kept first-pass hits (else re-cast per bounce)
 
 
 @dataclass
