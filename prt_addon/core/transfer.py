@@ -41,8 +41,10 @@ from the origin. The origin also moves up to ``ε`` along the tangent plane towa
 the vertex's own triangles: a vertex on a mesh boundary that touches another surface (a floor's edge
 at the foot of a wall, two walls meeting in a corner) then sees the limit from inside its own face
 (the wall blocks one half-space, the other is free) instead of starting its rays on the other
-surface, where a hit at distance 0 would count or not by round-off. On the inside of a regular mesh
-the centroid is the vertex itself and nothing moves. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
+surface, where a hit at distance 0 would count or not by round-off. Only boundary vertices move
+(an edge used by one triangle, or by three or more): inside a mesh the tangential move is not
+needed, and where a smooth mesh folds sharply (Suzanne's chin and eyelids) it would slip the
+origin under the neighbouring faces and black the vertex out. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
 gets the exact unshadowed transfer with no rays (a lone convex object bakes with zero rays).
 Receivers with a zero-length normal get zero transfer (counted as ``degenerate_receivers``).
 """
@@ -274,10 +276,25 @@ def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
 # --------------------------------------------------------------------------- helpers
 
 
+def _boundary_vertices(tris, v_count: int) -> np.ndarray:
+    """(V,) bool: vertices on an edge that is not shared by exactly two triangles.
+
+    Around an interior vertex of a manifold fan every neighbour appears in exactly two of its
+    triangles, so the XOR of the neighbours' random 64-bit tags over the fan cancels to 0; an
+    open or non-manifold edge leaves its tags in (a false 0 has probability ~2^-64). O(T), no
+    sort: 0.1 s for 2M triangles.
+    """
+    tag = np.random.default_rng(0x5EED).integers(1, 1 << 62, size=v_count, dtype=np.int64)
+    acc = np.zeros(v_count, dtype=np.int64)
+    for k in range(3):
+        np.bitwise_xor.at(acc, tris[:, k], tag[tris[:, (k + 1) % 3]] ^ tag[tris[:, (k + 2) % 3]])
+    return acc != 0
+
+
 def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
-    """Tangential origin offsets (V, 3) towards the area-weighted centroid of each vertex's
-    triangles, ``min(reach, distance / 4)`` long: a boundary vertex moves ``reach``, a vertex inside
-    a regular mesh (centroid on itself) does not move."""
+    """Tangential origin offsets (V, 3) towards the area-weighted centroid of each boundary
+    vertex's triangles, ``min(reach, distance / 4)`` long; vertices inside a mesh (see
+    ``_boundary_vertices``) do not move."""
     v_count = p.shape[0]
     acc = np.zeros(4 * v_count)  # per vertex: Σ area, Σ area · centroid (3)
     step = 1 << 16
@@ -294,7 +311,7 @@ def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
         slot = (tt.T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
         acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * v_count)
     acc = acc.reshape(v_count, 4)
-    has = acc[:, 0] > 0.0
+    has = (acc[:, 0] > 0.0) & _boundary_vertices(tris, v_count)
     out = np.zeros((v_count, 3))
     d = acc[has, 1:] / acc[has, :1] - p[has]
     nn = n[has]
