@@ -42,7 +42,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRANSFERS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 SUMMARY_VERSION = 1
-SHARD_VERSION = 1
+SHARD_VERSION = 2
 BLEND_MAGICS = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")  # raw, gzip, zstd
 
 
@@ -387,7 +387,7 @@ def bake_file(addon, path, out, args, label) -> dict:
     bar = ProgressBar(label)
     try:
         if args.shard:
-            entry = bake_shard(addon, scene, objects, settings, args.shard, path, out, bar)
+            entry = bake_shard(bake, scene, objects, args.shard, path, out, bar)
         else:
             report = bake.bake_objects(scene, objects, progress=bar)
             entry = {"objects": [dict(vars(o)) for o in report.objects], "notes": report.notes}
@@ -402,7 +402,7 @@ def bake_file(addon, path, out, args, label) -> dict:
         bar.done()
     entry = {"input": path, "output": out, "scene": scene.name, "settings": settings, **entry}
     entry["seconds"] = time.perf_counter() - t0
-    entry["rays"] = sum(o["rays"] for o in entry["objects"])
+    entry.setdefault("rays", sum(o["rays"] for o in entry.get("objects", ())))
     return entry
 
 
@@ -431,72 +431,29 @@ def shard_rows(pieces, index, count):
     return out
 
 
-def bake_shard(addon, scene, objects, settings, shard, path, out, bar) -> dict:
-    """Bake this shard's receivers with exactly the inputs ``bake_objects`` uses; write an .npz.
+def _shard_header(path, scene, prepared, index, count):
+    """What identifies the bake a shard belongs to (every shard of one bake has the same)."""
+    return {"version": SHARD_VERSION, "input": path, "input_sha256": file_digest(path),
+            "scene": scene.name, "index": index, "count": count, "settings": prepared.settings,
+            "objects": [p.name for p in prepared.arrays.objects],
+            "object_rows": [int(len(p.rows)) for p in prepared.arrays.objects]}
 
-    Like ``bake_objects``, SHADOWED/UNSHADOWED bake object by object and INTERREFLECTED in one
-    pass (its bounces need every vertex); per-receiver values do not depend on the other
-    receivers of a call, so the merged rows equal an unsharded bake bit for bit.
+
+def bake_shard(bake, scene, objects, shard, path, out, bar) -> dict:
+    """Compute this shard's receivers with exactly the inputs ``bake_objects`` uses; write an .npz.
+
+    ``prepare_bake`` + ``compute_bake(rows=...)``: a receiver's values do not depend on the
+    other receivers of a call, so the merged rows equal an unsharded bake bit for bit.
     """
-    from importlib import import_module
-
-    bake = import_module(f"{addon.__name__}.blender.bake")
-    scene_data = import_module(f"{addon.__name__}.blender.scene_data")
-    transfer_mod = import_module(f"{addon.__name__}.core.transfer")
-    config = bake.resolve_settings(scene, settings)
-    meshes, _ = bake.split_objects(objects)
-    depsgraph = bake._depsgraph(scene)
-    for obj in meshes:
-        scene_data.validate_receiver(obj, depsgraph)
-    arrays = scene_data.extract(depsgraph, meshes)
+    prepared = bake.prepare_bake(scene, objects)
     index, count = shard
-    parts = shard_rows(arrays.objects, index, count)
-    if config["transfer"] == "INTERREFLECTED":
-        jobs = [(list(range(len(parts))), np.unique(np.concatenate(parts)))]
-    else:
-        jobs = [([k], rows) for k, rows in enumerate(parts)]
-    notes = list(arrays.notes)
-    backends = bake._Backends(None, notes)
-    total = max(1, sum(len(r) for r in parts))
-    done = 0
-    payload, figures = {}, [None] * len(parts)
-    try:
-        for j, (members, rows) in enumerate(jobs):
-            t0 = time.perf_counter()
-            stats = None
-            transfer = np.zeros((0, config["order"] ** 2))
-            if len(rows):
-                def forward(fraction, rays_per_s=0.0, _done=done, _n=len(rows)):
-                    bar((_done + min(max(fraction, 0.0), 1.0) * _n) / total, rays_per_s)
-
-                baked = transfer_mod.bake_transfer(
-                    arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
-                    samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
-                    albedo=arrays.albedo, seed=config["seed"], receivers=rows, backend=backends,
-                    progress=forward)
-                transfer, stats = np.asarray(baked.transfer), baked.stats
-            done += len(rows)
-            seconds = time.perf_counter() - t0
-            payload[f"rows_{j}"] = np.asarray(rows, dtype=np.int64)
-            payload[f"transfer_{j}"] = transfer
-            for k in members:
-                share = len(parts[k]) / max(1, len(rows))
-                piece = arrays.objects[k]
-                rays = int(round(bake._stat(stats, "rays") * share))
-                figures[k] = {
-                    "name": piece.name, "domain": piece.domain, "vertices": len(piece.obj.data.vertices),
-                    "receivers": int(len(parts[k])), "rays": rays, "seconds": seconds * share,
-                    "rays_per_s": rays / (seconds * share) if seconds * share > 0 else 0.0,
-                    "backend": str(bake._stat(stats, "backend", "none")),
-                    "skipped": int(round(bake._stat(stats, "skipped_receivers") * share)),
-                    "stderr_mean_rel": float(bake._stat(stats, "stderr_mean_rel", 0.0)),
-                    "stderr_max_rel": float(bake._stat(stats, "stderr_max_rel", 0.0))}
-    finally:
-        backends.close()
-    header = {"version": SHARD_VERSION, "input": path, "input_sha256": file_digest(path),
-              "scene": scene.name, "index": index, "count": count, "settings": config,
-              "objects": [p.name for p in arrays.objects], "jobs": len(jobs),
-              "object_rows": [int(len(p.rows)) for p in arrays.objects], "figures": figures}
+    rows = np.concatenate(shard_rows(prepared.arrays.objects, index, count))
+    computed = bake.compute_bake(prepared, rows=rows, progress=bar)
+    header = _shard_header(path, scene, prepared, index, count)
+    header.update(parts=[part.figures() for part in computed.parts], notes=computed.notes)
+    payload = {}
+    for j, part in enumerate(computed.parts):
+        payload.update({f"rows_{j}": part.rows, f"transfer_{j}": part.transfer, f"stderr_{j}": part.stderr})
 
     def write(tmp):
         with open(tmp, "wb") as fh:
@@ -504,30 +461,34 @@ def bake_shard(addon, scene, objects, settings, shard, path, out, bar) -> dict:
 
     atomic_write(out, write)
     bar(1.0)
-    return {"shard": [index, count], "objects": figures, "notes": notes}
+    return {"shard": [index, count], "rows": int(len(rows)), "notes": prepared.notes + computed.notes,
+            **{key: sum(p[key] for p in header["parts"]) for key in ("rays", "skipped", "seconds")}}
 
 
-def _read_shard(path):
+def _read_shard(path, bake):
+    """(header, ComputedBake) of a shard file; CLIError if it is not one this tool wrote."""
     try:
         with np.load(path, allow_pickle=False) as data:
             header = json.loads(str(data["header"]))
-            arrays = {k: data[k] for k in data.files if k != "header"}
-    except (OSError, ValueError, KeyError) as exc:
+            if header.get("version") != SHARD_VERSION:
+                raise CLIError(f"'{path}' is a shard of format {header.get('version')!r}; this tool reads {SHARD_VERSION}")
+            parts = [bake.ComputedPart(data[f"rows_{j}"], data[f"transfer_{j}"], data[f"stderr_{j}"], **figures)
+                     for j, figures in enumerate(header["parts"])]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CLIError(f"'{path}' is not a PRT shard file ({exc.__class__.__name__})") from None
-    if header.get("version") != SHARD_VERSION:
-        raise CLIError(f"'{path}' is a shard of format {header.get('version')!r}; this tool reads {SHARD_VERSION}")
-    return header, arrays
+    return header, bake.ComputedBake(parts, header["notes"])
 
 
 def merge_shards(args) -> dict:
     """Combine every shard of one input into the baked .blend ``args.output``."""
     from importlib import import_module
 
-    shards = []
     for path in args.shards:
         if not os.path.isfile(path):
             raise CLIError(f"shard '{path}' does not exist")
-        shards.append((path,) + _read_shard(path))
+    addon = load_addon()
+    bake = import_module(f"{addon.__name__}.blender.bake")
+    shards = [(path,) + _read_shard(path, bake) for path in args.shards]
     first = shards[0][1]
     count = first["count"]
     for path, header, _ in shards:
@@ -552,61 +513,24 @@ def merge_shards(args) -> dict:
         raise CLIError(f"folder of --json '{args.json}' does not exist")
 
     t0 = time.perf_counter()
-    addon = load_addon()
-    bake = import_module(f"{addon.__name__}.blender.bake")
-    scene_data = import_module(f"{addon.__name__}.blender.scene_data")
     scene = open_blend(source)
     if scene.name != first["scene"]:
         raise CLIError(f"'{source}' opens scene '{scene.name}', but the shards baked scene '{first['scene']}'")
-    objects = [scene.objects[n] for n in first["objects"]]
-    config = first["settings"]
     try:
-        depsgraph = bake._depsgraph(scene)
-        arrays = scene_data.extract(depsgraph, objects)
+        prepared = bake.prepare_bake(scene, [scene.objects[n] for n in first["objects"]], settings=first["settings"])
         shards.sort(key=lambda s: s[1]["index"])
-        rows = np.concatenate([a[f"rows_{j}"] for _, h, a in shards for j in range(h["jobs"])])
-        values = np.concatenate([a[f"transfer_{j}"] for _, h, a in shards for j in range(h["jobs"])])
-        order = np.argsort(rows, kind="stable")
-        rows, values = rows[order], values[order]
-        if not np.array_equal(rows, arrays.receivers):
-            raise CLIError(f"the shards do not cover the receivers of '{source}' exactly once")
-        results, figures = [], []
-        for k, piece in enumerate(arrays.objects):
-            stats = _merged_stats(piece, [h["figures"][k] for _, h, _ in shards])
-            figures.append(stats)
-            results.append((piece, scene_data.object_transfer(piece, values, rows),
-                            _Backend(stats["backend"]), stats["seconds"]))
-        bake._write_all(results, config, arrays.occluder_hash)
+        report = bake.commit_bake(scene, prepared, bake.ComputedBake.combine(c for _, _, c in shards))
     except bake.PRTBakeError as exc:
         raise _bake_error(exc, source) from None
-    for key, value in config.items():
+    for key, value in first["settings"].items():
         setattr(scene.prt, key, value)
-    scene.prt.last_bake = json.dumps({"settings": config, "objects": figures, "shards": count})
     if args.preview:
         scene.prt.preview = True
     save_blend(out)
-    return {"input": source, "output": out, "scene": scene.name, "settings": config,
-            "shards": count, "objects": figures, "rays": sum(f["rays"] for f in figures),
+    objects = [dict(vars(o)) for o in report.objects]
+    return {"input": source, "output": out, "scene": scene.name, "settings": report.settings,
+            "shards": count, "objects": objects, "notes": report.notes, "rays": report.rays,
             "seconds": time.perf_counter() - t0}
-
-
-class _Backend:
-    def __init__(self, name):
-        self.backend = name
-
-
-def _merged_stats(piece, per) -> dict:
-    receivers = sum(f["receivers"] for f in per)
-    rays = sum(f["rays"] for f in per)
-    seconds = sum(f["seconds"] for f in per)
-    weighted = sum(f["stderr_mean_rel"] * f["receivers"] for f in per)
-    backends = sorted({f["backend"] for f in per if f["backend"] != "none"})
-    return {"name": piece.name, "domain": piece.domain, "vertices": per[0]["vertices"],
-            "receivers": receivers, "rays": rays, "seconds": seconds,
-            "rays_per_s": rays / seconds if seconds > 0 else 0.0,
-            "backend": ", ".join(backends) or "none", "skipped": sum(f["skipped"] for f in per),
-            "stderr_mean_rel": weighted / receivers if receivers else 0.0,
-            "stderr_max_rel": max(f["stderr_max_rel"] for f in per)}
 
 
 # --------------------------------------------------------------------------- driver

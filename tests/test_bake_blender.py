@@ -124,8 +124,8 @@ def test_per_object_figures_add_up_to_the_totals(addon):
         assert o.rays == (o.receivers - o.skipped) * SHADOWED["samples"]
         assert 0.0 <= o.stderr_mean_rel <= o.stderr_max_rel
     assert report.objects[1].stderr_max_rel > 0.0  # the ball's underside is shadowed by the floor
-    assert any("shares by receiver count" in note for note in report.notes)
-    assert bake._apportion(10, [1, 1, 1]) == [4, 3, 3] and bake._apportion(0, [5, 2]) == [0, 0]
+    assert not any("shares by receiver count" in note for note in report.notes)  # documented, not a note
+    assert bake.apportion(10, [1, 1, 1]) == [4, 3, 3] and bake.apportion(0, [5, 2]) == [0, 0]
 
 
 def test_settings_default_to_scene_prt(addon):
@@ -383,7 +383,7 @@ def test_interreflected_bake_brightens_and_stores_its_settings(addon):
     assert np.all(lit[:, 0] >= shadowed[:, 0] - 1e-12) and np.any(lit[:, 0] > shadowed[:, 0] + 1e-3)
     meta = layout.read_meta(floor.data)
     assert meta["transfer"] == "INTERREFLECTED" and meta["bounces"] == 2
-    assert any("one pass" in note for note in report.notes)
+    assert not any("one pass" in note for note in report.notes)  # documented, not a note
 
 
 # --------------------------------------------------------------------------- all or nothing
@@ -592,3 +592,97 @@ def test_undo_and_redo_after_bake(addon):
     assert not layout.has_transfer(bpy.data.objects["Floor"].data)
     assert bpy.ops.ed.redo() == {"FINISHED"}
     assert np.array_equal(_transfer(bpy.data.objects["Floor"]), baked)
+
+
+# --------------------------------------------------------------------------- the three phases
+
+
+class _NoBlender:
+    """Stands in for ``bpy.data``, ``bpy.context`` and ``bpy.ops``: any use raises."""
+
+    def __init__(self, name):
+        self._name = name
+
+    def __getattr__(self, attr):
+        raise AssertionError(f"compute_bake used bpy.{self._name}.{attr}")
+
+
+def test_compute_bake_touches_no_blender_data(addon, monkeypatch):
+    import threading
+
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    reference = bake.bake_objects(addon, [floor, ball], settings=SHADOWED)
+    expected = [_transfer(floor).tobytes(), _transfer(ball).tobytes()]
+    bake.clear_objects([floor, ball])
+    prepared = bake.prepare_bake(addon, [floor, ball], settings=SHADOWED)
+    # Every Blender ID the preparation saw is freed (touching one raises ReferenceError), and
+    # bpy.data / bpy.context / bpy.ops raise on any use; the computation runs on another thread.
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    with pytest.raises(ReferenceError):
+        prepared.arrays.objects[0].obj.name
+    out = {}
+    with monkeypatch.context() as guard:
+        for name in ("data", "context", "ops"):
+            guard.setattr(bpy, name, _NoBlender(name))
+
+        def work():
+            try:
+                out["computed"] = bake.compute_bake(prepared)
+            except BaseException as exc:  # noqa: BLE001 - handed to the main thread's assertion
+                out["error"] = exc
+
+        worker = threading.Thread(target=work)
+        worker.start()
+        worker.join(60.0)
+    assert "error" not in out, out.get("error")
+    (part,) = out["computed"].parts
+    assert part.rays == reference.rays > 0
+    got = [sd.object_transfer(piece, part.transfer, part.rows).tobytes() for piece in prepared.arrays.objects]
+    assert got == expected  # bit for bit what the blocking bake stored
+
+
+def test_shards_of_rows_combine_into_the_same_bake(addon):
+    floor = _floor(cuts=4)
+    ball = _sphere()
+    bpy.ops.mesh.primitive_cube_add(location=(1.5, 0.0, 0.5), size=0.5)
+    box = bpy.context.object
+    objects = [floor, ball, box]
+    reference = bake.bake_objects(addon, objects, settings=SHADOWED)
+    expected = [_transfer(ob).tobytes() for ob in objects]
+    bake.bake_objects(addon, objects, settings={"order": 2, "transfer": "UNSHADOWED"})
+    before = [_state(ob) for ob in objects]
+    last = addon.prt.last_bake
+    prepared = bake.prepare_bake(addon, objects, settings=SHADOWED)
+    assert [_state(ob) for ob in objects] == before  # preparing changes nothing
+    receivers = prepared.arrays.receivers
+    # Three interleaved, unsorted subsets: a receiver's values must not depend on its company.
+    shards = [bake.compute_bake(prepared, rows=receivers[k::3][::-1]) for k in range(3)]
+    with pytest.raises(PRTBakeError, match="does not cover every receiver"):
+        bake.commit_bake(addon, prepared, bake.ComputedBake.combine(shards[:2]))
+    with pytest.raises(PRTBakeError, match="does not cover every receiver"):
+        bake.commit_bake(addon, prepared, bake.ComputedBake.combine(shards + shards[:1]))
+    assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
+    with pytest.raises(PRTBakeError, match="must be receiver rows"):
+        bake.compute_bake(prepared, rows=[len(prepared.arrays.positions) + 5])
+    report = bake.commit_bake(addon, prepared, bake.ComputedBake.combine(shards))
+    assert [_transfer(ob).tobytes() for ob in objects] == expected
+    assert report.rays == reference.rays == sum(o.rays for o in report.objects)
+    assert sum(o.skipped for o in report.objects) == sum(o.skipped for o in reference.objects)
+    for o, r in zip(report.objects, reference.objects):
+        assert o.rays == (o.receivers - o.skipped) * SHADOWED["samples"]
+        assert (o.stderr_mean_rel, o.stderr_max_rel) == (r.stderr_mean_rel, r.stderr_max_rel)
+    assert json.loads(addon.prt.last_bake)["rays"] == reference.rays
+
+
+def test_commit_refuses_an_object_deleted_after_preparing(addon):
+    floor = _floor()
+    ball = _sphere()
+    bake.bake_objects(addon, [floor, ball], settings={"order": 2, "transfer": "UNSHADOWED"})
+    before = _state(floor)
+    prepared = bake.prepare_bake(addon, [floor, ball], settings=SHADOWED)
+    computed = bake.compute_bake(prepared)
+    bpy.data.objects.remove(ball)
+    with pytest.raises(PRTBakeError, match="Object 'Ball' was deleted during the bake; nothing was written."):
+        bake.commit_bake(addon, prepared, computed)
+    assert _state(floor) == before

@@ -252,7 +252,7 @@ def test_in_place_rewrites_the_input(blend_dir, tmp_path):
 def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
     source = blend_dir / "shadow.blend"
     common = ["--order", "4", "--samples", "32", "--seed", "5"]
-    assert run(source, "-o", tmp_path / "single", *common).returncode == 0
+    assert run(source, "-o", tmp_path / "single", *common, "--json", tmp_path / "s.json").returncode == 0
     shards = []
     for i in range(3):
         done = run(source, "-o", tmp_path / "shards", "--shard", f"{i}/3", *common)
@@ -278,6 +278,26 @@ def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
     summary = json.loads((tmp_path / "m.json").read_text())["files"][0]
     for o in summary["objects"]:
         assert o["rays"] == (o["receivers"] - o["skipped"]) * 32
+    # The merge commits like a single bake: same totals, and per-object standard errors (from
+    # the per-receiver estimates) exactly equal; skipped receivers are shared out per shard.
+    alone = json.loads((tmp_path / "s.json").read_text())["files"][0]
+    assert summary["rays"] == alone["rays"] > 0
+    pairs = list(zip(alone["objects"], summary["objects"]))
+    assert sum(a["skipped"] for a, _ in pairs) == sum(b["skipped"] for _, b in pairs)
+    for a, b in pairs:
+        assert (a["name"], a["receivers"], a["backend"]) == (b["name"], b["receivers"], b["backend"])
+        assert (a["stderr_mean_rel"], a["stderr_max_rel"]) == (b["stderr_mean_rel"], b["stderr_max_rel"])
+    import bpy
+
+    import prt_addon
+
+    read_bakes(merged)
+    prt_addon.register()
+    try:  # the panel's record of the last bake is the merged bake's report
+        last = json.loads(bpy.context.scene.prt.last_bake)
+        assert last["rays"] == alone["rays"] and [o["name"] for o in last["objects"]] == ["Floor", "Sphere"]
+    finally:
+        prt_addon.unregister()
 
 
 @pytest.mark.slow

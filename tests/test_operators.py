@@ -1,13 +1,15 @@
 """prt.bake / prt.clear / prt.add_light / prt.subdivide_for_bake through bpy.ops and the modal job.
 
 Headless there is no window, so Blender never drives a modal operator: the invoke path falls
-back to the blocking bake (tested through ``bpy.ops``), and the modal logic (time slices, Esc,
-finish) is tested by calling the operator's own ``modal`` method with stand-in events and a
-recording progress UI instead of the window's status bar. What stays untested here is Blender
+back to the blocking bake (tested through ``bpy.ops``), and the modal logic (worker thread,
+timer polls, Esc, commit) is tested by calling the operator's own ``modal`` method with stand-in
+events and a recording progress UI instead of the window's status bar. What stays untested here is Blender
 delivering real timer and key events to the operator.
 """
 
 import math
+import threading
+import time
 import types
 
 import bpy  # noqa: I001 - bpy first: it makes bmesh importable
@@ -79,7 +81,7 @@ def five(addon, monkeypatch):
 
     The core reports progress by time (every 0.1 s) in chunks sized by time; these bakes take a
     few milliseconds, so the tests make it report after every chunk of at most 1024 rays, which
-    gives the modal bake dozens of slices, deterministically.
+    gives the modal bake dozens of progress calls.
     """
     import prt_addon.core.transfer as transfer
 
@@ -272,49 +274,64 @@ def _event(kind, op=None):
     return _Event(kind)
 
 
-def _modal_op(scene, objects, slice_seconds=0.0, concurrent=False, bake_fn=None):
-    """The operator's modal state as invoke leaves it. ``concurrent=False`` (worker only inside
-    each timer event, a slice per progress call) makes the event sequence deterministic."""
+def _modal_op(scene, objects):
+    """The operator's modal state as invoke leaves it (the scene prepared, the worker started)."""
     op = _Op()
-    job = operators.BakeJob(scene, objects, slice_seconds=slice_seconds, concurrent=concurrent, bake_fn=bake_fn)
-    op._start(bpy.context, job, _RecordingUI(), len(objects))
+    op._start(bpy.context, operators.BakeJob(scene, objects), _RecordingUI(), len(objects))
     return op
 
 
-def _gated_bake():
-    """A bake_objects whose core waits, after its first progress call, until ``gate`` is set:
-    the test then looks at the job while the core is certainly still running."""
-    import threading
+def _drive(op, timeout=60.0):
+    """Timer events, TIMER_SECONDS apart as Blender sends them, until the bake is over; the results."""
+    results = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        results.append(op.modal(bpy.context, _event("TIMER", op)))
+        if results[-1] != {"PASS_THROUGH"}:
+            return results
+        time.sleep(operators.TIMER_SECONDS)
+    raise AssertionError(f"the modal bake did not end within {timeout} s")
 
+
+def _gated_compute(monkeypatch):
+    """Make ``compute_bake`` wait at its first progress call between 0 and 1 until ``gate`` is set;
+    ``reached`` is set when it gets there: the test then looks at the job while the rays are
+    certainly being cast on the worker thread."""
     from prt_addon.blender import bake
 
-    gate = threading.Event()
+    gate, reached = threading.Event(), threading.Event()
+    real = bake.compute_bake
 
-    def bake_fn(scene, objects, *, progress, **kw):
-        def gated(fraction, rays_per_s=0.0):
+    def gated(prepared, *, progress=None, **kw):
+        def wait(fraction, rays_per_s=0.0):
             progress(fraction, rays_per_s)
-            if fraction < 1.0:
+            if 0.0 < fraction < 1.0:
+                reached.set()
                 assert gate.wait(30.0)
 
-        return bake.bake_objects(scene, objects, progress=gated, **kw)
+        return real(prepared, progress=wait, **kw)
 
-    return gate, bake_fn
+    monkeypatch.setattr(bake, "compute_bake", gated)
+    return gate, reached
 
 
-def test_modal_bake_runs_in_slices_and_finishes(five):
+def test_modal_bake_computes_on_a_worker_and_finishes(five, monkeypatch):
     scene, objects = five
+    gate, reached = _gated_compute(monkeypatch)
     op = _modal_op(scene, objects)
     assert operators.ACTIVE_JOB is op._job
+    assert reached.wait(30.0)
     results = []
-    for _ in range(10000):
-        result = op.modal(bpy.context, _event("TIMER", op))
-        results.append(result)
-        if result != {"PASS_THROUGH"}:
-            break
+    for _ in range(2):  # the worker is held mid-bake: each timer event returns at once
+        results.append(op.modal(bpy.context, _event("TIMER", op)))
+        assert results[-1] == {"PASS_THROUGH"} and op._job.computing
         assert op.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}  # navigation goes on
         assert op.modal(bpy.context, _event("X")) == {"RUNNING_MODAL"}  # data edits are held off
+    assert not any(layout.has_transfer(ob.data) for ob in objects)  # nothing written while computing
+    gate.set()
+    results += _drive(op)
     assert results[-1] == {"FINISHED"}
-    assert len(results) >= 3  # a slice of 0 s yields at every progress call (every chunk here)
+    assert len(results) >= 3
     assert op._ui.ended and operators.ACTIVE_JOB is None
     fractions = [float(t.split("%")[0].split()[-1]) for t in op._ui.texts]
     assert fractions == sorted(fractions) and 0.0 <= fractions[0] < 100.0
@@ -327,15 +344,17 @@ def test_modal_bake_matches_the_blocking_bake_bit_for_bit(five):
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
     blocking = [layout.read_transfer(ob.data)[0] for ob in objects]
+    scene.prt.order = 2
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}  # a different bake in between
+    scene.prt.order = 3
     op = _modal_op(scene, objects)
-    while op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}:
-        pass
+    assert _drive(op)[-1] == {"FINISHED"}
     for ob, reference in zip(objects, blocking):
         assert layout.read_transfer(ob.data)[0].tobytes() == reference.tobytes()
 
 
 @pytest.mark.parametrize("preview", [False, True])
-def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, preview):
+def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, preview, monkeypatch):
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
     scene.prt.preview = preview  # with the preview on, the slots show the PRT preview materials
@@ -344,16 +363,14 @@ def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, pr
         assert all(" PRT " in ob.material_slots[0].material.name for ob in objects)
     scene.prt.order = 5
     before = _state(objects)
+    gate, reached = _gated_compute(monkeypatch)
     op = _modal_op(scene, objects)
-    for _ in range(1000):  # slices until the rays are really under way (set-up reports 0 %)
-        assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}
-        if op._job.fraction > 0.0:
-            break
+    assert reached.wait(30.0)
+    assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}
     assert 0.0 < op._job.fraction < 1.0  # really mid-bake
     assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
-    result = {"PASS_THROUGH"}
-    while result == {"PASS_THROUGH"}:
-        result = op.modal(bpy.context, _event("TIMER", op))
+    gate.set()
+    result = _drive(op)[-1]
     assert result == {"CANCELLED"}
     assert op._job.cancelled and op._job.error is None
     assert any("cancelled" in m for _k, m in op.reports)
@@ -361,52 +378,65 @@ def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, pr
     assert operators.ACTIVE_JOB is None
 
 
-def test_concurrent_job_casts_rays_alongside_the_main_thread(five):
+def test_esc_after_the_rays_before_the_write_changes_nothing(five):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 4
+    before = _state(objects)
+    op = _modal_op(scene, objects)
+    deadline = time.monotonic() + 60.0
+    while op._job.computing and time.monotonic() < deadline:  # no timer event: nothing committed
+        time.sleep(0.01)
+    assert not op._job.computing and not op._job.done
+    assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
+    assert _drive(op)[-1] == {"CANCELLED"} and op._job.cancelled
+    _assert_same_state(before, _state(objects))
+
+
+def test_the_worker_casts_rays_while_the_main_thread_is_free(five, monkeypatch):
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
     blocking = [layout.read_transfer(ob.data)[0].tobytes() for ob in objects]
     scene.prt.order = 2
     bpy.ops.prt.bake(scope="SELECTED")
     scene.prt.order = 3
-    gate, bake_fn = _gated_bake()
-    op = _modal_op(scene, objects, concurrent=True, bake_fn=bake_fn)
+    gate, reached = _gated_compute(monkeypatch)
+    op = _modal_op(scene, objects)
+    assert reached.wait(30.0)
     assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}
     job = op._job
-    assert job.running_alongside and not job.done  # the core runs; the main thread is free
+    assert job.computing and not job.done  # the core runs; the main thread is free
     assert op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}  # returns at once
     assert layout.read_meta(objects[0].data)["order"] == 2  # nothing written while the core runs
     gate.set()
-    result = {"PASS_THROUGH"}
-    while result == {"PASS_THROUGH"}:
-        result = op.modal(bpy.context, _event("TIMER", op))
-    assert result == {"FINISHED"}
+    assert _drive(op)[-1] == {"FINISHED"}
     assert [layout.read_transfer(ob.data)[0].tobytes() for ob in objects] == blocking
 
 
-def test_esc_while_the_core_runs_alongside_changes_nothing(five):
+def test_esc_while_the_worker_computes_changes_nothing(five, monkeypatch):
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
     scene.prt.order = 4
     before = _state(objects)
-    gate, bake_fn = _gated_bake()
-    op = _modal_op(scene, objects, concurrent=True, bake_fn=bake_fn)
+    gate, reached = _gated_compute(monkeypatch)
+    op = _modal_op(scene, objects)
+    assert reached.wait(30.0)
     op.modal(bpy.context, _event("TIMER", op))
-    assert op._job.running_alongside
+    assert op._job.computing
     assert op.modal(bpy.context, _event("ESC", op)) == {"RUNNING_MODAL"}
     gate.set()
-    result = {"PASS_THROUGH"}
-    while result == {"PASS_THROUGH"}:
-        result = op.modal(bpy.context, _event("TIMER", op))
+    result = _drive(op)[-1]
     assert result == {"CANCELLED"} and op._job.cancelled
     _assert_same_state(before, _state(objects))
 
 
-def test_run_to_end_waits_for_a_core_running_alongside(five):
+def test_run_to_end_waits_for_the_worker(five, monkeypatch):
     scene, objects = five
-    gate, bake_fn = _gated_bake()
-    job = operators.BakeJob(scene, objects, bake_fn=bake_fn)
+    gate, reached = _gated_compute(monkeypatch)
+    job = operators.BakeJob(scene, objects)
     job.start()
-    assert not job.step() and job.running_alongside
+    assert reached.wait(30.0)
+    assert not job.step() and job.computing
     gate.set()
     job.run_to_end()
     assert job.done and job.error is None and not job.cancelled
@@ -418,13 +448,31 @@ def test_job_reports_bake_errors_as_one_sentence(five):
     objects[3].data.vertices[0].co.y = math.nan  # RNA clamps inf to FLT_MAX; NaN gets through
     assert math.isnan(objects[3].data.vertices[0].co.y)
     op = _modal_op(scene, objects)
-    result = {"PASS_THROUGH"}
-    while result == {"PASS_THROUGH"}:
-        result = op.modal(bpy.context, _event("TIMER", op))
+    assert op._job.done and not op._job.computing  # refused while preparing: no worker started
+    result = _drive(op)[-1]
     assert result == {"CANCELLED"}
     kinds, message = op.reports[-1]
     assert kinds == {"ERROR"} and "Ball3" in message and message.count(".") <= 2
     assert not any(layout.has_transfer(ob.data) for ob in objects)
+
+
+def test_an_error_in_the_worker_is_one_sentence_and_changes_nothing(five, monkeypatch):
+    scene, objects = five
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    scene.prt.order = 4
+    before = _state(objects)
+    import prt_addon.core.transfer as transfer
+
+    def failing(*args, **kw):
+        raise MemoryError("out of memory in the ray cast")
+
+    monkeypatch.setattr(transfer, "bake_transfer", failing)
+    op = _modal_op(scene, objects)
+    assert _drive(op)[-1] == {"CANCELLED"}
+    kinds, message = op.reports[-1]
+    assert kinds == {"ERROR"} and "MemoryError: out of memory in the ray cast" in message
+    assert "Traceback" not in message and not op._job.cancelled
+    _assert_same_state(before, _state(objects))
 
 
 def test_poll_refuses_a_second_bake_while_one_runs(five):
@@ -432,8 +480,7 @@ def test_poll_refuses_a_second_bake_while_one_runs(five):
     op = _modal_op(scene, objects)
     assert not bpy.ops.prt.bake.poll()
     op._job.request_cancel()
-    while op.modal(bpy.context, _event("TIMER", op)) == {"PASS_THROUGH"}:
-        pass
+    _drive(op)
     assert bpy.ops.prt.bake.poll()
 
 

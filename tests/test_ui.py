@@ -184,19 +184,37 @@ def test_draw_without_a_bake(scene):
 
 
 def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch):
-    import prt_addon.core.transfer as transfer
+    import threading
 
-    # a bake of a few ms: make the core report after every chunk of ≤ 1024 rays so that the
-    # job is really caught mid-way (see tests/test_operators.py)
+    import prt_addon.core.transfer as transfer
+    from prt_addon.blender import bake
+
+    # a bake of a few ms: make the core report after every chunk of ≤ 1024 rays, and hold the
+    # worker at its first progress call mid-way, so that the job is really caught mid-way
+    # (see tests/test_operators.py)
     monkeypatch.setattr(transfer, "PROGRESS_INTERVAL", 0.0)
     monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1024)
     monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
+    gate, reached = threading.Event(), threading.Event()
+    real = bake.compute_bake
+
+    def gated(prepared, *, progress=None, **kw):
+        def wait(fraction, rays_per_s=0.0):
+            progress(fraction, rays_per_s)
+            if 0.0 < fraction < 1.0:
+                reached.set()
+                assert gate.wait(30.0)
+
+        return real(prepared, progress=wait, **kw)
+
+    monkeypatch.setattr(bake, "compute_bake", gated)
     sc, floor, ball = scene
     sc.prt.samples = 256
-    job = operators.BakeJob(sc, [floor, ball], slice_seconds=0.0, concurrent=False)  # deterministic
+    job = operators.BakeJob(sc, [floor, ball])
     operators.ACTIVE_JOB = job
     try:
         job.start()
+        assert reached.wait(30.0)
         job.step()
         assert not job.done
         layout = _draw()
@@ -209,6 +227,7 @@ def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch)
         assert settings[0][2] is False  # settings are locked while a bake runs
     finally:
         job.request_cancel()
+        gate.set()
         job.run_to_end()
         operators.ACTIVE_JOB = None
     assert job.cancelled

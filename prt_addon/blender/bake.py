@@ -1,30 +1,44 @@
-"""Bake orchestration: scene → core bake → mesh attributes, all or nothing.
+"""Bake orchestration: scene → core bake → mesh attributes, all or nothing, in three phases.
 
 Public interface (used by the operators and the batch CLI; keep it stable):
 
 ``bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None)
 -> BakeReport``
     Bakes PRT transfer for the MESH objects among ``objects`` (others are ignored and listed in
-    ``report.ignored``). Every visible geometry instance of ``scene`` occludes (see
-    ``scene_data``). ``settings``: None (use ``scene.prt``), a dict or an object with ``order``,
-    ``samples``, ``transfer``, ``bounces``, ``seed``. ``progress(fraction, rays_per_s)`` is
-    called at least every 0.25 s during ray casting; ``cancel() -> bool`` is polled and a
-    cancel raises ``prt_addon.core.transfer.BakeCancelled``. ``backend``: None (embreex, or
-    Blender's BVHTree when embreex is missing — reported), ``"embreex"``, ``"bvhtree"`` or a
-    factory ``make(triangle_vertices) -> RayBackend``.
+    ``report.ignored``): ``commit_bake(scene, p, compute_bake(p, progress=..., cancel=...))``
+    with ``p = prepare_bake(scene, objects, settings=..., backend=...)``. Every visible
+    geometry instance of ``scene`` occludes (see ``scene_data``). ``settings``: None (use
+    ``scene.prt``), a dict or an object with ``order``, ``samples``, ``transfer``, ``bounces``,
+    ``seed``. ``progress(fraction, rays_per_s)`` is called at least every 0.25 s during ray
+    casting; ``cancel() -> bool`` is polled and a cancel raises
+    ``prt_addon.core.transfer.BakeCancelled``. ``backend``: None (embreex, or Blender's BVHTree
+    when embreex is missing — reported), ``"embreex"``, ``"bvhtree"`` or a factory
+    ``make(triangle_vertices) -> RayBackend``.
     All or nothing: everything is computed before anything is written; on an error or a cancel
     every object keeps its previous bake byte-identical. Errors raise :class:`PRTBakeError`
     with one sentence naming the object and the cause. On success the JSON of
     ``report.to_dict()`` goes to ``scene.prt.last_bake`` (when the add-on is registered).
 
+``prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake``
+    Main thread. Resolves the settings, validates every receiver, extracts the scene's arrays
+    and staleness hashes. Raises PRTBakeError; changes nothing.
+
+``compute_bake(prepared, *, rows=None, progress=None, cancel=None) -> ComputedBake``
+    Pure numpy + the ray backend: no ``bpy`` access at all, safe on a worker thread. ``rows``
+    (receiver rows of ``prepared.arrays``, any order) restricts the bake to a subset — what a
+    shard computes; a receiver's values are bit-identical whatever the subset (the core's
+    randomness depends only on the seed and the receiver's row).
+
+``commit_bake(scene, prepared, computed) -> BakeReport``
+    Main thread. Writes every object's bake (all or nothing), works out the figures and sets
+    ``scene.prt.last_bake``. ``computed`` must cover every receiver exactly once: one
+    ``compute_bake`` result, or several combined with :meth:`ComputedBake.combine` (the batch
+    CLI's shard merge).
+
 ``clear_objects(objects) -> list[str]``
     Removes the bake (attributes and metadata) from the MESH objects among ``objects``; returns
     the names of those that had one. Refuses (PRTBakeError, nothing changed) if any of them is
     in Edit Mode or linked from a library.
-
-``write_results(results, config, occluder_hash)``, ``depsgraph_of(scene)``
-    The write step and the evaluated depsgraph ``bake_objects`` uses, for callers that run the
-    core themselves on ``scene_data.extract`` arrays (the batch CLI's shards).
 
 ``staleness(scene, obj, meta) -> str | None``
     Why the stored bake of ``obj`` no longer matches the scene (object moved, mesh changed,
@@ -44,8 +58,9 @@ from ..core import sh
 from . import layout, scene_data
 from .scene_data import PRTBakeError
 
-__all__ = ["bake_objects", "clear_objects", "staleness", "write_results", "depsgraph_of",
-           "resolve_settings", "split_objects", "BakeReport", "ObjectReport", "PRTBakeError"]
+__all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "staleness",
+           "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
+           "ComputedPart", "ComputedBake", "BakeReport", "ObjectReport", "PRTBakeError"]
 
 TRANSFER_KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 #: Geometry attributes an EEVEE material can read (measured, see DESIGN.md §4).
@@ -126,7 +141,7 @@ def resolve_settings(scene, settings=None) -> dict:
 class _Backends:
     """Backend factory for ``bake_transfer``: embreex first, BVHTree as the reported fallback.
 
-    Backends are cached by triangle content, so baking several objects builds one.
+    ``choice`` as checked by :func:`prepare_bake`; backends are cached by triangle content.
     """
 
     def __init__(self, choice, notes: list):
@@ -147,8 +162,6 @@ class _Backends:
                     raise PRTBakeError(f"The embreex ray backend is not available ({exc}).") from None
                 self.notes.append("embreex is not installed: rays are cast with Blender's BVHTree "
                                   "(about 15× slower).")
-        elif self.choice != "bvhtree":
-            raise PRTBakeError(f"Unknown ray backend {self.choice!r}; use 'embreex' or 'bvhtree'.")
         from .bvh_backend import make_bvh_backend
 
         return make_bvh_backend(triangle_vertices)
@@ -168,7 +181,8 @@ class _Backends:
         self._cache.clear()
 
 
-def _depsgraph(scene):
+def depsgraph_of(scene):
+    """The evaluated depsgraph of ``scene`` (the context's when it shows ``scene``)."""
     context = bpy.context
     if getattr(context, "scene", None) == scene and getattr(context, "view_layer", None) is not None:
         return context.evaluated_depsgraph_get()
@@ -191,7 +205,7 @@ def split_objects(objects):
 # --------------------------------------------------------------------------- bake
 
 
-def _apportion(total: int, counts) -> list[int]:
+def apportion(total: int, counts) -> list[int]:
     """Split an integer ``total`` over ``counts`` proportionally (largest remainder, exact sum)."""
     counts = np.asarray(counts, dtype=np.float64)
     if total <= 0 or counts.sum() <= 0:
@@ -203,87 +217,201 @@ def _apportion(total: int, counts) -> list[int]:
     return base.tolist()
 
 
-def _stat(stats, name, default=0):
-    value = getattr(stats, name, default)
-    return default if value is None else value
+@dataclass
+class PreparedBake:
+    """What :func:`compute_bake` needs, read from the scene by :func:`prepare_bake`.
 
-
-def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None) -> BakeReport:
-    """Bake and store transfer for the MESH objects in ``objects`` (module docstring).
-
-    Blender data is read before the core runs and written after it returns; while the core runs
-    (between its first and last progress calls) nothing here touches Blender data.
+    ``arrays.objects[k].obj`` is the Blender object; only :func:`commit_bake` touches it.
+    ``seconds``: time the preparation took.
     """
-    from ..core.transfer import BakeCancelled, bake_transfer
 
+    settings: dict
+    arrays: scene_data.SceneArrays
+    ignored: list
+    notes: list
+    backend: object = None
+    seconds: float = 0.0
+
+
+@dataclass
+class ComputedPart:
+    """Transfer of some receiver rows from one core call, with that call's figures.
+
+    ``rows`` (N,) int64 sorted rows of ``PreparedBake.arrays``; ``transfer`` (N, n²) or
+    (N, 3, n²) float32; ``stderr`` (N,) absolute standard error of each row's direct transfer;
+    ``rays`` cast, ``skipped`` receivers that needed no rays, core ``seconds``, ``backend`` name.
+    """
+
+    rows: np.ndarray
+    transfer: np.ndarray
+    stderr: np.ndarray
+    rays: int = 0
+    skipped: int = 0
+    seconds: float = 0.0
+    backend: str = "none"
+
+    def figures(self) -> dict:
+        """The scalar fields as a JSON-ready dict (``ComputedPart(rows, transfer, stderr, **it)``)."""
+        return {"rays": self.rays, "skipped": self.skipped, "seconds": self.seconds, "backend": self.backend}
+
+
+@dataclass
+class ComputedBake:
+    """The result of :func:`compute_bake` (one part) or of several combined (a shard merge)."""
+
+    parts: list
+    notes: list = field(default_factory=list)
+
+    @classmethod
+    def combine(cls, computed) -> ComputedBake:
+        """One bake from several computed over disjoint rows; notes kept once each, in order."""
+        computed = list(computed)
+        notes = list(dict.fromkeys(note for c in computed for note in c.notes))
+        return cls([part for c in computed for part in c.parts], notes)
+
+    @property
+    def seconds(self) -> float:
+        return float(sum(part.seconds for part in self.parts))
+
+
+def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake:
+    """Settings, validation, extraction and hashes for baking ``objects`` (main thread).
+
+    Raises :class:`PRTBakeError` (one sentence); changes no Blender data.
+    """
     start = time.perf_counter()
     config = resolve_settings(scene, settings)
+    if isinstance(backend, str) and backend not in ("embreex", "bvhtree"):
+        raise PRTBakeError(f"Unknown ray backend {backend!r}; use 'embreex' or 'bvhtree'.")
     meshes, ignored = split_objects(objects)
     if not meshes:
         listed = f" (ignored: {', '.join(ignored)})" if ignored else ""
         raise PRTBakeError(f"There are no mesh objects to bake{listed}.")
-    depsgraph = _depsgraph(scene)
+    depsgraph = depsgraph_of(scene)
     for obj in meshes:
         scene_data.validate_receiver(obj, depsgraph)
     arrays = scene_data.extract(depsgraph, meshes)
-    report = BakeReport(settings=dict(config), ignored=ignored, notes=list(arrays.notes),
-                        occluders=len(arrays.occluders))
-    if ignored:
-        report.notes.append(f"Not meshes, ignored: {', '.join(ignored)}.")
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
         raise PRTBakeError(f"Object '{meshes[0].name}' has no occluding geometry to cast rays against.")
-    backends = _Backends(backend, report.notes)
-    rows = arrays.receivers
+    notes = list(arrays.notes)
+    if ignored:
+        notes.append(f"Not meshes, ignored: {', '.join(ignored)}.")
+    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start)
+
+
+def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=None) -> ComputedBake:
+    """Cast the rays for ``prepared`` (all receivers, or the receiver ``rows``); no bpy access.
+
+    ``progress(fraction, rays_per_s)`` and ``cancel() -> bool`` as for :func:`bake_objects`; a
+    cancel (also one requested during the last chunk) raises ``BakeCancelled``.
+    """
+    from ..core.transfer import BakeCancelled, bake_transfer
+
+    config, arrays = prepared.settings, prepared.arrays
+    receivers = arrays.receivers
+    if rows is not None:
+        receivers = np.unique(np.asarray(rows, dtype=np.int64))
+        if not np.all(np.isin(receivers, arrays.receivers)):
+            raise PRTBakeError("The rows to compute must be receiver rows of the prepared bake.")
+    notes: list = []
+    backends = _Backends(prepared.backend, notes)
+    part = ComputedPart(receivers, np.zeros((0, config["order"] ** 2), np.float32), np.zeros(0))
     try:
         if cancel is not None and cancel():
             raise BakeCancelled("the bake was cancelled")
-        if len(rows):
+        if len(receivers):
             # One core call for every object: the core's per-call setup is proportional to the
             # scene, and interreflection needs every vertex anyway.
             baked = bake_transfer(
                 arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
                 samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
-                albedo=arrays.albedo, seed=config["seed"], receivers=rows,
+                albedo=arrays.albedo, seed=config["seed"], receivers=receivers,
                 backend=backends, progress=progress, cancel=cancel)
-            transfer, stats, stderr = np.asarray(baked.transfer), baked.stats, baked.stderr
-        else:
-            transfer, stats, stderr = np.zeros((0, config["order"] ** 2)), None, None
+            stats = baked.stats
+            with np.errstate(over="ignore"):  # stored as float32; an overflow becomes inf, which the layout refuses
+                transfer = np.asarray(baked.transfer).astype(np.float32)
+            part = ComputedPart(receivers, transfer, np.asarray(baked.stderr, dtype=np.float64),
+                                rays=int(stats.rays), skipped=int(stats.skipped_receivers),
+                                seconds=float(stats.seconds), backend=str(stats.backend))
         if cancel is not None and cancel():
             raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     finally:
         backends.close()
-    with np.errstate(over="ignore"):  # stored as float32; an overflow becomes inf, which the layout refuses
-        transfer = transfer.astype(np.float32)
-    seconds = float(_stat(stats, "seconds", 0.0))
-    total = max(1, len(rows))
+    return ComputedBake([part], notes)
+
+
+def _joined(computed: ComputedBake, prepared: PreparedBake) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, transfer, stderr) of every part, sorted by row; refuses gaps and overlaps."""
+    arrays = prepared.arrays
+    parts = [p for p in computed.parts if len(p.rows)]
+    if parts:
+        rows = np.concatenate([p.rows for p in parts])
+        order = np.argsort(rows, kind="stable")
+        transfer = np.concatenate([p.transfer for p in parts])[order]
+        stderr = np.concatenate([p.stderr for p in parts])[order]
+        rows = rows[order]
+    else:
+        coefficients = prepared.settings["order"] ** 2
+        rows, transfer, stderr = np.zeros(0, np.int64), np.zeros((0, coefficients), np.float32), np.zeros(0)
+    if not np.array_equal(rows, arrays.receivers):
+        raise PRTBakeError("The computed transfer does not cover every receiver of the bake exactly once; "
+                           "nothing was written.")
+    return rows, transfer, stderr
+
+
+def _object_figures(config, pieces, parts) -> list[tuple[int, int, float]]:
+    """(rays, skipped, seconds) per object: each part's totals shared by its receivers per object.
+
+    Shares use the largest remainder, so they sum to the exact totals; for SHADOWED an object's
+    rays are exactly ``(receivers − skipped) × samples``.
+    """
+    out = np.zeros((len(pieces), 3))
+    for part in parts:
+        counts = [int(np.count_nonzero(np.isin(piece.rows, part.rows))) for piece in pieces]
+        skipped = apportion(part.skipped, counts)
+        rays = [(c - k) * config["samples"] for c, k in zip(counts, skipped)]
+        if config["transfer"] != "SHADOWED" or sum(rays) != part.rays:
+            rays = apportion(part.rays, counts)
+        share = np.asarray(counts, dtype=np.float64) / max(1, len(part.rows))
+        out += np.column_stack([rays, skipped, part.seconds * share])
+    return [(int(r), int(k), float(s)) for r, k, s in out]
+
+
+def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeReport:
+    """Write ``computed`` to the objects of ``prepared`` (main thread, all or nothing); the report."""
+    start = time.perf_counter()
+    config, arrays = prepared.settings, prepared.arrays
+    for piece in arrays.objects:
+        try:
+            piece.obj.data
+        except ReferenceError:
+            raise PRTBakeError(f"Object '{piece.name}' was deleted during the bake; nothing was written.") from None
+    rows, transfer, stderr = _joined(computed, prepared)
+    parts = computed.parts
+    rays = int(sum(p.rays for p in parts))
+    seconds = sum(p.seconds for p in parts)
+    backend = ", ".join(sorted({p.backend for p in parts if p.backend != "none"})) or "none"
+    rays_per_s = rays / seconds if seconds > 0 else 0.0
+    report = BakeReport(settings=dict(config), ignored=list(prepared.ignored),
+                        notes=list(dict.fromkeys(prepared.notes + computed.notes)),
+                        occluders=len(arrays.occluders), rays=rays, rays_per_s=rays_per_s, backend=backend)
     unit_norm = float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), config["order"])))
-    counts = [len(piece.rows) for piece in arrays.objects]
-    skipped = _apportion(int(_stat(stats, "skipped_receivers")), counts)
-    if config["transfer"] == "SHADOWED":
-        # Every receiver that is not skipped casts exactly ``samples`` rays.
-        ray_counts = [(c - k) * config["samples"] for c, k in zip(counts, skipped)]
-    if config["transfer"] != "SHADOWED" or sum(ray_counts) != int(_stat(stats, "rays")):
-        ray_counts = _apportion(int(_stat(stats, "rays")), counts)
     results = []
-    for index, piece in enumerate(arrays.objects):
-        share = len(piece.rows) / total
+    for piece, (obj_rays, skipped, obj_seconds) in zip(arrays.objects, _object_figures(config, arrays.objects, parts)):
         values = scene_data.object_transfer(piece, transfer, rows)
         mean_rel = max_rel = 0.0
-        if stderr is not None and len(piece.rows):
-            rel = np.asarray(stderr)[np.searchsorted(rows, piece.rows)] / unit_norm
+        if len(piece.rows):
+            rel = stderr[np.searchsorted(rows, piece.rows)] / unit_norm
             rel = rel[np.isfinite(rel)]
             if rel.size:
                 mean_rel, max_rel = float(rel.mean()), float(rel.max())
-        rays = int(ray_counts[index])
         report.objects.append(ObjectReport(
             name=piece.name, domain=piece.domain, vertices=piece.vertices,
-            elements=len(piece.element_rows), receivers=len(piece.rows), rays=rays,
-            seconds=seconds * share, rays_per_s=float(_stat(stats, "rays_per_s", 0.0)),
-            backend=str(_stat(stats, "backend", "none")),
-            skipped=int(skipped[index]), no_normal=piece.no_normal,
-            stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
+            elements=len(piece.element_rows), receivers=len(piece.rows), rays=obj_rays,
+            seconds=obj_seconds, rays_per_s=rays_per_s, backend=backend, skipped=skipped,
+            no_normal=piece.no_normal, stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
-        results.append((piece, values, stats))
+        results.append((piece, values))
     del transfer
     channels = max((o.channels for o in report.objects), default=1)
     needed = len(layout.attribute_names(config["order"], channels))
@@ -292,37 +420,31 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
             f"Order {config['order']} needs {needed} attributes per mesh, more than the "
             f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
             f"cannot show all of it.")
-    if len(arrays.objects) > 1:
-        report.notes.append("All objects are baked in one pass: per-object rays, seconds and skipped "
-                            "receivers are shares by receiver count; standard errors are per object.")
-    _write_all(results, config, arrays.occluder_hash)
-    report.rays = int(_stat(stats, "rays"))
-    report.seconds = time.perf_counter() - start
-    report.rays_per_s = float(_stat(stats, "rays_per_s", 0.0))
-    report.backend = str(_stat(stats, "backend", "none"))
+    _write_all(results, config, arrays.occluder_hash, backend)
+    report.seconds = prepared.seconds + seconds + time.perf_counter() - start
     prt = getattr(scene, "prt", None)
     if prt is not None:
         prt.last_bake = report.to_json()
     return report
 
 
-def _write_all(results, config, occluder_hash) -> None:
-    """Write every object's bake; on any failure put every mesh back as it was and raise.
+def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None) -> BakeReport:
+    """Bake and store transfer for the MESH objects in ``objects`` (module docstring)."""
+    prepared = prepare_bake(scene, objects, settings=settings, backend=backend)
+    return commit_bake(scene, prepared, compute_bake(prepared, progress=progress, cancel=cancel))
 
-    ``results``: tuples ``(ObjectSlice, storage-domain values, stats-or-None, ...)`` (extra
-    items are ignored; ``stats.backend`` names the backend), ``config`` from
-    :func:`resolve_settings`. Also used by the batch CLI's shard merge.
-    """
-    snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, *_ in results]
+
+def _write_all(results, config, occluder_hash, backend: str) -> None:
+    """Write every ``(ObjectSlice, storage-domain values)``; on any failure put every mesh back."""
+    snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, _values in results]
     written = []
     try:
-        for piece, values, stats, *_extra in results:
+        for piece, values in results:
             meta = {
                 "samples": config["samples"], "transfer": config["transfer"],
                 "bounces": config["bounces"] if config["transfer"] == "INTERREFLECTED" else 0,
                 "seed": config["seed"], "order": config["order"], "domain": piece.domain,
-                "backend": str(_stat(stats, "backend", "none")),
-                "matrix_hash": piece.matrix_hash, "mesh_hash": piece.mesh_hash,
+                "backend": backend, "matrix_hash": piece.matrix_hash, "mesh_hash": piece.mesh_hash,
                 "occluder_hash": occluder_hash,
             }
             written.append(piece.obj.data)
@@ -372,6 +494,3 @@ def staleness(scene, obj, meta) -> str | None:
         return "the objects that shadow it changed since the bake"
     return None
 
-
-write_results = _write_all
-depsgraph_of = _depsgraph

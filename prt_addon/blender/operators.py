@@ -1,18 +1,20 @@
 """Operators: ``prt.bake``, ``prt.clear``, ``prt.add_light`` and ``prt.subdivide_for_bake``.
 
-``prt.bake`` has two paths:
+``prt.bake`` has two paths, both built on the bake's three phases (``bake.prepare_bake``,
+``bake.compute_bake``, ``bake.commit_bake``):
 
-- *invoked* from the UI with a window: modal. The bake (``bake.bake_objects``) runs on a worker
-  thread (:class:`BakeJob`) that takes turns with the main thread: it reads the scene and, at
-  the end, writes the attributes only while Blender's main loop is parked in this operator's
-  timer event; while the core casts rays (pure numpy, no Blender data) it runs alongside, so the
-  viewport redraws and navigates at full speed. Progress and time left show in the status bar
-  and the 3D view's header; Esc sets the cancel flag the core polls.
-- *executed* (a script, ``bpy.app.background``, or invoke without a window): blocking, progress
-  printed to the console.
+- *invoked* from the UI with a window: modal (:class:`BakeJob`). The scene is read
+  (``prepare_bake``) on the main thread in ``invoke``; the rays are cast (``compute_bake``, pure
+  numpy, no Blender data) on a worker thread while a timer polls its progress into the status
+  bar and the 3D view's header, so the viewport redraws and navigates at full speed; Esc sets
+  the cancel flag the core polls. When the worker is done, the timer writes the attributes
+  (``commit_bake``) on the main thread.
+- *executed* (a script, ``bpy.app.background``, or invoke without a window): blocking
+  (``bake_objects``), progress printed to the console.
 
-Both are all-or-nothing: ``bake_objects`` computes every object before writing any, so an error
-or a cancel leaves every object's previous bake and materials untouched.
+Both are all-or-nothing: every object is computed before any is written, so an error or a
+cancel leaves every object's previous bake and materials untouched. While a modal bake runs,
+only navigation and redraw events pass, so nothing can edit the data it will write.
 """
 
 from __future__ import annotations
@@ -32,8 +34,7 @@ SCOPE_ITEMS = (
     ("VISIBLE", "All Visible", "Every visible mesh object in the view layer not excluded from the bake"),
 )
 
-SLICE_SECONDS = 0.1  # worker time per timer event: long enough to amortise, short enough to stay responsive
-TIMER_SECONDS = 0.02  # gap between slices in which Blender redraws and handles input
+TIMER_SECONDS = 0.05  # how often the modal bake polls its worker (progress text, commit when done)
 
 # Events a running bake lets through: view navigation and redraws. Everything else is swallowed
 # so that data cannot change (delete, undo, edit) under the bake before it writes.
@@ -135,52 +136,25 @@ def report_notes(operator, report) -> None:
         operator.report({"INFO"}, str(note))
 
 
-# --- the cooperative bake job ----------------------------------------------------------------
-
-
-def _called_from_core(depth: int = 4) -> bool:
-    """True if one of the ``depth`` callers of the progress callback is in ``prt_addon.core``.
-
-    The core is pure numpy: while it runs, the bake touches no Blender data (bake.py reads the
-    scene before calling it and writes the attributes after it returns).
-    """
-    frame = sys._getframe(2)  # 0: this function, 1: the progress callback, 2: its caller
-    for _ in range(depth):
-        if frame is None:
-            return False
-        if str(frame.f_globals.get("__name__", "")).startswith(_CORE_PACKAGE):
-            return True
-        frame = frame.f_back
-    return False
-
-
-_CORE_PACKAGE = __package__.rsplit(".", 1)[0] + ".core"
+# --- the modal bake job ----------------------------------------------------------------------
 
 
 class BakeJob:
-    """``bake_objects`` on a worker thread that takes turns with the main thread.
+    """A modal bake: ``prepare_bake`` and ``commit_bake`` on the main thread, ``compute_bake`` on
+    a worker thread in between.
 
-    Blender data may only be touched while the main thread waits inside ``step()``: the worker
-    runs the bake's scene reading (and, at the end, its writes) only in its turn. Once the bake
-    is inside the core — a progress call coming from ``prt_addon.core`` — the worker gives the
-    turn back and runs *alongside* the main thread (``concurrent``): Blender redraws and
-    navigates at full speed while the rays are cast on another core. The core's last progress
-    call (fraction 1) parks the worker again until ``step()`` grants it the turn to write.
-
-    With ``concurrent=False`` the worker only ever runs inside ``step()``, for a slice of at
-    least ``slice_seconds`` ending at the next progress call. ``request_cancel()`` sets the flag
-    the core polls; the bake then raises ``BakeCancelled`` and writes nothing.
+    ``start()`` (main thread) prepares, unless ``prepare()`` already did, and starts the worker;
+    ``step()`` (main thread, from the timer) returns False while the worker computes and, once
+    it is done, commits and returns True. ``request_cancel()`` sets the flag the core polls: the
+    bake then ends cancelled and writes nothing (also when Esc comes after the rays, before the
+    commit). Errors end up in ``error`` as one sentence.
     """
 
-    def __init__(self, scene, objects, *, settings=None, backend=None, slice_seconds=SLICE_SECONDS,
-                 concurrent=True, bake_fn=None):
+    def __init__(self, scene, objects, *, settings=None, backend=None):
         self.scene = scene
         self.objects = list(objects)
         self.settings = settings
         self.backend = backend
-        self.slice_seconds = slice_seconds
-        self.concurrent = concurrent
-        self._bake_fn = bake_fn
         self.fraction = 0.0
         self.rays_per_s = 0.0
         self.started = None
@@ -188,102 +162,90 @@ class BakeJob:
         self.cancelled = False
         self.report = None
         self.error = None  # one sentence for the user
+        self._prepared = None
+        self._computed = None
         self._cancel = False
-        self._cond = threading.Condition()
-        self._turn = "main"  # who may touch Blender data now: "main" or "worker"
-        self._free = False  # the worker is inside the core, running alongside the main thread
-        self._slice_end = 0.0
         self._thread = None
 
-    # worker side
+    def _guarded(self, phase, *args, **kwargs):
+        """Run one phase; a failure becomes ``error`` (or ``cancelled``) and None is returned."""
+        from . import bake
+        from ..core.transfer import BakeCancelled
 
-    def _run(self):
-        with self._cond:
-            self._cond.wait_for(lambda: self._turn == "worker")
         try:
-            from . import bake
-            from ..core.transfer import BakeCancelled
+            return phase(*args, **kwargs)
+        except BakeCancelled:
+            self.cancelled = True
+        except bake.PRTBakeError as exc:
+            self.error = str(exc)
+        except Exception as exc:  # noqa: BLE001 - shown as one sentence, traceback to the console
+            self.error = unexpected_error(exc)
+        return None
 
-            fn = self._bake_fn or bake.bake_objects
-            try:
-                self.report = fn(
-                    self.scene, self.objects, settings=self.settings, progress=self._progress,
-                    cancel=self._is_cancelled, backend=self.backend,
-                )
-                self.fraction = 1.0
-            except BakeCancelled:
-                self.cancelled = True
-            except bake.PRTBakeError as exc:
-                self.error = str(exc)
-            except Exception as exc:  # noqa: BLE001 - shown as one sentence, traceback to the console
-                self.error = unexpected_error(exc)
-        finally:
-            with self._cond:
-                if self._cancel and self.report is None and self.error is None:
-                    self.cancelled = True
-                self.done = True
-                self._free = False
-                self._turn = "main"
-                self._cond.notify_all()
+    # main thread
 
-    def _progress(self, fraction, rays_per_s=0.0):
-        self.fraction = min(max(float(fraction), 0.0), 1.0)
-        self.rays_per_s = float(rays_per_s or 0.0)
-        if threading.current_thread() is not self._thread:
-            return  # a call from a pool thread of the core: record it, never park that thread
-        if self.concurrent and self.fraction < 1.0 and _called_from_core():
-            if not self._free:
-                with self._cond:
-                    self._free = True
-                    self._turn = "main"
-                    self._cond.notify_all()
-            return
-        if not self._free and time.perf_counter() < self._slice_end:
-            return
-        with self._cond:  # wait for a turn: before leaving the core, or at the end of a slice
-            self._free = False
-            self._turn = "main"
-            self._cond.notify_all()
-            self._cond.wait_for(lambda: self._turn == "worker")
+    def prepare(self) -> bool:
+        """Read the scene (main thread); False if it cannot be baked (``error`` says why)."""
+        from . import bake
 
-    def _is_cancelled(self) -> bool:
-        return self._cancel
-
-    # main-thread side
+        if self._prepared is None and self.error is None:
+            self._prepared = self._guarded(bake.prepare_bake, self.scene, self.objects,
+                                           settings=self.settings, backend=self.backend)
+        return self._prepared is not None
 
     def start(self):
         self.started = time.perf_counter()
-        self._thread = threading.Thread(target=self._run, name="prt-bake", daemon=True)
+        if not self.prepare():
+            self.done = True
+            return
+        self._thread = threading.Thread(target=self._compute, name="prt-bake", daemon=True)
         self._thread.start()
 
-    def step(self) -> bool:
-        """Give the worker its turn if it needs one; True once the bake is over.
-
-        Returns at once while the worker runs alongside in the core; otherwise waits until the
-        worker enters the core, ends its slice or finishes.
-        """
-        with self._cond:
-            if not self.done and not self._free:
-                self._slice_end = time.perf_counter() + self.slice_seconds
-                self._turn = "worker"
-                self._cond.notify_all()
-                self._cond.wait_for(lambda: self._turn == "main")
-        if self.done:
-            self._thread.join()
-        return self.done
-
     @property
-    def running_alongside(self) -> bool:
-        return self._free
+    def computing(self) -> bool:
+        """True while the worker casts rays (the main thread is free)."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def step(self) -> bool:
+        """True once the bake is over; commits (main thread) as soon as the worker is done."""
+        from . import bake
+
+        if self.done or self._thread is None or self.computing:
+            return self.done
+        self._thread.join()
+        computed, self._computed = self._computed, None
+        if computed is not None and not self._cancel:
+            self.report = self._guarded(bake.commit_bake, self.scene, self._prepared, computed)
+        if self.report is None and self.error is None:
+            self.cancelled = True
+        if self.report is not None:
+            self.fraction = 1.0
+        self.done = True
+        return True
 
     def request_cancel(self):
         self._cancel = True
 
     def run_to_end(self):
-        """Step until the bake is over (blocking; used when Blender stops the operator)."""
-        while not self.step():
-            with self._cond:
-                self._cond.wait_for(lambda: self.done or not self._free)
+        """Wait for the worker and finish (blocking; used when Blender stops the operator)."""
+        if self._thread is not None:
+            self._thread.join()
+        self.step()
+
+    # worker thread: no Blender data
+
+    def _compute(self):
+        from . import bake
+
+        self._computed = self._guarded(bake.compute_bake, self._prepared, progress=self._progress,
+                                       cancel=self._is_cancelled)
+
+    def _progress(self, fraction, rays_per_s=0.0):
+        self.fraction = min(max(float(fraction), 0.0), 1.0)
+        self.rays_per_s = float(rays_per_s or 0.0)
+
+    def _is_cancelled(self) -> bool:
+        return self._cancel
 
     @property
     def elapsed(self) -> float:
@@ -379,7 +341,11 @@ class PRT_OT_bake(bpy.types.Operator):
         objects = self._targets(context)
         if not objects:
             return {"CANCELLED"}
-        self._start(context, BakeJob(context.scene, objects), WindowProgress(context), len(objects))
+        job = BakeJob(context.scene, objects)
+        if not job.prepare():  # the scene cannot be baked: say why, start nothing
+            self.report({"ERROR"}, job.error)
+            return {"CANCELLED"}
+        self._start(context, job, WindowProgress(context), len(objects))
         return {"RUNNING_MODAL"}
 
     def _start(self, context, job, ui, count):
@@ -412,7 +378,7 @@ class PRT_OT_bake(bpy.types.Operator):
         if event.type == "ESC" and event.value == "PRESS":
             job.request_cancel()
             return {"RUNNING_MODAL"}
-        if event.type == "TIMER":  # ours or another timer's (an Event does not say): step, pass it on
+        if event.type == "TIMER":  # ours or another timer's (an Event does not say): poll, pass it on
             if job.step():
                 return self._finish(context)
             self._ui.update(job)
@@ -422,7 +388,7 @@ class PRT_OT_bake(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def cancel(self, context):
-        """Blender is closing the operator (file load, window closed): stop the worker cleanly."""
+        """Blender is closing the operator (file load, window closed): stop the worker, write nothing."""
         self._job.request_cancel()
         self._job.run_to_end()
         self._finish(context)
