@@ -6,12 +6,12 @@ Bakes one scene (a grid floor with ``cuts``² quads under a subdivided Suzanne a
 ``repeats`` times each way and prints medians:
 
 * blocking: ``bake_objects`` called directly (what ``prt.bake`` does from a script);
-* modal: ``operators.BakeJob`` stepped the way the operator's timer does (one ``step()`` per
-  timer event, ``TIMER_SECONDS`` of idle main thread in between, where Blender would redraw and
-  handle input). The worker holds the main thread while the bake reads the scene and writes
-  the attributes, and runs alongside it while the core casts rays. Reported: the longest and
-  the median time one timer event holds the main thread (what the viewport feels), the hold
-  summed over events against the blocking bake, and the wall time against the blocking bake.
+* modal: ``operators.BakeJob`` driven the way the operator is: ``start()`` in invoke (reads the
+  scene: ``prepare_bake`` on the main thread, then starts the worker), then one ``step()`` per
+  timer event, ``TIMER_SECONDS`` of idle main thread in between (where Blender would redraw and
+  handle input) while the worker casts the rays; the last ``step()`` writes (``commit_bake``).
+  Reported: how long invoke, a timer event during the rays and the final (writing) event hold
+  the main thread, that hold summed against the blocking bake, and the wall time against it.
 * panel: ``warnings.collect`` (every check, what a redraw would cost without the cache) against
   ``warnings.cached`` when nothing changed (what a redraw costs), on the baked scene.
 """
@@ -67,26 +67,27 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             bake.bake_objects(scene, objects)
             blocking.append(time.perf_counter() - t0)
-        steps_max, steps_median, worker, wall, counts = [], [], [], [], []
+        invoke, polls, commit, held, wall, counts = [], [], [], [], [], []
         for _ in range(args.repeats):
             job = operators.BakeJob(scene, objects)
             t0 = time.perf_counter()
             job.start()
-            durations = []
+            durations = [time.perf_counter() - t0]
             while True:
+                time.sleep(operators.TIMER_SECONDS)
                 s0 = time.perf_counter()
                 done = job.step()
                 durations.append(time.perf_counter() - s0)
                 if done:
                     break
-                time.sleep(operators.TIMER_SECONDS)
             wall.append(time.perf_counter() - t0)
             if job.error or job.cancelled:
                 raise SystemExit(f"error: the modal bake did not finish: {job.error}")
-            steps_max.append(max(durations))
-            steps_median.append(statistics.median(durations))
-            worker.append(sum(durations))
-            counts.append(len(durations))
+            invoke.append(durations[0])
+            polls.append(statistics.median(durations[1:-1]) if len(durations) > 2 else 0.0)
+            commit.append(durations[-1])
+            held.append(sum(durations))
+            counts.append(len(durations) - 1)
         from prt_addon.blender import warnings
 
         bpy.context.view_layer.update()
@@ -106,15 +107,15 @@ def main(argv=None) -> int:
 
     block = statistics.median(blocking)
     print(f"scene: {vertices} vertices, order {args.order}, {args.samples} samples, "
-          f"{args.repeats} runs each (medians); slice {operators.SLICE_SECONDS * 1000:.0f} ms, "
-          f"timer gap {operators.TIMER_SECONDS * 1000:.0f} ms")
+          f"{args.repeats} runs each (medians); timer every {operators.TIMER_SECONDS * 1000:.0f} ms")
     print("| path | figure | value |")
     print("|---|---|---|")
     print(f"| blocking | bake time | {block:.3f} s |")
     print(f"| modal | timer events | {statistics.median(counts):.0f} |")
-    print(f"| modal | longest hold of the main thread per event | {1000 * statistics.median(steps_max):.0f} ms |")
-    print(f"| modal | median hold per event | {1000 * statistics.median(steps_median):.0f} ms |")
-    print(f"| modal | main-thread hold, summed / blocking time | {statistics.median(worker) / block:.3f} |")
+    print(f"| modal | invoke (prepare_bake, start the worker) holds the main thread | {1000 * statistics.median(invoke):.0f} ms |")
+    print(f"| modal | a timer event while the worker casts rays holds it | {1000 * statistics.median(polls):.3f} ms |")
+    print(f"| modal | the last timer event (commit_bake) holds it | {1000 * statistics.median(commit):.0f} ms |")
+    print(f"| modal | main-thread hold, summed / blocking time | {statistics.median(held) / block:.3f} |")
     print(f"| modal | wall time / blocking time | {statistics.median(wall) / block:.3f} |")
     print(f"| panel | all warning checks (no cache) | {1000 * statistics.median(full):.1f} ms |")
     print(f"| panel | warnings per redraw, nothing changed | {1000 * statistics.median(reuse):.2f} ms |")

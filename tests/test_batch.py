@@ -254,10 +254,13 @@ def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
     common = ["--order", "4", "--samples", "32", "--seed", "5"]
     assert run(source, "-o", tmp_path / "single", *common, "--json", tmp_path / "s.json").returncode == 0
     shards = []
+    entries = []
     for i in range(3):
-        done = run(source, "-o", tmp_path / "shards", "--shard", f"{i}/3", *common)
+        done = run(source, "-o", tmp_path / "shards", "--shard", f"{i}/3", *common, "--json", tmp_path / f"{i}.json")
         assert done.returncode == 0, done.stderr
         shards.append(tmp_path / "shards" / f"shadow.shard-{i}-of-3.npz")
+        entries.append(json.loads((tmp_path / f"{i}.json").read_text())["files"][0])
+    assert [e["shard"] for e in entries] == [[0, 3], [1, 3], [2, 3]]
     merged = tmp_path / "merged.blend"
     # a missing shard is refused and nothing is written
     done = run("merge", shards[0], shards[2], "-o", merged)
@@ -281,7 +284,8 @@ def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
     # The merge commits like a single bake: same totals, and per-object standard errors (from
     # the per-receiver estimates) exactly equal; skipped receivers are shared out per shard.
     alone = json.loads((tmp_path / "s.json").read_text())["files"][0]
-    assert summary["rays"] == alone["rays"] > 0
+    assert summary["rays"] == alone["rays"] == sum(e["rays"] for e in entries) > 0
+    assert sum(e["rows"] for e in entries) == sum(o["receivers"] for o in alone["objects"])
     pairs = list(zip(alone["objects"], summary["objects"]))
     assert sum(a["skipped"] for a, _ in pairs) == sum(b["skipped"] for _, b in pairs)
     for a, b in pairs:

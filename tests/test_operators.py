@@ -20,10 +20,9 @@ import pytest
 from prt_addon.blender import layout, operators, warnings
 
 
-def _grid(name, size=4.0, cuts=12, location=(0.0, 0.0, 0.0)):
+def _link(name, bm, location=(0.0, 0.0, 0.0)):
+    """A smooth-shaded mesh object made from ``bm`` (freed), linked to the scene at ``location``."""
     mesh = bpy.data.meshes.new(name)
-    bm = bmesh.new()
-    bmesh.ops.create_grid(bm, x_segments=cuts, y_segments=cuts, size=size / 2.0)
     bm.to_mesh(mesh)
     bm.free()
     for p in mesh.polygons:
@@ -32,20 +31,18 @@ def _grid(name, size=4.0, cuts=12, location=(0.0, 0.0, 0.0)):
     ob.location = location
     bpy.context.scene.collection.objects.link(ob)
     return ob
+
+
+def _grid(name, size=4.0, cuts=12, location=(0.0, 0.0, 0.0)):
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=cuts, y_segments=cuts, size=size / 2.0)
+    return _link(name, bm, location)
 
 
 def _ball(name, location, radius=0.4):
-    mesh = bpy.data.meshes.new(name)
     bm = bmesh.new()
     bmesh.ops.create_uvsphere(bm, u_segments=12, v_segments=6, radius=radius)
-    bm.to_mesh(mesh)
-    bm.free()
-    for p in mesh.polygons:
-        p.use_smooth = True
-    ob = bpy.data.objects.new(name, mesh)
-    ob.location = location
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+    return _link(name, bm, location)
 
 
 def _material(ob, color):
@@ -164,11 +161,17 @@ def test_nothing_to_bake_is_one_sentence(five):
     assert "Traceback" not in message
 
 
-def test_error_on_third_of_five_changes_none(five):
+def _rebake(five, order=4):
+    """The five baked once, then the order changed (a new bake would replace every attribute);
+    (scene, objects, their state before the new bake)."""
     scene, objects = five
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    scene.prt.order = 4  # a different bake would replace every attribute
-    before = _state(objects)
+    scene.prt.order = order
+    return scene, objects, _state(objects)
+
+
+def test_error_on_third_of_five_changes_none(five):
+    scene, objects, before = _rebake(five)
     objects[2].data.vertices[0].co.x = math.nan
     with pytest.raises(RuntimeError) as info:
         bpy.ops.prt.bake(scope="SELECTED")
@@ -177,10 +180,7 @@ def test_error_on_third_of_five_changes_none(five):
 
 
 def test_unexpected_failure_writing_the_third_object_changes_none(five, monkeypatch):
-    scene, objects = five
-    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    scene.prt.order = 4
-    before = _state(objects)
+    scene, objects, before = _rebake(five)
     real = layout.write_transfer
     calls = []
 
@@ -201,10 +201,7 @@ def test_unexpected_failure_writing_the_third_object_changes_none(five, monkeypa
 
 
 def test_unexpected_failure_in_the_rays_changes_none(five, monkeypatch):
-    scene, objects = five
-    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    scene.prt.order = 4
-    before = _state(objects)
+    scene, objects, before = _rebake(five)
     import prt_addon.core.transfer as transfer
 
     real = transfer.bake_transfer
@@ -379,10 +376,7 @@ def test_esc_mid_bake_leaves_previous_bake_and_materials_byte_identical(five, pr
 
 
 def test_esc_after_the_rays_before_the_write_changes_nothing(five):
-    scene, objects = five
-    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    scene.prt.order = 4
-    before = _state(objects)
+    scene, objects, before = _rebake(five)
     op = _modal_op(scene, objects)
     deadline = time.monotonic() + 60.0
     while op._job.computing and time.monotonic() < deadline:  # no timer event: nothing committed
@@ -414,10 +408,7 @@ def test_the_worker_casts_rays_while_the_main_thread_is_free(five, monkeypatch):
 
 
 def test_esc_while_the_worker_computes_changes_nothing(five, monkeypatch):
-    scene, objects = five
-    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    scene.prt.order = 4
-    before = _state(objects)
+    scene, objects, before = _rebake(five)
     gate, reached = _gated_compute(monkeypatch)
     op = _modal_op(scene, objects)
     assert reached.wait(30.0)
@@ -457,10 +448,7 @@ def test_job_reports_bake_errors_as_one_sentence(five):
 
 
 def test_an_error_in_the_worker_is_one_sentence_and_changes_nothing(five, monkeypatch):
-    scene, objects = five
-    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    scene.prt.order = 4
-    before = _state(objects)
+    scene, objects, before = _rebake(five)
     import prt_addon.core.transfer as transfer
 
     def failing(*args, **kw):

@@ -10,11 +10,11 @@ unknown or wrongly typed ones.
 
 import json
 
-import bpy  # noqa: I001 - bpy first: it makes bmesh importable
-import bmesh
+import bpy
 import pytest
 
 from prt_addon.blender import operators, ui, warnings
+from test_operators import _ball, _gated_compute, _grid  # tests/ is on the path: same scene helpers
 
 
 class _OperatorProperties:
@@ -131,28 +131,12 @@ def _draw(context=None):
     return panel.layout
 
 
-def _link(name, bm, location=(0.0, 0.0, 0.0)):
-    mesh = bpy.data.meshes.new(name)
-    bm.to_mesh(mesh)
-    bm.free()
-    for p in mesh.polygons:
-        p.use_smooth = True
-    ob = bpy.data.objects.new(name, mesh)
-    ob.location = location
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
-
-
 @pytest.fixture
 def scene(addon):
     addon.prt.samples = 16
     addon.prt.order = 3
-    bm = bmesh.new()
-    bmesh.ops.create_grid(bm, x_segments=16, y_segments=16, size=2.0)
-    floor = _link("Floor", bm)
-    bm = bmesh.new()
-    bmesh.ops.create_uvsphere(bm, u_segments=12, v_segments=6, radius=0.4)
-    ball = _link("Ball", bm, (0.0, 0.0, 0.8))
+    floor = _grid("Floor", size=4.0, cuts=16)
+    ball = _ball("Ball", (0.0, 0.0, 0.8))
     assert bpy.ops.prt.add_light() == {"FINISHED"}
     for ob in (floor, ball):
         ob.select_set(True)
@@ -184,10 +168,7 @@ def test_draw_without_a_bake(scene):
 
 
 def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch):
-    import threading
-
     import prt_addon.core.transfer as transfer
-    from prt_addon.blender import bake
 
     # a bake of a few ms: make the core report after every chunk of ≤ 1024 rays, and hold the
     # worker at its first progress call mid-way, so that the job is really caught mid-way
@@ -195,19 +176,7 @@ def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch)
     monkeypatch.setattr(transfer, "PROGRESS_INTERVAL", 0.0)
     monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1024)
     monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
-    gate, reached = threading.Event(), threading.Event()
-    real = bake.compute_bake
-
-    def gated(prepared, *, progress=None, **kw):
-        def wait(fraction, rays_per_s=0.0):
-            progress(fraction, rays_per_s)
-            if 0.0 < fraction < 1.0:
-                reached.set()
-                assert gate.wait(30.0)
-
-        return real(prepared, progress=wait, **kw)
-
-    monkeypatch.setattr(bake, "compute_bake", gated)
+    gate, reached = _gated_compute(monkeypatch)
     sc, floor, ball = scene
     sc.prt.samples = 256
     job = operators.BakeJob(sc, [floor, ball])
@@ -261,9 +230,7 @@ def test_draw_with_a_stale_bake_lists_the_warning(scene):
 
 
 def test_coarse_mesh_warning_offers_the_subdivide_button(scene):
-    bm = bmesh.new()
-    bmesh.ops.create_grid(bm, x_segments=1, y_segments=1, size=5.0)
-    _link("Ground", bm, (0.0, 0.0, -0.05))
+    _grid("Ground", size=10.0, cuts=1, location=(0.0, 0.0, -0.05))
     layout = _draw()
     subdivide = [(t, v) for idname, t, v in layout.operators() if idname == "prt.subdivide_for_bake"]
     assert subdivide and subdivide[0][1]["object_name"] == "Ground" and subdivide[0][1]["levels"] >= 1

@@ -344,7 +344,9 @@ def _joined(computed: ComputedBake, prepared: PreparedBake) -> tuple[np.ndarray,
     """(rows, transfer, stderr) of every part, sorted by row; refuses gaps and overlaps."""
     arrays = prepared.arrays
     parts = [p for p in computed.parts if len(p.rows)]
-    if parts:
+    if len(parts) == 1:  # one compute_bake call: its rows are sorted already, no copy
+        rows, transfer, stderr = parts[0].rows, parts[0].transfer, parts[0].stderr
+    elif parts:
         rows = np.concatenate([p.rows for p in parts])
         order = np.argsort(rows, kind="stable")
         transfer = np.concatenate([p.transfer for p in parts])[order]
@@ -377,19 +379,24 @@ def _object_figures(config, pieces, parts) -> list[tuple[int, int, float]]:
     return [(int(r), int(k), float(s)) for r, k, s in out]
 
 
+def _exists(obj) -> bool:
+    try:
+        return obj.data is not None
+    except ReferenceError:  # the object was removed from the file
+        return False
+
+
 def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeReport:
     """Write ``computed`` to the objects of ``prepared`` (main thread, all or nothing); the report."""
     start = time.perf_counter()
     config, arrays = prepared.settings, prepared.arrays
     for piece in arrays.objects:
-        try:
-            piece.obj.data
-        except ReferenceError:
-            raise PRTBakeError(f"Object '{piece.name}' was deleted during the bake; nothing was written.") from None
+        if not _exists(piece.obj):
+            raise PRTBakeError(f"Object '{piece.name}' was deleted during the bake; nothing was written.")
     rows, transfer, stderr = _joined(computed, prepared)
     parts = computed.parts
     rays = int(sum(p.rays for p in parts))
-    seconds = sum(p.seconds for p in parts)
+    seconds = computed.seconds
     backend = ", ".join(sorted({p.backend for p in parts if p.backend != "none"})) or "none"
     rays_per_s = rays / seconds if seconds > 0 else 0.0
     report = BakeReport(settings=dict(config), ignored=list(prepared.ignored),
