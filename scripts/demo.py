@@ -37,32 +37,6 @@ def log(msg):
     print(f"demo: {msg}", file=sys.stderr, flush=True)
 
 
-def eevee_engine() -> str:
-    items = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
-    return next(e for e in ("BLENDER_EEVEE", "BLENDER_EEVEE_NEXT") if e in items)
-
-
-def render(scene, engine, path, resolution, samples):
-    """Render the scene camera to a PNG (Standard view, so the image is the plain sRGB encoding)."""
-    scene.render.engine = engine
-    scene.render.resolution_x = resolution
-    scene.render.resolution_y = resolution * 9 // 16
-    scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = "PNG"
-    scene.view_settings.view_transform = "Standard"
-    scene.render.filepath = path
-    if engine == "CYCLES":
-        scene.cycles.device = "CPU"
-        scene.cycles.samples = samples
-        scene.cycles.use_denoising = False
-        scene.cycles.max_bounces = 4
-    else:
-        scene.eevee.taa_render_samples = 8
-    t0 = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t0
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description="Build, bake and render the PRT demo scene headless.")
     p.add_argument("--out", default=os.path.join(ROOT, "out"))
@@ -106,11 +80,11 @@ def main(argv=None):
         figures["floor_error"] = floor_error(scene, spec, args.order)
         log("rendering the PRT preview with EEVEE (the first render compiles shaders)")
         scene.prt.preview = True
-        figures["eevee_seconds"] = render(scene, eevee_engine(), os.path.join(out, "demo_prt_eevee.png"),
+        figures["eevee_seconds"] = scenes.render(scene, scenes.eevee_engine(), os.path.join(out, "demo_prt_eevee.png"),
                                           args.resolution, 0)
         log("rendering the real lighting with Cycles")
         scene.prt.preview = False
-        figures["cycles_seconds"] = render(scene, "CYCLES", os.path.join(out, "demo_cycles.png"),
+        figures["cycles_seconds"] = scenes.render(scene, "CYCLES", os.path.join(out, "demo_cycles.png"),
                                            args.resolution, args.cycles_samples)
         figures["cycles_samples"] = args.cycles_samples
     finally:

@@ -40,33 +40,6 @@ def log(msg):
     print(f"render_readme_images: {msg}", file=sys.stderr, flush=True)
 
 
-def eevee_engine() -> str:
-    items = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
-    return next(e for e in ("BLENDER_EEVEE", "BLENDER_EEVEE_NEXT") if e in items)
-
-
-def render(scene, engine, path, resolution, cycles_samples) -> float:
-    """Render the scene camera to ``path`` (PNG, Standard view); returns seconds."""
-    scene.render.engine = engine
-    scene.render.resolution_x = resolution
-    scene.render.resolution_y = resolution * 9 // 16
-    scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = "PNG"
-    scene.view_settings.view_transform = "Standard"
-    scene.render.filepath = path
-    if engine == "CYCLES":
-        scene.cycles.device = "CPU"
-        scene.cycles.samples = cycles_samples
-        scene.cycles.use_denoising = False
-        scene.cycles.max_bounces = 4
-    else:
-        scene.eevee.taa_render_samples = 8
-    bpy.context.view_layer.update()
-    t0 = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t0
-
-
 def side_by_side(left, right, titles, path):
     """Two PNGs next to each other with a caption over each (matplotlib, 150 dpi)."""
     import matplotlib
@@ -120,7 +93,7 @@ def main(argv=None) -> int:
                "cycles_samples": args.cycles_samples, "renders": {}}
     try:
         scene = bpy.context.scene
-        eevee = eevee_engine()
+        eevee = scenes.eevee_engine()
         light = bpy.data.objects[spec.light]
 
         from prt_addon.blender import warnings
@@ -135,26 +108,26 @@ def main(argv=None) -> int:
         figures["unshadowed_bake"] = bake(scene, "UNSHADOWED", args.order, args.samples)
         scene.prt.preview = True
         log("rendering the Unshadowed preview with EEVEE (the first render compiles shaders)")
-        figures["renders"]["unshadowed"] = render(scene, eevee, os.path.join(raw, "unshadowed.png"), args.resolution, 0)
+        figures["renders"]["unshadowed"] = scenes.render(scene, eevee, os.path.join(raw, "unshadowed.png"), args.resolution, 0)
 
         log(f"baking Shadowed, order {args.order}, {args.samples} samples")
         figures["shadowed_bake"] = bake(scene, "SHADOWED", args.order, args.samples)
-        figures["renders"]["shadowed"] = render(scene, eevee, os.path.join(raw, "shadowed.png"), args.resolution, 0)
+        figures["renders"]["shadowed"] = scenes.render(scene, eevee, os.path.join(raw, "shadowed.png"), args.resolution, 0)
 
         start = light.location.copy()
         light.location = (-start.x - 0.6, start.y + 0.4, start.z - 0.6)
-        figures["renders"]["moved"] = render(scene, eevee, os.path.join(raw, "moved.png"), args.resolution, 0)
+        figures["renders"]["moved"] = scenes.render(scene, eevee, os.path.join(raw, "moved.png"), args.resolution, 0)
         light.location = start
 
         log(f"baking Interreflected ({args.bounces} bounces) for the comparison with Cycles")
         scene.prt.bounces = args.bounces
         figures["interreflected_bake"] = bake(scene, "INTERREFLECTED", args.order, args.samples)
-        figures["renders"]["interreflected"] = render(scene, eevee, os.path.join(raw, "interreflected.png"),
+        figures["renders"]["interreflected"] = scenes.render(scene, eevee, os.path.join(raw, "interreflected.png"),
                                                       args.resolution, 0)
 
         log(f"rendering the real materials with Cycles ({args.cycles_samples} samples)")
         scene.prt.preview = False
-        figures["renders"]["cycles"] = render(scene, "CYCLES", os.path.join(raw, "cycles.png"),
+        figures["renders"]["cycles"] = scenes.render(scene, "CYCLES", os.path.join(raw, "cycles.png"),
                                               args.resolution, args.cycles_samples)
         figures["warnings_after"] = [w.message for w in warnings.collect(scene)]
     finally:

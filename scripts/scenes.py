@@ -14,6 +14,7 @@ or as ``scripts.scenes`` from the repository root.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import bpy  # first: the bpy module makes bmesh and mathutils importable
@@ -338,3 +339,35 @@ def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
 
 def _pass_filter(indirect):
     return {"DIRECT", "INDIRECT"} if indirect else {"DIRECT"}
+
+
+# --------------------------------------------------------------------------- renders
+
+
+def eevee_engine() -> str:
+    """EEVEE's engine name in this Blender (``BLENDER_EEVEE`` from 4.2, ``…_NEXT`` in 4.1)."""
+    items = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+    return next(e for e in ("BLENDER_EEVEE", "BLENDER_EEVEE_NEXT") if e in items)
+
+
+def render(scene, engine, path, resolution, cycles_samples=32) -> float:
+    """Render the scene camera to the PNG ``path`` (16:9, Standard view, so the image is the plain
+    sRGB encoding; Cycles on the CPU without denoising); returns seconds."""
+    scene.render.engine = engine
+    scene.render.resolution_x = resolution
+    scene.render.resolution_y = resolution * 9 // 16
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.view_settings.view_transform = "Standard"
+    scene.render.filepath = path
+    if engine == "CYCLES":
+        scene.cycles.device = "CPU"
+        scene.cycles.samples = cycles_samples
+        scene.cycles.use_denoising = False
+        scene.cycles.max_bounces = 4
+    else:
+        scene.eevee.taa_render_samples = 8
+    bpy.context.view_layer.update()
+    t0 = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    return time.perf_counter() - t0
