@@ -219,3 +219,130 @@ def test_non_uniformly_scaled_occluder_casts_the_shadow_of_its_scaled_shape(addo
     bpy.context.view_layer.update()
     bake.bake_objects(bpy.context.scene, [floor], settings=SHADOWED)
     assert np.max(np.abs(_transfer(floor) - scaled)) > 0.05
+
+
+# --------------------------------------------------------------------------- live edits, reloads, undo
+
+
+def _shadow_scene(scene, light=True):
+    """A floor (4 × 4 quads) under a ball, a grey material on each, a Point light above."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=5, y_subdivisions=5, size=3.0)
+    floor = bpy.context.object
+    floor.name = "Floor"
+    ball = _sphere("Ball", (0.2, 0.0, 0.8), radius=0.4)
+    for ob, rgb in ((floor, (0.8, 0.8, 0.8)), (ball, (0.6, 0.3, 0.2))):
+        mat = bpy.data.materials.new(f"{ob.name}Paint")
+        mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = rgb + (1.0,)
+        ob.data.materials.append(mat)
+    if light:
+        bpy.ops.object.light_add(type="POINT", location=(0.5, 0.5, 2.5))
+        bpy.context.object.data.shadow_soft_size = 0.3
+    scene.prt.order, scene.prt.samples, scene.prt.seed = 3, 16, 5
+    bpy.context.view_layer.update()
+    bpy.ops.ed.undo_push(message="scene built")  # the first step: later ones can be undone
+    return floor, ball
+
+
+def _materials(ob):
+    return [slot.material.name if slot.material else None for slot in ob.material_slots]
+
+
+def _gate_compute(monkeypatch):
+    """Hold ``compute_bake`` (on the worker) at its first progress report until ``gate`` is set."""
+    import threading
+
+    gate, reached = threading.Event(), threading.Event()
+    real = bake.compute_bake
+
+    def gated(prepared, *, progress=None, **kw):
+        def wait(fraction, rays_per_s=0.0):
+            progress(fraction, rays_per_s)
+            if not reached.is_set():
+                reached.set()
+                assert gate.wait(30.0)
+
+        return real(prepared, progress=wait, **kw)
+
+    monkeypatch.setattr(bake, "compute_bake", gated)
+    return gate, reached
+
+
+def test_reloading_the_file_while_the_bake_computes_writes_nothing(addon, tmp_path, monkeypatch):
+    # The modal bake's worker holds the prepared scene while the user opens a file (the same one,
+    # so every name still exists). The commit must notice that its objects are gone and write
+    # nothing — not raise ReferenceError, and not write into the new file's same-named objects.
+    from prt_addon.blender import operators
+
+    floor, ball = _shadow_scene(addon)
+    path = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    gate, reached = _gate_compute(monkeypatch)
+    job = operators.BakeJob(bpy.context.scene, [floor, ball], settings={"order": 3, "samples": 256})
+    job.start()
+    assert reached.wait(30.0) and job.computing, job.error
+    bpy.ops.wm.open_mainfile(filepath=path)
+    gate.set()
+    job.run_to_end()
+    assert job.done and job.report is None
+    assert job.error is not None and "was deleted during the bake; nothing was written" in job.error
+    assert not any(layout.has_transfer(ob.data) for ob in bpy.data.objects if ob.type == "MESH")
+
+
+def test_undo_and_redo_of_a_preview_toggle(addon):
+    from prt_addon.blender import preview
+
+    scene = addon
+    floor, ball = _shadow_scene(scene)
+    user = {ob.name: _materials(ob) for ob in (floor, ball)}
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="VISIBLE") == {"FINISHED"}
+    baked = {ob.name: _state(ob) for ob in (floor, ball)}
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    bpy.ops.ed.undo_push(message="PRT preview on")
+    live = {n: _materials(bpy.data.objects[n]) for n in user}
+    assert all(live[n] != user[n] for n in user)  # the preview copies are in the slots
+    bpy.ops.ed.undo()
+    bpy.context.view_layer.update()  # the handlers run on the restored data
+    scene = bpy.context.scene
+    assert not scene.prt.preview and not preview.is_enabled(scene)
+    for name in user:  # memfile undo reloads the data: look objects up again by name
+        ob = bpy.data.objects[name]
+        assert _materials(ob) == user[name] and _state(ob) == baked[name]
+    assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
+    bpy.ops.ed.redo()
+    bpy.context.view_layer.update()
+    scene = bpy.context.scene
+    assert scene.prt.preview and preview.is_enabled(scene)
+    assert {n: _materials(bpy.data.objects[n]) for n in user} == live
+    ball = bpy.data.objects["Ball"]
+    assert np.all(np.isfinite(preview.cpu_shade(scene, ball))) and preview.cpu_shade(scene, ball).max() > 0
+
+
+def test_clear_with_the_preview_on_then_undo_and_redo(addon):
+    from prt_addon.blender import preview
+
+    scene = addon
+    floor, ball = _shadow_scene(scene)
+    user = _materials(ball)
+    assert bpy.ops.prt.bake("EXEC_DEFAULT", True, scope="VISIBLE") == {"FINISHED"}
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    bpy.ops.ed.undo_push(message="PRT preview on")
+    baked, live = _state(ball), _materials(ball)
+    for ob in bpy.context.view_layer.objects:
+        ob.select_set(ob.name == "Ball")
+    assert bpy.ops.prt.clear("EXEC_DEFAULT", True) == {"FINISHED"}
+    bpy.context.view_layer.update()
+    ball = bpy.data.objects["Ball"]
+    # Cleared: no bake, and the user's material is back (a preview material would read
+    # attributes that no longer exist and render black).
+    assert not layout.has_transfer(ball.data) and _materials(ball) == user
+    assert layout.has_transfer(bpy.data.objects["Floor"].data)
+    bpy.ops.ed.undo()
+    bpy.context.view_layer.update()
+    ball = bpy.data.objects["Ball"]
+    assert _state(ball) == baked and _materials(ball) == live
+    bpy.ops.ed.redo()
+    bpy.context.view_layer.update()
+    ball = bpy.data.objects["Ball"]
+    assert not layout.has_transfer(ball.data) and _materials(ball) == user
