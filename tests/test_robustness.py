@@ -346,3 +346,101 @@ def test_clear_with_the_preview_on_then_undo_and_redo(addon):
     bpy.context.view_layer.update()
     ball = bpy.data.objects["Ball"]
     assert not layout.has_transfer(ball.data) and _materials(ball) == user
+
+
+# --------------------------------------------------------------------------- other layout versions
+
+
+@pytest.mark.parametrize("version", [0, 2, None])
+def test_a_file_baked_with_another_layout_version_is_refused_with_a_message(addon, tmp_path, version):
+    # A file whose 'Ball' was baked with layout version 0 or 2 (or before versioning: no key)
+    # is loaded and the preview turned on: nothing raises, the ball keeps the user's material
+    # (its bake cannot be read), the floor's preview works, the panel says what is wrong and
+    # how to fix it, and re-baking replaces the old bake with a version-1 one bit-identical to
+    # a fresh bake.
+    from prt_addon.blender import preview, warnings
+    from tests.test_ui import _draw
+
+    floor, ball = _shadow_scene(addon)
+    bake.bake_objects(addon, [floor, ball])
+    fresh = _state(ball)
+    if version is None:
+        del ball.data["prt"]["layout_version"]
+    else:
+        ball.data["prt"]["layout_version"] = version
+    path = str(tmp_path / "old.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    floor, ball = bpy.data.objects["Floor"], bpy.data.objects["Ball"]
+    user = _materials(ball)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    bpy.data.objects["Point"].location.x += 0.5
+    bpy.context.view_layer.update()
+    assert _materials(ball) == user
+    assert preview.is_enabled(scene) and _materials(floor) != ["FloorPaint"]
+    assert np.all(np.isfinite(preview.cpu_shade(scene, floor)))
+    with pytest.raises(layout.LayoutError, match=f"Mesh 'Ball' was baked with attribute layout version {version}"):
+        layout.read_transfer(ball.data)
+    messages = [w.message for w in warnings.collect(scene)]
+    assert any(f"Mesh 'Ball' was baked with attribute layout version {version}" in m and "bake it again" in m
+               for m in messages), messages
+    assert f"layout version {version}" in _draw().text()
+    bake.bake_objects(scene, [floor, ball])
+    assert layout.read_meta(ball.data)["layout_version"] == layout.LAYOUT_VERSION == 1
+    assert _state(ball)[1] == fresh[1]  # the same attributes, byte for byte
+
+
+# --------------------------------------------------------------------------- instancing
+
+
+def test_collection_instances_elsewhere_are_told_and_the_offered_fix_bakes_each(addon):
+    # 'Tile' is baked under a ball; a collection instance shows it 20 m away, where nothing
+    # shadows it, but it displays the same (shadowed) bake. The bake report and the panel say
+    # so and offer the fix; an instance at the tile's own placement shows a right bake and is
+    # not flagged; after the fix (instances made real and single-user) each copy bakes its own
+    # transfer: the far one exactly the open sky (1e-6, float32 storage; the ball subtends
+    # ~1e-3 sr 2° above its horizon, so none of its 512 rays hits it).
+    from prt_addon.blender import warnings
+    from tests.test_ui import _draw
+
+    scene = addon
+    props = bpy.data.collections.new("Props")
+    scene.collection.children.link(props)
+    tile = _mesh_object(scene, "Tile", *_unwelded_quads(3, 2.0))
+    scene.collection.objects.unlink(tile)
+    props.objects.link(tile)
+    _sphere("Ball", (0.0, 0.0, 0.7), radius=0.4)
+    here = bpy.data.objects.new("Here", None)
+    there = bpy.data.objects.new("There", None)
+    for empty, x in ((here, 0.0), (there, 20.0)):
+        empty.instance_type = "COLLECTION"
+        empty.instance_collection = props
+        empty.location = (x, 0.0, 0.0)
+        scene.collection.objects.link(empty)
+    bpy.context.view_layer.update()
+
+    report = bake.bake_objects(scene, [tile], settings=SHADOWED)
+    told = [n for n in report.notes if "collection instance" in n]
+    assert told == [sd.instanced_message("Tile", 1)]  # 'There' only: 'Here' shows it in place
+    assert "placed elsewhere" in told[0] and "Make Instances Real" in told[0] and "Make Single User" in told[0]
+    found = [w for w in warnings.collect(scene) if w.kind == "INSTANCED"]
+    assert [(w.object_name, w.message) for w in found] == [("Tile", told[0])]
+    assert "Make Instances Real" in _draw().text()
+    assert np.ptp(_transfer(tile)[:, 0]) > 0.05  # the tile itself is shadowed
+
+    # The offered fix: instances made real, then single-user; each baked on its own.
+    bpy.data.objects.remove(here)
+    for ob in bpy.context.view_layer.objects:
+        ob.select_set(ob == there)
+    bpy.context.view_layer.objects.active = there
+    bpy.ops.object.duplicates_make_real()
+    copy = next(ob for ob in bpy.context.selected_objects if ob.type == "MESH")
+    bpy.ops.object.make_single_user(object=True, obdata=True)
+    bpy.context.view_layer.update()
+    report = bake.bake_objects(scene, [tile, copy], settings=SHADOWED)
+    assert not [n for n in report.notes if "collection instance" in n]
+    assert not [w for w in warnings.collect(scene) if w.kind == "INSTANCED"]
+    assert np.max(np.abs(_transfer(copy) - sh.clamped_cosine_coeffs(UP, 3)[0])) < 1e-6
+    assert np.ptp(_transfer(tile)[:, 0]) > 0.05

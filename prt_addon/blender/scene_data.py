@@ -175,6 +175,21 @@ def mesh_hash(mesh) -> str:
     return _digest(mesh_positions(mesh), corner_verts(mesh), mesh.normals_domain.encode())
 
 
+def same_placement(matrix, other) -> bool:
+    """True when two world matrices agree to float32 round-off (1e-6 of their largest entry)."""
+    a = np.asarray(matrix, dtype=np.float64).reshape(4, 4)
+    b = np.asarray(other, dtype=np.float64).reshape(4, 4)
+    return bool(np.abs(a - b).max() <= 1e-6 * max(1.0, np.abs(b).max()))
+
+
+def instanced_message(name: str, count: int) -> str:
+    """The sentence for a baked object that collection instances show at other placements."""
+    return (f"Object '{name}' is also shown by {count} collection instance(s) placed elsewhere, "
+            f"which display this same bake with the shadows of '{name}' at its own place; to bake "
+            f"each, make them real (Object > Apply > Make Instances Real) and single-user "
+            f"(Object > Relations > Make Single User > Object & Data).")
+
+
 def _instance_key(instance) -> str:
     ob = instance.object
     key = ob.original.name_full if ob.original is not None else ob.name_full
@@ -373,7 +388,7 @@ class ObjectSlice:
     no_normal: int               # rows without a normal (zero transfer)
     matrix_hash: str
     mesh_hash: str
-    extra_instances: int = 0     # collection instances that display this same bake
+    extra_instances: int = 0     # collection instances at other placements showing this bake
     occludes: bool = True
     vertices: int = 0            # vertices of the original mesh
 
@@ -462,7 +477,8 @@ def extract(depsgraph, objects) -> SceneArrays:
         own = (not instance.is_instance and ob.type == "MESH" and original is not None
                and original.name_full in wanted)
         name = original.name if original is not None else ob.name
-        if instance.is_instance and original is not None and original.name_full in wanted:
+        if (instance.is_instance and original is not None and original.name_full in wanted
+                and not same_placement(matrix, original.matrix_world)):
             extra[original.name_full] = extra.get(original.name_full, 0) + 1
         with _evaluated_mesh(ob) as mesh:
             if _skipped(mesh, matrix):
@@ -501,8 +517,7 @@ def extract(depsgraph, objects) -> SceneArrays:
         receivers.append(local[has_normal])
         n_extra = extra.get(obj.name_full, 0)
         if n_extra:
-            notes.append(f"Object '{obj.name}' is also shown by {n_extra} collection instance(s), "
-                         f"which display this same bake.")
+            notes.append(instanced_message(obj.name, n_extra))
         pieces.append(ObjectSlice(obj.name, obj, rows.domain, element_rows, local[has_normal],
                                   int((~has_normal).sum()), matrix_hash(matrix), digest, n_extra,
                                   occludes, len(obj.data.vertices)))

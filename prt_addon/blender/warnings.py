@@ -16,6 +16,8 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
 - ``UNSUPPORTED_LIGHT``: a Spot or Area light, which the PRT preview leaves out.
 - ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
+- ``INSTANCED``: a baked object that collection instances show at other placements: they all
+  display its one bake, whose shadows are those of the object's own place.
 - ``EEVEE_LIMIT``: the bake's attributes plus the mesh's UV maps and colour attributes exceed
   EEVEE's 14 geometry attributes per material (4 coefficients each).
 
@@ -421,8 +423,28 @@ def _groups(scene, view_layer):
 
 
 def _geometry_warnings(meshes, occluders, receivers, depsgraph):
-    """The checks that read every vertex (stale hashes, coarse areas)."""
-    return stale_warnings(meshes, depsgraph) + coarse_warnings(receivers, scene_size(occluders), depsgraph)
+    """The checks that read every vertex (stale hashes, coarse areas) or every instance."""
+    return (stale_warnings(meshes, depsgraph) + instanced_warnings(depsgraph)
+            + coarse_warnings(receivers, scene_size(occluders), depsgraph))
+
+
+def instanced_warnings(depsgraph):
+    """Baked meshes that collection instances display at another placement than the baked one."""
+    from . import layout, scene_data
+
+    if depsgraph is None:
+        return []
+    counts: dict = {}
+    for instance in depsgraph.object_instances:
+        if not instance.is_instance:
+            continue
+        ob = instance.object.original or instance.object
+        if ob.type != "MESH" or not layout.has_transfer(ob.data):
+            continue
+        if not scene_data.same_placement(instance.matrix_world, ob.matrix_world):
+            counts[ob.name] = counts.get(ob.name, 0) + 1
+    return [PRTWarning("INSTANCED", scene_data.instanced_message(name, n), name)
+            for name, n in sorted(counts.items())]
 
 
 def _light_warnings(scene, occluders, lights, receivers, depsgraph):
@@ -438,7 +460,7 @@ def _order(found):
     return sorted(found, key=lambda w: rank[w.kind])
 
 
-KINDS = ("STALE", "SETTINGS", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
+KINDS = ("STALE", "SETTINGS", "INSTANCED", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
 
 
 def collect(scene, view_layer=None, depsgraph=None):
@@ -510,7 +532,8 @@ def note_updates(depsgraph) -> None:
     for update in depsgraph.updates:
         block = update.id
         if isinstance(block, bpy.types.Object):
-            if block.type not in _NON_GEOMETRY and (update.is_updated_transform or update.is_updated_geometry):
+            shows_geometry = block.type not in _NON_GEOMETRY or block.instance_type == "COLLECTION"
+            if shows_geometry and (update.is_updated_transform or update.is_updated_geometry):
                 _state["dirty"] = True
                 return
         elif type(block).__name__ in _GEOMETRY_IDS and update.is_updated_geometry:
