@@ -444,3 +444,79 @@ def test_collection_instances_elsewhere_are_told_and_the_offered_fix_bakes_each(
     assert not [w for w in warnings.collect(scene) if w.kind == "INSTANCED"]
     assert np.max(np.abs(_transfer(copy) - sh.clamped_cosine_coeffs(UP, 3)[0])) < 1e-6
     assert np.ptp(_transfer(tile)[:, 0]) > 0.05
+
+
+# --------------------------------------------------------------------------- a 1M-vertex mesh
+
+
+def _rss() -> int:
+    """Resident set size of this process in bytes (Linux /proc)."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+class _PeakRSS:
+    """Samples the RSS every 5 ms on a thread; ``stop()`` → peak rise in bytes above the start.
+    A chunk lives ≥ 0.08 s (``TARGET_CHUNK_SECONDS``), so its peak is seen."""
+
+    def __init__(self):
+        import threading
+
+        self.base = self.peak = _rss()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            self.peak = max(self.peak, _rss())
+            self._stop.wait(0.005)
+
+    def stop(self) -> int:
+        self._stop.set()
+        self._thread.join()
+        return max(self.peak, _rss()) - self.base
+
+
+@pytest.mark.slow
+def test_a_million_vertex_mesh_keeps_its_memory_bound_and_cancels(addon):
+    # 1 000 000 vertices (2M triangles) under a ball, 16 rays each: 16M rays. A bake that held
+    # all rays at once would need 16M × 160 B ≈ 2.4 GB on top of its inputs.
+    #   memory: the rise of resident memory while computing is at most the core's chunk bound
+    #   (``chunk_memory_bound``: 104 MiB here) + 128 B per triangle (the float64 and float32
+    #   triangle vertex copies the ray backend is built from: 9 × 12 = 108 B) + 256 B per vertex
+    #   (the (N, 4) float64 transfer, its stderr and the per-vertex float64 work arrays: measured
+    #   ~370 MiB in all against the 590 MiB this allows);
+    #   cancel: requested at the first progress report, it raises BakeCancelled and writes
+    #   nothing; progress: then a full run reports monotonically up to exactly 1.
+    from prt_addon.core.transfer import chunk_memory_bound
+
+    scene = addon
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=999, y_subdivisions=999, size=4.0)
+    grid = bpy.context.object
+    _sphere("Ball", (0.0, 0.0, 0.8))
+    bpy.context.view_layer.update()
+    assert len(grid.data.vertices) == 1_000_000
+    settings = {"order": 2, "samples": 16, "transfer": "SHADOWED", "seed": 1}
+    prepared = bake.prepare_bake(scene, [grid], settings=settings)
+
+    asked = []
+    with pytest.raises(BakeCancelled):
+        bake.compute_bake(prepared, progress=lambda f, r=0.0: asked.append(f), cancel=lambda: bool(asked))
+    assert asked and not layout.has_transfer(grid.data)
+
+    fractions = []
+    peak = _PeakRSS()
+    computed = bake.compute_bake(prepared, progress=lambda f, r=0.0: fractions.append(f))
+    rise = peak.stop()
+    triangles = len(prepared.arrays.triangles)
+    bound = chunk_memory_bound(2, 16) + 128 * triangles + 256 * len(grid.data.vertices)
+    assert rise <= bound, (rise / 2**20, bound / 2**20)
+    assert len(fractions) >= 3 and fractions[-1] == 1.0 and np.all(np.diff(fractions) >= 0.0)
+    report = bake.commit_bake(scene, prepared, computed)
+    assert report.rays == 16_000_000
+    t = _transfer(grid)
+    assert t.shape == (1_000_000, 4) and np.all(np.isfinite(t))
+    # The ball's shadow is there: under it a vertex loses sin²α = (0.5 / 0.8)² = 39 % of its
+    # cosine lobe (16 rays resolve that to a sixteenth).
+    assert t[:, 0].min() < 0.75 * t[:, 0].max()
