@@ -520,3 +520,59 @@ def test_a_million_vertex_mesh_keeps_its_memory_bound_and_cancels(addon):
     # The ball's shadow is there: under it a vertex loses sin²α = (0.5 / 0.8)² = 39 % of its
     # cosine lobe (16 rays resolve that to a sixteenth).
     assert t[:, 0].min() < 0.75 * t[:, 0].max()
+
+
+def _count_embree_pieces(monkeypatch):
+    """Hand meshes to embree in pieces of 256 triangles and count the pieces handed over."""
+    from embreex import mesh_construction
+
+    from prt_addon.core import rays
+
+    monkeypatch.setattr(rays, "BUILD_CHUNK", 256)
+    pieces = []
+    real = mesh_construction.TriangleMesh
+
+    def counted(*args, **kwargs):
+        pieces.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(mesh_construction, "TriangleMesh", counted)
+    return pieces
+
+
+def test_core_bake_polls_cancel_while_handing_the_mesh_to_embree(monkeypatch):
+    # The core's own backend gets the mesh in pieces with cancel polled in between
+    # (docs/bake.md, "Bounded and interruptible"): an Esc as soon as the hand-over has begun
+    # stops it after one piece, not after all 8 (on 2M triangles the hand-over takes ~2 s).
+    from prt_addon.core.transfer import bake_transfer
+
+    pieces = _count_embree_pieces(monkeypatch)
+    n = 33
+    s = np.linspace(-1.0, 1.0, n)
+    p = np.stack(np.meshgrid(s, s, indexing="ij") + [np.zeros((n, n))], -1).reshape(-1, 3)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    assert len(tris) == 2048
+    with pytest.raises(BakeCancelled):
+        bake_transfer(p, np.tile([0.0, 0.0, 1.0], (n * n, 1)), tris, order=2, samples=4,
+                      cancel=lambda: bool(pieces))
+    assert len(pieces) == 1
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "blender/bake.py: compute_bake passes its _Backends factory to bake_transfer, which builds "
+    "embree from a float64 triangle soup via rays.make_backend without a poll, so cancel and "
+    "progress stop for the whole hand-over (~3 s and ~200 MiB extra on 2M triangles)"))
+def test_blender_bake_polls_cancel_while_handing_the_mesh_to_embree(addon, monkeypatch):
+    # The same Esc through the Blender layer (what the modal operator's worker runs).
+    pieces = _count_embree_pieces(monkeypatch)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=32, y_subdivisions=32, size=2.0)
+    grid = bpy.context.object
+    _sphere("Ball", (0.0, 0.0, 0.8))
+    bpy.context.view_layer.update()
+    assert len(grid.data.polygons) * 2 >= 2048
+    with pytest.raises(BakeCancelled):
+        bake.bake_objects(addon, [grid], settings=SHADOWED, cancel=lambda: bool(pieces))
+    assert not layout.has_transfer(grid.data)
+    assert len(pieces) == 1
