@@ -20,6 +20,10 @@ from prt_addon.blender.bake import PRTBakeError
 from prt_addon.core import sh
 from prt_addon.core.transfer import BakeCancelled
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.join(ROOT, "scripts") not in sys.path:
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))  # scripts/scenes.py: shared test scenes
+
 SHADOWED = {"order": 3, "samples": 32, "transfer": "SHADOWED", "seed": 5}
 UP = np.array([[0.0, 0.0, 1.0]])
 DOWN = np.array([[0.0, 0.0, -1.0]])
@@ -576,3 +580,81 @@ def test_blender_bake_polls_cancel_while_handing_the_mesh_to_embree(addon, monke
         bake.bake_objects(addon, [grid], settings=SHADOWED, cancel=lambda: bool(pieces))
     assert not layout.has_transfer(grid.data)
     assert len(pieces) == 1
+
+
+# --------------------------------------------------------------------------- paths that cannot be written
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bake.py"), *map(str, args)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300)
+
+
+def _error_lines(done):
+    return [ln for ln in done.stderr.splitlines() if ln.startswith("bake.py: error:")]
+
+
+@pytest.fixture
+def small_blend(tmp_path):
+    """A saved floor-under-a-ball file and a regular file 'blocker' to put paths under.
+    (Tests run as root here, so permissions cannot make a folder unwritable; a path through a
+    regular file, or under /proc, cannot be written by anyone.)"""
+    import scenes
+
+    scenes.shadow_scene(floor_cuts=4, sphere_segments=8)
+    path = tmp_path / "shadow.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    (tmp_path / "blocker").write_text("a file, not a folder\n")
+    return path
+
+
+def _files(folder):
+    return sorted(os.path.relpath(os.path.join(base, f), folder)
+                  for base, _dirs, names in os.walk(folder) for f in names)
+
+
+@pytest.mark.parametrize("where", ["under_a_file", "proc"])
+def test_batch_output_folder_that_cannot_be_written(small_blend, tmp_path, where):
+    # The save fails: exit code 1, one line naming the input and the OS's reason, no traceback,
+    # the input untouched and no temporary file left anywhere.
+    out = tmp_path / "blocker" / "out" if where == "under_a_file" else "/proc/prt_robustness_out"
+    before = small_blend.read_bytes()
+    done = _cli(small_blend, "-o", out, "--samples", "4")
+    assert done.returncode == 1, done.stderr
+    lines = _error_lines(done)
+    assert len(lines) == 1 and "shadow.blend: the bake failed" in lines[0] and str(out) in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+    assert small_blend.read_bytes() == before
+    assert _files(tmp_path) == ["blocker", "shadow.blend"]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "scripts/bake.py: parse/plan only checks that the --json folder exists, not that it can be "
+    "written; the bake runs, writes OUT_DIR/shadow.blend, then fails naming the temporary file "
+    "('/proc/.prt_summary.<random>.tmp.json') instead of the user's path"))
+def test_batch_summary_path_that_cannot_be_written_is_refused_before_baking(small_blend, tmp_path):
+    out = tmp_path / "out"
+    done = _cli(small_blend, "-o", out, "--samples", "4", "--json", "/proc/prt_summary.json")
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    lines = _error_lines(done)
+    assert len(lines) == 1 and "/proc/prt_summary.json" in lines[0], done.stderr
+    assert not out.exists() or _files(out) == []  # all or nothing: no baked file without its summary
+
+
+def test_failed_save_with_the_preview_live_changes_nothing(addon):
+    # Saving the open file to a path that cannot be written fails in Blender itself
+    # (RuntimeError); the add-on adds no save handler that could leave the preview half
+    # swapped: the bake and the preview materials are exactly as before.
+    from prt_addon.blender import preview
+
+    floor, ball = _shadow_scene(addon)
+    bake.bake_objects(addon, [floor, ball])
+    addon.prt.preview = True
+    bpy.context.view_layer.update()
+    before = [(_state(ob), _materials(ob)) for ob in (floor, ball)]
+    with pytest.raises(RuntimeError, match="(?i)cannot|error|fail"):
+        bpy.ops.wm.save_as_mainfile(filepath="/proc/prt_robustness.blend")
+    bpy.context.view_layer.update()
+    assert [(_state(ob), _materials(ob)) for ob in (floor, ball)] == before
+    assert preview.is_enabled(addon)
