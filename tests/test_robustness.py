@@ -17,7 +17,7 @@ import pytest
 from prt_addon.blender import bake, layout
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.bake import PRTBakeError
-from prt_addon.core import sh
+from prt_addon.core import lights, sh, shading
 from prt_addon.core.transfer import BakeCancelled
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -658,3 +658,61 @@ def test_failed_save_with_the_preview_live_changes_nothing(addon):
     bpy.context.view_layer.update()
     assert [(_state(ob), _materials(ob)) for ob in (floor, ball)] == before
     assert preview.is_enabled(addon)
+
+
+# --------------------------------------------------------------------------- orders at the limits
+
+
+@pytest.mark.parametrize("order", [1, 2, 32])
+def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
+    # Order 1 (one coefficient, zero-padded into one attribute), 2, and the highest the settings
+    # allow (32: 1024 coefficients in 256 attributes, far beyond EEVEE's 14). Each is stored
+    # completely; the preview says when EEVEE cannot show it and falls back to the CPU path,
+    # which stays right: a plane under a Point light of radius 0.4 at height 1.5 (the light
+    # is wholly above every vertex's horizon, so the exact irradiance is the point-light
+    # E = P cos θ / (4π d²)); with the unshadowed transfer L_out = ρ E / π. At order 32 the SH
+    # truncation of the clamped cosine against this light leaves < 2e-4 of it; orders 1 and 2
+    # are band-limited by design (order 1 keeps only the mean), so there the CPU preview is
+    # checked against the core's shading of the same coefficients.
+    from prt_addon.blender import preview
+    from prt_addon.blender.properties import MAX_ORDER
+
+    assert MAX_ORDER == 32
+    scene = addon
+    plane = _mesh_object(scene, "Plane", *_unwelded_quads(2, 1.0))
+    mat = bpy.data.materials.new("Grey")
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.5, 0.5, 0.5, 1.0)
+    plane.data.materials.append(mat)
+    bpy.ops.object.light_add(type="POINT", location=(0.2, 0.1, 1.5))
+    lamp = bpy.context.object
+    lamp.data.shadow_soft_size, lamp.data.energy = 0.4, 100.0
+    if hasattr(lamp.data, "use_soft_falloff"):
+        lamp.data.use_soft_falloff = False
+    scene.prt.order = order
+    bpy.context.view_layer.update()
+    report = bake.bake_objects(scene, [plane], settings={"order": order, "transfer": "UNSHADOWED"})
+    t, meta = layout.read_transfer(plane.data)
+    assert t.shape == (16, order * order) and len(meta["attributes"]) == -(-order * order // 4)
+    assert np.max(np.abs(t - sh.clamped_cosine_coeffs(UP, order)[0])) < 1e-6
+    assert any("EEVEE" in n for n in report.notes) == (order == 32)
+    messages = preview.set_enabled(scene, True)
+    assert any("'Plane'" in m and "CPU" in m for m in messages) == (order == 32), messages
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    shaded = preview.cpu_shade(scene, plane)
+    assert np.all(np.isfinite(shaded)) and np.all(shaded >= 0.0)
+    p = np.array([v.co for v in plane.data.vertices], dtype=np.float64)
+    to_light = np.array(lamp.location) - p
+    d = np.linalg.norm(to_light, axis=1)
+    exact = 0.5 * (100.0 * (to_light[:, 2] / d) / (4 * np.pi * d**2)) / np.pi
+    # Every order: the CPU preview is the core's shading of the stored transfer (1e-6: float32).
+    light = lights.SphereLight(tuple(lamp.location), radius=0.4, power=100.0)
+    core = shading.shade(t.astype(np.float64), 0.5, positions=p, spheres=[light])
+    np.testing.assert_allclose(shaded, core, rtol=1e-6)
+    if order == 32:
+        rel = np.abs(shaded[:, 0] - exact) / exact
+        assert rel.max() < 2e-4  # measured 4.4e-5
+        attr = plane.data.attributes[preview.CPU_ATTRIBUTE]
+        vals = np.empty(len(attr.data) * 4, dtype=np.float32)
+        attr.data.foreach_get("color", vals)
+        np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], shaded, rtol=1e-6)
