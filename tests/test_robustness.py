@@ -716,3 +716,50 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
         vals = np.empty(len(attr.data) * 4, dtype=np.float32)
         attr.data.foreach_get("color", vals)
         np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], shaded, rtol=1e-6)
+
+
+def _cpu_attribute(ob):
+    from prt_addon.blender import preview
+
+    attr = ob.data.attributes[preview.CPU_ATTRIBUTE]
+    vals = np.empty(len(attr.data) * 4, dtype=np.float32)
+    attr.data.foreach_get("color", vals)
+    return vals.reshape(-1, 4)[:, :3]
+
+
+def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(addon):
+    # Complements tests/test_handlers.py (LOCAL light deletion, DISTANT object deletion) on the
+    # paths those do not take: the DISTANT model with the live CPU preview of every object,
+    # whose values are read back here without a render. Deleting the only light makes the
+    # floor exactly black (no World: nothing else lights it) and zeroes the group's distant
+    # inputs; deleting the baked ball while live raises nothing, leaves the floor's preview
+    # consistent, and turning the preview off leaves no PRT material behind.
+    from prt_addon.blender import handlers, preview
+
+    scene = addon
+    floor, ball = _shadow_scene(scene)
+    bake.bake_objects(scene, [floor, ball])
+    scene.prt.light_model = "DISTANT"
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    lit = _cpu_attribute(floor)
+    assert lit.max() > 0.0 and np.allclose(lit, preview.cpu_shade(scene, floor), rtol=1e-6)
+    bpy.data.objects.remove(bpy.data.objects["Point"])
+    bpy.context.view_layer.update()
+    assert not np.any(_cpu_attribute(floor)) and not np.any(_cpu_attribute(ball))
+    node = preview._group_node(floor.material_slots[0].material)
+    distant = np.empty(3 * len(node.inputs), dtype=np.float32)
+    node.inputs.foreach_get("default_value", distant)
+    assert not np.any(distant[3:])
+    bpy.ops.object.light_add(type="POINT", location=(0.5, 0.5, 2.5))
+    bpy.context.object.data.shadow_soft_size = 0.3
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(_cpu_attribute(floor), lit, rtol=1e-5)  # the same light again
+    bpy.data.objects.remove(ball)
+    bpy.context.view_layer.update()
+    assert handlers.sync(scene) in ("skip", "values", "rebuild")
+    np.testing.assert_allclose(_cpu_attribute(floor), preview.cpu_shade(scene, floor), rtol=1e-6)
+    preview.set_enabled(scene, False)
+    assert _materials(floor) == ["FloorPaint"]
+    assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
