@@ -763,3 +763,32 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     preview.set_enabled(scene, False)
     assert _materials(floor) == ["FloorPaint"]
     assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
+
+
+def test_linked_duplicate_made_after_the_bake_is_told_and_the_fix_bakes_each(addon):
+    # Alt+D after baking: 'Twin' shares the ball's mesh, so it shows the ball's bake 2 m away.
+    # The panel says so with the fix (a plain "stale, bake again" would lead to a refusal); the
+    # bake refuses with the same hint and writes nothing; once single-user each is baked for
+    # its own place (the twin, away from the floor's centre, gets different transfer).
+    from prt_addon.blender import warnings
+
+    scene = addon
+    floor, ball = _shadow_scene(scene)
+    bake.bake_objects(scene, [floor, ball], settings=SHADOWED)
+    twin = bpy.data.objects.new("Twin", ball.data)
+    scene.collection.objects.link(twin)
+    twin.location = (1.2, 0.0, 0.3)
+    bpy.context.view_layer.update()
+    found = {(w.kind, w.object_name): w.message for w in warnings.collect(scene)}
+    assert "shares its mesh 'Ball' with 'Ball'" in found[("STALE", "Twin")]
+    assert "Make Single User" in found[("STALE", "Twin")]
+    assert "shares" not in found.get(("STALE", "Ball"), "")  # the ball's own bake is for its place
+    before = _state(ball)
+    with pytest.raises(PRTBakeError, match=r"Object 'Ball' shares its mesh 'Ball' with 'Twin'.*Make Single User"):
+        bake.bake_objects(scene, [floor, ball, twin], settings=SHADOWED)
+    assert _state(ball) == before
+    twin.data = ball.data.copy()
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [floor, ball, twin], settings=SHADOWED)
+    assert not [w for w in warnings.collect(scene) if "shares" in w.message]
+    assert np.max(np.abs(_transfer(twin) - _transfer(ball))) > 0.05

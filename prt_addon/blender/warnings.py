@@ -144,9 +144,22 @@ def stale_warnings(meshes, depsgraph):
                 and meta.get("transfer") != "UNSHADOWED"):
             occluders_now = scene_data.occluder_hash(depsgraph)
         reason = staleness(ob, meta, depsgraph, occluders_now)
-        if reason:
+        others = scene_data.shared_mesh_users(ob) if reason == "it moved" and ob.data.users > 1 else []
+        if others:
+            # A linked duplicate showing a bake made for another placement: "bake again" alone
+            # would be refused (one mesh cannot hold two bakes), so say what to do first.
+            out.append(PRTWarning("STALE", shared_bake_message(ob, others), ob.name))
+        elif reason:
             out.append(PRTWarning("STALE", f"The bake of '{ob.name}' is stale: {reason}; bake again.", ob.name))
     return out
+
+
+def shared_bake_message(ob, others) -> str:
+    """The sentence for a linked duplicate that shows a bake made where another user of its mesh is."""
+    names = ", ".join(repr(o) for o in others)
+    return (f"'{ob.name}' shares its mesh '{ob.data.name}' with {names} and shows a bake made "
+            f"for another placement; make it single-user (Object > Relations > Make Single User > "
+            f"Object & Data) and bake it again.")
 
 
 # --- coarse mesh -----------------------------------------------------------------------------
