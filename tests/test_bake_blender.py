@@ -357,10 +357,7 @@ def test_bvhtree_and_embreex_agree(addon):
 def test_missing_embreex_falls_back_to_bvhtree_and_says_so(addon, monkeypatch):
     from prt_addon.core import rays
 
-    def unavailable(*args, **kwargs):
-        raise rays.BackendUnavailable("embreex is not installed")
-
-    monkeypatch.setattr(rays, "make_backend", unavailable)
+    monkeypatch.setattr(rays, "embreex_available", lambda: False)
     floor = _floor()
     _sphere()
     report = bake.bake_objects(addon, [floor], settings=SHADOWED)

@@ -138,47 +138,26 @@ def resolve_settings(scene, settings=None) -> dict:
     return out
 
 
-class _Backends:
-    """Backend factory for ``bake_transfer``: embreex first, BVHTree as the reported fallback.
+def _ray_backend(choice, notes: list):
+    """What ``compute_bake`` hands ``bake_transfer`` as its ``backend`` (``choice`` as checked by
+    :func:`prepare_bake`).
 
-    ``choice`` as checked by :func:`prepare_bake`; backends are cached by triangle content.
+    embreex: None, so the core builds it itself from shared vertices, polling progress and
+    cancel between pieces. BVHTree (asked for, or embreex missing — reported): its factory.
     """
+    from ..core import rays
+    from .bvh_backend import make_bvh_backend
 
-    def __init__(self, choice, notes: list):
-        self.choice = choice
-        self.notes = notes
-        self._cache: dict[bytes, object] = {}
-
-    def _build(self, triangle_vertices):
-        from ..core import rays
-
-        if callable(self.choice) and not isinstance(self.choice, str):
-            return self.choice(triangle_vertices)
-        if self.choice in (None, "embreex"):
-            try:
-                return rays.make_backend(triangle_vertices)
-            except rays.BackendUnavailable as exc:
-                if self.choice == "embreex":
-                    raise PRTBakeError(f"The embreex ray backend is not available ({exc}).") from None
-                self.notes.append("embreex is not installed: rays are cast with Blender's BVHTree "
-                                  "(about 15× slower).")
-        from .bvh_backend import make_bvh_backend
-
-        return make_bvh_backend(triangle_vertices)
-
-    def __call__(self, triangle_vertices):
-        tv = np.ascontiguousarray(triangle_vertices)
-        key = scene_data._digest(np.array(tv.shape), tv).encode()
-        if key not in self._cache:
-            self._cache[key] = self._build(tv)
-        return self._cache[key]
-
-    def close(self):
-        for backend in self._cache.values():
-            close = getattr(backend, "close", None)
-            if close is not None:
-                close()
-        self._cache.clear()
+    if callable(choice) and not isinstance(choice, str):
+        return lambda triangle_vertices: choice(triangle_vertices)  # a class too is a factory
+    if choice == "bvhtree":
+        return make_bvh_backend
+    if rays.embreex_available():
+        return None
+    if choice == "embreex":
+        raise PRTBakeError("The embreex ray backend is not available (embreex does not import).")
+    notes.append("embreex is not installed: rays are cast with Blender's BVHTree (about 15× slower).")
+    return make_bvh_backend
 
 
 def depsgraph_of(scene):
@@ -314,29 +293,25 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
         if not np.all(np.isin(receivers, arrays.receivers)):
             raise PRTBakeError("The rows to compute must be receiver rows of the prepared bake.")
     notes: list = []
-    backends = _Backends(prepared.backend, notes)
     part = ComputedPart(receivers, np.zeros((0, config["order"] ** 2), np.float32), np.zeros(0))
-    try:
-        if cancel is not None and cancel():
-            raise BakeCancelled("the bake was cancelled")
-        if len(receivers):
-            # One core call for every object: the core's per-call setup is proportional to the
-            # scene, and interreflection needs every vertex anyway.
-            baked = bake_transfer(
-                arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
-                samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
-                albedo=arrays.albedo, seed=config["seed"], receivers=receivers,
-                backend=backends, progress=progress, cancel=cancel)
-            stats = baked.stats
-            with np.errstate(over="ignore"):  # stored as float32; an overflow becomes inf, which the layout refuses
-                transfer = np.asarray(baked.transfer).astype(np.float32)
-            part = ComputedPart(receivers, transfer, np.asarray(baked.stderr, dtype=np.float64),
-                                rays=int(stats.rays), skipped=int(stats.skipped_receivers),
-                                seconds=float(stats.seconds), backend=str(stats.backend))
-        if cancel is not None and cancel():
-            raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
-    finally:
-        backends.close()
+    if cancel is not None and cancel():
+        raise BakeCancelled("the bake was cancelled")
+    if len(receivers):
+        # One core call for every object: the core's per-call setup is proportional to the
+        # scene, and interreflection needs every vertex anyway.
+        baked = bake_transfer(
+            arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
+            samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
+            albedo=arrays.albedo, seed=config["seed"], receivers=receivers,
+            backend=_ray_backend(prepared.backend, notes), progress=progress, cancel=cancel)
+        stats = baked.stats
+        with np.errstate(over="ignore"):  # stored as float32; an overflow becomes inf, which the layout refuses
+            transfer = np.asarray(baked.transfer).astype(np.float32)
+        part = ComputedPart(receivers, transfer, np.asarray(baked.stderr, dtype=np.float64),
+                            rays=int(stats.rays), skipped=int(stats.skipped_receivers),
+                            seconds=float(stats.seconds), backend=str(stats.backend))
+    if cancel is not None and cancel():
+        raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     return ComputedBake([part], notes)
 
 

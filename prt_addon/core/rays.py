@@ -198,6 +198,15 @@ class EmbreeBackend:
         return prim, u, v
 
 
+def embreex_available() -> bool:
+    """True if embreex imports here (a wheel for another platform or Python may be found but fail)."""
+    try:
+        from embreex import mesh_construction, rtcore_scene  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def make_backend(triangle_vertices, prefer: str = "embreex", threads: int | None = None):
     """Build a RayBackend over ``triangle_vertices`` (T, 3, 3).
 
