@@ -198,9 +198,21 @@ def plan_outputs(args) -> list:
         json_path = os.path.abspath(args.json)
         if any(_same_file(json_path, p) for p in inputs):
             raise CLIError(f"--json '{args.json}' would overwrite an input")
-        if not os.path.isdir(os.path.dirname(json_path)):
-            raise CLIError(f"folder of --json '{args.json}' does not exist")
+        check_json_target(args.json)
     return plan
+
+
+def check_json_target(path: str) -> None:
+    """Refuse, before anything is baked, a --json path whose folder is missing or unwritable."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise CLIError(f"folder of --json '{path}' does not exist")
+    try:  # the one reliable test (root passes os.access; /proc refuses new files anyway)
+        fd, probe = tempfile.mkstemp(prefix=".prt_probe.", dir=folder)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as exc:
+        raise CLIError(f"--json '{path}' cannot be written ({exc.strerror or exc})") from None
 
 
 # --------------------------------------------------------------------------- writing
@@ -209,9 +221,12 @@ def plan_outputs(args) -> list:
 def atomic_write(path: str, write) -> None:
     """Call ``write(tmp_path)`` for a temporary file beside ``path``, then move it into place."""
     folder = os.path.dirname(os.path.abspath(path)) or "."
-    os.makedirs(folder, exist_ok=True)
     base, ext = os.path.splitext(os.path.basename(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{ext}", dir=folder)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{ext}", dir=folder)
+    except OSError as exc:  # name the user's path, not the temporary one
+        raise OSError(exc.errno, exc.strerror, path) from None
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
@@ -509,8 +524,8 @@ def merge_shards(args) -> dict:
         raise CLIError(f"output '{args.output}' would overwrite the input '{source}'")
     if os.path.exists(out) and os.path.isdir(out):
         raise CLIError(f"output '{args.output}' is a folder; give the .blend file to write")
-    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
-        raise CLIError(f"folder of --json '{args.json}' does not exist")
+    if args.json:
+        check_json_target(args.json)
 
     t0 = time.perf_counter()
     scene = open_blend(source)
