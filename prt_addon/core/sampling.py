@@ -84,6 +84,11 @@ def tangent_frames(normals: np.ndarray):
     return t, bt
 
 
+#: Rays per block in ``cosine_directions``: the float32 temporaries (six rows of this many) stay in
+#: the CPU cache, which measured twice as fast as whole-chunk passes (identical values).
+_DIRECTION_BLOCK = 1 << 15
+
+
 def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice=None) -> np.ndarray:
     """Cosine-weighted directions about unit ``normals`` (R, 3) → float32 (R, S, 3).
 
@@ -95,33 +100,37 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice
     if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
         raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
     lat = fibonacci_lattice(samples) if lattice is None else lattice
+    r_count, samples = n.shape[0], lat.shape[0]
     s1, k = receiver_shifts(seed, ids)
     # Per-ray work in float32 (the backend casts rays in float32 anyway); the angular shift
     # rotates each receiver's tangent frame instead of every sample.
-    u1 = lat[:, 0].astype(np.float32)[None, :] + s1.astype(np.float32)[:, None]
-    u1 -= u1 >= np.float32(1.0)
-    np.minimum(u1, np.float32(1.0 - 2.0**-24), out=u1)  # keep 1 - u1 > 0 after rounding
-    lz = np.float32(1.0) - u1
-    np.sqrt(lz, out=lz)
-    rad = np.sqrt(u1, out=u1)
+    lat0 = lat[:, 0].astype(np.float32)
+    shift = s1.astype(np.float32)[:, None]
     phi = 2.0 * math.pi * lat[:, 1]
     cos_j = np.cos(phi).astype(np.float32)
     sin_j = np.sin(phi).astype(np.float32)
-    lx = rad * cos_j
-    ly = rad * sin_j
     t, b = tangent_frames(n)
     ck = _COS_TABLE[k][:, None]
     sk = _SIN_TABLE[k][:, None]
-    t_rot = (ck * t + sk * b).astype(np.float32)
-    b_rot = (ck * b - sk * t).astype(np.float32)
-    n32 = n.astype(np.float32)
-    out = np.empty(u1.shape + (3,), dtype=np.float32)
-    w = np.empty_like(lx)
-    for c in range(3):
-        o = out[..., c]
-        np.multiply(lx, t_rot[:, c : c + 1], out=o)
-        np.multiply(ly, b_rot[:, c : c + 1], out=w)
-        o += w
-        np.multiply(lz, n32[:, c : c + 1], out=w)
-        o += w
+    frame = ((ck * t + sk * b).astype(np.float32), (ck * b - sk * t).astype(np.float32), n.astype(np.float32))
+    out = np.empty((r_count, samples, 3), dtype=np.float32)
+    step = max(1, min(r_count, _DIRECTION_BLOCK // samples))
+    work = np.empty((5, step, samples), dtype=np.float32)
+    for a in range(0, r_count, step):
+        e = min(r_count, a + step)
+        u1, lz, lx, ly, w = work[:, : e - a]
+        np.add(lat0[None, :], shift[a:e], out=u1)
+        np.floor(u1, out=w)
+        u1 -= w  # the shifted radius coordinate, in [0, 1): 1 - u1 > 0 after rounding
+        np.subtract(np.float32(1.0), u1, out=lz)
+        np.sqrt(lz, out=lz)
+        np.sqrt(u1, out=u1)
+        np.multiply(u1, cos_j, out=lx)
+        np.multiply(u1, sin_j, out=ly)
+        for c in range(3):  # each component in a contiguous row, then one strided store
+            np.multiply(lx, frame[0][a:e, c : c + 1], out=u1)
+            np.multiply(ly, frame[1][a:e, c : c + 1], out=w)
+            u1 += w
+            np.multiply(lz, frame[2][a:e, c : c + 1], out=w)
+            np.add(u1, w, out=out[a:e, :, c])
     return out

@@ -24,6 +24,7 @@ __all__ = [
     "n_coeffs",
     "band_of",
     "eval_basis",
+    "basis_segment_sums",
     "zonal_to_coeffs",
     "clamped_cosine_zonal",
     "clamped_cosine_coeffs",
@@ -152,6 +153,164 @@ def _basis_block(x, y, z, order: int, out) -> None:
                 np.multiply(c_m, q, out=out[base + m])
                 np.multiply(s_m, q, out=out[base - m])
             q2, q1 = q1, q
+
+
+#: Orders up to this sum the basis through powers of z (``basis_segment_sums``). The power
+#: coefficients of Q_l^m grow about 2.3× per band (47 at order 8); measured error per summed
+#: direction ≤ 2e-15 up to order 8, 8e-13 at 16, so higher orders use the recurrence.
+POWER_SUM_MAX_ORDER = 8
+#: float64 elements of the per-block rows in ``basis_segment_sums`` (2 MB, in the L2 cache).
+_SUM_BLOCK_ELEMENTS = 1 << 18
+
+
+def _legendre_power_coeffs(order: int):
+    """Per m, ``A_m`` (order−m, order−m) with ``Q_l^m(z) = Σ_c A_m[l−m, c] z^c``: the polynomial
+    form of ``_basis_block``'s normalised recurrence (scale and √2 included), in float64."""
+    out = []
+    qmm = math.sqrt(1.0 / (4.0 * math.pi))
+    for m in range(order):
+        if m > 0:
+            qmm *= -math.sqrt((2.0 * m + 1.0) / (2.0 * m))
+        scale = qmm * (math.sqrt(2.0) if m > 0 else 1.0)
+        a_m = np.zeros((order - m, order - m))
+        for l in range(m, order):
+            row = a_m[l - m]
+            if l == m:
+                row[0] = scale
+            elif l == m + 1:
+                row[1] = math.sqrt(2.0 * m + 3.0) * scale
+            else:
+                a = math.sqrt((4.0 * l * l - 1.0) / (l * l - m * m))
+                b = math.sqrt(((l - 1.0) ** 2 - m * m) / (4.0 * (l - 1.0) ** 2 - 1.0))
+                row[1:] = a * a_m[l - m - 1, :-1]
+                row -= (a * b) * a_m[l - m - 2]
+        out.append(a_m)
+    return out
+
+
+def basis_segment_sums(directions, counts, order: int) -> np.ndarray:
+    """Sums of the basis over consecutive segments of unit directions → (R, order²) float64.
+
+    ``directions`` (K, 3) are finite, non-zero vectors (float32 or float64; normalised here, not
+    checked); ``counts`` (R,) non-negative segment lengths summing to K. Row r is ``Σ y(ω)`` over its segment and depends on that segment alone, whatever else is in
+    the call. Up to ``POWER_SUM_MAX_ORDER`` it sums the products ``C_m z^c`` and ``S_m z^c``
+    (``C_m + i S_m = (x + i y)^m``, order² numbers per direction, about half the arithmetic of the
+    recurrence) and maps the sums to ``y_lm = C_m Q_l^m(z)`` with ``Q_l^m``'s power coefficients;
+    above it sums the recurrence's values. float64 throughout, evaluated in cache-sized blocks:
+    within 2e-15 per direction of ``eval_basis`` (order ≤ 8).
+    """
+    order = _check_order(order)
+    d = np.asarray(directions)
+    counts = np.asarray(counts, dtype=np.int64)
+    if d.ndim != 2 or d.shape[1] != 3 or counts.ndim != 1:
+        raise ValueError(f"need (K, 3) directions and (R,) counts, got {d.shape} and {counts.shape}")
+    if np.any(counts < 0) or int(counts.sum()) != d.shape[0]:
+        raise ValueError(f"segment counts must be non-negative and sum to {d.shape[0]} directions")
+    n_sq = order * order
+    r_count = counts.shape[0]
+    power = order <= POWER_SUM_MAX_ORDER
+    cols = d.T  # (3, K) view; each block is copied to float64 and normalised
+    raw = np.zeros((n_sq, r_count))  # power path: rows of Σ C_m z^c, Σ S_m z^c; else Σ y_i
+    ends = np.cumsum(counts)
+    starts_all = ends - counts
+    block = max(_SUM_BLOCK_ELEMENTS // n_sq, int(counts.max()) if r_count else 0, 1)
+    buf = np.empty((n_sq, block))
+    unit = np.empty((3, block))
+    s = 0
+    while s < r_count:
+        e = int(np.searchsorted(ends, starts_all[s] + block, side="right"))
+        e = min(r_count, max(e, s + 1))
+        a, z = int(starts_all[s]), int(ends[e - 1])
+        if z > a:
+            rows = buf[:, : z - a]
+            x, y, zz = unit[:, : z - a]
+            _normalised(cols[:, a:z], x, y, zz)
+            if power:
+                _power_rows(x, y, zz, order, rows)
+            else:
+                _basis_block(x, y, zz, order, rows)
+            nz = np.flatnonzero(counts[s:e])
+            first = 1 if power else 0  # the power path's row 0 is C_0 z^0 = 1: its sum is the count
+            raw[first:, s + nz] = np.add.reduceat(rows[first:], (starts_all[s:e] - a)[nz], axis=1)
+        s = e
+    if not power:
+        return raw.T
+    return _power_sums_to_basis(raw, counts, order).T
+
+
+def _normalised(cols, x, y, z) -> None:
+    """Unit vectors of the (3, m) columns ``cols`` written into ``x``, ``y``, ``z`` (float64)."""
+    np.copyto(x, cols[0])
+    np.copyto(y, cols[1])
+    np.copyto(z, cols[2])
+    inv = np.multiply(x, x)
+    inv += y * y
+    inv += z * z
+    np.sqrt(inv, out=inv)
+    np.divide(1.0, inv, out=inv)
+    x *= inv
+    y *= inv
+    z *= inv
+
+
+def _power_rows(x, y, z, order: int, out) -> None:
+    """Rows ``C_m z^c`` (m ≥ 0) then ``S_m z^c`` (m ≥ 1), ``c = 0..order−1−m``, m ascending.
+
+    Row 0 (``C_0 z^0 = 1``) is left unwritten: its segment sum is the segment's length.
+    """
+    if order > 1:  # m = 0: z^c
+        np.copyto(out[1], z)
+    for c in range(2, order):
+        np.multiply(out[c - 1], z, out=out[c])
+    row = order
+    prev = None
+    for m in range(1, order):
+        width = order - m
+        c_row, s_row = row, row + width
+        if m == 1:
+            np.copyto(out[c_row], x)
+            np.copyto(out[s_row], y)
+        else:
+            pc, ps = prev
+            tmp = out[c_row + 1] if width > 1 else None
+            np.multiply(x, out[pc], out=out[c_row])
+            if tmp is None:
+                out[c_row] -= y * out[ps]
+            else:
+                np.multiply(y, out[ps], out=tmp)
+                out[c_row] -= tmp
+            np.multiply(x, out[ps], out=out[s_row])
+            if tmp is None:
+                out[s_row] += y * out[pc]
+            else:
+                np.multiply(y, out[pc], out=tmp)
+                out[s_row] += tmp
+        for c in range(1, width):
+            np.multiply(out[c_row], out[c], out=out[c_row + c])
+            np.multiply(out[s_row], out[c], out=out[s_row + c])
+        prev = (c_row, s_row)
+        row += 2 * width
+
+
+def _power_sums_to_basis(raw, counts, order: int) -> np.ndarray:
+    """Map per-segment sums of ``_power_rows`` (order², R) to sums of the basis (order², R).
+
+    Plain elementwise float64 arithmetic, so every column is computed on its own."""
+    out = np.empty_like(raw)
+    raw[0] = counts  # Σ 1 is the segment length, exactly
+    row = 0
+    for m, a_m in enumerate(_legendre_power_coeffs(order)):
+        width = order - m
+        parts = [(row, m)] if m == 0 else [(row, m), (row + width, -m)]
+        for base, signed_m in parts:
+            for l in range(m, order):
+                acc = out[l * (l + 1) + signed_m]
+                acc[:] = 0.0
+                for c in range(l - m + 1):
+                    if a_m[l - m, c] != 0.0:
+                        acc += a_m[l - m, c] * raw[base + c]
+        row += width if m == 0 else 2 * width
+    return out
 
 
 def zonal_to_coeffs(zonal, axes, order: int) -> np.ndarray:

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import wait as concurrent_wait
 from dataclasses import dataclass, field
@@ -82,6 +83,8 @@ MAX_CHUNK_RAYS = 1 << 18
 MIN_CHUNK_RAYS = 1 << 12
 #: Chunks are sized to take about this long, so progress and cancel stay responsive.
 TARGET_CHUNK_SECONDS = 0.08
+#: Chunks submitted ahead to a concurrent backend (each cast from its own thread).
+CHUNKS_IN_FLIGHT = 2
 #: Progress is reported at most this often (and at least once per chunk after it elapses).
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per basis-evaluation / bounce-gather sub-batch (32 MB).
@@ -92,6 +95,9 @@ _BLEND_LO, _BLEND_HI = 0.4, 0.6
 _STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
 HIT_STORE_BYTES = 1 << 30
+#: One float32 ray direction as a single 12-byte item (a row gather is then one 1-D take).
+_RAY12 = np.dtype((np.void, 12))
+_EMBREE_CHUNK = 1 << 16
 
 
 class BakeCancelled(Exception):
@@ -336,16 +342,11 @@ def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _basis_sums(dirs, pick, samples, r_count, order) -> np.ndarray:
-    """Per-receiver sums of ``y(dirs[pick])`` → (R, n²); ``pick`` sorted flat ray indices."""
-    counts = np.bincount(pick // samples, minlength=r_count)
-    sums = np.zeros((r_count, order * order))
-    offs = np.concatenate([[0], np.cumsum(counts)])
-    for s, e in _receiver_batches(counts, order * order):
-        a, z = int(offs[s]), int(offs[e])
-        if z > a:
-            sums[s:e] = _segment_sums(sh.eval_basis(dirs[pick[a:z]], order), counts[s:e])
-    return sums
+def _basis_sums(dirs, pick, counts, order) -> np.ndarray:
+    """Per-receiver sums of ``y(dirs[pick])`` → (R, n²); ``pick`` sorted flat ray indices, ``counts``
+    (R,) how many of them each receiver owns (``sh.basis_segment_sums``)."""
+    picked = np.take(dirs.view(_RAY12).ravel(), pick).view(dirs.dtype).reshape(-1, 3)
+    return sh.basis_segment_sums(picked, counts, order)
 
 
 def _receiver_batches(counts: np.ndarray, per_ray: int):
@@ -571,7 +572,7 @@ class _Bake:
         self.own_backend = backend is None
         if backend is None:
             shift = self.centre
-            self.rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick)
+            self.rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick, chunk=_EMBREE_CHUNK)
         elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
             shift = np.zeros(3)  # a ready backend was built over world-space triangles
             self.rb = backend
@@ -590,7 +591,7 @@ class _Bake:
         # The next chunk's rays are generated (and the last one's accumulated) while the backend
         # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
         if getattr(self.rb, "concurrent", False):
-            self.ahead = ThreadPoolExecutor(1)
+            self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
             # embree builds its BVH on the first query: start it now, before the skip test.
             origin = np.zeros((1, 3), dtype=np.float32)
             self.ahead.submit(self.rb.occluded, origin, np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
@@ -622,11 +623,12 @@ class _Bake:
         return rows, dirs, np.repeat(origin.astype(np.float32), self.samples, axis=0)
 
     def _cast(self, rows, dirs, org, with_hits):
-        """Occluded flat ray indices, plus front-face hit records when bounces need them."""
+        """(K,) bool: the ray was blocked; plus front-face hit records when bounces need them."""
         if not with_hits:
-            return np.flatnonzero(self.rb.occluded(org, dirs)), None
+            return np.asarray(self.rb.occluded(org, dirs), dtype=bool), None
         prim, u, v = self.rb.intersect(org, dirs)
-        hit = np.flatnonzero(prim >= 0)
+        blocked = prim >= 0
+        hit = np.flatnonzero(blocked)
         ph, uh, vh = prim[hit], u[hit].astype(np.float64), v[hit].astype(np.float64)
         w0 = np.maximum(0.0, 1.0 - uh - vh)
         tu = self.tri_unit
@@ -634,26 +636,27 @@ class _Bake:
         front = np.einsum("ij,ij->i", nh, dirs[hit].astype(np.float64)) < 0.0
         fh = hit[front]
         counts = np.bincount(fh // self.samples, minlength=rows.size)
-        return hit, (counts, prim[fh], u[fh], v[fh])
+        return blocked, (counts, prim[fh], u[fh], v[fh])
 
     def _on_direct(self, rows, dirs, result):
         """Direct transfer of one chunk: blend of the control-variate and free-ray forms."""
-        occ, hits = result
+        blocked, hits = result
         samples, order, n_sq = self.samples, self.order, self.n_sq
-        owner = occ // samples
-        n_occ = np.bincount(owner, minlength=rows.size)
+        mask = blocked.reshape(rows.size, samples)
+        n_occ = np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int64)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        pick_occ = occ[w[owner] < 1.0]  # occluded rays of receivers that use form A
-        use_b = np.flatnonzero(w > 0.0)
-        pick_free = occ[:0]
-        if use_b.size:  # free rays of receivers that use form B (a minority)
-            occ_mask = np.zeros(rows.size * samples, dtype=bool)
-            occ_mask[occ] = True
-            cand = (use_b[:, None] * samples + np.arange(samples)[None, :]).ravel()
-            pick_free = cand[~occ_mask[cand]]
-        sum_occ = _basis_sums(dirs, pick_occ, samples, rows.size, order)
-        sum_free = _basis_sums(dirs, pick_free, samples, rows.size, order)
+        use_a = w < 1.0  # receivers whose occluded rays are summed (form A)
+        use_b = w > 0.0  # receivers whose free rays are summed (form B, a minority)
+        pick_occ = np.flatnonzero(mask if use_a.all() else mask & use_a[:, None])
+        count_occ = np.where(use_a, n_occ, 0)
+        count_free = np.where(use_b, samples - n_occ, 0)
+        if use_b.any():
+            pick_free = np.flatnonzero(~mask & use_b[:, None])
+        else:
+            pick_free = pick_occ[:0]
+        sum_occ = _basis_sums(dirs, pick_occ, count_occ, order)
+        sum_free = _basis_sums(dirs, pick_free, count_free, order)
         est_a = self.direct[rows] - sum_occ / samples  # control variate: exact when nothing is hit
         est_b = sum_free / samples  # free rays only: exact (zero) when everything is hit
         self.direct[rows] = (1.0 - w)[:, None] * est_a + w[:, None] * est_b
@@ -672,36 +675,36 @@ class _Bake:
     # ----------------------------------------------------------------- passes
 
     def _run_pass(self, with_hits, on_result):
-        """Cast every active receiver's rays once, in chunks; ``on_result(rows, dirs, result)``."""
+        """Cast every active receiver's rays once, in chunks; ``on_result(rows, dirs, result)``.
+
+        With a concurrent backend ``CHUNKS_IN_FLIGHT`` chunks are submitted ahead, each from its
+        own thread, so the backend's workers never wait for this thread between two chunks.
+        """
         active, samples, ahead, clock = self.active, self.samples, self.ahead, self.clock
-        i, pending, t_last = 0, None, time.perf_counter()
+        depth = CHUNKS_IN_FLIGHT if ahead else 1
+        i, queue, t_last = 0, deque(), time.perf_counter()
         try:
-            while i < active.size or pending is not None:
-                job = None
-                if i < active.size:
+            while i < active.size or queue:
+                while i < active.size and len(queue) < depth:
                     rows = active[i : i + max(1, self.chunk_rays // samples)]
                     i += rows.size
                     job = self._prepare(rows)
-                done = None
-                if pending is not None:
-                    done = (pending[0], pending[1], pending[2].result() if ahead else pending[2])
-                pending = None
-                if job is not None:
                     cast = ahead.submit(self._cast, *job, with_hits) if ahead else self._cast(*job, with_hits)
-                    pending = (job[0], job[1], cast)
-                if done is not None:
-                    on_result(*done)
-                    k = done[0].size * samples
-                    now = time.perf_counter()
-                    if now > t_last:  # size the next chunks to TARGET_CHUNK_SECONDS at this rate
-                        rate = k / (now - t_last)
-                        self.chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
-                    t_last = now
-                    clock.advance(k * self.unit_cost, k)
+                    queue.append((job[0], job[1], cast))
+                rows, dirs, cast = queue.popleft()
+                on_result(rows, dirs, cast.result() if ahead else cast)
+                k = rows.size * samples
+                now = time.perf_counter()
+                if now > t_last:  # size the next chunks to TARGET_CHUNK_SECONDS at this rate
+                    rate = k / (now - t_last)
+                    self.chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
+                t_last = now
+                clock.advance(k * self.unit_cost, k)
         finally:
-            if pending is not None and ahead is not None:
-                pending[2].cancel()
-                concurrent_wait([pending[2]])
+            if ahead is not None and queue:
+                for _, _, cast in queue:
+                    cast.cancel()
+                concurrent_wait([cast for _, _, cast in queue])
 
     def _bounce(self, total):
         """Add interreflection bounces into ``total`` (see the module docstring)."""
