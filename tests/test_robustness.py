@@ -8,7 +8,6 @@ Scenes are tiny and sample counts low; only the 1M-vertex test is marked slow.
 import os
 import subprocess
 import sys
-import tracemalloc
 
 import bpy
 import numpy as np
@@ -487,10 +486,10 @@ def test_a_million_vertex_mesh_keeps_its_memory_bound_and_cancels(addon):
     # 1 000 000 vertices (2M triangles) under a ball, 16 rays each: 16M rays. A bake that held
     # all rays at once would need 16M × 160 B ≈ 2.4 GB on top of its inputs.
     #   memory: the rise of resident memory while computing is at most the core's chunk bound
-    #   (``chunk_memory_bound``: 104 MiB here) + 128 B per triangle (the float64 and float32
-    #   triangle vertex copies the ray backend is built from: 9 × 12 = 108 B) + 256 B per vertex
-    #   (the (N, 4) float64 transfer, its stderr and the per-vertex float64 work arrays: measured
-    #   ~370 MiB in all against the 590 MiB this allows);
+    #   (``chunk_memory_bound``: 104 MiB here) + 128 B per triangle (the core's (T, 3, 3) float64
+    #   corner normals for the front-face test, 72 B, plus embree's copy of the mesh and its
+    #   BVH) + 256 B per vertex (the (N, 4) float64 transfer, its stderr and the per-vertex
+    #   float64 work arrays): 590 MiB allowed, ~330 MiB measured;
     #   cancel: requested at the first progress report, it raises BakeCancelled and writes
     #   nothing; progress: then a full run reports monotonically up to exactly 1.
     from prt_addon.core.transfer import chunk_memory_bound
@@ -564,12 +563,9 @@ def test_core_bake_polls_cancel_while_handing_the_mesh_to_embree(monkeypatch):
     assert len(pieces) == 1
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "blender/bake.py: compute_bake passes its _Backends factory to bake_transfer, which builds "
-    "embree from a float64 triangle soup via rays.make_backend without a poll, so cancel and "
-    "progress stop for the whole hand-over (~3 s and ~200 MiB extra on 2M triangles)"))
 def test_blender_bake_polls_cancel_while_handing_the_mesh_to_embree(addon, monkeypatch):
-    # The same Esc through the Blender layer (what the modal operator's worker runs).
+    # The same Esc through the Blender layer (what the modal operator's worker runs); nothing
+    # is written.
     pieces = _count_embree_pieces(monkeypatch)
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=32, y_subdivisions=32, size=2.0)
     grid = bpy.context.object
@@ -629,11 +625,9 @@ def test_batch_output_folder_that_cannot_be_written(small_blend, tmp_path, where
     assert _files(tmp_path) == ["blocker", "shadow.blend"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scripts/bake.py: parse/plan only checks that the --json folder exists, not that it can be "
-    "written; the bake runs, writes OUT_DIR/shadow.blend, then fails naming the temporary file "
-    "('/proc/.prt_summary.<random>.tmp.json') instead of the user's path"))
 def test_batch_summary_path_that_cannot_be_written_is_refused_before_baking(small_blend, tmp_path):
+    # The summary belongs to the bake: a --json path that cannot be written is found before
+    # anything is baked, and the message names the user's path (not a temporary file).
     out = tmp_path / "out"
     done = _cli(small_blend, "-o", out, "--samples", "4", "--json", "/proc/prt_summary.json")
     assert done.returncode != 0 and "Traceback" not in done.stderr
