@@ -226,3 +226,21 @@ def test_soft_falloff_is_a_disk_facing_the_receiver():
     for d in (0.6, 1e-3, 0.0):
         c = lights.sphere_light_sh(soft, soft.position[None] - [0, 0, d], 3)[0]
         assert np.all(np.isfinite(c)) and c[0, 0] > 0
+
+
+def test_negative_power_subtracts_linearly_and_stays_finite():
+    # Blender allows negative light power (Cycles then subtracts light): the SH is exactly the
+    # negative of the positive light's, and the amplitude cap holds on both sides, so even
+    # -1e38 stays finite in float32.
+    pts = [[0.0, 0.0, 0.0], [0.5, 0.2, 0.1], [0.0, 0.0, 2.0]]
+    pos = lights.SphereLight((0.0, 0.0, 2.0), radius=0.3, power=80.0, color=(1.0, 0.5, 0.2))
+    neg = lights.SphereLight((0.0, 0.0, 2.0), radius=0.3, power=-80.0, color=(1.0, 0.5, 0.2))
+    np.testing.assert_array_equal(lights.sphere_light_sh(neg, pts, 5), -lights.sphere_light_sh(pos, pts, 5))
+    sun = lights.SunLight([0.0, 0.3, 1.0], angle=0.1, strength=-2.0)
+    np.testing.assert_array_equal(lights.sun_sh(sun, 4), -lights.sun_sh(lights.SunLight([0.0, 0.3, 1.0], angle=0.1, strength=2.0), 4))
+    for radius in (0.0, 1e-9, 0.3, 5.0):
+        huge = lights.SphereLight((0.0, 0.0, 2.0), radius=radius, power=-1e38)
+        c = lights.sphere_light_sh(huge, pts, 6).astype(np.float32)
+        assert np.all(np.isfinite(c)) and c[0, 0, 0] < 0
+    with pytest.raises(ValueError, match="power of light 'Lamp' must be a finite number"):
+        lights.SphereLight((0, 0, 0), power=float("nan"), name="Lamp")

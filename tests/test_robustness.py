@@ -525,8 +525,10 @@ def test_a_million_vertex_mesh_keeps_its_memory_bound_and_cancels(addon):
     assert t[:, 0].min() < 0.75 * t[:, 0].max()
 
 
-def _count_embree_pieces(monkeypatch):
-    """Hand meshes to embree in pieces of 256 triangles and count the pieces handed over."""
+def _slow_embree_pieces(monkeypatch):
+    """Hand meshes to embree in pieces of 256 triangles, 0.2 s each; the list of pieces handed over."""
+    import time
+
     from embreex import mesh_construction
 
     from prt_addon.core import rays
@@ -535,47 +537,73 @@ def _count_embree_pieces(monkeypatch):
     pieces = []
     real = mesh_construction.TriangleMesh
 
-    def counted(*args, **kwargs):
-        pieces.append(1)
+    def slow(*args, **kwargs):
+        pieces.append(time.monotonic())
+        time.sleep(0.2)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(mesh_construction, "TriangleMesh", counted)
+    monkeypatch.setattr(mesh_construction, "TriangleMesh", slow)
     return pieces
 
 
-def test_core_bake_polls_cancel_while_handing_the_mesh_to_embree(monkeypatch):
-    # The core's own backend gets the mesh in pieces with cancel polled in between
-    # (docs/bake.md, "Bounded and interruptible"): an Esc as soon as the hand-over has begun
-    # stops it after one piece, not after all 8 (on 2M triangles the hand-over takes ~2 s).
-    from prt_addon.core.transfer import bake_transfer
+def _after_the_hand_over_settles(pieces) -> int:
+    """The number of pieces handed over once no new piece came for 0.5 s (a worker left running
+    after the cancel would go on to all of them)."""
+    import time
 
-    pieces = _count_embree_pieces(monkeypatch)
-    n = 33
+    seen = -1
+    while seen != len(pieces):
+        seen = len(pieces)
+        time.sleep(0.5)
+    return seen
+
+
+# An Esc as soon as the mesh hand-over to embree has begun (about 2 100 triangles in 9 pieces
+# of 0.2 s: a stand-in for the ~2 s hand-over of 2M triangles) must stop it within a piece or
+# two, whether the hand-over runs on the calling thread (polled between pieces) or on a worker
+# the caller waits for while polling: at most 4 of the 9 pieces (a margin of > 0.4 s for this
+# loaded machine). A hand-over that is not polled goes through all 9 first (the Blender layer
+# did that until 112a401: ~3 s on 2M triangles without progress or cancel).
+
+
+def _grid_under_a_ball_arrays(n=33):
     s = np.linspace(-1.0, 1.0, n)
     p = np.stack(np.meshgrid(s, s, indexing="ij") + [np.zeros((n, n))], -1).reshape(-1, 3)
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    assert len(tris) == 2048
+    # one tetrahedron above the grid so that rays are needed (a lone plane needs none)
+    top = np.array([[0.0, 0.0, 0.5], [0.3, 0.0, 0.8], [0.0, 0.3, 0.8], [-0.3, -0.3, 0.8]])
+    q = len(p)
+    tet = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]) + q
+    normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (n * n, 1)), top - top.mean(axis=0)])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.concatenate([p, top]), normals, np.concatenate([tris, tet])
+
+
+def test_core_bake_stops_the_embree_hand_over_on_cancel(monkeypatch):
+    from prt_addon.core.transfer import bake_transfer
+
+    pieces = _slow_embree_pieces(monkeypatch)
+    p, n, tris = _grid_under_a_ball_arrays()
+    assert len(tris) == 2052  # 9 pieces of 256
     with pytest.raises(BakeCancelled):
-        bake_transfer(p, np.tile([0.0, 0.0, 1.0], (n * n, 1)), tris, order=2, samples=4,
-                      cancel=lambda: bool(pieces))
-    assert len(pieces) == 1
+        bake_transfer(p, n, tris, order=2, samples=4, cancel=lambda: bool(pieces))
+    assert 1 <= _after_the_hand_over_settles(pieces) <= 4
 
 
-def test_blender_bake_polls_cancel_while_handing_the_mesh_to_embree(addon, monkeypatch):
+def test_blender_bake_stops_the_embree_hand_over_on_cancel(addon, monkeypatch):
     # The same Esc through the Blender layer (what the modal operator's worker runs); nothing
     # is written.
-    pieces = _count_embree_pieces(monkeypatch)
+    pieces = _slow_embree_pieces(monkeypatch)
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=32, y_subdivisions=32, size=2.0)
     grid = bpy.context.object
     _sphere("Ball", (0.0, 0.0, 0.8))
     bpy.context.view_layer.update()
-    assert len(grid.data.polygons) * 2 >= 2048
     with pytest.raises(BakeCancelled):
         bake.bake_objects(addon, [grid], settings=SHADOWED, cancel=lambda: bool(pieces))
     assert not layout.has_transfer(grid.data)
-    assert len(pieces) == 1
+    assert 1 <= _after_the_hand_over_settles(pieces) <= 4
 
 
 # --------------------------------------------------------------------------- paths that cannot be written
@@ -786,3 +814,44 @@ def test_linked_duplicate_made_after_the_bake_is_told_and_the_fix_bakes_each(add
     bake.bake_objects(scene, [floor, ball, twin], settings=SHADOWED)
     assert not [w for w in warnings.collect(scene) if "shares" in w.message]
     assert np.max(np.abs(_transfer(twin) - _transfer(ball))) > 0.05
+
+
+# --------------------------------------------------------------------------- negative lights
+
+
+@pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
+def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addon, model):
+    # Blender allows a negative Point light power and Cycles subtracts its light (measured here
+    # with DIFFUSE bakes: −100 W takes away what +100 W adds, to sampling noise). The preview
+    # does the same, linearly: the node tree (read back by a Cycles EMIT bake) and the CPU
+    # shading agree (5e-3: Cycles' inset bake points, see tests/test_preview.py), the CPU
+    # shading is linear in the power. Before, the nodes subtracted while the CPU path dropped the light
+    # (0.43 apart on a peak of 2.4), and a power of −1e38 would overflow the nodes to −inf.
+    from prt_addon.blender import preview, scene_lights
+    from tests.test_preview import bake as emit_bake
+    from tests.test_preview import preview_scene, rel_err
+
+    scene = addon
+    ob, field, (lamp, dimmer) = preview_scene(bpy, scene, 3, model, 2, with_world=False, subdiv=4)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    shaded = {}
+    for sign in (1.0, 0.0, -1.0):
+        dimmer.data.energy = sign * 50.0
+        bpy.context.view_layer.update()
+        shaded[sign] = preview.cpu_shade(scene, ob)
+    cpu = shaded[-1.0]
+    assert rel_err(emit_bake(bpy, ob), cpu).max() < 5e-3
+    ls = scene_lights.collect(scene, 3)
+    assert sorted(s.power for s in ls.spheres) == sorted((lamp.data.energy, -50.0))
+    # Linear where the clamp is inactive: L(−P) = 2 L(0) − L(+P) (1e-9: float64 round-off);
+    # a preview that dropped the light would give L(−P) = L(0).
+    lit = (shaded[1.0] > 0) & (cpu > 0)
+    assert lit.mean() > 0.5
+    np.testing.assert_allclose(cpu[lit], (2 * shaded[0.0] - shaded[1.0])[lit], rtol=1e-9, atol=1e-12)
+    assert np.abs(cpu - shaded[0.0]).max() > 0.05
+    dimmer.data.energy = -1e38
+    bpy.context.view_layer.update()
+    got = emit_bake(bpy, ob)
+    assert np.all(np.isfinite(got)) and np.all(got >= 0.0)
+    assert np.all(np.isfinite(preview.cpu_shade(scene, ob)))

@@ -308,6 +308,7 @@ def build_group(order, channels, n_points, window="none"):
         reach = g.math("MAXIMUM", d_eff, rad.outputs[0])
         inv2 = g.math("DIVIDE", 1.0, g.mul(reach, reach))
         amp = g.vec("MINIMUM", _scale(g, phi.outputs[0], inv2), (core_lights.AMPLITUDE_MAX,) * 3)
+        amp = g.vec("MAXIMUM", amp, (-core_lights.AMPLITUDE_MAX,) * 3)  # a negative power subtracts
         total = g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
     clamped = g.vec("MAXIMUM", total, (0.0, 0.0, 0.0))

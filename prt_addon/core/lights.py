@@ -13,6 +13,8 @@ Conventions (DESIGN.md §2, measured against Cycles):
 * A **Sun** of strength ``S`` (irradiance on a facing surface, W/m²) and angular diameter
   ``angle`` is a cap of half-angle ``angle/2`` at infinity, normalised so a facing surface
   receives exactly ``S``: ``L_lm = 2 S c · f_l · y_lm(ω̂)`` with ``ω̂`` pointing *to* the sun.
+* A **negative** power or Sun strength (Blender allows it) subtracts light, linearly, as Cycles
+  does; the shading's clamp of the sum keeps the result non-negative.
 * The **World** colour ``c`` at strength ``S`` is uniform radiance ``c·S``: ``L_00 = c S √(4π)``.
 * An **equirectangular environment** image follows Blender's Environment Texture mapping
   (``u = 1/2 - atan2(ω_y, ω_x)/(2π)``, ``v = atan2(ω_z, √(ω_x²+ω_y²))/π + 1/2``, row 0 at the
@@ -53,7 +55,7 @@ __all__ = [
 DIST_MIN = 1e-9
 """Smallest light distance [m] used: a receiver exactly at a radius-0 light sees it from 1 nm."""
 AMPLITUDE_MAX = 1e30
-"""Cap on the amplitude ``A`` so float32 (GPU, attributes) never overflows to inf."""
+"""Cap on ``|A|`` (the amplitude) so float32 (GPU, attributes) never overflows to inf."""
 _DZ = 1e-15
 """Added to the z of every light direction so a zero vector has a defined direction (+z)."""
 _X_MIN = 1e-12
@@ -77,6 +79,13 @@ def _nonneg(value, what: str) -> float:
     return v
 
 
+def _finite(value, what: str) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{what} must be a finite number, got {value!r}")
+    return v
+
+
 @dataclass
 class SphereLight:
     """A Blender Point light as a sphere light; ``position`` in world space [m]."""
@@ -94,7 +103,7 @@ class SphereLight:
             raise ValueError(f"light '{self.name}' has a non-finite position {self.position!r}")
         self.position = p
         self.radius = _nonneg(self.radius, f"radius of light '{self.name}'")
-        self.power = _nonneg(self.power, f"power of light '{self.name}'")
+        self.power = _finite(self.power, f"power of light '{self.name}'")  # < 0 subtracts, as in Cycles
         self.color = _rgb(self.color, f"colour of light '{self.name}'")
 
     @property
@@ -119,7 +128,7 @@ class SunLight:
             raise ValueError(f"sun '{self.name}' has no valid direction {self.direction!r}")
         self.direction = d / np.linalg.norm(d)
         self.angle = min(_nonneg(self.angle, f"angle of sun '{self.name}'"), math.pi)
-        self.strength = _nonneg(self.strength, f"strength of sun '{self.name}'")
+        self.strength = _finite(self.strength, f"strength of sun '{self.name}'")  # < 0 subtracts
         self.color = _rgb(self.color, f"colour of sun '{self.name}'")
 
 
@@ -177,7 +186,7 @@ def _terms(dirs, radius, phi, order, window, soft=0.0):
     if window is not None:
         shape = shape * _window_factors(window, order)
     reach = np.maximum(d_eff, radius)
-    amp = np.minimum(phi / (reach * reach)[:, None], AMPLITUDE_MAX)
+    amp = np.clip(phi / (reach * reach)[:, None], -AMPLITUDE_MAX, AMPLITUDE_MAX)
     return amp, shape, dirs
 
 
