@@ -244,3 +244,11 @@ def test_negative_power_subtracts_linearly_and_stays_finite():
         assert np.all(np.isfinite(c)) and c[0, 0, 0] < 0
     with pytest.raises(ValueError, match="power of light 'Lamp' must be a finite number"):
         lights.SphereLight((0, 0, 0), power=float("nan"), name="Lamp")
+
+
+def test_negative_world_strength_subtracts_linearly():
+    # As for lights: Cycles subtracts a negative Background strength; so does the projection.
+    np.testing.assert_array_equal(lights.world_sh((0.2, 0.3, 0.4), -0.5, 3), -lights.world_sh((0.2, 0.3, 0.4), 0.5, 3))
+    image = RNG.uniform(size=(8, 16, 3))
+    np.testing.assert_allclose(lights.equirect_sh(image, 3, strength=-2.0), -lights.equirect_sh(image, 3, strength=2.0),
+                               rtol=1e-15)

@@ -156,7 +156,7 @@ def world_sh(world, order: int, notes: list | None = None) -> np.ndarray | None:
         notes.append(f"World '{world.name}': a linked Strength is not evaluated; 1 is used.")
         strength = 1.0
     else:
-        strength = max(float(strength_socket.default_value), 0.0)
+        strength = float(strength_socket.default_value)  # < 0 subtracts, as in Cycles
     color = bg.inputs["Color"]
     if not color.is_linked:
         return core_lights.world_sh(_rgb_socket(color), strength, order)

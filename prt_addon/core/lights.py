@@ -13,8 +13,8 @@ Conventions (DESIGN.md §2, measured against Cycles):
 * A **Sun** of strength ``S`` (irradiance on a facing surface, W/m²) and angular diameter
   ``angle`` is a cap of half-angle ``angle/2`` at infinity, normalised so a facing surface
   receives exactly ``S``: ``L_lm = 2 S c · f_l · y_lm(ω̂)`` with ``ω̂`` pointing *to* the sun.
-* A **negative** power or Sun strength (Blender allows it) subtracts light, linearly, as Cycles
-  does; the shading's clamp of the sum keeps the result non-negative.
+* A **negative** power, Sun strength or World strength (Blender allows them) subtracts light,
+  linearly, as Cycles does; the shading's clamp of the sum keeps the result non-negative.
 * The **World** colour ``c`` at strength ``S`` is uniform radiance ``c·S``: ``L_00 = c S √(4π)``.
 * An **equirectangular environment** image follows Blender's Environment Texture mapping
   (``u = 1/2 - atan2(ω_y, ω_x)/(2π)``, ``v = atan2(ω_z, √(ω_x²+ω_y²))/π + 1/2``, row 0 at the
@@ -221,7 +221,7 @@ def world_sh(color, strength: float, order: int) -> np.ndarray:
     """Uniform World radiance ``c·S`` → (n², 3) (only ``L_00 = c S √(4π)`` is non-zero)."""
     order = sh._check_order(order)
     out = np.zeros((order * order, 3))
-    out[0] = _rgb(color, "World colour") * _nonneg(strength, "World strength") * math.sqrt(4 * math.pi)
+    out[0] = _rgb(color, "World colour") * _finite(strength, "World strength") * math.sqrt(4 * math.pi)
     return out
 
 
@@ -258,7 +258,7 @@ def equirect_sh(image, order: int, rotation=None, strength: float = 1.0) -> np.n
     h, w = rgb.shape[:2]
     weights = equirect_solid_angles(h, w)
     y = sh.eval_basis(equirect_directions(h, w).reshape(-1, 3), order)
-    coeffs = y.T @ (rgb.reshape(-1, 3) * weights.reshape(-1, 1)) * _nonneg(strength, "World strength")
+    coeffs = y.T @ (rgb.reshape(-1, 3) * weights.reshape(-1, 1)) * _finite(strength, "World strength")
     if rotation is not None:
         coeffs = sh.rotate(coeffs.T, np.asarray(rotation, dtype=np.float64).T, order).T
     return coeffs
