@@ -112,25 +112,23 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice
     t, b = tangent_frames(n)
     ck = _COS_TABLE[k][:, None]
     sk = _SIN_TABLE[k][:, None]
-    frame = ((ck * t + sk * b).astype(np.float32), (ck * b - sk * t).astype(np.float32), n.astype(np.float32))
+    # frame[c] (R, 3): component c of the rotated tangent, bitangent and normal of each receiver.
+    frame = np.stack([ck * t + sk * b, ck * b - sk * t, n], axis=2).astype(np.float32).transpose(1, 0, 2).copy()
     out = np.empty((r_count, samples, 3), dtype=np.float32)
     step = max(1, min(r_count, _DIRECTION_BLOCK // samples))
     work = np.empty((5, step, samples), dtype=np.float32)
     for a in range(0, r_count, step):
         e = min(r_count, a + step)
-        u1, lz, lx, ly, w = work[:, : e - a]
+        local, u1, w = work[:3, : e - a], work[3, : e - a], work[4, : e - a]  # local: lx, ly, lz
         np.add(lat0[None, :], shift[a:e], out=u1)
         np.floor(u1, out=w)
         u1 -= w  # the shifted radius coordinate, in [0, 1): 1 - u1 > 0 after rounding
-        np.subtract(np.float32(1.0), u1, out=lz)
-        np.sqrt(lz, out=lz)
+        np.subtract(np.float32(1.0), u1, out=local[2])
+        np.sqrt(local[2], out=local[2])
         np.sqrt(u1, out=u1)
-        np.multiply(u1, cos_j, out=lx)
-        np.multiply(u1, sin_j, out=ly)
-        for c in range(3):  # each component in a contiguous row, then one strided store
-            np.multiply(lx, frame[0][a:e, c : c + 1], out=u1)
-            np.multiply(ly, frame[1][a:e, c : c + 1], out=w)
-            u1 += w
-            np.multiply(lz, frame[2][a:e, c : c + 1], out=w)
-            np.add(u1, w, out=out[a:e, :, c])
+        np.multiply(u1, cos_j, out=local[0])
+        np.multiply(u1, sin_j, out=local[1])
+        for c in range(3):  # ((lx t_c + ly b_c) + lz n_c) in a contiguous row, then one strided store
+            np.einsum("krs,rk->rs", local, frame[c, a:e], out=w)
+            np.copyto(out[a:e, :, c], w)
     return out

@@ -52,9 +52,11 @@ Receivers with a zero-length normal get zero transfer (counted as ``degenerate_r
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures import wait as concurrent_wait
 from dataclasses import dataclass, field
 
@@ -190,7 +192,6 @@ def _check_albedo(albedo, tri_count: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- skip rule
 
-
 def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
     """True where no point of ``geo`` lies above the plane ``n·(q − p) = tol`` (exact test).
 
@@ -302,13 +303,15 @@ def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
     vertex's triangles, ``min(reach, distance / 4)`` long; vertices inside a mesh (see
     ``_boundary_vertices``) do not move."""
     v_count = p.shape[0]
+    boundary = _boundary_vertices(tris, v_count)
+    touching = np.flatnonzero(boundary[tris].any(axis=1))  # only these triangles matter
     acc = np.zeros(4 * v_count)  # per vertex: Σ area, Σ area · centroid (3)
     step = 1 << 16
     lanes = np.arange(4)
-    for s in range(0, tris.shape[0], step):
+    for s in range(0, touching.size, step):
         if poll is not None:
             poll()
-        tt = tris[s : s + step]
+        tt = tris[touching[s : s + step]]
         a, b, c = p[tt[:, 0]], p[tt[:, 1]], p[tt[:, 2]]
         area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         w = np.empty((tt.shape[0], 4))
@@ -317,7 +320,7 @@ def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
         slot = (tt.T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
         acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * v_count)
     acc = acc.reshape(v_count, 4)
-    has = (acc[:, 0] > 0.0) & _boundary_vertices(tris, v_count)
+    has = (acc[:, 0] > 0.0) & boundary
     out = np.zeros((v_count, 3))
     d = acc[has, 1:] / acc[has, :1] - p[has]
     nn = n[has]
@@ -519,27 +522,39 @@ class _Bake:
         self.chunk_rays = 1 << 15
         self.hit_store = []
         self.ahead = None
+        self.rb = None
+        self.building = None  # future of the default backend while a worker builds it
+        self._stop = threading.Event()
         self.own_backend = False
 
     # ----------------------------------------------------------------- driver
 
     def run(self, backend) -> TransferBake:
+        ready = hasattr(backend, "occluded") and hasattr(backend, "intersect")
+        if not (backend is None or ready or callable(backend)):
+            raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
         if self.kind == "UNSHADOWED" or self.tris.shape[0] == 0:
             if self.kind != "UNSHADOWED":
                 self.stats.skipped_receivers = int(np.count_nonzero(self.ok[np.searchsorted(self.bake_ids, self.recv)]))
             return self._finish(self.direct)
-        self._set_up_rays(backend)
         try:
+            self._set_up_frame()
             self._find_active()
+            self._set_up_rays(backend)
+            self._join_backend()
             self._run_pass(self.do_bounce, self._on_direct)
             total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
             if self.do_bounce and self.active.size:
                 self._bounce(total)
         finally:
+            self._stop.set()  # a backend still being built on a worker stops at its next piece
             if self.ahead is not None:
                 self.ahead.shutdown(wait=True)
             if self.own_backend:
-                self.rb.close()
+                if self.rb is None and self.building is not None and self.building.exception() is None:
+                    self.rb = self.building.result()
+                if self.rb is not None:
+                    self.rb.close()
         return self._finish(total)
 
     def _finish(self, total) -> TransferBake:
@@ -559,42 +574,75 @@ class _Bake:
 
     # ----------------------------------------------------------------- set-up
 
-    def _set_up_rays(self, backend):
-        """Scene frame, ray offsets, backend; re-centred in float64 before any float32 cast."""
-        pos, tris, clock = self.pos, self.tris, self.clock
+    def _set_up_frame(self):
+        """Scene centre and ray offset ε (the core re-centres in float64 before any float32 cast)."""
+        pos = self.pos
         used = self.in_tris | self.wanted
         lo, hi = pos[used].min(axis=0), pos[used].max(axis=0)
         self.centre = 0.5 * (lo + hi)
         diag = float(np.linalg.norm(hi - lo))
         self.eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
         self.stats.ray_offset = self.eps
-        clock.tick()
+        self.clock.tick()
+
+    def _set_up_rays(self, backend):
+        """Backend, ray origins (offset and nudged) and the lattice.
+
+        The default embree backend is handed over and its BVH built on a worker thread while this
+        thread computes the boundary nudge (embreex copies outside the GIL; the skip test runs
+        before, as its BLAS products slow down 3× with the other core busy); the worker only
+        watches for a stop request, progress and cancel stay on this thread.
+        """
+        pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
         if backend is None:
             shift = self.centre
-            self.rb = EmbreeBackend(pos - shift, indices=tris, poll=clock.tick, chunk=_EMBREE_CHUNK)
+            self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)  # EmbreeBackend is concurrent
+            self.building = self.ahead.submit(self._build_embree, pos - shift)
         elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
             shift = np.zeros(3)  # a ready backend was built over world-space triangles
             self.rb = backend
-        elif callable(backend):
+        else:
             shift = self.centre
             self.rb = backend(pos[tris] - shift)
-        else:
-            raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
         clock.tick()
-        self.stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
+        if self.rb is not None and getattr(self.rb, "concurrent", False):
+            # The next chunk's rays are generated (and the last one's accumulated) while the
+            # backend casts, when it runs outside the GIL; otherwise strictly in turn. Its first
+            # query may build an acceleration structure: start it now, during the nudge.
+            self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
+            self.ahead.submit(self.rb.occluded, *_one_ray())
         self.rel_pos = pos - shift
         self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
-        self.tri_unit = self.unit[tris]  # (T, 3, 3) for the front-face test
+        self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
         self.lattice = sampling.fibonacci_lattice(self.samples)
-        # The next chunk's rays are generated (and the last one's accumulated) while the backend
-        # casts, when the backend runs outside the GIL (``concurrent``); otherwise strictly in turn.
-        if getattr(self.rb, "concurrent", False):
-            self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
-            # embree builds its BVH on the first query: start it now, before the skip test.
-            origin = np.zeros((1, 3), dtype=np.float32)
-            self.ahead.submit(self.rb.occluded, origin, np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
+
+    def _build_embree(self, vertices):
+        """Worker: the default backend, with its BVH built by a first query."""
+
+        def poll():
+            if self._stop.is_set():
+                raise BakeCancelled("the bake was cancelled")
+
+        rb = EmbreeBackend(vertices, indices=self.tris, poll=poll, chunk=_EMBREE_CHUNK)
+        try:
+            rb.occluded(*_one_ray())
+        except BaseException:
+            rb.close()
+            raise
+        return rb
+
+    def _join_backend(self):
+        """Wait for a backend being built on a worker, reporting progress and polling cancel."""
+        if self.building is not None:
+            while True:
+                try:
+                    self.rb = self.building.result(timeout=0.5 * PROGRESS_INTERVAL)
+                    break
+                except FutureTimeout:
+                    self.clock.tick()
+        self.stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
 
     def _find_active(self):
         """Apply the skip rule; size the progress bar; decide whether hits are stored."""
@@ -754,6 +802,11 @@ class _Bake:
                 break
             energy_total += energy
             prev = new
+
+
+def _one_ray():
+    """One float32 ray (origin, direction) for a backend's warm-up query."""
+    return np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32)
 
 
 def _unshadowed_norm(order: int) -> float:
