@@ -486,10 +486,10 @@ def test_a_million_vertex_mesh_keeps_its_memory_bound_and_cancels(addon):
     # 1 000 000 vertices (2M triangles) under a ball, 16 rays each: 16M rays. A bake that held
     # all rays at once would need 16M × 160 B ≈ 2.4 GB on top of its inputs.
     #   memory: the rise of resident memory while computing is at most the core's chunk bound
-    #   (``chunk_memory_bound``: 104 MiB here) + 128 B per triangle (the core's (T, 3, 3) float64
-    #   corner normals for the front-face test, 72 B, plus embree's copy of the mesh and its
-    #   BVH) + 256 B per vertex (the (N, 4) float64 transfer, its stderr and the per-vertex
-    #   float64 work arrays): 590 MiB allowed, ~330 MiB measured;
+    #   (``chunk_memory_bound``: 104 MiB here) + 128 B per triangle (embree's copy of the mesh
+    #   and its BVH; with bounces also the core's (T, 3, 3) float64 corner normals, 72 B)
+    #   + 256 B per vertex (the (N, 4) float64 transfer, its stderr and the per-vertex float64
+    #   work arrays): 590 MiB allowed, 190 MiB measured at 41d3608 (330 MiB before it);
     #   cancel: requested at the first progress report, it raises BakeCancelled and writes
     #   nothing; progress: then a full run reports monotonically up to exactly 1.
     from prt_addon.core.transfer import chunk_memory_bound
