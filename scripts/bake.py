@@ -194,6 +194,8 @@ def plan_outputs(args) -> list:
         if any(_same_file(out, done) for _, done in plan):
             raise CLIError(f"two inputs would both be written to '{out}'")
         plan.append((path, out))
+    for folder in sorted({os.path.dirname(out) for _, out in plan}):
+        check_writable(folder, f"output folder '{folder}'")
     if args.json:
         json_path = os.path.abspath(args.json)
         if any(_same_file(json_path, p) for p in inputs):
@@ -207,12 +209,22 @@ def check_json_target(path: str) -> None:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise CLIError(f"folder of --json '{path}' does not exist")
-    try:  # the one reliable test (root passes os.access; /proc refuses new files anyway)
-        fd, probe = tempfile.mkstemp(prefix=".prt_probe.", dir=folder)
+    check_writable(folder, f"--json '{path}'")
+
+
+def check_writable(folder: str, what: str) -> None:
+    """Refuse ``what`` unless a file can be created in ``folder`` (or, if it does not exist yet,
+    in its nearest existing parent, where it would be made). A real probe file, made and removed:
+    root passes ``os.access`` everywhere, and /proc refuses new files anyway."""
+    probe_dir = os.path.abspath(folder)
+    while not os.path.exists(probe_dir):
+        probe_dir = os.path.dirname(probe_dir)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".prt_probe.", dir=probe_dir)
         os.close(fd)
         os.remove(probe)
     except OSError as exc:
-        raise CLIError(f"--json '{path}' cannot be written ({exc.strerror or exc})") from None
+        raise CLIError(f"{what} cannot be written ({exc.strerror or exc})") from None
 
 
 # --------------------------------------------------------------------------- writing

@@ -337,6 +337,16 @@ def test_receiver_only_and_instanced_objects_are_reported(addon):
     assert layout.has_transfer(ball.data)
 
 
+def test_nothing_casting_shadows_bakes_the_exact_unshadowed_transfer(addon):
+    floor = _floor()
+    floor.visible_shadow = False  # the only object, and it casts no shadow: no occluders at all
+    report = bake.bake_objects(addon, [floor], settings=SHADOWED)
+    assert report.rays == 0
+    assert any("Nothing in the scene casts shadows" in note for note in report.notes)
+    unshadowed = sh.clamped_cosine_coeffs(np.array([[0.0, 0.0, 1.0]]), 3)[0]
+    assert np.allclose(_transfer(floor), unshadowed, atol=1e-6)  # float32 storage
+
+
 def test_bvhtree_and_embreex_agree(addon):
     floor = _floor(cuts=4)
     ball = _sphere()

@@ -640,14 +640,14 @@ def _files(folder):
 
 @pytest.mark.parametrize("where", ["under_a_file", "proc"])
 def test_batch_output_folder_that_cannot_be_written(small_blend, tmp_path, where):
-    # The save fails: exit code 1, one line naming the input and the OS's reason, no traceback,
-    # the input untouched and no temporary file left anywhere.
+    # Refused before anything is baked: exit code 1, one line naming the folder and the OS's
+    # reason, no traceback, the input untouched and no file left anywhere.
     out = tmp_path / "blocker" / "out" if where == "under_a_file" else "/proc/prt_robustness_out"
     before = small_blend.read_bytes()
     done = _cli(small_blend, "-o", out, "--samples", "4")
     assert done.returncode == 1, done.stderr
     lines = _error_lines(done)
-    assert len(lines) == 1 and "shadow.blend: the bake failed" in lines[0] and str(out) in lines[0], done.stderr
+    assert len(lines) == 1 and "cannot be written" in lines[0] and str(out) in lines[0], done.stderr
     assert "Traceback" not in done.stderr
     assert small_blend.read_bytes() == before
     assert _files(tmp_path) == ["blocker", "shadow.blend"]

@@ -270,9 +270,10 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
     for obj in meshes:
         scene_data.validate_receiver(obj, depsgraph)
     arrays = scene_data.extract(depsgraph, meshes)
-    if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
-        raise PRTBakeError(f"Object '{meshes[0].name}' has no occluding geometry to cast rays against.")
     notes = list(arrays.notes)
+    if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
+        notes.append("Nothing in the scene casts shadows, so the bake is the exact unshadowed "
+                     "transfer (no rays were cast).")
     if ignored:
         notes.append(f"Not meshes, ignored: {', '.join(ignored)}.")
     return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start)
