@@ -9,30 +9,18 @@ depsgraph handler registered here tells the warnings when geometry changed.
 
 from __future__ import annotations
 
-import importlib
 import json
 import math
-import sys
 import textwrap
 
 import bpy
 from bpy.app.handlers import persistent
 
+from ..core.rays import embreex_available
 from . import operators, warnings
 
 WRAP_PIXELS_PER_CHAR = 7.0  # rough width of a UI character at 1× scale, for wrapping labels
 DEFAULT_WRAP = 40
-
-
-def embreex_available() -> bool:
-    """True if embreex imports (a wheel for another platform or Python is found but fails)."""
-    if "embreex" in sys.modules:
-        return True
-    try:
-        importlib.import_module("embreex")
-    except ImportError:
-        return False
-    return True
 
 
 def last_bake(scene) -> dict:
