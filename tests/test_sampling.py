@@ -91,3 +91,14 @@ def test_hash_uniform_is_uniform():
 def test_bad_sample_counts_are_refused(bad):
     with pytest.raises(ValueError, match="sample count"):
         sampling.fibonacci_lattice(bad)
+
+
+def test_directions_do_not_depend_on_the_internal_blocks():
+    n = _normals(13)  # 20 receivers: at 4096 samples the generator works on 8 receivers a block
+    ids = np.arange(500, 520)
+    together = sampling.cosine_directions(n, ids, 4096, seed=3)
+    for r in (0, 7, 8, 19):
+        alone = sampling.cosine_directions(n[r : r + 1], ids[r : r + 1], 4096, seed=3)
+        assert np.array_equal(alone[0], together[r])
+    d = together.astype(np.float64)
+    assert np.all(np.abs(np.linalg.norm(d, axis=2) - 1.0) < 1e-6)  # unit to float32 round-off

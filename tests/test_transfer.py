@@ -4,6 +4,7 @@ Scenes are built as numpy arrays here (no bpy); the embreex backend casts the ra
 """
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -559,6 +560,24 @@ def test_cancel_is_honoured_within_half_a_second_and_progress_is_regular():
     fr = [f for _, f, _ in done]
     assert fr == sorted(fr) and fr[-1] == 1.0 and 0.0 <= fr[0]
     assert done[-1][2] > 0 and res.stats.rays_per_s > 0
+
+
+def test_cancel_while_the_backend_is_built_stops_its_worker(monkeypatch):
+    p, n, t = shadow_scene(120, 4.0)
+    state = {"cancel": False}
+    nudge = transfer._surface_nudge
+
+    def nudge_then_cancel(*args, **kwargs):  # the embree scene is being built on a worker now
+        state["cancel"] = True
+        return nudge(*args, **kwargs)
+
+    monkeypatch.setattr(transfer, "_surface_nudge", nudge_then_cancel)
+    before = threading.active_count()
+    t0 = time.perf_counter()
+    with pytest.raises(BakeCancelled):
+        bake_transfer(p, n, t, order=4, samples=256, cancel=lambda: state["cancel"])
+    assert time.perf_counter() - t0 <= 0.5  # the stated bound holds during the set-up too
+    assert threading.active_count() == before  # the worker and embree's pool are gone
 
 
 @pytest.mark.parametrize(

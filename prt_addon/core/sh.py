@@ -191,8 +191,8 @@ def _legendre_power_coeffs(order: int):
 def basis_segment_sums(directions, counts, order: int) -> np.ndarray:
     """Sums of the basis over consecutive segments of unit directions → (R, order²) float64.
 
-    ``directions`` (K, 3) are finite, non-zero vectors (float32 or float64; normalised here, not
-    checked); ``counts`` (R,) non-negative segment lengths summing to K. Row r is ``Σ y(ω)`` over its segment and depends on that segment alone, whatever else is in
+    ``directions`` (K, 3) are finite vectors of length 1e-150..1e150 (float32 or float64; they
+    are normalised here, not checked); ``counts`` (R,) non-negative segment lengths summing to K. Row r is ``Σ y(ω)`` over its segment and depends on that segment alone, whatever else is in
     the call. Up to ``POWER_SUM_MAX_ORDER`` it sums the products ``C_m z^c`` and ``S_m z^c``
     (``C_m + i S_m = (x + i y)^m``, order² numbers per direction, about half the arithmetic of the
     recurrence) and maps the sums to ``y_lm = C_m Q_l^m(z)`` with ``Q_l^m``'s power coefficients;
