@@ -149,8 +149,10 @@ class TransferBake:
 def chunk_memory_bound(order: int, samples: int) -> int:
     """Peak bytes of one chunk's temporaries (not counting inputs and the (N, n²) output).
 
-    About 160 bytes per ray in flight (float32 origins/directions, float64 sampling temporaries,
-    hit records) for at most ``max(MAX_CHUNK_RAYS, samples)`` rays, plus two gather sub-batches of
+    About 160 bytes per ray of a chunk of at most ``max(MAX_CHUNK_RAYS, samples)`` rays: three
+    chunks' float32 origins, directions and blocked flags (25 B a ray each: two being cast, one
+    being summed, with its gathered directions), or, for interreflection (cast one chunk at a
+    time), one chunk's hit records and their float64 temporaries; plus two gather sub-batches of
     ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger).
     """
     rays = max(MAX_CHUNK_RAYS, samples)
@@ -513,13 +515,7 @@ class _Bake:
         self.stats.baked_vertices = int(m_count)
         self.stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
         self.ok = ~degenerate[self.bake_ids]
-        # Direct transfer starts as the unshadowed clamped cosine (the control variate).
-        self.direct = np.zeros((m_count, self.n_sq))
-        for s in range(0, m_count, 1 << 16):
-            rows = np.flatnonzero(self.ok[s : s + (1 << 16)]) + s
-            if rows.size:
-                self.direct[rows] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], order)
-            clock.tick()
+        self.direct = None  # (M, n²), see _start_direct
         self.stderr = np.zeros(m_count)
         self.visible = np.where(self.ok, 1.0, 0.0)
         self.chunk_rays = 1 << 15
@@ -537,6 +533,7 @@ class _Bake:
         if not (backend is None or ready or callable(backend)):
             raise ValueError("backend must be None, a RayBackend or a factory taking triangle vertices")
         if self.kind == "UNSHADOWED" or self.tris.shape[0] == 0:
+            self._start_direct()
             if self.kind != "UNSHADOWED":
                 self.stats.skipped_receivers = int(np.count_nonzero(self.ok[np.searchsorted(self.bake_ids, self.recv)]))
             return self._finish(self.direct)
@@ -544,6 +541,7 @@ class _Bake:
             self._set_up_frame()
             self._find_active()
             self._set_up_rays(backend)
+            self._start_direct()  # while the default backend is still being built
             self._join_backend()
             self._run_pass(self.do_bounce, self._on_direct)
             total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
@@ -620,6 +618,16 @@ class _Bake:
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
         self.lattice = sampling.fibonacci_lattice(self.samples)
+
+    def _start_direct(self):
+        """Direct transfer starts as the unshadowed clamped cosine (the control variate)."""
+        m_count = self.bake_ids.size
+        self.direct = np.zeros((m_count, self.n_sq))
+        for s in range(0, m_count, 1 << 16):
+            rows = np.flatnonzero(self.ok[s : s + (1 << 16)]) + s
+            if rows.size:
+                self.direct[rows] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], self.order)
+            self.clock.tick()
 
     def _build_embree(self, vertices):
         """Worker: the default backend, with its BVH built by a first query."""
@@ -729,10 +737,12 @@ class _Bake:
         """Cast every active receiver's rays once, in chunks; ``on_result(rows, dirs, result)``.
 
         With a concurrent backend ``CHUNKS_IN_FLIGHT`` chunks are submitted ahead, each from its
-        own thread, so the backend's workers never wait for this thread between two chunks.
+        own thread, so the backend's workers never wait for this thread between two chunks
+        (one when hit records are gathered: their temporaries are the larger part of the chunk
+        memory bound).
         """
         active, samples, ahead, clock = self.active, self.samples, self.ahead, self.clock
-        depth = CHUNKS_IN_FLIGHT if ahead else 1
+        depth = (1 if with_hits else CHUNKS_IN_FLIGHT) if ahead else 1
         i, queue, t_last = 0, deque(), time.perf_counter()
         try:
             while i < active.size or queue:
