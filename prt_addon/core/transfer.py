@@ -590,9 +590,9 @@ class _Bake:
         """Backend, ray origins (offset and nudged) and the lattice.
 
         The default embree backend is handed over and its BVH built on a worker thread while this
-        thread computes the boundary nudge (embreex copies outside the GIL; the skip test runs
-        before, as its BLAS products slow down 3× with the other core busy); the worker only
-        watches for a stop request, progress and cancel stay on this thread.
+        thread computes the boundary nudge and the start values (the skip test runs before: next
+        to the hand-over it measured 3× slower, 0.065 → 0.2 s, which is more than it would
+        hide); the worker only watches for a stop request, progress and cancel stay here.
         """
         pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
