@@ -7,7 +7,10 @@ Run from the repository root::
 
 (a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
     raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
-    timed in the same run on all cores; runs are interleaved and medians reported.
+    timed in the same run on all cores; runs are interleaved and medians reported. The bake is
+    CPU-bound on 2 cores, so the CPU-time ratio (also printed) bounds the wall-clock one and
+    moves less with the load of other jobs. Raw embree runs as fast with 16k- as with 64k-ray
+    calls (the bake uses 64k), so the default backend is the reference.
 (b) RMS transfer error at equal rays per receiver against a 32768-sample reference on a floor
     under a sphere at order 4: the seed's estimator (uniform sphere directions, one shared set for
     all vertices, no control variate; its below-horizon directions count in its budget) against
@@ -237,7 +240,8 @@ def main(argv=None):
         part_c_child()
         return
     print(f"command: {os.path.relpath(sys.executable)} scripts/bench_bake.py --parts {args.parts}"
-          f" --repeats {args.repeats}  (cpu_count={os.cpu_count()})\n")
+          f" --repeats {args.repeats}  (cpu_count={os.cpu_count()},"
+          f" load average {os.getloadavg()[0]:.2f} at the start)\n")
     print("| measurement | value | target |")
     print("| --- | --- | --- |")
     if "a" in args.parts:
