@@ -99,9 +99,9 @@ _STORED_BOUNCE_COST = 0.15
 HIT_STORE_BYTES = 1 << 30
 #: One float32 ray direction as a single 12-byte item (a row gather is then one 1-D take).
 _RAY12 = np.dtype((np.void, 12))
-#: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, as few
-#: GIL hand-overs as keeps both threads busy (16k: 66 %, 64k: 72 % of raw; one call per thread
-#: leaves one idle while the other finishes).
+#: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads. Each
+#: call takes and gives back the GIL; measured bake / raw with two chunks in flight: 16k 66 %,
+#: 32k and 64k 70–71 %, 128k 66 % (too few calls to balance the two threads).
 _EMBREE_CHUNK = 1 << 16
 
 
