@@ -6,8 +6,10 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
+SCRIPTS = os.path.join(ROOT, "scripts")  # the shared scene builders (scenes.py) and the tools
+for _path in (SCRIPTS, ROOT):
+    if _path not in sys.path:
+        sys.path.insert(0, _path)
 
 
 @pytest.fixture

@@ -9,9 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import build_extension  # noqa: E402
+import build_extension  # noqa: E402  (scripts/, on sys.path through conftest.py)
 
 
 def test_manifest_passes_blenders_validator(tmp_path):

@@ -16,10 +16,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = os.path.join(ROOT, "scripts")
 BAKE = os.path.join(SCRIPTS, "bake.py")
-if SCRIPTS not in sys.path:
-    sys.path.insert(0, SCRIPTS)
-
-import bake as cli  # noqa: E402  (scripts/bake.py: the argument handling is importable)
+import bake as cli  # noqa: E402  (scripts/bake.py, on sys.path through conftest.py)
 
 
 def run(*args, cwd=None):

@@ -17,9 +17,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import build_extension  # noqa: E402
+import build_extension  # noqa: E402  (scripts/, on sys.path through conftest.py)
 
 pytestmark = pytest.mark.slow
 

@@ -12,16 +12,12 @@ radiance ``S / (π sin²(angle/2))``. Cycles' DIFFUSE vertex bake with the colou
 """
 
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 
 from prt_addon.core import sh
 from prt_addon.core.transfer import bake_transfer
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
 
 pytestmark = pytest.mark.slow
 

@@ -12,37 +12,21 @@ import threading
 import time
 import types
 
-import bpy  # noqa: I001 - bpy first: it makes bmesh importable
-import bmesh
+import bpy
 import numpy as np
 import pytest
 
 from prt_addon.blender import layout, operators, warnings
 
-
-def _link(name, bm, location=(0.0, 0.0, 0.0)):
-    """A smooth-shaded mesh object made from ``bm`` (freed), linked to the scene at ``location``."""
-    mesh = bpy.data.meshes.new(name)
-    bm.to_mesh(mesh)
-    bm.free()
-    for p in mesh.polygons:
-        p.use_smooth = True
-    ob = bpy.data.objects.new(name, mesh)
-    ob.location = location
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
 
 def _grid(name, size=4.0, cuts=12, location=(0.0, 0.0, 0.0)):
-    bm = bmesh.new()
-    bmesh.ops.create_grid(bm, x_segments=cuts, y_segments=cuts, size=size / 2.0)
-    return _link(name, bm, location)
+    return scenes.add_grid(bpy.context.scene, name, size, cuts, location)
 
 
 def _ball(name, location, radius=0.4):
-    bm = bmesh.new()
-    bmesh.ops.create_uvsphere(bm, u_segments=12, v_segments=6, radius=radius)
-    return _link(name, bm, location)
+    return scenes.add_sphere(bpy.context.scene, name, radius, location, segments=12, rings=6)
 
 
 def _material(ob, color):

@@ -2,42 +2,25 @@
 
 import math
 
-import bpy  # noqa: I001 - bpy first: it makes bmesh importable
-import bmesh
+import bpy
 import pytest
 
 from prt_addon.blender import warnings
 
-
-def _link(name, bm, location=(0.0, 0.0, 0.0), smooth=True):
-    mesh = bpy.data.meshes.new(name)
-    bm.to_mesh(mesh)
-    bm.free()
-    for p in mesh.polygons:
-        p.use_smooth = smooth
-    ob = bpy.data.objects.new(name, mesh)
-    ob.location = location
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
 
 def _grid(name, size, cuts, location=(0.0, 0.0, 0.0)):
-    bm = bmesh.new()
-    bmesh.ops.create_grid(bm, x_segments=cuts, y_segments=cuts, size=size / 2.0)
-    return _link(name, bm, location)
+    return scenes.add_grid(bpy.context.scene, name, size, cuts, location)
 
 
 def _ball(name, location, radius=0.5):
-    bm = bmesh.new()
-    bmesh.ops.create_uvsphere(bm, u_segments=16, v_segments=8, radius=radius)
-    return _link(name, bm, location)
+    return scenes.add_sphere(bpy.context.scene, name, radius, location, segments=16, rings=8)
 
 
 def _room(name, size):
     """A closed box (a room) centred on the origin."""
-    bm = bmesh.new()
-    bmesh.ops.create_cube(bm, size=size)
-    return _link(name, bm, smooth=False)
+    return scenes.add_cube(bpy.context.scene, name, size, (0.0, 0.0, 0.0))
 
 
 def _kinds(scene):
