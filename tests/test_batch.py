@@ -98,6 +98,38 @@ def test_blender_invocation_takes_options_after_double_dash_and_the_opened_file(
         cli.parse_bake_args(options, opened_file=opened)
 
 
+BLENDER_P = """
+import json, sys
+import bpy
+sys.path.insert(0, {scripts!r})
+import bake
+bpy.ops.wm.open_mainfile(filepath={blend!r})           # what `blender -b IN.blend` does first
+bake.inside_blender = lambda: True                      # a Blender executable has a binary_path
+sys.argv = ["blender", "-b", {blend!r}, "-P", {script!r}, "--", "-o", {out!r}, "--samples", "8",
+            "--json", {summary!r}]
+sys.exit(bake.main())                                   # what `-P scripts/bake.py` runs
+"""
+
+
+def test_blender_p_path_end_to_end_on_the_bpy_module(blend_dir, tmp_path):
+    # No Blender executable exists on these machines; this runs the in-Blender path of the
+    # script for real on the bpy module: the file Blender opened is the input, the options come
+    # after "--", the add-on is registered from this repository, and the output is baked.
+    out, summary = tmp_path / "out", tmp_path / "summary.json"
+    code = BLENDER_P.format(scripts=SCRIPTS, blend=str(blend_dir / "shadow.blend"), script=BAKE,
+                            out=str(out), summary=str(summary))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    entry = json.loads(summary.read_text())["files"][0]
+    assert entry["input"] == str(blend_dir / "shadow.blend") and entry["output"] == str(out / "shadow.blend")
+    assert entry["settings"]["samples"] == 8 and entry["rays"] > 0
+    check = ("import bpy; bpy.ops.wm.open_mainfile(filepath=%r); "
+             "print(sorted(a.name for a in bpy.data.objects['Floor'].data.attributes if a.name.startswith('prt_t')))"
+             % str(out / "shadow.blend"))
+    opened = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=120)
+    assert opened.stdout.strip().splitlines()[-1] == "['prt_t0', 'prt_t1', 'prt_t2', 'prt_t3']", opened.stderr
+
+
 def test_module_invocation_uses_everything_after_the_script():
     options, opened = cli.split_invocation(["scripts/bake.py", "a.blend", "-o", "o"], inside_blender=False)
     assert options == ["a.blend", "-o", "o"] and opened == ""
