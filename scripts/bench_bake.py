@@ -41,54 +41,25 @@ from prt_addon.core import sampling, sh  # noqa: E402
 from prt_addon.core.rays import EmbreeBackend  # noqa: E402
 from prt_addon.core.transfer import RAY_OFFSET_REL, bake_transfer  # noqa: E402
 
+from meshes import floor, merge, uv_sphere  # noqa: E402  (scripts/meshes.py, beside this file)
+
 
 # --------------------------------------------------------------------------- scenes
 
 
-def grid(n, size, z=0.0):
-    h = size / 2
-    s = np.linspace(-h, h, n)
-    X, Y = np.meshgrid(s, s, indexing="ij")
-    p = np.stack([X.ravel(), Y.ravel(), np.full(n * n, z)], 1)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    return p, np.tile([0.0, 0.0, 1.0], (n * n, 1)), np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-
-
-def sphere(nu, nv, r, centre):
-    th = np.linspace(0.0, math.pi, nv)
-    ph = np.linspace(0.0, 2 * math.pi, nu, endpoint=False)
-    TH, PH = np.meshgrid(th, ph, indexing="ij")
-    n = np.stack([np.sin(TH) * np.cos(PH), np.sin(TH) * np.sin(PH), np.cos(TH)], -1).reshape(-1, 3)
-    idx = np.arange(nv * nu).reshape(nv, nu)
-    nxt = np.roll(idx, -1, axis=1)
-    a, b, c, d = idx[:-1].ravel(), nxt[:-1].ravel(), nxt[1:].ravel(), idx[1:].ravel()
-    return n * r + np.asarray(centre, float), n, np.concatenate([np.stack([a, c, b], 1), np.stack([a, d, c], 1)])
-
-
-def merge(*parts):
-    ps, ns, ts, off = [], [], [], 0
-    for p, n, t in parts:
-        ps.append(p)
-        ns.append(n)
-        ts.append(t + off)
-        off += p.shape[0]
-    return np.concatenate(ps), np.concatenate(ns), np.concatenate(ts)
-
-
 def throughput_scene():
     """~100k vertices: a 250² floor, four 96×48 spheres and a 120×60 sphere floating above."""
-    parts = [grid(250, 8.0)]
+    parts = [floor(250, 8.0)]
     for cx, cy in ((-2, -2), (2, -2), (-2, 2), (2, 2)):
-        parts.append(sphere(96, 48, 0.8, (cx, cy, 0.8)))
-    parts.append(sphere(120, 60, 1.0, (0.0, 0.0, 2.2)))
+        parts.append(uv_sphere(96, 48, 0.8, (cx, cy, 0.8)))
+    parts.append(uv_sphere(120, 60, 1.0, (0.0, 0.0, 2.2)))
     return merge(*parts)
 
 
 def efficiency_scene(n_floor=25):
     """DESIGN.md's shape (``scripts/scenes.py`` shadow scene): a 6 m floor of 24 × 24 quads under a
     sphere of radius 0.5 at height 1 (24 segments, 12 rings)."""
-    return merge(grid(n_floor, 6.0), sphere(24, 13, 0.5, (0.0, 0.0, 1.0)))
+    return merge(floor(n_floor, 6.0), uv_sphere(24, 13, 0.5, (0.0, 0.0, 1.0)))
 
 
 # --------------------------------------------------------------------------- (a) throughput
@@ -197,7 +168,7 @@ def part_c_child():
 
     from prt_addon.core.transfer import BakeCancelled
 
-    p, n, t = merge(grid(1000, 20.0), sphere(64, 32, 1.0, (0.0, 0.0, 1.5)))
+    p, n, t = merge(floor(1000, 20.0), uv_sphere(64, 32, 1.0, (0.0, 0.0, 1.5)))
     stamps = []
     t0 = time.perf_counter()
     res = bake_transfer(p, n, t, order=4, samples=256, seed=0,
