@@ -72,12 +72,12 @@ def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18):
     centre = 0.5 * (lo + hi)
     eps = RAY_OFFSET_REL * float(np.linalg.norm(hi - lo))
     assert math.isclose(eps, stats.ray_offset)
-    lattice = sampling.fibonacci_lattice(samples)
+    dirset = sampling.DirectionSet(samples, sampling.shift_levels(samples, 4))
     ids = np.arange(p.shape[0])
     step = max(1, chunk // samples)
     for s in range(0, ids.size, step):
         r = ids[s : s + step]
-        d = sampling.cosine_directions(n[r], r, samples, seed, lattice).reshape(-1, 3)
+        d = dirset.planar(n[r], r, seed)[0].T  # (K, 3) view of planar storage, as the bake casts
         o = np.repeat((p[r] - centre + eps * n[r]).astype(np.float32), samples, axis=0)
         yield o, d
 

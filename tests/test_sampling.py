@@ -19,15 +19,46 @@ def _normals(count=500, seed=3):
     return np.concatenate([special, n])
 
 
-def test_tangent_frames_are_orthonormal_and_right_handed_everywhere():
+def _rz(c, s):
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _ry(c, s):
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def test_sampling_frames_are_rotations_that_carry_the_normal_everywhere():
     n = _normals()
-    t, b = sampling.tangent_frames(n)
-    # float64 round-off: a few ulp.
-    for u, v in ((t, t), (b, b)):
-        assert np.allclose(np.einsum("ij,ij->i", u, v), 1.0, atol=1e-12)
-    assert np.allclose(np.einsum("ij,ij->i", t, b), 0.0, atol=1e-12)
-    assert np.allclose(np.einsum("ij,ij->i", t, n), 0.0, atol=1e-12)
-    assert np.allclose(np.cross(t, b), n, atol=1e-12)
+    k = np.random.default_rng(1).integers(0, 65536, n.shape[0])
+    frame, (cp, sp, cb, sb, cg, sg) = sampling.sampling_frames(n, k)
+    # float64 round-off: a few ulp, also at the poles and next to them.
+    assert np.allclose(np.einsum("rji,rjk->rik", frame, frame), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(frame), 1.0, atol=1e-12)
+    assert np.allclose(frame[:, :, 2], n, atol=1e-12)
+    # The angles are the frame's: F = R_z(φ) R_y(β) R_z(γ), and γ + φ is the angular shift.
+    rebuilt = _rz(cp, sp) @ _ry(cb, sb) @ _rz(cg, sg)
+    assert np.allclose(rebuilt, frame, atol=1e-12)
+    theta = 2.0 * np.pi * k / 65536.0
+    assert np.allclose(cg * cp - sg * sp, np.cos(theta), atol=1e-12)
+    assert np.allclose(sg * cp + cg * sp, np.sin(theta), atol=1e-12)
+
+
+def test_local_sums_turned_by_the_frame_are_the_sums_of_the_directions():
+    # The identity the bake's sums rest on: Σ y(F ℓ_j) = D(F) Σ y(ℓ_j) (sh.zyz_rotate), checked
+    # against the basis evaluated at the float32 directions themselves; their rounding (6e-8)
+    # bounds the difference (measured 1.3e-6 over 64 directions at order 8).
+    n = _normals(60)
+    ids = np.arange(n.shape[0]) + 40
+    dirset = sampling.DirectionSet(64, 4)
+    planar, q, angles = dirset.planar(n, ids, seed=9)
+    d = planar.reshape(3, n.shape[0], 64).transpose(1, 2, 0).astype(np.float64)
+    for order in (4, 8):
+        local = sh.eval_basis(dirset.local[q], order).sum(axis=1)
+        direct = sh.eval_basis(d.reshape(-1, 3), order).reshape(n.shape[0], 64, -1).sum(axis=1)
+        assert np.max(np.abs(sh.zyz_rotate(local, angles, order) - direct)) < 1e-5
+    assert np.array_equal(np.asarray(q), sampling.receiver_shifts(9, ids, 4)[0])
 
 
 def test_directions_are_unit_and_above_the_surface():
@@ -74,8 +105,9 @@ def test_shifts_depend_only_on_seed_and_receiver_index():
     assert np.array_equal(part, full[perm[:37]])  # bit-identical for any subset and order
     other_seed = sampling.cosine_directions(n, ids, 32, seed=12)
     assert not np.any(np.all(other_seed == full, axis=(1, 2)))
-    s1, k = sampling.receiver_shifts(11, ids)
-    assert np.unique(s1).size == ids.size and np.all((s1 >= 0) & (s1 < 1))
+    q, k = sampling.receiver_shifts(11, ids)
+    assert np.all((q >= 0) & (q < sampling.SHIFT_LEVELS)) and np.unique(q).size == sampling.SHIFT_LEVELS
+    assert np.unique(q * 65536 + k).size >= ids.size - 1  # shifts are (almost surely) distinct
     with pytest.raises(ValueError, match="receiver ids"):
         sampling.cosine_directions(n, ids[:10], 32, seed=11)
 
@@ -91,6 +123,16 @@ def test_hash_uniform_is_uniform():
 def test_bad_sample_counts_are_refused(bad):
     with pytest.raises(ValueError, match="sample count"):
         sampling.fibonacci_lattice(bad)
+
+
+def test_shift_levels_bound_the_local_table():
+    assert sampling.shift_levels(256, 4) == sampling.SHIFT_LEVELS
+    for samples, order in ((4096, 8), (16384, 16), (65536, 16)):
+        levels = sampling.shift_levels(samples, order)
+        assert levels >= 1 and (levels == 1 or levels * samples * order**2 <= sampling.TABLE_ELEMENTS)
+    local = sampling.local_directions(64, 8)
+    assert local.shape == (8, 64, 3)
+    assert np.allclose(np.linalg.norm(local, axis=2), 1.0, atol=1e-15) and local[..., 2].min() >= 2.4e-4
 
 
 def test_directions_do_not_depend_on_the_internal_blocks():

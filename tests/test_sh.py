@@ -394,3 +394,26 @@ def test_basis_segment_sums_refuse_counts_that_do_not_add_up():
         sh.basis_segment_sums(random_dirs(4), np.array([1, 2]), 3)
     with pytest.raises(ValueError, match="non-negative"):
         sh.basis_segment_sums(random_dirs(4), np.array([5, -1]), 3)
+
+
+@pytest.mark.parametrize("order", [1, 2, 4, 8, 16])
+def test_zyz_rotate_equals_the_rotation_matrix_of_each_row(order):
+    rng = np.random.default_rng(order)
+    alpha, beta, gamma = rng.uniform(-np.pi, np.pi, (3, 6))
+    beta[0], beta[1] = 0.0, np.pi  # the poles: no gimbal trouble, the angles are given as cos/sin
+    v = rng.normal(size=(6, order * order))
+    angles = (np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma))
+    got = sh.zyz_rotate(v, angles, order)
+
+    def rz(a):
+        return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+    def ry(b):
+        return np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+
+    for r in range(6):
+        ref = sh.rotation_matrix(rz(alpha[r]) @ ry(beta[r]) @ rz(gamma[r]), order) @ v[r]
+        # Independent reference (quadrature); round-off grows with the order (1.1e-14 at 16).
+        assert np.max(np.abs(got[r] - ref)) < 1e-13
+        alone = sh.zyz_rotate(v[r : r + 1], tuple(a[r : r + 1] for a in angles), order)
+        assert np.array_equal(alone[0], got[r])  # a row does not depend on the batch

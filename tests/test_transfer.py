@@ -590,3 +590,23 @@ def test_unshadowed_needs_no_rays_and_no_backend():
     res = bake_transfer(p, n, t, order=4, samples=64, kind="UNSHADOWED", backend=no_backend)
     assert res.stats.rays == 0 and res.stats.backend == "none"
     assert np.allclose(res.transfer, sh.clamped_cosine_coeffs(n, 4), rtol=0, atol=1e-15)
+
+
+def test_local_basis_table_sums_are_exact_in_any_order():
+    # The bake sums a receiver's occluded basis values with a matrix product; on the table's grid
+    # every partial sum is a float64, so any order (BLAS blocking, chunk size) gives the same bits.
+    from prt_addon.core import sampling
+
+    local = sampling.local_directions(256, 4)
+    table, totals = transfer._local_basis_table(local, 4)
+    exact = sh.eval_basis(local.reshape(-1, 3), 4).reshape(table.shape)
+    assert np.max(np.abs(table - exact)) < 1e-13  # the grid step is 2^-44 here
+    rng = np.random.default_rng(0)
+    mask = (rng.random((300, 256)) < 0.4).astype(np.float64)
+    by_blas = mask @ table[3]
+    for perm in (rng.permutation(256), np.arange(256)[::-1]):
+        sequential = np.zeros((300, 16))
+        for j in perm:
+            sequential += mask[:, j : j + 1] * table[3, j]
+        assert np.array_equal(sequential, by_blas)
+    assert np.array_equal(np.ones((1, 256)) @ table[3], totals[3:4])

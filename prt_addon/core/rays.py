@@ -14,7 +14,7 @@ A *RayBackend* is any object with
 A backend may set ``concurrent = True`` when its calls release the GIL and may run in a worker
 thread; ``bake_transfer`` then prepares the next chunk of rays while one is being cast.
 
-Inputs are float32 arrays of shape (K, 3), C-contiguous; directions need not be unit length but
+Inputs are float32 arrays of shape (K, 3) (any strides); directions need not be unit length but
 are unit length when they come from ``core.sampling``. Triangles are two-sided for both queries
 (what a back-face hit *means* is decided by the caller, see ``core.transfer``).
 
@@ -40,8 +40,10 @@ __all__ = ["RayBackend", "EmbreeBackend", "make_backend", "BackendUnavailable"]
 
 #: Rays per embreex call; batches larger than this are split over the thread pool.
 EMBREE_CHUNK = 16384
-#: Triangles per embree geometry handed over in one embreex call (see ``EmbreeBackend``).
-BUILD_CHUNK = 1 << 16
+#: Triangles per embree geometry handed over in one embreex call (see ``EmbreeBackend``): about
+#: 0.15 s each here, so a caller polling between pieces stays responsive. Fewer pieces hand over
+#: less: a 174k-triangle mesh in one piece took 0.09 s, in three of 65k 0.14 s.
+BUILD_CHUNK = 1 << 18
 
 
 class BackendUnavailable(RuntimeError):
@@ -74,8 +76,10 @@ def _check_triangles(triangle_vertices) -> np.ndarray:
 
 
 def _check_rays(origins, dirs):
-    o = np.ascontiguousarray(origins, dtype=np.float32)
-    d = np.ascontiguousarray(dirs, dtype=np.float32)
+    # float32 (K, 3), any strides: embreex reads strided buffers, so a transposed view of planar
+    # storage is cast without a copy.
+    o = np.asarray(origins, dtype=np.float32)
+    d = np.asarray(dirs, dtype=np.float32)
     if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
         raise ValueError(f"ray origins and directions must both be (K, 3), got {o.shape} and {d.shape}")
     return o, d
@@ -97,7 +101,7 @@ class EmbreeBackend:
         """``triangle_vertices`` (T, 3, 3); or, with ``indices`` (T, 3), shared vertices (V, 3).
 
         The mesh is handed to embree in pieces of ``BUILD_CHUNK`` triangles (embreex copies them
-        element by element, about 1 s per million triangles here) and ``poll()``, when given, is
+        element by element, about 0.5 s per million triangles here) and ``poll()``, when given, is
         called between pieces so a caller can report progress or cancel (by raising). The BVH
         itself is built by embree on the first query, in one call.
         """
@@ -117,23 +121,35 @@ class EmbreeBackend:
             idx = np.asarray(indices)
             if verts.ndim != 2 or verts.shape[1] != 3 or idx.ndim != 2 or idx.shape[1] != 3 or idx.shape[0] == 0:
                 raise ValueError(f"need (V, 3) vertices and (T >= 1, 3) indices, got {verts.shape} and {idx.shape}")
-            if idx.min() < 0 or idx.max() >= verts.shape[0] or not np.all(np.isfinite(verts[np.unique(idx)])):
+            if idx.min() < 0 or idx.max() >= verts.shape[0]:
+                raise ValueError("triangle indices must address finite vertices")
+            bad = ~np.isfinite(verts).all(axis=1)
+            if bad.any() and bad[idx].any():
                 raise ValueError("triangle indices must address finite vertices")
             count = idx.shape[0]
         self.triangle_count = count
         # Piece g starts at triangle base[g]; embree reports (geomID = g, primID within the piece).
         self._base = np.arange(0, count, BUILD_CHUNK, dtype=np.int64)
+        used = None
         for s in range(0, count, BUILD_CHUNK):
             if poll is not None:
                 poll()
             e = min(count, s + BUILD_CHUNK)
             if indices is None:
                 mesh = mesh_construction.TriangleMesh(self._scene, tv[s:e])
+            elif count <= BUILD_CHUNK:
+                # One piece: all shared vertices as they are (embree ignores unreferenced ones).
+                mesh = mesh_construction.TriangleMesh(self._scene, verts, idx.astype(np.int32))
             else:
-                # Shared vertices: a third of the data of a triangle soup to copy.
-                used, local = np.unique(idx[s:e], return_inverse=True)
+                # Shared vertices, only those this piece uses (marked in O(V), no sort).
+                if used is None:
+                    used = np.zeros(verts.shape[0], dtype=bool)
+                piece = idx[s:e]
+                used[:] = False
+                used[piece] = True
+                local = np.cumsum(used, dtype=np.int64) - 1
                 mesh = mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(verts[used]),
-                                                      local.reshape(-1, 3).astype(np.int32))
+                                                      local[piece].astype(np.int32))
             self._meshes.append(mesh)
         self.threads = max(1, int(threads or os.cpu_count() or 1))
         self.chunk = max(1, int(chunk))

@@ -5,13 +5,18 @@ Every receiver uses the same Fibonacci lattice of ``S`` points, ``(frac(j/φ), (
 azimuth), shifted per receiver (Cranley–Patterson rotation) and mapped to the hemisphere about the
 receiver's normal by Malley's method (uniform disc → project up), so the density is ``cos θ / π``.
 On the floor-under-a-sphere benchmark it gives 15 % lower RMS error than an R2 lattice at 64–1024
-samples. The shift depends only on ``(seed, receiver global index)``; the angular
-part of the shift is quantised to ``2π/65536`` and read from a fixed table, so no per-receiver
-transcendental depends on batch length. Any chunking, thread count or receiver subset gives
-bit-identical directions for a receiver.
+samples.
 
-Tangent frames follow Duff et al. 2017 ("Building an orthonormal basis, revisited"): branch-free,
-continuous except across ``z = 0``, exact for every unit normal including the poles.
+The shift depends only on ``(seed, receiver global index)``. Its radial part takes one of
+``levels`` values ``q / levels`` (16 by default, ``shift_levels``) and its angular part one of
+65536 rotations about the normal, folded into the receiver's frame. So every receiver's
+directions are its frame ``F`` times one of ``levels`` fixed *local* direction sets
+(``local_directions``): the bake evaluates the SH basis once per local set and sums it per
+receiver with one matrix product, then turns the sum into the receiver's frame with
+``sh.zyz_rotate``. The frame is ``F = R_z(φ) R_y(β) R_z(θ − φ)`` with ``(φ, β)`` the normal's
+spherical angles and ``θ`` the angular shift; all its cosines and sines come from the normal's
+components and a fixed table, so no per-receiver transcendental depends on batch length. Any
+chunking, thread count or receiver subset gives bit-identical directions for a receiver.
 """
 
 from __future__ import annotations
@@ -20,7 +25,16 @@ import math
 
 import numpy as np
 
-__all__ = ["fibonacci_lattice", "receiver_shifts", "tangent_frames", "cosine_directions", "hash_uniform"]
+__all__ = [
+    "fibonacci_lattice",
+    "shift_levels",
+    "receiver_shifts",
+    "local_directions",
+    "sampling_frames",
+    "DirectionSet",
+    "cosine_directions",
+    "hash_uniform",
+]
 
 _GOLDEN = (1.0 + math.sqrt(5.0)) / 2.0
 _ANGLE_BITS = 16
@@ -28,6 +42,10 @@ _ANGLES = 2.0 * math.pi * np.arange(1 << _ANGLE_BITS) / float(1 << _ANGLE_BITS)
 _COS_TABLE = np.cos(_ANGLES)
 _SIN_TABLE = np.sin(_ANGLES)
 _MASK64 = (1 << 64) - 1
+#: Radial shift levels (see ``shift_levels``).
+SHIFT_LEVELS = 16
+#: Largest local basis table, levels × samples × order² float64 (64 MB).
+TABLE_ELEMENTS = 1 << 23
 
 
 def fibonacci_lattice(samples: int) -> np.ndarray:
@@ -60,75 +78,104 @@ def hash_uniform(seed: int, ids) -> np.ndarray:
     return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
-def receiver_shifts(seed: int, ids):
-    """Per-receiver Cranley–Patterson shift: ``(s1 (R,) float64 in [0,1), k (R,) angle index)``.
+def shift_levels(samples: int, order: int = 1) -> int:
+    """Radial shift levels for a bake: ``SHIFT_LEVELS``, halved while the local basis table
+    (levels × samples × order²) would pass ``TABLE_ELEMENTS`` (down to 1 at 16k samples, order 16)."""
+    levels = SHIFT_LEVELS
+    while levels > 1 and levels * samples * order * order > TABLE_ELEMENTS:
+        levels //= 2
+    return levels
 
-    The second lattice coordinate is shifted by ``k / 65536`` (read as a rotation about the
-    normal by ``2πk/65536``).
-    """
+
+def receiver_shifts(seed: int, ids, levels: int = SHIFT_LEVELS):
+    """Per-receiver Cranley–Patterson shift: ``(q (R,) radial level in [0, levels), k (R,) angle
+    index)``; the radius coordinate is shifted by ``q / levels``, the azimuth by ``k / 65536``."""
     h = _hash(seed, ids)
-    s1 = (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+    q = ((h >> np.uint64(11)).astype(np.float64) * (levels / 9007199254740992.0)).astype(np.int64)
     k = (_splitmix64(h) & np.uint64((1 << _ANGLE_BITS) - 1)).astype(np.int64)
-    return s1, k
+    return np.minimum(q, levels - 1), k
 
 
-def tangent_frames(normals: np.ndarray):
-    """Orthonormal tangents ``(t, b)`` (each (R, 3) float64) with ``t × b = n`` for unit normals."""
+def local_directions(samples: int, levels: int = SHIFT_LEVELS) -> np.ndarray:
+    """The ``levels`` shifted lattices on the hemisphere about +z → (levels, S, 3) float64.
+
+    ``u = frac(u_j + q/levels)`` sets the radius ``√u`` of the disc point (clamped to
+    ``1 − 2⁻²⁴``, so every direction has ``z ≥ 2.4e-4``), the azimuth is ``2π (j + ½)/S``.
+    """
+    lat = fibonacci_lattice(samples)
+    u = lat[None, :, 0] + (np.arange(levels) / levels)[:, None]
+    u = np.minimum(u - np.floor(u), 1.0 - 2.0**-24)
+    r = np.sqrt(u)
+    phi = 2.0 * math.pi * lat[:, 1]
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1.0 - u)], axis=-1)
+
+
+def sampling_frames(normals: np.ndarray, k):
+    """Per receiver the frame ``F = R_z(φ) R_y(β) R_z(θ − φ)`` → ``(F (R, 3, 3), angles)``.
+
+    ``F``'s third column is the unit normal ``(sin β cos φ, sin β sin φ, cos β)``; ``θ = 2πk/65536``
+    turns the tangents about it. ``angles = (cos φ, sin φ, cos β, sin β, cos γ, sin γ)`` with
+    ``γ = θ − φ``, for ``sh.zyz_rotate``. At the poles ``φ = 0``. Only products, sums and one
+    square root per receiver: each row is computed on its own.
+    """
     n = np.asarray(normals, dtype=np.float64)
     x, y, z = n[:, 0], n[:, 1], n[:, 2]
-    sign = np.where(z >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + z)
-    b = x * y * a
-    t = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], axis=1)
-    bt = np.stack([b, sign + y * y * a, -y], axis=1)
-    return t, bt
+    rho = np.sqrt(x * x + y * y)
+    pole = rho == 0.0
+    safe = np.where(pole, 1.0, rho)
+    cp, sp = np.where(pole, 1.0, x / safe), np.where(pole, 0.0, y / safe)
+    cb, sb = z, rho
+    ct, st = _COS_TABLE[k], _SIN_TABLE[k]
+    cg, sg = ct * cp + st * sp, st * cp - ct * sp
+    # M = R_y(β) R_z(γ), then F = R_z(φ) M.
+    m0 = np.stack([cb * cg, -cb * sg, sb], axis=1)
+    m1 = np.stack([sg, cg, np.zeros_like(cg)], axis=1)
+    m2 = np.stack([-sb * cg, sb * sg, cb], axis=1)
+    frame = np.stack([cp[:, None] * m0 - sp[:, None] * m1, sp[:, None] * m0 + cp[:, None] * m1, m2], axis=1)
+    return frame, (cp, sp, cb, sb, cg, sg)
 
 
-#: Rays per block in ``cosine_directions``: the float32 temporaries (six rows of this many) stay in
-#: the CPU cache, which measured twice as fast as whole-chunk passes (identical values).
+#: Rays per block when directions are turned into receivers' frames: the float32 temporaries
+#: stay in the CPU cache.
 _DIRECTION_BLOCK = 1 << 15
 
 
-def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, lattice=None) -> np.ndarray:
+class DirectionSet:
+    """The directions of a bake: ``levels`` local lattices of ``samples`` points, turned per
+    receiver into its frame (``planar``)."""
+
+    def __init__(self, samples: int, levels: int = SHIFT_LEVELS):
+        self.samples, self.levels = int(samples), int(levels)
+        self.local = local_directions(self.samples, self.levels)  # (levels, S, 3) float64
+        self._local32 = np.ascontiguousarray(self.local.transpose(2, 0, 1), dtype=np.float32)  # (3, levels, S)
+
+    def planar(self, normals, ids, seed: int):
+        """Directions of receivers ``ids`` with unit ``normals`` → ``(dirs (3, R·S) float32, q, angles)``:
+        row c of ``dirs`` holds component c of every ray, receiver after receiver; ``q`` (R,) is
+        each receiver's local set and ``angles`` its frame's (``sampling_frames``)."""
+        n = np.asarray(normals, dtype=np.float64)
+        if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
+            raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
+        q, k = receiver_shifts(seed, ids, self.levels)
+        frame, angles = sampling_frames(n, k)
+        frame32 = frame.astype(np.float32)
+        r_count, samples = n.shape[0], self.samples
+        out = np.empty((3, r_count, samples), dtype=np.float32)
+        step = max(1, min(r_count, _DIRECTION_BLOCK // samples))
+        for a in range(0, r_count, step):
+            e = min(r_count, a + step)
+            local = self._local32[:, q[a:e]]  # (3, block, S): each receiver's local set
+            for c in range(3):  # ω_c = F_c0 ℓ_x + F_c1 ℓ_y + F_c2 ℓ_z
+                np.einsum("krs,rk->rs", local, frame32[a:e, c], out=out[c, a:e])
+        return out.reshape(3, -1), q, angles
+
+
+def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, levels: int = SHIFT_LEVELS) -> np.ndarray:
     """Cosine-weighted directions about unit ``normals`` (R, 3) → float32 (R, S, 3).
 
-    ``ids`` (R,) are the receivers' global indices (they select the shift); ``lattice`` may pass a
-    precomputed ``fibonacci_lattice(samples)``. Per-ray work is float32; every direction has
-``n·ω ≥ 2.4e-4`` (up to float32 round-off of the frame).
+    ``ids`` (R,) are the receivers' global indices (they select the shift). Every direction has
+    ``n·ω ≥ 2.4e-4`` up to float32 round-off of the frame.
     """
     n = np.asarray(normals, dtype=np.float64)
-    if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
-        raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
-    lat = fibonacci_lattice(samples) if lattice is None else lattice
-    r_count, samples = n.shape[0], lat.shape[0]
-    s1, k = receiver_shifts(seed, ids)
-    # Per-ray work in float32 (the backend casts rays in float32 anyway); the angular shift
-    # rotates each receiver's tangent frame instead of every sample.
-    lat0 = lat[:, 0].astype(np.float32)
-    shift = s1.astype(np.float32)[:, None]
-    phi = 2.0 * math.pi * lat[:, 1]
-    cos_j = np.cos(phi).astype(np.float32)
-    sin_j = np.sin(phi).astype(np.float32)
-    t, b = tangent_frames(n)
-    ck = _COS_TABLE[k][:, None]
-    sk = _SIN_TABLE[k][:, None]
-    # frame[c] (R, 3): component c of the rotated tangent, bitangent and normal of each receiver.
-    frame = np.stack([ck * t + sk * b, ck * b - sk * t, n], axis=2).astype(np.float32).transpose(1, 0, 2).copy()
-    out = np.empty((r_count, samples, 3), dtype=np.float32)
-    step = max(1, min(r_count, _DIRECTION_BLOCK // samples))
-    work = np.empty((5, step, samples), dtype=np.float32)
-    for a in range(0, r_count, step):
-        e = min(r_count, a + step)
-        local, u1, w = work[:3, : e - a], work[3, : e - a], work[4, : e - a]  # local: lx, ly, lz
-        np.add(lat0[None, :], shift[a:e], out=u1)
-        np.floor(u1, out=w)
-        u1 -= w  # the shifted radius coordinate, in [0, 1): 1 - u1 > 0 after rounding
-        np.subtract(np.float32(1.0), u1, out=local[2])
-        np.sqrt(local[2], out=local[2])
-        np.sqrt(u1, out=u1)
-        np.multiply(u1, cos_j, out=local[0])
-        np.multiply(u1, sin_j, out=local[1])
-        for c in range(3):  # ((lx t_c + ly b_c) + lz n_c) in a contiguous row, then one strided store
-            np.einsum("krs,rk->rs", local, frame[c, a:e], out=w)
-            np.copyto(out[a:e, :, c], w)
-    return out
+    dirs, _, _ = DirectionSet(samples, levels).planar(n, ids, seed)
+    return np.ascontiguousarray(dirs.reshape(3, n.shape[0], -1).transpose(1, 2, 0))

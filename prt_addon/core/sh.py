@@ -16,6 +16,7 @@ nothing overflows at high order.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,6 +33,7 @@ __all__ = [
     "sphere_light_coeffs",
     "rotation_matrix",
     "rotate",
+    "zyz_rotate",
     "window_factors",
     "window",
 ]
@@ -479,6 +481,64 @@ def rotate(coeffs, rotation, order: int) -> np.ndarray:
     if c.shape[-1:] != (order * order,):
         raise ValueError(f"coefficients must have shape (..., {order * order}), got {c.shape}")
     return c @ rotation_matrix(rotation, order).T
+
+
+@functools.lru_cache(maxsize=None)
+def _y_from_z(order: int):
+    """Per band, ``J_l = D_l(X)`` for ``X = R_x(90°)`` (which maps y to z): then
+    ``R_y(β) = Xᵀ R_z(β) X`` and ``D(R_y(β)) = Jᵀ D(R_z(β)) J``. Exact to round-off (quadrature)."""
+    full = rotation_matrix(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), order)
+    blocks = tuple(np.array(full[l * l : (l + 1) ** 2, l * l : (l + 1) ** 2]) for l in range(order))
+    for b in blocks:
+        b.flags.writeable = False
+    return blocks
+
+
+def _rotate_about_z(v, cos_a, sin_a, order: int) -> None:
+    """In place: ``v ← D(R_z(α)) v`` for rows ``v`` (R, order²) and per-row ``cos α``, ``sin α``.
+
+    Band l mixes the pair ``(l, −m), (l, m)`` by ``cos mα``, ``sin mα`` (multiples by the
+    Chebyshev recurrence, so only ``cos α`` and ``sin α`` are needed; elementwise, so every row
+    is computed on its own)."""
+    cm, sm = np.ones_like(cos_a), np.zeros_like(sin_a)
+    for m in range(1, order):
+        cm, sm = cm * cos_a - sm * sin_a, sm * cos_a + cm * sin_a
+        for l in range(m, order):
+            neg, pos = l * (l + 1) - m, l * (l + 1) + m
+            a, b = v[:, neg].copy(), v[:, pos]
+            v[:, neg] = cm * a + sm * b
+            v[:, pos] = cm * b - sm * a
+
+
+def zyz_rotate(coeffs, angles, order: int) -> np.ndarray:
+    """Rows ``coeffs`` (R, order²) times ``D(R_z(α) R_y(β) R_z(γ))``, one rotation per row.
+
+    ``angles = (cos α, sin α, cos β, sin β, cos γ, sin γ)``, each (R,). So for the rotation ``F``
+    of a row, ``y(F ω) = D(F) y(ω)`` and ``Σ y(F ω_j) = zyz_rotate(Σ y(ω_j))``. The two z turns of
+    each factor are 2 × 2 mixes and ``R_y`` is ``Jᵀ R_z J`` (``_y_from_z``): about 2·Σ(2l+1)²
+    multiply-adds a row, against a dense (order², order²) product. Every row is computed on its
+    own (no BLAS reduction across rows), so a row's result does not depend on the batch.
+    """
+    order = _check_order(order)
+    v = np.array(coeffs, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != order * order:
+        raise ValueError(f"coefficients must have shape (R, {order * order}), got {v.shape}")
+    ca, sa, cb, sb, cg, sg = (np.asarray(a, dtype=np.float64) for a in angles)
+    jay = _y_from_z(order)
+    out = np.empty_like(v)
+
+    def apply(mats, transpose):
+        for l, j in enumerate(mats):
+            a, b = l * l, (l + 1) ** 2
+            np.einsum("rk,ki->ri" if transpose else "rk,ik->ri", v[:, a:b], j, out=out[:, a:b])
+        v[:] = out
+
+    _rotate_about_z(v, cg, sg, order)
+    apply(jay, False)
+    _rotate_about_z(v, cb, sb, order)
+    apply(jay, True)
+    _rotate_about_z(v, ca, sa, order)
+    return v
 
 
 # --------------------------------------------------------------------------- windowing

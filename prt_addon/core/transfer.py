@@ -59,6 +59,7 @@ from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures import wait as concurrent_wait
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -85,6 +86,8 @@ MAX_CHUNK_RAYS = 1 << 18
 MIN_CHUNK_RAYS = 1 << 12
 #: Chunks are sized to take about this long, so progress and cancel stay responsive.
 TARGET_CHUNK_SECONDS = 0.08
+#: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
+SKIP_BLOCK = 4096
 #: Chunks submitted ahead to a concurrent backend (each cast from its own thread).
 CHUNKS_IN_FLIGHT = 2
 #: Progress is reported at most this often (and at least once per chunk after it elapses).
@@ -197,92 +200,91 @@ def _check_albedo(albedo, tri_count: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- skip rule
 
-def _empty_hemispheres(p, n, geo, tol, poll) -> np.ndarray:
-    """True where no point of ``geo`` lies above the plane ``n·(q − p) = tol`` (exact test).
+class _HemisphereTest:
+    """Exact test: does any point of ``geo`` lie above a receiver's plane ``n·(q − p) = tol``?
 
+    Built once per bake over the triangle vertices, queried per block of receivers (``empty``).
     Receivers that see one of the geometry's 64 extreme points above their plane are settled first
     (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
     AABBs: the top level (≤ 64 boxes) is a matrix product, below it only undecided (receiver, box)
     pairs descend. A pair is dropped when the box lies wholly below the plane; a receiver is
     settled as soon as one real point (a box's first point, or a leaf's points) lies above it.
     """
-    r_count = p.shape[0]
-    if r_count == 0:
-        return np.zeros(0, dtype=bool)
-    lo, hi = geo.min(axis=0), geo.max(axis=0)
-    span = np.where(hi > lo, hi - lo, 1.0)
-    cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
-    code = np.zeros(geo.shape[0], dtype=np.uint64)
-    for axis in range(3):  # interleave 10 bits per axis (Morton order)
-        x = cell[:, axis]
-        for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
-            x = (x | (x << np.uint64(shift))) & np.uint64(mask)
-        code |= x << np.uint64(axis)
-    poll()
-    g = geo[np.argsort(code, kind="stable")]
-    count = g.shape[0]
-    leaf_bits = 3
-    top_bits = max(leaf_bits, int(math.ceil(math.log2(max(count, 1)))) - 6)  # at most 64 top boxes
-    levels = {}
-    for k in range(leaf_bits, top_bits + 1):
+
+    LEAF_BITS = 3
+
+    def __init__(self, geo, poll):
+        lo, hi = geo.min(axis=0), geo.max(axis=0)
+        span = np.where(hi > lo, hi - lo, 1.0)
+        cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
+        code = np.zeros(geo.shape[0], dtype=np.uint64)
+        for axis in range(3):  # interleave 10 bits per axis (Morton order)
+            x = cell[:, axis]
+            for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+                x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+            code |= x << np.uint64(axis)
         poll()
-        starts = np.arange(0, count, 1 << k)
-        lo_k, hi_k = np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0)
-        levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
-    centre_t, half_t, _ = levels[top_bits]
-    # First a cheap pass: the geometry's extreme points along 64 spread directions are real
-    # points, so a receiver that sees one of them above its plane is settled at once.
-    k_dir = np.arange(64) + 0.5
-    zc = 1.0 - 2.0 * k_dir / 64.0
-    ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
-    rc = np.sqrt(1.0 - zc * zc)
-    spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
-    best_val = np.full(spread.shape[0], -np.inf)
-    best_idx = np.zeros(spread.shape[0], dtype=np.int64)
-    for s in range(0, count, 1 << 16):
-        proj = spread @ g[s : s + (1 << 16)].T  # (64, chunk)
-        arg = proj.argmax(axis=1)
-        val = proj[np.arange(spread.shape[0]), arg]
-        better = val > best_val
-        best_val[better], best_idx[better] = val[better], arg[better] + s
-    reps = g[np.unique(best_idx)]
-    poll()
-    empty = np.ones(r_count, dtype=bool)
-    block = 16384
-    for s in range(0, r_count, block):
+        g = self.points = geo[np.argsort(code, kind="stable")]
+        count = self.count = g.shape[0]
+        leaf = self.LEAF_BITS
+        self.top_bits = max(leaf, int(math.ceil(math.log2(max(count, 1)))) - 6)  # ≤ 64 top boxes
+        self.levels = {}
+        for k in range(leaf, self.top_bits + 1):
+            poll()
+            starts = np.arange(0, count, 1 << k)
+            lo_k, hi_k = np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0)
+            self.levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
+        # The geometry's extreme points along 64 spread directions are real points, so a receiver
+        # that sees one of them above its plane is settled at once.
+        k_dir = np.arange(64) + 0.5
+        zc = 1.0 - 2.0 * k_dir / 64.0
+        ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
+        rc = np.sqrt(1.0 - zc * zc)
+        spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
+        best_val = np.full(spread.shape[0], -np.inf)
+        best_idx = np.zeros(spread.shape[0], dtype=np.int64)
+        for s in range(0, count, 1 << 16):
+            proj = spread @ g[s : s + (1 << 16)].T  # (64, chunk)
+            arg = proj.argmax(axis=1)
+            val = proj[np.arange(spread.shape[0]), arg]
+            better = val > best_val
+            best_val[better], best_idx[better] = val[better], arg[better] + s
+        self.reps = g[np.unique(best_idx)]
         poll()
-        e = min(r_count, s + block)
-        nn = n[s:e]
-        base = np.einsum("ij,ij->i", nn, p[s:e]) + tol
-        has = (nn @ reps.T > base[:, None]).any(axis=1)
+
+    def empty(self, p, n, tol) -> np.ndarray:
+        """(R,) bool: True where no point lies above the receiver's plane (receivers ``p``, unit ``n``)."""
+        g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
+        centre_t, half_t, _ = levels[top_bits]
+        base = np.einsum("ij,ij->i", n, p) + tol
+        has = (n @ self.reps.T > base[:, None]).any(axis=1)
         rest = np.flatnonzero(~has)
-        ub = nn[rest] @ centre_t.T + np.abs(nn[rest]) @ half_t.T  # (R', top) bounds of n·q per box
+        ub = n[rest] @ centre_t.T + np.abs(n[rest]) @ half_t.T  # (R', top) bounds of n·q per box
         pr, node = np.nonzero(ub > base[rest, None])
         pr = rest[pr]
-        for k in range(top_bits, leaf_bits - 1, -1):
+        for k in range(top_bits, leaf - 1, -1):
             if pr.size == 0:
                 break
             if k < top_bits:
                 centre_k, half_k, first_k = levels[k]
-                nv = nn[pr]
+                nv = n[pr]
                 above = np.einsum("ij,ij->i", nv, first_k[node]) > base[pr]
                 has[pr[above]] = True
                 ub = np.einsum("ij,ij->i", nv, centre_k[node]) + np.einsum("ij,ij->i", np.abs(nv), half_k[node])
                 keep = (ub > base[pr]) & ~has[pr]
                 pr, node = pr[keep], node[keep]
-            if k == leaf_bits:
+            if k == leaf:
                 idx = (node[:, None] << k) + np.arange(1 << k)[None, :]
                 valid = idx < count
                 pts = g[np.minimum(idx, count - 1)]
-                above = (np.einsum("ijk,ik->ij", pts, nn[pr]) > base[pr][:, None]) & valid
+                above = (np.einsum("ijk,ik->ij", pts, n[pr]) > base[pr][:, None]) & valid
                 has[pr[above.any(axis=1)]] = True
             else:
                 child = np.concatenate([node << 1, (node << 1) + 1])
                 cpr = np.concatenate([pr, pr])
                 ok = ((child << (k - 1)) < count) & ~has[cpr]
                 pr, node = cpr[ok], child[ok]
-        empty[s:e] = ~has
-    return empty
+        return ~has
 
 
 # --------------------------------------------------------------------------- helpers
@@ -350,11 +352,32 @@ def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _basis_sums(dirs, pick, counts, order) -> np.ndarray:
-    """Per-receiver sums of ``y(dirs[pick])`` → (R, n²); ``pick`` sorted flat ray indices, ``counts``
-    (R,) how many of them each receiver owns (``sh.basis_segment_sums``)."""
-    picked = np.take(dirs.view(_RAY12).ravel(), pick).view(dirs.dtype).reshape(-1, 3)
-    return sh.basis_segment_sums(picked, counts, order)
+class _Chunk(NamedTuple):
+    """One chunk of rays: baked-vertex rows, (K, 3) float32 directions and origins, and per row
+    its local direction set ``q`` and frame ``angles`` (``sampling.DirectionSet.planar``)."""
+
+    rows: np.ndarray
+    dirs: np.ndarray
+    org: np.ndarray
+    q: np.ndarray
+    angles: tuple
+
+
+def _local_basis_table(local, order):
+    """``y`` of every local direction (levels, S, n²), rounded to a grid on which sums are exact,
+    and each set's total (levels, n²).
+
+    ``|y_lm| ≤ √((2l+1)/4π)``, so any partial sum of a set's values is below
+    ``2^e = S·√((2·order−1)/4π)`` in magnitude; on a grid of ``2^(e−52)`` (6e-14 at 256 samples,
+    order 4) every such sum is a float64, so a matrix product adds them exactly in any order —
+    a receiver's sum does not depend on how BLAS blocks its chunk.
+    """
+    levels, samples = local.shape[:2]
+    y = sh.eval_basis(local.reshape(-1, 3), order).reshape(levels, samples, -1)
+    bound = samples * math.sqrt((2 * order - 1) / (4.0 * math.pi))
+    step = 2.0 ** (math.ceil(math.log2(bound)) - 52)
+    y = np.round(y / step) * step
+    return y, y.sum(axis=1)
 
 
 def _receiver_batches(counts: np.ndarray, per_ray: int):
@@ -539,11 +562,9 @@ class _Bake:
             return self._finish(self.direct)
         try:
             self._set_up_frame()
-            self._find_active()
             self._set_up_rays(backend)
-            self._start_direct()  # while the default backend is still being built
-            self._join_backend()
-            self._run_pass(self.do_bounce, self._on_direct)
+            self._plan()
+            self._run_pass(self._first_chunks(), self.do_bounce, self._on_direct)
             total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
             if self.do_bounce and self.active.size:
                 self._bounce(total)
@@ -564,6 +585,8 @@ class _Bake:
         stats.seconds = time.perf_counter() - clock.t0
         stats.rays = int(clock.rays)
         stats.rays_per_s = stats.rays / stats.seconds if stats.seconds > 0 else 0.0
+        if stats.rays:
+            stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
         rel = self.stderr[where] / _unshadowed_norm(self.order)
         finite = rel[np.isfinite(rel)]
         stats.stderr_mean_rel = float(finite.mean()) if finite.size else float("nan")
@@ -589,10 +612,10 @@ class _Bake:
     def _set_up_rays(self, backend):
         """Backend, ray origins (offset and nudged) and the lattice.
 
-        The default embree backend is handed over and its BVH built on a worker thread while this
-        thread computes the boundary nudge and the start values (the skip test runs before: next
-        to the hand-over it measured 3× slower, 0.065 → 0.2 s, which is more than it would
-        hide); the worker only watches for a stop request, progress and cancel stay here.
+        The default embree backend is handed over and its BVH built on a worker thread, started
+        first: nothing can be cast before it is ready, so the rest of the set-up (the boundary
+        nudge here, the skip test and the first chunks' rays in ``_run_pass``) happens meanwhile.
+        The worker only watches for a stop request; progress and cancel stay on this thread.
         """
         pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
@@ -617,10 +640,11 @@ class _Bake:
         self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
-        self.lattice = sampling.fibonacci_lattice(self.samples)
+        self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
+        self.ytab, self.yall = _local_basis_table(self.dirset.local, self.order)
 
     def _start_direct(self):
-        """Direct transfer starts as the unshadowed clamped cosine (the control variate)."""
+        """Direct transfer of every baked vertex as the unshadowed clamped cosine (no rays)."""
         m_count = self.bake_ids.size
         self.direct = np.zeros((m_count, self.n_sq))
         for s in range(0, m_count, 1 << 16):
@@ -644,86 +668,127 @@ class _Bake:
             raise
         return rb
 
-    def _join_backend(self):
-        """Wait for a backend being built on a worker, reporting progress and polling cancel."""
-        if self.building is not None:
-            while True:
-                try:
-                    self.rb = self.building.result(timeout=0.5 * PROGRESS_INTERVAL)
-                    break
-                except FutureTimeout:
-                    self.clock.tick()
-        self.stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
+    def _backend(self):
+        """The ray backend; a cast submitted while the default one is being built waits for it."""
+        if self.rb is None:
+            self.rb = self.building.result()
+        return self.rb
 
-    def _find_active(self):
-        """Apply the skip rule; size the progress bar; decide whether hits are stored."""
-        clock, samples = self.clock, self.samples
-        geo = self.pos[self.in_tris] - self.centre
-        cand = np.flatnonzero(self.ok)
-        ids = self.bake_ids[cand]
-        clock.poll()
-        empty = _empty_hemispheres(self.pos[ids] - self.centre, self.unit[ids], geo, 0.5 * self.eps, clock.tick)
-        self.active = cand[~empty]  # rows that need rays
-        self.stats.skipped_receivers = int(np.count_nonzero(np.isin(self.recv, ids[empty])))
-        self.store_ok = self.do_bounce and self.active.size * samples * 12 <= HIT_STORE_BYTES
+    def _plan(self):
+        """Size the progress bar and decide whether hits are stored, before the skip test runs.
+
+        Receivers with a usable normal are the candidates; the skip test settles them block by
+        block during the first pass (``_first_chunks``), where a skipped receiver advances the
+        bar by its share. Hits are stored when every candidate's would fit in ``HIT_STORE_BYTES``.
+        """
+        samples = self.samples
+        self.candidates = np.flatnonzero(self.ok)
+        self.active = self.candidates[:0]  # rows that got rays, known after the first pass
+        self.store_ok = self.do_bounce and self.candidates.size * samples * 12 <= HIT_STORE_BYTES
         self.stats.hits_stored = bool(self.store_ok)
-        bounce_units = self.bounces * (_STORED_BOUNCE_COST if self.store_ok else 1.0) if self.do_bounce else 0.0
-        clock.total = max(1.0, self.active.size * samples * (1.0 + bounce_units))
+        self.bounce_units = self.bounces * (_STORED_BOUNCE_COST if self.store_ok else 1.0) if self.do_bounce else 0.0
+        self.clock.total = max(1.0, self.candidates.size * samples * (1.0 + self.bounce_units))
         self.unit_cost = 1.0
+        self.recv_rows = np.bincount(np.searchsorted(self.bake_ids, self.recv), minlength=self.bake_ids.size)
+        self.direct = np.zeros((self.bake_ids.size, self.n_sq))
+
+    def _first_chunks(self):
+        """Row chunks of the first pass: the skip rule, applied per block of candidates as the
+        rays of earlier chunks are cast. A skipped row gets the exact unshadowed transfer."""
+        clock, samples, cand = self.clock, self.samples, self.candidates
+        test = _HemisphereTest(self.pos[self.in_tris] - self.centre, clock.tick)
+        parts, pending = [], cand[:0]
+        for s in range(0, cand.size, SKIP_BLOCK):
+            rows = cand[s : s + SKIP_BLOCK]
+            ids = self.bake_ids[rows]
+            empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps)
+            skip = rows[empty]
+            if skip.size:
+                self.direct[skip] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[skip]], self.order)
+                self.stats.skipped_receivers += int(self.recv_rows[skip].sum())
+                clock.advance(skip.size * samples * (1.0 + self.bounce_units), 0)
+            parts.append(rows[~empty])
+            pending = np.concatenate([pending, parts[-1]])
+            while pending.size and (pending.size * samples >= self.chunk_rays or s + SKIP_BLOCK >= cand.size):
+                take = max(1, self.chunk_rays // samples)
+                yield pending[:take]
+                pending = pending[take:]
+        self.active = np.concatenate(parts) if parts else cand[:0]
+        if not self.active.size:
+            self._stop.set()  # nothing to cast: a backend still being handed over stops
+
+    def _chunks(self, rows):
+        """``rows`` in consecutive chunks of about ``chunk_rays`` rays (sized as the pass runs)."""
+        i = 0
+        while i < rows.size:
+            take = max(1, self.chunk_rays // self.samples)
+            yield rows[i : i + take]
+            i += take
 
     # ----------------------------------------------------------------- one chunk
 
     def _prepare(self, rows):
-        """One chunk's rays: float32 origins (offset and nudged) and directions."""
+        """One chunk's rays: float32 origins (offset and nudged) and directions (a (K, 3) view of
+        planar storage), with each receiver's local set and frame angles."""
         ids = self.bake_ids[rows]
         n = self.unit[ids]
-        dirs = sampling.cosine_directions(n, ids, self.samples, self.seed, self.lattice).reshape(-1, 3)
-        origin = self.rel_pos[ids] + self.eps * n + self.nudge[ids]
-        return rows, dirs, np.repeat(origin.astype(np.float32), self.samples, axis=0)
+        planar, q, angles = self.dirset.planar(n, ids, self.seed)
+        origin = (self.rel_pos[ids] + self.eps * n + self.nudge[ids]).astype(np.float32)
+        org = np.repeat(origin.view(_RAY12).ravel(), self.samples).view(np.float32).reshape(-1, 3)
+        return _Chunk(rows, planar.T, org, q, angles)
 
-    def _cast(self, rows, dirs, org, with_hits):
+    def _cast(self, job, with_hits):
         """(K,) bool: the ray was blocked; plus front-face hit records when bounces need them."""
+        rb = self._backend()
         if not with_hits:
-            return np.asarray(self.rb.occluded(org, dirs), dtype=bool), None
-        prim, u, v = self.rb.intersect(org, dirs)
+            return np.asarray(rb.occluded(job.org, job.dirs), dtype=bool), None
+        prim, u, v = rb.intersect(job.org, job.dirs)
         blocked = prim >= 0
         hit = np.flatnonzero(blocked)
         ph, uh, vh = prim[hit], u[hit].astype(np.float64), v[hit].astype(np.float64)
         w0 = np.maximum(0.0, 1.0 - uh - vh)
         tu = self.tri_unit
         nh = tu[ph, 0] * w0[:, None] + tu[ph, 1] * uh[:, None] + tu[ph, 2] * vh[:, None]
-        front = np.einsum("ij,ij->i", nh, dirs[hit].astype(np.float64)) < 0.0
+        front = np.einsum("ij,ij->i", nh, job.dirs[hit].astype(np.float64)) < 0.0
         fh = hit[front]
-        counts = np.bincount(fh // self.samples, minlength=rows.size)
+        counts = np.bincount(fh // self.samples, minlength=job.rows.size)
         return blocked, (counts, prim[fh], u[fh], v[fh])
 
-    def _on_direct(self, rows, dirs, result):
-        """Direct transfer of one chunk: blend of the control-variate and free-ray forms."""
+    def _on_direct(self, job, result):
+        """Direct transfer of one chunk: blend of the control-variate and free-ray forms.
+
+        The occluded rays' basis sum is taken in each receiver's local frame, one matrix product
+        per local set (exact: see ``_local_basis_table``); the free rays' is the set's total
+        minus it. The blend is turned into the receiver's frame once (``sh.zyz_rotate``)."""
         blocked, hits = result
-        samples, order, n_sq = self.samples, self.order, self.n_sq
+        rows, samples, order = job.rows, self.samples, self.order
         mask = blocked.reshape(rows.size, samples)
         n_occ = np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int64)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        use_a = w < 1.0  # receivers whose occluded rays are summed (form A)
-        use_b = w > 0.0  # receivers whose free rays are summed (form B, a minority)
-        pick_occ = np.flatnonzero(mask if use_a.all() else mask & use_a[:, None])
-        count_occ = np.where(use_a, n_occ, 0)
-        count_free = np.where(use_b, samples - n_occ, 0)
-        if use_b.any():
-            pick_free = np.flatnonzero(~mask & use_b[:, None])
-        else:
-            pick_free = pick_occ[:0]
-        sum_occ = _basis_sums(dirs, pick_occ, count_occ, order)
-        sum_free = _basis_sums(dirs, pick_free, count_free, order)
-        est_a = self.direct[rows] - sum_occ / samples  # control variate: exact when nothing is hit
-        est_b = sum_free / samples  # free rays only: exact (zero) when everything is hit
-        self.direct[rows] = (1.0 - w)[:, None] * est_a + w[:, None] * est_b
+        occ = np.zeros((rows.size, self.n_sq))  # Σ_occluded y(ℓ), local frame
+        hit_rows = np.flatnonzero(n_occ)
+        if hit_rows.size:
+            weights = mask[hit_rows].astype(np.float64)
+            q = job.q[hit_rows]
+            by_set = np.argsort(q, kind="stable")
+            bounds = np.searchsorted(q[by_set], np.arange(self.dirset.levels + 1))
+            for level in range(self.dirset.levels):
+                pick = by_set[bounds[level] : bounds[level + 1]]
+                if pick.size:
+                    occ[hit_rows[pick]] = weights[pick] @ self.ytab[level]
+        total = self.yall[job.q]  # Σ_all y(ℓ)
+        free = total - occ
+        # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
+        # unshadowed transfer: exactly u when nothing is hit, exactly 0 when everything is.
+        local = (w[:, None] * total - occ) / samples
+        unshadowed = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], order)
+        self.direct[rows] = (1.0 - w)[:, None] * unshadowed + sh.zyz_rotate(local, job.angles, order)
         self.visible[rows] = 1.0 - frac
         if samples > 1:
-            y2 = n_sq / (4.0 * math.pi)  # Σ_i y_i(ω)² for every ω
-            var_a = frac * y2 - np.einsum("ij,ij->i", sum_occ, sum_occ) / samples**2
-            var_b = (1.0 - frac) * y2 - np.einsum("ij,ij->i", est_b, est_b)
+            y2 = self.n_sq / (4.0 * math.pi)  # Σ_i y_i(ω)² for every ω; norms are frame-free
+            var_a = frac * y2 - np.einsum("ij,ij->i", occ, occ) / samples**2
+            var_b = (1.0 - frac) * y2 - np.einsum("ij,ij->i", free, free) / samples**2
             var = (1.0 - w) ** 2 * np.maximum(var_a, 0.0) + w**2 * np.maximum(var_b, 0.0)
             self.stderr[rows] = np.sqrt(var / (samples - 1))
         else:
@@ -733,39 +798,54 @@ class _Bake:
 
     # ----------------------------------------------------------------- passes
 
-    def _run_pass(self, with_hits, on_result):
-        """Cast every active receiver's rays once, in chunks; ``on_result(rows, dirs, result)``.
+    def _run_pass(self, chunks, with_hits, on_result):
+        """Cast the rays of every row chunk from ``chunks`` once; ``on_result(job, result)``.
 
         With a concurrent backend ``CHUNKS_IN_FLIGHT`` chunks are submitted ahead, each from its
         own thread, so the backend's workers never wait for this thread between two chunks
         (one when hit records are gathered: their temporaries are the larger part of the chunk
-        memory bound).
+        memory bound). Waiting for a cast (or for the backend still being built) polls progress
+        and cancel.
         """
-        active, samples, ahead, clock = self.active, self.samples, self.ahead, self.clock
+        samples, ahead, clock = self.samples, self.ahead, self.clock
         depth = (1 if with_hits else CHUNKS_IN_FLIGHT) if ahead else 1
-        i, queue, t_last = 0, deque(), time.perf_counter()
+        queue, t_last, more = deque(), None, True
         try:
-            while i < active.size or queue:
-                while i < active.size and len(queue) < depth:
-                    rows = active[i : i + max(1, self.chunk_rays // samples)]
-                    i += rows.size
+            while more or queue:
+                while more and len(queue) < depth:
+                    rows = next(chunks, None)
+                    if rows is None:
+                        more = False
+                        break
                     job = self._prepare(rows)
-                    cast = ahead.submit(self._cast, *job, with_hits) if ahead else self._cast(*job, with_hits)
-                    queue.append((job[0], job[1], cast))
-                rows, dirs, cast = queue.popleft()
-                on_result(rows, dirs, cast.result() if ahead else cast)
-                k = rows.size * samples
+                    cast = ahead.submit(self._cast, job, with_hits) if ahead else self._cast(job, with_hits)
+                    queue.append((job, cast))
+                if not queue:
+                    break
+                job, cast = queue.popleft()
+                if ahead:
+                    while True:
+                        try:
+                            result = cast.result(timeout=0.5 * PROGRESS_INTERVAL)
+                            break
+                        except FutureTimeout:
+                            clock.tick()
+                else:
+                    result = cast
+                on_result(job, result)
+                k = job.rows.size * samples
                 now = time.perf_counter()
-                if now > t_last:  # size the next chunks to TARGET_CHUNK_SECONDS at this rate
+                if t_last is not None and now > t_last:  # size the next chunks to TARGET_CHUNK_SECONDS
                     rate = k / (now - t_last)
                     self.chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
                 t_last = now
                 clock.advance(k * self.unit_cost, k)
         finally:
-            if ahead is not None and queue:
-                for _, _, cast in queue:
+            if ahead is not None and queue:  # stopped early: a cast may wait for the backend
+                self._stop.set()
+                for _, cast in queue:
                     cast.cancel()
-                concurrent_wait([cast for _, _, cast in queue])
+                concurrent_wait([cast for _, cast in queue])
 
     def _bounce(self, total):
         """Add interreflection bounces into ``total`` (see the module docstring)."""
@@ -806,7 +886,7 @@ class _Bake:
                     gather(rows, hits)
                     self.clock.advance(rows.size * samples * _STORED_BOUNCE_COST, 0)
             else:
-                self._run_pass(True, lambda rows, dirs, result: gather(rows, result[1]))
+                self._run_pass(self._chunks(self.active), True, lambda job, result: gather(job.rows, result[1]))
             energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
             total += new
             stats.bounces_done = b
