@@ -76,8 +76,10 @@ def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18):
     ids = np.arange(p.shape[0])
     step = max(1, chunk // samples)
     for s in range(0, ids.size, step):
-        r = ids[s : s + step]
-        d = dirset.planar(n[r], r, seed)[0].T  # (K, 3) view of planar storage, as the bake casts
+        q, k = dirset.shifts(ids[s : s + step], seed)
+        by_set = np.argsort(q, kind="stable")  # as the bake orders a chunk
+        r = ids[s : s + step][by_set]
+        d = dirset.planar(n[r], q[by_set], k[by_set])[0].T  # (K, 3) view of planar storage
         o = np.repeat((p[r] - centre + eps * n[r]).astype(np.float32), samples, axis=0)
         yield o, d
 

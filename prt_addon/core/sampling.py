@@ -135,11 +135,6 @@ def sampling_frames(normals: np.ndarray, k):
     return frame, (cp, sp, cb, sb, cg, sg)
 
 
-#: Rays per block when directions are turned into receivers' frames: the float32 temporaries
-#: stay in the CPU cache.
-_DIRECTION_BLOCK = 1 << 15
-
-
 class DirectionSet:
     """The directions of a bake: ``levels`` local lattices of ``samples`` points, turned per
     receiver into its frame (``planar``)."""
@@ -147,27 +142,32 @@ class DirectionSet:
     def __init__(self, samples: int, levels: int = SHIFT_LEVELS):
         self.samples, self.levels = int(samples), int(levels)
         self.local = local_directions(self.samples, self.levels)  # (levels, S, 3) float64
-        self._local32 = np.ascontiguousarray(self.local.transpose(2, 0, 1), dtype=np.float32)  # (3, levels, S)
+        self._local32 = np.ascontiguousarray(self.local.transpose(0, 2, 1), dtype=np.float32)  # (levels, 3, S)
 
-    def planar(self, normals, ids, seed: int):
-        """Directions of receivers ``ids`` with unit ``normals`` → ``(dirs (3, R·S) float32, q, angles)``:
-        row c of ``dirs`` holds component c of every ray, receiver after receiver; ``q`` (R,) is
-        each receiver's local set and ``angles`` its frame's (``sampling_frames``)."""
+    def shifts(self, ids, seed: int):
+        """``(q, k)`` of receivers ``ids`` (``receiver_shifts``)."""
+        return receiver_shifts(seed, ids, self.levels)
+
+    def planar(self, normals, q, k):
+        """Directions of receivers with unit ``normals`` and shifts ``(q, k)`` →
+        ``(dirs (3, R·S) float32, angles)``: row c of ``dirs`` holds component c of every ray,
+        receiver after receiver; ``angles`` are the frames' (``sampling_frames``). Receivers
+        sorted by ``q`` are turned a run of equal ``q`` at a time (any order gives the same
+        values, only more slowly)."""
         n = np.asarray(normals, dtype=np.float64)
-        if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
-            raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
-        q, k = receiver_shifts(seed, ids, self.levels)
+        q = np.asarray(q)
+        if n.ndim != 2 or n.shape[1] != 3 or q.shape != (n.shape[0],) or np.shape(k) != q.shape:
+            raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {q.shape}")
         frame, angles = sampling_frames(n, k)
         frame32 = frame.astype(np.float32)
-        r_count, samples = n.shape[0], self.samples
-        out = np.empty((3, r_count, samples), dtype=np.float32)
-        step = max(1, min(r_count, _DIRECTION_BLOCK // samples))
-        for a in range(0, r_count, step):
-            e = min(r_count, a + step)
-            local = self._local32[:, q[a:e]]  # (3, block, S): each receiver's local set
+        r_count = n.shape[0]
+        out = np.empty((3, r_count, self.samples), dtype=np.float32)
+        cuts = np.concatenate([[0], np.flatnonzero(np.diff(q)) + 1, [r_count]])
+        for a, e in zip(cuts[:-1], cuts[1:]):
+            local = self._local32[q[a]]  # (3, S): this run's local set
             for c in range(3):  # ω_c = F_c0 ℓ_x + F_c1 ℓ_y + F_c2 ℓ_z
-                np.einsum("krs,rk->rs", local, frame32[a:e, c], out=out[c, a:e])
-        return out.reshape(3, -1), q, angles
+                np.einsum("ks,rk->rs", local, frame32[a:e, c], out=out[c, a:e])
+        return out.reshape(3, -1), angles
 
 
 def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, levels: int = SHIFT_LEVELS) -> np.ndarray:
@@ -177,5 +177,12 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, levels:
     ``n·ω ≥ 2.4e-4`` up to float32 round-off of the frame.
     """
     n = np.asarray(normals, dtype=np.float64)
-    dirs, _, _ = DirectionSet(samples, levels).planar(n, ids, seed)
-    return np.ascontiguousarray(dirs.reshape(3, n.shape[0], -1).transpose(1, 2, 0))
+    if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
+        raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
+    dirset = DirectionSet(samples, levels)
+    q, k = dirset.shifts(ids, seed)
+    by_set = np.argsort(q, kind="stable")
+    dirs, _ = dirset.planar(n[by_set], q[by_set], k[by_set])
+    out = np.empty((n.shape[0], dirset.samples, 3), dtype=np.float32)
+    out[by_set] = dirs.reshape(3, n.shape[0], -1).transpose(1, 2, 0)
+    return out

@@ -88,8 +88,9 @@ MIN_CHUNK_RAYS = 1 << 12
 TARGET_CHUNK_SECONDS = 0.08
 #: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
 SKIP_BLOCK = 4096
-#: Chunks submitted ahead to a concurrent backend (each cast from its own thread).
-CHUNKS_IN_FLIGHT = 2
+#: Chunks submitted ahead to a concurrent backend (each cast from its own thread): 3 measured 3 %
+#: faster than 2 (a third chunk queued hides the GIL waits between embree calls), 4 no faster.
+CHUNKS_IN_FLIGHT = 3
 #: Progress is reported at most this often (and at least once per chunk after it elapses).
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per basis-evaluation / bounce-gather sub-batch (32 MB).
@@ -150,17 +151,19 @@ class TransferBake:
 
 
 def chunk_memory_bound(order: int, samples: int) -> int:
-    """Peak bytes of one chunk's temporaries (not counting inputs and the (N, n²) output).
+    """Peak bytes of one bake's temporaries (not counting inputs and the (N, n²) output).
 
-    About 160 bytes per ray of a chunk of at most ``max(MAX_CHUNK_RAYS, samples)`` rays: three
-    chunks' float32 origins, directions and blocked flags (25 B a ray each: two being cast, one
-    being summed, with its gathered directions), or, for interreflection (cast one chunk at a
-    time), one chunk's hit records and their float64 temporaries; plus two gather sub-batches of
-    ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger).
+    About 160 bytes per ray of a chunk of at most ``max(MAX_CHUNK_RAYS, samples)`` rays: four
+    chunks' float32 origins, directions and blocked flags (25 B a ray each: three being cast, one
+    being summed, with its float64 mask), or, for interreflection (cast one chunk at a time), one
+    chunk's hit records and their float64 temporaries; plus two gather sub-batches of
+    ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger) and the local basis
+    table (levels × samples × order² float64, at most ``sampling.TABLE_ELEMENTS``).
     """
     rays = max(MAX_CHUNK_RAYS, samples)
     gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
-    return int(160 * rays + 2 * 8 * gather)
+    table = sampling.shift_levels(samples, order) * samples * order * order
+    return int(160 * rays + 2 * 8 * gather + 8 * table)
 
 
 # --------------------------------------------------------------------------- validation
@@ -206,14 +209,36 @@ class _HemisphereTest:
     Built once per bake over the triangle vertices, queried per block of receivers (``empty``).
     Receivers that see one of the geometry's 64 extreme points above their plane are settled first
     (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
-    AABBs: the top level (≤ 64 boxes) is a matrix product, below it only undecided (receiver, box)
-    pairs descend. A pair is dropped when the box lies wholly below the plane; a receiver is
-    settled as soon as one real point (a box's first point, or a leaf's points) lies above it.
+    AABBs (built on the first query that needs it): the top level (≤ 64 boxes) is a matrix
+    product, below it only undecided (receiver, box) pairs descend. A pair is dropped when the box
+    lies wholly below the plane; a receiver is settled as soon as one real point (a box's first
+    point, or a leaf's points) lies above it.
     """
 
     LEAF_BITS = 3
 
     def __init__(self, geo, poll):
+        self.geo, self.poll, self.levels = geo, poll, None
+        # The geometry's extreme points along 64 spread directions are real points, so a receiver
+        # that sees one of them above its plane is settled at once.
+        k_dir = np.arange(64) + 0.5
+        zc = 1.0 - 2.0 * k_dir / 64.0
+        ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
+        rc = np.sqrt(1.0 - zc * zc)
+        spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
+        best_val = np.full(spread.shape[0], -np.inf)
+        best_idx = np.zeros(spread.shape[0], dtype=np.int64)
+        for s in range(0, geo.shape[0], 1 << 16):
+            proj = spread @ geo[s : s + (1 << 16)].T  # (64, chunk)
+            arg = proj.argmax(axis=1)
+            val = proj[np.arange(spread.shape[0]), arg]
+            better = val > best_val
+            best_val[better], best_idx[better] = val[better], arg[better] + s
+        self.reps = geo[np.unique(best_idx)]
+        poll()
+
+    def _build_tree(self):
+        geo, poll = self.geo, self.poll
         lo, hi = geo.min(axis=0), geo.max(axis=0)
         span = np.where(hi > lo, hi - lo, 1.0)
         cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
@@ -228,37 +253,25 @@ class _HemisphereTest:
         count = self.count = g.shape[0]
         leaf = self.LEAF_BITS
         self.top_bits = max(leaf, int(math.ceil(math.log2(max(count, 1)))) - 6)  # ≤ 64 top boxes
-        self.levels = {}
+        levels = {}
         for k in range(leaf, self.top_bits + 1):
             poll()
             starts = np.arange(0, count, 1 << k)
             lo_k, hi_k = np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0)
-            self.levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
-        # The geometry's extreme points along 64 spread directions are real points, so a receiver
-        # that sees one of them above its plane is settled at once.
-        k_dir = np.arange(64) + 0.5
-        zc = 1.0 - 2.0 * k_dir / 64.0
-        ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
-        rc = np.sqrt(1.0 - zc * zc)
-        spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
-        best_val = np.full(spread.shape[0], -np.inf)
-        best_idx = np.zeros(spread.shape[0], dtype=np.int64)
-        for s in range(0, count, 1 << 16):
-            proj = spread @ g[s : s + (1 << 16)].T  # (64, chunk)
-            arg = proj.argmax(axis=1)
-            val = proj[np.arange(spread.shape[0]), arg]
-            better = val > best_val
-            best_val[better], best_idx[better] = val[better], arg[better] + s
-        self.reps = g[np.unique(best_idx)]
-        poll()
+            levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
+        self.levels = levels
 
     def empty(self, p, n, tol) -> np.ndarray:
         """(R,) bool: True where no point lies above the receiver's plane (receivers ``p``, unit ``n``)."""
-        g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
-        centre_t, half_t, _ = levels[top_bits]
         base = np.einsum("ij,ij->i", n, p) + tol
         has = (n @ self.reps.T > base[:, None]).any(axis=1)
         rest = np.flatnonzero(~has)
+        if rest.size == 0:
+            return ~has
+        if self.levels is None:
+            self._build_tree()
+        g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
+        centre_t, half_t, _ = levels[top_bits]
         ub = n[rest] @ centre_t.T + np.abs(n[rest]) @ half_t.T  # (R', top) bounds of n·q per box
         pr, node = np.nonzero(ub > base[rest, None])
         pr = rest[pr]
@@ -729,10 +742,14 @@ class _Bake:
 
     def _prepare(self, rows):
         """One chunk's rays: float32 origins (offset and nudged) and directions (a (K, 3) view of
-        planar storage), with each receiver's local set and frame angles."""
+        planar storage). Rows are reordered by local direction set, so that every set's receivers
+        are one run in the chunk's arrays."""
+        q, k = self.dirset.shifts(self.bake_ids[rows], self.seed)
+        by_set = np.argsort(q, kind="stable")
+        rows, q, k = rows[by_set], q[by_set], k[by_set]
         ids = self.bake_ids[rows]
         n = self.unit[ids]
-        planar, q, angles = self.dirset.planar(n, ids, self.seed)
+        planar, angles = self.dirset.planar(n, q, k)
         origin = (self.rel_pos[ids] + self.eps * n + self.nudge[ids]).astype(np.float32)
         org = np.repeat(origin.view(_RAY12).ravel(), self.samples).view(np.float32).reshape(-1, 3)
         return _Chunk(rows, planar.T, org, q, angles)
@@ -766,17 +783,13 @@ class _Bake:
         n_occ = np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int64)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        occ = np.zeros((rows.size, self.n_sq))  # Σ_occluded y(ℓ), local frame
-        hit_rows = np.flatnonzero(n_occ)
-        if hit_rows.size:
-            weights = mask[hit_rows].astype(np.float64)
-            q = job.q[hit_rows]
-            by_set = np.argsort(q, kind="stable")
-            bounds = np.searchsorted(q[by_set], np.arange(self.dirset.levels + 1))
-            for level in range(self.dirset.levels):
-                pick = by_set[bounds[level] : bounds[level + 1]]
-                if pick.size:
-                    occ[hit_rows[pick]] = weights[pick] @ self.ytab[level]
+        occ = np.empty((rows.size, self.n_sq))  # Σ_occluded y(ℓ), local frame
+        weights = mask.astype(np.float64)
+        cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1))  # rows are sorted by set
+        for level in range(self.dirset.levels):
+            a, e = cuts[level], cuts[level + 1]
+            if e > a:
+                np.matmul(weights[a:e], self.ytab[level], out=occ[a:e])
         total = self.yall[job.q]  # Σ_all y(ℓ)
         free = total - occ
         # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
