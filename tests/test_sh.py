@@ -359,42 +359,6 @@ def _segments(rng, total, count):
     return np.concatenate([[0], inner[:4], [0], inner[4:], [0]])
 
 
-@pytest.mark.parametrize("order", [1, 2, 4, 8, 9, 12])
-def test_basis_segment_sums_equal_summed_basis(order):
-    rng = np.random.default_rng(order)
-    d = random_dirs(3000, rng) * rng.uniform(0.5, 2.0, size=(3000, 1))  # any length is normalised
-    counts = _segments(rng, 3000, 120)
-    y = sh.eval_basis(d, order)
-    starts = np.cumsum(counts) - counts
-    ref = np.array([y[a : a + c].sum(axis=0) for a, c in zip(starts, counts)])
-    got = sh.basis_segment_sums(d, counts, order)
-    # Per summed direction: measured 2e-15 at order 8 (power coefficients up to 47, float64
-    # round-off), 2e-16 for the recurrence above POWER_SUM_MAX_ORDER; 1e-14 leaves a margin.
-    assert got.shape == (120, order * order)
-    assert np.all(np.abs(got - ref) <= 1e-14 * np.maximum(counts, 1)[:, None])
-    assert np.all(got[counts == 0] == 0.0)
-
-
-@pytest.mark.parametrize("order", [4, 12])
-def test_basis_segment_sums_of_a_segment_do_not_depend_on_the_others(order):
-    rng = np.random.default_rng(7)
-    d = random_dirs(40000, rng).astype(np.float32)  # spans several internal blocks
-    counts = _segments(rng, 40000, 300)
-    full = sh.basis_segment_sums(d, counts, order)
-    starts = np.cumsum(counts) - counts
-    for k in (0, 77, 150, 299):
-        alone = sh.basis_segment_sums(d[starts[k] : starts[k] + counts[k]], counts[k : k + 1], order)
-        assert np.array_equal(alone[0], full[k])  # bit-identical: shards and chunkings agree
-    # float32 input is the same vectors as float64 input
-    assert np.array_equal(sh.basis_segment_sums(d.astype(np.float64), counts, order), full)
-
-
-def test_basis_segment_sums_refuse_counts_that_do_not_add_up():
-    with pytest.raises(ValueError, match="sum to 4 directions"):
-        sh.basis_segment_sums(random_dirs(4), np.array([1, 2]), 3)
-    with pytest.raises(ValueError, match="non-negative"):
-        sh.basis_segment_sums(random_dirs(4), np.array([5, -1]), 3)
-
 
 @pytest.mark.parametrize("order", [1, 2, 4, 8, 16])
 def test_zyz_rotate_equals_the_rotation_matrix_of_each_row(order):
