@@ -526,7 +526,8 @@ def test_a_million_vertex_mesh_keeps_its_memory_bound_and_cancels(addon):
 
 
 def _slow_embree_pieces(monkeypatch):
-    """Hand meshes to embree in pieces of 256 triangles, 0.2 s each; the list of pieces handed over."""
+    """Hand meshes to embree through embreex's copy (the fallback to shared buffers) in pieces of
+    256 triangles, 0.2 s each; the list of pieces handed over."""
     import time
 
     from embreex import mesh_construction
@@ -534,6 +535,7 @@ def _slow_embree_pieces(monkeypatch):
     from prt_addon.core import rays
 
     monkeypatch.setattr(rays, "BUILD_CHUNK", 256)
+    monkeypatch.setattr(rays, "_native_handles", lambda scene, device: None)  # embreex's own copy
     pieces = []
     real = mesh_construction.TriangleMesh
 

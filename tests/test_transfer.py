@@ -456,10 +456,13 @@ def _closest_hits(tv, o, d):
     return prim, uu, vv
 
 
-def test_embree_backend_matches_brute_force_in_pieces_and_threads(monkeypatch):
+@pytest.mark.parametrize("handover", ["shared", "copied"])
+def test_embree_backend_matches_brute_force_in_pieces_and_threads(monkeypatch, handover):
     from prt_addon.core import rays
 
-    monkeypatch.setattr(rays, "BUILD_CHUNK", 7)  # several embree geometries: ids must map back
+    if handover == "copied":  # embreex's own copy, in several geometries: ids must map back
+        monkeypatch.setattr(rays, "_native_handles", lambda scene, device: None)
+        monkeypatch.setattr(rays, "BUILD_CHUNK", 7)
     rng = np.random.default_rng(4)
     tv = rng.uniform(-1, 1, size=(40, 3, 3))
     o = rng.uniform(-2, 2, size=(3000, 3))
@@ -468,6 +471,7 @@ def test_embree_backend_matches_brute_force_in_pieces_and_threads(monkeypatch):
     prim_ref, u_ref, v_ref = _closest_hits(tv, o, d)
     for backend in (EmbreeBackend(tv, threads=1), EmbreeBackend(tv.reshape(-1, 3), threads=2, chunk=256,
                                                                  indices=np.arange(120).reshape(40, 3))):
+        assert backend.handover == handover
         prim, u, v = backend.intersect(o.astype(np.float32), d.astype(np.float32))
         occ = backend.occluded(o.astype(np.float32), d.astype(np.float32))
         agree = prim == prim_ref
@@ -610,3 +614,28 @@ def test_local_basis_table_sums_are_exact_in_any_order():
             sequential += mask[:, j : j + 1] * table[3, j]
         assert np.array_equal(sequential, by_blas)
     assert np.array_equal(np.ones((1, 256)) @ table[3], totals[3:4])
+
+
+def test_shared_and_copied_handovers_give_the_same_bits(monkeypatch):
+    # Shared buffers through embree's C API (what runs here: embreex's objects have the layout
+    # _native_handles checks) and embreex's element-by-element copy build the same scene.
+    from prt_addon.core import rays
+
+    assert rays.shared_handover_available()
+    p, n, t = shadow_scene(30, 3.0)
+    rng = np.random.default_rng(8)
+    o = rng.uniform(-2, 2, size=(20000, 3)).astype(np.float32)
+    d = rng.normal(size=(20000, 3)).astype(np.float32)
+    shared = EmbreeBackend(p, indices=t)
+    shared.commit()
+    res_shared = bake_transfer(p, n, t, order=3, samples=32, seed=4)
+    monkeypatch.setattr(rays, "_native_handles", lambda scene, device: None)
+    copied = EmbreeBackend(p, indices=t)
+    assert (shared.handover, copied.handover) == ("shared", "copied")
+    assert np.array_equal(shared.occluded(o, d), copied.occluded(o, d))
+    for a, b in zip(shared.intersect(o, d), copied.intersect(o, d)):
+        assert np.array_equal(a, b)
+    res_copied = bake_transfer(p, n, t, order=3, samples=32, seed=4)
+    assert np.array_equal(res_shared.transfer, res_copied.transfer)
+    shared.close()
+    copied.close()

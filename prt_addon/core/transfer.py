@@ -64,7 +64,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sampling, sh
-from .rays import EmbreeBackend
+from .rays import EmbreeBackend, shared_handover_available
 
 __all__ = [
     "KINDS",
@@ -160,10 +160,10 @@ def chunk_memory_bound(order: int, samples: int) -> int:
     ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger) and the local basis
     table (levels × samples × order² float64, at most ``sampling.TABLE_ELEMENTS``).
     """
-    rays = max(MAX_CHUNK_RAYS, samples)
+    chunk = max(MAX_CHUNK_RAYS, samples)
     gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
     table = sampling.shift_levels(samples, order) * samples * order * order
-    return int(160 * rays + 2 * 8 * gather + 8 * table)
+    return int(160 * chunk + 2 * 8 * gather + 8 * table)
 
 
 # --------------------------------------------------------------------------- validation
@@ -209,7 +209,7 @@ class _HemisphereTest:
     Built once per bake over the triangle vertices, queried per block of receivers (``empty``).
     Receivers that see one of the geometry's 64 extreme points above their plane are settled first
     (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
-    AABBs (built on the first query that needs it): the top level (≤ 64 boxes) is a matrix
+    AABBs (``build_tree``, done while the ray backend is built): the top level (≤ 64 boxes) is a matrix
     product, below it only undecided (receiver, box) pairs descend. A pair is dropped when the box
     lies wholly below the plane; a receiver is settled as soon as one real point (a box's first
     point, or a leaf's points) lies above it.
@@ -229,6 +229,7 @@ class _HemisphereTest:
         best_val = np.full(spread.shape[0], -np.inf)
         best_idx = np.zeros(spread.shape[0], dtype=np.int64)
         for s in range(0, geo.shape[0], 1 << 16):
+            poll()
             proj = spread @ geo[s : s + (1 << 16)].T  # (64, chunk)
             arg = proj.argmax(axis=1)
             val = proj[np.arange(spread.shape[0]), arg]
@@ -237,7 +238,10 @@ class _HemisphereTest:
         self.reps = geo[np.unique(best_idx)]
         poll()
 
-    def _build_tree(self):
+    def build_tree(self):
+        """Morton-sort the points and build the box levels (done by the first query needing it)."""
+        if self.levels is not None:
+            return
         geo, poll = self.geo, self.poll
         lo, hi = geo.min(axis=0), geo.max(axis=0)
         span = np.where(hi > lo, hi - lo, 1.0)
@@ -248,8 +252,8 @@ class _HemisphereTest:
             for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
                 x = (x | (x << np.uint64(shift))) & np.uint64(mask)
             code |= x << np.uint64(axis)
-        poll()
-        g = self.points = geo[np.argsort(code, kind="stable")]
+            poll()
+        g = self.points = geo[np.argsort(code)]
         count = self.count = g.shape[0]
         leaf = self.LEAF_BITS
         self.top_bits = max(leaf, int(math.ceil(math.log2(max(count, 1)))) - 6)  # ≤ 64 top boxes
@@ -268,8 +272,7 @@ class _HemisphereTest:
         rest = np.flatnonzero(~has)
         if rest.size == 0:
             return ~has
-        if self.levels is None:
-            self._build_tree()
+        self.build_tree()
         g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
         centre_t, half_t, _ = levels[top_bits]
         ub = n[rest] @ centre_t.T + np.abs(n[rest]) @ half_t.T  # (R', top) bounds of n·q per box
@@ -278,6 +281,7 @@ class _HemisphereTest:
         for k in range(top_bits, leaf - 1, -1):
             if pr.size == 0:
                 break
+            self.poll()
             if k < top_bits:
                 centre_k, half_k, first_k = levels[k]
                 nv = n[pr]
@@ -303,7 +307,7 @@ class _HemisphereTest:
 # --------------------------------------------------------------------------- helpers
 
 
-def _boundary_vertices(tris, v_count: int) -> np.ndarray:
+def _boundary_vertices(tris, v_count: int, poll=None) -> np.ndarray:
     """(V,) bool: vertices on an edge that is not shared by exactly two triangles.
 
     Around an interior vertex of a manifold fan every neighbour appears in exactly two of its
@@ -313,8 +317,12 @@ def _boundary_vertices(tris, v_count: int) -> np.ndarray:
     """
     tag = np.random.default_rng(0x5EED).integers(1, 1 << 62, size=v_count, dtype=np.int64)
     acc = np.zeros(v_count, dtype=np.int64)
-    for k in range(3):
-        np.bitwise_xor.at(acc, tris[:, k], tag[tris[:, (k + 1) % 3]] ^ tag[tris[:, (k + 2) % 3]])
+    for s in range(0, tris.shape[0], 1 << 18):  # ~30 ms a step at 2M triangles; poll between
+        if poll is not None:
+            poll()
+        tt = tris[s : s + (1 << 18)]
+        for k in range(3):
+            np.bitwise_xor.at(acc, tt[:, k], tag[tt[:, (k + 1) % 3]] ^ tag[tt[:, (k + 2) % 3]])
     return acc != 0
 
 
@@ -323,7 +331,7 @@ def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
     vertex's triangles, ``min(reach, distance / 4)`` long; vertices inside a mesh (see
     ``_boundary_vertices``) do not move."""
     v_count = p.shape[0]
-    boundary = _boundary_vertices(tris, v_count)
+    boundary = _boundary_vertices(tris, v_count, poll)
     touching = np.flatnonzero(boundary[tris].any(axis=1))  # only these triangles matter
     acc = np.zeros(4 * v_count)  # per vertex: Σ area, Σ area · centroid (3)
     step = 1 << 16
@@ -425,9 +433,9 @@ class _Clock:
         dt = time.perf_counter() - self.t0
         return self.rays / dt if dt > 0 else 0.0
 
-    def advance(self, units: float, rays: int):
+    def advance(self, units: float, cast: int):
         self.done += units
-        self.rays += rays
+        self.rays += cast
         now = time.perf_counter()
         if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
             self.last = now
@@ -625,10 +633,12 @@ class _Bake:
     def _set_up_rays(self, backend):
         """Backend, ray origins (offset and nudged) and the lattice.
 
-        The default embree backend is handed over and its BVH built on a worker thread, started
-        first: nothing can be cast before it is ready, so the rest of the set-up (the boundary
-        nudge here, the skip test and the first chunks' rays in ``_run_pass``) happens meanwhile.
-        The worker only watches for a stop request; progress and cancel stay on this thread.
+        The default embree backend is handed over and its BVH built on a worker thread (which
+        only watches for a stop request); progress and cancel stay on this thread. With shared
+        buffers (``rays.shared_handover_available``) both steps release the GIL and the nudge
+        and tables are computed meanwhile. embreex's own copy holds the GIL for long stretches,
+        so then this thread waits first: every numpy call that gives the GIL up would wait for a
+        whole piece (a 2M triangle bake spent 1.6 s in a skip test of 0.1 s that way).
         """
         pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
@@ -636,6 +646,8 @@ class _Bake:
             shift = self.centre
             self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)  # EmbreeBackend is concurrent
             self.building = self.ahead.submit(self._build_embree, pos - shift)
+            if not shared_handover_available():
+                self.rb = self._wait(self.building)
         elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
             shift = np.zeros(3)  # a ready backend was built over world-space triangles
             self.rb = backend
@@ -643,7 +655,7 @@ class _Bake:
             shift = self.centre
             self.rb = backend(pos[tris] - shift)
         clock.tick()
-        if self.rb is not None and getattr(self.rb, "concurrent", False):
+        if not self.own_backend and getattr(self.rb, "concurrent", False):
             # The next chunk's rays are generated (and the last one's accumulated) while the
             # backend casts, when it runs outside the GIL; otherwise strictly in turn. Its first
             # query may build an acceleration structure: start it now, during the nudge.
@@ -655,6 +667,10 @@ class _Bake:
         self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
         self.ytab, self.yall = _local_basis_table(self.dirset.local, self.order)
+        self.hemi = _HemisphereTest(pos[self.in_tris] - self.centre, clock.tick)
+        self.hemi.build_tree()  # nearly every scene has a receiver that needs it (an object's top)
+        if self.rb is None:
+            self.rb = self._wait(self.building)
 
     def _start_direct(self):
         """Direct transfer of every baked vertex as the unshadowed clamped cosine (no rays)."""
@@ -675,17 +691,19 @@ class _Bake:
 
         rb = EmbreeBackend(vertices, indices=self.tris, poll=poll, chunk=_EMBREE_CHUNK)
         try:
-            rb.occluded(*_one_ray())
+            rb.commit()
         except BaseException:
             rb.close()
             raise
         return rb
 
-    def _backend(self):
-        """The ray backend; a cast submitted while the default one is being built waits for it."""
-        if self.rb is None:
-            self.rb = self.building.result()
-        return self.rb
+    def _wait(self, future):
+        """``future.result()``, reporting progress and polling cancel while it is not done."""
+        while True:
+            try:
+                return future.result(timeout=0.5 * PROGRESS_INTERVAL)
+            except FutureTimeout:
+                self.clock.tick()
 
     def _plan(self):
         """Size the progress bar and decide whether hits are stored, before the skip test runs.
@@ -708,8 +726,7 @@ class _Bake:
     def _first_chunks(self):
         """Row chunks of the first pass: the skip rule, applied per block of candidates as the
         rays of earlier chunks are cast. A skipped row gets the exact unshadowed transfer."""
-        clock, samples, cand = self.clock, self.samples, self.candidates
-        test = _HemisphereTest(self.pos[self.in_tris] - self.centre, clock.tick)
+        clock, samples, cand, test = self.clock, self.samples, self.candidates, self.hemi
         parts, pending = [], cand[:0]
         for s in range(0, cand.size, SKIP_BLOCK):
             rows = cand[s : s + SKIP_BLOCK]
@@ -727,8 +744,6 @@ class _Bake:
                 yield pending[:take]
                 pending = pending[take:]
         self.active = np.concatenate(parts) if parts else cand[:0]
-        if not self.active.size:
-            self._stop.set()  # nothing to cast: a backend still being handed over stops
 
     def _chunks(self, rows):
         """``rows`` in consecutive chunks of about ``chunk_rays`` rays (sized as the pass runs)."""
@@ -756,7 +771,7 @@ class _Bake:
 
     def _cast(self, job, with_hits):
         """(K,) bool: the ray was blocked; plus front-face hit records when bounces need them."""
-        rb = self._backend()
+        rb = self.rb
         if not with_hits:
             return np.asarray(rb.occluded(job.org, job.dirs), dtype=bool), None
         prim, u, v = rb.intersect(job.org, job.dirs)
@@ -836,15 +851,7 @@ class _Bake:
                 if not queue:
                     break
                 job, cast = queue.popleft()
-                if ahead:
-                    while True:
-                        try:
-                            result = cast.result(timeout=0.5 * PROGRESS_INTERVAL)
-                            break
-                        except FutureTimeout:
-                            clock.tick()
-                else:
-                    result = cast
+                result = self._wait(cast) if ahead else cast
                 on_result(job, result)
                 k = job.rows.size * samples
                 now = time.perf_counter()
@@ -854,8 +861,7 @@ class _Bake:
                 t_last = now
                 clock.advance(k * self.unit_cost, k)
         finally:
-            if ahead is not None and queue:  # stopped early: a cast may wait for the backend
-                self._stop.set()
+            if ahead is not None and queue:  # stopped early
                 for _, cast in queue:
                     cast.cancel()
                 concurrent_wait([cast for _, cast in queue])
