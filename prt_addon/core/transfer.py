@@ -332,25 +332,28 @@ def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
     ``_boundary_vertices``) do not move."""
     v_count = p.shape[0]
     boundary = _boundary_vertices(tris, v_count, poll)
-    touching = np.flatnonzero(boundary[tris].any(axis=1))  # only these triangles matter
-    acc = np.zeros(4 * v_count)  # per vertex: Σ area, Σ area · centroid (3)
+    touching = tris[boundary[tris].any(axis=1)]  # only these triangles matter
+    verts, local = np.unique(touching, return_inverse=True)  # their vertices, numbered 0..
+    local = local.reshape(-1, 3)
+    acc = np.zeros(4 * verts.size)  # per vertex: Σ area, Σ area · centroid (3)
     step = 1 << 16
     lanes = np.arange(4)
-    for s in range(0, touching.size, step):
+    for s in range(0, touching.shape[0], step):
         if poll is not None:
             poll()
-        tt = tris[touching[s : s + step]]
+        tt = touching[s : s + step]
         a, b, c = p[tt[:, 0]], p[tt[:, 1]], p[tt[:, 2]]
         area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         w = np.empty((tt.shape[0], 4))
         w[:, 0] = area
         w[:, 1:] = (a + b + c) * (area / 3.0)[:, None]
-        slot = (tt.T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
-        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * v_count)
-    acc = acc.reshape(v_count, 4)
-    has = (acc[:, 0] > 0.0) & boundary
+        slot = (local[s : s + step].T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
+        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * verts.size)
+    acc = acc.reshape(verts.size, 4)
+    keep = (acc[:, 0] > 0.0) & boundary[verts]
+    acc, has = acc[keep], verts[keep]
     out = np.zeros((v_count, 3))
-    d = acc[has, 1:] / acc[has, :1] - p[has]
+    d = acc[:, 1:] / acc[:, :1] - p[has]
     nn = n[has]
     d -= np.einsum("ij,ij->i", d, nn)[:, None] * nn
     dist = np.linalg.norm(d, axis=1)
@@ -586,7 +589,10 @@ class _Bake:
             self._set_up_rays(backend)
             self._plan()
             self._run_pass(self._first_chunks(), self.do_bounce, self._on_direct)
-            total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
+            if not self.do_bounce:
+                total = self.direct
+            else:
+                total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
             if self.do_bounce and self.active.size:
                 self._bounce(total)
         finally:
@@ -614,6 +620,8 @@ class _Bake:
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
         if clock.progress is not None:
             clock.progress(1.0, stats.rays_per_s)
+        if where.size == self.bake_ids.size and where.size and where[-1] == where.size - 1 and np.all(np.diff(where) == 1):
+            return TransferBake(transfer=total, stats=stats, stderr=self.stderr, visibility=self.visible)
         return TransferBake(transfer=total[where], stats=stats, stderr=self.stderr[where],
                             visibility=self.visible[where])
 
