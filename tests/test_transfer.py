@@ -540,7 +540,37 @@ def test_cancel_while_the_backend_is_built_stops_its_worker(monkeypatch):
     with pytest.raises(BakeCancelled):
         bake_transfer(p, n, t, order=4, samples=256, cancel=lambda: state["cancel"])
     assert time.perf_counter() - t0 <= 0.5  # the stated bound holds during the set-up too
-    assert threading.active_count() == before  # the worker and embree's pool are gone
+    # The bake does not wait for a BVH build in progress (embree cannot stop it); the worker and
+    # embree's pool are gone once it ends (milliseconds here; 1 s allows for a loaded machine).
+    deadline = time.perf_counter() + 1.0
+    while threading.active_count() != before and time.perf_counter() < deadline:
+        time.sleep(0.01)
+    assert threading.active_count() == before
+
+
+def test_cancel_during_a_long_bvh_build_returns_at_once(monkeypatch):
+    # A BVH build that takes 1 s (a stand-in for 2M+ triangles): the cancel is honoured within
+    # the 0.5 s bound, and the built backend is closed by the worker afterwards.
+    from prt_addon.core import rays
+
+    built = []
+    commit = rays.EmbreeBackend.commit
+
+    def slow_commit(self):
+        time.sleep(1.0)
+        commit(self)
+        built.append(self)
+
+    monkeypatch.setattr(rays.EmbreeBackend, "commit", slow_commit)
+    p, n, t = shadow_scene(20, 3.0)
+    t0 = time.perf_counter()
+    with pytest.raises(BakeCancelled):
+        bake_transfer(p, n, t, order=3, samples=16, cancel=lambda: time.perf_counter() - t0 > 0.2)
+    assert time.perf_counter() - t0 <= 0.2 + 0.5
+    deadline = time.perf_counter() + 3.0
+    while not (built and built[0]._pool is None) and time.perf_counter() < deadline:
+        time.sleep(0.02)
+    assert built and built[0]._pool is None  # closed by the worker when its build ended
 
 
 @pytest.mark.parametrize(

@@ -596,14 +596,22 @@ class _Bake:
             if self.do_bounce and self.active.size:
                 self._bounce(total)
         finally:
-            self._stop.set()  # a backend still being built on a worker stops at its next piece
-            if self.ahead is not None:
-                self.ahead.shutdown(wait=True)
-            if self.own_backend:
-                if self.rb is None and self.building is not None and self.building.exception() is None:
-                    self.rb = self.building.result()
-                if self.rb is not None:
-                    self.rb.close()
+            self._stop.set()  # a backend still being handed over on a worker stops at its next piece
+            building = self.building
+            if building is not None and not building.done():
+                # Stopped (cancel or error) while embree builds its BVH, which cannot be
+                # interrupted (0.5 s at 2M triangles): return now, the worker closes the backend
+                # when the build ends.
+                building.add_done_callback(_close_built_backend)
+                self.ahead.shutdown(wait=False, cancel_futures=True)
+            else:
+                if self.ahead is not None:
+                    self.ahead.shutdown(wait=True)
+                if self.own_backend:
+                    if self.rb is None and building is not None and building.exception() is None:
+                        self.rb = building.result()
+                    if self.rb is not None:
+                        self.rb.close()
         return self._finish(total)
 
     def _finish(self, total) -> TransferBake:
@@ -922,6 +930,12 @@ class _Bake:
                 break
             energy_total += energy
             prev = new
+
+
+def _close_built_backend(future):
+    """Done-callback of a backend build the bake stopped waiting for."""
+    if not future.cancelled() and future.exception() is None:
+        future.result().close()
 
 
 def _one_ray():
