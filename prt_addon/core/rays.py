@@ -41,10 +41,10 @@ __all__ = ["RayBackend", "EmbreeBackend", "make_backend", "BackendUnavailable"]
 
 #: Rays per embreex call; batches larger than this are split over the thread pool.
 EMBREE_CHUNK = 16384
-#: Triangles per embree geometry handed over in one embreex call (see ``EmbreeBackend``): about
-#: 0.15 s each here, so a caller polling between pieces stays responsive. Fewer pieces hand over
-#: less: a 174k-triangle mesh in one piece took 0.09 s, in three of 65k 0.14 s.
-BUILD_CHUNK = 1 << 18
+#: Triangles per embree geometry when embreex copies the mesh (the fallback to shared buffers, see
+#: ``EmbreeBackend``): about 0.1 s a piece here, so a caller polling between pieces stays
+#: responsive.
+BUILD_CHUNK = 1 << 17
 
 
 class BackendUnavailable(RuntimeError):

@@ -13,10 +13,16 @@ are combined per receiver by its occluded fraction ``p``::
 
 ``A − B`` is the lattice's quadrature error of the clamped cosine (measured 1 % of its norm at 256
 samples, 13 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
-An unoccluded receiver (``p = 0``) is exact at any sample count, a fully enclosed one (``p = 1``)
-is exactly zero, and only rays of the smaller set are evaluated outside the blend band. Because
-``w`` is read from the same rays the blend has a second-order bias (a product of two lattice
-errors); at one sample a receiver gets either its unshadowed transfer or zero.
+An unoccluded receiver (``p = 0``) is exact at any sample count and a fully enclosed one
+(``p = 1``) is exactly zero. Because ``w`` is read from the same rays the blend has a second-order
+bias (a product of two lattice errors); at one sample a receiver gets either its unshadowed
+transfer or zero.
+
+The sums are taken in the receiver's local frame: its directions are its frame ``F`` times one of
+a few fixed local sets (``sampling.DirectionSet``), ``y(F ℓ) = D(F) y(ℓ)``, so
+``T = (1 − w)·u + D(F)·(w Σ_all − Σ_occ)/S`` with the sums over the local set's basis values, one
+matrix product per set on a table where every partial sum is exact (``_local_basis_table``), and
+``D(F)`` applied once per receiver (``sh.zyz_rotate``). No basis is evaluated per ray.
 
 The per-receiver standard error is the i.i.d. estimate of the coefficient vector's error,
 ``sqrt(((1−w)² var_A + w² var_B)/(S−1))`` with ``var_A = p·n²/4π − |m_occ|²`` (``Σ_i y_i² =
