@@ -107,10 +107,15 @@ def _embree_c():
             import glob
 
             import embreex
+            from embreex import rtcore  # noqa: F401  (loads embreex's libembree4)
 
             here = os.path.dirname(os.path.abspath(embreex.__file__))
             found = sorted(glob.glob(os.path.join(here, os.pardir, "embreex.libs", "libembree4*.so*")))
-            if found:
+            # Only the copy embreex's modules already loaded (a second copy would not know
+            # their scenes): it must be mapped into this process before ctypes opens it.
+            with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
+                mapped = fh.read()
+            if found and os.path.realpath(found[0]) in mapped:
                 lib = ctypes.CDLL(found[0])
                 vp, u, sz = ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t
                 for name, res, args in (
@@ -127,7 +132,7 @@ def _embree_c():
                     fn = getattr(lib, name)
                     fn.restype, fn.argtypes = res, args
                 _EMBREE_C = lib
-        except (ImportError, OSError, AttributeError):  # pragma: no cover - depends on the build
+        except (ImportError, OSError, AttributeError):  # pragma: no cover - depends on the platform
             _EMBREE_C = False
     return _EMBREE_C or None
 

@@ -99,7 +99,7 @@ SKIP_BLOCK = 4096
 CHUNKS_IN_FLIGHT = 3
 #: Progress is reported at most this often (and at least once per chunk after it elapses).
 PROGRESS_INTERVAL = 0.1
-#: Float64 elements per basis-evaluation / bounce-gather sub-batch (32 MB).
+#: Float64 elements per bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.4, 0.6
@@ -107,11 +107,13 @@ _BLEND_LO, _BLEND_HI = 0.4, 0.6
 _STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
 HIT_STORE_BYTES = 1 << 30
-#: One float32 ray direction as a single 12-byte item (a row gather is then one 1-D take).
+#: One float32 (x, y, z) row as a single 12-byte item: repeating a receiver's origin for its rays
+#: is then one 1-D ``np.repeat`` (1.6 against 2.1 ns a ray for rows).
 _RAY12 = np.dtype((np.void, 12))
 #: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads. Each
-#: call takes and gives back the GIL; measured bake / raw with two chunks in flight: 16k 66 %,
-#: 32k and 64k 70–71 %, 128k 66 % (too few calls to balance the two threads).
+#: call takes and gives back the GIL. With the local-frame sums and two chunks in flight, 32k and
+#: 128k measured no better than 64k (an earlier pipeline: 16k 66 %, 32k and 64k 70–71 %, 128k 66 %
+#: of raw).
 _EMBREE_CHUNK = 1 << 16
 
 
