@@ -669,3 +669,16 @@ def test_shared_and_copied_handovers_give_the_same_bits(monkeypatch):
     assert np.array_equal(res_shared.transfer, res_copied.transfer)
     shared.close()
     copied.close()
+
+
+def test_native_handles_refuse_what_does_not_match_the_layout():
+    from embreex import rtcore, rtcore_scene
+
+    from prt_addon.core import rays
+
+    device, other = rtcore.EmbreeDevice(), rtcore.EmbreeDevice()
+    scene = rtcore_scene.EmbreeScene(device)
+    scene_ptr, device_ptr = rays._native_handles(scene, device)
+    assert scene_ptr and device_ptr and scene.is_committed == 0  # the probe leaves the flag as it was
+    assert rays._native_handles(scene, other) is None  # not this scene's device object
+    assert rays._native_handles(other, device) is None  # not a scene (object size differs)
