@@ -76,10 +76,9 @@ def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18):
     ids = np.arange(p.shape[0])
     step = max(1, chunk // samples)
     for s in range(0, ids.size, step):
-        q, k = dirset.shifts(ids[s : s + step], seed)
-        by_set = np.argsort(q, kind="stable")  # as the bake orders a chunk
+        by_set, q, k = dirset.shifts_by_set(ids[s : s + step], seed)  # as the bake orders a chunk
         r = ids[s : s + step][by_set]
-        d = dirset.planar(n[r], q[by_set], k[by_set])[0].T  # (K, 3) view of planar storage
+        d = dirset.planar(n[r], q, k)[0].T  # (K, 3) view of planar storage
         o = np.repeat((p[r] - centre + eps * n[r]).astype(np.float32), samples, axis=0)
         yield o, d
 

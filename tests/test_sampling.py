@@ -52,16 +52,16 @@ def test_local_sums_turned_by_the_frame_are_the_sums_of_the_directions():
     n = _normals(60)
     ids = np.arange(n.shape[0]) + 40
     dirset = sampling.DirectionSet(64, 4)
-    q, k = dirset.shifts(ids, seed=9)
+    q, k = sampling.receiver_shifts(9, ids, 4)
     planar, angles = dirset.planar(n, q, k)  # unsorted q: one run per receiver, same values
     d = planar.reshape(3, n.shape[0], 64).transpose(1, 2, 0).astype(np.float64)
     for order in (4, 8):
         local = sh.eval_basis(dirset.local[q], order).sum(axis=1)
         direct = sh.eval_basis(d.reshape(-1, 3), order).reshape(n.shape[0], 64, -1).sum(axis=1)
         assert np.max(np.abs(sh.zyz_rotate(local, angles, order) - direct)) < 1e-5
-    assert np.array_equal(q, sampling.receiver_shifts(9, ids, 4)[0])
-    by_set = np.argsort(q, kind="stable")
-    sorted_planar, _ = dirset.planar(n[by_set], q[by_set], k[by_set])
+    by_set, q_sorted, k_sorted = dirset.shifts_by_set(ids, seed=9)
+    assert np.array_equal(q_sorted, q[by_set]) and np.all(np.diff(q_sorted) >= 0)
+    sorted_planar, _ = dirset.planar(n[by_set], q_sorted, k_sorted)
     assert np.array_equal(sorted_planar.reshape(3, -1, 64), planar.reshape(3, -1, 64)[:, by_set])
 
 

@@ -76,6 +76,11 @@ def _check_triangles(triangle_vertices) -> np.ndarray:
     return tv
 
 
+def one_ray():
+    """One float32 ray (origin, direction) for a backend's warm-up query."""
+    return np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32)
+
+
 def _check_rays(origins, dirs):
     # float32 (K, 3), any strides: embreex reads strided buffers, so a transposed view of planar
     # storage is cast without a copy.
@@ -218,12 +223,10 @@ class EmbreeBackend:
             idx = np.asarray(indices)
             if verts.ndim != 2 or verts.shape[1] != 3 or idx.ndim != 2 or idx.shape[1] != 3 or idx.shape[0] == 0:
                 raise ValueError(f"need (V, 3) vertices and (T >= 1, 3) indices, got {verts.shape} and {idx.shape}")
-            if idx.min() < 0 or idx.max() >= verts.shape[0]:
-                raise ValueError("triangle indices must address finite vertices")
             bad = ~np.isfinite(verts).all(axis=1)
-            if bad.any() and bad[idx].any():
+            if idx.min() < 0 or idx.max() >= verts.shape[0] or (bad.any() and bad[idx].any()):
                 raise ValueError("triangle indices must address finite vertices")
-        self.triangle_count = count = idx.shape[0]
+        self.triangle_count = idx.shape[0]
         if poll is not None:
             poll()
         self._device = rtcore.EmbreeDevice()
@@ -306,8 +309,7 @@ class EmbreeBackend:
                 raise RuntimeError("embree could not build the scene's BVH")
             self._scene.is_committed = 1
         else:
-            self._scene.run(np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32),
-                            query="OCCLUDED")
+            self._scene.run(*one_ray(), query="OCCLUDED")
 
     def close(self) -> None:
         """Shut the thread pool down (also done when the backend is garbage-collected)."""

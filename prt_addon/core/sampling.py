@@ -144,9 +144,12 @@ class DirectionSet:
         self.local = local_directions(self.samples, self.levels)  # (levels, S, 3) float64
         self._local32 = np.ascontiguousarray(self.local.transpose(0, 2, 1), dtype=np.float32)  # (levels, 3, S)
 
-    def shifts(self, ids, seed: int):
-        """``(q, k)`` of receivers ``ids`` (``receiver_shifts``)."""
-        return receiver_shifts(seed, ids, self.levels)
+    def shifts_by_set(self, ids, seed: int):
+        """``(order, q, k)``: receivers ``ids`` ordered by local set (stable), and their shifts
+        (``receiver_shifts``) in that order, ready for ``planar``."""
+        q, k = receiver_shifts(seed, ids, self.levels)
+        order = np.argsort(q, kind="stable")
+        return order, q[order], k[order]
 
     def planar(self, normals, q, k):
         """Directions of receivers with unit ``normals`` and shifts ``(q, k)`` →
@@ -157,7 +160,7 @@ class DirectionSet:
         n = np.asarray(normals, dtype=np.float64)
         q = np.asarray(q)
         if n.ndim != 2 or n.shape[1] != 3 or q.shape != (n.shape[0],) or np.shape(k) != q.shape:
-            raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {q.shape}")
+            raise ValueError(f"need (R, 3) normals and (R,) shifts, got {n.shape} and {q.shape}")
         frame, angles = sampling_frames(n, k)
         frame32 = frame.astype(np.float32)
         r_count = n.shape[0]
@@ -180,9 +183,8 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, levels:
     if n.ndim != 2 or n.shape[1] != 3 or np.shape(ids) != (n.shape[0],):
         raise ValueError(f"need (R, 3) normals and (R,) receiver ids, got {n.shape} and {np.shape(ids)}")
     dirset = DirectionSet(samples, levels)
-    q, k = dirset.shifts(ids, seed)
-    by_set = np.argsort(q, kind="stable")
-    dirs, _ = dirset.planar(n[by_set], q[by_set], k[by_set])
+    by_set, q, k = dirset.shifts_by_set(ids, seed)
+    dirs, _ = dirset.planar(n[by_set], q, k)
     out = np.empty((n.shape[0], dirset.samples, 3), dtype=np.float32)
     out[by_set] = dirs.reshape(3, n.shape[0], -1).transpose(1, 2, 0)
     return out

@@ -366,20 +366,21 @@ def zyz_rotate(coeffs, angles, order: int) -> np.ndarray:
         raise ValueError(f"coefficients must have shape (R, {order * order}), got {v.shape}")
     ca, sa, cb, sb, cg, sg = (np.asarray(a, dtype=np.float64) for a in angles)
     jay = _y_from_z(order)
-    out = np.empty_like(v)
-
-    def apply(mats, transpose):
-        for l, j in enumerate(mats):
-            a, b = l * l, (l + 1) ** 2
-            np.einsum("rk,ki->ri" if transpose else "rk,ik->ri", v[:, a:b], j, out=out[:, a:b])
-        v[:] = out
-
     _rotate_about_z(v, cg, sg, order)
-    apply(jay, False)
+    v = _per_band(v, jay, "rk,ik->ri")  # J
     _rotate_about_z(v, cb, sb, order)
-    apply(jay, True)
+    v = _per_band(v, jay, "rk,ki->ri")  # Jᵀ
     _rotate_about_z(v, ca, sa, order)
     return v
+
+
+def _per_band(v, mats, subscripts):
+    """Rows ``v`` (R, order²) times one dense matrix per band (``einsum``, elementwise per row)."""
+    out = np.empty_like(v)
+    for l, j in enumerate(mats):
+        a, b = l * l, (l + 1) ** 2
+        np.einsum(subscripts, v[:, a:b], j, out=out[:, a:b])
+    return out
 
 
 # --------------------------------------------------------------------------- windowing

@@ -70,7 +70,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sampling, sh
-from .rays import EmbreeBackend, shared_handover_available
+from .rays import EmbreeBackend, one_ray, shared_handover_available
 
 __all__ = [
     "KINDS",
@@ -217,8 +217,8 @@ class _HemisphereTest:
     Built once per bake over the triangle vertices, queried per block of receivers (``empty``).
     Receivers that see one of the geometry's 64 extreme points above their plane are settled first
     (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
-    AABBs (``build_tree``, done while the ray backend is built): the top level (≤ 64 boxes) is a matrix
-    product, below it only undecided (receiver, box) pairs descend. A pair is dropped when the box
+    AABBs (built with the test, while the ray backend is built): the top level (≤ 64 boxes) is a
+    matrix product, below it only undecided (receiver, box) pairs descend. A pair is dropped when the box
     lies wholly below the plane; a receiver is settled as soon as one real point (a box's first
     point, or a leaf's points) lies above it.
     """
@@ -226,7 +226,7 @@ class _HemisphereTest:
     LEAF_BITS = 3
 
     def __init__(self, geo, poll):
-        self.geo, self.poll, self.levels = geo, poll, None
+        self.poll = poll
         # The geometry's extreme points along 64 spread directions are real points, so a receiver
         # that sees one of them above its plane is settled at once.
         k_dir = np.arange(64) + 0.5
@@ -245,12 +245,7 @@ class _HemisphereTest:
             best_val[better], best_idx[better] = val[better], arg[better] + s
         self.reps = geo[np.unique(best_idx)]
         poll()
-
-    def build_tree(self):
-        """Morton-sort the points and build the box levels (done by the first query needing it)."""
-        if self.levels is not None:
-            return
-        geo, poll = self.geo, self.poll
+        # The tree: nearly every scene has receivers it must settle (the top of an object).
         lo, hi = geo.min(axis=0), geo.max(axis=0)
         span = np.where(hi > lo, hi - lo, 1.0)
         cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
@@ -280,7 +275,6 @@ class _HemisphereTest:
         rest = np.flatnonzero(~has)
         if rest.size == 0:
             return ~has
-        self.build_tree()
         g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
         centre_t, half_t, _ = levels[top_bits]
         ub = n[rest] @ centre_t.T + np.abs(n[rest]) @ half_t.T  # (R', top) bounds of n·q per box
@@ -597,12 +591,11 @@ class _Bake:
             self._set_up_rays(backend)
             self._plan()
             self._run_pass(self._first_chunks(), self.do_bounce, self._on_direct)
-            if not self.do_bounce:
-                total = self.direct
-            else:
-                total = self.direct.copy() if not self.colour else np.repeat(self.direct[:, None, :], 3, axis=1)
-            if self.do_bounce and self.active.size:
-                self._bounce(total)
+            total = self.direct
+            if self.do_bounce:
+                total = total.copy() if not self.colour else np.repeat(total[:, None, :], 3, axis=1)
+                if self.active.size:
+                    self._bounce(total)
         finally:
             self._stop.set()  # a backend still being handed over on a worker stops at its next piece
             building = self.building
@@ -636,7 +629,7 @@ class _Bake:
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
         if clock.progress is not None:
             clock.progress(1.0, stats.rays_per_s)
-        if where.size == self.bake_ids.size and where.size and where[-1] == where.size - 1 and np.all(np.diff(where) == 1):
+        if np.array_equal(where, np.arange(self.bake_ids.size)):  # every row, in order: no copies
             return TransferBake(transfer=total, stats=stats, stderr=self.stderr, visibility=self.visible)
         return TransferBake(transfer=total[where], stats=stats, stderr=self.stderr[where],
                             visibility=self.visible[where])
@@ -655,7 +648,8 @@ class _Bake:
         self.clock.tick()
 
     def _set_up_rays(self, backend):
-        """Backend, ray origins (offset and nudged) and the lattice.
+        """Backend, ray origins (offset and nudged), the direction set, its basis table and the
+        skip test.
 
         The default embree backend is handed over and its BVH built on a worker thread (which
         only watches for a stop request); progress and cancel stay on this thread. With shared
@@ -684,7 +678,7 @@ class _Bake:
             # backend casts, when it runs outside the GIL; otherwise strictly in turn. Its first
             # query may build an acceleration structure: start it now, during the nudge.
             self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
-            self.ahead.submit(self.rb.occluded, *_one_ray())
+            self.ahead.submit(self.rb.occluded, *one_ray())
         self.rel_pos = pos - shift
         self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
@@ -692,7 +686,6 @@ class _Bake:
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
         self.ytab, self.yall = _local_basis_table(self.dirset.local, self.order)
         self.hemi = _HemisphereTest(pos[self.in_tris] - self.centre, clock.tick)
-        self.hemi.build_tree()  # nearly every scene has a receiver that needs it (an object's top)
         if self.rb is None:
             self.rb = self._wait(self.building)
 
@@ -783,9 +776,8 @@ class _Bake:
         """One chunk's rays: float32 origins (offset and nudged) and directions (a (K, 3) view of
         planar storage). Rows are reordered by local direction set, so that every set's receivers
         are one run in the chunk's arrays."""
-        q, k = self.dirset.shifts(self.bake_ids[rows], self.seed)
-        by_set = np.argsort(q, kind="stable")
-        rows, q, k = rows[by_set], q[by_set], k[by_set]
+        by_set, q, k = self.dirset.shifts_by_set(self.bake_ids[rows], self.seed)
+        rows = rows[by_set]
         ids = self.bake_ids[rows]
         n = self.unit[ids]
         planar, angles = self.dirset.planar(n, q, k)
@@ -856,8 +848,7 @@ class _Bake:
         With a concurrent backend ``CHUNKS_IN_FLIGHT`` chunks are submitted ahead, each from its
         own thread, so the backend's workers never wait for this thread between two chunks
         (one when hit records are gathered: their temporaries are the larger part of the chunk
-        memory bound). Waiting for a cast (or for the backend still being built) polls progress
-        and cancel.
+        memory bound). Waiting for a cast polls progress and cancel.
         """
         samples, ahead, clock = self.samples, self.ahead, self.clock
         depth = (1 if with_hits else CHUNKS_IN_FLIGHT) if ahead else 1
@@ -944,11 +935,6 @@ def _close_built_backend(future):
     """Done-callback of a backend build the bake stopped waiting for."""
     if not future.cancelled() and future.exception() is None:
         future.result().close()
-
-
-def _one_ray():
-    """One float32 ray (origin, direction) for a backend's warm-up query."""
-    return np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32)
 
 
 def _unshadowed_norm(order: int) -> float:
