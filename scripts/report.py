@@ -347,11 +347,8 @@ def make_plots(results, out_dir):
         ax.plot(o, [100 * r["local_rms"] for r in rows], "o-", color=colours[name], label=f"{name} LOCAL")
         ax.plot(o, [100 * r["distant_rms"] for r in rows], "x--", color=colours[name], alpha=0.6,
                 label=f"{name} DISTANT")
-    ax.set_xlabel("SH order n (attributes: ⌈n²/4⌉)")
-    ax.set_ylabel("relative RMS error vs Cycles [%]")
-    ax.set_title(f"Error vs order ({results['config']['samples']} samples)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    _dress(ax, "SH order n (attributes: ⌈n²/4⌉)", "relative RMS error vs Cycles [%]",
+           f"Error vs order ({results['config']['samples']} samples)")
     ax = axes[1]
     for name in names:
         rows = results["scenes"][name]["samples"]
@@ -360,11 +357,8 @@ def make_plots(results, out_dir):
         if "seed_noise_rms" in rows[0]:
             ax.loglog(s, [100 * r["seed_noise_rms"] for r in rows], "s:", color=colours[name], alpha=0.6,
                       label=f"{name} seed estimator")
-    ax.set_xlabel("rays per vertex")
-    ax.set_ylabel("relative RMS noise vs converged PRT [%]")
-    ax.set_title(f"Estimator noise (order {results['config']['sweep_order']})")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    _dress(ax, "rays per vertex", "relative RMS noise vs converged PRT [%]",
+           f"Estimator noise (order {results['config']['sweep_order']})", which="both")
     fig.tight_layout()
     files.append(_save(fig, out_dir, "error_vs_order_and_samples.png"))
 
@@ -379,22 +373,16 @@ def make_plots(results, out_dir):
                       color=colours[name], alpha=0.6, label=f"{name} seed est.")
         ax.loglog([r["cycles_s"] for r in rows], [100 * r["cycles_rms"] for r in rows], "^--",
                   color=colours[name], alpha=0.8, label=f"{name} Cycles")
-    ax.set_xlabel("bake time [s] (16 … 1024 samples)")
-    ax.set_ylabel("relative RMS error vs Cycles truth [%]")
-    ax.set_title("Error vs bake time")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=6)
+    _dress(ax, "bake time [s] (16 … 1024 samples)", "relative RMS error vs Cycles truth [%]", "Error vs bake time",
+           which="both", fontsize=6)
     ax = axes[1]
     for name in names:
         rows = results["scenes"][name]["orders"]
         for model, style in (("local", "o-"), ("distant", "x--")):
             ax.plot([1000 * r[f"{model}_update_s"] for r in rows], [100 * r[f"{model}_rms"] for r in rows],
                     style, color=colours[name], label=f"{name} {model.upper()}")
-    ax.set_xlabel("per-frame update time, CPU [ms] (orders 2 … 8)")
-    ax.set_ylabel("relative RMS error [%]")
-    ax.set_title("Error vs per-frame update")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=6)
+    _dress(ax, "per-frame update time, CPU [ms] (orders 2 … 8)", "relative RMS error [%]",
+           "Error vs per-frame update", which="both", fontsize=6)
     ax = axes[2]
     for name in names:
         rows = results["scenes"][name]["orders"]
@@ -403,11 +391,7 @@ def make_plots(results, out_dir):
     limit = 16 * EEVEE_ATTRIBUTE_LIMIT
     ax.axvline(limit, color="grey", ls=":")
     ax.text(limit, ax.get_ylim()[1] * 0.9, " EEVEE limit", fontsize=7, color="grey")
-    ax.set_xlabel("storage [bytes per vertex]")
-    ax.set_ylabel("relative RMS error (LOCAL) [%]")
-    ax.set_title("Error vs storage")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    _dress(ax, "storage [bytes per vertex]", "relative RMS error (LOCAL) [%]", "Error vs storage")
     fig.tight_layout()
     files.append(_save(fig, out_dir, "error_vs_cost.png"))
 
@@ -422,15 +406,21 @@ def make_plots(results, out_dir):
                 ax.plot([r["radius"] for r in sel], [100 * r["hanning_rms"] for r in sel], ":", alpha=0.7,
                         label=f"order {o} Hanning")
             ax.set_xscale("log")
-            ax.set_xlabel("light radius [m]")
-            ax.set_ylabel("relative RMS error [%]")
-            ax.set_title(f"{name}: error vs light radius")
-            ax.grid(alpha=0.3, which="both")
-            ax.legend(fontsize=7)
+            _dress(ax, "light radius [m]", "relative RMS error [%]", f"{name}: error vs light radius",
+                   which="both")
         fig.tight_layout()
         files.append(_save(fig, out_dir, "error_vs_radius.png"))
     plt.close("all")
     return files
+
+
+def _dress(ax, xlabel, ylabel, title, which="major", fontsize=7):
+    """Axis labels, title, a light grid and the legend of one plot."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which=which)
+    ax.legend(fontsize=fontsize)
 
 
 def _save(fig, out_dir, name):
