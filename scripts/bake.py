@@ -36,6 +36,7 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -205,11 +206,14 @@ def plan_outputs(args) -> list:
 
 
 def check_json_target(path: str) -> None:
-    """Refuse, before anything is baked, a --json path whose folder is missing or unwritable."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise CLIError(f"folder of --json '{path}' does not exist")
-    check_writable(folder, f"--json '{path}'")
+    """Refuse, before anything is baked, a --json path that is a folder or cannot be written.
+
+    A missing folder is made when the summary is written (as ``-o`` makes its own), so only its
+    nearest existing parent must accept a new file."""
+    target = os.path.abspath(path)
+    if os.path.isdir(target):
+        raise CLIError(f"--json '{path}' is a folder; give the file to write")
+    check_writable(os.path.dirname(target), f"--json '{path}'")
 
 
 def check_writable(folder: str, what: str) -> None:
@@ -433,13 +437,58 @@ def bake_file(addon, path, out, args, label) -> dict:
     return entry
 
 
-def check_file(path, args) -> None:
-    """Open ``path`` and check its objects and settings before anything is baked."""
+def check_file(path, args) -> "FileWork":
+    """Open ``path`` and check its objects and settings before anything is baked; its work."""
+    t0 = time.perf_counter()
     scene = open_blend(path)
-    resolve_objects(scene, args.objects, path)
-    if args.shard and effective_settings(scene, args)["transfer"] == "INTERREFLECTED":
+    opened = time.perf_counter() - t0
+    objects = resolve_objects(scene, args.objects, path)
+    settings = effective_settings(scene, args)
+    if args.shard and settings["transfer"] == "INTERREFLECTED":
         print(f"bake.py: note: {os.path.basename(path)}: INTERREFLECTED bounces need transfer at every "
               f"vertex, so each shard bakes the whole scene (sharding saves no time)", file=sys.stderr)
+    passes = {"UNSHADOWED": 0, "SHADOWED": 1}.get(settings["transfer"], 1 + settings["bounces"])
+    receivers = sum(len(o.data.vertices) for o in objects)
+    return FileWork(opened, receivers * settings["samples"] * passes)
+
+
+# --------------------------------------------------------------------------- jobs
+
+#: Wall seconds a child process pays besides its bake: interpreter, ``import bpy``, the add-on's
+#: registration (measured here, 2 cores: 0.64-0.69 s, the CLI's wall time on a tiny file less
+#: the bake's own seconds in its JSON summary; see docs/batch.md).
+CHILD_START_SECONDS = 0.7
+#: Rays per second one bake casts on all cores (a low estimate of the measured 6-12 Mrays/s).
+RAYS_PER_SECOND = 6e6
+
+
+@dataclass
+class FileWork:
+    """What one input costs: seconds to open it (paid again to save it) and rays to cast."""
+
+    open_seconds: float
+    rays: int
+
+
+def choose_jobs(requested: int, work, cores: int | None = None) -> tuple[int, float, float]:
+    """``(jobs, serial_s, parallel_s)``: the process count to use, never worse than serial.
+
+    The rays already use every core in one process, so they cost the same either way; what
+    parallel processes overlap is the single-threaded part of each file (open, read, write,
+    save: about three opens), and each child pays ``CHILD_START_SECONDS`` first. Parallel is
+    chosen only when the estimate says it is at least 10 % faster; otherwise ``jobs`` is 1.
+    """
+    cores = max(1, cores or os.cpu_count() or 1)
+    rays = sum(w.rays for w in work) / RAYS_PER_SECOND
+    serial_parts = [3.0 * w.open_seconds for w in work]
+    serial = rays + sum(serial_parts)
+    jobs = max(1, min(requested, len(work)))
+    if jobs == 1:
+        return 1, serial, serial
+    lanes = min(jobs, cores)
+    per_child = [CHILD_START_SECONDS + part for part in serial_parts]
+    parallel = rays + max(max(per_child), sum(per_child) / lanes)
+    return (jobs if parallel < 0.9 * serial else 1), serial, parallel
 
 
 # --------------------------------------------------------------------------- shards
@@ -522,12 +571,15 @@ def merge_shards(args) -> dict:
         for key in ("input_sha256", "count", "settings", "objects", "object_rows", "scene"):
             if header[key] != first[key]:
                 raise CLIError(f"shard '{path}' belongs to another bake than '{shards[0][0]}' ({key} differs)")
-    indices = sorted(h["index"] for _, h, _ in shards)
-    if indices != list(range(count)):
-        missing = sorted(set(range(count)) - set(indices))
-        dup = sorted({i for i in indices if indices.count(i) > 1})
-        what = f"missing shard(s) {missing}" if missing else f"shard(s) {dup} given twice"
-        raise CLIError(f"cannot merge: {what} of {count}")
+    seen = {}
+    for path, header, _ in shards:
+        if header["index"] in seen:
+            raise CLIError(f"cannot merge: shard {header['index']} of {count} is given twice "
+                           f"('{seen[header['index']]}' and '{path}')")
+        seen[header["index"]] = path
+    missing = sorted(set(range(count)) - set(seen))
+    if missing:
+        raise CLIError(f"cannot merge: missing shard(s) {missing} of {count}")
     source = first["input"]
     if not os.path.isfile(source) or file_digest(source) != first["input_sha256"]:
         raise CLIError(f"the shards were baked from '{source}', which is missing or has changed since")
@@ -582,8 +634,8 @@ def _child_command(path, args, json_path):
     return [sys.executable, os.path.abspath(__file__), *options]
 
 
-def run_parallel(plan, args) -> list:
-    """Bake each file in its own process, ``args.jobs`` at a time; summaries in input order."""
+def run_parallel(plan, args, jobs: int) -> list:
+    """Bake each file in its own process, ``jobs`` at a time; summaries in input order."""
     with tempfile.TemporaryDirectory(prefix="prt-bake-") as tmp:
         def work(item):
             k, (path, _out) = item
@@ -594,7 +646,7 @@ def run_parallel(plan, args) -> list:
             with open(json_path, encoding="utf-8") as fh:
                 return json.load(fh)["files"][0]
 
-        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
             entries = list(pool.map(work, enumerate(plan)))
     failed = [path for (path, _), e in zip(plan, entries) if e is None]
     if failed:
@@ -606,17 +658,19 @@ def run_bake(args) -> dict:
     plan = plan_outputs(args)
     addon = load_addon()
     t0 = time.perf_counter()
-    if args.jobs > 1 and len(plan) > 1:
-        for path, _ in plan:
-            check_file(path, args)
-        files = run_parallel(plan, args)
+    work = [check_file(path, args) for path, _ in plan]
+    jobs, serial, parallel = choose_jobs(args.jobs, work)
+    if args.jobs > 1 and len(plan) > 1 and jobs == 1:
+        print(f"bake.py: note: --jobs {args.jobs}: baking the {len(plan)} files one after another "
+              f"(estimated {serial:.1f} s, against {parallel:.1f} s in {min(args.jobs, len(plan))} "
+              f"processes that each start Blender)", file=sys.stderr)
+    if jobs > 1:
+        files = run_parallel(plan, args, jobs)
     else:
-        for path, _ in plan:
-            check_file(path, args)
         files = [bake_file(addon, path, out, args, f"[{k + 1}/{len(plan)}] {os.path.basename(path)}")
                  for k, (path, out) in enumerate(plan)]
     return {"version": SUMMARY_VERSION, "tool": "prt-bake", "seconds": time.perf_counter() - t0,
-            "files": files}
+            "jobs": jobs, "files": files}
 
 
 def main(argv=None) -> int:

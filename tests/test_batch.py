@@ -295,6 +295,14 @@ def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
     done = run("merge", shards[0], shards[2], "-o", merged)
     assert done.returncode != 0 and "missing shard(s) [1] of 3" in error_line(done)
     assert not merged.exists()
+    # the same shard twice is named as such, not as a missing one
+    done = run("merge", shards[0], shards[0], shards[2], "-o", merged)
+    assert done.returncode != 0 and "shard 0 of 3 is given twice" in error_line(done)
+    assert not merged.exists()
+    # the documented command on a fresh folder: -o and --json both make it
+    done = run("merge", *shards, "-o", tmp_path / "fresh" / "a.blend", "--json", tmp_path / "fresh" / "a.json")
+    assert done.returncode == 0, done.stderr
+    assert sorted(os.listdir(tmp_path / "fresh")) == ["a.blend", "a.json"]
     done = run("merge", *reversed(shards), "-o", merged, "--json", tmp_path / "m.json")
     assert done.returncode == 0, done.stderr
 
@@ -335,12 +343,35 @@ def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
 
 @pytest.mark.slow
 def test_jobs_bake_files_in_parallel_processes(blend_dir, tmp_path):
+    """The parallel path itself (``run_parallel``), as ``--jobs`` takes it for large files."""
     out = tmp_path / "out"
-    done = run(blend_dir / "shadow.blend", blend_dir / "second.blend", "-o", out, "--jobs", "2",
-               "--order", "2", "--samples", "4", "--json", tmp_path / "s.json")
-    assert done.returncode == 0, done.stderr
-    files = json.loads((tmp_path / "s.json").read_text())["files"]
+    args = cli.parse_bake_args([str(blend_dir / "shadow.blend"), str(blend_dir / "second.blend"), "-o", str(out),
+                                "--order", "2", "--samples", "4", "--jobs", "2"])
+    files = cli.run_parallel(cli.plan_outputs(args), args, 2)
     assert [os.path.basename(f["output"]) for f in files] == ["shadow.blend", "second.blend"]
     for name in ("shadow.blend", "second.blend"):
         bakes, _ = read_bakes(out / name)
         assert set(bakes) == {"Floor", "Sphere"}
+
+
+def test_jobs_on_small_files_bake_one_after_another(blend_dir, tmp_path):
+    """Three small files: child processes would cost more than they overlap, so --jobs 2 is serial."""
+    done = run(blend_dir / "shadow.blend", blend_dir / "second.blend", "-o", tmp_path / "out", "--jobs", "2",
+               "--order", "2", "--samples", "4", "--json", tmp_path / "out" / "s.json")
+    assert done.returncode == 0, done.stderr
+    assert "--jobs 2: baking the 2 files one after another" in done.stderr
+    summary = json.loads((tmp_path / "out" / "s.json").read_text())
+    assert summary["jobs"] == 1 and len(summary["files"]) == 2
+
+
+def test_choose_jobs_never_plans_worse_than_serial():
+    small = [cli.FileWork(0.05, 10_000)] * 3
+    assert cli.choose_jobs(2, small, cores=2)[0] == 1
+    big = [cli.FileWork(2.0, 10_000)] * 4  # slow to open and save, few rays: overlap pays
+    jobs, serial, parallel = cli.choose_jobs(2, big, cores=2)
+    assert jobs == 2 and parallel < 0.9 * serial
+    rays_only = [cli.FileWork(0.01, 10**9)] * 2  # the rays use every core in one process already
+    assert cli.choose_jobs(4, rays_only, cores=2)[0] == 1
+    assert cli.choose_jobs(8, big, cores=2)[0] == 4  # never more processes than files
+    jobs, serial, parallel = cli.choose_jobs(1, big, cores=2)
+    assert jobs == 1 and serial == parallel
