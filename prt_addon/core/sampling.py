@@ -57,6 +57,18 @@ def fibonacci_lattice(samples: int) -> np.ndarray:
     return np.stack([u1 - np.floor(u1), (j + 0.5) / samples], axis=1)
 
 
+def fibonacci_sphere(count: int) -> np.ndarray:
+    """``count`` unit vectors spread evenly over the sphere (spherical Fibonacci lattice) → (count, 3).
+
+    Point ``k`` has ``z = 1 − 2(k + ½)/count`` and azimuth ``π(1 + √5)(k + ½)``.
+    """
+    k = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * k / count
+    angle = math.pi * (1.0 + math.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(angle), r * np.sin(angle), z], axis=1)
+
+
 def _splitmix64(x: np.ndarray) -> np.ndarray:
     """SplitMix64 finaliser on uint64 arrays (wrap-around arithmetic)."""
     with np.errstate(over="ignore"):
