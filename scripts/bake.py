@@ -40,7 +40,6 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TRANSFERS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 SUMMARY_VERSION = 1
 SHARD_VERSION = 2
 BLEND_MAGICS = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")  # raw, gzip, zstd
@@ -91,9 +90,10 @@ def _positive_int(name, low, high=None):
 
 def _transfer(text):
     value = text.upper()
-    if value not in TRANSFERS:
+    kinds = addon_settings().TRANSFER_KINDS
+    if value not in kinds:
         raise argparse.ArgumentTypeError(
-            f"transfer must be one of {', '.join(TRANSFERS)}, got {text!r}")
+            f"transfer must be one of {', '.join(kinds)}, got {text!r}")
     return value
 
 
@@ -107,14 +107,15 @@ def _shard(text):
     return index, count
 
 
-def bake_parser(max_order: int = 32) -> argparse.ArgumentParser:
+def bake_parser() -> argparse.ArgumentParser:
+    limits = addon_settings()
     p = _Parser(prog="bake.py", description="Bake PRT transfer into .blend files, headless.")
     p.add_argument("inputs", nargs="*", metavar="IN.blend")
     p.add_argument("-o", "--output", metavar="OUT_DIR", help="folder for the baked files")
-    p.add_argument("--order", type=_positive_int("order", 1, max_order))
-    p.add_argument("--samples", type=_positive_int("samples", 1, 1 << 16))
+    p.add_argument("--order", type=_positive_int("order", 1, limits.MAX_ORDER))
+    p.add_argument("--samples", type=_positive_int("samples", 1, limits.MAX_SAMPLES))
     p.add_argument("--transfer", type=_transfer)
-    p.add_argument("--bounces", type=_positive_int("bounces", 1, 16))
+    p.add_argument("--bounces", type=_positive_int("bounces", 1, limits.MAX_BOUNCES))
     p.add_argument("--seed", type=_positive_int("seed", 0))
     p.add_argument("--objects", nargs="+", metavar="NAME", help="mesh objects to bake (default: all visible meshes)")
     p.add_argument("--json", metavar="SUMMARY.json", help="write the figures per file and object")
@@ -134,9 +135,9 @@ def merge_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_bake_args(options, *, opened_file: str = "", max_order: int = 32):
+def parse_bake_args(options, *, opened_file: str = ""):
     """Parse and check the bake options; raise :class:`CLIError` with one sentence if bad."""
-    args = bake_parser(max_order).parse_args(options)
+    args = bake_parser().parse_args(options)
     if not args.inputs and opened_file:
         args.inputs = [opened_file]
     if not args.inputs:
@@ -326,13 +327,13 @@ class ProgressBar:
 # --------------------------------------------------------------------------- Blender side
 
 
-def max_order() -> int:
-    """The highest SH order the add-on accepts (``scene.prt.order``'s maximum)."""
+def addon_settings():
+    """``prt_addon.blender.settings``: the settings' limits, defaults and transfer kinds."""
     if ROOT not in sys.path:
         sys.path.insert(0, ROOT)
-    from prt_addon.blender.properties import MAX_ORDER
+    from prt_addon.blender import settings
 
-    return MAX_ORDER
+    return settings
 
 
 def inside_blender() -> bool:
@@ -390,7 +391,7 @@ def effective_settings(scene, args) -> dict:
     """Bake settings: the options given, the rest from the file's ``scene.prt``."""
     prt = scene.prt
     out = {}
-    for key in ("order", "samples", "transfer", "bounces", "seed"):
+    for key in addon_settings().BAKE_DEFAULTS:
         value = getattr(args, key)
         out[key] = getattr(prt, key) if value is None else value
     return out
@@ -566,7 +567,7 @@ def merge_shards(args) -> dict:
 def _child_command(path, args, json_path):
     """The command that bakes one file in its own process (same interpreter or Blender)."""
     options = [path, "-o", args.output] if not args.in_place else [path, "--in-place"]
-    for key in ("order", "samples", "transfer", "bounces", "seed"):
+    for key in addon_settings().BAKE_DEFAULTS:
         value = getattr(args, key)
         if value is not None:
             options += [f"--{key}", str(value)]
@@ -631,7 +632,7 @@ def main(argv=None) -> int:
             args = merge_parser().parse_args(options[1:])
             summary = {"version": SUMMARY_VERSION, "tool": "prt-bake merge", "files": [merge_shards(args)]}
         else:
-            args = parse_bake_args(options, opened_file=opened, max_order=max_order())
+            args = parse_bake_args(options, opened_file=opened)
             summary = run_bake(args)
         if args.json:
             write_json(os.path.abspath(args.json), summary)

@@ -699,7 +699,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     # are band-limited by design (order 1 keeps only the mean), so there the CPU preview is
     # checked against the core's shading of the same coefficients.
     from prt_addon.blender import preview
-    from prt_addon.blender.properties import MAX_ORDER
+    from prt_addon.blender.settings import MAX_ORDER
 
     assert MAX_ORDER == 32
     scene = addon

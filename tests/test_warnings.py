@@ -5,7 +5,7 @@ import math
 import bpy
 import pytest
 
-from prt_addon.blender import warnings
+from prt_addon.blender import layout, warnings
 
 import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
@@ -243,8 +243,8 @@ def test_eevee_attribute_limit(addon, order, uv_maps, fires):
 
 
 def test_eevee_limit_counts_colour_attributes_and_coloured_transfer():
-    assert warnings.transfer_attribute_count(4, 1) == 4
-    assert warnings.transfer_attribute_count(4, 3) == 12
+    assert layout.attribute_count(4, 1) == 4
+    assert layout.attribute_count(4, 3) == 12
     assert warnings.max_order_fitting(0, 1) == 7  # 14 × 4 = 56 ≥ 49
     assert warnings.max_order_fitting(0, 3) == 4  # 4 attributes per channel: 16 coefficients
     assert warnings.max_order_fitting(14, 1) == 0

@@ -9,8 +9,8 @@ Public interface (used by the operators and the batch CLI; keep it stable):
     with ``p = prepare_bake(scene, objects, settings=..., backend=...)``. Every visible
     geometry instance of ``scene`` occludes (see ``scene_data``). ``settings``: None (use
     ``scene.prt``), a dict or an object with ``order``, ``samples``, ``transfer``, ``bounces``,
-    ``seed``. ``progress(fraction, rays_per_s)`` is called at least every 0.25 s during ray
-    casting; ``cancel() -> bool`` is polled and a cancel raises
+    ``seed``. ``progress(fraction, rays_per_s)`` is called during ray casting at least every
+    ``core.transfer.PROGRESS_INTERVAL`` s (0.1 s); ``cancel() -> bool`` is polled and a cancel raises
     ``prt_addon.core.transfer.BakeCancelled``. ``backend``: None (embreex, or Blender's BVHTree
     when embreex is missing — reported), ``"embreex"``, ``"bvhtree"`` or a factory
     ``make(triangle_vertices) -> RayBackend``.
@@ -57,15 +57,12 @@ import numpy as np
 from ..core import sh
 from . import layout, scene_data
 from .scene_data import PRTBakeError
+from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, TRANSFER_KINDS
 
 __all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
            "ComputedPart", "ComputedBake", "BakeReport", "ObjectReport", "PRTBakeError"]
 
-TRANSFER_KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
-#: Geometry attributes an EEVEE material can read (measured, see DESIGN.md §4).
-EEVEE_MAX_ATTRIBUTES = 14
-_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0}
 
 
 @dataclass
@@ -116,7 +113,7 @@ def resolve_settings(scene, settings=None) -> dict:
     """The bake settings as a validated dict (None → ``scene.prt`` or the defaults)."""
     source = settings if settings is not None else getattr(scene, "prt", None)
     out = {}
-    for key, default in _DEFAULTS.items():
+    for key, default in BAKE_DEFAULTS.items():
         value = source.get(key, default) if isinstance(source, dict) else getattr(source, key, default)
         out[key] = value
     try:
@@ -125,8 +122,6 @@ def resolve_settings(scene, settings=None) -> dict:
     except (TypeError, ValueError):
         raise PRTBakeError("The bake settings order, samples, bounces and seed must be integers.") from None
     out["transfer"] = str(out["transfer"]).upper()
-    from .properties import MAX_ORDER
-
     if not 1 <= out["order"] <= MAX_ORDER:
         raise PRTBakeError(f"The SH order must be between 1 and {MAX_ORDER}, not {out['order']}.")
     if out["samples"] < 1:
@@ -397,7 +392,7 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
         results.append((piece, values))
     del transfer
     channels = max((o.channels for o in report.objects), default=1)
-    needed = len(layout.attribute_names(config["order"], channels))
+    needed = layout.attribute_count(config["order"], channels)
     if needed > EEVEE_MAX_ATTRIBUTES:
         report.notes.append(
             f"Order {config['order']} needs {needed} attributes per mesh, more than the "

@@ -26,7 +26,9 @@ import numpy as np
 LAYOUT_VERSION = 1
 META_KEY = "prt"
 DOMAINS = ("POINT", "CORNER")
-_OWNED = re.compile(r"^prt_t(?:[rgb])?\d+$")
+#: Names of layout v1 transfer attributes (``prt_t{k}``, ``prt_tr{k}``, ``prt_tg{k}``, ``prt_tb{k}``).
+TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")
+COEFFS_PER_ATTRIBUTE = 4  # FLOAT_COLOR: r, g, b, a
 _CHANNEL_PREFIX = {1: ("prt_t",), 3: ("prt_tr", "prt_tg", "prt_tb")}
 
 
@@ -34,9 +36,14 @@ class LayoutError(ValueError):
     """The attributes or metadata on a mesh do not follow layout v1 (message names the mesh)."""
 
 
+def attribute_count(order: int, channels: int = 1) -> int:
+    """Transfer attributes a bake of ``order`` with 1 or 3 channels needs: ``channels·⌈n²/4⌉``."""
+    return channels * -(-order * order // COEFFS_PER_ATTRIBUTE)
+
+
 def attribute_names(order: int, channels: int = 1) -> list[str]:
     """Attribute names for ``order`` (n² coefficients) and 1 or 3 channels, in packing order."""
-    per_channel = -(-order * order // 4)
+    per_channel = attribute_count(order)
     return [f"{prefix}{k}" for prefix in _CHANNEL_PREFIX[channels] for k in range(per_channel)]
 
 
@@ -55,7 +62,7 @@ def _owned_attribute_names(mesh) -> list[str]:
     meta = mesh.get(META_KEY)
     if meta is not None and hasattr(meta, "get"):
         names.update(str(n) for n in (meta.get("attributes") or ()))
-    names.update(a.name for a in mesh.attributes if _OWNED.match(a.name))
+    names.update(a.name for a in mesh.attributes if TRANSFER_NAME.match(a.name))
     return sorted(n for n in names
                   if getattr(mesh.attributes.get(n), "data_type", None) == "FLOAT_COLOR")
 
@@ -75,11 +82,11 @@ class _ColorSelection:
     def __exit__(self, *exc):
         attrs = self.mesh.attributes
         for field, name in (("active_color_name", self.active), ("default_color_name", self.default)):
-            if name and attrs.get(name) is not None and not _OWNED.match(name):
+            if name and attrs.get(name) is not None and not TRANSFER_NAME.match(name):
                 setattr(attrs, field, name)
             else:
                 setattr(attrs, field, next(
-                    (a.name for a in self.mesh.color_attributes if not _OWNED.match(a.name)), ""))
+                    (a.name for a in self.mesh.color_attributes if not TRANSFER_NAME.match(a.name)), ""))
         return False
 
 

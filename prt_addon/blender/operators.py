@@ -29,6 +29,8 @@ import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from mathutils import Vector
 
+from . import scene_data
+
 SCOPE_ITEMS = (
     ("SELECTED", "Selected", "The selected mesh objects"),
     ("VISIBLE", "All Visible", "Every visible mesh object in the view layer not excluded from the bake"),
@@ -49,8 +51,6 @@ _PASS_THROUGH = {
     "TIMER0", "TIMER1", "TIMER2", "TIMER_JOBS", "TIMER_AUTOSAVE", "TIMER_REPORT", "TIMERREGION",
 }  # other timers' events go on to their owners
 
-_NOT_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
-
 ACTIVE_JOB = None  # the BakeJob of the running modal bake, read by the panel; None when idle
 
 
@@ -70,8 +70,10 @@ def bake_targets(context, scope: str):
         candidates = [ob for ob in view_layer.objects if ob.visible_get(view_layer=view_layer)]
         candidates = [ob for ob in candidates if not _excluded(ob)]
     meshes = [ob for ob in candidates if ob.type == "MESH"]
-    quiet = _NOT_GEOMETRY if scope == "VISIBLE" else set()  # nobody expects lights to be baked
-    ignored = [ob.name for ob in candidates if ob.type != "MESH" and ob.type not in quiet]
+    # Selected: every non-mesh is named. All Visible: only the other geometry (it casts shadows
+    # but cannot store a bake); nobody expects lights or cameras to be baked.
+    ignored = [ob.name for ob in candidates if ob.type != "MESH"
+               and (scope == "SELECTED" or ob.type in scene_data.GEOMETRY_TYPES)]
     return meshes, ignored
 
 

@@ -34,8 +34,8 @@ import numpy as np
 from ..core import lights as core_lights
 from ..core import sh, shading
 from . import layout, scene_lights
+from .settings import EEVEE_MAX_ATTRIBUTES
 
-EEVEE_MAX_ATTRIBUTES = 14
 GROUP_PREFIX = "PRT Shade"
 GROUP_NODE = "PRT Preview"
 EMISSION_NODE = "PRT Emission"
@@ -464,7 +464,7 @@ def _upstream_attributes(socket) -> set:
 
 def attribute_budget(order, channels, albedo_socket) -> tuple[int, int]:
     """(attributes the preview reads, EEVEE's limit) for a transfer and an albedo branch."""
-    n = channels * -(-order * order // 4) + len(_upstream_attributes(albedo_socket))
+    n = layout.attribute_count(order, channels) + len(_upstream_attributes(albedo_socket))
     return n, EEVEE_MAX_ATTRIBUTES
 
 

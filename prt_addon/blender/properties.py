@@ -3,7 +3,7 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
-MAX_ORDER = 32  # the SH core is exact to at least this order
+from .settings import BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES
 
 
 def _preview_update(self, context):
@@ -27,7 +27,7 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
             "sharper shadows but cost more storage and per-frame work. Order 4 (16 coefficients) "
             "fits EEVEE's attribute limit with room to spare"
         ),
-        default=4,
+        default=BAKE_DEFAULTS["order"],
         min=1,
         max=MAX_ORDER,
     )
@@ -37,9 +37,9 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
             "Rays per receiving vertex for shadowed and interreflected transfer. Noise falls "
             "as 1/sqrt(samples); bake time grows linearly"
         ),
-        default=256,
+        default=BAKE_DEFAULTS["samples"],
         min=1,
-        max=1 << 16,
+        max=MAX_SAMPLES,
     )
     transfer: EnumProperty(
         name="Transfer",
@@ -49,14 +49,14 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
             ("SHADOWED", "Shadowed", "Soft shadows from every visible mesh, by ray casts"),
             ("INTERREFLECTED", "Interreflected", "Shadows plus diffuse bounce light between surfaces"),
         ),
-        default="SHADOWED",
+        default=BAKE_DEFAULTS["transfer"],
     )
     bounces: IntProperty(
         name="Bounces",
         description="Diffuse bounces for interreflected transfer (stops early when a bounce adds almost nothing)",
-        default=2,
+        default=BAKE_DEFAULTS["bounces"],
         min=1,
-        max=16,
+        max=MAX_BOUNCES,
     )
     light_model: EnumProperty(
         name="Light Model",
@@ -95,7 +95,7 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
     seed: IntProperty(
         name="Seed",
         description="Random seed of the ray directions; the same seed gives a bit-identical bake",
-        default=0,
+        default=BAKE_DEFAULTS["seed"],
         min=0,
     )
     preview: BoolProperty(

@@ -28,15 +28,17 @@ only after geometry changed (see ``note_updates``).
 from __future__ import annotations
 
 import math
-import re
 import time
 from dataclasses import dataclass
 
+import bpy
 import numpy as np
 from mathutils import Vector
 
-EEVEE_MAX_ATTRIBUTES = 14  # measured here: a material reading a 15th geometry attribute fails
-COEFFS_PER_ATTRIBUTE = 4  # FLOAT_COLOR: r, g, b, a
+from ..core import lights as core_lights
+from ..core.sampling import fibonacci_sphere
+from . import layout, preview, scene_data, settings
+
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
 MAX_SUGGESTED_LEVELS = 6
@@ -44,8 +46,6 @@ CACHE_SECONDS = 0.5
 ENCLOSURE_RAYS = 64  # directions tested from a light inside the occluders' joint bounds
 ENCLOSED_FRACTION = 0.9  # a light whose directions hit geometry this often is enclosed
 SUBDIVISION_NAME = "PRT Subdivision"
-_TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")  # layout v1 attribute names
-_NON_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,6 @@ class PRTWarning:
 def _view_layer(scene, view_layer):
     if view_layer is not None:
         return view_layer
-    import bpy
-
     if bpy.context.scene == scene and bpy.context.view_layer is not None:
         return bpy.context.view_layer
     return scene.view_layers[0]
@@ -106,8 +104,6 @@ def staleness(ob, meta, depsgraph, occluders_now=None) -> str:
     ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance) with
     the same hashes now. ``occluders_now`` is the current occluder hash, computed once per scene.
     """
-    from . import scene_data
-
     stored_matrix = meta.get("matrix_hash")
     if stored_matrix is not None and stored_matrix != scene_data.matrix_hash(ob.matrix_world):
         return "it moved"
@@ -128,8 +124,6 @@ def staleness(ob, meta, depsgraph, occluders_now=None) -> str:
 
 
 def stale_warnings(meshes, depsgraph):
-    from . import layout, scene_data
-
     out = []
     occluders_now = None
     for ob in meshes:
@@ -211,8 +205,6 @@ def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
     the modifier (``SUBDIVISION_NAME``, Simple: the shape does not change) is added first in the
     stack and applied at once. Returns (vertices before, vertices after).
     """
-    import bpy
-
     before = len(ob.data.vertices)
     modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
     modifier.subdivision_type = "SIMPLE"
@@ -228,16 +220,7 @@ def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
 # --- lights ----------------------------------------------------------------------------------
 
 
-def _sphere_directions(count: int) -> np.ndarray:
-    """``count`` unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
-    i = np.arange(count) + 0.5
-    z = 1.0 - 2.0 * i / count
-    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-_DIRECTIONS = _sphere_directions(ENCLOSURE_RAYS)
+_DIRECTIONS = fibonacci_sphere(ENCLOSURE_RAYS)
 _PASS_LIMIT = 8
 _enclosure_cache: dict = {}  # (scene, light name, position, geometry generation) → (fraction, names)
 
@@ -307,9 +290,7 @@ def soft_falloff_modelled() -> frozenset:
     Both, when ``core.lights.SphereLight`` carries ``soft_falloff`` (Soft Falloff on is modelled
     as a disk facing the receiver, off as a sphere: see ``scene_lights``); otherwise off only.
     """
-    from ..core import lights
-
-    fields = getattr(lights.SphereLight, "__dataclass_fields__", {})
+    fields = getattr(core_lights.SphereLight, "__dataclass_fields__", {})
     return frozenset({False, True}) if "soft_falloff" in fields else frozenset({False})
 
 
@@ -349,8 +330,6 @@ _SETTINGS = (("order", "order"), ("transfer", "transfer"), ("samples", "samples"
 
 def settings_warnings(scene, meshes):
     """Baked objects whose bake used other settings than the panel shows now (one line each)."""
-    from . import layout
-
     prt = scene.prt
     out = []
     for ob in meshes:
@@ -374,33 +353,25 @@ def settings_warnings(scene, meshes):
 # --- EEVEE attribute limit -------------------------------------------------------------------
 
 
-def transfer_attribute_count(order: int, channels: int = 1) -> int:
-    return channels * -(-order * order // COEFFS_PER_ATTRIBUTE)
-
-
 def max_order_fitting(other_attributes: int, channels: int = 1) -> int:
     """Highest order whose transfer fits EEVEE beside ``other_attributes`` attributes (0 if none)."""
-    free = EEVEE_MAX_ATTRIBUTES - other_attributes
-    slots = (free // channels) * COEFFS_PER_ATTRIBUTE
+    free = settings.EEVEE_MAX_ATTRIBUTES - other_attributes
+    slots = (free // channels) * layout.COEFFS_PER_ATTRIBUTE
     return int(math.isqrt(max(slots, 0)))
 
 
 def _other_attributes(mesh) -> int:
     """UV maps and colour attributes that are not PRT transfer (they count against the limit)."""
-    from . import layout, preview
-
     ours = set()
     if layout.has_transfer(mesh):
         meta = mesh[layout.META_KEY]
         ours = {str(n) for n in (meta.get("attributes") or ())}
     ours.add(preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
-    colours = [a for a in mesh.color_attributes if a.name not in ours and not _TRANSFER_NAME.match(a.name)]
+    colours = [a for a in mesh.color_attributes if a.name not in ours and not layout.TRANSFER_NAME.match(a.name)]
     return len(mesh.uv_layers) + len(colours)
 
 
 def eevee_limit_warnings(scene, meshes):
-    from . import layout
-
     out = []
     for ob in meshes:
         mesh = ob.data
@@ -410,13 +381,13 @@ def eevee_limit_warnings(scene, meshes):
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
         other = _other_attributes(mesh)
-        needed = transfer_attribute_count(order, channels) + other
-        if needed > EEVEE_MAX_ATTRIBUTES:
+        needed = layout.attribute_count(order, channels) + other
+        if needed > settings.EEVEE_MAX_ATTRIBUTES:
             fit = max_order_fitting(other, channels)
             out.append(PRTWarning(
                 "EEVEE_LIMIT",
                 f"'{ob.name}' at order {order} needs {needed} attributes ({other} UV/colour) but EEVEE "
-                f"reads at most {EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
+                f"reads at most {settings.EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
                 f"slower CPU path (order ≤ {fit} fits).",
                 ob.name))
     return out
@@ -429,7 +400,7 @@ def _groups(scene, view_layer):
     layer = _view_layer(scene, view_layer)
     objects = visible_objects(scene, layer)
     meshes = [ob for ob in objects if ob.type == "MESH"]
-    occluders = [ob for ob in objects if ob.type not in _NON_GEOMETRY]
+    occluders = [ob for ob in objects if ob.type in scene_data.GEOMETRY_TYPES]
     lights = [ob for ob in objects if ob.type == "LIGHT"]
     receivers = [ob for ob in meshes if not (getattr(ob, "prt", None) and ob.prt.exclude)]
     return layer, meshes, occluders, lights, receivers
@@ -443,8 +414,6 @@ def _geometry_warnings(meshes, occluders, receivers, depsgraph):
 
 def instanced_warnings(depsgraph):
     """Baked meshes that collection instances display at another placement than the baked one."""
-    from . import layout, scene_data
-
     if depsgraph is None:
         return []
     counts: dict = {}
@@ -500,8 +469,6 @@ _geometry: dict = {}  # scene name → (time, structure key, geometry warnings)
 
 
 def _structure_key(meshes, occluders, receivers, scene):
-    from . import layout
-
     bakes = []
     for ob in meshes:
         meta = ob.data.get(layout.META_KEY) if layout.has_transfer(ob.data) else None
@@ -540,12 +507,10 @@ _GEOMETRY_IDS = ("Mesh", "Curve", "TextCurve", "MetaBall", "Collection", "Scene"
 
 def note_updates(depsgraph) -> None:
     """Mark the geometry checks due if ``depsgraph``'s updates moved or changed any geometry."""
-    import bpy
-
     for update in depsgraph.updates:
         block = update.id
         if isinstance(block, bpy.types.Object):
-            shows_geometry = block.type not in _NON_GEOMETRY or block.instance_type == "COLLECTION"
+            shows_geometry = block.type in scene_data.GEOMETRY_TYPES or block.instance_type == "COLLECTION"
             if shows_geometry and (update.is_updated_transform or update.is_updated_geometry):
                 _state["dirty"] = True
                 return

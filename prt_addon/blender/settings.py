@@ -1,0 +1,35 @@
+"""What ``scene.prt``'s settings may be and are by default, and how the preview reads them.
+
+One home for the facts that ``properties`` (the panel), ``bake`` (validation) and
+``scripts/bake.py`` (the command line) share. No ``bpy`` here.
+"""
+
+from __future__ import annotations
+
+from ..core.transfer import KINDS as TRANSFER_KINDS
+
+MAX_ORDER = 32  # the SH core is exact to at least this order
+MAX_SAMPLES = 1 << 16
+MAX_BOUNCES = 16
+#: The bake settings and their defaults, in the order the CLI and the report list them.
+BAKE_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0}
+#: Geometry attributes one EEVEE material can read: a material reading a 15th fails to compile
+#: (measured; docs/shading.md).
+EEVEE_MAX_ATTRIBUTES = 14
+
+__all__ = ["TRANSFER_KINDS", "MAX_ORDER", "MAX_SAMPLES", "MAX_BOUNCES", "BAKE_DEFAULTS",
+           "EEVEE_MAX_ATTRIBUTES", "light_model_and_window", "cpu_for_all"]
+
+
+def light_model_and_window(scene) -> tuple[str, str]:
+    """(``scene.prt.light_model``, ``scene.prt.window`` in lower case); LOCAL/none without settings."""
+    prt = getattr(scene, "prt", None)
+    model = str(getattr(prt, "light_model", "LOCAL")) if prt is not None else "LOCAL"
+    window = str(getattr(prt, "window", "NONE")).lower() if prt is not None else "none"
+    return model, window
+
+
+def cpu_for_all(scene) -> bool:
+    """True when ``scene.prt.cpu_preview`` asks for a live CPU preview of every baked object."""
+    prt = getattr(scene, "prt", None)
+    return bool(getattr(prt, "cpu_preview", False))
