@@ -215,15 +215,15 @@ def test_cli_bakes_a_generated_file_with_attributes_preview_and_a_consistent_sum
     assert set(bakes) == {"Floor", "Sphere"}
     import bpy
 
-    from prt_addon.blender import preview
+    from prt_addon.blender import node_group, records
 
     for name, (transfer, meta) in bakes.items():
         assert transfer.shape == (len(bpy.data.objects[name].data.vertices), 9)
         assert (meta["order"], meta["samples"], meta["transfer"]) == (3, 16, "SHADOWED")
         assert np.all(np.isfinite(transfer)) and np.any(transfer != 0)
         ob = bpy.data.objects[name]
-        assert preview.RECORD_KEY in ob.keys()  # preview materials are in place
-        assert any(n.name == preview.GROUP_NODE for n in ob.active_material.node_tree.nodes)
+        assert records.RECORD_KEY in ob.keys()  # preview materials are in place
+        assert any(n.name == node_group.GROUP_NODE for n in ob.active_material.node_tree.nodes)
     import prt_addon
 
     prt_addon.register()

@@ -14,6 +14,7 @@ import pytest
 
 from prt_addon.core import sh
 from tests.test_preview import bake, cycles, grid, point, world
+from prt_addon.blender import cpu_preview
 
 
 def diffuse(ob, rgb=(0.8, 0.8, 0.8)):
@@ -71,7 +72,7 @@ def test_units_match_cycles(addon, light):
     else:
         world(bpy, scene, (0.3, 0.5, 0.7), 1.5)
     ref = direct_diffuse(scene, ob)
-    cpu = preview.cpu_shade(scene, ob)
+    cpu = cpu_preview.cpu_shade(scene, ob)
     err = float(np.sqrt(np.mean(((cpu - ref) / ref) ** 2)))
     print(f"{light}: per-vertex relative RMS vs Cycles {100 * err:.2f} %")
     assert err < 0.02
@@ -100,7 +101,7 @@ def test_shadowed_order6_agrees_with_cycles_and_local_beats_distant(addon):
     errs = {}
     for model in ("LOCAL", "DISTANT"):
         scene.prt.light_model = model
-        errs[model] = rel_rms(preview.cpu_shade(scene, floor), ref)
+        errs[model] = rel_rms(cpu_preview.cpu_shade(scene, floor), ref)
     print(f"order 6 relative RMS vs Cycles DIFFUSE: LOCAL {100 * errs['LOCAL']:.1f} %, "
           f"DISTANT {100 * errs['DISTANT']:.1f} %")
     # Measured here: LOCAL 10.0 %, DISTANT 74 % (the floor's centre is a poor stand-in for a
@@ -113,7 +114,7 @@ def test_shadowed_order6_agrees_with_cycles_and_local_beats_distant(addon):
     scene.prt.preview = True
     bpy.context.view_layer.update()
     emit = bake(bpy, floor)
-    assert rel_rms(emit, preview.cpu_shade(scene, floor)) < 1e-3
+    assert rel_rms(emit, cpu_preview.cpu_shade(scene, floor)) < 1e-3
 
 
 @pytest.mark.slow
@@ -148,7 +149,7 @@ def test_environment_texture_with_mapping_rotation_matches_cycles(addon):
     nt.links.new(mapping.outputs["Vector"], env.inputs["Vector"])
     nt.links.new(env.outputs["Color"], nt.nodes["Background"].inputs["Color"])
     for ob in (floor, ball):
-        err = rel_rms(preview.cpu_shade(scene, ob), direct_diffuse(scene, ob))
+        err = rel_rms(cpu_preview.cpu_shade(scene, ob), direct_diffuse(scene, ob))
         print(f"{ob.name}: environment relative RMS vs Cycles {100 * err:.2f} %")
         # Measured 0.7 % (floor) and 1.2 % (sphere; 64-sample noise of an image World); with the
         # Mapping rotation applied the wrong way round the same check gives 27 % and 43 %.

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from tests.test_preview import bake, point, preview_scene, rel_err
+from prt_addon.blender import cpu_preview, node_group
 
 NAMES = ("depsgraph_update_post", "frame_change_post", "load_post", "undo_post", "redo_post")
 
@@ -70,13 +71,13 @@ def test_reentrant_call_is_dropped(addon, monkeypatch):
     scene.prt.preview = True
     bpy.context.view_layer.update()
     inner = []
-    real = preview.write_distant
+    real = cpu_preview.write_distant
 
     def nested(*a, **k):
         inner.append(handlers.sync(scene))
         return real(*a, **k)
 
-    monkeypatch.setattr(preview, "write_distant", nested)
+    monkeypatch.setattr(cpu_preview, "write_distant", nested)
     next(o for o in scene.objects if o.type == "LIGHT").location.x += 1.0
     assert "writes" in update()
     assert inner == ["off"]  # the nested call returned at once
@@ -95,20 +96,20 @@ def test_adding_hiding_deleting_lights_updates_shading(addon):
     bpy.context.view_layer.update()
     two = bake(bpy, ob)
     assert np.all(two >= one - 1e-6) and (two - one).max() > 0.05
-    assert preview.group_name(3, 1, 2) in bpy.data.node_groups
+    assert node_group.group_name(3, 1, 2) in bpy.data.node_groups
     second.hide_render = True
     bpy.context.view_layer.update()
     np.testing.assert_allclose(bake(bpy, ob), one, rtol=1e-5, atol=1e-7)
     bpy.data.objects.remove(lamp)
     second.hide_render = False
     bpy.context.view_layer.update()
-    cpu = preview.cpu_shade(scene, ob)
+    cpu = cpu_preview.cpu_shade(scene, ob)
     assert rel_err(bake(bpy, ob), cpu).max() < 5e-3  # inset bake points, see test_preview
     bpy.data.objects.remove(second)
     bpy.context.view_layer.update()
     assert not np.any(bake(bpy, ob))  # no lights, black World: black
-    assert [g.name for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)] == \
-        [preview.group_name(3, 1, 0)]
+    assert [g.name for g in bpy.data.node_groups if g.name.startswith(node_group.GROUP_PREFIX)] == \
+        [node_group.group_name(3, 1, 0)]
 
 
 def test_deleting_a_baked_object_while_live(addon):
@@ -123,7 +124,7 @@ def test_deleting_a_baked_object_while_live(addon):
     assert handlers.sync(scene) in ("skip", "rebuild")
     preview.set_enabled(scene, False)
     assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
-    assert not [g for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
+    assert not [g for g in bpy.data.node_groups if g.name.startswith(node_group.GROUP_PREFIX)]
 
 
 def test_undo_and_load_forget_the_cache(addon):
@@ -165,7 +166,7 @@ def test_save_reload_with_and_without_addon(empty_scene, tmp_path, model):
         bpy.context.view_layer.update()
         moved = bake(bpy, ob)
         assert np.abs(moved - saved).max() > 0.1 * saved.max()
-        assert rel_err(moved, preview.cpu_shade(scene, ob)).max() < 5e-3  # inset, see test_preview
+        assert rel_err(moved, cpu_preview.cpu_shade(scene, ob)).max() < 5e-3  # inset, see test_preview
     finally:
         prt_addon.unregister()
 
@@ -188,7 +189,7 @@ def test_hiding_a_light_in_the_viewport_removes_it(addon):
     lamp.hide_set(True)  # the eye icon (view-layer visibility)
     bpy.context.view_layer.update()
     assert not np.any(bake(bpy, ob))
-    assert preview.group_name(3, 1, 0) in bpy.data.node_groups
+    assert node_group.group_name(3, 1, 0) in bpy.data.node_groups
     lamp.hide_set(False)
     lamp.hide_viewport = True  # disabled in viewports (monitor icon)
     bpy.context.view_layer.update()
@@ -208,15 +209,15 @@ def test_live_cpu_preview_for_every_object(addon):
     bpy.context.view_layer.update()
 
     def stored():
-        a = ob.data.attributes[preview.CPU_ATTRIBUTE]
+        a = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
         v = np.empty(len(a.data) * 4, dtype=np.float32)
         a.data.foreach_get("color", v)
         return v.reshape(-1, 4)[:, :3]
 
-    np.testing.assert_allclose(stored(), preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(stored(), cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
     lamp.location = (1.0, -1.0, 0.8)
     bpy.context.view_layer.update()
-    np.testing.assert_allclose(stored(), preview.cpu_shade(scene, ob), rtol=1e-6)
-    assert ob.material_slots[0].material.node_tree.nodes.get(preview.GROUP_NODE) is not None  # GPU too
+    np.testing.assert_allclose(stored(), cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
+    assert ob.material_slots[0].material.node_tree.nodes.get(node_group.GROUP_NODE) is not None  # GPU too
     scene.prt.cpu_preview = False  # its update syncs the preview
-    assert preview.CPU_ATTRIBUTE not in ob.data.attributes
+    assert cpu_preview.CPU_ATTRIBUTE not in ob.data.attributes

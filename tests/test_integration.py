@@ -3,7 +3,7 @@
 import bpy
 import numpy as np
 
-from prt_addon.blender import bake, layout, preview
+from prt_addon.blender import bake, cpu_preview, layout, preview
 
 
 def _red_corner(scene):
@@ -58,6 +58,6 @@ def test_light_model_window_and_cpu_preview_settings_update_the_preview(addon):
     scene.prt.window = "HANNING"
     assert groups() != distant and any("hanning" in name.lower() for name in groups())
     scene.prt.cpu_preview = True
-    assert preview.CPU_ATTRIBUTE in floor.data.attributes
+    assert cpu_preview.CPU_ATTRIBUTE in floor.data.attributes
     scene.prt.cpu_preview = False
-    assert preview.CPU_ATTRIBUTE not in floor.data.attributes
+    assert cpu_preview.CPU_ATTRIBUTE not in floor.data.attributes

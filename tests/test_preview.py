@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from prt_addon.core import sh, shading
+from prt_addon.blender import cpu_preview, materials, node_group, records, warnings
 
 
 
@@ -170,9 +171,9 @@ def reference(bpy, scene, ob, field, pb):
 
     ls = scene_lights.collect(scene, int(ob.data["prt"]["order"]))
     model = scene.prt.light_model
-    return shading.shade(field(pb), preview.element_albedo(ob, "POINT"), positions=pb,
+    return shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb,
                          spheres=ls.spheres if model == "LOCAL" else (),
-                         distant=preview.object_distant(ls, ob, model))
+                         distant=cpu_preview.object_distant(ls, ob, model))
 
 
 # --------------------------------------------------------------------------- node maths = numpy maths
@@ -203,7 +204,7 @@ def test_emit_bake_equals_numpy(addon, order, model, n_lights):
     print(f"order {order} {model} {n_lights} light(s): max relative error {err.max():.2e}")
     assert err.max() < 2e-5, f"max relative error {err.max():.2e}"
     # Against the per-vertex CPU preview the inset bake points alone move values by a few 1e-3
-    cpu = preview.cpu_shade(scene, ob)
+    cpu = cpu_preview.cpu_shade(scene, ob)
     # (inset ~1.5e-4 of the spacing times the shading gradient).
     assert rel_err(got, cpu).max() < 5e-3
 
@@ -308,14 +309,14 @@ def test_toggle_restores_materials_exactly_and_never_duplicates(addon):
         scene.prt.preview = True
         preview.refresh(scene)
         bpy.context.view_layer.update()
-        groups = [g for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
+        groups = [g for g in bpy.data.node_groups if g.name.startswith(node_group.GROUP_PREFIX)]
         assert len(groups) == 1
         for o in (ob, twin, bare):
             mats = [s.material for s in o.material_slots]
             assert all(m is not None and preview.MATERIAL_KEY in m.keys() for m in mats)
             for m in mats:
                 names = [n.name for n in m.node_tree.nodes]
-                assert names.count(preview.GROUP_NODE) == 1 and names.count(preview.EMISSION_NODE) == 1
+                assert names.count(node_group.GROUP_NODE) == 1 and names.count(preview.EMISSION_NODE) == 1
         previews = [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
         assert len(previews) == 3
         scene.prt.preview = False
@@ -333,9 +334,9 @@ def test_rebake_with_another_order_switches_group(addon):
     bpy.context.view_layer.update()
     write_affine(ob, 5, seed=3)
     handlers.sync(scene)
-    groups = [g.name for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
-    assert groups == [preview.group_name(5, 1, 1)]
-    node = ob.material_slots[0].material.node_tree.nodes[preview.GROUP_NODE]
+    groups = [g.name for g in bpy.data.node_groups if g.name.startswith(node_group.GROUP_PREFIX)]
+    assert groups == [node_group.group_name(5, 1, 1)]
+    node = ob.material_slots[0].material.node_tree.nodes[node_group.GROUP_NODE]
     assert node.node_tree.name == groups[0]
 
 
@@ -363,7 +364,7 @@ def test_albedo_follows_base_color_link(addon):
 def preview_albedo(ob):
     from prt_addon.blender import preview
 
-    return preview.element_albedo(ob, "POINT")
+    return materials.element_albedo(ob, "POINT")
 
 
 def test_eevee_limit_falls_back_to_cpu_with_message(addon):
@@ -375,20 +376,20 @@ def test_eevee_limit_falls_back_to_cpu_with_message(addon):
     ob, field, _ = preview_scene(bpy, scene, 8, "LOCAL", 1, subdiv=6)  # 64 coefficients: 16 attributes
     msgs = preview.set_enabled(scene, True)
     assert any("'Floor'" in m and "order 8" in m and "CPU" in m for m in msgs), msgs
-    assert preview.messages["Floor"] == next(m for m in msgs if "'Floor'" in m)
+    assert records.messages["Floor"] == next(m for m in msgs if "'Floor'" in m)
     scene.prt.preview = True  # the property turns the handlers' live updates on
     mat = ob.material_slots[0].material
-    assert mat.node_tree.nodes.get(preview.GROUP_NODE) is None
-    attr = ob.data.attributes[preview.CPU_ATTRIBUTE]
+    assert mat.node_tree.nodes.get(node_group.GROUP_NODE) is None
+    attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
     vals = np.empty(len(attr.data) * 4, dtype=np.float32)
     attr.data.foreach_get("color", vals)
-    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
     # The CPU path follows a moved light through the handler.
     lamp = next(o for o in scene.objects if o.type == "LIGHT")
     lamp.location = (-1.0, -1.0, 1.0)
     bpy.context.view_layer.update()
     attr.data.foreach_get("color", vals)
-    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
     # Order 7 (13 attributes) fits — until the albedo branch reads two UV-mapped images.
     scene.prt.preview = False
     write_affine(ob, 7)
@@ -432,7 +433,7 @@ def test_extreme_lights_give_finite_node_output(addon):
         lamp.data.color = case.get("color", (1, 1, 1))
         bpy.context.view_layer.update()
         got = bake(bpy, ob)
-        cpu = preview.cpu_shade(scene, ob)
+        cpu = cpu_preview.cpu_shade(scene, ob)
         assert np.all(np.isfinite(got)) and np.all(got >= 0), case
         assert np.all(np.isfinite(cpu.astype(np.float32))), case
         if case["power"] == 0.0 or case.get("color") == (0, 0, 0):
@@ -445,7 +446,7 @@ def test_extreme_lights_give_finite_node_output(addon):
     got = bake(bpy, ob)
     e = 1e6 / (4 * math.pi * 1e12)
     t = field(vertex_positions(ob))
-    expect = np.maximum(t @ (e * sh.eval_basis([0, 0, 1.0], 6)), 0)[:, None] * preview.element_albedo(ob, "POINT")
+    expect = np.maximum(t @ (e * sh.eval_basis([0, 0, 1.0], 6)), 0)[:, None] * materials.element_albedo(ob, "POINT")
     assert rel_err(got, expect).max() < 2e-3  # 2e-3: the inset bake points (module docstring)
 
 
@@ -456,7 +457,7 @@ def test_band_limit_report(addon):
 
     scene = addon
     preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=4, sun=True)
-    rows = preview.band_limit_report(scene)
+    rows = warnings.band_limit_report(scene)
     assert {r["light"] for r in rows} == {o.name for o in scene.objects if o.type == "LIGHT"}
     for r in rows:
         assert 0.0 <= r["energy_share"] <= 1.0 and r["negative_lobe"] <= 0.0
@@ -499,8 +500,8 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
     x, y = np.meshgrid(c, c)
     p = np.column_stack([x.ravel(), y.ravel(), np.zeros(res * res)])
     ls = scene_lights.collect(scene, 4)
-    ref = shading.shade(field(p), preview.element_albedo(ob, "POINT")[0], positions=p, spheres=ls.spheres,
-                        distant=preview.object_distant(ls, ob, "LOCAL")).reshape(res, res, 3)
+    ref = shading.shade(field(p), materials.element_albedo(ob, "POINT")[0], positions=p, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL")).reshape(res, res, 3)
     inner = slice(2, res - 2)  # away from the frame edge
     err = rel_err(px[inner, inner], ref[inner, inner])
     # Measured: max 9.4e-4, median 3.5e-4 — EEVEE's render buffers are half floats
@@ -526,15 +527,15 @@ def test_coloured_transfer_and_window_in_nodes(addon, order, window):
     pb = bake_positions(bpy, ob)
     scene.prt.preview = True
     bpy.context.view_layer.update()
-    assert preview.group_name(order, 3, 2, window) in bpy.data.node_groups
+    assert node_group.group_name(order, 3, 2, window) in bpy.data.node_groups
     got = bake(bpy, ob)
     from prt_addon.blender import scene_lights
 
     ls = scene_lights.collect(scene, order)
     tc = np.stack([f(pb) * (0.6 + 0.2 * k) for k, f in enumerate(fields)], axis=1)
     win = None if window == "none" else window
-    ref = shading.shade(tc, preview.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
-                        distant=preview.object_distant(ls, ob, "LOCAL", window), window=win)
+    ref = shading.shade(tc, materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL", window), window=win)
     assert rel_err(got, ref).max() < 1e-4  # as test_emit_bake_equals_numpy
 
 
@@ -549,7 +550,7 @@ def test_spot_and_area_lights_are_named_and_left_out(addon):
     bpy.context.active_object.name = "Cone"
     msgs = preview.set_enabled(scene, True)
     assert any("Spot light 'Cone'" in m and "left out" in m for m in msgs), msgs
-    assert preview.group_name(3, 1, 1) in bpy.data.node_groups  # the Spot takes no slot
+    assert node_group.group_name(3, 1, 1) in bpy.data.node_groups  # the Spot takes no slot
 
 
 def test_original_material_lookup(addon):
@@ -562,8 +563,8 @@ def test_original_material_lookup(addon):
     paint = ob.data.materials[0]
     scene.prt.preview = True
     shown = ob.material_slots[0].material
-    assert shown is not paint and preview.original_material(shown) is paint
-    assert preview.original_material(paint) is paint
+    assert shown is not paint and materials.original_material(shown) is paint
+    assert materials.original_material(paint) is paint
 
 
 @pytest.mark.slow
@@ -607,9 +608,9 @@ def test_animation_render_has_right_values_per_frame(addon, tmp_path, model):
         px = np.array(img.pixels[:], dtype=np.float32).reshape(res, res, 4)[..., :3]
         scene.frame_set(frame)
         ls = scene_lights.collect(scene, 3)
-        ref = shading.shade(field(p), preview.element_albedo(ob, "POINT")[0], positions=p,
+        ref = shading.shade(field(p), materials.element_albedo(ob, "POINT")[0], positions=p,
                             spheres=ls.spheres if model == "LOCAL" else (),
-                            distant=preview.object_distant(ls, ob, model)).reshape(res, res, 3)
+                            distant=cpu_preview.object_distant(ls, ob, model)).reshape(res, res, 3)
         # Measured ≤ 2.5e-6 (float32); with stale lights (the bug this guards) the error is > 1.
         assert rel_err(px[2:-2, 2:-2], ref[2:-2, 2:-2]).max() < 1e-4, frame
         frames.append(px)
@@ -645,7 +646,7 @@ def test_corner_domain_transfer_flat_cube(addon):
     bpy.ops.object.bake(type="EMIT")
     got = np.empty(len(me.loops) * 4, dtype=np.float32)
     target.data.foreach_get("color", got)
-    cpu = preview.cpu_shade(scene, ob)
+    cpu = cpu_preview.cpu_shade(scene, ob)
     assert cpu.shape == (24, 3)
     # Measured 1.6e-4 (the inset bake points, module docstring).
     assert rel_err(got.reshape(-1, 4)[:, :3], cpu).max() < 2e-3

@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 import pytest
 
-from prt_addon.blender import bake, layout
+from prt_addon.blender import bake, cpu_preview, layout, node_group
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.bake import PRTBakeError
 from prt_addon.core import lights, sh, shading
@@ -318,7 +318,7 @@ def test_undo_and_redo_of_a_preview_toggle(addon):
     assert scene.prt.preview and preview.is_enabled(scene)
     assert {n: _materials(bpy.data.objects[n]) for n in user} == live
     ball = bpy.data.objects["Ball"]
-    assert np.all(np.isfinite(preview.cpu_shade(scene, ball))) and preview.cpu_shade(scene, ball).max() > 0
+    assert np.all(np.isfinite(cpu_preview.cpu_shade(scene, ball))) and cpu_preview.cpu_shade(scene, ball).max() > 0
 
 
 def test_clear_with_the_preview_on_then_undo_and_redo(addon):
@@ -383,7 +383,7 @@ def test_a_file_baked_with_another_layout_version_is_refused_with_a_message(addo
     bpy.context.view_layer.update()
     assert _materials(ball) == user
     assert preview.is_enabled(scene) and _materials(floor) != ["FloorPaint"]
-    assert np.all(np.isfinite(preview.cpu_shade(scene, floor)))
+    assert np.all(np.isfinite(cpu_preview.cpu_shade(scene, floor)))
     with pytest.raises(layout.LayoutError, match=f"Mesh 'Ball' was baked with attribute layout version {version}"):
         layout.read_transfer(ball.data)
     messages = [w.message for w in warnings.collect(scene)]
@@ -723,7 +723,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     assert any("'Plane'" in m and "CPU" in m for m in messages) == (order == 32), messages
     scene.prt.preview = True
     bpy.context.view_layer.update()
-    shaded = preview.cpu_shade(scene, plane)
+    shaded = cpu_preview.cpu_shade(scene, plane)
     assert np.all(np.isfinite(shaded)) and np.all(shaded >= 0.0)
     p = np.array([v.co for v in plane.data.vertices], dtype=np.float64)
     to_light = np.array(lamp.location) - p
@@ -736,7 +736,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     if order == 32:
         rel = np.abs(shaded[:, 0] - exact) / exact
         assert rel.max() < 2e-4  # measured 4.4e-5
-        attr = plane.data.attributes[preview.CPU_ATTRIBUTE]
+        attr = plane.data.attributes[cpu_preview.CPU_ATTRIBUTE]
         vals = np.empty(len(attr.data) * 4, dtype=np.float32)
         attr.data.foreach_get("color", vals)
         np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], shaded, rtol=1e-6)
@@ -745,7 +745,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
 def _cpu_attribute(ob):
     from prt_addon.blender import preview
 
-    attr = ob.data.attributes[preview.CPU_ATTRIBUTE]
+    attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
     vals = np.empty(len(attr.data) * 4, dtype=np.float32)
     attr.data.foreach_get("color", vals)
     return vals.reshape(-1, 4)[:, :3]
@@ -768,11 +768,11 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     scene.prt.preview = True
     bpy.context.view_layer.update()
     lit = _cpu_attribute(floor)
-    assert lit.max() > 0.0 and np.allclose(lit, preview.cpu_shade(scene, floor), rtol=1e-6)
+    assert lit.max() > 0.0 and np.allclose(lit, cpu_preview.cpu_shade(scene, floor), rtol=1e-6)
     bpy.data.objects.remove(bpy.data.objects["Point"])
     bpy.context.view_layer.update()
     assert not np.any(_cpu_attribute(floor)) and not np.any(_cpu_attribute(ball))
-    node = preview._group_node(floor.material_slots[0].material)
+    node = node_group.group_node(floor.material_slots[0].material)
     distant = np.empty(3 * len(node.inputs), dtype=np.float32)
     node.inputs.foreach_get("default_value", distant)
     assert not np.any(distant[3:])
@@ -783,7 +783,7 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     bpy.data.objects.remove(ball)
     bpy.context.view_layer.update()
     assert handlers.sync(scene) in ("skip", "values", "rebuild")
-    np.testing.assert_allclose(_cpu_attribute(floor), preview.cpu_shade(scene, floor), rtol=1e-6)
+    np.testing.assert_allclose(_cpu_attribute(floor), cpu_preview.cpu_shade(scene, floor), rtol=1e-6)
     preview.set_enabled(scene, False)
     assert _materials(floor) == ["FloorPaint"]
     assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
@@ -841,7 +841,7 @@ def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addo
     for sign in (1.0, 0.0, -1.0):
         dimmer.data.energy = sign * 50.0
         bpy.context.view_layer.update()
-        shaded[sign] = preview.cpu_shade(scene, ob)
+        shaded[sign] = cpu_preview.cpu_shade(scene, ob)
     cpu = shaded[-1.0]
     assert rel_err(emit_bake(bpy, ob), cpu).max() < 5e-3
     ls = scene_lights.collect(scene, 3)
@@ -856,4 +856,4 @@ def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addo
     bpy.context.view_layer.update()
     got = emit_bake(bpy, ob)
     assert np.all(np.isfinite(got)) and np.all(got >= 0.0)
-    assert np.all(np.isfinite(preview.cpu_shade(scene, ob)))
+    assert np.all(np.isfinite(cpu_preview.cpu_shade(scene, ob)))

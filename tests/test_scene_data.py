@@ -9,6 +9,7 @@ import pytest
 
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.scene_data import PRTBakeError
+from prt_addon.blender import materials
 
 
 def _depsgraph():
@@ -324,10 +325,10 @@ def _material(name, color=None, image=None):
 
 def test_albedo_from_materials(empty_scene):
     notes = []
-    assert np.allclose(sd.material_albedo(None, notes), 0.8)
-    assert np.allclose(sd.material_albedo(_material("Red", (0.9, 0.1, 0.2)), notes), (0.9, 0.1, 0.2), atol=1e-6)
+    assert np.allclose(materials.material_albedo(None, notes), 0.8)
+    assert np.allclose(materials.material_albedo(_material("Red", (0.9, 0.1, 0.2)), notes), (0.9, 0.1, 0.2), atol=1e-6)
     assert notes == []
-    hot = sd.material_albedo(_material("Hot", (1.5, -0.2, 0.5)), notes)
+    hot = materials.material_albedo(_material("Hot", (1.5, -0.2, 0.5)), notes)
     assert np.allclose(hot, (1.0, 0.0, 0.5), atol=1e-6)
     assert len(notes) == 1 and "Material 'Hot'" in notes[0] and "clamped" in notes[0]
 
@@ -337,12 +338,12 @@ def test_albedo_from_an_image_texture_is_its_mean(empty_scene):
     linear = bpy.data.images.new("lin", 2, 1, float_buffer=True)
     linear.pixels.foreach_set(pixels.ravel())
     notes = []
-    got = sd.material_albedo(_material("Tex", image=linear), notes)
+    got = materials.material_albedo(_material("Tex", image=linear), notes)
     assert np.allclose(got, pixels[:, :3].mean(axis=0), atol=1e-6)
     assert "mean of image 'lin'" in notes[0]
     srgb = bpy.data.images.new("srgb", 2, 1)
     srgb.pixels.foreach_set(np.array([[0.5, 0.5, 0.5, 1.0], [1.0, 1.0, 1.0, 1.0]], np.float32).ravel())
-    got = sd.material_albedo(_material("Tex2", image=srgb), notes)
+    got = materials.material_albedo(_material("Tex2", image=srgb), notes)
     # sRGB 0.5 (stored as a byte: 128/255) is linear 0.2158; the mean with white is 0.6079.
     decoded = ((128 / 255 + 0.055) / 1.055) ** 2.4
     assert np.allclose(got, (decoded + 1.0) / 2.0, atol=1e-4)
@@ -356,7 +357,7 @@ def test_albedo_from_another_node_falls_back_with_a_note(empty_scene):
     tree.links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
     material.diffuse_color = (0.3, 0.4, 0.5, 1.0)
     notes = []
-    assert np.allclose(sd.material_albedo(material, notes), (0.3, 0.4, 0.5), atol=1e-6)
+    assert np.allclose(materials.material_albedo(material, notes), (0.3, 0.4, 0.5), atol=1e-6)
     assert "viewport display colour" in notes[0] and "'Ramp'" in notes[0]
 
 

@@ -306,16 +306,16 @@ def test_panel_cache_throttles_while_an_object_is_dragged(clean, monkeypatch):
 
 
 def test_handlers_are_removed_on_unregister(addon):
-    from prt_addon.blender import ui
+    from prt_addon.blender import handlers
 
-    for name, fn in ui._HANDLERS:
+    for name, fn in handlers._HANDLERS:
         assert getattr(bpy.app.handlers, name).count(fn) == 1
-    ui.unregister()
+    handlers.unregister()
     try:
-        for name, fn in ui._HANDLERS:
+        for name, fn in handlers._HANDLERS:
             assert fn not in getattr(bpy.app.handlers, name)
     finally:
-        ui.register()
+        handlers.register()
 
 
 def test_world_bounds_follow_the_transform(addon):

@@ -59,7 +59,7 @@ from . import layout, scene_data
 from .scene_data import PRTBakeError
 from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, TRANSFER_KINDS
 
-__all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "staleness",
+__all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
            "ComputedPart", "ComputedBake", "BakeReport", "ObjectReport", "PRTBakeError"]
 
@@ -445,6 +445,11 @@ def clear_objects(objects) -> list[str]:
         if obj.data.library is not None or not obj.data.is_editable:
             raise PRTBakeError(f"Object '{obj.name}': its mesh '{obj.data.name}' is linked from a library and cannot be changed.")
     return [obj.name for obj in meshes if layout.clear_transfer(obj.data)]
+
+
+def baked_objects(scene):
+    """Mesh objects of ``scene`` whose mesh carries a PRT bake (layout metadata present)."""
+    return [ob for ob in scene.objects if ob.type == "MESH" and layout.has_transfer(ob.data)]
 
 
 def _current_depsgraph(scene):

@@ -1,4 +1,4 @@
-"""Persistent handlers that keep the PRT preview live (DISTANT projection, CPU preview).
+"""Every persistent handler of the add-on: the live PRT preview and the panel's warning cache.
 
 * ``depsgraph_update_post`` and ``frame_change_post``: when the preview is on and something the
   preview reads changed (a light's transform, power, colour, radius, angle or visibility; the
@@ -8,6 +8,8 @@
   through ``preview.refresh``. LOCAL Point lights need no Python: drivers carry them.
 * ``load_post``: forget everything cached (no references survive a file load) and re-sync.
 * ``undo_post`` / ``redo_post``: forget the cache so the next update re-checks.
+* The panel's warnings (``warnings.cached``): every depsgraph update tells them whether geometry
+  changed (``warnings.note_updates``); load, undo and redo drop them (``warnings.invalidate``).
 
 Re-entrancy: writing node inputs or attributes inside a handler triggers another update; a
 module flag drops nested calls and the signature check drops the follow-up call. Nothing is
@@ -22,7 +24,7 @@ import time
 import bpy
 from bpy.app.handlers import persistent
 
-from . import layout, preview, scene_lights
+from . import bake, cpu_preview, layout, preview, scene_lights, settings, warnings
 
 _busy = False
 _state: dict = {}  # scene name → (structure signature, value signature)
@@ -31,7 +33,7 @@ stats = {"calls": 0, "skipped": 0, "writes": 0, "rebuilds": 0, "last_ms": 0.0}
 
 def _bake_signature(scene) -> tuple:
     parts = []
-    for ob in preview.baked_objects(scene):
+    for ob in bake.baked_objects(scene):
         meta = ob.data.get(layout.META_KEY)
         get = meta.get if meta is not None and hasattr(meta, "get") else (lambda k, d=None: d)
         parts.append((ob.name, ob.data.name, get("order"), get("channels"), get("domain"),
@@ -43,13 +45,13 @@ def _bake_signature(scene) -> tuple:
 def _signatures(scene, depsgraph=None):
     """(structure, point-light values, Sun/World values, baked-object transforms)."""
     lights = scene_lights.signature(scene, depsgraph=depsgraph)
-    model, window = preview._settings(scene)
-    structure = (model, window, preview.cpu_for_all(scene), _bake_signature(scene),
+    model, window = settings.light_model_and_window(scene)
+    structure = (model, window, settings.cpu_for_all(scene), _bake_signature(scene),
                  tuple((p[0], p[1]) for p in lights if p[0] != "world"))
     points = tuple(p for p in lights if p[0] != "world" and p[1] == "POINT")
     distant = tuple(p for p in lights if p[0] == "world" or p[1] != "POINT")
     objects = tuple((ob.name, tuple(map(tuple, scene_lights.evaluated(ob, depsgraph).matrix_world)))
-                    for ob in preview.baked_objects(scene))
+                    for ob in bake.baked_objects(scene))
     return structure, points, distant, objects
 
 
@@ -85,13 +87,13 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
             done = "rebuild"
         else:
             # LOCAL Point lights live in drivers: only Sun/World changes need the distant inputs.
-            local = preview._settings(scene)[0] == "LOCAL"
+            local = settings.light_model_and_window(scene)[0] == "LOCAL"
             light_sets: dict = {}
             done = "skip"
             if not local or old[2] != new[2]:
-                preview.write_distant(scene, light_sets, depsgraph)
+                cpu_preview.write_distant(scene, light_sets, depsgraph)
                 done = "values"
-            if preview.write_cpu(scene, False, light_sets, depsgraph):
+            if cpu_preview.write_cpu(scene, False, light_sets, depsgraph):
                 done = "values"
             stats["writes" if done == "values" else "skipped"] += 1
         _state[key] = _signatures(scene, depsgraph)
@@ -104,6 +106,8 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
 @persistent
 def on_depsgraph_update(scene, depsgraph=None):
     sync(scene, depsgraph=depsgraph)
+    if depsgraph is not None:
+        warnings.note_updates(depsgraph)
 
 
 @persistent
@@ -121,11 +125,13 @@ def on_load(*_args):
     for scene in bpy.data.scenes:
         if getattr(scene, "prt", None) is not None and scene.prt.preview:
             sync(scene, force=True)
+    warnings.invalidate()
 
 
 @persistent
 def on_undo(*_args):
     forget()
+    warnings.invalidate()
 
 
 _HANDLERS = (
@@ -147,6 +153,7 @@ def register():
         for old in [h for h in lst if _ours(h) and h.__name__ == fn.__name__]:
             lst.remove(old)
         lst.append(fn)
+    warnings.invalidate()
 
 
 def unregister():
@@ -155,3 +162,4 @@ def unregister():
         for old in [h for h in lst if _ours(h)]:
             lst.remove(old)
     forget()
+    warnings.invalidate()

@@ -36,8 +36,9 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from .materials import DEFAULT_ALBEDO, material_albedo
+
 GEOMETRY_TYPES = frozenset({"MESH", "CURVE", "SURFACE", "FONT", "META"})
-DEFAULT_ALBEDO = 0.8
 DEFORM_ONLY_MODIFIERS = frozenset({
     "ARMATURE", "CAST", "CORRECTIVE_SMOOTH", "CURVE", "DATA_TRANSFER", "DISPLACE", "HOOK",
     "LAPLACIANDEFORM", "LAPLACIANSMOOTH", "LATTICE", "MESH_CACHE", "MESH_DEFORM", "NORMAL_EDIT",
@@ -246,80 +247,6 @@ class _evaluated_mesh:
         if self.temporary:
             self.ob.to_mesh_clear()
         return False
-
-
-# --------------------------------------------------------------------------- albedo
-
-
-def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def image_mean_color(image) -> np.ndarray | None:
-    """Mean linear RGB of an image's pixels, or None if it has no pixels."""
-    width, height = image.size[:]
-    channels = image.channels
-    if width * height == 0 or channels < 3:
-        return None
-    pixels = np.empty(width * height * channels, dtype=np.float32)
-    image.pixels.foreach_get(pixels)
-    rgb = pixels.reshape(-1, channels)[:, :3].astype(np.float64)
-    if not image.is_float and image.colorspace_settings.name == "sRGB":
-        rgb = _srgb_to_linear(rgb)
-    return rgb.mean(axis=0)
-
-
-_BASE_COLOR_INPUTS = {"ShaderNodeBsdfPrincipled": "Base Color", "ShaderNodeBsdfDiffuse": "Color"}
-
-
-def material_albedo(material, notes: list | None = None) -> np.ndarray:
-    """Linear RGB albedo in [0, 1] of ``material`` (None → 0.8 grey); appends notes/warnings.
-
-    A PRT preview copy stands for the user's material behind it (its output is the PRT
-    emission, not the BSDF), so re-baking with the preview on reads the same albedo.
-    """
-    from .preview import original_material
-
-    notes = notes if notes is not None else []
-    material = original_material(material)
-    if material is None:
-        return np.full(3, DEFAULT_ALBEDO)
-    rgb = None
-    tree = material.node_tree
-    output = tree.get_output_node("ALL") if tree is not None else None
-    surface = output.inputs.get("Surface") if output is not None else None
-    shader = surface.links[0].from_node if surface is not None and surface.is_linked else None
-    socket_name = _BASE_COLOR_INPUTS.get(shader.bl_idname) if shader is not None else None
-    if socket_name is not None:
-        socket = shader.inputs[socket_name]
-        if not socket.is_linked:
-            rgb = np.array(socket.default_value[:3], dtype=np.float64)
-        else:
-            source = socket.links[0].from_node
-            if source.bl_idname == "ShaderNodeTexImage" and source.image is not None:
-                rgb = image_mean_color(source.image)
-                if rgb is None:
-                    notes.append(f"Material '{material.name}': image '{source.image.name}' has no "
-                                 f"pixels; its viewport display colour is used as albedo.")
-                else:
-                    notes.append(f"Material '{material.name}': albedo is the mean of image "
-                                 f"'{source.image.name}'.")
-            else:
-                notes.append(f"Material '{material.name}': Base Color comes from a "
-                             f"'{source.name}' node; its viewport display colour is used as albedo.")
-    elif tree is not None:
-        notes.append(f"Material '{material.name}' has no Principled or Diffuse BSDF at its output; "
-                     f"its viewport display colour is used as albedo.")
-    if rgb is None:
-        rgb = np.array(material.diffuse_color[:3], dtype=np.float64)
-    if not np.all(np.isfinite(rgb)):
-        notes.append(f"Material '{material.name}' has a non-finite albedo; 0.8 grey is used.")
-        return np.full(3, DEFAULT_ALBEDO)
-    clamped = np.clip(rgb, 0.0, 1.0)
-    if np.any(clamped != rgb):
-        notes.append(f"Material '{material.name}' has albedo {tuple(round(float(x), 4) for x in rgb)} "
-                     f"outside [0, 1]; it is clamped for the bake.")
-    return clamped
 
 
 # --------------------------------------------------------------------------- validation

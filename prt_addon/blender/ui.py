@@ -2,9 +2,8 @@
 
 One panel, top to bottom: bake settings, the bake buttons (or the running bake's progress),
 the preview toggle and Add PRT Light, the active object's exclusion, the last bake's figures and
-the ray backend in use, the band-limit figure per light (``preview.band_limit_report``), and
-the warnings (``warnings.cached``; a coarse mesh gets a one-click Subdivide button). A
-depsgraph handler registered here tells the warnings when geometry changed.
+the ray backend in use, the band-limit figure per light (``warnings.band_limit_report``), and
+the warnings (``warnings.cached``; a coarse mesh gets a one-click Subdivide button).
 """
 
 from __future__ import annotations
@@ -14,7 +13,6 @@ import math
 import textwrap
 
 import bpy
-from bpy.app.handlers import persistent
 
 from ..core.rays import embreex_available
 from . import operators, warnings
@@ -61,14 +59,6 @@ def bake_figures(data: dict) -> list[tuple[str, str]]:
         mean = sum(float(o["stderr_mean_rel"]) * w for o, w in zip(measured, weights)) / sum(weights)
         rows.append(("Standard error", f"{100.0 * mean:.1f}% mean, {100.0 * max(worst):.1f}% max"))
     return rows
-
-
-def band_limits(scene) -> list[dict]:
-    """``preview.band_limit_report(scene)``: per light ``light``, ``order``, ``energy_share``,
-    ``negative_lobe`` (the order is the bake's when there is one, else the scene setting)."""
-    from . import preview
-
-    return preview.band_limit_report(scene)
 
 
 def _wrap(context, text: str) -> list[str]:
@@ -162,7 +152,7 @@ def draw_last_bake(layout, context, scene):
 
 def draw_lights(layout, context, scene):
     """Per light: the share of its energy the order holds, and its ringing."""
-    rows = band_limits(scene)
+    rows = warnings.band_limit_report(scene)
     if not rows:
         return
     box = layout.box()
@@ -211,41 +201,9 @@ def _redraw_later():
         bpy.app.timers.register(_redraw_sidebars, first_interval=warnings.CACHE_SECONDS)
 
 
-@persistent
-def on_depsgraph_update(scene, depsgraph=None):
-    if depsgraph is not None:
-        warnings.note_updates(depsgraph)
-
-
-@persistent
-def on_reset(*_args):
-    warnings.invalidate()
-
-
-_HANDLERS = (
-    ("depsgraph_update_post", on_depsgraph_update),
-    ("load_post", on_reset),
-    ("undo_post", on_reset),
-    ("redo_post", on_reset),
-)
-
-
-def register():
-    for name, fn in _HANDLERS:
-        handlers = getattr(bpy.app.handlers, name)
-        if fn not in handlers:
-            handlers.append(fn)
-    warnings.invalidate()
-
-
 def unregister():
-    for name, fn in _HANDLERS:
-        handlers = getattr(bpy.app.handlers, name)
-        while fn in handlers:
-            handlers.remove(fn)
     if bpy.app.timers.is_registered(_redraw_sidebars):
         bpy.app.timers.unregister(_redraw_sidebars)
-    warnings.invalidate()
 
 
 CLASSES = (PRT_PT_panel,)

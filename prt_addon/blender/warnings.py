@@ -37,7 +37,7 @@ from mathutils import Vector
 
 from ..core import lights as core_lights
 from ..core.sampling import fibonacci_sphere
-from . import layout, preview, scene_data, settings
+from . import bake, cpu_preview, layout, scene_data, scene_lights, settings
 
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
@@ -366,7 +366,7 @@ def _other_attributes(mesh) -> int:
     if layout.has_transfer(mesh):
         meta = mesh[layout.META_KEY]
         ours = {str(n) for n in (meta.get("attributes") or ())}
-    ours.add(preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
+    ours.add(cpu_preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
     colours = [a for a in mesh.color_attributes if a.name not in ours and not layout.TRANSFER_NAME.match(a.name)]
     return len(mesh.uv_layers) + len(colours)
 
@@ -390,6 +390,57 @@ def eevee_limit_warnings(scene, meshes):
                 f"reads at most {settings.EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
                 f"slower CPU path (order ≤ {fit} fits).",
                 ob.name))
+    return out
+
+
+# --- band limit ------------------------------------------------------------------------------
+
+
+def band_limit_report(scene) -> list[dict]:
+    """Per light: the share of its energy the bake's order holds and its ringing (see docs).
+
+    A Point light's cap is measured from the nearest baked object's bounding-box centre (the
+    largest cap a typical receiver sees); a Sun's cap is its angular radius. Each entry:
+    ``light``, ``kind``, ``order``, ``sin_alpha``, ``energy_share``, ``negative_lobe``,
+    ``receiver`` and a one-sentence ``message``.
+    """
+    _, window = settings.light_model_and_window(scene)
+    win = None if window == "none" else window
+    obs = bake.baked_objects(scene)
+    orders = []
+    for ob in obs:
+        try:
+            orders.append(int(layout.read_meta(ob.data)["order"]))
+        except (layout.LayoutError, KeyError, TypeError, ValueError):
+            continue
+    order = max(orders) if orders else int(getattr(scene.prt, "order", 4))
+    centres = {ob.name: cpu_preview.object_center(ob) for ob in obs}
+    out = []
+    for light in scene_lights.light_objects(scene):
+        kind = light.data.type
+        receiver = ""
+        if kind == "POINT":
+            p = np.array(light.matrix_world.translation)
+            r = float(light.data.shadow_soft_size)
+            if centres:
+                receiver, c = min(centres.items(), key=lambda kv: np.linalg.norm(kv[1] - p))
+                d = float(np.linalg.norm(c - p))
+            else:
+                d = 1.0
+            x = 1.0 if d <= r else r / d
+        elif kind == "SUN":
+            x = math.sin(float(light.data.angle) / 2.0)
+        else:
+            continue
+        fig = core_lights.band_limit(x, order, window=win)
+        where = f" at '{receiver}'" if receiver else ""
+        msg = (f"Light '{light.name}'{where}: order {order} holds {100 * fig.energy_share:.1f} % of its energy, "
+               f"ringing {100 * fig.negative_lobe:.0f} % of its peak")
+        if fig.negative_lobe < -0.1:
+            msg += "; a larger light or a higher order rings less"
+        out.append({"light": light.name, "kind": kind, "order": order, "sin_alpha": x,
+                    "energy_share": fig.energy_share, "negative_lobe": fig.negative_lobe,
+                    "receiver": receiver, "message": msg + "."})
     return out
 
 
