@@ -6,7 +6,7 @@ Bakes one scene (a grid floor with ``cuts``² quads under a subdivided Suzanne a
 ``repeats`` times each way and prints medians:
 
 * blocking: ``bake_objects`` called directly (what ``prt.bake`` does from a script);
-* modal: ``operators.BakeJob`` driven the way the operator is: ``start()`` in invoke (reads the
+* modal: ``jobs.BakeJob`` driven the way the operator is: ``start()`` in invoke (reads the
   scene: ``prepare_bake`` on the main thread, then starts the worker), then one ``step()`` per
   timer event, ``TIMER_SECONDS`` of idle main thread in between (where Blender would redraw and
   handle input) while the worker casts the rays; the last ``step()`` writes (``commit_bake``).
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
 
     scene, objects = build(args.cuts)
     import prt_addon
-    from prt_addon.blender import bake, operators
+    from prt_addon.blender import bake, jobs, operators
 
     prt_addon.register()
     try:
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
             blocking.append(time.perf_counter() - t0)
         invoke, polls, commit, held, wall, counts = [], [], [], [], [], []
         for _ in range(args.repeats):
-            job = operators.BakeJob(scene, objects)
+            job = jobs.BakeJob(scene, objects)
             t0 = time.perf_counter()
             job.start()
             durations = [time.perf_counter() - t0]

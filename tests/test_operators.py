@@ -16,7 +16,7 @@ import bpy
 import numpy as np
 import pytest
 
-from prt_addon.blender import layout, operators, warnings
+from prt_addon.blender import jobs, layout, operators, warnings
 
 import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
@@ -258,7 +258,7 @@ def _event(kind, op=None):
 def _modal_op(scene, objects):
     """The operator's modal state as invoke leaves it (the scene prepared, the worker started)."""
     op = _Op()
-    op._start(bpy.context, operators.BakeJob(scene, objects), _RecordingUI(), len(objects))
+    op._start(bpy.context, jobs.BakeJob(scene, objects), _RecordingUI(), len(objects))
     return op
 
 
@@ -408,7 +408,7 @@ def test_esc_while_the_worker_computes_changes_nothing(five, monkeypatch):
 def test_run_to_end_waits_for_the_worker(five, monkeypatch):
     scene, objects = five
     gate, reached = _gated_compute(monkeypatch)
-    job = operators.BakeJob(scene, objects)
+    job = jobs.BakeJob(scene, objects)
     job.start()
     assert reached.wait(30.0)
     assert not job.step() and job.computing
@@ -457,10 +457,10 @@ def test_poll_refuses_a_second_bake_while_one_runs(five):
 
 
 def test_time_left_estimate():
-    assert operators.progress_text(0.25, 2.5e6, 30.0) == "PRT bake 25% · 2.50 Mrays/s · 30 s left"
-    assert operators.format_seconds(185) == "3 min 05 s"
-    assert operators.format_seconds(0.42) == "0.42 s"
-    job = operators.BakeJob(None, [])
+    assert jobs.progress_text(0.25, 2.5e6, 30.0) == "PRT bake 25% · 2.50 Mrays/s · 30 s left"
+    assert jobs.format_seconds(185) == "3 min 05 s"
+    assert jobs.format_seconds(0.42) == "0.42 s"
+    job = jobs.BakeJob(None, [])
     job.started = 0.0
     job.fraction = 0.0
     assert math.isinf(job.seconds_left)
@@ -595,7 +595,7 @@ def test_window_progress_uses_real_blender_calls_and_cleans_up():
     context = types.SimpleNamespace(window="window", window_manager=Recorder("wm"),
                                     workspace=Recorder("workspace"), area=Recorder("area"))
     ui = operators.WindowProgress(context)
-    job = operators.BakeJob(None, [])
+    job = jobs.BakeJob(None, [])
     job.started, job.fraction, job.rays_per_s = 0.0, 0.5, 2e6
     ui.update(job)
     ui.end()

@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 import pytest
 
-from prt_addon.blender import bake, cpu_preview, layout, node_group
+from prt_addon.blender import bake, cpu_preview, jobs, layout, node_group
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.bake import PRTBakeError
 from prt_addon.core import lights, sh, shading
@@ -280,7 +280,7 @@ def test_reloading_the_file_while_the_bake_computes_writes_nothing(addon, tmp_pa
     path = str(tmp_path / "scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     gate, reached = _gate_compute(monkeypatch)
-    job = operators.BakeJob(bpy.context.scene, [floor, ball], settings={"order": 3, "samples": 256})
+    job = jobs.BakeJob(bpy.context.scene, [floor, ball], settings={"order": 3, "samples": 256})
     job.start()
     assert reached.wait(30.0) and job.computing, job.error
     bpy.ops.wm.open_mainfile(filepath=path)

@@ -13,7 +13,7 @@ import json
 import bpy
 import pytest
 
-from prt_addon.blender import operators, ui, warnings
+from prt_addon.blender import jobs, operators, ui, warnings
 from test_operators import _ball, _gated_compute, _grid  # tests/ is on the path: same scene helpers
 
 
@@ -179,7 +179,7 @@ def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch)
     gate, reached = _gated_compute(monkeypatch)
     sc, floor, ball = scene
     sc.prt.samples = 256
-    job = operators.BakeJob(sc, [floor, ball])
+    job = jobs.BakeJob(sc, [floor, ball])
     operators.ACTIVE_JOB = job
     try:
         job.start()

@@ -20,16 +20,13 @@ only navigation and redraw events pass, so nothing can edit the data it will wri
 from __future__ import annotations
 
 import math
-import sys
-import threading
-import time
-import traceback
 
 import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from mathutils import Vector
 
-from . import scene_data
+from . import bake, scene_data, warnings
+from .jobs import BakeJob, ConsoleProgress, format_seconds, unexpected_error
 
 SCOPE_ITEMS = (
     ("SELECTED", "Selected", "The selected mesh objects"),
@@ -50,6 +47,8 @@ _PASS_THROUGH = {
     "LEFT_ALT", "RIGHT_ALT", "OSKEY",
     "TIMER0", "TIMER1", "TIMER2", "TIMER_JOBS", "TIMER_AUTOSAVE", "TIMER_REPORT", "TIMERREGION",
 }  # other timers' events go on to their owners
+
+SUBDIVISION_NAME = "PRT Subdivision"  # the Simple Subdivision modifier ``subdivide`` adds and applies
 
 ACTIVE_JOB = None  # the BakeJob of the running modal bake, read by the panel; None when idle
 
@@ -89,30 +88,6 @@ def _ignored_message(ignored) -> str:
             f"bake; visible curves, text and metaballs still cast shadows)")
 
 
-def format_seconds(seconds: float) -> str:
-    """'0.42 s', '12 s', '3 min 05 s' or '1 h 02 min'."""
-    if not math.isfinite(seconds) or seconds < 0:
-        return "?"
-    if seconds < 10:
-        return f"{seconds:.2g} s" if seconds >= 0.01 else f"{seconds * 1000:.2g} ms"
-    seconds = int(round(seconds))
-    if seconds < 60:
-        return f"{seconds} s"
-    if seconds < 3600:
-        return f"{seconds // 60} min {seconds % 60:02d} s"
-    return f"{seconds // 3600} h {(seconds % 3600) // 60:02d} min"
-
-
-def progress_text(fraction: float, rays_per_s: float, seconds_left: float) -> str:
-    """One status line: percentage, throughput in Mrays/s, time left."""
-    parts = [f"PRT bake {100.0 * fraction:.0f}%"]
-    if rays_per_s and rays_per_s > 0:
-        parts.append(f"{rays_per_s / 1e6:.2f} Mrays/s")
-    if math.isfinite(seconds_left):
-        parts.append(f"{format_seconds(seconds_left)} left")
-    return " · ".join(parts)
-
-
 def _summary(report, count: int) -> str:
     seconds = getattr(report, "seconds", None)
     rays_per_s = getattr(report, "rays_per_s", None)
@@ -126,164 +101,10 @@ def _summary(report, count: int) -> str:
     return text
 
 
-def unexpected_error(exc: BaseException) -> str:
-    """One sentence for an exception the bake did not anticipate; the traceback goes to stderr."""
-    traceback.print_exception(exc, file=sys.stderr)
-    return f"The PRT bake failed unexpectedly ({type(exc).__name__}: {exc}); nothing was written."
-
-
 def report_notes(operator, report) -> None:
     """The bake's notes (fallbacks, clamped albedo, …) as INFO reports; the panel lists them too."""
     for note in getattr(report, "notes", ()) or ():
         operator.report({"INFO"}, str(note))
-
-
-# --- the modal bake job ----------------------------------------------------------------------
-
-
-class BakeJob:
-    """A modal bake: ``prepare_bake`` and ``commit_bake`` on the main thread, ``compute_bake`` on
-    a worker thread in between.
-
-    ``start()`` (main thread) prepares, unless ``prepare()`` already did, and starts the worker;
-    ``step()`` (main thread, from the timer) returns False while the worker computes and, once
-    it is done, commits and returns True. ``request_cancel()`` sets the flag the core polls: the
-    bake then ends cancelled and writes nothing (also when Esc comes after the rays, before the
-    commit). Errors end up in ``error`` as one sentence.
-    """
-
-    def __init__(self, scene, objects, *, settings=None, backend=None):
-        self.scene = scene
-        self.objects = list(objects)
-        self.settings = settings
-        self.backend = backend
-        self.fraction = 0.0
-        self.rays_per_s = 0.0
-        self.started = None
-        self.done = False
-        self.cancelled = False
-        self.report = None
-        self.error = None  # one sentence for the user
-        self._prepared = None
-        self._computed = None
-        self._cancel = False
-        self._thread = None
-
-    def _guarded(self, phase, *args, **kwargs):
-        """Run one phase; a failure becomes ``error`` (or ``cancelled``) and None is returned."""
-        from . import bake
-        from ..core.transfer import BakeCancelled
-
-        try:
-            return phase(*args, **kwargs)
-        except BakeCancelled:
-            self.cancelled = True
-        except bake.PRTBakeError as exc:
-            self.error = str(exc)
-        except Exception as exc:  # noqa: BLE001 - shown as one sentence, traceback to the console
-            self.error = unexpected_error(exc)
-        return None
-
-    # main thread
-
-    def prepare(self) -> bool:
-        """Read the scene (main thread); False if it cannot be baked (``error`` says why)."""
-        from . import bake
-
-        if self._prepared is None and self.error is None:
-            self._prepared = self._guarded(bake.prepare_bake, self.scene, self.objects,
-                                           settings=self.settings, backend=self.backend)
-        return self._prepared is not None
-
-    def start(self):
-        self.started = time.perf_counter()
-        if not self.prepare():
-            self.done = True
-            return
-        self._thread = threading.Thread(target=self._compute, name="prt-bake", daemon=True)
-        self._thread.start()
-
-    @property
-    def computing(self) -> bool:
-        """True while the worker casts rays (the main thread is free)."""
-        return self._thread is not None and self._thread.is_alive()
-
-    def step(self) -> bool:
-        """True once the bake is over; commits (main thread) as soon as the worker is done."""
-        from . import bake
-
-        if self.done or self._thread is None or self.computing:
-            return self.done
-        self._thread.join()
-        computed, self._computed = self._computed, None
-        if computed is not None and not self._cancel:
-            self.report = self._guarded(bake.commit_bake, self.scene, self._prepared, computed)
-        if self.report is None and self.error is None:
-            self.cancelled = True
-        if self.report is not None:
-            self.fraction = 1.0
-        self.done = True
-        return True
-
-    def request_cancel(self):
-        self._cancel = True
-
-    def run_to_end(self):
-        """Wait for the worker and finish (blocking; used when Blender stops the operator)."""
-        if self._thread is not None:
-            self._thread.join()
-        self.step()
-
-    # worker thread: no Blender data
-
-    def _compute(self):
-        from . import bake
-
-        self._computed = self._guarded(bake.compute_bake, self._prepared, progress=self._progress,
-                                       cancel=self._is_cancelled)
-
-    def _progress(self, fraction, rays_per_s=0.0):
-        self.fraction = min(max(float(fraction), 0.0), 1.0)
-        self.rays_per_s = float(rays_per_s or 0.0)
-
-    def _is_cancelled(self) -> bool:
-        return self._cancel
-
-    @property
-    def elapsed(self) -> float:
-        return 0.0 if self.started is None else time.perf_counter() - self.started
-
-    @property
-    def seconds_left(self) -> float:
-        if self.fraction <= 0.0:
-            return math.inf
-        return self.elapsed * (1.0 - self.fraction) / self.fraction
-
-    def status(self) -> str:
-        return progress_text(self.fraction, self.rays_per_s, self.seconds_left) + " · Esc to cancel"
-
-
-class ConsoleProgress:
-    """A progress callback for the blocking path: a console line every 10 % or 2 s."""
-
-    def __init__(self, stream=None):
-        self.stream = stream or sys.stdout
-        self.start = time.perf_counter()
-        self._last_time = -math.inf
-        self._last_fraction = -1.0
-        self.lines = 0
-
-    def __call__(self, fraction, rays_per_s=0.0):
-        now = time.perf_counter()
-        if fraction <= self._last_fraction:
-            return
-        if fraction < 1.0 and fraction - self._last_fraction < 0.1 and now - self._last_time < 2.0:
-            return
-        self._last_time, self._last_fraction = now, fraction
-        elapsed = now - self.start
-        left = elapsed * (1.0 - fraction) / fraction if fraction > 0 else math.inf
-        print(progress_text(fraction, rays_per_s, left), file=self.stream, flush=True)
-        self.lines += 1
 
 
 # --- operators ---------------------------------------------------------------------------------
@@ -321,8 +142,6 @@ class PRT_OT_bake(bpy.types.Operator):
         objects = self._targets(context)
         if not objects:
             return {"CANCELLED"}
-        from . import bake
-
         printer = ConsoleProgress()
         try:
             report = bake.bake_objects(context.scene, objects, progress=printer)
@@ -334,7 +153,7 @@ class PRT_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         report_notes(self, report)
         self.report({"INFO"}, _summary(report, len(objects)))
-        _invalidate_warnings()
+        warnings.invalidate()
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -372,7 +191,7 @@ class PRT_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         report_notes(self, job.report)
         self.report({"INFO"}, _summary(job.report, self._count))
-        _invalidate_warnings()
+        warnings.invalidate()
         return {"FINISHED"}
 
     def modal(self, context, event):
@@ -426,12 +245,6 @@ class WindowProgress:
             self.area.tag_redraw()
 
 
-def _invalidate_warnings():
-    from . import warnings
-
-    warnings.invalidate()
-
-
 class PRT_OT_clear(bpy.types.Operator):
     """Remove the PRT bake (attributes and metadata) from mesh objects"""
 
@@ -446,8 +259,6 @@ class PRT_OT_clear(bpy.types.Operator):
         return ACTIVE_JOB is None and context.mode == "OBJECT"
 
     def execute(self, context):
-        from . import bake
-
         objects, _ignored = bake_targets(context, self.scope)
         if not objects:
             self.report({"ERROR"}, "There are no mesh objects to clear.")
@@ -518,8 +329,6 @@ class PRT_OT_add_light(bpy.types.Operator):
         return context.mode == "OBJECT" and context.scene is not None
 
     def execute(self, context):
-        from . import warnings
-
         location, radius, power = light_placement(scene_bounds(context))
         data = bpy.data.lights.new("PRT Light", type="POINT")
         data.shadow_soft_size = radius
@@ -538,6 +347,25 @@ class PRT_OT_add_light(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
+    """Subdivide ``ob``'s mesh in place with a Simple Subdivision of ``levels``.
+
+    The bake is stored on the original mesh and refuses modifiers that change the topology, so
+    the modifier (``SUBDIVISION_NAME``, Simple: the shape does not change) is added first in the
+    stack and applied at once. Returns (vertices before, vertices after).
+    """
+    before = len(ob.data.vertices)
+    modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
+    modifier.subdivision_type = "SIMPLE"
+    modifier.levels = levels
+    modifier.render_levels = levels
+    name = modifier.name
+    with (context or bpy.context).temp_override(object=ob, active_object=ob):
+        bpy.ops.object.modifier_move_to_index(modifier=name, index=0)
+        bpy.ops.object.modifier_apply(modifier=name)
+    return before, len(ob.data.vertices)
+
+
 class PRT_OT_subdivide_for_bake(bpy.types.Operator):
     """Subdivide the mesh (Simple, shape unchanged) so it has enough vertices to hold shadows"""
 
@@ -553,8 +381,6 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
         return ACTIVE_JOB is None and context.mode == "OBJECT"
 
     def execute(self, context):
-        from . import warnings
-
         ob = context.scene.objects.get(self.object_name)
         if ob is None or ob.type != "MESH":
             self.report({"ERROR"}, f"'{self.object_name}' is not a mesh object in this scene.")
@@ -563,7 +389,7 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
             self.report({"ERROR"}, f"'{ob.name}': its mesh is linked or shared, so it cannot be subdivided in place.")
             return {"CANCELLED"}
         try:
-            before, after = warnings.subdivide(ob, self.levels, context)
+            before, after = subdivide(ob, self.levels, context)
         except RuntimeError as exc:
             self.report({"ERROR"}, f"'{ob.name}' could not be subdivided: {exc}")
             return {"CANCELLED"}

@@ -15,7 +15,7 @@ import textwrap
 import bpy
 
 from ..core.rays import embreex_available
-from . import operators, warnings
+from . import jobs, operators, warnings
 
 WRAP_PIXELS_PER_CHAR = 7.0  # rough width of a UI character at 1× scale, for wrapping labels
 DEFAULT_WRAP = 40
@@ -43,7 +43,7 @@ def bake_figures(data: dict) -> list[tuple[str, str]]:
     if settings:
         rows.append(("Settings", f"{settings.get('transfer', '?').title()}, order {settings.get('order', '?')}, "
                                  f"{settings.get('samples', '?')} spp"))
-    rows.append(("Time", operators.format_seconds(float(data.get("seconds", 0.0)))))
+    rows.append(("Time", jobs.format_seconds(float(data.get("seconds", 0.0)))))
     rays_per_s = float(data.get("rays_per_s", 0.0))
     rows.append(("Rays/s", f"{rays_per_s / 1e6:.2f} M" if rays_per_s > 0 else "no rays"))
     rows.append(("Backend", str(data.get("backend", "none"))))
@@ -109,7 +109,7 @@ class PRT_PT_panel(bpy.types.Panel):
         layout.separator()
         if job is not None:
             box = layout.box()
-            box.progress(factor=job.fraction, type="BAR", text=operators.progress_text(
+            box.progress(factor=job.fraction, type="BAR", text=jobs.progress_text(
                 job.fraction, job.rays_per_s, job.seconds_left))
             box.label(text="Esc cancels and keeps the previous bake", icon="CANCEL")
         else:

@@ -7,8 +7,8 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
   compared against the hashes the bake stored in ``mesh["prt"]`` with ``scene_data``'s hash
   functions (``staleness``).
 - ``COARSE``: a mesh whose vertices are spaced wider than 1/16 of the scene's size, too few to
-  hold a shadow (transfer lives at the vertices and is interpolated in between); ``subdivide``
-  is the one-click fix (operator ``prt.subdivide_for_bake``).
+  hold a shadow (transfer lives at the vertices and is interpolated in between); the operator
+  ``prt.subdivide_for_bake`` is the one-click fix.
 - ``LIGHT_INSIDE``: a light that geometry surrounds (≥ 90 % of 64 directions from it hit
   something, tested only for lights inside the occluders' joint bounding box); PRT's visibility
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
@@ -45,7 +45,6 @@ MAX_SUGGESTED_LEVELS = 6
 CACHE_SECONDS = 0.5
 ENCLOSURE_RAYS = 64  # directions tested from a light inside the occluders' joint bounds
 ENCLOSED_FRACTION = 0.9  # a light whose directions hit geometry this often is enclosed
-SUBDIVISION_NAME = "PRT Subdivision"
 
 
 @dataclass(frozen=True)
@@ -196,25 +195,6 @@ def coarse_warnings(meshes, size, depsgraph=None):
                 f"too few to hold shadows; subdivide it ({levels} levels suggested).",
                 ob.name, levels))
     return out
-
-
-def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
-    """Subdivide ``ob``'s mesh in place with a Simple Subdivision of ``levels``.
-
-    The bake is stored on the original mesh and refuses modifiers that change the topology, so
-    the modifier (``SUBDIVISION_NAME``, Simple: the shape does not change) is added first in the
-    stack and applied at once. Returns (vertices before, vertices after).
-    """
-    before = len(ob.data.vertices)
-    modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
-    modifier.subdivision_type = "SIMPLE"
-    modifier.levels = levels
-    modifier.render_levels = levels
-    name = modifier.name
-    with (context or bpy.context).temp_override(object=ob, active_object=ob):
-        bpy.ops.object.modifier_move_to_index(modifier=name, index=0)
-        bpy.ops.object.modifier_apply(modifier=name)
-    return before, len(ob.data.vertices)
 
 
 # --- lights ----------------------------------------------------------------------------------
