@@ -580,7 +580,7 @@ def test_staleness_follows_object_mesh_and_occluder_changes(addon):
     ball.location.x += 0.25
     bpy.context.view_layer.update()
     assert "moved" in bake.staleness(addon, ball, layout.read_meta(ball.data))
-    assert "shadow it changed" in bake.staleness(addon, floor, layout.read_meta(floor.data))
+    assert "casts shadows on it" in bake.staleness(addon, floor, layout.read_meta(floor.data))
     ball.location.x -= 0.25
     floor.data.vertices[0].co.z += 0.1
     floor.data.update()

@@ -461,19 +461,36 @@ def _current_depsgraph(scene):
     return view_layer.depsgraph
 
 
-def staleness(scene, obj, meta) -> str | None:
+#: ``staleness``'s answer for a moved object (the panel adds advice for a linked duplicate).
+MOVED = "it moved"
+
+
+def staleness(scene, obj, meta, depsgraph=None, occluders_now=None) -> str | None:
     """Why ``obj``'s stored bake (``meta`` from ``layout.read_meta``) is stale, or None.
 
-    Reads the depsgraph as last evaluated (cheap, safe in a panel's draw); costs about 0.25 s
-    per million occluder vertices (the occluder hash).
+    Compares the hashes the bake stored (``scene_data.matrix_hash`` of the world matrix,
+    ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance; one the
+    metadata lacks is not compared) with the same hashes now, in ``depsgraph`` (default: the
+    view layer's as last evaluated — no evaluation forced, safe in a panel's draw). The occluder
+    hash costs about 0.25 s per million occluder vertices: a caller checking several objects
+    passes it once as ``occluders_now``. An unshadowed bake casts no rays, so only its own
+    object and mesh matter.
     """
-    depsgraph = _current_depsgraph(scene)
+    if depsgraph is None:
+        depsgraph = _current_depsgraph(scene)
     evaluated = obj.evaluated_get(depsgraph)
-    if meta.get("matrix_hash") != scene_data.matrix_hash(evaluated.matrix_world):
-        return "the object moved since the bake"
-    if meta.get("mesh_hash") != scene_data.mesh_hash(evaluated.data):
-        return "its mesh changed since the bake"
-    if meta.get("transfer") != "UNSHADOWED" and meta.get("occluder_hash") != scene_data.occluder_hash(depsgraph):
-        return "the objects that shadow it changed since the bake"
+    stored = meta.get("matrix_hash")
+    if stored is not None and stored != scene_data.matrix_hash(evaluated.matrix_world):
+        return MOVED
+    stored = meta.get("mesh_hash")
+    if stored is not None and stored != scene_data.mesh_hash(evaluated.data):
+        return "its mesh changed"
+    stored = meta.get("occluder_hash")
+    if meta.get("transfer") == "UNSHADOWED" or stored is None:
+        return None
+    if occluders_now is None:
+        occluders_now = scene_data.occluder_hash(depsgraph)
+    if stored != occluders_now:
+        return "an object that casts shadows on it moved, changed, appeared or vanished"
     return None
 

@@ -5,7 +5,7 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 
 - ``STALE``: a baked object, or an occluder it saw, moved or its mesh changed since the bake —
   compared against the hashes the bake stored in ``mesh["prt"]`` with ``scene_data``'s hash
-  functions (``staleness``).
+  functions (``bake.staleness``).
 - ``COARSE``: a mesh whose vertices are spaced wider than 1/16 of the scene's size, too few to
   hold a shadow (transfer lives at the vertices and is interpolated in between); the operator
   ``prt.subdivide_for_bake`` is the one-click fix.
@@ -96,33 +96,8 @@ def scene_size(objects) -> float:
 # --- stale bake ------------------------------------------------------------------------------
 
 
-def staleness(ob, meta, depsgraph, occluders_now=None) -> str:
-    """Why the bake of ``ob`` no longer matches the scene ('' if it still does).
-
-    Compares the hashes the bake stored (``scene_data.matrix_hash`` of the world matrix,
-    ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance) with
-    the same hashes now. ``occluders_now`` is the current occluder hash, computed once per scene.
-    """
-    stored_matrix = meta.get("matrix_hash")
-    if stored_matrix is not None and stored_matrix != scene_data.matrix_hash(ob.matrix_world):
-        return "it moved"
-    stored_mesh = meta.get("mesh_hash")
-    if stored_mesh is not None:
-        evaluated = ob.evaluated_get(depsgraph) if depsgraph is not None else ob
-        if stored_mesh != scene_data.mesh_hash(evaluated.data):
-            return "its mesh changed"
-    stored_occluders = meta.get("occluder_hash")
-    if meta.get("transfer") == "UNSHADOWED":
-        return ""  # no rays: nothing else in the scene affects it
-    if stored_occluders is not None and depsgraph is not None:
-        if occluders_now is None:
-            occluders_now = scene_data.occluder_hash(depsgraph)
-        if stored_occluders != occluders_now:
-            return "an object that casts shadows on it moved, changed, appeared or vanished"
-    return ""
-
-
-def stale_warnings(meshes, depsgraph):
+def stale_warnings(scene, meshes, depsgraph):
+    """A STALE warning per baked object of ``meshes`` whose bake ``bake.staleness`` finds stale."""
     out = []
     occluders_now = None
     for ob in meshes:
@@ -136,8 +111,8 @@ def stale_warnings(meshes, depsgraph):
         if (occluders_now is None and depsgraph is not None and meta.get("occluder_hash") is not None
                 and meta.get("transfer") != "UNSHADOWED"):
             occluders_now = scene_data.occluder_hash(depsgraph)
-        reason = staleness(ob, meta, depsgraph, occluders_now)
-        others = scene_data.shared_mesh_users(ob) if reason == "it moved" and ob.data.users > 1 else []
+        reason = bake.staleness(scene, ob, meta, depsgraph, occluders_now)
+        others = scene_data.shared_mesh_users(ob) if reason == bake.MOVED and ob.data.users > 1 else []
         if others:
             # A linked duplicate showing a bake made for another placement: "bake again" alone
             # would be refused (one mesh cannot hold two bakes), so say what to do first.
@@ -437,9 +412,9 @@ def _groups(scene, view_layer):
     return layer, meshes, occluders, lights, receivers
 
 
-def _geometry_warnings(meshes, occluders, receivers, depsgraph):
+def _geometry_warnings(scene, meshes, occluders, receivers, depsgraph):
     """The checks that read every vertex (stale hashes, coarse areas) or every instance."""
-    return (stale_warnings(meshes, depsgraph) + instanced_warnings(depsgraph)
+    return (stale_warnings(scene, meshes, depsgraph) + instanced_warnings(depsgraph)
             + coarse_warnings(receivers, scene_size(occluders), depsgraph))
 
 
@@ -485,7 +460,7 @@ def collect(scene, view_layer=None, depsgraph=None):
     if depsgraph is None:
         depsgraph = scene_depsgraph(scene, layer)
     _state["generation"] += 1  # a full check: no cached enclosure either
-    return _order(_geometry_warnings(meshes, occluders, receivers, depsgraph)
+    return _order(_geometry_warnings(scene, meshes, occluders, receivers, depsgraph)
                   + _light_warnings(scene, occluders, lights, receivers, depsgraph))
 
 
@@ -526,7 +501,7 @@ def cached(scene, view_layer=None, depsgraph=None):
         depsgraph.update()
         _state["generation"] += 1
         _enclosure_cache.clear()
-        geometry = _geometry_warnings(meshes, occluders, receivers, depsgraph)
+        geometry = _geometry_warnings(scene, meshes, occluders, receivers, depsgraph)
         _geometry[scene.name_full] = (now, key, geometry)
         _state["dirty"] = False
     light = _light_warnings(scene, occluders, lights, receivers, depsgraph)
