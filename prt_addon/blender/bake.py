@@ -54,8 +54,10 @@ from dataclasses import asdict, dataclass, field
 import bpy
 import numpy as np
 
-from ..core import sh
+from ..core import rays, sh
+from ..core import transfer as core_transfer
 from . import layout, scene_data
+from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
 from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, TRANSFER_KINDS
 
@@ -140,9 +142,6 @@ def _ray_backend(choice, notes: list):
     embreex: None, so the core builds it itself from shared vertices, polling progress and
     cancel between pieces. BVHTree (asked for, or embreex missing — reported): its factory.
     """
-    from ..core import rays
-    from .bvh_backend import make_bvh_backend
-
     if callable(choice) and not isinstance(choice, str):
         return lambda triangle_vertices: choice(triangle_vertices)  # a class too is a factory
     if choice == "bvhtree":
@@ -280,8 +279,6 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
     ``progress(fraction, rays_per_s)`` and ``cancel() -> bool`` as for :func:`bake_objects`; a
     cancel (also one requested during the last chunk) raises ``BakeCancelled``.
     """
-    from ..core.transfer import BakeCancelled, bake_transfer
-
     config, arrays = prepared.settings, prepared.arrays
     receivers = arrays.receivers
     if rows is not None:
@@ -291,11 +288,11 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
     notes: list = []
     part = ComputedPart(receivers, np.zeros((0, config["order"] ** 2), np.float32), np.zeros(0))
     if cancel is not None and cancel():
-        raise BakeCancelled("the bake was cancelled")
+        raise core_transfer.BakeCancelled("the bake was cancelled")
     if len(receivers):
         # One core call for every object: the core's per-call setup is proportional to the
         # scene, and interreflection needs every vertex anyway.
-        baked = bake_transfer(
+        baked = core_transfer.bake_transfer(
             arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
             samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
             albedo=arrays.albedo, seed=config["seed"], receivers=receivers,
@@ -307,7 +304,7 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
                             rays=int(stats.rays), skipped=int(stats.skipped_receivers),
                             seconds=float(stats.seconds), backend=str(stats.backend))
     if cancel is not None and cancel():
-        raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
+        raise core_transfer.BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     return ComputedBake([part], notes)
 
 

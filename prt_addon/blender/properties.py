@@ -3,19 +3,16 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
+from . import handlers, preview
 from .settings import BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES
 
 
 def _preview_update(self, context):
-    from . import preview
-
     preview.set_enabled(self.id_data, self.preview)
 
 
 def _shading_update(self, context):
     """A setting the preview reads changed: bring the preview up to date (no-op when off)."""
-    from . import handlers
-
     handlers.sync(self.id_data)
 
 

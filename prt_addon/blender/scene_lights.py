@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from mathutils import Euler
 
 from ..core import lights as core_lights
 
@@ -183,8 +184,6 @@ def _mapping_rotation(env_node, world, notes):
             notes.append(f"World '{world.name}': the environment's Vector comes from '{node.name}', "
                          f"which is not evaluated; no rotation is applied.")
         return None
-    from mathutils import Euler
-
     rot = node.inputs.get("Rotation")
     if rot is None or rot.is_linked:
         return None
@@ -220,9 +219,7 @@ def _downsample(rgb: np.ndarray) -> np.ndarray:
     if hh == 0:
         return rgb
     # Rows are weighted by their solid angle inside each block so the projection stays unbiased.
-    from ..core.lights import equirect_solid_angles
-
-    wts = equirect_solid_angles(h, w)[: hh * f, : ww * f, None]
+    wts = core_lights.equirect_solid_angles(h, w)[: hh * f, : ww * f, None]
     block = (rgb[: hh * f, : ww * f] * wts).reshape(hh, f, ww, f, 3).sum(axis=(1, 3))
     norm = wts.reshape(hh, f, ww, f, 1).sum(axis=(1, 3))
     return block / np.maximum(norm, 1e-300)
