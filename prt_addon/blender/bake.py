@@ -1,48 +1,10 @@
 """Bake orchestration: scene → core bake → mesh attributes, all or nothing, in three phases.
 
-Public interface (used by the operators and the batch CLI; keep it stable):
-
-``bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None)
--> BakeReport``
-    Bakes PRT transfer for the MESH objects among ``objects`` (others are ignored and listed in
-    ``report.ignored``): ``commit_bake(scene, p, compute_bake(p, progress=..., cancel=...))``
-    with ``p = prepare_bake(scene, objects, settings=..., backend=...)``. Every visible
-    geometry instance of ``scene`` occludes (see ``scene_data``). ``settings``: None (use
-    ``scene.prt``), a dict or an object with ``order``, ``samples``, ``transfer``, ``bounces``,
-    ``seed``. ``progress(fraction, rays_per_s)`` is called during ray casting at least every
-    ``core.transfer.PROGRESS_INTERVAL`` s (0.1 s); ``cancel() -> bool`` is polled and a cancel raises
-    ``prt_addon.core.transfer.BakeCancelled``. ``backend``: None (embreex, or Blender's BVHTree
-    when embreex is missing — reported), ``"embreex"``, ``"bvhtree"`` or a factory
-    ``make(triangle_vertices) -> RayBackend``.
-    All or nothing: everything is computed before anything is written; on an error or a cancel
-    every object keeps its previous bake byte-identical. Errors raise :class:`PRTBakeError`
-    with one sentence naming the object and the cause. On success the JSON of
-    ``report.to_dict()`` goes to ``scene.prt.last_bake`` (when the add-on is registered).
-
-``prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake``
-    Main thread. Resolves the settings, validates every receiver, extracts the scene's arrays
-    and staleness hashes. Raises PRTBakeError; changes nothing.
-
-``compute_bake(prepared, *, rows=None, progress=None, cancel=None) -> ComputedBake``
-    Pure numpy + the ray backend: no ``bpy`` access at all, safe on a worker thread. ``rows``
-    (receiver rows of ``prepared.arrays``, any order) restricts the bake to a subset — what a
-    shard computes; a receiver's values are bit-identical whatever the subset (the core's
-    randomness depends only on the seed and the receiver's row).
-
-``commit_bake(scene, prepared, computed) -> BakeReport``
-    Main thread. Writes every object's bake (all or nothing), works out the figures and sets
-    ``scene.prt.last_bake``. ``computed`` must cover every receiver exactly once: one
-    ``compute_bake`` result, or several combined with :meth:`ComputedBake.combine` (the batch
-    CLI's shard merge).
-
-``clear_objects(objects) -> list[str]``
-    Removes the bake (attributes and metadata) from the MESH objects among ``objects``; returns
-    the names of those that had one. Refuses (PRTBakeError, nothing changed) if any of them is
-    in Edit Mode or linked from a library.
-
-``staleness(scene, obj, meta) -> str | None``
-    Why the stored bake of ``obj`` no longer matches the scene (object moved, mesh changed,
-    occluders changed), or None. Uses the hashes stored in ``mesh["prt"]``.
+``prepare_bake`` reads the scene (main thread), ``compute_bake`` casts the rays (numpy and the
+ray backend only, no ``bpy``: safe on a worker thread, and on any subset of receivers — a
+shard), ``commit_bake`` writes every object or none (main thread); ``bake_objects`` is the
+three in a row. The operators and the batch CLI all go through them; docs/blender_bake.md
+documents the API, its threads and its figures.
 """
 
 from __future__ import annotations
@@ -276,8 +238,11 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
 def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=None) -> ComputedBake:
     """Cast the rays for ``prepared`` (all receivers, or the receiver ``rows``); no bpy access.
 
-    ``progress(fraction, rays_per_s)`` and ``cancel() -> bool`` as for :func:`bake_objects`; a
-    cancel (also one requested during the last chunk) raises ``BakeCancelled``.
+    ``rows``: receiver rows of ``prepared.arrays``, any order (what a shard computes); a
+    receiver's values are bit-identical whatever the subset, since the core's randomness depends
+    only on the seed and the row. ``progress(fraction, rays_per_s)`` and ``cancel() -> bool`` as
+    for :func:`bake_objects`; a cancel (also one requested during the last chunk) raises
+    ``BakeCancelled``.
     """
     config, arrays = prepared.settings, prepared.arrays
     receivers = arrays.receivers
@@ -355,7 +320,12 @@ def _exists(obj) -> bool:
 
 
 def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeReport:
-    """Write ``computed`` to the objects of ``prepared`` (main thread, all or nothing); the report."""
+    """Write ``computed`` to the objects of ``prepared`` (main thread, all or nothing); the report.
+
+    ``computed`` must cover every receiver exactly once: one :func:`compute_bake` result, or
+    several joined with :meth:`ComputedBake.combine` (the batch CLI's shard merge). Sets
+    ``scene.prt.last_bake``.
+    """
     start = time.perf_counter()
     config, arrays = prepared.settings, prepared.arrays
     for piece in arrays.objects:
@@ -404,7 +374,20 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
 
 
 def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None) -> BakeReport:
-    """Bake and store transfer for the MESH objects in ``objects`` (module docstring)."""
+    """Bake and store transfer for the MESH objects in ``objects``; the :class:`BakeReport`.
+
+    Other objects are ignored (``report.ignored``); every visible geometry instance of
+    ``scene`` occludes (``scene_data``). ``settings``: None (``scene.prt``), a dict or an object
+    with ``order``, ``samples``, ``transfer``, ``bounces``, ``seed``. ``progress(fraction,
+    rays_per_s)`` is called during ray casting at least every ``core.transfer.PROGRESS_INTERVAL``
+    s (0.1 s); ``cancel() -> bool`` is polled and a cancel raises ``core.transfer.BakeCancelled``.
+    ``backend``: None (embreex, or Blender's BVHTree when embreex is missing — reported),
+    ``"embreex"``, ``"bvhtree"`` or a factory ``make(triangle_vertices) -> RayBackend``.
+
+    All or nothing: on an error or a cancel every object keeps its previous bake byte-identical.
+    Errors raise :class:`PRTBakeError` with one sentence naming the object and the cause. On
+    success the report's JSON goes to ``scene.prt.last_bake`` (when the add-on is registered).
+    """
     prepared = prepare_bake(scene, objects, settings=settings, backend=backend)
     return commit_bake(scene, prepared, compute_bake(prepared, progress=progress, cancel=cancel))
 
@@ -434,7 +417,10 @@ def _write_all(results, config, occluder_hash, backend: str) -> None:
 
 
 def clear_objects(objects) -> list[str]:
-    """Remove the bake from the MESH objects in ``objects``; names of those that had one."""
+    """Remove the bake from the MESH objects in ``objects``; names of those that had one.
+
+    Refuses (PRTBakeError, nothing changed) if any of them is in Edit Mode or linked from a library.
+    """
     meshes, _ignored = split_objects(objects)
     for obj in meshes:
         if obj.mode == "EDIT" or obj.data.is_editmode:
