@@ -12,9 +12,9 @@ import bpy
 import numpy as np
 import pytest
 
+from prt_addon.blender import cpu_preview
 from prt_addon.core import sh
 from tests.test_preview import bake, cycles, grid, point, world
-from prt_addon.blender import cpu_preview
 
 
 def diffuse(ob, rgb=(0.8, 0.8, 0.8)):
@@ -50,8 +50,6 @@ def rel_rms(got, ref):
 @pytest.mark.slow
 @pytest.mark.parametrize("light", ["point", "point_soft_near", "sun", "world"])
 def test_units_match_cycles(addon, light):
-    from prt_addon.blender import preview
-
     scene = addon
     cycles(scene, samples=16)
     ob = grid(bpy, 10, size=4.0)
@@ -92,8 +90,6 @@ def occluder_scene(scene):
 @pytest.mark.slow
 def test_shadowed_order6_agrees_with_cycles_and_local_beats_distant(addon):
     from prt_addon.blender import bake as prt_bake
-    from prt_addon.blender import preview
-
     scene = addon
     floor = occluder_scene(scene)
     ref = direct_diffuse(scene, floor)
@@ -119,7 +115,7 @@ def test_shadowed_order6_agrees_with_cycles_and_local_beats_distant(addon):
 
 @pytest.mark.slow
 def test_environment_texture_with_mapping_rotation_matches_cycles(addon):
-    from prt_addon.blender import layout, preview
+    from prt_addon.blender import layout
 
     scene = addon
     cycles(scene, samples=64)

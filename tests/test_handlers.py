@@ -4,8 +4,8 @@ import bpy
 import numpy as np
 import pytest
 
-from tests.test_preview import bake, point, preview_scene, rel_err
 from prt_addon.blender import cpu_preview, node_group
+from tests.test_preview import bake, point, preview_scene, rel_err
 
 NAMES = ("depsgraph_update_post", "frame_change_post", "load_post", "undo_post", "redo_post")
 
@@ -64,7 +64,7 @@ def test_skip_when_nothing_changed_and_values_path(addon):
 
 
 def test_reentrant_call_is_dropped(addon, monkeypatch):
-    from prt_addon.blender import handlers, preview
+    from prt_addon.blender import handlers
 
     scene = addon
     preview_scene(bpy, scene, 2, "DISTANT", 1, subdiv=3)
@@ -85,8 +85,6 @@ def test_reentrant_call_is_dropped(addon, monkeypatch):
 
 
 def test_adding_hiding_deleting_lights_updates_shading(addon):
-    from prt_addon.blender import preview
-
     scene = addon
     ob, field, (lamp,) = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4, with_world=False)
     scene.prt.preview = True
@@ -144,7 +142,7 @@ def test_undo_and_load_forget_the_cache(addon):
 @pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
 def test_save_reload_with_and_without_addon(empty_scene, tmp_path, model):
     import prt_addon
-    from prt_addon.blender import handlers, preview
+    from prt_addon.blender import handlers
 
     prt_addon.register()
     try:
@@ -178,8 +176,6 @@ def test_save_reload_with_and_without_addon(empty_scene, tmp_path, model):
 
 
 def test_hiding_a_light_in_the_viewport_removes_it(addon):
-    from prt_addon.blender import preview
-
     scene = addon
     ob, _, (lamp,) = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4, with_world=False)
     scene.prt.preview = True
@@ -200,8 +196,6 @@ def test_hiding_a_light_in_the_viewport_removes_it(addon):
 
 
 def test_live_cpu_preview_for_every_object(addon):
-    from prt_addon.blender import handlers, preview
-
     scene = addon
     ob, _, (lamp,) = preview_scene(bpy, scene, 4, "LOCAL", 1, subdiv=4)
     scene.prt.cpu_preview = True

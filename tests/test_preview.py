@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from prt_addon.core import sh, shading
 from prt_addon.blender import cpu_preview, materials, node_group, records, warnings
+from prt_addon.core import sh, shading
 
 
 
@@ -167,7 +167,7 @@ def preview_scene(bpy, scene, order, model, n_lights, with_world=True, subdiv=12
 
 def reference(bpy, scene, ob, field, pb):
     """Core shading at Cycles' bake points ``pb`` with the affine transfer."""
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
 
     ls = scene_lights.collect(scene, int(ob.data["prt"]["order"]))
     model = scene.prt.light_model
@@ -185,8 +185,6 @@ def reference(bpy, scene, ob, field, pb):
 @pytest.mark.parametrize("n_lights", [1, 3])
 def test_emit_bake_equals_numpy(addon, order, model, n_lights):
     import bpy
-
-    from prt_addon.blender import preview
 
     scene = addon
     ob, field, _ = preview_scene(bpy, scene, order, model, n_lights, with_world=n_lights == 3,
@@ -326,7 +324,7 @@ def test_toggle_restores_materials_exactly_and_never_duplicates(addon):
 def test_rebake_with_another_order_switches_group(addon):
     import bpy
 
-    from prt_addon.blender import handlers, preview
+    from prt_addon.blender import handlers
 
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4)
@@ -362,8 +360,6 @@ def test_albedo_follows_base_color_link(addon):
 
 
 def preview_albedo(ob):
-    from prt_addon.blender import preview
-
     return materials.element_albedo(ob, "POINT")
 
 
@@ -413,8 +409,6 @@ def test_eevee_limit_falls_back_to_cpu_with_message(addon):
 def test_extreme_lights_give_finite_node_output(addon):
     import bpy
 
-    from prt_addon.blender import preview
-
     scene = addon
     ob, field, _ = preview_scene(bpy, scene, 6, "LOCAL", 0, with_world=False, subdiv=4)
     verts = vertex_positions(ob)
@@ -453,8 +447,6 @@ def test_extreme_lights_give_finite_node_output(addon):
 def test_band_limit_report(addon):
     import bpy
 
-    from prt_addon.blender import preview
-
     scene = addon
     preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=4, sun=True)
     rows = warnings.band_limit_report(scene)
@@ -471,7 +463,7 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
     """EEVEE (headless, software GL) shows the PRT preview: EXR pixels vs numpy at pixel centres."""
     import bpy
 
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
 
     scene = addon
     ob, field, _ = preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=8)
@@ -514,7 +506,7 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
 def test_coloured_transfer_and_window_in_nodes(addon, order, window):
     import bpy
 
-    from prt_addon.blender import layout, preview
+    from prt_addon.blender import layout
 
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, order, "LOCAL", 2, with_world=True)
@@ -556,8 +548,6 @@ def test_spot_and_area_lights_are_named_and_left_out(addon):
 def test_original_material_lookup(addon):
     import bpy
 
-    from prt_addon.blender import preview
-
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, 2, "LOCAL", 1, subdiv=3)
     paint = ob.data.materials[0]
@@ -573,7 +563,7 @@ def test_animation_render_has_right_values_per_frame(addon, tmp_path, model):
     """A Cycles animation render (its own depsgraph per frame) shows each frame's lights."""
     import bpy
 
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
 
     scene = addon
     ob, field, (lamp,) = preview_scene(bpy, scene, 3, model, 1, subdiv=8)
@@ -621,7 +611,7 @@ def test_corner_domain_transfer_flat_cube(addon):
     """A flat-shaded mesh stores transfer per face corner; the preview reads it the same way."""
     import bpy
 
-    from prt_addon.blender import layout, preview
+    from prt_addon.blender import layout
 
     scene = addon
     cycles(scene)

@@ -274,8 +274,6 @@ def test_reloading_the_file_while_the_bake_computes_writes_nothing(addon, tmp_pa
     # The modal bake's worker holds the prepared scene while the user opens a file (the same one,
     # so every name still exists). The commit must notice that its objects are gone and write
     # nothing — not raise ReferenceError, and not write into the new file's same-named objects.
-    from prt_addon.blender import operators
-
     floor, ball = _shadow_scene(addon)
     path = str(tmp_path / "scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
@@ -322,8 +320,6 @@ def test_undo_and_redo_of_a_preview_toggle(addon):
 
 
 def test_clear_with_the_preview_on_then_undo_and_redo(addon):
-    from prt_addon.blender import preview
-
     scene = addon
     floor, ball = _shadow_scene(scene)
     user = _materials(ball)
@@ -743,8 +739,6 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
 
 
 def _cpu_attribute(ob):
-    from prt_addon.blender import preview
-
     attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
     vals = np.empty(len(attr.data) * 4, dtype=np.float32)
     attr.data.foreach_get("color", vals)
@@ -829,7 +823,7 @@ def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addo
     # shading agree (5e-3: Cycles' inset bake points, see tests/test_preview.py), the CPU
     # shading is linear in the power. Before, the nodes subtracted while the CPU path dropped the light
     # (0.43 apart on a peak of 2.4), and a power of −1e38 would overflow the nodes to −inf.
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
     from tests.test_preview import bake as emit_bake
     from tests.test_preview import preview_scene, rel_err
 

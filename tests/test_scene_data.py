@@ -7,9 +7,9 @@ import bpy
 import numpy as np
 import pytest
 
+from prt_addon.blender import materials
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.scene_data import PRTBakeError
-from prt_addon.blender import materials
 
 
 def _depsgraph():
