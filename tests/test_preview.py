@@ -640,3 +640,177 @@ def test_corner_domain_transfer_flat_cube(addon):
     assert cpu.shape == (24, 3)
     # Measured 1.6e-4 (the inset bake points, module docstring).
     assert rel_err(got.reshape(-1, 4)[:, :3], cpu).max() < 2e-3
+
+
+# --------------------------------------------------------------------------- drivers pass values through
+
+
+def _lit_floor(bpy, scene, lights, scale=1.0, centre=(0.0, 0.0, 0.0), size=4.0, subdiv=8):
+    """A floor and Point lights ``(location, radius, power, colour[, soft])`` at ``scale``: sizes,
+    locations and radii × scale, powers × scale², the transfer a function of the unscaled position,
+    so the shading equals that of the scene at scale 1."""
+    from prt_addon.blender import layout
+
+    cycles(scene)
+    scene.prt.order = 4
+    ob = grid(bpy, subdiv, size=size * scale)
+    ob.location = tuple(scale * c for c in centre)
+    bpy.context.view_layer.update()
+    field = affine_transfer(4)
+    layout.write_transfer(ob.data, field(vertex_positions(ob) / scale), {"order": 4, "domain": "POINT"})
+    material(bpy, ob)
+    for loc, radius, power, color, *soft in lights:
+        point(bpy, tuple(scale * c for c in loc), scale * radius, scale * scale * power, color, *soft)
+    world(bpy, scene)
+    return ob, field
+
+
+def _emit_image(bpy, ob, size=12):
+    """Cycles EMIT bake of what ``ob``'s materials show into a float image → (size², 3).
+
+    Image bakes evaluate at the pixels' UV points exactly; a vertex bake's points move into the
+    triangles by about 0.1 mm (measured), too much for scenes at millimetre scale.
+    """
+    scene = bpy.context.scene
+    image = bpy.data.images.new("_emit", size, size, float_buffer=True)
+    added = []
+    for slot in ob.material_slots:
+        tree = slot.material.node_tree
+        node = tree.nodes.new("ShaderNodeTexImage")
+        node.image = image
+        tree.nodes.active = node
+        added.append((tree, node))
+    for other in bpy.context.view_layer.objects:
+        other.select_set(other is ob)
+    bpy.context.view_layer.objects.active = ob
+    scene.render.bake.target = "IMAGE_TEXTURES"
+    try:
+        bpy.ops.object.bake(type="EMIT", margin=0)
+        pixels = np.empty(size * size * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+    finally:
+        scene.render.bake.target = "VERTEX_COLORS"
+        for tree, node in added:
+            tree.nodes.remove(node)
+        bpy.data.images.remove(image)
+    return pixels.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def _read_back(bpy, scene, ob, field, scale=1.0):
+    """(the preview's EMIT image bake, the core shading at the same points) of ``ob``."""
+    from prt_addon.blender import scene_lights
+
+    user = ob.data.materials[0]
+    probe = bpy.data.materials.new("_position")
+    nt = probe.node_tree
+    nt.nodes.clear()
+    emission = nt.nodes.new("ShaderNodeEmission")
+    nt.links.new(nt.nodes.new("ShaderNodeNewGeometry").outputs["Position"], emission.inputs["Color"])
+    nt.links.new(emission.outputs["Emission"], nt.nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    ob.data.materials[0] = probe
+    points = _emit_image(bpy, ob)
+    ob.data.materials[0] = user
+    bpy.data.materials.remove(probe)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    got = _emit_image(bpy, ob)
+    ls = scene_lights.collect(scene, 4)
+    albedo = np.tile(materials.element_albedo(ob, "POINT")[0], (len(points), 1))
+    ref = shading.shade(field(points / scale), albedo, positions=points, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"))
+    return got, ref
+
+
+def _driver_keyframes(bpy):
+    return sum(len(fc.keyframe_points) for tree in bpy.data.node_groups
+               if tree.name.startswith(node_group.GROUP_PREFIX) and tree.animation_data
+               for fc in tree.animation_data.drivers)
+
+
+@pytest.mark.parametrize("power", [1e-9, 1e-3, 1.0, 1e9])
+def test_dim_and_bright_lights_read_back_exactly(addon, power):
+    # Blender's default driver keyframes (0, 0), (1, 1) snapped colour·power/2π below ~1e-4 to 0.
+    import bpy
+
+    ob, field = _lit_floor(bpy, addon, [((0.5, 0.3, 1.5), 0.3, power, (1.0, 0.9, 0.7))])
+    got, ref = _read_back(bpy, addon, ob, field)
+    assert ref.max() > 0.0
+    assert rel_err(got, ref).max() < 1e-4, power
+    assert _driver_keyframes(bpy) == 0
+
+
+def test_a_tiny_radius_reads_back(addon):
+    # A 1 µm light 3 µm above a floor of 8 µm (sin α up to 1/3): a radius below 1e-4 read 0.
+    import bpy
+
+    scale = 2e-6
+    ob, field = _lit_floor(bpy, addon, [((0.5, 0.3, 1.5), 0.5, 300.0, (1.0, 1.0, 1.0))], scale)
+    lamp = next(o for o in addon.objects if o.type == "LIGHT")
+    assert lamp.data.shadow_soft_size == pytest.approx(1e-6)
+    got, ref = _read_back(bpy, addon, ob, field, scale)
+    assert rel_err(got, ref).max() < 1e-4
+    lamp.data.shadow_soft_size = 0.0  # the radius matters here: the point limit is far off
+    bpy.context.view_layer.update()
+    assert rel_err(_emit_image(bpy, ob), ref).max() > 1e-3  # measured 9e-3
+
+
+@pytest.mark.parametrize("x", [1.00005, 0.99995])
+def test_a_light_coordinate_next_to_one_reads_back(addon, x):
+    # Between the keyframes (0, 0) and (1, 1) x = 0.99995 snapped to 1 (beyond them Blender
+    # extrapolates, so 1.00005 read right); a radius-0 light 2 cm over a 20 cm floor makes the
+    # 50 µm visible.
+    import bpy
+
+    ob, field = _lit_floor(bpy, addon, [((x, 0.0, 0.02), 0.0, 1.0, (1.0, 1.0, 1.0))],
+                           centre=(1.0, 0.0, 0.0), size=0.2)
+    got, ref = _read_back(bpy, addon, ob, field)
+    assert rel_err(got, ref).max() < 1e-4
+    lamp = next(o for o in addon.objects if o.type == "LIGHT")
+    lamp.location.x = 1.0
+    bpy.context.view_layer.update()
+    assert rel_err(_emit_image(bpy, ob), ref).max() > 1e-3
+
+
+def test_a_scene_at_millimetre_scale_reads_back_like_at_metre_scale(addon):
+    # The issue's artist scene: modelled in mm, powers scaled by the square, black in EEVEE/Cycles.
+    import bpy
+
+    values = {}
+    for scale in (1.0, 1e-3, 1e-4):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        ob, field = _lit_floor(bpy, scene, LIGHTS3, scale)
+        got, ref = _read_back(bpy, scene, ob, field, scale)
+        assert rel_err(got, ref).max() < 1e-4, scale
+        values[scale] = got
+    for scale in (1e-3, 1e-4):
+        assert rel_err(values[scale], values[1.0]).max() < 1e-3, scale
+
+
+def test_drivers_saved_with_keyframes_are_repaired_on_refresh_and_on_load(addon, tmp_path):
+    # Files saved by versions before the fix carry the keyframes on every driver.
+    import bpy
+
+    from prt_addon.blender import preview
+
+    ob, field = _lit_floor(bpy, addon, [((0.5, 0.3, 1.5), 0.3, 1e-6, (1.0, 1.0, 1.0))])
+    _, ref = _read_back(bpy, addon, ob, field)
+    for tree in bpy.data.node_groups:
+        for fc in tree.animation_data.drivers:
+            fc.keyframe_points.insert(0.0, 0.0)
+            fc.keyframe_points.insert(1.0, 1.0)
+    bpy.context.view_layer.update()
+    assert _driver_keyframes(bpy) > 0
+    assert rel_err(_emit_image(bpy, ob), ref).max() > 0.5  # what such a file showed: black
+    path = str(tmp_path / "old.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+
+    preview.refresh(addon)
+    bpy.context.view_layer.update()
+    assert _driver_keyframes(bpy) == 0
+    assert rel_err(_emit_image(bpy, ob), ref).max() < 1e-4
+
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert _driver_keyframes(bpy) == 0  # load_post repaired them
+    ob = bpy.context.scene.objects["Floor"]
+    assert rel_err(_emit_image(bpy, ob), ref).max() < 1e-4

@@ -31,8 +31,32 @@ def _drive(tree, path, index, expression, variables):
             target.id = ident
             target.data_path = spec
     drv.expression = expression
+    _pass_through(fcurve)
+
+
+def _pass_through(fcurve) -> bool:
+    """Make a driver F-curve return its driver's value unchanged; True if anything was removed.
+
+    Blender gives a new driver F-curve two keyframes, (0, 0) and (1, 1) (earlier versions a
+    Generator modifier), and maps the driver's value through their curve, which snaps a value
+    within about 1e-4 of 0 or 1 onto the key: a 0.4 mW light read 0, and so did a radius below
+    0.1 mm or a whole scene modelled in millimetres. Without keyframes and modifiers the F-curve
+    passes the value through.
+    """
+    changed = len(fcurve.keyframe_points) > 0 or len(fcurve.modifiers) > 0
+    fcurve.keyframe_points.clear()
     for mod in list(fcurve.modifiers):
         fcurve.modifiers.remove(mod)
+    return changed
+
+
+def repair(tree) -> int:
+    """Clear the keyframes that files saved by earlier versions keep on ``tree``'s drivers.
+
+    Returns the number of F-curves changed (0 for a tree this version made).
+    """
+    anim = tree.animation_data
+    return sum(_pass_through(fc) for fc in anim.drivers) if anim is not None else 0
 
 
 def _driver_targets(tree) -> list[str]:
@@ -44,6 +68,7 @@ def target_lights(tree, light_objects) -> None:
     names = [ob.name for ob in light_objects]
     if _driver_targets(tree) == names and tree.animation_data is not None:
         if all(fc.driver.is_valid for fc in tree.animation_data.drivers):
+            repair(tree)
             return
     if tree.animation_data is not None:
         for fc in list(tree.animation_data.drivers):

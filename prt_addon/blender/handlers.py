@@ -6,7 +6,8 @@
   Point lights, once per baked object at its centre) and the CPU preview; when the *structure*
   changed (lights added/removed/hidden, a bake's order or layout, the light model) rebuild
   through ``preview.refresh``. LOCAL Point lights need no Python: drivers carry them.
-* ``load_post``: forget everything cached (no references survive a file load) and re-sync.
+* ``load_post``: forget everything cached (no references survive a file load), clear the
+  keyframes earlier versions left on the node groups' drivers (``drivers.repair``) and re-sync.
 * ``undo_post`` / ``redo_post``: forget the cache so the next update re-checks.
 * The panel's warnings (``warnings.cached``): every depsgraph update tells them whether geometry
   changed (``warnings.note_updates``); load, undo and redo drop them (``warnings.invalidate``).
@@ -24,7 +25,7 @@ import time
 import bpy
 from bpy.app.handlers import persistent
 
-from . import bake, cpu_preview, layout, preview, scene_lights, settings, warnings
+from . import bake, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings
 
 _busy = False
 _state: dict = {}  # scene name → (structure signature, value signature)
@@ -122,6 +123,9 @@ def on_frame_change(scene, depsgraph=None):
 @persistent
 def on_load(*_args):
     forget()
+    for tree in bpy.data.node_groups:
+        if tree.name.startswith(node_group.GROUP_PREFIX):
+            drivers.repair(tree)  # drivers saved by versions that kept Blender's default keyframes
     for scene in bpy.data.scenes:
         if getattr(scene, "prt", None) is not None and scene.prt.preview:
             sync(scene, force=True)
