@@ -40,12 +40,12 @@ import bpy  # noqa: E402  (the bpy module must be imported before bmesh/mathutil
 import numpy as np  # noqa: E402
 
 import scenes  # noqa: E402
+from prt_addon.blender.settings import EEVEE_MAX_ATTRIBUTES  # noqa: E402
 from prt_addon.core import lights, sh, shading  # noqa: E402
 from prt_addon.core.rays import make_backend  # noqa: E402
 from prt_addon.core.transfer import bake_transfer  # noqa: E402
 
 PLOTS = ("error_vs_order_and_samples.png", "error_vs_cost.png", "error_vs_radius.png")  # key plot first
-EEVEE_ATTRIBUTE_LIMIT = 14  # DESIGN.md §4: geometry attributes one EEVEE material may read
 
 
 # --------------------------------------------------------------------------- scene arrays
@@ -255,7 +255,7 @@ def run(config, out_dir, log=print):
             attrs, nbytes = storage_bytes(order, channels)
             row = {"order": order, "samples": config["samples"], "bake_s": t_bake,
                    "attributes": attrs, "bytes_per_vertex": nbytes,
-                   "eevee_fits": attrs <= EEVEE_ATTRIBUTE_LIMIT}
+                   "eevee_fits": attrs <= EEVEE_MAX_ATTRIBUTES}
             for model in ("LOCAL", "DISTANT"):
                 pred = shade(arrays, transfer, light, order, model)
                 row[f"{model.lower()}_rms"], row[f"{model.lower()}_max"] = errors(pred, truth)
@@ -388,7 +388,7 @@ def make_plots(results, out_dir):
         rows = results["scenes"][name]["orders"]
         ax.plot([r["bytes_per_vertex"] for r in rows], [100 * r["local_rms"] for r in rows], "o-",
                 color=colours[name], label=name)
-    limit = 16 * EEVEE_ATTRIBUTE_LIMIT
+    limit = 16 * EEVEE_MAX_ATTRIBUTES
     ax.axvline(limit, color="grey", ls=":")
     ax.text(limit, ax.get_ylim()[1] * 0.9, " EEVEE limit", fontsize=7, color="grey")
     _dress(ax, "storage [bytes per vertex]", "relative RMS error (LOCAL) [%]", "Error vs storage")
