@@ -40,6 +40,7 @@ import bpy  # noqa: E402  (the bpy module must be imported before bmesh/mathutil
 import numpy as np  # noqa: E402
 
 import scenes  # noqa: E402
+from prt_addon.blender import layout  # noqa: E402
 from prt_addon.blender.settings import EEVEE_MAX_ATTRIBUTES  # noqa: E402
 from prt_addon.core import lights, sh, shading  # noqa: E402
 from prt_addon.core.rays import make_backend  # noqa: E402
@@ -156,7 +157,7 @@ def update_time(arrays, transfer, light, order, model, repeats=7):
 
 
 def storage_bytes(order, channels=1):
-    attrs = channels * -(-order * order // 4)
+    attrs = layout.attribute_count(order, channels)
     return attrs, 16 * attrs
 
 

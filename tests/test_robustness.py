@@ -712,7 +712,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     bpy.context.view_layer.update()
     report = bake.bake_objects(scene, [plane], settings={"order": order, "transfer": "UNSHADOWED"})
     t, meta = layout.read_transfer(plane.data)
-    assert t.shape == (16, order * order) and len(meta["attributes"]) == -(-order * order // 4)
+    assert t.shape == (16, order * order) and len(meta["attributes"]) == layout.attribute_count(order)
     assert np.max(np.abs(t - sh.clamped_cosine_coeffs(UP, order)[0])) < 1e-6
     assert any("EEVEE" in n for n in report.notes) == (order == 32)
     messages = preview.set_enabled(scene, True)
