@@ -1,20 +1,9 @@
 """Transfer vectors ↔ mesh attributes: the versioned attribute layout (version 1).
 
-Layout v1 (what engines read; docs/architecture.md has the same text):
-
-* SH index ``i = l(l+1)+m``; coefficients packed 4 per ``FLOAT_COLOR`` attribute: ``prt_t{k}``
-  holds coefficients ``4k .. 4k+3`` in ``(r, g, b, a)``; the last attribute is zero-padded.
-  Three-channel (coloured interreflection) transfer uses ``prt_tr{k}``, ``prt_tg{k}``,
-  ``prt_tb{k}``, each packed the same way. Values are float32, not colour-managed.
-* Domain ``POINT`` (one value per vertex) or ``CORNER`` (one per face corner).
-* Metadata in the mesh ID property ``mesh["prt"]`` (a group): ``layout_version`` (1), ``order``,
-  ``samples``, ``transfer``, ``bounces``, ``channels`` (1 or 3), ``domain``, ``seed``,
-  ``count`` (elements in the domain), ``attributes`` (names, in packing order, channel-major),
-  and, from the bake, ``backend``, ``matrix_hash``, ``mesh_hash``, ``occluder_hash``.
-
-``write_transfer`` replaces a previous bake (never duplicates), and leaves the mesh's active and
-default colour attributes as they were. ``read_transfer`` refuses a layout of another version
-with a :class:`LayoutError`.
+The layout (attribute names and packing, domains, the ``mesh["prt"]`` metadata) is specified in
+docs/architecture.md, *Attribute layout, version 1*. ``write_transfer`` replaces a previous bake
+(never duplicates) and leaves the mesh's active and default colour attributes as they were;
+``read_transfer`` refuses a layout of another version with a :class:`LayoutError`.
 """
 
 from __future__ import annotations
