@@ -19,6 +19,14 @@ from . import bake, layout, materials, node_group, records, scene_lights, settin
 CPU_ATTRIBUTE = "prt_shaded"
 
 
+def lights_at(light_sets: dict, scene, order: int, depsgraph=None):
+    """``scene_lights.collect(scene, order)``, once per order for all the objects of one update."""
+    lights = light_sets.get(order)
+    if lights is None:
+        lights = light_sets[order] = scene_lights.collect(scene, order, depsgraph=depsgraph)
+    return lights
+
+
 def _world_positions(ob, domain, matrix=None) -> np.ndarray:
     mesh = ob.data
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
@@ -101,9 +109,7 @@ def write_distant(scene, light_sets=None, depsgraph=None) -> int:
         order = int(nodes[0].node_tree.get("prt_order", 0))
         if order < 1:
             continue
-        lights = light_sets.get(order)
-        if lights is None:
-            lights = light_sets[order] = scene_lights.collect(scene, order, depsgraph=depsgraph)
+        lights = lights_at(light_sets, scene, order, depsgraph)
         coeffs = object_distant(lights, scene_lights.evaluated(ob, depsgraph), model, window)
         coeffs = np.clip(np.nan_to_num(coeffs), -core_lights.AMPLITUDE_MAX, core_lights.AMPLITUDE_MAX)
         for node in nodes:
@@ -128,9 +134,7 @@ def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None) -> int:
         try:
             meta = layout.read_meta(ob.data)
             order = int(meta["order"])
-            lights = light_sets.get(order)
-            if lights is None:
-                lights = light_sets[order] = scene_lights.collect(scene, order, depsgraph=depsgraph)
+            lights = lights_at(light_sets, scene, order, depsgraph)
             write_cpu_preview(ob, cpu_shade(scene, ob, lights, depsgraph), str(meta["domain"]))
             count += 1
         except layout.LayoutError as exc:

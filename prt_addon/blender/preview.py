@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import bake, cpu_preview, drivers, layout, materials, node_group, records, scene_lights, settings
+from . import bake, cpu_preview, drivers, layout, materials, node_group, records, settings
 from .materials import MATERIAL_KEY
 
 EMISSION_NODE = "PRT Emission"
@@ -175,9 +175,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
             records.messages[ob.name] = str(exc)
             out.append(str(exc))
             continue
-        lights = light_sets.get(order)
-        if lights is None:
-            lights = light_sets[order] = scene_lights.collect(scene, order)
+        lights = cpu_preview.lights_at(light_sets, scene, order)
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         shown = _enable_object(ob)
         budget = max((attribute_budget(order, channels, materials.preview_albedo_source(m)[0])[0]
