@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from prt_addon.blender import cpu_preview, materials, node_group, records, warnings
 from prt_addon.core import sh, shading
 
 
@@ -166,13 +167,13 @@ def preview_scene(bpy, scene, order, model, n_lights, with_world=True, subdiv=12
 
 def reference(bpy, scene, ob, field, pb):
     """Core shading at Cycles' bake points ``pb`` with the affine transfer."""
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
 
     ls = scene_lights.collect(scene, int(ob.data["prt"]["order"]))
     model = scene.prt.light_model
-    return shading.shade(field(pb), preview.element_albedo(ob, "POINT"), positions=pb,
+    return shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb,
                          spheres=ls.spheres if model == "LOCAL" else (),
-                         distant=preview.object_distant(ls, ob, model))
+                         distant=cpu_preview.object_distant(ls, ob, model))
 
 
 # --------------------------------------------------------------------------- node maths = numpy maths
@@ -184,8 +185,6 @@ def reference(bpy, scene, ob, field, pb):
 @pytest.mark.parametrize("n_lights", [1, 3])
 def test_emit_bake_equals_numpy(addon, order, model, n_lights):
     import bpy
-
-    from prt_addon.blender import preview
 
     scene = addon
     ob, field, _ = preview_scene(bpy, scene, order, model, n_lights, with_world=n_lights == 3,
@@ -203,7 +202,7 @@ def test_emit_bake_equals_numpy(addon, order, model, n_lights):
     print(f"order {order} {model} {n_lights} light(s): max relative error {err.max():.2e}")
     assert err.max() < 2e-5, f"max relative error {err.max():.2e}"
     # Against the per-vertex CPU preview the inset bake points alone move values by a few 1e-3
-    cpu = preview.cpu_shade(scene, ob)
+    cpu = cpu_preview.cpu_shade(scene, ob)
     # (inset ~1.5e-4 of the spacing times the shading gradient).
     assert rel_err(got, cpu).max() < 5e-3
 
@@ -308,14 +307,14 @@ def test_toggle_restores_materials_exactly_and_never_duplicates(addon):
         scene.prt.preview = True
         preview.refresh(scene)
         bpy.context.view_layer.update()
-        groups = [g for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
+        groups = [g for g in bpy.data.node_groups if g.name.startswith(node_group.GROUP_PREFIX)]
         assert len(groups) == 1
         for o in (ob, twin, bare):
             mats = [s.material for s in o.material_slots]
             assert all(m is not None and preview.MATERIAL_KEY in m.keys() for m in mats)
             for m in mats:
                 names = [n.name for n in m.node_tree.nodes]
-                assert names.count(preview.GROUP_NODE) == 1 and names.count(preview.EMISSION_NODE) == 1
+                assert names.count(node_group.GROUP_NODE) == 1 and names.count(preview.EMISSION_NODE) == 1
         previews = [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
         assert len(previews) == 3
         scene.prt.preview = False
@@ -325,7 +324,7 @@ def test_toggle_restores_materials_exactly_and_never_duplicates(addon):
 def test_rebake_with_another_order_switches_group(addon):
     import bpy
 
-    from prt_addon.blender import handlers, preview
+    from prt_addon.blender import handlers
 
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4)
@@ -333,9 +332,9 @@ def test_rebake_with_another_order_switches_group(addon):
     bpy.context.view_layer.update()
     write_affine(ob, 5, seed=3)
     handlers.sync(scene)
-    groups = [g.name for g in bpy.data.node_groups if g.name.startswith(preview.GROUP_PREFIX)]
-    assert groups == [preview.group_name(5, 1, 1)]
-    node = ob.material_slots[0].material.node_tree.nodes[preview.GROUP_NODE]
+    groups = [g.name for g in bpy.data.node_groups if g.name.startswith(node_group.GROUP_PREFIX)]
+    assert groups == [node_group.group_name(5, 1, 1)]
+    node = ob.material_slots[0].material.node_tree.nodes[node_group.GROUP_NODE]
     assert node.node_tree.name == groups[0]
 
 
@@ -361,9 +360,7 @@ def test_albedo_follows_base_color_link(addon):
 
 
 def preview_albedo(ob):
-    from prt_addon.blender import preview
-
-    return preview.element_albedo(ob, "POINT")
+    return materials.element_albedo(ob, "POINT")
 
 
 def test_eevee_limit_falls_back_to_cpu_with_message(addon):
@@ -375,20 +372,20 @@ def test_eevee_limit_falls_back_to_cpu_with_message(addon):
     ob, field, _ = preview_scene(bpy, scene, 8, "LOCAL", 1, subdiv=6)  # 64 coefficients: 16 attributes
     msgs = preview.set_enabled(scene, True)
     assert any("'Floor'" in m and "order 8" in m and "CPU" in m for m in msgs), msgs
-    assert preview.messages["Floor"] == next(m for m in msgs if "'Floor'" in m)
+    assert records.messages["Floor"] == next(m for m in msgs if "'Floor'" in m)
     scene.prt.preview = True  # the property turns the handlers' live updates on
     mat = ob.material_slots[0].material
-    assert mat.node_tree.nodes.get(preview.GROUP_NODE) is None
-    attr = ob.data.attributes[preview.CPU_ATTRIBUTE]
+    assert mat.node_tree.nodes.get(node_group.GROUP_NODE) is None
+    attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
     vals = np.empty(len(attr.data) * 4, dtype=np.float32)
     attr.data.foreach_get("color", vals)
-    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
     # The CPU path follows a moved light through the handler.
     lamp = next(o for o in scene.objects if o.type == "LIGHT")
     lamp.location = (-1.0, -1.0, 1.0)
     bpy.context.view_layer.update()
     attr.data.foreach_get("color", vals)
-    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
     # Order 7 (13 attributes) fits — until the albedo branch reads two UV-mapped images.
     scene.prt.preview = False
     write_affine(ob, 7)
@@ -412,8 +409,6 @@ def test_eevee_limit_falls_back_to_cpu_with_message(addon):
 def test_extreme_lights_give_finite_node_output(addon):
     import bpy
 
-    from prt_addon.blender import preview
-
     scene = addon
     ob, field, _ = preview_scene(bpy, scene, 6, "LOCAL", 0, with_world=False, subdiv=4)
     verts = vertex_positions(ob)
@@ -432,7 +427,7 @@ def test_extreme_lights_give_finite_node_output(addon):
         lamp.data.color = case.get("color", (1, 1, 1))
         bpy.context.view_layer.update()
         got = bake(bpy, ob)
-        cpu = preview.cpu_shade(scene, ob)
+        cpu = cpu_preview.cpu_shade(scene, ob)
         assert np.all(np.isfinite(got)) and np.all(got >= 0), case
         assert np.all(np.isfinite(cpu.astype(np.float32))), case
         if case["power"] == 0.0 or case.get("color") == (0, 0, 0):
@@ -445,18 +440,16 @@ def test_extreme_lights_give_finite_node_output(addon):
     got = bake(bpy, ob)
     e = 1e6 / (4 * math.pi * 1e12)
     t = field(vertex_positions(ob))
-    expect = np.maximum(t @ (e * sh.eval_basis([0, 0, 1.0], 6)), 0)[:, None] * preview.element_albedo(ob, "POINT")
+    expect = np.maximum(t @ (e * sh.eval_basis([0, 0, 1.0], 6)), 0)[:, None] * materials.element_albedo(ob, "POINT")
     assert rel_err(got, expect).max() < 2e-3  # 2e-3: the inset bake points (module docstring)
 
 
 def test_band_limit_report(addon):
     import bpy
 
-    from prt_addon.blender import preview
-
     scene = addon
     preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=4, sun=True)
-    rows = preview.band_limit_report(scene)
+    rows = warnings.band_limit_report(scene)
     assert {r["light"] for r in rows} == {o.name for o in scene.objects if o.type == "LIGHT"}
     for r in rows:
         assert 0.0 <= r["energy_share"] <= 1.0 and r["negative_lobe"] <= 0.0
@@ -470,7 +463,7 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
     """EEVEE (headless, software GL) shows the PRT preview: EXR pixels vs numpy at pixel centres."""
     import bpy
 
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
 
     scene = addon
     ob, field, _ = preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=8)
@@ -499,8 +492,8 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
     x, y = np.meshgrid(c, c)
     p = np.column_stack([x.ravel(), y.ravel(), np.zeros(res * res)])
     ls = scene_lights.collect(scene, 4)
-    ref = shading.shade(field(p), preview.element_albedo(ob, "POINT")[0], positions=p, spheres=ls.spheres,
-                        distant=preview.object_distant(ls, ob, "LOCAL")).reshape(res, res, 3)
+    ref = shading.shade(field(p), materials.element_albedo(ob, "POINT")[0], positions=p, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL")).reshape(res, res, 3)
     inner = slice(2, res - 2)  # away from the frame edge
     err = rel_err(px[inner, inner], ref[inner, inner])
     # Measured: max 9.4e-4, median 3.5e-4 — EEVEE's render buffers are half floats
@@ -513,7 +506,7 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
 def test_coloured_transfer_and_window_in_nodes(addon, order, window):
     import bpy
 
-    from prt_addon.blender import layout, preview
+    from prt_addon.blender import layout
 
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, order, "LOCAL", 2, with_world=True)
@@ -526,15 +519,15 @@ def test_coloured_transfer_and_window_in_nodes(addon, order, window):
     pb = bake_positions(bpy, ob)
     scene.prt.preview = True
     bpy.context.view_layer.update()
-    assert preview.group_name(order, 3, 2, window) in bpy.data.node_groups
+    assert node_group.group_name(order, 3, 2, window) in bpy.data.node_groups
     got = bake(bpy, ob)
     from prt_addon.blender import scene_lights
 
     ls = scene_lights.collect(scene, order)
     tc = np.stack([f(pb) * (0.6 + 0.2 * k) for k, f in enumerate(fields)], axis=1)
     win = None if window == "none" else window
-    ref = shading.shade(tc, preview.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
-                        distant=preview.object_distant(ls, ob, "LOCAL", window), window=win)
+    ref = shading.shade(tc, materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL", window), window=win)
     assert rel_err(got, ref).max() < 1e-4  # as test_emit_bake_equals_numpy
 
 
@@ -549,21 +542,19 @@ def test_spot_and_area_lights_are_named_and_left_out(addon):
     bpy.context.active_object.name = "Cone"
     msgs = preview.set_enabled(scene, True)
     assert any("Spot light 'Cone'" in m and "left out" in m for m in msgs), msgs
-    assert preview.group_name(3, 1, 1) in bpy.data.node_groups  # the Spot takes no slot
+    assert node_group.group_name(3, 1, 1) in bpy.data.node_groups  # the Spot takes no slot
 
 
 def test_original_material_lookup(addon):
     import bpy
-
-    from prt_addon.blender import preview
 
     scene = addon
     ob, _, _ = preview_scene(bpy, scene, 2, "LOCAL", 1, subdiv=3)
     paint = ob.data.materials[0]
     scene.prt.preview = True
     shown = ob.material_slots[0].material
-    assert shown is not paint and preview.original_material(shown) is paint
-    assert preview.original_material(paint) is paint
+    assert shown is not paint and materials.original_material(shown) is paint
+    assert materials.original_material(paint) is paint
 
 
 @pytest.mark.slow
@@ -572,7 +563,7 @@ def test_animation_render_has_right_values_per_frame(addon, tmp_path, model):
     """A Cycles animation render (its own depsgraph per frame) shows each frame's lights."""
     import bpy
 
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
 
     scene = addon
     ob, field, (lamp,) = preview_scene(bpy, scene, 3, model, 1, subdiv=8)
@@ -607,9 +598,9 @@ def test_animation_render_has_right_values_per_frame(addon, tmp_path, model):
         px = np.array(img.pixels[:], dtype=np.float32).reshape(res, res, 4)[..., :3]
         scene.frame_set(frame)
         ls = scene_lights.collect(scene, 3)
-        ref = shading.shade(field(p), preview.element_albedo(ob, "POINT")[0], positions=p,
+        ref = shading.shade(field(p), materials.element_albedo(ob, "POINT")[0], positions=p,
                             spheres=ls.spheres if model == "LOCAL" else (),
-                            distant=preview.object_distant(ls, ob, model)).reshape(res, res, 3)
+                            distant=cpu_preview.object_distant(ls, ob, model)).reshape(res, res, 3)
         # Measured ≤ 2.5e-6 (float32); with stale lights (the bug this guards) the error is > 1.
         assert rel_err(px[2:-2, 2:-2], ref[2:-2, 2:-2]).max() < 1e-4, frame
         frames.append(px)
@@ -620,7 +611,7 @@ def test_corner_domain_transfer_flat_cube(addon):
     """A flat-shaded mesh stores transfer per face corner; the preview reads it the same way."""
     import bpy
 
-    from prt_addon.blender import layout, preview
+    from prt_addon.blender import layout
 
     scene = addon
     cycles(scene)
@@ -645,7 +636,181 @@ def test_corner_domain_transfer_flat_cube(addon):
     bpy.ops.object.bake(type="EMIT")
     got = np.empty(len(me.loops) * 4, dtype=np.float32)
     target.data.foreach_get("color", got)
-    cpu = preview.cpu_shade(scene, ob)
+    cpu = cpu_preview.cpu_shade(scene, ob)
     assert cpu.shape == (24, 3)
     # Measured 1.6e-4 (the inset bake points, module docstring).
     assert rel_err(got.reshape(-1, 4)[:, :3], cpu).max() < 2e-3
+
+
+# --------------------------------------------------------------------------- drivers pass values through
+
+
+def _lit_floor(bpy, scene, lights, scale=1.0, centre=(0.0, 0.0, 0.0), size=4.0, subdiv=8):
+    """A floor and Point lights ``(location, radius, power, colour[, soft])`` at ``scale``: sizes,
+    locations and radii × scale, powers × scale², the transfer a function of the unscaled position,
+    so the shading equals that of the scene at scale 1."""
+    from prt_addon.blender import layout
+
+    cycles(scene)
+    scene.prt.order = 4
+    ob = grid(bpy, subdiv, size=size * scale)
+    ob.location = tuple(scale * c for c in centre)
+    bpy.context.view_layer.update()
+    field = affine_transfer(4)
+    layout.write_transfer(ob.data, field(vertex_positions(ob) / scale), {"order": 4, "domain": "POINT"})
+    material(bpy, ob)
+    for loc, radius, power, color, *soft in lights:
+        point(bpy, tuple(scale * c for c in loc), scale * radius, scale * scale * power, color, *soft)
+    world(bpy, scene)
+    return ob, field
+
+
+def _emit_image(bpy, ob, size=12):
+    """Cycles EMIT bake of what ``ob``'s materials show into a float image → (size², 3).
+
+    Image bakes evaluate at the pixels' UV points exactly; a vertex bake's points move into the
+    triangles by about 0.1 mm (measured), too much for scenes at millimetre scale.
+    """
+    scene = bpy.context.scene
+    image = bpy.data.images.new("_emit", size, size, float_buffer=True)
+    added = []
+    for slot in ob.material_slots:
+        tree = slot.material.node_tree
+        node = tree.nodes.new("ShaderNodeTexImage")
+        node.image = image
+        tree.nodes.active = node
+        added.append((tree, node))
+    for other in bpy.context.view_layer.objects:
+        other.select_set(other is ob)
+    bpy.context.view_layer.objects.active = ob
+    scene.render.bake.target = "IMAGE_TEXTURES"
+    try:
+        bpy.ops.object.bake(type="EMIT", margin=0)
+        pixels = np.empty(size * size * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+    finally:
+        scene.render.bake.target = "VERTEX_COLORS"
+        for tree, node in added:
+            tree.nodes.remove(node)
+        bpy.data.images.remove(image)
+    return pixels.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def _read_back(bpy, scene, ob, field, scale=1.0):
+    """(the preview's EMIT image bake, the core shading at the same points) of ``ob``."""
+    from prt_addon.blender import scene_lights
+
+    user = ob.data.materials[0]
+    probe = bpy.data.materials.new("_position")
+    nt = probe.node_tree
+    nt.nodes.clear()
+    emission = nt.nodes.new("ShaderNodeEmission")
+    nt.links.new(nt.nodes.new("ShaderNodeNewGeometry").outputs["Position"], emission.inputs["Color"])
+    nt.links.new(emission.outputs["Emission"], nt.nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    ob.data.materials[0] = probe
+    points = _emit_image(bpy, ob)
+    ob.data.materials[0] = user
+    bpy.data.materials.remove(probe)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    got = _emit_image(bpy, ob)
+    ls = scene_lights.collect(scene, 4)
+    albedo = np.tile(materials.element_albedo(ob, "POINT")[0], (len(points), 1))
+    ref = shading.shade(field(points / scale), albedo, positions=points, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"))
+    return got, ref
+
+
+def _driver_keyframes(bpy):
+    return sum(len(fc.keyframe_points) for tree in bpy.data.node_groups
+               if tree.name.startswith(node_group.GROUP_PREFIX) and tree.animation_data
+               for fc in tree.animation_data.drivers)
+
+
+@pytest.mark.parametrize("power", [1e-9, 1e-3, 1.0, 1e9])
+def test_dim_and_bright_lights_read_back_exactly(addon, power):
+    # Blender's default driver keyframes (0, 0), (1, 1) snapped colour·power/2π below ~1e-4 to 0.
+    import bpy
+
+    ob, field = _lit_floor(bpy, addon, [((0.5, 0.3, 1.5), 0.3, power, (1.0, 0.9, 0.7))])
+    got, ref = _read_back(bpy, addon, ob, field)
+    assert ref.max() > 0.0
+    assert rel_err(got, ref).max() < 1e-4, power
+    assert _driver_keyframes(bpy) == 0
+
+
+def test_a_tiny_radius_reads_back(addon):
+    # A 1 µm light 3 µm above a floor of 8 µm (sin α up to 1/3): a radius below 1e-4 read 0.
+    import bpy
+
+    scale = 2e-6
+    ob, field = _lit_floor(bpy, addon, [((0.5, 0.3, 1.5), 0.5, 300.0, (1.0, 1.0, 1.0))], scale)
+    lamp = next(o for o in addon.objects if o.type == "LIGHT")
+    assert lamp.data.shadow_soft_size == pytest.approx(1e-6)
+    got, ref = _read_back(bpy, addon, ob, field, scale)
+    assert rel_err(got, ref).max() < 1e-4
+    lamp.data.shadow_soft_size = 0.0  # the radius matters here: the point limit is far off
+    bpy.context.view_layer.update()
+    assert rel_err(_emit_image(bpy, ob), ref).max() > 1e-3  # measured 9e-3
+
+
+@pytest.mark.parametrize("x", [1.00005, 0.99995])
+def test_a_light_coordinate_next_to_one_reads_back(addon, x):
+    # Between the keyframes (0, 0) and (1, 1) x = 0.99995 snapped to 1 (beyond them Blender
+    # extrapolates, so 1.00005 read right); a radius-0 light 2 cm over a 20 cm floor makes the
+    # 50 µm visible.
+    import bpy
+
+    ob, field = _lit_floor(bpy, addon, [((x, 0.0, 0.02), 0.0, 1.0, (1.0, 1.0, 1.0))],
+                           centre=(1.0, 0.0, 0.0), size=0.2)
+    got, ref = _read_back(bpy, addon, ob, field)
+    assert rel_err(got, ref).max() < 1e-4
+    lamp = next(o for o in addon.objects if o.type == "LIGHT")
+    lamp.location.x = 1.0
+    bpy.context.view_layer.update()
+    assert rel_err(_emit_image(bpy, ob), ref).max() > 1e-3
+
+
+def test_a_scene_at_millimetre_scale_reads_back_like_at_metre_scale(addon):
+    # The issue's artist scene: modelled in mm, powers scaled by the square, black in EEVEE/Cycles.
+    import bpy
+
+    values = {}
+    for scale in (1.0, 1e-3, 1e-4):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        ob, field = _lit_floor(bpy, scene, LIGHTS3, scale)
+        got, ref = _read_back(bpy, scene, ob, field, scale)
+        assert rel_err(got, ref).max() < 1e-4, scale
+        values[scale] = got
+    for scale in (1e-3, 1e-4):
+        assert rel_err(values[scale], values[1.0]).max() < 1e-3, scale
+
+
+def test_drivers_saved_with_keyframes_are_repaired_on_refresh_and_on_load(addon, tmp_path):
+    # Files saved by versions before the fix carry the keyframes on every driver.
+    import bpy
+
+    from prt_addon.blender import preview
+
+    ob, field = _lit_floor(bpy, addon, [((0.5, 0.3, 1.5), 0.3, 1e-6, (1.0, 1.0, 1.0))])
+    _, ref = _read_back(bpy, addon, ob, field)
+    for tree in bpy.data.node_groups:
+        for fc in tree.animation_data.drivers:
+            fc.keyframe_points.insert(0.0, 0.0)
+            fc.keyframe_points.insert(1.0, 1.0)
+    bpy.context.view_layer.update()
+    assert _driver_keyframes(bpy) > 0
+    assert rel_err(_emit_image(bpy, ob), ref).max() > 0.5  # what such a file showed: black
+    path = str(tmp_path / "old.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+
+    preview.refresh(addon)
+    bpy.context.view_layer.update()
+    assert _driver_keyframes(bpy) == 0
+    assert rel_err(_emit_image(bpy, ob), ref).max() < 1e-4
+
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert _driver_keyframes(bpy) == 0  # load_post repaired them
+    ob = bpy.context.scene.objects["Floor"]
+    assert rel_err(_emit_image(bpy, ob), ref).max() < 1e-4

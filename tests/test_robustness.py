@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 import pytest
 
-from prt_addon.blender import bake, layout
+from prt_addon.blender import bake, cpu_preview, jobs, layout, node_group
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.bake import PRTBakeError
 from prt_addon.core import lights, sh, shading
@@ -274,13 +274,11 @@ def test_reloading_the_file_while_the_bake_computes_writes_nothing(addon, tmp_pa
     # The modal bake's worker holds the prepared scene while the user opens a file (the same one,
     # so every name still exists). The commit must notice that its objects are gone and write
     # nothing — not raise ReferenceError, and not write into the new file's same-named objects.
-    from prt_addon.blender import operators
-
     floor, ball = _shadow_scene(addon)
     path = str(tmp_path / "scene.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     gate, reached = _gate_compute(monkeypatch)
-    job = operators.BakeJob(bpy.context.scene, [floor, ball], settings={"order": 3, "samples": 256})
+    job = jobs.BakeJob(bpy.context.scene, [floor, ball], settings={"order": 3, "samples": 256})
     job.start()
     assert reached.wait(30.0) and job.computing, job.error
     bpy.ops.wm.open_mainfile(filepath=path)
@@ -318,12 +316,10 @@ def test_undo_and_redo_of_a_preview_toggle(addon):
     assert scene.prt.preview and preview.is_enabled(scene)
     assert {n: _materials(bpy.data.objects[n]) for n in user} == live
     ball = bpy.data.objects["Ball"]
-    assert np.all(np.isfinite(preview.cpu_shade(scene, ball))) and preview.cpu_shade(scene, ball).max() > 0
+    assert np.all(np.isfinite(cpu_preview.cpu_shade(scene, ball))) and cpu_preview.cpu_shade(scene, ball).max() > 0
 
 
 def test_clear_with_the_preview_on_then_undo_and_redo(addon):
-    from prt_addon.blender import preview
-
     scene = addon
     floor, ball = _shadow_scene(scene)
     user = _materials(ball)
@@ -383,7 +379,7 @@ def test_a_file_baked_with_another_layout_version_is_refused_with_a_message(addo
     bpy.context.view_layer.update()
     assert _materials(ball) == user
     assert preview.is_enabled(scene) and _materials(floor) != ["FloorPaint"]
-    assert np.all(np.isfinite(preview.cpu_shade(scene, floor)))
+    assert np.all(np.isfinite(cpu_preview.cpu_shade(scene, floor)))
     with pytest.raises(layout.LayoutError, match=f"Mesh 'Ball' was baked with attribute layout version {version}"):
         layout.read_transfer(ball.data)
     messages = [w.message for w in warnings.collect(scene)]
@@ -699,7 +695,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     # are band-limited by design (order 1 keeps only the mean), so there the CPU preview is
     # checked against the core's shading of the same coefficients.
     from prt_addon.blender import preview
-    from prt_addon.blender.properties import MAX_ORDER
+    from prt_addon.blender.settings import MAX_ORDER
 
     assert MAX_ORDER == 32
     scene = addon
@@ -716,14 +712,14 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     bpy.context.view_layer.update()
     report = bake.bake_objects(scene, [plane], settings={"order": order, "transfer": "UNSHADOWED"})
     t, meta = layout.read_transfer(plane.data)
-    assert t.shape == (16, order * order) and len(meta["attributes"]) == -(-order * order // 4)
+    assert t.shape == (16, order * order) and len(meta["attributes"]) == layout.attribute_count(order)
     assert np.max(np.abs(t - sh.clamped_cosine_coeffs(UP, order)[0])) < 1e-6
     assert any("EEVEE" in n for n in report.notes) == (order == 32)
     messages = preview.set_enabled(scene, True)
     assert any("'Plane'" in m and "CPU" in m for m in messages) == (order == 32), messages
     scene.prt.preview = True
     bpy.context.view_layer.update()
-    shaded = preview.cpu_shade(scene, plane)
+    shaded = cpu_preview.cpu_shade(scene, plane)
     assert np.all(np.isfinite(shaded)) and np.all(shaded >= 0.0)
     p = np.array([v.co for v in plane.data.vertices], dtype=np.float64)
     to_light = np.array(lamp.location) - p
@@ -736,16 +732,14 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     if order == 32:
         rel = np.abs(shaded[:, 0] - exact) / exact
         assert rel.max() < 2e-4  # measured 4.4e-5
-        attr = plane.data.attributes[preview.CPU_ATTRIBUTE]
+        attr = plane.data.attributes[cpu_preview.CPU_ATTRIBUTE]
         vals = np.empty(len(attr.data) * 4, dtype=np.float32)
         attr.data.foreach_get("color", vals)
         np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], shaded, rtol=1e-6)
 
 
 def _cpu_attribute(ob):
-    from prt_addon.blender import preview
-
-    attr = ob.data.attributes[preview.CPU_ATTRIBUTE]
+    attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
     vals = np.empty(len(attr.data) * 4, dtype=np.float32)
     attr.data.foreach_get("color", vals)
     return vals.reshape(-1, 4)[:, :3]
@@ -768,11 +762,11 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     scene.prt.preview = True
     bpy.context.view_layer.update()
     lit = _cpu_attribute(floor)
-    assert lit.max() > 0.0 and np.allclose(lit, preview.cpu_shade(scene, floor), rtol=1e-6)
+    assert lit.max() > 0.0 and np.allclose(lit, cpu_preview.cpu_shade(scene, floor), rtol=1e-6)
     bpy.data.objects.remove(bpy.data.objects["Point"])
     bpy.context.view_layer.update()
     assert not np.any(_cpu_attribute(floor)) and not np.any(_cpu_attribute(ball))
-    node = preview._group_node(floor.material_slots[0].material)
+    node = node_group.group_node(floor.material_slots[0].material)
     distant = np.empty(3 * len(node.inputs), dtype=np.float32)
     node.inputs.foreach_get("default_value", distant)
     assert not np.any(distant[3:])
@@ -783,7 +777,7 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     bpy.data.objects.remove(ball)
     bpy.context.view_layer.update()
     assert handlers.sync(scene) in ("skip", "values", "rebuild")
-    np.testing.assert_allclose(_cpu_attribute(floor), preview.cpu_shade(scene, floor), rtol=1e-6)
+    np.testing.assert_allclose(_cpu_attribute(floor), cpu_preview.cpu_shade(scene, floor), rtol=1e-6)
     preview.set_enabled(scene, False)
     assert _materials(floor) == ["FloorPaint"]
     assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]
@@ -829,7 +823,7 @@ def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addo
     # shading agree (5e-3: Cycles' inset bake points, see tests/test_preview.py), the CPU
     # shading is linear in the power. Before, the nodes subtracted while the CPU path dropped the light
     # (0.43 apart on a peak of 2.4), and a power of −1e38 would overflow the nodes to −inf.
-    from prt_addon.blender import preview, scene_lights
+    from prt_addon.blender import scene_lights
     from tests.test_preview import bake as emit_bake
     from tests.test_preview import preview_scene, rel_err
 
@@ -841,7 +835,7 @@ def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addo
     for sign in (1.0, 0.0, -1.0):
         dimmer.data.energy = sign * 50.0
         bpy.context.view_layer.update()
-        shaded[sign] = preview.cpu_shade(scene, ob)
+        shaded[sign] = cpu_preview.cpu_shade(scene, ob)
     cpu = shaded[-1.0]
     assert rel_err(emit_bake(bpy, ob), cpu).max() < 5e-3
     ls = scene_lights.collect(scene, 3)
@@ -856,4 +850,4 @@ def test_a_negative_power_light_subtracts_in_the_nodes_and_on_the_cpu_alike(addo
     bpy.context.view_layer.update()
     got = emit_bake(bpy, ob)
     assert np.all(np.isfinite(got)) and np.all(got >= 0.0)
-    assert np.all(np.isfinite(preview.cpu_shade(scene, ob)))
+    assert np.all(np.isfinite(cpu_preview.cpu_shade(scene, ob)))

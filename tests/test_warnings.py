@@ -5,7 +5,7 @@ import math
 import bpy
 import pytest
 
-from prt_addon.blender import warnings
+from prt_addon.blender import layout, warnings
 
 import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
@@ -243,8 +243,8 @@ def test_eevee_attribute_limit(addon, order, uv_maps, fires):
 
 
 def test_eevee_limit_counts_colour_attributes_and_coloured_transfer():
-    assert warnings.transfer_attribute_count(4, 1) == 4
-    assert warnings.transfer_attribute_count(4, 3) == 12
+    assert layout.attribute_count(4, 1) == 4
+    assert layout.attribute_count(4, 3) == 12
     assert warnings.max_order_fitting(0, 1) == 7  # 14 × 4 = 56 ≥ 49
     assert warnings.max_order_fitting(0, 3) == 4  # 4 attributes per channel: 16 coefficients
     assert warnings.max_order_fitting(14, 1) == 0
@@ -306,16 +306,16 @@ def test_panel_cache_throttles_while_an_object_is_dragged(clean, monkeypatch):
 
 
 def test_handlers_are_removed_on_unregister(addon):
-    from prt_addon.blender import ui
+    from prt_addon.blender import handlers
 
-    for name, fn in ui._HANDLERS:
+    for name, fn in handlers._HANDLERS:
         assert getattr(bpy.app.handlers, name).count(fn) == 1
-    ui.unregister()
+    handlers.unregister()
     try:
-        for name, fn in ui._HANDLERS:
+        for name, fn in handlers._HANDLERS:
             assert fn not in getattr(bpy.app.handlers, name)
     finally:
-        ui.register()
+        handlers.register()
 
 
 def test_world_bounds_follow_the_transform(addon):

@@ -1,48 +1,10 @@
 """Bake orchestration: scene → core bake → mesh attributes, all or nothing, in three phases.
 
-Public interface (used by the operators and the batch CLI; keep it stable):
-
-``bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None)
--> BakeReport``
-    Bakes PRT transfer for the MESH objects among ``objects`` (others are ignored and listed in
-    ``report.ignored``): ``commit_bake(scene, p, compute_bake(p, progress=..., cancel=...))``
-    with ``p = prepare_bake(scene, objects, settings=..., backend=...)``. Every visible
-    geometry instance of ``scene`` occludes (see ``scene_data``). ``settings``: None (use
-    ``scene.prt``), a dict or an object with ``order``, ``samples``, ``transfer``, ``bounces``,
-    ``seed``. ``progress(fraction, rays_per_s)`` is called at least every 0.25 s during ray
-    casting; ``cancel() -> bool`` is polled and a cancel raises
-    ``prt_addon.core.transfer.BakeCancelled``. ``backend``: None (embreex, or Blender's BVHTree
-    when embreex is missing — reported), ``"embreex"``, ``"bvhtree"`` or a factory
-    ``make(triangle_vertices) -> RayBackend``.
-    All or nothing: everything is computed before anything is written; on an error or a cancel
-    every object keeps its previous bake byte-identical. Errors raise :class:`PRTBakeError`
-    with one sentence naming the object and the cause. On success the JSON of
-    ``report.to_dict()`` goes to ``scene.prt.last_bake`` (when the add-on is registered).
-
-``prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake``
-    Main thread. Resolves the settings, validates every receiver, extracts the scene's arrays
-    and staleness hashes. Raises PRTBakeError; changes nothing.
-
-``compute_bake(prepared, *, rows=None, progress=None, cancel=None) -> ComputedBake``
-    Pure numpy + the ray backend: no ``bpy`` access at all, safe on a worker thread. ``rows``
-    (receiver rows of ``prepared.arrays``, any order) restricts the bake to a subset — what a
-    shard computes; a receiver's values are bit-identical whatever the subset (the core's
-    randomness depends only on the seed and the receiver's row).
-
-``commit_bake(scene, prepared, computed) -> BakeReport``
-    Main thread. Writes every object's bake (all or nothing), works out the figures and sets
-    ``scene.prt.last_bake``. ``computed`` must cover every receiver exactly once: one
-    ``compute_bake`` result, or several combined with :meth:`ComputedBake.combine` (the batch
-    CLI's shard merge).
-
-``clear_objects(objects) -> list[str]``
-    Removes the bake (attributes and metadata) from the MESH objects among ``objects``; returns
-    the names of those that had one. Refuses (PRTBakeError, nothing changed) if any of them is
-    in Edit Mode or linked from a library.
-
-``staleness(scene, obj, meta) -> str | None``
-    Why the stored bake of ``obj`` no longer matches the scene (object moved, mesh changed,
-    occluders changed), or None. Uses the hashes stored in ``mesh["prt"]``.
+``prepare_bake`` reads the scene (main thread), ``compute_bake`` casts the rays (numpy and the
+ray backend only, no ``bpy``: safe on a worker thread, and on any subset of receivers — a
+shard), ``commit_bake`` writes every object or none (main thread); ``bake_objects`` is the
+three in a row. The operators and the batch CLI all go through them; docs/blender_bake.md
+documents the API, its threads and its figures.
 """
 
 from __future__ import annotations
@@ -54,18 +16,17 @@ from dataclasses import asdict, dataclass, field
 import bpy
 import numpy as np
 
-from ..core import sh
+from ..core import rays, sh
+from ..core import transfer as core_transfer
 from . import layout, scene_data
+from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
+from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, TRANSFER_KINDS
 
-__all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "staleness",
+__all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
            "ComputedPart", "ComputedBake", "BakeReport", "ObjectReport", "PRTBakeError"]
 
-TRANSFER_KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
-#: Geometry attributes an EEVEE material can read (measured, see DESIGN.md §4).
-EEVEE_MAX_ATTRIBUTES = 14
-_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0}
 
 
 @dataclass
@@ -116,7 +77,7 @@ def resolve_settings(scene, settings=None) -> dict:
     """The bake settings as a validated dict (None → ``scene.prt`` or the defaults)."""
     source = settings if settings is not None else getattr(scene, "prt", None)
     out = {}
-    for key, default in _DEFAULTS.items():
+    for key, default in BAKE_DEFAULTS.items():
         value = source.get(key, default) if isinstance(source, dict) else getattr(source, key, default)
         out[key] = value
     try:
@@ -125,8 +86,6 @@ def resolve_settings(scene, settings=None) -> dict:
     except (TypeError, ValueError):
         raise PRTBakeError("The bake settings order, samples, bounces and seed must be integers.") from None
     out["transfer"] = str(out["transfer"]).upper()
-    from .properties import MAX_ORDER
-
     if not 1 <= out["order"] <= MAX_ORDER:
         raise PRTBakeError(f"The SH order must be between 1 and {MAX_ORDER}, not {out['order']}.")
     if out["samples"] < 1:
@@ -145,9 +104,6 @@ def _ray_backend(choice, notes: list):
     embreex: None, so the core builds it itself from shared vertices, polling progress and
     cancel between pieces. BVHTree (asked for, or embreex missing — reported): its factory.
     """
-    from ..core import rays
-    from .bvh_backend import make_bvh_backend
-
     if callable(choice) and not isinstance(choice, str):
         return lambda triangle_vertices: choice(triangle_vertices)  # a class too is a factory
     if choice == "bvhtree":
@@ -282,11 +238,12 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
 def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=None) -> ComputedBake:
     """Cast the rays for ``prepared`` (all receivers, or the receiver ``rows``); no bpy access.
 
-    ``progress(fraction, rays_per_s)`` and ``cancel() -> bool`` as for :func:`bake_objects`; a
-    cancel (also one requested during the last chunk) raises ``BakeCancelled``.
+    ``rows``: receiver rows of ``prepared.arrays``, any order (what a shard computes); a
+    receiver's values are bit-identical whatever the subset, since the core's randomness depends
+    only on the seed and the row. ``progress(fraction, rays_per_s)`` and ``cancel() -> bool`` as
+    for :func:`bake_objects`; a cancel (also one requested during the last chunk) raises
+    ``BakeCancelled``.
     """
-    from ..core.transfer import BakeCancelled, bake_transfer
-
     config, arrays = prepared.settings, prepared.arrays
     receivers = arrays.receivers
     if rows is not None:
@@ -296,11 +253,11 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
     notes: list = []
     part = ComputedPart(receivers, np.zeros((0, config["order"] ** 2), np.float32), np.zeros(0))
     if cancel is not None and cancel():
-        raise BakeCancelled("the bake was cancelled")
+        raise core_transfer.BakeCancelled("the bake was cancelled")
     if len(receivers):
         # One core call for every object: the core's per-call setup is proportional to the
         # scene, and interreflection needs every vertex anyway.
-        baked = bake_transfer(
+        baked = core_transfer.bake_transfer(
             arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
             samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
             albedo=arrays.albedo, seed=config["seed"], receivers=receivers,
@@ -312,7 +269,7 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
                             rays=int(stats.rays), skipped=int(stats.skipped_receivers),
                             seconds=float(stats.seconds), backend=str(stats.backend))
     if cancel is not None and cancel():
-        raise BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
+        raise core_transfer.BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     return ComputedBake([part], notes)
 
 
@@ -363,7 +320,12 @@ def _exists(obj) -> bool:
 
 
 def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeReport:
-    """Write ``computed`` to the objects of ``prepared`` (main thread, all or nothing); the report."""
+    """Write ``computed`` to the objects of ``prepared`` (main thread, all or nothing); the report.
+
+    ``computed`` must cover every receiver exactly once: one :func:`compute_bake` result, or
+    several joined with :meth:`ComputedBake.combine` (the batch CLI's shard merge). Sets
+    ``scene.prt.last_bake``.
+    """
     start = time.perf_counter()
     config, arrays = prepared.settings, prepared.arrays
     for piece in arrays.objects:
@@ -397,7 +359,7 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
         results.append((piece, values))
     del transfer
     channels = max((o.channels for o in report.objects), default=1)
-    needed = len(layout.attribute_names(config["order"], channels))
+    needed = layout.attribute_count(config["order"], channels)
     if needed > EEVEE_MAX_ATTRIBUTES:
         report.notes.append(
             f"Order {config['order']} needs {needed} attributes per mesh, more than the "
@@ -412,7 +374,20 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
 
 
 def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None) -> BakeReport:
-    """Bake and store transfer for the MESH objects in ``objects`` (module docstring)."""
+    """Bake and store transfer for the MESH objects in ``objects``; the :class:`BakeReport`.
+
+    Other objects are ignored (``report.ignored``); every visible geometry instance of
+    ``scene`` occludes (``scene_data``). ``settings``: None (``scene.prt``), a dict or an object
+    with ``order``, ``samples``, ``transfer``, ``bounces``, ``seed``. ``progress(fraction,
+    rays_per_s)`` is called during ray casting at least every ``core.transfer.PROGRESS_INTERVAL``
+    s (0.1 s); ``cancel() -> bool`` is polled and a cancel raises ``core.transfer.BakeCancelled``.
+    ``backend``: None (embreex, or Blender's BVHTree when embreex is missing — reported),
+    ``"embreex"``, ``"bvhtree"`` or a factory ``make(triangle_vertices) -> RayBackend``.
+
+    All or nothing: on an error or a cancel every object keeps its previous bake byte-identical.
+    Errors raise :class:`PRTBakeError` with one sentence naming the object and the cause. On
+    success the report's JSON goes to ``scene.prt.last_bake`` (when the add-on is registered).
+    """
     prepared = prepare_bake(scene, objects, settings=settings, backend=backend)
     return commit_bake(scene, prepared, compute_bake(prepared, progress=progress, cancel=cancel))
 
@@ -442,7 +417,10 @@ def _write_all(results, config, occluder_hash, backend: str) -> None:
 
 
 def clear_objects(objects) -> list[str]:
-    """Remove the bake from the MESH objects in ``objects``; names of those that had one."""
+    """Remove the bake from the MESH objects in ``objects``; names of those that had one.
+
+    Refuses (PRTBakeError, nothing changed) if any of them is in Edit Mode or linked from a library.
+    """
     meshes, _ignored = split_objects(objects)
     for obj in meshes:
         if obj.mode == "EDIT" or obj.data.is_editmode:
@@ -450,6 +428,11 @@ def clear_objects(objects) -> list[str]:
         if obj.data.library is not None or not obj.data.is_editable:
             raise PRTBakeError(f"Object '{obj.name}': its mesh '{obj.data.name}' is linked from a library and cannot be changed.")
     return [obj.name for obj in meshes if layout.clear_transfer(obj.data)]
+
+
+def baked_objects(scene):
+    """Mesh objects of ``scene`` whose mesh carries a PRT bake (layout metadata present)."""
+    return [ob for ob in scene.objects if ob.type == "MESH" and layout.has_transfer(ob.data)]
 
 
 def _current_depsgraph(scene):
@@ -461,19 +444,36 @@ def _current_depsgraph(scene):
     return view_layer.depsgraph
 
 
-def staleness(scene, obj, meta) -> str | None:
+#: ``staleness``'s answer for a moved object (the panel adds advice for a linked duplicate).
+MOVED = "it moved"
+
+
+def staleness(scene, obj, meta, depsgraph=None, occluders_now=None) -> str | None:
     """Why ``obj``'s stored bake (``meta`` from ``layout.read_meta``) is stale, or None.
 
-    Reads the depsgraph as last evaluated (cheap, safe in a panel's draw); costs about 0.25 s
-    per million occluder vertices (the occluder hash).
+    Compares the hashes the bake stored (``scene_data.matrix_hash`` of the world matrix,
+    ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance; one the
+    metadata lacks is not compared) with the same hashes now, in ``depsgraph`` (default: the
+    view layer's as last evaluated — no evaluation forced, safe in a panel's draw). The occluder
+    hash costs about 0.25 s per million occluder vertices: a caller checking several objects
+    passes it once as ``occluders_now``. An unshadowed bake casts no rays, so only its own
+    object and mesh matter.
     """
-    depsgraph = _current_depsgraph(scene)
+    if depsgraph is None:
+        depsgraph = _current_depsgraph(scene)
     evaluated = obj.evaluated_get(depsgraph)
-    if meta.get("matrix_hash") != scene_data.matrix_hash(evaluated.matrix_world):
-        return "the object moved since the bake"
-    if meta.get("mesh_hash") != scene_data.mesh_hash(evaluated.data):
-        return "its mesh changed since the bake"
-    if meta.get("transfer") != "UNSHADOWED" and meta.get("occluder_hash") != scene_data.occluder_hash(depsgraph):
-        return "the objects that shadow it changed since the bake"
+    stored = meta.get("matrix_hash")
+    if stored is not None and stored != scene_data.matrix_hash(evaluated.matrix_world):
+        return MOVED
+    stored = meta.get("mesh_hash")
+    if stored is not None and stored != scene_data.mesh_hash(evaluated.data):
+        return "its mesh changed"
+    stored = meta.get("occluder_hash")
+    if meta.get("transfer") == "UNSHADOWED" or stored is None:
+        return None
+    if occluders_now is None:
+        occluders_now = scene_data.occluder_hash(depsgraph)
+    if stored != occluders_now:
+        return "an object that casts shadows on it moved, changed, appeared or vanished"
     return None
 

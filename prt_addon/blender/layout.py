@@ -1,20 +1,9 @@
 """Transfer vectors ↔ mesh attributes: the versioned attribute layout (version 1).
 
-Layout v1 (what engines read; docs/architecture.md has the same text):
-
-* SH index ``i = l(l+1)+m``; coefficients packed 4 per ``FLOAT_COLOR`` attribute: ``prt_t{k}``
-  holds coefficients ``4k .. 4k+3`` in ``(r, g, b, a)``; the last attribute is zero-padded.
-  Three-channel (coloured interreflection) transfer uses ``prt_tr{k}``, ``prt_tg{k}``,
-  ``prt_tb{k}``, each packed the same way. Values are float32, not colour-managed.
-* Domain ``POINT`` (one value per vertex) or ``CORNER`` (one per face corner).
-* Metadata in the mesh ID property ``mesh["prt"]`` (a group): ``layout_version`` (1), ``order``,
-  ``samples``, ``transfer``, ``bounces``, ``channels`` (1 or 3), ``domain``, ``seed``,
-  ``count`` (elements in the domain), ``attributes`` (names, in packing order, channel-major),
-  and, from the bake, ``backend``, ``matrix_hash``, ``mesh_hash``, ``occluder_hash``.
-
-``write_transfer`` replaces a previous bake (never duplicates), and leaves the mesh's active and
-default colour attributes as they were. ``read_transfer`` refuses a layout of another version
-with a :class:`LayoutError`.
+The layout (attribute names and packing, domains, the ``mesh["prt"]`` metadata) is specified in
+docs/architecture.md, *Attribute layout, version 1*. ``write_transfer`` replaces a previous bake
+(never duplicates) and leaves the mesh's active and default colour attributes as they were;
+``read_transfer`` refuses a layout of another version with a :class:`LayoutError`.
 """
 
 from __future__ import annotations
@@ -26,7 +15,9 @@ import numpy as np
 LAYOUT_VERSION = 1
 META_KEY = "prt"
 DOMAINS = ("POINT", "CORNER")
-_OWNED = re.compile(r"^prt_t(?:[rgb])?\d+$")
+#: Names of layout v1 transfer attributes (``prt_t{k}``, ``prt_tr{k}``, ``prt_tg{k}``, ``prt_tb{k}``).
+TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")
+COEFFS_PER_ATTRIBUTE = 4  # FLOAT_COLOR: r, g, b, a
 _CHANNEL_PREFIX = {1: ("prt_t",), 3: ("prt_tr", "prt_tg", "prt_tb")}
 
 
@@ -34,9 +25,14 @@ class LayoutError(ValueError):
     """The attributes or metadata on a mesh do not follow layout v1 (message names the mesh)."""
 
 
+def attribute_count(order: int, channels: int = 1) -> int:
+    """Transfer attributes a bake of ``order`` with 1 or 3 channels needs: ``channels·⌈n²/4⌉``."""
+    return channels * -(-order * order // COEFFS_PER_ATTRIBUTE)
+
+
 def attribute_names(order: int, channels: int = 1) -> list[str]:
     """Attribute names for ``order`` (n² coefficients) and 1 or 3 channels, in packing order."""
-    per_channel = -(-order * order // 4)
+    per_channel = attribute_count(order)
     return [f"{prefix}{k}" for prefix in _CHANNEL_PREFIX[channels] for k in range(per_channel)]
 
 
@@ -55,7 +51,7 @@ def _owned_attribute_names(mesh) -> list[str]:
     meta = mesh.get(META_KEY)
     if meta is not None and hasattr(meta, "get"):
         names.update(str(n) for n in (meta.get("attributes") or ()))
-    names.update(a.name for a in mesh.attributes if _OWNED.match(a.name))
+    names.update(a.name for a in mesh.attributes if TRANSFER_NAME.match(a.name))
     return sorted(n for n in names
                   if getattr(mesh.attributes.get(n), "data_type", None) == "FLOAT_COLOR")
 
@@ -75,11 +71,11 @@ class _ColorSelection:
     def __exit__(self, *exc):
         attrs = self.mesh.attributes
         for field, name in (("active_color_name", self.active), ("default_color_name", self.default)):
-            if name and attrs.get(name) is not None and not _OWNED.match(name):
+            if name and attrs.get(name) is not None and not TRANSFER_NAME.match(name):
                 setattr(attrs, field, name)
             else:
                 setattr(attrs, field, next(
-                    (a.name for a in self.mesh.color_attributes if not _OWNED.match(a.name)), ""))
+                    (a.name for a in self.mesh.color_attributes if not TRANSFER_NAME.match(a.name)), ""))
         return False
 
 

@@ -5,10 +5,10 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 
 - ``STALE``: a baked object, or an occluder it saw, moved or its mesh changed since the bake —
   compared against the hashes the bake stored in ``mesh["prt"]`` with ``scene_data``'s hash
-  functions (``staleness``).
+  functions (``bake.staleness``).
 - ``COARSE``: a mesh whose vertices are spaced wider than 1/16 of the scene's size, too few to
-  hold a shadow (transfer lives at the vertices and is interpolated in between); ``subdivide``
-  is the one-click fix (operator ``prt.subdivide_for_bake``).
+  hold a shadow (transfer lives at the vertices and is interpolated in between); the operator
+  ``prt.subdivide_for_bake`` is the one-click fix.
 - ``LIGHT_INSIDE``: a light that geometry surrounds (≥ 90 % of 64 directions from it hit
   something, tested only for lights inside the occluders' joint bounding box); PRT's visibility
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
@@ -28,24 +28,23 @@ only after geometry changed (see ``note_updates``).
 from __future__ import annotations
 
 import math
-import re
 import time
 from dataclasses import dataclass
 
+import bpy
 import numpy as np
 from mathutils import Vector
 
-EEVEE_MAX_ATTRIBUTES = 14  # measured here: a material reading a 15th geometry attribute fails
-COEFFS_PER_ATTRIBUTE = 4  # FLOAT_COLOR: r, g, b, a
+from ..core import lights as core_lights
+from ..core.sampling import fibonacci_sphere
+from . import bake, cpu_preview, layout, scene_data, scene_lights, settings
+
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
 MAX_SUGGESTED_LEVELS = 6
 CACHE_SECONDS = 0.5
 ENCLOSURE_RAYS = 64  # directions tested from a light inside the occluders' joint bounds
 ENCLOSED_FRACTION = 0.9  # a light whose directions hit geometry this often is enclosed
-SUBDIVISION_NAME = "PRT Subdivision"
-_TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")  # layout v1 attribute names
-_NON_GEOMETRY = {"LIGHT", "CAMERA", "EMPTY", "SPEAKER", "LIGHT_PROBE", "ARMATURE", "LATTICE"}
 
 
 @dataclass(frozen=True)
@@ -59,8 +58,6 @@ class PRTWarning:
 def _view_layer(scene, view_layer):
     if view_layer is not None:
         return view_layer
-    import bpy
-
     if bpy.context.scene == scene and bpy.context.view_layer is not None:
         return bpy.context.view_layer
     return scene.view_layers[0]
@@ -99,37 +96,8 @@ def scene_size(objects) -> float:
 # --- stale bake ------------------------------------------------------------------------------
 
 
-def staleness(ob, meta, depsgraph, occluders_now=None) -> str:
-    """Why the bake of ``ob`` no longer matches the scene ('' if it still does).
-
-    Compares the hashes the bake stored (``scene_data.matrix_hash`` of the world matrix,
-    ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance) with
-    the same hashes now. ``occluders_now`` is the current occluder hash, computed once per scene.
-    """
-    from . import scene_data
-
-    stored_matrix = meta.get("matrix_hash")
-    if stored_matrix is not None and stored_matrix != scene_data.matrix_hash(ob.matrix_world):
-        return "it moved"
-    stored_mesh = meta.get("mesh_hash")
-    if stored_mesh is not None:
-        evaluated = ob.evaluated_get(depsgraph) if depsgraph is not None else ob
-        if stored_mesh != scene_data.mesh_hash(evaluated.data):
-            return "its mesh changed"
-    stored_occluders = meta.get("occluder_hash")
-    if meta.get("transfer") == "UNSHADOWED":
-        return ""  # no rays: nothing else in the scene affects it
-    if stored_occluders is not None and depsgraph is not None:
-        if occluders_now is None:
-            occluders_now = scene_data.occluder_hash(depsgraph)
-        if stored_occluders != occluders_now:
-            return "an object that casts shadows on it moved, changed, appeared or vanished"
-    return ""
-
-
-def stale_warnings(meshes, depsgraph):
-    from . import layout, scene_data
-
+def stale_warnings(scene, meshes, depsgraph):
+    """A STALE warning per baked object of ``meshes`` whose bake ``bake.staleness`` finds stale."""
     out = []
     occluders_now = None
     for ob in meshes:
@@ -143,8 +111,8 @@ def stale_warnings(meshes, depsgraph):
         if (occluders_now is None and depsgraph is not None and meta.get("occluder_hash") is not None
                 and meta.get("transfer") != "UNSHADOWED"):
             occluders_now = scene_data.occluder_hash(depsgraph)
-        reason = staleness(ob, meta, depsgraph, occluders_now)
-        others = scene_data.shared_mesh_users(ob) if reason == "it moved" and ob.data.users > 1 else []
+        reason = bake.staleness(scene, ob, meta, depsgraph, occluders_now)
+        others = scene_data.shared_mesh_users(ob) if reason == bake.MOVED and ob.data.users > 1 else []
         if others:
             # A linked duplicate showing a bake made for another placement: "bake again" alone
             # would be refused (one mesh cannot hold two bakes), so say what to do first.
@@ -204,40 +172,10 @@ def coarse_warnings(meshes, size, depsgraph=None):
     return out
 
 
-def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
-    """Subdivide ``ob``'s mesh in place with a Simple Subdivision of ``levels``.
-
-    The bake is stored on the original mesh and refuses modifiers that change the topology, so
-    the modifier (``SUBDIVISION_NAME``, Simple: the shape does not change) is added first in the
-    stack and applied at once. Returns (vertices before, vertices after).
-    """
-    import bpy
-
-    before = len(ob.data.vertices)
-    modifier = ob.modifiers.new(SUBDIVISION_NAME, "SUBSURF")
-    modifier.subdivision_type = "SIMPLE"
-    modifier.levels = levels
-    modifier.render_levels = levels
-    name = modifier.name
-    with (context or bpy.context).temp_override(object=ob, active_object=ob):
-        bpy.ops.object.modifier_move_to_index(modifier=name, index=0)
-        bpy.ops.object.modifier_apply(modifier=name)
-    return before, len(ob.data.vertices)
-
-
 # --- lights ----------------------------------------------------------------------------------
 
 
-def _sphere_directions(count: int) -> np.ndarray:
-    """``count`` unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
-    i = np.arange(count) + 0.5
-    z = 1.0 - 2.0 * i / count
-    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
-    r = np.sqrt(1.0 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-_DIRECTIONS = _sphere_directions(ENCLOSURE_RAYS)
+_DIRECTIONS = fibonacci_sphere(ENCLOSURE_RAYS)
 _PASS_LIMIT = 8
 _enclosure_cache: dict = {}  # (scene, light name, position, geometry generation) → (fraction, names)
 
@@ -307,9 +245,7 @@ def soft_falloff_modelled() -> frozenset:
     Both, when ``core.lights.SphereLight`` carries ``soft_falloff`` (Soft Falloff on is modelled
     as a disk facing the receiver, off as a sphere: see ``scene_lights``); otherwise off only.
     """
-    from ..core import lights
-
-    fields = getattr(lights.SphereLight, "__dataclass_fields__", {})
+    fields = getattr(core_lights.SphereLight, "__dataclass_fields__", {})
     return frozenset({False, True}) if "soft_falloff" in fields else frozenset({False})
 
 
@@ -349,8 +285,6 @@ _SETTINGS = (("order", "order"), ("transfer", "transfer"), ("samples", "samples"
 
 def settings_warnings(scene, meshes):
     """Baked objects whose bake used other settings than the panel shows now (one line each)."""
-    from . import layout
-
     prt = scene.prt
     out = []
     for ob in meshes:
@@ -374,33 +308,25 @@ def settings_warnings(scene, meshes):
 # --- EEVEE attribute limit -------------------------------------------------------------------
 
 
-def transfer_attribute_count(order: int, channels: int = 1) -> int:
-    return channels * -(-order * order // COEFFS_PER_ATTRIBUTE)
-
-
 def max_order_fitting(other_attributes: int, channels: int = 1) -> int:
     """Highest order whose transfer fits EEVEE beside ``other_attributes`` attributes (0 if none)."""
-    free = EEVEE_MAX_ATTRIBUTES - other_attributes
-    slots = (free // channels) * COEFFS_PER_ATTRIBUTE
+    free = settings.EEVEE_MAX_ATTRIBUTES - other_attributes
+    slots = (free // channels) * layout.COEFFS_PER_ATTRIBUTE
     return int(math.isqrt(max(slots, 0)))
 
 
 def _other_attributes(mesh) -> int:
     """UV maps and colour attributes that are not PRT transfer (they count against the limit)."""
-    from . import layout, preview
-
     ours = set()
     if layout.has_transfer(mesh):
         meta = mesh[layout.META_KEY]
         ours = {str(n) for n in (meta.get("attributes") or ())}
-    ours.add(preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
-    colours = [a for a in mesh.color_attributes if a.name not in ours and not _TRANSFER_NAME.match(a.name)]
+    ours.add(cpu_preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
+    colours = [a for a in mesh.color_attributes if a.name not in ours and not layout.TRANSFER_NAME.match(a.name)]
     return len(mesh.uv_layers) + len(colours)
 
 
 def eevee_limit_warnings(scene, meshes):
-    from . import layout
-
     out = []
     for ob in meshes:
         mesh = ob.data
@@ -410,15 +336,66 @@ def eevee_limit_warnings(scene, meshes):
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
         other = _other_attributes(mesh)
-        needed = transfer_attribute_count(order, channels) + other
-        if needed > EEVEE_MAX_ATTRIBUTES:
+        needed = layout.attribute_count(order, channels) + other
+        if needed > settings.EEVEE_MAX_ATTRIBUTES:
             fit = max_order_fitting(other, channels)
             out.append(PRTWarning(
                 "EEVEE_LIMIT",
                 f"'{ob.name}' at order {order} needs {needed} attributes ({other} UV/colour) but EEVEE "
-                f"reads at most {EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
+                f"reads at most {settings.EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
                 f"slower CPU path (order ≤ {fit} fits).",
                 ob.name))
+    return out
+
+
+# --- band limit ------------------------------------------------------------------------------
+
+
+def band_limit_report(scene) -> list[dict]:
+    """Per light: the share of its energy the bake's order holds and its ringing (see docs).
+
+    A Point light's cap is measured from the nearest baked object's bounding-box centre (the
+    largest cap a typical receiver sees); a Sun's cap is its angular radius. Each entry:
+    ``light``, ``kind``, ``order``, ``sin_alpha``, ``energy_share``, ``negative_lobe``,
+    ``receiver`` and a one-sentence ``message``.
+    """
+    _, window = settings.light_model_and_window(scene)
+    win = None if window == "none" else window
+    obs = bake.baked_objects(scene)
+    orders = []
+    for ob in obs:
+        try:
+            orders.append(int(layout.read_meta(ob.data)["order"]))
+        except (layout.LayoutError, KeyError, TypeError, ValueError):
+            continue
+    order = max(orders) if orders else int(getattr(scene.prt, "order", 4))
+    centres = {ob.name: cpu_preview.object_center(ob) for ob in obs}
+    out = []
+    for light in scene_lights.light_objects(scene):
+        kind = light.data.type
+        receiver = ""
+        if kind == "POINT":
+            p = np.array(light.matrix_world.translation)
+            r = float(light.data.shadow_soft_size)
+            if centres:
+                receiver, c = min(centres.items(), key=lambda kv: np.linalg.norm(kv[1] - p))
+                d = float(np.linalg.norm(c - p))
+            else:
+                d = 1.0
+            x = 1.0 if d <= r else r / d
+        elif kind == "SUN":
+            x = math.sin(float(light.data.angle) / 2.0)
+        else:
+            continue
+        fig = core_lights.band_limit(x, order, window=win)
+        where = f" at '{receiver}'" if receiver else ""
+        msg = (f"Light '{light.name}'{where}: order {order} holds {100 * fig.energy_share:.1f} % of its energy, "
+               f"ringing {100 * fig.negative_lobe:.0f} % of its peak")
+        if fig.negative_lobe < -0.1:
+            msg += "; a larger light or a higher order rings less"
+        out.append({"light": light.name, "kind": kind, "order": order, "sin_alpha": x,
+                    "energy_share": fig.energy_share, "negative_lobe": fig.negative_lobe,
+                    "receiver": receiver, "message": msg + "."})
     return out
 
 
@@ -429,22 +406,20 @@ def _groups(scene, view_layer):
     layer = _view_layer(scene, view_layer)
     objects = visible_objects(scene, layer)
     meshes = [ob for ob in objects if ob.type == "MESH"]
-    occluders = [ob for ob in objects if ob.type not in _NON_GEOMETRY]
+    occluders = [ob for ob in objects if ob.type in scene_data.GEOMETRY_TYPES]
     lights = [ob for ob in objects if ob.type == "LIGHT"]
     receivers = [ob for ob in meshes if not (getattr(ob, "prt", None) and ob.prt.exclude)]
     return layer, meshes, occluders, lights, receivers
 
 
-def _geometry_warnings(meshes, occluders, receivers, depsgraph):
+def _geometry_warnings(scene, meshes, occluders, receivers, depsgraph):
     """The checks that read every vertex (stale hashes, coarse areas) or every instance."""
-    return (stale_warnings(meshes, depsgraph) + instanced_warnings(depsgraph)
+    return (stale_warnings(scene, meshes, depsgraph) + instanced_warnings(depsgraph)
             + coarse_warnings(receivers, scene_size(occluders), depsgraph))
 
 
 def instanced_warnings(depsgraph):
     """Baked meshes that collection instances display at another placement than the baked one."""
-    from . import layout, scene_data
-
     if depsgraph is None:
         return []
     counts: dict = {}
@@ -485,7 +460,7 @@ def collect(scene, view_layer=None, depsgraph=None):
     if depsgraph is None:
         depsgraph = scene_depsgraph(scene, layer)
     _state["generation"] += 1  # a full check: no cached enclosure either
-    return _order(_geometry_warnings(meshes, occluders, receivers, depsgraph)
+    return _order(_geometry_warnings(scene, meshes, occluders, receivers, depsgraph)
                   + _light_warnings(scene, occluders, lights, receivers, depsgraph))
 
 
@@ -500,8 +475,6 @@ _geometry: dict = {}  # scene name → (time, structure key, geometry warnings)
 
 
 def _structure_key(meshes, occluders, receivers, scene):
-    from . import layout
-
     bakes = []
     for ob in meshes:
         meta = ob.data.get(layout.META_KEY) if layout.has_transfer(ob.data) else None
@@ -528,7 +501,7 @@ def cached(scene, view_layer=None, depsgraph=None):
         depsgraph.update()
         _state["generation"] += 1
         _enclosure_cache.clear()
-        geometry = _geometry_warnings(meshes, occluders, receivers, depsgraph)
+        geometry = _geometry_warnings(scene, meshes, occluders, receivers, depsgraph)
         _geometry[scene.name_full] = (now, key, geometry)
         _state["dirty"] = False
     light = _light_warnings(scene, occluders, lights, receivers, depsgraph)
@@ -540,12 +513,10 @@ _GEOMETRY_IDS = ("Mesh", "Curve", "TextCurve", "MetaBall", "Collection", "Scene"
 
 def note_updates(depsgraph) -> None:
     """Mark the geometry checks due if ``depsgraph``'s updates moved or changed any geometry."""
-    import bpy
-
     for update in depsgraph.updates:
         block = update.id
         if isinstance(block, bpy.types.Object):
-            shows_geometry = block.type not in _NON_GEOMETRY or block.instance_type == "COLLECTION"
+            shows_geometry = block.type in scene_data.GEOMETRY_TYPES or block.instance_type == "COLLECTION"
             if shows_geometry and (update.is_updated_transform or update.is_updated_geometry):
                 _state["dirty"] = True
                 return
