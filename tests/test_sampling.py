@@ -148,3 +148,11 @@ def test_directions_do_not_depend_on_the_internal_blocks():
         assert np.array_equal(alone[0], together[r])
     d = together.astype(np.float64)
     assert np.all(np.abs(np.linalg.norm(d, axis=2) - 1.0) < 1e-6)  # unit to float32 round-off
+
+
+def test_fibonacci_sphere_is_the_spherical_lattice():
+    v = sampling.fibonacci_sphere(64)
+    assert v.shape == (64, 3) and np.allclose(np.linalg.norm(v, axis=1), 1.0, rtol=0, atol=1e-15)
+    k = np.arange(64) + 0.5
+    assert np.array_equal(v[:, 2], 1.0 - 2.0 * k / 64.0)
+    assert abs(v.mean(axis=0)).max() < 1e-2  # spread evenly

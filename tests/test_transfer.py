@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from prt_addon.core import sh, transfer
+from prt_addon.core import sampling, sh, transfer
 from prt_addon.core.rays import EmbreeBackend, make_backend
 from prt_addon.core.transfer import BakeCancelled, bake_transfer
 
@@ -528,13 +528,13 @@ def test_cancel_is_honoured_within_half_a_second_and_progress_is_regular():
 def test_cancel_while_the_backend_is_built_stops_its_worker(monkeypatch):
     p, n, t = shadow_scene(120, 4.0)
     state = {"cancel": False}
-    nudge = transfer._surface_nudge
+    nudge = transfer.surface_nudge
 
     def nudge_then_cancel(*args, **kwargs):  # the embree scene is being built on a worker now
         state["cancel"] = True
         return nudge(*args, **kwargs)
 
-    monkeypatch.setattr(transfer, "_surface_nudge", nudge_then_cancel)
+    monkeypatch.setattr(transfer, "surface_nudge", nudge_then_cancel)
     before = threading.active_count()
     t0 = time.perf_counter()
     with pytest.raises(BakeCancelled):
@@ -629,10 +629,8 @@ def test_unshadowed_needs_no_rays_and_no_backend():
 def test_local_basis_table_sums_are_exact_in_any_order():
     # The bake sums a receiver's occluded basis values with a matrix product; on the table's grid
     # every partial sum is a float64, so any order (BLAS blocking, chunk size) gives the same bits.
-    from prt_addon.core import sampling
-
     local = sampling.local_directions(256, 4)
-    table, totals = transfer._local_basis_table(local, 4)
+    table, totals = sampling.local_basis_table(local, 4)
     exact = sh.eval_basis(local.reshape(-1, 3), 4).reshape(table.shape)
     assert np.max(np.abs(table - exact)) < 1e-13  # the grid step is 2^-44 here
     rng = np.random.default_rng(0)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from prt_addon.core import transfer
+from prt_addon.core import geometry, transfer
 from prt_addon.core.rays import make_backend
 
 
@@ -48,10 +48,10 @@ def test_boundary_vertices():
     idx = np.arange(16).reshape(4, 4)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     grid = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)])
-    boundary = transfer._boundary_vertices(grid, 16)
+    boundary = geometry.boundary_vertices(grid, 16)
     assert sorted(np.flatnonzero(~boundary)) == [5, 6, 9, 10]
     # a closed tetrahedron has no boundary; a third triangle on one edge makes it non-manifold
     tet = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
-    assert not transfer._boundary_vertices(tet, 4).any()
+    assert not geometry.boundary_vertices(tet, 4).any()
     fin = np.vstack([tet, [[0, 1, 4]]])
-    assert set(np.flatnonzero(transfer._boundary_vertices(fin, 5))) == {0, 1, 4}
+    assert set(np.flatnonzero(geometry.boundary_vertices(fin, 5))) == {0, 1, 4}

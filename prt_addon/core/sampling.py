@@ -25,8 +25,11 @@ import math
 
 import numpy as np
 
+from . import sh
+
 __all__ = [
     "fibonacci_lattice",
+    "fibonacci_sphere",
     "shift_levels",
     "receiver_shifts",
     "local_directions",
@@ -34,6 +37,7 @@ __all__ = [
     "DirectionSet",
     "cosine_directions",
     "hash_uniform",
+    "local_basis_table",
 ]
 
 _GOLDEN = (1.0 + math.sqrt(5.0)) / 2.0
@@ -55,6 +59,17 @@ def fibonacci_lattice(samples: int) -> np.ndarray:
     j = np.arange(int(samples), dtype=np.float64)
     u1 = j / _GOLDEN
     return np.stack([u1 - np.floor(u1), (j + 0.5) / samples], axis=1)
+
+
+def fibonacci_sphere(count: int) -> np.ndarray:
+    """``count`` unit vectors spread evenly over the whole sphere → (count, 3) float64: point
+    ``k + ½`` of the spherical Fibonacci lattice, ``z = 1 − 2(k + ½)/count`` and azimuth
+    ``π(1 + √5)(k + ½)``."""
+    k = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * k / count
+    angle = math.pi * (1.0 + math.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(angle), r * np.sin(angle), z], axis=1)
 
 
 def _splitmix64(x: np.ndarray) -> np.ndarray:
@@ -188,3 +203,20 @@ def cosine_directions(normals: np.ndarray, ids, samples: int, seed: int, levels:
     out = np.empty((n.shape[0], dirset.samples, 3), dtype=np.float32)
     out[by_set] = dirs.reshape(3, n.shape[0], -1).transpose(1, 2, 0)
     return out
+
+
+def local_basis_table(local, order):
+    """``y`` of every local direction (levels, S, n²), rounded to a grid on which sums are exact,
+    and each set's total (levels, n²).
+
+    ``|y_lm| ≤ √((2l+1)/4π)``, so any partial sum of a set's values is below
+    ``2^e = S·√((2·order−1)/4π)`` in magnitude; on a grid of ``2^(e−52)`` (6e-14 at 256 samples,
+    order 4) every such sum is a float64, so a matrix product adds them exactly in any order —
+    a receiver's sum does not depend on how BLAS blocks its chunk.
+    """
+    levels, samples = local.shape[:2]
+    y = sh.eval_basis(local.reshape(-1, 3), order).reshape(levels, samples, -1)
+    bound = samples * math.sqrt((2 * order - 1) / (4.0 * math.pi))
+    step = 2.0 ** (math.ceil(math.log2(bound)) - 52)
+    y = np.round(y / step) * step
+    return y, y.sum(axis=1)

@@ -21,7 +21,7 @@ transfer or zero.
 The sums are taken in the receiver's local frame: its directions are its frame ``F`` times one of
 a few fixed local sets (``sampling.DirectionSet``), ``y(F ℓ) = D(F) y(ℓ)``, so
 ``T = (1 − w)·u + D(F)·(w Σ_all − Σ_occ)/S`` with the sums over the local set's basis values, one
-matrix product per set on a table where every partial sum is exact (``_local_basis_table``), and
+matrix product per set on a table where every partial sum is exact (``sampling.local_basis_table``), and
 ``D(F)`` applied once per receiver (``sh.zyz_rotate``). No basis is evaluated per ray.
 
 The per-receiver standard error is the i.i.d. estimate of the coefficient vector's error,
@@ -70,7 +70,9 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sampling, sh
+from .geometry import surface_nudge
 from .rays import EmbreeBackend, one_ray, shared_handover_available
+from .skip import HemisphereTest
 
 __all__ = [
     "KINDS",
@@ -81,6 +83,8 @@ __all__ = [
     "RAY_OFFSET_REL",
     "MAX_CHUNK_RAYS",
     "HIT_STORE_BYTES",
+    "chunk_memory_bound",
+    "unshadowed_norm",
 ]
 
 KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
@@ -174,6 +178,11 @@ def chunk_memory_bound(order: int, samples: int) -> int:
     return int(160 * chunk + 2 * 8 * gather + 8 * table)
 
 
+def unshadowed_norm(order: int) -> float:
+    """Euclidean norm of ``clamped_cosine_coeffs(n, order)``, the same for every unit normal."""
+    return float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), order)))
+
+
 # --------------------------------------------------------------------------- validation
 
 
@@ -209,159 +218,7 @@ def _check_albedo(albedo, tri_count: int) -> np.ndarray:
     return a
 
 
-# --------------------------------------------------------------------------- skip rule
-
-class _HemisphereTest:
-    """Exact test: does any point of ``geo`` lie above a receiver's plane ``n·(q − p) = tol``?
-
-    Built once per bake over the triangle vertices, queried per block of receivers (``empty``).
-    Receivers that see one of the geometry's 64 extreme points above their plane are settled first
-    (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
-    AABBs (built with the test, while the ray backend is built): the top level (≤ 64 boxes) is a
-    matrix product, below it only undecided (receiver, box) pairs descend. A pair is dropped when the box
-    lies wholly below the plane; a receiver is settled as soon as one real point (a box's first
-    point, or a leaf's points) lies above it.
-    """
-
-    LEAF_BITS = 3
-
-    def __init__(self, geo, poll):
-        self.poll = poll
-        # The geometry's extreme points along 64 spread directions are real points, so a receiver
-        # that sees one of them above its plane is settled at once.
-        k_dir = np.arange(64) + 0.5
-        zc = 1.0 - 2.0 * k_dir / 64.0
-        ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
-        rc = np.sqrt(1.0 - zc * zc)
-        spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
-        best_val = np.full(spread.shape[0], -np.inf)
-        best_idx = np.zeros(spread.shape[0], dtype=np.int64)
-        for s in range(0, geo.shape[0], 1 << 16):
-            poll()
-            proj = spread @ geo[s : s + (1 << 16)].T  # (64, chunk)
-            arg = proj.argmax(axis=1)
-            val = proj[np.arange(spread.shape[0]), arg]
-            better = val > best_val
-            best_val[better], best_idx[better] = val[better], arg[better] + s
-        self.reps = geo[np.unique(best_idx)]
-        poll()
-        # The tree: nearly every scene has receivers it must settle (the top of an object).
-        lo, hi = geo.min(axis=0), geo.max(axis=0)
-        span = np.where(hi > lo, hi - lo, 1.0)
-        cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
-        code = np.zeros(geo.shape[0], dtype=np.uint64)
-        for axis in range(3):  # interleave 10 bits per axis (Morton order)
-            x = cell[:, axis]
-            for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
-                x = (x | (x << np.uint64(shift))) & np.uint64(mask)
-            code |= x << np.uint64(axis)
-            poll()
-        g = self.points = geo[np.argsort(code)]
-        count = self.count = g.shape[0]
-        leaf = self.LEAF_BITS
-        self.top_bits = max(leaf, int(math.ceil(math.log2(max(count, 1)))) - 6)  # ≤ 64 top boxes
-        levels = {}
-        for k in range(leaf, self.top_bits + 1):
-            poll()
-            starts = np.arange(0, count, 1 << k)
-            lo_k, hi_k = np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0)
-            levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
-        self.levels = levels
-
-    def empty(self, p, n, tol) -> np.ndarray:
-        """(R,) bool: True where no point lies above the receiver's plane (receivers ``p``, unit ``n``)."""
-        base = np.einsum("ij,ij->i", n, p) + tol
-        has = (n @ self.reps.T > base[:, None]).any(axis=1)
-        rest = np.flatnonzero(~has)
-        if rest.size == 0:
-            return ~has
-        g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
-        centre_t, half_t, _ = levels[top_bits]
-        ub = n[rest] @ centre_t.T + np.abs(n[rest]) @ half_t.T  # (R', top) bounds of n·q per box
-        pr, node = np.nonzero(ub > base[rest, None])
-        pr = rest[pr]
-        for k in range(top_bits, leaf - 1, -1):
-            if pr.size == 0:
-                break
-            self.poll()
-            if k < top_bits:
-                centre_k, half_k, first_k = levels[k]
-                nv = n[pr]
-                above = np.einsum("ij,ij->i", nv, first_k[node]) > base[pr]
-                has[pr[above]] = True
-                ub = np.einsum("ij,ij->i", nv, centre_k[node]) + np.einsum("ij,ij->i", np.abs(nv), half_k[node])
-                keep = (ub > base[pr]) & ~has[pr]
-                pr, node = pr[keep], node[keep]
-            if k == leaf:
-                idx = (node[:, None] << k) + np.arange(1 << k)[None, :]
-                valid = idx < count
-                pts = g[np.minimum(idx, count - 1)]
-                above = (np.einsum("ijk,ik->ij", pts, n[pr]) > base[pr][:, None]) & valid
-                has[pr[above.any(axis=1)]] = True
-            else:
-                child = np.concatenate([node << 1, (node << 1) + 1])
-                cpr = np.concatenate([pr, pr])
-                ok = ((child << (k - 1)) < count) & ~has[cpr]
-                pr, node = cpr[ok], child[ok]
-        return ~has
-
-
 # --------------------------------------------------------------------------- helpers
-
-
-def _boundary_vertices(tris, v_count: int, poll=None) -> np.ndarray:
-    """(V,) bool: vertices on an edge that is not shared by exactly two triangles.
-
-    Around an interior vertex of a manifold fan every neighbour appears in exactly two of its
-    triangles, so the XOR of the neighbours' random 64-bit tags over the fan cancels to 0; an
-    open or non-manifold edge leaves its tags in (a false 0 has probability ~2^-64). O(T), no
-    sort: 0.1 s for 2M triangles.
-    """
-    tag = np.random.default_rng(0x5EED).integers(1, 1 << 62, size=v_count, dtype=np.int64)
-    acc = np.zeros(v_count, dtype=np.int64)
-    for s in range(0, tris.shape[0], 1 << 18):  # ~30 ms a step at 2M triangles; poll between
-        if poll is not None:
-            poll()
-        tt = tris[s : s + (1 << 18)]
-        for k in range(3):
-            np.bitwise_xor.at(acc, tt[:, k], tag[tt[:, (k + 1) % 3]] ^ tag[tt[:, (k + 2) % 3]])
-    return acc != 0
-
-
-def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
-    """Tangential origin offsets (V, 3) towards the area-weighted centroid of each boundary
-    vertex's triangles, ``min(reach, distance / 4)`` long; vertices inside a mesh (see
-    ``_boundary_vertices``) do not move."""
-    v_count = p.shape[0]
-    boundary = _boundary_vertices(tris, v_count, poll)
-    touching = tris[boundary[tris].any(axis=1)]  # only these triangles matter
-    verts, local = np.unique(touching, return_inverse=True)  # their vertices, numbered 0..
-    local = local.reshape(-1, 3)
-    acc = np.zeros(4 * verts.size)  # per vertex: Σ area, Σ area · centroid (3)
-    step = 1 << 16
-    lanes = np.arange(4)
-    for s in range(0, touching.shape[0], step):
-        if poll is not None:
-            poll()
-        tt = touching[s : s + step]
-        a, b, c = p[tt[:, 0]], p[tt[:, 1]], p[tt[:, 2]]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        w = np.empty((tt.shape[0], 4))
-        w[:, 0] = area
-        w[:, 1:] = (a + b + c) * (area / 3.0)[:, None]
-        slot = (local[s : s + step].T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
-        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * verts.size)
-    acc = acc.reshape(verts.size, 4)
-    keep = (acc[:, 0] > 0.0) & boundary[verts]
-    acc, has = acc[keep], verts[keep]
-    out = np.zeros((v_count, 3))
-    d = acc[:, 1:] / acc[:, :1] - p[has]
-    nn = n[has]
-    d -= np.einsum("ij,ij->i", d, nn)[:, None] * nn
-    dist = np.linalg.norm(d, axis=1)
-    scale = np.minimum(0.25, reach / np.where(dist > 0.0, dist, np.inf))
-    out[has] = d * scale[:, None]
-    return out
 
 
 def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -387,23 +244,6 @@ class _Chunk(NamedTuple):
     org: np.ndarray
     q: np.ndarray
     angles: tuple
-
-
-def _local_basis_table(local, order):
-    """``y`` of every local direction (levels, S, n²), rounded to a grid on which sums are exact,
-    and each set's total (levels, n²).
-
-    ``|y_lm| ≤ √((2l+1)/4π)``, so any partial sum of a set's values is below
-    ``2^e = S·√((2·order−1)/4π)`` in magnitude; on a grid of ``2^(e−52)`` (6e-14 at 256 samples,
-    order 4) every such sum is a float64, so a matrix product adds them exactly in any order —
-    a receiver's sum does not depend on how BLAS blocks its chunk.
-    """
-    levels, samples = local.shape[:2]
-    y = sh.eval_basis(local.reshape(-1, 3), order).reshape(levels, samples, -1)
-    bound = samples * math.sqrt((2 * order - 1) / (4.0 * math.pi))
-    step = 2.0 ** (math.ceil(math.log2(bound)) - 52)
-    y = np.round(y / step) * step
-    return y, y.sum(axis=1)
 
 
 def _receiver_batches(counts: np.ndarray, per_ray: int):
@@ -623,7 +463,7 @@ class _Bake:
         stats.rays_per_s = stats.rays / stats.seconds if stats.seconds > 0 else 0.0
         if stats.rays:
             stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
-        rel = self.stderr[where] / _unshadowed_norm(self.order)
+        rel = self.stderr[where] / unshadowed_norm(self.order)
         finite = rel[np.isfinite(rel)]
         stats.stderr_mean_rel = float(finite.mean()) if finite.size else float("nan")
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
@@ -680,12 +520,12 @@ class _Bake:
             self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
             self.ahead.submit(self.rb.occluded, *one_ray())
         self.rel_pos = pos - shift
-        self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
+        self.nudge = surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
-        self.ytab, self.yall = _local_basis_table(self.dirset.local, self.order)
-        self.hemi = _HemisphereTest(pos[self.in_tris] - self.centre, clock.tick)
+        self.ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
+        self.hemi = HemisphereTest(pos[self.in_tris] - self.centre, clock.tick)
         if self.rb is None:
             self.rb = self._wait(self.building)
 
@@ -806,7 +646,7 @@ class _Bake:
         """Direct transfer of one chunk: blend of the control-variate and free-ray forms.
 
         The occluded rays' basis sum is taken in each receiver's local frame, one matrix product
-        per local set (exact: see ``_local_basis_table``); the free rays' is the set's total
+        per local set (exact: see ``sampling.local_basis_table``); the free rays' is the set's total
         minus it. The blend is turned into the receiver's frame once (``sh.zyz_rotate``)."""
         blocked, hits = result
         rows, samples, order = job.rows, self.samples, self.order
@@ -935,8 +775,3 @@ def _close_built_backend(future):
     """Done-callback of a backend build the bake stopped waiting for."""
     if not future.cancelled() and future.exception() is None:
         future.result().close()
-
-
-def _unshadowed_norm(order: int) -> float:
-    """Euclidean norm of ``clamped_cosine_coeffs(n, order)``, the same for every unit normal."""
-    return float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), order)))
