@@ -532,10 +532,10 @@ def _slow_embree_pieces(monkeypatch):
 
     from embreex import mesh_construction
 
-    from prt_addon.core import rays
+    from prt_addon.core import embree_native, rays
 
     monkeypatch.setattr(rays, "BUILD_CHUNK", 256)
-    monkeypatch.setattr(rays, "_native_handles", lambda scene, device: None)  # embreex's own copy
+    monkeypatch.setattr(embree_native, "ENABLED", False)  # embreex's own copy
     pieces = []
     real = mesh_construction.TriangleMesh
 

@@ -4,14 +4,18 @@ Scenes are built as numpy arrays here (no bpy); the embreex backend casts the ra
 """
 
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
 
 import numpy as np
 import pytest
+from embreex import rtcore, rtcore_scene
 
-from prt_addon.core import sampling, sh, transfer
-from prt_addon.core.rays import EmbreeBackend, make_backend
+from prt_addon.core import embree_native, rays, sampling, sh, transfer
+from prt_addon.core.rays import BackendUnavailable, EmbreeBackend, make_backend
 from prt_addon.core.transfer import BakeCancelled, bake_transfer
 
 from meshes import floor, merge, quad_grid, uv_sphere  # scripts/meshes.py, on sys.path through conftest.py
@@ -458,10 +462,8 @@ def _closest_hits(tv, o, d):
 
 @pytest.mark.parametrize("handover", ["shared", "copied"])
 def test_embree_backend_matches_brute_force_in_pieces_and_threads(monkeypatch, handover):
-    from prt_addon.core import rays
-
     if handover == "copied":  # embreex's own copy, in several geometries: ids must map back
-        monkeypatch.setattr(rays, "_native_handles", lambda scene, device: None)
+        monkeypatch.setattr(embree_native, "ENABLED", False)
         monkeypatch.setattr(rays, "BUILD_CHUNK", 7)
     rng = np.random.default_rng(4)
     tv = rng.uniform(-1, 1, size=(40, 3, 3))
@@ -485,8 +487,6 @@ def test_embree_backend_matches_brute_force_in_pieces_and_threads(monkeypatch, h
 
 
 def test_make_backend_refuses_unknown_backends_clearly():
-    from prt_addon.core.rays import BackendUnavailable
-
     with pytest.raises(BackendUnavailable, match="only provides the 'embreex'"):
         make_backend(np.zeros((1, 3, 3)), prefer="optix")
     with pytest.raises(ValueError, match="non-finite"):
@@ -551,8 +551,6 @@ def test_cancel_while_the_backend_is_built_stops_its_worker(monkeypatch):
 def test_cancel_during_a_long_bvh_build_returns_at_once(monkeypatch):
     # A BVH build that takes 1 s (a stand-in for 2M+ triangles): the cancel is honoured within
     # the 0.5 s bound, and the built backend is closed by the worker afterwards.
-    from prt_addon.core import rays
-
     built = []
     commit = rays.EmbreeBackend.commit
 
@@ -646,9 +644,8 @@ def test_local_basis_table_sums_are_exact_in_any_order():
 
 def test_shared_and_copied_handovers_give_the_same_bits(monkeypatch):
     # Shared buffers through embree's C API (what runs here: embreex's objects have the layout
-    # _native_handles checks) and embreex's element-by-element copy build the same scene.
-    from prt_addon.core import rays
-
+    # embree_native.native_handles checks) and embreex's element-by-element copy build the same
+    # scene: same hits, and bakes equal to the bit (the copy chosen by the module's switch).
     assert rays.shared_handover_available()
     p, n, t = shadow_scene(30, 3.0)
     rng = np.random.default_rng(8)
@@ -656,27 +653,39 @@ def test_shared_and_copied_handovers_give_the_same_bits(monkeypatch):
     d = rng.normal(size=(20000, 3)).astype(np.float32)
     shared = EmbreeBackend(p, indices=t)
     shared.commit()
-    res_shared = bake_transfer(p, n, t, order=3, samples=32, seed=4)
-    monkeypatch.setattr(rays, "_native_handles", lambda scene, device: None)
-    copied = EmbreeBackend(p, indices=t)
+    copied = EmbreeBackend(p, indices=t, shared=False)
     assert (shared.handover, copied.handover) == ("shared", "copied")
     assert np.array_equal(shared.occluded(o, d), copied.occluded(o, d))
     for a, b in zip(shared.intersect(o, d), copied.intersect(o, d)):
         assert np.array_equal(a, b)
-    res_copied = bake_transfer(p, n, t, order=3, samples=32, seed=4)
-    assert np.array_equal(res_shared.transfer, res_copied.transfer)
     shared.close()
     copied.close()
+    albedo = np.full(t.shape[0], 0.7)
+    for kind in ("SHADOWED", "INTERREFLECTED"):
+        res_shared = bake_transfer(p, n, t, order=3, samples=32, seed=4, kind=kind, bounces=2, albedo=albedo)
+        monkeypatch.setattr(embree_native, "ENABLED", False)
+        assert not rays.shared_handover_available()
+        res_copied = bake_transfer(p, n, t, order=3, samples=32, seed=4, kind=kind, bounces=2, albedo=albedo)
+        monkeypatch.setattr(embree_native, "ENABLED", True)
+        assert res_shared.stats.rays == res_copied.stats.rays > 0
+        assert np.array_equal(res_shared.transfer, res_copied.transfer)
+        assert np.array_equal(res_shared.stderr, res_copied.stderr)
 
 
 def test_native_handles_refuse_what_does_not_match_the_layout():
-    from embreex import rtcore, rtcore_scene
-
-    from prt_addon.core import rays
-
     device, other = rtcore.EmbreeDevice(), rtcore.EmbreeDevice()
     scene = rtcore_scene.EmbreeScene(device)
-    scene_ptr, device_ptr = rays._native_handles(scene, device)
+    scene_ptr, device_ptr = embree_native.native_handles(scene, device)
     assert scene_ptr and device_ptr and scene.is_committed == 0  # the probe leaves the flag as it was
-    assert rays._native_handles(scene, other) is None  # not this scene's device object
-    assert rays._native_handles(other, device) is None  # not a scene (object size differs)
+    assert embree_native.native_handles(scene, other) is None  # not this scene's device object
+    assert embree_native.native_handles(other, device) is None  # not a scene (object size differs)
+
+
+def test_environment_switch_turns_the_shared_hand_over_off():
+    code = ("from prt_addon.core import embree_native, rays; import numpy as np; "
+            "b = rays.EmbreeBackend(np.eye(3)[None]); "
+            "print(embree_native.ENABLED, embree_native.shared_handover_available(), b.handover)")
+    env = dict(os.environ, PRT_EMBREE_SHARED="0")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert out.stdout.split() == ["False", "False", "copied"]

@@ -27,7 +27,7 @@ returns the blocking geometry's id (≥ 0) or -1; ``run(o, d, output=1)`` return
 ``primID``, ``geomID`` (-1 on a miss), ``u``, ``v`` (``u`` weights the second vertex), ``tfar`` and
 ``Ng``. Each call is one thread and releases the GIL; the scene's BVH is built inside the first
 call, which holds the GIL, unless ``EmbreeBackend.commit`` built it before through embree's C API
-(which releases it).
+(``core.embree_native``, which releases it).
 """
 
 from __future__ import annotations
@@ -37,7 +37,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["RayBackend", "EmbreeBackend", "make_backend", "BackendUnavailable"]
+from . import embree_native
+from .embree_native import shared_handover_available
+
+__all__ = ["RayBackend", "EmbreeBackend", "make_backend", "BackendUnavailable", "shared_handover_available"]
 
 #: Rays per embreex call; batches larger than this are split over the thread pool.
 EMBREE_CHUNK = 16384
@@ -91,102 +94,6 @@ def _check_rays(origins, dirs):
     return o, d
 
 
-# --------------------------------------------------------------------------- embree's C API
-
-#: embree 4 enum values (rtcore_common.h, rtcore_buffer.h, rtcore_geometry.h).
-_RTC_GEOMETRY_TYPE_TRIANGLE = 0
-_RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1
-_RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
-_EMBREE_C = None  # the loaded library, False when it cannot be used
-_SHARED = None  # cached shared_handover_available()
-
-
-def _embree_c():
-    """embree's C API through ctypes, on the library embreex ships and its modules already use;
-    ``None`` when it is not found. Calls through it release the GIL."""
-    global _EMBREE_C
-    if _EMBREE_C is None:
-        _EMBREE_C = False
-        try:
-            import ctypes
-            import glob
-
-            import embreex
-            from embreex import rtcore  # noqa: F401  (loads embreex's libembree4)
-
-            here = os.path.dirname(os.path.abspath(embreex.__file__))
-            found = sorted(glob.glob(os.path.join(here, os.pardir, "embreex.libs", "libembree4*.so*")))
-            # Only the copy embreex's modules already loaded (a second copy would not know
-            # their scenes): it must be mapped into this process before ctypes opens it.
-            with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
-                mapped = fh.read()
-            if found and os.path.realpath(found[0]) in mapped:
-                lib = ctypes.CDLL(found[0])
-                vp, u, sz = ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t
-                for name, res, args in (
-                    ("rtcNewGeometry", vp, [vp, ctypes.c_int]),
-                    ("rtcSetSharedGeometryBuffer", None, [vp, ctypes.c_int, u, ctypes.c_int, vp, sz, sz, sz]),
-                    ("rtcCommitGeometry", None, [vp]),
-                    ("rtcAttachGeometry", u, [vp, vp]),
-                    ("rtcReleaseGeometry", None, [vp]),
-                    ("rtcCommitScene", None, [vp]),
-                    ("rtcGetSceneDevice", vp, [vp]),
-                    ("rtcReleaseDevice", None, [vp]),
-                    ("rtcGetDeviceError", ctypes.c_int, [vp]),
-                ):
-                    fn = getattr(lib, name)
-                    fn.restype, fn.argtypes = res, args
-                _EMBREE_C = lib
-        except (ImportError, OSError, AttributeError):  # pragma: no cover - depends on the platform
-            _EMBREE_C = False
-    return _EMBREE_C or None
-
-
-def _native_handles(scene, device):
-    """``(RTCScene, RTCDevice)`` behind embreex's ``EmbreeScene(device)``, or None.
-
-    embreex keeps them in C fields (``EmbreeScene``: ``RTCScene scene_i``, ``int is_committed``,
-    ``EmbreeDevice device`` after the object header; ``EmbreeDevice``: ``RTCDevice device``).
-    The layout is checked before a pointer is used: the object sizes, the public
-    ``is_committed`` seen at its offset, the device object at its offset, and embree's own
-    answer for the scene's device.
-    """
-    import ctypes
-
-    lib = _embree_c()
-    if lib is None or type(scene).__basicsize__ != 40 or type(device).__basicsize__ != 24:
-        return None
-    base = id(scene)
-    scene.is_committed = 0x2A6B
-    seen = ctypes.c_int.from_address(base + 24).value
-    scene.is_committed = 0
-    if seen != 0x2A6B or ctypes.c_void_p.from_address(base + 32).value != id(device):
-        return None
-    scene_ptr = ctypes.c_void_p.from_address(base + 16).value
-    device_ptr = ctypes.c_void_p.from_address(id(device) + 16).value
-    if not scene_ptr or not device_ptr:
-        return None
-    owner = lib.rtcGetSceneDevice(scene_ptr)
-    if owner:
-        lib.rtcReleaseDevice(owner)  # rtcGetSceneDevice took a reference
-    return (scene_ptr, device_ptr) if owner == device_ptr else None
-
-
-def shared_handover_available() -> bool:
-    """True when ``EmbreeBackend`` hands meshes to embree as shared buffers (no copy) and builds
-    the BVH with the GIL released; False when it falls back to embreex's element-by-element copy."""
-    global _SHARED
-    if _SHARED is None:
-        try:
-            from embreex import rtcore, rtcore_scene
-        except ImportError:
-            _SHARED = False
-        else:
-            device = rtcore.EmbreeDevice()
-            _SHARED = _native_handles(rtcore_scene.EmbreeScene(device), device) is not None
-    return _SHARED
-
-
 class EmbreeBackend:
     """embreex scene over a triangle soup; batches run in chunks on a thread pool.
 
@@ -199,13 +106,13 @@ class EmbreeBackend:
     concurrent = True
 
     def __init__(self, triangle_vertices, threads: int | None = None, chunk: int = EMBREE_CHUNK,
-                 indices=None, poll=None):
+                 indices=None, poll=None, shared: bool | None = None):
         """``triangle_vertices`` (T, 3, 3); or, with ``indices`` (T, 3), shared vertices (V, 3).
 
-        The mesh goes to embree as shared numpy buffers through embree's C API (``handover ==
-        "shared"``: 0.017 s for 174k triangles) when embreex's objects have the expected layout
-        (``_native_handles``); otherwise embreex copies it element by element (``"copied"``: 0.1 s
-        for 174k triangles, holding the GIL) in pieces of ``BUILD_CHUNK`` triangles, with
+        The mesh goes to embree as shared numpy buffers (``handover == "shared"``, see
+        ``core.embree_native``) unless ``shared`` is False (default: ``embree_native.ENABLED``) or
+        embreex's objects do not have the expected layout; otherwise embreex copies it element by
+        element (``"copied"``, holding the GIL) in pieces of ``BUILD_CHUNK`` triangles, with
         ``poll()`` (when given) called between pieces so a caller can report progress or cancel
         by raising. The BVH is built by ``commit()``, or inside the first query.
         """
@@ -231,9 +138,13 @@ class EmbreeBackend:
             poll()
         self._device = rtcore.EmbreeDevice()
         self._scene = rtcore_scene.EmbreeScene(self._device)
-        self._native = _native_handles(self._scene, self._device)
-        if self._native is not None and self._share(verts, idx):
+        if shared is None:
+            shared = embree_native.ENABLED
+        self._native = embree_native.native_handles(self._scene, self._device) if shared else None
+        self._buffers = embree_native.share_mesh(self._native, verts, idx) if self._native else None
+        if self._buffers is not None:
             self.handover = "shared"
+            self._base = np.zeros(1, dtype=np.int64)
         else:
             self.handover = "copied"
             self._native = None
@@ -242,32 +153,6 @@ class EmbreeBackend:
         self.threads = max(1, int(threads or os.cpu_count() or 1))
         self.chunk = max(1, int(chunk))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
-
-    def _share(self, verts, idx) -> bool:
-        """One embree geometry over numpy buffers embree reads in place (no copy): vertices as
-        (V, 4) float32 rows (16-byte stride, so embree's 16-byte loads stay inside), indices as
-        (T, 3) uint32. False (nothing attached) if embree reports an error."""
-        lib = _embree_c()
-        scene_ptr, device_ptr = self._native
-        v4 = np.zeros((verts.shape[0], 4), dtype=np.float32)
-        v4[:, :3] = verts
-        i3 = np.ascontiguousarray(idx, dtype=np.uint32)
-        geom = lib.rtcNewGeometry(device_ptr, _RTC_GEOMETRY_TYPE_TRIANGLE)
-        if not geom:
-            return False
-        lib.rtcSetSharedGeometryBuffer(geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3, v4.ctypes.data, 0, 16,
-                                       v4.shape[0])
-        lib.rtcSetSharedGeometryBuffer(geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3, i3.ctypes.data, 0, 12,
-                                       i3.shape[0])
-        lib.rtcCommitGeometry(geom)
-        ok = lib.rtcGetDeviceError(device_ptr) == 0
-        gid = lib.rtcAttachGeometry(scene_ptr, geom) if ok else None
-        lib.rtcReleaseGeometry(geom)
-        if gid != 0 or lib.rtcGetDeviceError(device_ptr) != 0:
-            return False
-        self._buffers = (v4, i3)  # embree reads these for the scene's lifetime
-        self._base = np.zeros(1, dtype=np.int64)
-        return True
 
     def _copy(self, verts, idx, poll):
         """embreex's own hand-over, in pieces of ``BUILD_CHUNK`` triangles with ``poll()`` between."""
@@ -303,10 +188,7 @@ class EmbreeBackend:
         if self._scene.is_committed:
             return
         if self._native is not None:
-            lib = _embree_c()
-            lib.rtcCommitScene(self._native[0])
-            if lib.rtcGetDeviceError(self._native[1]) != 0:
-                raise RuntimeError("embree could not build the scene's BVH")
+            embree_native.commit_scene(self._native)
             self._scene.is_committed = 1
         else:
             self._scene.run(*one_ray(), query="OCCLUDED")

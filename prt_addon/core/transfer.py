@@ -71,7 +71,8 @@ import numpy as np
 
 from . import sampling, sh
 from .geometry import surface_nudge
-from .rays import EmbreeBackend, one_ray, shared_handover_available
+from .embree_native import shared_handover_available
+from .rays import EmbreeBackend, one_ray
 from .skip import HemisphereTest
 
 __all__ = [
@@ -493,7 +494,7 @@ class _Bake:
 
         The default embree backend is handed over and its BVH built on a worker thread (which
         only watches for a stop request); progress and cancel stay on this thread. With shared
-        buffers (``rays.shared_handover_available``) both steps release the GIL and the nudge
+        buffers (``embree_native.shared_handover_available``) both steps release the GIL and the nudge
         and tables are computed meanwhile. embreex's own copy holds the GIL for long stretches,
         so then this thread waits first: every numpy call that gives the GIL up would wait for a
         whole piece (a 2M triangle bake spent 1.6 s in a skip test of 0.1 s that way).
