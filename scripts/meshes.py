@@ -43,6 +43,24 @@ def uv_sphere(nu=32, nv=16, r=0.5, centre=(0.0, 0.0, 1.0), inward=False):
     return p, nrm, tri
 
 
+def closed_uv_sphere(nu=32, nv=16, r=0.5, centre=(0.0, 0.0, 1.0)):
+    """A UV sphere as Blender builds it: ``nu`` segments, ``nv`` rings of faces, one vertex at
+    each pole (``nu·(nv − 1) + 2`` vertices), closed, outward normals."""
+    th = math.pi * np.arange(1, nv) / nv
+    ph = 2 * math.pi * np.arange(nu) / nu
+    TH, PH = np.meshgrid(th, ph, indexing="ij")
+    ring = np.stack([np.sin(TH) * np.cos(PH), np.sin(TH) * np.sin(PH), np.cos(TH)], -1).reshape(-1, 3)
+    nrm = np.concatenate([[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]])
+    p = nrm * r + np.asarray(centre, float)
+    idx = np.arange(1, 1 + (nv - 1) * nu).reshape(nv - 1, nu)
+    nxt = np.roll(idx, -1, axis=1)
+    a, b, c, d = idx[:-1].ravel(), nxt[:-1].ravel(), nxt[1:].ravel(), idx[1:].ravel()
+    south = p.shape[0] - 1
+    tri = np.concatenate([np.stack([np.zeros(nu, int), idx[0], nxt[0]], 1), np.stack([a, d, c], 1),
+                          np.stack([a, c, b], 1), np.stack([np.full(nu, south), nxt[-1], idx[-1]], 1)])
+    return p, nrm, tri
+
+
 def merge(*parts):
     ps, ns, ts, off = [], [], [], 0
     for p, n, t in parts:

@@ -526,7 +526,7 @@ class _Bake:
         self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
         self.ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
-        self.hemi = HemisphereTest(pos[self.in_tris] - self.centre, clock.tick)
+        self.hemi = HemisphereTest(pos - self.centre, tris, clock.tick)
         if self.rb is None:
             self.rb = self._wait(self.building)
 
@@ -589,7 +589,7 @@ class _Bake:
         for s in range(0, cand.size, SKIP_BLOCK):
             rows = cand[s : s + SKIP_BLOCK]
             ids = self.bake_ids[rows]
-            empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps)
+            empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps, ids)
             skip = rows[empty]
             if skip.size:
                 self.direct[skip] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[skip]], self.order)
