@@ -4,6 +4,7 @@ Run from the repository root::
 
     .venv/bin/python scripts/bench_bake.py            # all three parts
     .venv/bin/python scripts/bench_bake.py --parts a  # throughput only (a, b, c or any mix)
+    .venv/bin/python scripts/bench_bake.py --parts s  # the skip test (needs the bpy module)
 
 (a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
     raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
@@ -17,6 +18,14 @@ Run from the repository root::
     this bake (cosine Fibonacci lattice, per-receiver shift, blended control variate).
 (c) Peak resident memory (``resource.getrusage``) of a 1M-vertex order-4 256-sample shadowed bake,
     run in a fresh subprocess.
+
+(s) The skip test: a lone closed 256 × 128-segment UV sphere (32k vertices, order 4, 1024
+    samples, zero rays) against the same sphere's receivers beside a second sphere; and per scene
+    of the report (``scripts/scenes.py``: shadow, demo, suzanne, box, as the report builds them,
+    order 4, 256 samples, shadowed) the skip test's own time (``skip.HemisphereTest`` built and
+    queried as the bake does) against the ray time it saves (receivers skipped × samples × the
+    bake's own seconds per ray on that scene) and against the bake's ray time. Medians of
+    ``--repeats`` runs.
 
 Prints a Markdown table and the command line.
 """
@@ -37,11 +46,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
-from prt_addon.core import sampling, sh  # noqa: E402
+from prt_addon.core import sampling, sh, skip  # noqa: E402
 from prt_addon.core.rays import EmbreeBackend  # noqa: E402
+from prt_addon.core import transfer  # noqa: E402
 from prt_addon.core.transfer import RAY_OFFSET_REL, bake_transfer  # noqa: E402
 
-from meshes import floor, merge, uv_sphere  # noqa: E402  (scripts/meshes.py, beside this file)
+from meshes import closed_uv_sphere, floor, merge, uv_sphere  # noqa: E402  (scripts/meshes.py, beside this file)
 
 
 # --------------------------------------------------------------------------- scenes
@@ -199,12 +209,82 @@ def part_c():
             "bound": int(out[4]), "gap": float(out[5]), "latency": float(out[6])}
 
 
+# --------------------------------------------------------------------------- (s) the skip test
+
+
+def part_s_spheres(repeats=3):
+    """Median seconds of the lone sphere's bake and of the same receivers beside a second sphere."""
+    lone = closed_uv_sphere(256, 128, 1.0, (0.0, 0.0, 0.0))
+    pair = merge(lone, closed_uv_sphere(256, 128, 1.0, (3.0, 0.0, 0.0)))
+    recv = np.arange(lone[0].shape[0])
+    times = {"lone": [], "pair": []}
+    rays = {}
+    for _ in range(repeats):
+        for name, (p, n, t) in (("lone", lone), ("pair", pair)):
+            res = bake_transfer(p, n, t, order=4, samples=1024, receivers=recv)
+            times[name].append(res.stats.seconds)
+            rays[name] = res.stats.rays
+    lone_s, pair_s = statistics.median(times["lone"]), statistics.median(times["pair"])
+    return {"vertices": recv.size, "lone": lone_s, "pair": pair_s, "ratio": lone_s / pair_s, "rays": rays}
+
+
+def skip_test_seconds(p, n, t, recv, eps):
+    """The bake's skip test on its own: built over the triangle vertices, queried per block."""
+    used = np.zeros(p.shape[0], dtype=bool)
+    used[t.ravel()] = True
+    used[recv] = True
+    centre = 0.5 * (p[used].min(axis=0) + p[used].max(axis=0))
+    unit = n / np.where(np.linalg.norm(n, axis=1) > 0, np.linalg.norm(n, axis=1), 1.0)[:, None]
+    ok = recv[np.any(n[recv] != 0.0, axis=1)]
+    t0 = time.perf_counter()
+    test = skip.HemisphereTest(p - centre, t, lambda: None)
+    skipped = 0
+    for s in range(0, ok.size, transfer.SKIP_BLOCK):
+        ids = ok[s : s + transfer.SKIP_BLOCK]
+        skipped += int(test.empty(p[ids] - centre, unit[ids], 0.5 * eps, ids).sum())
+    return time.perf_counter() - t0, skipped
+
+
+def part_s_scenes(repeats=3, samples=256):
+    """Per report scene: the skip test's seconds and the ray seconds it saves (medians)."""
+    import bpy  # only this part needs Blender's module
+
+    import prt_addon
+    import scenes
+    from prt_addon.blender import bake
+
+    rows = []
+    for name in ("shadow", "demo", "suzanne", "box"):
+        spec = scenes.BUILDERS[name]()
+        prt_addon.register()
+        try:
+            objects = [bpy.data.objects[o] for o in spec.receivers + spec.occluders]
+            settings = {"transfer": "SHADOWED", "order": 4, "samples": samples}
+            arrays = bake.prepare_bake(bpy.context.scene, objects, settings=settings).arrays
+        finally:
+            prt_addon.unregister()
+        p, n, t, recv = arrays.positions, arrays.normals, arrays.triangles, arrays.receivers
+        own, per_ray, skipped = [], [], 0
+        for _ in range(repeats):
+            res = bake_transfer(p, n, t, order=4, samples=samples, receivers=recv)
+            per_ray.append(res.stats.seconds / max(res.stats.rays, 1))
+            seconds, skipped = skip_test_seconds(p, n, t, recv, res.stats.ray_offset)
+            own.append(seconds)
+            assert skipped == res.stats.skipped_receivers
+        own_s, ray_s = statistics.median(own), statistics.median(per_ray)
+        saved, cast = skipped * samples * ray_s, res.stats.rays * ray_s
+        rows.append({"scene": name, "vertices": p.shape[0], "receivers": recv.size, "skipped": skipped,
+                     "own": own_s, "saved": saved, "share": own_s / saved if saved > 0 else float("inf"),
+                     "of_bake": own_s / cast if cast > 0 else float("inf")})
+    return rows
+
+
 # --------------------------------------------------------------------------- report
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c)")
+    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, s)")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats for part a")
     ap.add_argument("--child-c", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -236,6 +316,18 @@ def main(argv=None):
         print(f"| (c) peak RSS (chunk bound {c['bound'] / 2**20:.0f} MiB) | **{c['rss'] / 2**30:.2f} GiB** | < 2 GB |")
         print(f"| (c) longest gap between progress calls | {c['gap']:.2f} s | ≤ 0.25 s |")
         print(f"| (c) cancel (at one third) to BakeCancelled | {c['latency']:.2f} s | ≤ 0.5 s |")
+    if "s" in args.parts:
+        sp = part_s_spheres(args.repeats)
+        print(f"| (s) lone {sp['vertices']}-vertex sphere, order 4, 1024 samples ({sp['rays']['lone']} rays)"
+              f" | {sp['lone']:.2f} s | |")
+        print(f"| (s) the same receivers beside a second sphere ({sp['rays']['pair'] / 1e6:.1f} M rays)"
+              f" | {sp['pair']:.2f} s | |")
+        print(f"| (s) lone / beside a second (median of {args.repeats}) | **{sp['ratio']:.2f}** | < 0.2 |")
+        for r in part_s_scenes(args.repeats):
+            print(f"| (s) {r['scene']}: {r['vertices']} vertices, {r['skipped']} of {r['receivers']} receivers"
+                  f" skipped; skip test / ray time saved | {r['own'] * 1e3:.1f} ms / {r['saved'] * 1e3:.0f} ms"
+                  f" = **{r['share']:.1%}** ({r['of_bake']:.1%} of the bake's own ray time) | ≤ 10 % |")
+        print(f"| (s) load average at the end | {os.getloadavg()[0]:.2f} | |")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,15 @@ from meshes import closed_uv_sphere, floor, merge, uv_sphere  # scripts/meshes.p
 TOL = 1e-5
 
 
+@pytest.fixture(autouse=True, params=["tree", "as built"])
+def path(request, monkeypatch):
+    """Every case twice: through the tree and convex parts (no receiver compared with every
+    point), and with the test as built (small scenes compare with every point)."""
+    if request.param == "tree":
+        monkeypatch.setattr(skip, "BRUTE_WORK", 0)
+    return request.param
+
+
 def _check(p, n, t, normals=None, tol=TOL, receivers=None):
     """Both answers for every receiver (default: every vertex, its own normal); returns them."""
     ids = np.arange(p.shape[0]) if receivers is None else receivers

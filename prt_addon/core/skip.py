@@ -41,6 +41,12 @@ def empty_brute(points, p, n, tol) -> np.ndarray:
 GUARD = 1e-12
 #: Largest sine of a fold the wrong way that still counts as flat (a quad's diagonal).
 FLAT = 1e-10
+#: Receivers × points up to which the undecided receivers of a block are compared with every
+#: point (a matrix product) rather than through the tree, which is then never built: on the
+#: report's scenes the whole test costs less than the few rays it saves.
+BRUTE_WORK = 1 << 21
+#: Geometry of more points builds its tree with the test (while the ray backend is built).
+EAGER_TREE_POINTS = 1 << 14
 
 
 def _components(tris, count):
@@ -224,8 +230,8 @@ class HemisphereTest:
     the geometry's 64 extreme points above their plane are settled first (one matrix product).
     Receivers that are vertices of a certified convex part (``convex_parts``) with their normal
     in the vertex's normal cone (every neighbour strictly below the plane through the vertex)
-    have that whole part below their plane, which lies ``tol > 0`` higher. For the rest, points
-    are sorted by part, then in Morton order, into an implicit binary tree of AABBs: the top
+    have that whole part below their plane, which lies ``tol > 0`` higher. The rest are compared
+    with every point when that is small work (``BRUTE_WORK``); otherwise points are sorted by part, then in Morton order, into an implicit binary tree of AABBs: the top
     level (≤ 64 boxes) is a matrix product, below it only undecided (receiver, box) pairs
     descend. A pair is dropped when the box lies wholly below the plane or holds only points of
     the receiver's own certified part; a receiver is settled as soon as one real point (a box's
@@ -255,6 +261,17 @@ class HemisphereTest:
             better = val > best_val
             best_val[better], best_idx[better] = val[better], arg[better] + s
         self.reps = geo[np.unique(best_idx)]
+        self.geo, self.count, self.triangles = geo, geo.shape[0], triangles
+        self.levels = None
+        if self.count > EAGER_TREE_POINTS:  # built now, while the ray backend is built
+            self._build_tree(in_tris)
+
+    def _build_tree(self, in_tris=None):
+        """The convex parts and the tree of boxes (see the class docstring)."""
+        poll, points, triangles, geo = self.poll, self.all_points, self.triangles, self.geo
+        if in_tris is None:
+            in_tris = np.zeros(points.shape[0], dtype=bool)
+            in_tris[np.asarray(triangles).ravel()] = True
         poll()
         self.part, self.links, self.slack = convex_parts(points, triangles, poll)
         poll()
@@ -318,6 +335,11 @@ class HemisphereTest:
         rest = np.flatnonzero(~has)
         if rest.size == 0:
             return ~has
+        if rest.size * self.count <= BRUTE_WORK:  # small enough to compare with every point
+            has[rest] = (n[rest] @ self.geo.T > base[rest, None]).any(axis=1)
+            return ~has
+        if self.levels is None:
+            self._build_tree()
         g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
         own = None
         if self.convex and ids is not None:
