@@ -16,12 +16,13 @@ from meshes import closed_uv_sphere, floor, merge, uv_sphere  # scripts/meshes.p
 TOL = 1e-5
 
 
-@pytest.fixture(autouse=True, params=["tree", "as built"])
+@pytest.fixture(autouse=True, params=["tree", "convex parts", "as built"])
 def path(request, monkeypatch):
-    """Every case twice: through the tree and convex parts (no receiver compared with every
-    point), and with the test as built (small scenes compare with every point)."""
-    if request.param == "tree":
+    """Every case three times: the tree alone, the tree over the convex parts (found at once),
+    and the test as built (small scenes compare with every point)."""
+    if request.param != "as built":
         monkeypatch.setattr(skip, "BRUTE_WORK", 0)
+        monkeypatch.setattr(skip, "PAIRS_PER_TRIANGLE", 0 if request.param == "convex parts" else 1 << 40)
     return request.param
 
 
@@ -48,12 +49,13 @@ def _ellipsoid(rng, nu, nv):
     return q, m / np.linalg.norm(m, axis=1)[:, None], t
 
 
-def test_a_lone_convex_sphere_is_certified_and_every_vertex_skipped():
+def test_a_lone_convex_sphere_is_certified_and_every_vertex_skipped(path):
     p, n, t = closed_uv_sphere(64, 32, 1.0, (0.2, -0.1, 0.3))
     part, _, slack = skip.convex_parts(p, t)
     assert np.all(part == part[0]) and part[0] >= 0 and slack.max() < 1e-9
     test, got = _check(p, n, t)
     assert got.all()
+    assert test.with_parts == (path == "convex parts")
     res = bake_transfer(p, n, t, order=3, samples=64)
     assert res.stats.rays == 0 and res.stats.skipped_receivers == p.shape[0]
 

@@ -47,6 +47,10 @@ FLAT = 1e-10
 BRUTE_WORK = 1 << 21
 #: Geometry of more points builds its tree with the test (while the ray backend is built).
 EAGER_TREE_POINTS = 1 << 14
+#: The convex parts are found once the tree search has visited this many (receiver, box) pairs
+#: per triangle (finding them costs about as much as that many pairs): a scene whose search is
+#: cheap never pays for them, one whose convex parts make it slow pays about twice the least.
+PAIRS_PER_TRIANGLE = 4
 
 
 def _components(tris, count):
@@ -230,8 +234,10 @@ class HemisphereTest:
     the geometry's 64 extreme points above their plane are settled first (one matrix product).
     Receivers that are vertices of a certified convex part (``convex_parts``) with their normal
     in the vertex's normal cone (every neighbour strictly below the plane through the vertex)
-    have that whole part below their plane, which lies ``tol > 0`` higher. The rest are compared
-    with every point when that is small work (``BRUTE_WORK``); otherwise points are sorted by part, then in Morton order, into an implicit binary tree of AABBs: the top
+    have that whole part below their plane, which lies ``tol > 0`` higher (the parts are found
+    once the search has done ``PAIRS_PER_TRIANGLE`` per triangle without them). The rest are
+    compared with every point when that is small work (``BRUTE_WORK``); otherwise points are
+    sorted by part, then in Morton order, into an implicit binary tree of AABBs: the top
     level (≤ 64 boxes) is a matrix product, below it only undecided (receiver, box) pairs
     descend. A pair is dropped when the box lies wholly below the plane or holds only points of
     the receiver's own certified part; a receiver is settled as soon as one real point (a box's
@@ -262,18 +268,23 @@ class HemisphereTest:
             best_val[better], best_idx[better] = val[better], arg[better] + s
         self.reps = geo[np.unique(best_idx)]
         self.geo, self.count, self.triangles = geo, geo.shape[0], triangles
-        self.levels = None
+        self.levels, self.with_parts, self.work = None, False, 0
+        self.budget = PAIRS_PER_TRIANGLE * max(1, np.asarray(triangles).shape[0])
         if self.count > EAGER_TREE_POINTS:  # built now, while the ray backend is built
             self._build_tree(in_tris)
 
-    def _build_tree(self, in_tris=None):
-        """The convex parts and the tree of boxes (see the class docstring)."""
+    def _build_tree(self, in_tris=None, with_parts=False):
+        """The tree of boxes, over the convex parts when ``with_parts`` (see the class docstring)."""
         poll, points, triangles, geo = self.poll, self.all_points, self.triangles, self.geo
         if in_tris is None:
             in_tris = np.zeros(points.shape[0], dtype=bool)
             in_tris[np.asarray(triangles).ravel()] = True
         poll()
-        self.part, self.links, self.slack = convex_parts(points, triangles, poll)
+        if with_parts:
+            self.part, self.links, self.slack = convex_parts(points, triangles, poll)
+        else:
+            self.part = np.full(points.shape[0], -1, dtype=np.int64)
+        self.with_parts = with_parts
         poll()
         lo, hi = geo.min(axis=0), geo.max(axis=0)
         span = np.where(hi > lo, hi - lo, 1.0)
@@ -356,6 +367,12 @@ class HemisphereTest:
             if pr.size == 0:
                 break
             self.poll()
+            self.work += pr.size
+            if not self.with_parts and self.work > self.budget:
+                # The search costs more than finding the convex parts would: find them (once)
+                # and answer this block again over them.
+                self._build_tree(with_parts=True)
+                return self.empty(p, n, tol, ids)
             if k < top_bits:
                 centre_k, half_k, first_k = levels[k]
                 nv = n[pr]
