@@ -1,4 +1,4 @@
-"""Benchmark the transfer bake: throughput vs raw embreex, sample efficiency vs the seed, memory.
+"""Benchmark the transfer bake: throughput vs raw embreex, sample efficiency, memory, skip test.
 
 Run from the repository root::
 
@@ -13,7 +13,7 @@ Run from the repository root::
     moves less with the load of other jobs. Raw embree runs as fast with 16k- as with 64k-ray
     calls (the bake uses 64k), so the default backend is the reference.
 (b) RMS transfer error at equal rays per receiver against a 32768-sample reference on a floor
-    under a sphere at order 4: the seed's estimator (uniform sphere directions, one shared set for
+    under a sphere at order 4: a naive estimator (uniform sphere directions, one shared set for
     all vertices, no control variate; its below-horizon directions count in its budget) against
     this bake (cosine Fibonacci lattice, per-receiver shift, blended control variate).
 (c) Peak resident memory (``resource.getrusage``) of a 1M-vertex order-4 256-sample shadowed bake,
@@ -46,9 +46,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
-from prt_addon.core import sampling, sh, skip  # noqa: E402
+from prt_addon.core import sampling, sh, skip, transfer  # noqa: E402
 from prt_addon.core.rays import EmbreeBackend  # noqa: E402
-from prt_addon.core import transfer  # noqa: E402
 from prt_addon.core.transfer import RAY_OFFSET_REL, bake_transfer  # noqa: E402
 
 from meshes import closed_uv_sphere, floor, merge, uv_sphere  # noqa: E402  (scripts/meshes.py, beside this file)
@@ -67,7 +66,7 @@ def throughput_scene():
 
 
 def efficiency_scene(n_floor=25):
-    """DESIGN.md's shape (``scripts/scenes.py`` shadow scene): a 6 m floor of 24 × 24 quads under a
+    """The report's shadow scene (``scripts/scenes.py``): a 6 m floor of 24 × 24 quads under a
     sphere of radius 0.5 at height 1 (24 segments, 12 rings)."""
     return merge(floor(n_floor, 6.0), uv_sphere(24, 13, 0.5, (0.0, 0.0, 1.0)))
 
@@ -133,7 +132,7 @@ def part_a(repeats=3):
 
 
 def seed_estimator(p, n, t, recv, order, count, seed=0):
-    """The seed's estimator: one shared set of ``count`` uniform sphere directions for all vertices,
+    """A naive estimator: one shared set of ``count`` uniform sphere directions for all vertices,
     ``T = (4π/N) Σ V max(0, n·ω) y(ω) / π``, no control variate."""
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(count, 3))
@@ -162,7 +161,7 @@ def part_b(counts=(64, 256)):
     ref = bake_transfer(p, n, t, order=4, samples=32768, receivers=recv, seed=12345).transfer
     rows = []
     for c in counts:
-        # The seed's error depends on its one shared set: root-mean-square over three draws.
+        # The naive estimator's error depends on its one shared set: root-mean-square over three draws.
         seed_rms = math.sqrt(np.mean([np.mean((seed_estimator(p, n, t, recv, 4, c, seed=k) - ref) ** 2)
                                       for k in range(3)]))
         ours = bake_transfer(p, n, t, order=4, samples=c, receivers=recv, seed=1).transfer
@@ -307,7 +306,7 @@ def main(argv=None):
         print(f"| (a) CPU time per ray, raw / bake (load-independent) | {a['cpu_ratio']:.0%} | |")
     if "b" in args.parts:
         for c, seed_rms, ours_rms, gain in part_b():
-            print(f"| (b) RMS error at {c} rays/receiver: seed / this bake | {seed_rms:.2e} / {ours_rms:.2e}"
+            print(f"| (b) RMS error at {c} rays/receiver: naive / this bake | {seed_rms:.2e} / {ours_rms:.2e}"
                   f" = **{gain:.1f}×** | ≥ 3× |")
     if "c" in args.parts:
         c = part_c()

@@ -59,7 +59,7 @@ def box(n=6, size=1.0, top=True, hole=0):
 
 
 def shadow_scene(n_floor=20, size=4.0):
-    """A floor under a sphere occluder (the DESIGN.md benchmark shape)."""
+    """A floor under a sphere occluder (the shape of the report's shadow scene, scripts/scenes.py)."""
     return merge(floor(n_floor, size), uv_sphere(24, 12, 0.5, (0.0, 0.0, 1.0)))
 
 

@@ -5,11 +5,10 @@ half the ray offset) cannot be hit by any of its rays, so the bake gives it the 
 transfer and casts none (docs/bake.md, "Skip rule"). ``HemisphereTest`` answers that question
 for blocks of receivers; ``empty_brute`` is the same answer by brute force, for the tests.
 
-Most of the test's work is near the receiver, where boxes of points straddle its plane. On a
-convex object that is every box down to the leaves, so a lone 32k-vertex sphere took 2.6 s
-before any ray was cast. ``convex_parts`` therefore certifies the closed convex parts of the mesh
-first: a receiver that is a vertex of one, its normal in that vertex's normal cone, has the whole
-part below its plane, and only the rest of the geometry is searched.
+Most of the tree search's work is near the receiver, where boxes of points straddle its plane;
+on a convex object that is every box down to the leaves. ``convex_parts`` therefore certifies the
+closed convex parts of the mesh: a receiver that is a vertex of one, its normal in that vertex's
+normal cone, has the whole part below its plane, and only the rest of the geometry is searched.
 """
 
 from __future__ import annotations
@@ -42,8 +41,8 @@ GUARD = 1e-12
 #: Largest sine of a fold the wrong way that still counts as flat (a quad's diagonal).
 FLAT = 1e-10
 #: Receivers × points up to which the undecided receivers of a block are compared with every
-#: point (a matrix product) rather than through the tree, which is then never built: on the
-#: report's scenes the whole test costs less than the few rays it saves.
+#: point (one matrix product, a few milliseconds at most) rather than through the tree, which a
+#: small scene then never builds.
 BRUTE_WORK = 1 << 21
 #: Geometry of more points builds its tree with the test (while the ray backend is built).
 EAGER_TREE_POINTS = 1 << 14

@@ -1,58 +1,19 @@
 """Per-vertex SH transfer: UNSHADOWED, SHADOWED and INTERREFLECTED (pure numpy + a RayBackend).
 
 Transfer (albedo kept out) is ``T_i(p) = (1/π) ∫ V(p,ω) max(0, n·ω) y_i(ω) dω``; shading is
-``L_out = ρ · max(0, Σ L_i T_i)``.
+``L_out = ρ · max(0, Σ L_i T_i)``. This module holds the estimator and the bake's passes over
+chunks of rays; the estimator, the interreflection bounces, the ray offsets and the skip rule are
+explained in docs/bake.md. Its helpers live beside it: ``core.sampling`` (directions and the local
+basis table), ``core.geometry`` (boundary vertices, the origin nudge), ``core.skip`` (which
+receivers need no rays), ``core.rays`` and ``core.embree_native`` (the ray backends).
 
-Estimator (SHADOWED): cosine-weighted Fibonacci-lattice directions with a per-receiver shift
-(``core.sampling``); under the density ``cos θ/π`` the integrand is ``V·y_i``. Two unbiased forms
-are combined per receiver by its occluded fraction ``p``::
+SHADOWED, per receiver with occluded fraction ``p`` of its ``S`` cosine-weighted rays::
 
-    A = clamped_cosine_coeffs(n) − (1/S) Σ_{occluded ω} y(ω)     (control variate)
-    B = (1/S) Σ_{free ω} y(ω)
-    T = (1 − w)·A + w·B,   w = clip((p − 0.4) / 0.2, 0, 1)
+    T = (1 − w)·(u − Σ_occluded y/S) + w·Σ_free y/S,   w = clip((p − 0.4) / 0.2, 0, 1)
 
-``A − B`` is the lattice's quadrature error of the clamped cosine (measured 1 % of its norm at 256
-samples, 13 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
-An unoccluded receiver (``p = 0``) is exact at any sample count and a fully enclosed one
-(``p = 1``) is exactly zero. Because ``w`` is read from the same rays the blend has a second-order
-bias (a product of two lattice errors); at one sample a receiver gets either its unshadowed
-transfer or zero.
-
-The sums are taken in the receiver's local frame: its directions are its frame ``F`` times one of
-a few fixed local sets (``sampling.DirectionSet``), ``y(F ℓ) = D(F) y(ℓ)``, so
-``T = (1 − w)·u + D(F)·(w Σ_all − Σ_occ)/S`` with the sums over the local set's basis values, one
-matrix product per set on a table where every partial sum is exact (``sampling.local_basis_table``), and
-``D(F)`` applied once per receiver (``sh.zyz_rotate``). No basis is evaluated per ray.
-
-The per-receiver standard error is the i.i.d. estimate of the coefficient vector's error,
-``sqrt(((1−w)² var_A + w² var_B)/(S−1))`` with ``var_A = p·n²/4π − |m_occ|²`` (``Σ_i y_i² =
-n²/4π``) and likewise for ``B``; it is reported relative to the norm of the unoccluded transfer.
-The lattice is stratified, so the true error is usually smaller.
-
-Interreflection: bounce ``b+1`` at ``p`` is ``(1/S) Σ ρ(h)·T_b(h)`` over the first-pass rays that
-hit the *front* of a triangle, ``T_b(h)`` interpolated with the hit's barycentrics from the
-triangle's vertices, ``ρ`` the triangle's albedo. *Front* means the ray arrives against the hit
-point's interpolated vertex normal (``n_h·ω < 0``): that is the side the vertex transfer
-describes. A back-face hit occludes but reflects nothing (it is black). Transfer at the hit
-triangles' vertices is needed, so this mode bakes every vertex referenced by a triangle (plus the
-receivers) and returns the receivers' rows. First-pass hits ``(prim, u, v)`` are kept per chunk
-(12 bytes per contributing ray) when they fit in ``HIT_STORE_BYTES``; otherwise each bounce
-re-casts the same (deterministic) rays. Bouncing stops when a bounce adds less than
-``min_bounce_fraction`` of the uniform-light energy so far (``Σ T_0`` over baked vertices).
-
-Geometry: positions are world-space; the core re-centres them in float64 on the scene's bounding
-box before the float32 cast for the ray backend, and offsets every ray origin along its unit
-normal by ``ε = RAY_OFFSET_REL × scene diagonal``, so the result is scale-invariant and holds far
-from the origin. The origin also moves up to ``ε`` along the tangent plane towards the centroid of
-the vertex's own triangles: a vertex on a mesh boundary that touches another surface (a floor's edge
-at the foot of a wall, two walls meeting in a corner) then sees the limit from inside its own face
-(the wall blocks one half-space, the other is free) instead of starting its rays on the other
-surface, where a hit at distance 0 would count or not by round-off. Only boundary vertices move
-(an edge used by one triangle, or by three or more): inside a mesh the tangential move is not
-needed, and where a smooth mesh folds sharply (Suzanne's chin and eyelids) it would slip the
-origin under the neighbouring faces and black the vertex out. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
-gets the exact unshadowed transfer with no rays (a lone convex object bakes with zero rays).
-Receivers with a zero-length normal get zero transfer (counted as ``degenerate_receivers``).
+``u`` the unshadowed transfer (``sh.clamped_cosine_coeffs``): exact when nothing is hit, exactly
+zero when everything is. The sums are taken in the receiver's local frame and turned once
+(``sh.zyz_rotate``).
 """
 
 from __future__ import annotations
@@ -99,8 +60,8 @@ MIN_CHUNK_RAYS = 1 << 12
 TARGET_CHUNK_SECONDS = 0.08
 #: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
 SKIP_BLOCK = 4096
-#: Chunks submitted ahead to a concurrent backend (each cast from its own thread): 3 measured 3 %
-#: faster than 2 (a third chunk queued hides the GIL waits between embree calls), 4 no faster.
+#: Chunks submitted ahead to a concurrent backend, each cast from its own thread: a third queued
+#: chunk hides the GIL waits between embree calls (docs/bake.md, "Backends").
 CHUNKS_IN_FLIGHT = 3
 #: Progress is reported at most this often (and at least once per chunk after it elapses).
 PROGRESS_INTERVAL = 0.1
@@ -115,10 +76,8 @@ HIT_STORE_BYTES = 1 << 30
 #: One float32 (x, y, z) row as a single 12-byte item: repeating a receiver's origin for its rays
 #: is then one 1-D ``np.repeat`` (1.6 against 2.1 ns a ray for rows).
 _RAY12 = np.dtype((np.void, 12))
-#: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads. Each
-#: call takes and gives back the GIL. With the local-frame sums and two chunks in flight, 32k and
-#: 128k measured no better than 64k (an earlier pipeline: 16k 66 %, 32k and 64k 70–71 %, 128k 66 %
-#: of raw).
+#: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, each
+#: taking and giving back the GIL (docs/bake.md, "Backends": 32k and 128k are no faster).
 _EMBREE_CHUNK = 1 << 16
 
 
@@ -497,7 +456,7 @@ class _Bake:
         buffers (``embree_native.shared_handover_available``) both steps release the GIL and the nudge
         and tables are computed meanwhile. embreex's own copy holds the GIL for long stretches,
         so then this thread waits first: every numpy call that gives the GIL up would wait for a
-        whole piece (a 2M triangle bake spent 1.6 s in a skip test of 0.1 s that way).
+        whole piece (docs/bake.md, "Hand-over and BVH build").
         """
         pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
@@ -723,7 +682,7 @@ class _Bake:
                 concurrent_wait([cast for _, cast in queue])
 
     def _bounce(self, total):
-        """Add interreflection bounces into ``total`` (see the module docstring)."""
+        """Add interreflection bounces into ``total`` (docs/bake.md, "Transfer types")."""
         direct, samples, n_sq, rho, stats = self.direct, self.samples, self.n_sq, self.rho, self.stats
         colour, channels = self.colour, self.channels
         m_count = direct.shape[0]
