@@ -137,3 +137,17 @@ def test_spheres_touching_at_a_vertex_and_a_pinched_pair():
     t = np.where(t == south, north, t)
     assert not (skip.convex_parts(p, t)[0] >= 0).any()
     _check(p, n, t)
+
+
+def test_bakes_are_bit_identical_whichever_path_the_test_takes():
+    # Every path gives the same skipped set, so the same rays and the same bits.
+    p, n, t = merge(floor(12, 5.0), closed_uv_sphere(40, 20, 0.5, (0.0, 0.0, 1.0)),
+                    closed_uv_sphere(24, 12, 0.4, (1.5, 0.2, 0.6)))
+    res = bake_transfer(p, n, t, order=3, samples=32, seed=2)
+    assert res.stats.skipped_receivers > 0 and res.stats.rays > 0
+    ref = _REFERENCE.setdefault("bake", res)
+    assert res.stats.skipped_receivers == ref.stats.skipped_receivers and res.stats.rays == ref.stats.rays
+    assert np.array_equal(res.transfer, ref.transfer) and np.array_equal(res.stderr, ref.stderr)
+
+
+_REFERENCE = {}  # the first path's bake, compared with the others' in the same session

@@ -158,7 +158,7 @@ def convex_parts(points, triangles, poll=lambda: None):
     bad[tri_root[lone // 3]] = True
     keep = ~bad[tri_root]
     if not keep.any():
-        return part, empty_links, np.zeros(0)
+        return part, empty_links, np.zeros(v_count)
     w, tri_root = w[keep], tri_root[keep]
     v, x, y, _, rev = _pair(w, w_count)
     edges = np.arange(v.size)

@@ -31,8 +31,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sampling, sh
-from .geometry import surface_nudge
 from .embree_native import shared_handover_available
+from .geometry import surface_nudge
 from .rays import EmbreeBackend, one_ray
 from .skip import HemisphereTest
 
