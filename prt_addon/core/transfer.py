@@ -5,7 +5,8 @@ Transfer (albedo kept out) is ``T_i(p) = (1/π) ∫ V(p,ω) max(0, n·ω) y_i(ω
 chunks of rays; the estimator, the interreflection bounces, the ray offsets and the skip rule are
 explained in docs/bake.md. Its helpers live beside it: ``core.sampling`` (directions and the local
 basis table), ``core.geometry`` (boundary vertices, the origin nudge), ``core.skip`` (which
-receivers need no rays), ``core.rays`` and ``core.embree_native`` (the ray backends).
+receivers need no rays), ``core.progress`` (progress and cancel), ``core.rays`` and
+``core.embree_native`` (the ray backends).
 
 SHADOWED, per receiver with occluded fraction ``p`` of its ``S`` cosine-weighted rays::
 
@@ -33,6 +34,7 @@ import numpy as np
 from . import sampling, sh
 from .embree_native import shared_handover_available
 from .geometry import surface_nudge
+from .progress import BakeCancelled, ProgressClock
 from .rays import EmbreeBackend, one_ray
 from .skip import HemisphereTest
 
@@ -79,10 +81,6 @@ _RAY12 = np.dtype((np.void, 12))
 #: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, each
 #: taking and giving back the GIL (docs/bake.md, "Backends": 32k and 128k are no faster).
 _EMBREE_CHUNK = 1 << 16
-
-
-class BakeCancelled(Exception):
-    """Raised by ``bake_transfer`` when its ``cancel()`` callback returned True."""
 
 
 @dataclass
@@ -219,43 +217,6 @@ def _receiver_batches(counts: np.ndarray, per_ray: int):
         s = e
 
 
-class _Clock:
-    """Progress/cancel bookkeeping shared by the passes of one bake."""
-
-    def __init__(self, progress, cancel, total_units: float):
-        self.progress, self.cancel = progress, cancel
-        self.total = max(total_units, 1.0)
-        self.done = 0.0
-        self.rays = 0
-        self.t0 = time.perf_counter()
-        self.last = self.t0
-
-    def poll(self):
-        if self.cancel is not None and self.cancel():
-            raise BakeCancelled("the bake was cancelled")
-
-    def rate(self) -> float:
-        dt = time.perf_counter() - self.t0
-        return self.rays / dt if dt > 0 else 0.0
-
-    def advance(self, units: float, cast: int):
-        self.done += units
-        self.rays += cast
-        now = time.perf_counter()
-        if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
-            self.last = now
-            self.progress(min(1.0, self.done / self.total), self.rate())
-        self.poll()
-
-    def tick(self):
-        """Report progress without new work (long set-up phases)."""
-        now = time.perf_counter()
-        if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
-            self.last = now
-            self.progress(min(1.0, self.done / self.total), self.rate())
-        self.poll()
-
-
 # --------------------------------------------------------------------------- the bake
 
 
@@ -292,7 +253,7 @@ def bake_transfer(
     Returns ``TransferBake``: transfer (N, n²), or (N, 3, n²) for interreflection with non-grey
     albedo, float64, in receiver order.
     """
-    clock = _Clock(progress, cancel, 1.0)
+    clock = ProgressClock(progress, cancel, PROGRESS_INTERVAL)
     order = sh._check_order(order)
     samples = _as_int(samples, "samples", 1)
     bounces = _as_int(bounces, "bounces", 0)
