@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 import bpy
 import numpy as np
 
-from ..core import rays, sh
+from ..core import rays
 from ..core import transfer as core_transfer
 from . import layout, scene_data
 from .bvh_backend import make_bvh_backend
@@ -340,7 +340,7 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
     report = BakeReport(settings=dict(config), ignored=list(prepared.ignored),
                         notes=list(dict.fromkeys(prepared.notes + computed.notes)),
                         occluders=len(arrays.occluders), rays=rays, rays_per_s=rays_per_s, backend=backend)
-    unit_norm = float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), config["order"])))
+    unit_norm = core_transfer.unshadowed_norm(config["order"])
     results = []
     for piece, (obj_rays, skipped, obj_seconds) in zip(arrays.objects, _object_figures(config, arrays.objects, parts)):
         values = scene_data.object_transfer(piece, transfer, rows)

@@ -1,58 +1,20 @@
 """Per-vertex SH transfer: UNSHADOWED, SHADOWED and INTERREFLECTED (pure numpy + a RayBackend).
 
 Transfer (albedo kept out) is ``T_i(p) = (1/π) ∫ V(p,ω) max(0, n·ω) y_i(ω) dω``; shading is
-``L_out = ρ · max(0, Σ L_i T_i)``.
+``L_out = ρ · max(0, Σ L_i T_i)``. This module holds the estimator and the bake's passes over
+chunks of rays; the estimator, the interreflection bounces, the ray offsets and the skip rule are
+explained in docs/bake.md. Its helpers live beside it: ``core.sampling`` (directions and the local
+basis table), ``core.geometry`` (boundary vertices, the origin nudge), ``core.skip`` (which
+receivers need no rays), ``core.progress`` (progress and cancel), ``core.rays`` and
+``core.embree_native`` (the ray backends).
 
-Estimator (SHADOWED): cosine-weighted Fibonacci-lattice directions with a per-receiver shift
-(``core.sampling``); under the density ``cos θ/π`` the integrand is ``V·y_i``. Two unbiased forms
-are combined per receiver by its occluded fraction ``p``::
+SHADOWED, per receiver with occluded fraction ``p`` of its ``S`` cosine-weighted rays::
 
-    A = clamped_cosine_coeffs(n) − (1/S) Σ_{occluded ω} y(ω)     (control variate)
-    B = (1/S) Σ_{free ω} y(ω)
-    T = (1 − w)·A + w·B,   w = clip((p − 0.4) / 0.2, 0, 1)
+    T = (1 − w)·(u − Σ_occluded y/S) + w·Σ_free y/S,   w = clip((p − 0.4) / 0.2, 0, 1)
 
-``A − B`` is the lattice's quadrature error of the clamped cosine (measured 1 % of its norm at 256
-samples, 13 % at 16, order 4), so ``A`` alone would leak that much light into a closed room.
-An unoccluded receiver (``p = 0``) is exact at any sample count and a fully enclosed one
-(``p = 1``) is exactly zero. Because ``w`` is read from the same rays the blend has a second-order
-bias (a product of two lattice errors); at one sample a receiver gets either its unshadowed
-transfer or zero.
-
-The sums are taken in the receiver's local frame: its directions are its frame ``F`` times one of
-a few fixed local sets (``sampling.DirectionSet``), ``y(F ℓ) = D(F) y(ℓ)``, so
-``T = (1 − w)·u + D(F)·(w Σ_all − Σ_occ)/S`` with the sums over the local set's basis values, one
-matrix product per set on a table where every partial sum is exact (``_local_basis_table``), and
-``D(F)`` applied once per receiver (``sh.zyz_rotate``). No basis is evaluated per ray.
-
-The per-receiver standard error is the i.i.d. estimate of the coefficient vector's error,
-``sqrt(((1−w)² var_A + w² var_B)/(S−1))`` with ``var_A = p·n²/4π − |m_occ|²`` (``Σ_i y_i² =
-n²/4π``) and likewise for ``B``; it is reported relative to the norm of the unoccluded transfer.
-The lattice is stratified, so the true error is usually smaller.
-
-Interreflection: bounce ``b+1`` at ``p`` is ``(1/S) Σ ρ(h)·T_b(h)`` over the first-pass rays that
-hit the *front* of a triangle, ``T_b(h)`` interpolated with the hit's barycentrics from the
-triangle's vertices, ``ρ`` the triangle's albedo. *Front* means the ray arrives against the hit
-point's interpolated vertex normal (``n_h·ω < 0``): that is the side the vertex transfer
-describes. A back-face hit occludes but reflects nothing (it is black). Transfer at the hit
-triangles' vertices is needed, so this mode bakes every vertex referenced by a triangle (plus the
-receivers) and returns the receivers' rows. First-pass hits ``(prim, u, v)`` are kept per chunk
-(12 bytes per contributing ray) when they fit in ``HIT_STORE_BYTES``; otherwise each bounce
-re-casts the same (deterministic) rays. Bouncing stops when a bounce adds less than
-``min_bounce_fraction`` of the uniform-light energy so far (``Σ T_0`` over baked vertices).
-
-Geometry: positions are world-space; the core re-centres them in float64 on the scene's bounding
-box before the float32 cast for the ray backend, and offsets every ray origin along its unit
-normal by ``ε = RAY_OFFSET_REL × scene diagonal``, so the result is scale-invariant and holds far
-from the origin. The origin also moves up to ``ε`` along the tangent plane towards the centroid of
-the vertex's own triangles: a vertex on a mesh boundary that touches another surface (a floor's edge
-at the foot of a wall, two walls meeting in a corner) then sees the limit from inside its own face
-(the wall blocks one half-space, the other is free) instead of starting its rays on the other
-surface, where a hit at distance 0 would count or not by round-off. Only boundary vertices move
-(an edge used by one triangle, or by three or more): inside a mesh the tangential move is not
-needed, and where a smooth mesh folds sharply (Suzanne's chin and eyelids) it would slip the
-origin under the neighbouring faces and black the vertex out. A receiver whose open hemisphere (above the offset plane) holds no triangle vertex
-gets the exact unshadowed transfer with no rays (a lone convex object bakes with zero rays).
-Receivers with a zero-length normal get zero transfer (counted as ``degenerate_receivers``).
+``u`` the unshadowed transfer (``sh.clamped_cosine_coeffs``): exact when nothing is hit, exactly
+zero when everything is. The sums are taken in the receiver's local frame and turned once
+(``sh.zyz_rotate``).
 """
 
 from __future__ import annotations
@@ -70,7 +32,11 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sampling, sh
-from .rays import EmbreeBackend, one_ray, shared_handover_available
+from .embree_native import shared_handover_available
+from .geometry import surface_nudge
+from .progress import BakeCancelled, ProgressClock
+from .rays import EmbreeBackend, one_ray
+from .skip import HemisphereTest
 
 __all__ = [
     "KINDS",
@@ -81,6 +47,8 @@ __all__ = [
     "RAY_OFFSET_REL",
     "MAX_CHUNK_RAYS",
     "HIT_STORE_BYTES",
+    "chunk_memory_bound",
+    "unshadowed_norm",
 ]
 
 KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
@@ -94,8 +62,8 @@ MIN_CHUNK_RAYS = 1 << 12
 TARGET_CHUNK_SECONDS = 0.08
 #: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
 SKIP_BLOCK = 4096
-#: Chunks submitted ahead to a concurrent backend (each cast from its own thread): 3 measured 3 %
-#: faster than 2 (a third chunk queued hides the GIL waits between embree calls), 4 no faster.
+#: Chunks submitted ahead to a concurrent backend, each cast from its own thread: a third queued
+#: chunk hides the GIL waits between embree calls (docs/bake.md, "Backends").
 CHUNKS_IN_FLIGHT = 3
 #: Progress is reported at most this often (and at least once per chunk after it elapses).
 PROGRESS_INTERVAL = 0.1
@@ -110,15 +78,9 @@ HIT_STORE_BYTES = 1 << 30
 #: One float32 (x, y, z) row as a single 12-byte item: repeating a receiver's origin for its rays
 #: is then one 1-D ``np.repeat`` (1.6 against 2.1 ns a ray for rows).
 _RAY12 = np.dtype((np.void, 12))
-#: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads. Each
-#: call takes and gives back the GIL. With the local-frame sums and two chunks in flight, 32k and
-#: 128k measured no better than 64k (an earlier pipeline: 16k 66 %, 32k and 64k 70–71 %, 128k 66 %
-#: of raw).
+#: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, each
+#: taking and giving back the GIL (docs/bake.md, "Backends": 32k and 128k are no faster).
 _EMBREE_CHUNK = 1 << 16
-
-
-class BakeCancelled(Exception):
-    """Raised by ``bake_transfer`` when its ``cancel()`` callback returned True."""
 
 
 @dataclass
@@ -174,6 +136,11 @@ def chunk_memory_bound(order: int, samples: int) -> int:
     return int(160 * chunk + 2 * 8 * gather + 8 * table)
 
 
+def unshadowed_norm(order: int) -> float:
+    """Euclidean norm of ``clamped_cosine_coeffs(n, order)``, the same for every unit normal."""
+    return float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), order)))
+
+
 # --------------------------------------------------------------------------- validation
 
 
@@ -209,159 +176,7 @@ def _check_albedo(albedo, tri_count: int) -> np.ndarray:
     return a
 
 
-# --------------------------------------------------------------------------- skip rule
-
-class _HemisphereTest:
-    """Exact test: does any point of ``geo`` lie above a receiver's plane ``n·(q − p) = tol``?
-
-    Built once per bake over the triangle vertices, queried per block of receivers (``empty``).
-    Receivers that see one of the geometry's 64 extreme points above their plane are settled first
-    (one matrix product). For the rest, points are Morton-sorted into an implicit binary tree of
-    AABBs (built with the test, while the ray backend is built): the top level (≤ 64 boxes) is a
-    matrix product, below it only undecided (receiver, box) pairs descend. A pair is dropped when the box
-    lies wholly below the plane; a receiver is settled as soon as one real point (a box's first
-    point, or a leaf's points) lies above it.
-    """
-
-    LEAF_BITS = 3
-
-    def __init__(self, geo, poll):
-        self.poll = poll
-        # The geometry's extreme points along 64 spread directions are real points, so a receiver
-        # that sees one of them above its plane is settled at once.
-        k_dir = np.arange(64) + 0.5
-        zc = 1.0 - 2.0 * k_dir / 64.0
-        ang = math.pi * (1.0 + math.sqrt(5.0)) * k_dir
-        rc = np.sqrt(1.0 - zc * zc)
-        spread = np.stack([rc * np.cos(ang), rc * np.sin(ang), zc], axis=1)
-        best_val = np.full(spread.shape[0], -np.inf)
-        best_idx = np.zeros(spread.shape[0], dtype=np.int64)
-        for s in range(0, geo.shape[0], 1 << 16):
-            poll()
-            proj = spread @ geo[s : s + (1 << 16)].T  # (64, chunk)
-            arg = proj.argmax(axis=1)
-            val = proj[np.arange(spread.shape[0]), arg]
-            better = val > best_val
-            best_val[better], best_idx[better] = val[better], arg[better] + s
-        self.reps = geo[np.unique(best_idx)]
-        poll()
-        # The tree: nearly every scene has receivers it must settle (the top of an object).
-        lo, hi = geo.min(axis=0), geo.max(axis=0)
-        span = np.where(hi > lo, hi - lo, 1.0)
-        cell = np.minimum(((geo - lo) / span * 1023.0).astype(np.uint64), np.uint64(1023))
-        code = np.zeros(geo.shape[0], dtype=np.uint64)
-        for axis in range(3):  # interleave 10 bits per axis (Morton order)
-            x = cell[:, axis]
-            for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
-                x = (x | (x << np.uint64(shift))) & np.uint64(mask)
-            code |= x << np.uint64(axis)
-            poll()
-        g = self.points = geo[np.argsort(code)]
-        count = self.count = g.shape[0]
-        leaf = self.LEAF_BITS
-        self.top_bits = max(leaf, int(math.ceil(math.log2(max(count, 1)))) - 6)  # ≤ 64 top boxes
-        levels = {}
-        for k in range(leaf, self.top_bits + 1):
-            poll()
-            starts = np.arange(0, count, 1 << k)
-            lo_k, hi_k = np.minimum.reduceat(g, starts, axis=0), np.maximum.reduceat(g, starts, axis=0)
-            levels[k] = (0.5 * (lo_k + hi_k), 0.5 * (hi_k - lo_k), g[starts])
-        self.levels = levels
-
-    def empty(self, p, n, tol) -> np.ndarray:
-        """(R,) bool: True where no point lies above the receiver's plane (receivers ``p``, unit ``n``)."""
-        base = np.einsum("ij,ij->i", n, p) + tol
-        has = (n @ self.reps.T > base[:, None]).any(axis=1)
-        rest = np.flatnonzero(~has)
-        if rest.size == 0:
-            return ~has
-        g, count, leaf, top_bits, levels = self.points, self.count, self.LEAF_BITS, self.top_bits, self.levels
-        centre_t, half_t, _ = levels[top_bits]
-        ub = n[rest] @ centre_t.T + np.abs(n[rest]) @ half_t.T  # (R', top) bounds of n·q per box
-        pr, node = np.nonzero(ub > base[rest, None])
-        pr = rest[pr]
-        for k in range(top_bits, leaf - 1, -1):
-            if pr.size == 0:
-                break
-            self.poll()
-            if k < top_bits:
-                centre_k, half_k, first_k = levels[k]
-                nv = n[pr]
-                above = np.einsum("ij,ij->i", nv, first_k[node]) > base[pr]
-                has[pr[above]] = True
-                ub = np.einsum("ij,ij->i", nv, centre_k[node]) + np.einsum("ij,ij->i", np.abs(nv), half_k[node])
-                keep = (ub > base[pr]) & ~has[pr]
-                pr, node = pr[keep], node[keep]
-            if k == leaf:
-                idx = (node[:, None] << k) + np.arange(1 << k)[None, :]
-                valid = idx < count
-                pts = g[np.minimum(idx, count - 1)]
-                above = (np.einsum("ijk,ik->ij", pts, n[pr]) > base[pr][:, None]) & valid
-                has[pr[above.any(axis=1)]] = True
-            else:
-                child = np.concatenate([node << 1, (node << 1) + 1])
-                cpr = np.concatenate([pr, pr])
-                ok = ((child << (k - 1)) < count) & ~has[cpr]
-                pr, node = cpr[ok], child[ok]
-        return ~has
-
-
 # --------------------------------------------------------------------------- helpers
-
-
-def _boundary_vertices(tris, v_count: int, poll=None) -> np.ndarray:
-    """(V,) bool: vertices on an edge that is not shared by exactly two triangles.
-
-    Around an interior vertex of a manifold fan every neighbour appears in exactly two of its
-    triangles, so the XOR of the neighbours' random 64-bit tags over the fan cancels to 0; an
-    open or non-manifold edge leaves its tags in (a false 0 has probability ~2^-64). O(T), no
-    sort: 0.1 s for 2M triangles.
-    """
-    tag = np.random.default_rng(0x5EED).integers(1, 1 << 62, size=v_count, dtype=np.int64)
-    acc = np.zeros(v_count, dtype=np.int64)
-    for s in range(0, tris.shape[0], 1 << 18):  # ~30 ms a step at 2M triangles; poll between
-        if poll is not None:
-            poll()
-        tt = tris[s : s + (1 << 18)]
-        for k in range(3):
-            np.bitwise_xor.at(acc, tt[:, k], tag[tt[:, (k + 1) % 3]] ^ tag[tt[:, (k + 2) % 3]])
-    return acc != 0
-
-
-def _surface_nudge(p, n, tris, reach, poll=None) -> np.ndarray:
-    """Tangential origin offsets (V, 3) towards the area-weighted centroid of each boundary
-    vertex's triangles, ``min(reach, distance / 4)`` long; vertices inside a mesh (see
-    ``_boundary_vertices``) do not move."""
-    v_count = p.shape[0]
-    boundary = _boundary_vertices(tris, v_count, poll)
-    touching = tris[boundary[tris].any(axis=1)]  # only these triangles matter
-    verts, local = np.unique(touching, return_inverse=True)  # their vertices, numbered 0..
-    local = local.reshape(-1, 3)
-    acc = np.zeros(4 * verts.size)  # per vertex: Σ area, Σ area · centroid (3)
-    step = 1 << 16
-    lanes = np.arange(4)
-    for s in range(0, touching.shape[0], step):
-        if poll is not None:
-            poll()
-        tt = touching[s : s + step]
-        a, b, c = p[tt[:, 0]], p[tt[:, 1]], p[tt[:, 2]]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        w = np.empty((tt.shape[0], 4))
-        w[:, 0] = area
-        w[:, 1:] = (a + b + c) * (area / 3.0)[:, None]
-        slot = (local[s : s + step].T[:, :, None] * 4 + lanes).ravel()  # the three corners of every triangle
-        acc += np.bincount(slot, weights=np.broadcast_to(w, (3,) + w.shape).ravel(), minlength=4 * verts.size)
-    acc = acc.reshape(verts.size, 4)
-    keep = (acc[:, 0] > 0.0) & boundary[verts]
-    acc, has = acc[keep], verts[keep]
-    out = np.zeros((v_count, 3))
-    d = acc[:, 1:] / acc[:, :1] - p[has]
-    nn = n[has]
-    d -= np.einsum("ij,ij->i", d, nn)[:, None] * nn
-    dist = np.linalg.norm(d, axis=1)
-    scale = np.minimum(0.25, reach / np.where(dist > 0.0, dist, np.inf))
-    out[has] = d * scale[:, None]
-    return out
 
 
 def _segment_sums(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -389,23 +204,6 @@ class _Chunk(NamedTuple):
     angles: tuple
 
 
-def _local_basis_table(local, order):
-    """``y`` of every local direction (levels, S, n²), rounded to a grid on which sums are exact,
-    and each set's total (levels, n²).
-
-    ``|y_lm| ≤ √((2l+1)/4π)``, so any partial sum of a set's values is below
-    ``2^e = S·√((2·order−1)/4π)`` in magnitude; on a grid of ``2^(e−52)`` (6e-14 at 256 samples,
-    order 4) every such sum is a float64, so a matrix product adds them exactly in any order —
-    a receiver's sum does not depend on how BLAS blocks its chunk.
-    """
-    levels, samples = local.shape[:2]
-    y = sh.eval_basis(local.reshape(-1, 3), order).reshape(levels, samples, -1)
-    bound = samples * math.sqrt((2 * order - 1) / (4.0 * math.pi))
-    step = 2.0 ** (math.ceil(math.log2(bound)) - 52)
-    y = np.round(y / step) * step
-    return y, y.sum(axis=1)
-
-
 def _receiver_batches(counts: np.ndarray, per_ray: int):
     """Split receivers into consecutive groups whose rays × ``per_ray`` stay near GATHER_ELEMENTS."""
     limit = max(1, GATHER_ELEMENTS // max(1, per_ray))
@@ -417,43 +215,6 @@ def _receiver_batches(counts: np.ndarray, per_ray: int):
         e = min(r, max(e, s + 1))
         yield s, e
         s = e
-
-
-class _Clock:
-    """Progress/cancel bookkeeping shared by the passes of one bake."""
-
-    def __init__(self, progress, cancel, total_units: float):
-        self.progress, self.cancel = progress, cancel
-        self.total = max(total_units, 1.0)
-        self.done = 0.0
-        self.rays = 0
-        self.t0 = time.perf_counter()
-        self.last = self.t0
-
-    def poll(self):
-        if self.cancel is not None and self.cancel():
-            raise BakeCancelled("the bake was cancelled")
-
-    def rate(self) -> float:
-        dt = time.perf_counter() - self.t0
-        return self.rays / dt if dt > 0 else 0.0
-
-    def advance(self, units: float, cast: int):
-        self.done += units
-        self.rays += cast
-        now = time.perf_counter()
-        if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
-            self.last = now
-            self.progress(min(1.0, self.done / self.total), self.rate())
-        self.poll()
-
-    def tick(self):
-        """Report progress without new work (long set-up phases)."""
-        now = time.perf_counter()
-        if self.progress is not None and now - self.last >= PROGRESS_INTERVAL:
-            self.last = now
-            self.progress(min(1.0, self.done / self.total), self.rate())
-        self.poll()
 
 
 # --------------------------------------------------------------------------- the bake
@@ -492,7 +253,7 @@ def bake_transfer(
     Returns ``TransferBake``: transfer (N, n²), or (N, 3, n²) for interreflection with non-grey
     albedo, float64, in receiver order.
     """
-    clock = _Clock(progress, cancel, 1.0)
+    clock = ProgressClock(progress, cancel, PROGRESS_INTERVAL)
     order = sh._check_order(order)
     samples = _as_int(samples, "samples", 1)
     bounces = _as_int(bounces, "bounces", 0)
@@ -623,7 +384,7 @@ class _Bake:
         stats.rays_per_s = stats.rays / stats.seconds if stats.seconds > 0 else 0.0
         if stats.rays:
             stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
-        rel = self.stderr[where] / _unshadowed_norm(self.order)
+        rel = self.stderr[where] / unshadowed_norm(self.order)
         finite = rel[np.isfinite(rel)]
         stats.stderr_mean_rel = float(finite.mean()) if finite.size else float("nan")
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
@@ -653,10 +414,10 @@ class _Bake:
 
         The default embree backend is handed over and its BVH built on a worker thread (which
         only watches for a stop request); progress and cancel stay on this thread. With shared
-        buffers (``rays.shared_handover_available``) both steps release the GIL and the nudge
+        buffers (``embree_native.shared_handover_available``) both steps release the GIL and the nudge
         and tables are computed meanwhile. embreex's own copy holds the GIL for long stretches,
         so then this thread waits first: every numpy call that gives the GIL up would wait for a
-        whole piece (a 2M triangle bake spent 1.6 s in a skip test of 0.1 s that way).
+        whole piece (docs/bake.md, "Hand-over and BVH build").
         """
         pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
@@ -680,12 +441,12 @@ class _Bake:
             self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
             self.ahead.submit(self.rb.occluded, *one_ray())
         self.rel_pos = pos - shift
-        self.nudge = _surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
+        self.nudge = surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
-        self.ytab, self.yall = _local_basis_table(self.dirset.local, self.order)
-        self.hemi = _HemisphereTest(pos[self.in_tris] - self.centre, clock.tick)
+        self.ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
+        self.hemi = HemisphereTest(pos - self.centre, tris, clock.tick)
         if self.rb is None:
             self.rb = self._wait(self.building)
 
@@ -748,7 +509,7 @@ class _Bake:
         for s in range(0, cand.size, SKIP_BLOCK):
             rows = cand[s : s + SKIP_BLOCK]
             ids = self.bake_ids[rows]
-            empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps)
+            empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps, ids)
             skip = rows[empty]
             if skip.size:
                 self.direct[skip] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[skip]], self.order)
@@ -806,7 +567,7 @@ class _Bake:
         """Direct transfer of one chunk: blend of the control-variate and free-ray forms.
 
         The occluded rays' basis sum is taken in each receiver's local frame, one matrix product
-        per local set (exact: see ``_local_basis_table``); the free rays' is the set's total
+        per local set (exact: see ``sampling.local_basis_table``); the free rays' is the set's total
         minus it. The blend is turned into the receiver's frame once (``sh.zyz_rotate``)."""
         blocked, hits = result
         rows, samples, order = job.rows, self.samples, self.order
@@ -882,7 +643,7 @@ class _Bake:
                 concurrent_wait([cast for _, cast in queue])
 
     def _bounce(self, total):
-        """Add interreflection bounces into ``total`` (see the module docstring)."""
+        """Add interreflection bounces into ``total`` (docs/bake.md, "Transfer types")."""
         direct, samples, n_sq, rho, stats = self.direct, self.samples, self.n_sq, self.rho, self.stats
         colour, channels = self.colour, self.channels
         m_count = direct.shape[0]
@@ -935,8 +696,3 @@ def _close_built_backend(future):
     """Done-callback of a backend build the bake stopped waiting for."""
     if not future.cancelled() and future.exception() is None:
         future.result().close()
-
-
-def _unshadowed_norm(order: int) -> float:
-    """Euclidean norm of ``clamped_cosine_coeffs(n, order)``, the same for every unit normal."""
-    return float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), order)))
