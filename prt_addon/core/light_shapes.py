@@ -57,6 +57,8 @@ __all__ = [
     "ellipse_polygon",
     "area_light_polygon",
     "area_light_radiance",
+    "area_spread_factor",
+    "polygon_quadrature",
     "AreaLight",
     "area_light_sh",
     "spot_factor",
@@ -345,6 +347,100 @@ def area_light_radiance(power, area, color=1.0) -> np.ndarray:
                    lights.AMPLITUDE_MAX)
 
 
+def area_spread_factor(cos_theta, spread) -> np.ndarray:
+    """Cycles' Area-light ``spread`` attenuation (measured: 0.05 % RMS, spreads 90° and 120°).
+
+    ``cos θ`` is between the light's emitting normal and the ray leaving it (towards the shading
+    point). ``g = max(0, 1 - tan θ / tan(s/2)) / K`` with ``K = sin²(s/2) - (s - sin s)/(2 tan(s/2))``
+    so that ``∫ g cos θ dω = π`` (the emitted power does not change). ``s = 180°`` gives 1 (and 0
+    behind the light); ``s → 0`` stays finite (the beam narrows to the normal, capped at 1e30).
+    """
+    c = np.asarray(cos_theta, dtype=np.float64)
+    s = float(np.clip(spread, 0.0, math.pi))
+    front = c > 0.0
+    if s >= math.pi:
+        return front.astype(np.float64)
+    h = 0.5 * s
+    if h < 1e-4:  # K → h²/2 · (1 - 2/3) … use the series: K = h²/3 + O(h⁴)
+        k = h * h / 3.0
+    else:
+        k = math.sin(h) ** 2 - (s - math.sin(s)) / (2.0 * math.tan(h))
+    k = max(k, 1e-30)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tan_t = np.sqrt(np.maximum(0.0, 1.0 - c * c)) / np.where(front, c, 1.0)
+    g = np.where(front, np.maximum(0.0, 1.0 - tan_t / max(math.tan(h), 1e-300)), 0.0)
+    return np.minimum(g / k, lights.AMPLITUDE_MAX)
+
+
+def polygon_quadrature(vertices, emit_normal, points, order: int, radiance=None,
+                       nodes: int = 24) -> np.ndarray:
+    """``∫_{Ω(polygon)} f(ω) y_lm(ω) dω`` (..., order²) by quadrature over the solid angle.
+
+    ``radiance(ω (M, 3)) -> (M,)`` is the radiance arriving from direction ``ω`` (default 1).
+    Seen from a point, the polygon is a spherical polygon; it is split into spherical triangles
+    ``(c, a_i, a_{i+1})`` about its mean direction ``c``, each the central projection of the flat
+    triangle on those unit vectors: ``ω = x/|x|``, ``x = c + u(a_i - c) + uv(a_{i+1} - a_i)``,
+    ``dω = det(c, a_i - c, a_{i+1} - a_i) u / |x|³ du dv``, the arcs cut into pieces of at most
+    15° (signed: the fan centre ``c`` is the
+    nadir when the point's foot is inside the polygon, else the vertices' mean direction). The integrand is smooth even for
+    grazing or very thin polygons, so the Gauss–Legendre rule (``nodes``² per triangle) converges
+    fast. No recurrence and no boundary integral: it is the tests' independent reference and the
+    projection of Area lights with ``spread < 180°``; cost ``N · K · nodes² · order²``.
+    """
+    order = sh._check_order(order)
+    frame, origin, xy, _ = _frame(vertices, emit_normal)
+    q, lead = _local_points(points, frame, origin)
+    t, w = np.polynomial.legendre.leggauss(nodes)
+    t, w = 0.5 * (t + 1.0), 0.5 * w
+    uu, vv = (g.reshape(-1) for g in np.meshgrid(t, t, indexing="ij"))
+    ww = np.outer(w, w).reshape(-1) * uu
+    out = np.zeros((q.shape[0], order * order))
+    k = xy.shape[0]
+    for n in np.flatnonzero(q[:, 2] > 0.0):
+        x0, y0, hgt = q[n]
+        e = np.c_[xy[:, 0] - x0, xy[:, 1] - y0, np.full(k, -hgt)]
+        a = e / np.linalg.norm(e, axis=1, keepdims=True)
+        # fan centre: the nadir when the point's foot is inside the polygon (then the spherical
+        # polygon holds it), else the vertices' mean direction (inside a convex spherical polygon)
+        cross2 = (xy[:, 0] - x0) * (np.roll(xy[:, 1], -1) - y0) - (xy[:, 1] - y0) * (np.roll(xy[:, 0], -1) - x0)
+        if np.all(cross2 < 0.0):
+            c = np.array([0.0, 0.0, -1.0])
+        else:
+            c = a.sum(axis=0)
+            c /= np.linalg.norm(c)
+        acc = np.zeros(order * order)
+        for ai, aj in _arc_pieces(a):
+            det = float(np.linalg.det(np.stack([c, ai - c, aj - ai])))
+            x = c + uu[:, None] * (ai - c) + (uu * vv)[:, None] * (aj - ai)
+            r = np.linalg.norm(x, axis=1)
+            om = x / r[:, None]
+            f = ww * det / r**3
+            if radiance is not None:
+                f = f * radiance(om @ frame)
+            acc += f @ sh.eval_basis(om @ frame, order)
+        out[n] = acc
+    return out.reshape(lead + (order * order,))
+
+
+def _arc_pieces(a, max_angle=math.pi / 12):
+    """The polygon's great-arc edges (unit vertex directions ``a`` (K, 3)) cut into pieces of at
+    most ``max_angle``, so no fan triangle's chord passes near the origin."""
+    pieces = []
+    k = a.shape[0]
+    for i in range(k):
+        p, q = a[i], a[(i + 1) % k]
+        angle = math.atan2(float(np.linalg.norm(np.cross(p, q))), float(p @ q))
+        m = max(1, math.ceil(angle / max_angle))
+        t = np.arange(m + 1) / m
+        if m > 1:
+            s = math.sin(angle)
+            pts = (np.sin((1.0 - t) * angle)[:, None] * p + np.sin(t * angle)[:, None] * q) / s
+        else:
+            pts = np.stack([p, q])
+        pieces.extend(zip(pts[:-1], pts[1:]))
+    return pieces
+
+
 @dataclass
 class AreaLight:
     """A Blender Area light: ``matrix_world`` (4×4), shape, size(s) [m], power [W], colour."""
@@ -369,6 +465,7 @@ class AreaLight:
         self.size_y = lights._nonneg(self.size_y, f"size_y of light '{self.name}'")
         self.power = lights._finite(self.power, f"power of light '{self.name}'")
         self.color = lights._rgb(self.color, f"colour of light '{self.name}'")
+        self.spread = float(np.clip(lights._finite(self.spread, "spread"), 0.0, math.pi))
 
     def polygon(self):
         """``(vertices, emit_normal, area)`` in world space (:func:`area_light_polygon`)."""
@@ -379,18 +476,25 @@ class AreaLight:
         return area_light_radiance(self.power, self.polygon()[2], self.color)
 
 
-def area_light_sh(light: AreaLight, points, order: int) -> np.ndarray:
+def area_light_sh(light: AreaLight, points, order: int, nodes: int = 16) -> np.ndarray:
     """SH radiance of an Area light at ``points`` (N, 3) → (N, n², 3) (exact for the polygon).
 
     A light of zero size (or a degenerate matrix) is the limit of a tiny polygon of the same
-    power: ``L_lm = c·P/(π) · cos θ_l / r² · y_lm(ω̂)`` — one-sided, finite."""
+    power: ``L_lm = c·P/(π) · cos θ_l / r² · y_lm(ω̂)`` — one-sided, finite. ``spread < 180°``
+    makes the radiance direction-dependent (:func:`area_spread_factor`): then the projection is
+    by :func:`polygon_quadrature` (``nodes``), not in closed form."""
     order = sh._check_order(order)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     verts, normal, area = light.polygon()
     scale = float(np.max(np.abs(verts - verts.mean(axis=0)))) if len(verts) else 0.0
     if area <= 0.0 or not np.any(normal) or scale <= 1e-12 * max(1.0, float(np.max(np.abs(p - verts[0])))):
         return _tiny_area_sh(light, p, order)
-    unit = polygon_sh(verts, normal, p, order)
+    if light.spread < math.pi:
+        n_hat = normal / np.linalg.norm(normal)
+        unit = polygon_quadrature(verts, normal, p, order, nodes=nodes,
+                                  radiance=lambda om: area_spread_factor(-(om @ n_hat), light.spread))
+    else:
+        unit = polygon_sh(verts, normal, p, order)
     return unit[:, :, None] * light.radiance[None, None, :]
 
 
