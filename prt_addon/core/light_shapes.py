@@ -73,7 +73,7 @@ AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
 MAX_STABLE_ORDER = 20
 """Highest order verified against brute-force quadrature to 1e-8 relative (tests/test_area_lights.py)."""
 DISK_SIDES = 64
-"""Default sides of the equal-area polygon standing for a Disk/Ellipse (order 6: ~1e-6 relative)."""
+"""Default sides of the equal-area polygon standing for a Disk/Ellipse (≤ 5e-7 relative at order 8)."""
 _AXIS_SEEDS = 64
 
 
@@ -297,7 +297,8 @@ def _band(res, inverses, l, s_l):
 def ellipse_polygon(size_x: float, size_y: float, sides: int = DISK_SIDES) -> np.ndarray:
     """An equal-area regular ``sides``-gon (sides, 2) standing for an ellipse of diameters
     ``size_x``, ``size_y`` centred at 0 (counter-clockwise about +z). Equal area keeps the
-    irradiance of a far point exact; the error falls as ``sides⁻²`` (see docs/light_types.md)."""
+    irradiance of a far point exact; the error falls as ``sides⁻⁴``: at order 8, 1e-3 of the
+    largest coefficient at 8 sides, 7e-5 at 16, 5e-7 at 64 (default), 3e-8 at 128 (docs/light_types.md)."""
     sides = int(sides)
     if sides < 3:
         raise ValueError(f"an ellipse polygon needs at least 3 sides, got {sides}")
