@@ -66,7 +66,10 @@ __all__ = [
     "SpotLight",
     "spot_light_sh",
     "spot_light_sh_centre",
+    "spot_factor_blurred",
     "area_light_node_ops",
+    "polygon_vector_irradiance",
+    "area_light_cap_sh",
 ]
 
 AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
@@ -579,13 +582,45 @@ class SpotLight:
         self.position = self.sphere.position
 
 
-def spot_light_sh_centre(light: SpotLight, points, order: int, window=None) -> np.ndarray:
+def spot_factor_blurred(direction_light_to_point, axis, spot_size, blend, sin_alpha) -> np.ndarray:
+    """The cone factor averaged over a light cap of half-angle α (``sin_alpha``), as Cycles' per-ray
+    cone does for a Spot with a radius: the uniform disk's angular marginal (a semicircle of
+    variance α²/4 and fourth moment α⁴/8) is matched by three angles,
+    ``¼ g(γ - α/√2) + ½ g(γ) + ¼ g(γ + α/√2)`` with ``γ`` the centre direction's angle to the axis.
+    Node cost: one arccos, two cosines, three smoothsteps (~35 Math nodes). ``sin_alpha = 0`` is
+    :func:`spot_factor`."""
+    d = np.asarray(direction_light_to_point, dtype=np.float64)
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / max(float(np.linalg.norm(a)), 1e-300)
+    length = np.linalg.norm(d, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos_g = np.where(length > 0.0, (d @ a) / np.where(length > 0.0, length, 1.0), -1.0)
+    gamma = np.arccos(np.clip(cos_g, -1.0, 1.0))
+    alpha = np.arcsin(np.clip(np.asarray(sin_alpha, dtype=np.float64), 0.0, 1.0))
+    cos_half, inv_width = spot_smoothstep_terms(spot_size, blend)
+
+    def g(angle):
+        t = np.clip((np.cos(np.clip(angle, 0.0, math.pi)) - cos_half) * inv_width, 0.0, 1.0)
+        return t * t * (3.0 - 2.0 * t)
+
+    s = alpha / math.sqrt(2.0)
+    return 0.25 * g(np.abs(gamma - s)) + 0.5 * g(gamma) + 0.25 * g(gamma + s)
+
+
+def spot_light_sh_centre(light: SpotLight, points, order: int, window=None, blur: bool = True) -> np.ndarray:
     """Node-friendly Spot SH (N, n², 3): the sphere light's SH times the cone factor of the
-    direction from the light's centre. Exact for radius 0; for a finite radius Cycles applies the
-    cone per ray, which blurs the edge by about the cap's half-angle (see :func:`spot_light_sh`)."""
+    direction from the light's centre — exact for radius 0. For a finite radius Cycles applies the
+    cone per ray (:func:`spot_light_sh`), which blurs the edge by the cap's half-angle α; ``blur``
+    (default) models that with :func:`spot_factor_blurred`."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     base = lights.sphere_light_sh(light.sphere, p, order, window)
-    f = spot_factor(p - light.position, light.axis, light.spot_size, light.blend)
+    d = p - light.position
+    if blur and light.radius > 0.0:
+        dist = np.sqrt(np.einsum("nk,nk->n", d, d) + float(light.soft_falloff) * light.radius**2)
+        f = spot_factor_blurred(d, light.axis, light.spot_size, light.blend,
+                                np.minimum(light.radius / np.maximum(dist, lights.DIST_MIN), 1.0))
+    else:
+        f = spot_factor(d, light.axis, light.spot_size, light.blend)
     return base * f[:, None, None]
 
 
@@ -632,12 +667,64 @@ def spot_light_sh(light: SpotLight, points, order: int, nodes: int = 24) -> np.n
 
 def area_light_node_ops(order: int, sides: int = 4) -> dict:
     """Scalar operations per shading point and light for the exact polygon projection, counted
-    from :func:`_polygon_rows` (each is one Math node, a Vector Math node doing 3)."""
+    from :func:`_polygon_rows` (a Math node is one; a Vector Math node does three).
+
+    Per vertex 12 (vector, length, normalise); per edge 42 (cross, norm, atan2, two tangents);
+    per edge and axis 26 (five dot products, a square) plus 24 per band step ``l ≥ 2``
+    (end-point Legendre values, ``J``, ``C``, ``D``, the ``w·n_e D`` sum); the fan's solid angle
+    25 per triangle; the per-band ``M_l`` products ``2 Σ (2l+1)²``. ``cap_ops`` is the same for the
+    equivalent-cap approximation (:func:`area_light_cap_sh`): solid angle, irradiance vector and a
+    Point light's cap (``≈ 6 n`` for the cap factors, ``≈ 3 n²`` for the basis)."""
     n, k = int(order), int(sides)
     d = 2 * n - 1
-    per_edge_setup = 40  # vertex vector, lengths, cross, normalise, atan2, tangents
-    per_axis_edge = 5 * 5 + 9 * max(0, n - 2) + 3 * max(0, n - 1)  # 5 dots; recurrence; S_l sums
-    solid = 30 * max(0, k - 2)
-    combine = sum((2 * l + 1) ** 2 for l in range(n))
-    total = k * per_edge_setup + k * d * per_axis_edge + solid + combine
-    return {"order": n, "sides": k, "axes": d, "scalar_ops": total}
+    exact = 12 * k + 42 * k + k * d * (26 + 24 * max(0, n - 2)) + 25 * max(0, k - 2) \
+        + 2 * sum((2 * l + 1) ** 2 for l in range(n))
+    cap = 12 * k + 20 * k + 25 * max(0, k - 2) + 12 + 6 * n + 3 * n * n
+    return {"order": n, "sides": k, "axes": d, "scalar_ops": exact, "cap_ops": cap}
+
+
+def polygon_vector_irradiance(vertices, emit_normal, points) -> np.ndarray:
+    """Irradiance vector (..., 3) per unit radiance, ``∫_Ω ω dω = ½ Σ_e Θ_e n_e`` (world axes)."""
+    frame, origin, xy, _ = _frame(vertices, emit_normal)
+    q, lead = _local_points(points, frame, origin)
+    out = np.zeros((q.shape[0], 3))
+    lit = q[:, 2] > 0.0
+    if np.any(lit):
+        _, nrm, theta, *_ = _edges(xy, q[lit])
+        out[lit] = 0.5 * np.einsum("nk,nkc->nc", theta, nrm) @ frame
+    return out.reshape(lead + (3,))
+
+
+def area_light_cap_sh(light: AreaLight, points, order: int, method: str = "vector") -> np.ndarray:
+    """Cheap approximation (N, n², 3) of :func:`area_light_sh`: a cap of uniform radiance ``L_e``.
+
+    ``"vector"``: the cap has the polygon's exact solid angle Ω (``2π(1 - cos α) = Ω``) and points
+    along its irradiance vector ``½ Σ Θ_e n_e`` — exact in band 0, exact in direction in band 1.
+    ``"centre"``: the cap points at the light's centre with the projected solid angle
+    ``A cos θ_l / d²`` (clamped to 2π) — a Point-light-like evaluation plus one dot product.
+    Errors against the exact projection and Cycles: docs/light_types.md.
+    """
+    order = sh._check_order(order)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    verts, normal, area = light.polygon()
+    n_hat = normal / np.linalg.norm(normal)
+    if method == "vector":
+        omega = polygon_solid_angle(verts, normal, p)
+        direction = polygon_vector_irradiance(verts, normal, p)
+    elif method == "centre":
+        centre = light.matrix_world[:3, 3]
+        d = centre - p
+        r2 = np.einsum("nk,nk->n", d, d)
+        cos_l = np.maximum(-(d @ n_hat), 0.0) / np.sqrt(np.maximum(r2, 1e-300))
+        omega = np.minimum(area * cos_l / np.maximum(r2, 1e-300), 2.0 * math.pi)
+        direction = d
+    else:
+        raise ValueError(f"method must be 'vector' or 'centre', got {method!r}")
+    f = np.clip(omega / (2.0 * math.pi), 0.0, 1.0)  # 1 - cos α
+    sin_alpha = np.sqrt(np.maximum(f * (2.0 - f), 0.0))
+    ok = (omega > 0.0) & np.any(direction != 0.0, axis=1)
+    out = np.zeros((p.shape[0], order * order, 3))
+    if np.any(ok):
+        unit = sh.sphere_light_coeffs(direction[ok], sin_alpha[ok], order)
+        out[ok] = unit[:, :, None] * light.radiance[None, None, :]
+    return out
