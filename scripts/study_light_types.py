@@ -207,6 +207,42 @@ def distance_sweep(order, cycles_samples, sides_list=(8, 64)):
     return rows
 
 
+def eevee_node_cost(n_nodes, resolution=64):
+    """Seconds for EEVEE's first render (shader compile) and a second one of a plane whose
+    emission is a chain of ``n_nodes`` Math nodes fed by the position (not constant-folded)."""
+    scene = scenes.reset()
+    scenes.zero_world(scene)
+    plane = scenes.add_grid(scene, "Plane", 2.0, 4)
+    mat = bpy.data.materials.new("Chain")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    emit = nt.nodes.new("ShaderNodeEmission")
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    sep = nt.nodes.new("ShaderNodeSeparateXYZ")
+    nt.links.new(geo.outputs["Position"], sep.inputs[0])
+    prev = sep.outputs[0]
+    ops = ("MULTIPLY_ADD", "SINE", "MULTIPLY", "ADD")
+    for i in range(n_nodes):
+        node = nt.nodes.new("ShaderNodeMath")
+        node.operation = ops[i % len(ops)]
+        nt.links.new(prev, node.inputs[0])
+        nt.links.new(sep.outputs[1 + i % 2], node.inputs[1])
+        if len(node.inputs) > 2:
+            node.inputs[2].default_value = 0.1
+        prev = node.outputs[0]
+    nt.links.new(prev, emit.inputs["Strength"])
+    nt.links.new(emit.outputs[0], out.inputs["Surface"])
+    plane.data.materials.append(mat)
+    scenes.add_camera(scene, "Camera", (0.0, -3.0, 3.0), (0.0, 0.0, 0.0))
+    times = []
+    for k in range(2):
+        times.append(scenes.render(scene, scenes.eevee_engine(), f"/tmp/prt_eevee_cost_{n_nodes}_{k}.png", resolution))
+    return {"math_nodes": n_nodes, "first_render_s": times[0], "second_render_s": times[1]}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--order", type=int, default=6)
@@ -215,8 +251,14 @@ def main(argv=None):
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--distance-sweep", action="store_true")
     ap.add_argument("--area-sizes", choices=sorted(AREA_SIZES), default="half")
+    ap.add_argument("--eevee-cost", default="", help="comma-separated Math-node counts to time in EEVEE")
     ap.add_argument("--json", default="")
     args = ap.parse_args(argv)
+    if args.eevee_cost:
+        res = [eevee_node_cost(int(n)) for n in args.eevee_cost.split(",")]
+        for r in res:
+            print(json.dumps(r))
+        return res
     global SIZES
     SIZES = AREA_SIZES[args.area_sizes]
     out = {"area_sizes": SIZES, "order": args.order, "samples": args.samples, "cycles_samples": args.cycles_samples,

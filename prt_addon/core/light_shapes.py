@@ -73,8 +73,9 @@ __all__ = [
 ]
 
 AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
-MAX_STABLE_ORDER = 20
-"""Highest order verified against brute-force quadrature to 1e-8 relative (tests/test_area_lights.py)."""
+MAX_STABLE_ORDER = 30
+"""Highest order verified against solid-angle quadrature: ≤ 1.4e-11 relative to order 20 in
+tests/test_area_lights.py, 1.7e-11 at order 30 (docs/light_types.md); not verified beyond."""
 DISK_SIDES = 64
 """Default sides of the equal-area polygon standing for a Disk/Ellipse (≤ 5e-7 relative at order 8)."""
 _AXIS_SEEDS = 64
@@ -230,8 +231,9 @@ def polygon_sh(vertices, emit_normal, points, order: int, chunk: int = 4096) -> 
 
     ``vertices`` (K ≥ 3, 3) in either winding; the polygon emits towards ``emit_normal`` only
     (one-sided): a point on or behind its plane gets 0. ``points`` (..., 3). Multiply by the
-    radiance ``L_e``. Verified against quadrature to 1e-8 relative up to order
-    ``MAX_STABLE_ORDER`` (20) from grazing (height 1e-6 of the size) to 1e3 sizes away.
+    radiance ``L_e``. Verified against quadrature to ≤ 1.7e-11 relative up to order
+    ``MAX_STABLE_ORDER`` (30), from grazing (height 1e-6 of the size) to 70 sizes away; a very
+    thin polygon loses ~ε·ΣΘ_e/Ω (5000:1 seen edge-on: 1e-8 at order 8).
     """
     order = sh._check_order(order)
     frame, origin, xy, _ = _frame(vertices, emit_normal)
