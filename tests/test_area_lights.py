@@ -272,3 +272,25 @@ def test_area_units_match_cycles(shape):
     ob.rotation_euler = (0.3 + math.pi, 0.2, 0.5)  # now emitting upwards: the floor is dark
     bpy.context.view_layer.update()
     assert not np.any(scenes.cycles_diffuse_bake(scene, [floor], samples=4)["Floor"])
+
+
+def test_equivalent_cap_keeps_solid_angle_and_irradiance_direction():
+    m = np.eye(4)
+    m[:3, :3] = [[0.9, 0.0, 0.2], [0.0, 1.0, 0.0], [-0.2, 0.0, 0.9]] / np.linalg.norm([0.9, 0.2])
+    m[:3, 3] = (0.3, -0.2, 1.0)
+    light = LS.AreaLight(m, "RECTANGLE", 1.0, 0.5, power=200.0)
+    pts = np.random.default_rng(4).uniform(-2, 2, size=(40, 3)) * [1, 1, 0]
+    exact = LS.area_light_sh(light, pts, 4)[:, :, 0]
+    cap = LS.area_light_cap_sh(light, pts, 4)[:, :, 0]
+    np.testing.assert_allclose(cap[:, 0], exact[:, 0], rtol=1e-12)  # band 0: the solid angle
+    v_exact, v_cap = exact[:, [3, 1, 2]], cap[:, [3, 1, 2]]  # (−x, −y, z)-ordered band 1
+    cosang = np.einsum("nk,nk->n", v_exact, v_cap) / np.linalg.norm(v_exact, axis=1) / np.linalg.norm(v_cap, axis=1)
+    np.testing.assert_allclose(cosang, 1.0, atol=1e-12)  # band 1: the irradiance direction
+    behind = LS.area_light_cap_sh(light, [[0.3, -0.2, 3.0]], 4)
+    assert not np.any(behind)
+    # far away, both approximations agree with the exact projection
+    far = np.array([[30.0, 10.0, -20.0]])
+    for method in ("vector", "centre"):
+        c = LS.area_light_cap_sh(light, far, 4, method)[0, :, 0]
+        e = LS.area_light_sh(light, far, 4)[0, :, 0]
+        assert rel_err(c, e) < 1e-3

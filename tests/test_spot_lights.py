@@ -161,3 +161,24 @@ def test_spot_with_radius_matches_cycles_per_ray():
     lit = got > 0.05 * got.max()
     err = float(np.sqrt(np.mean(((ref[lit] - got[lit]) / got[lit]) ** 2)))
     assert err < 0.02, err
+
+
+def test_blurred_centre_factor_tracks_the_per_ray_projection():
+    # The node form (Point SH × cone factor averaged over the cap by three angles) against the
+    # per-ray quadrature, shaded on a floor at order 6, across the cone's edge: r/d = 0.04 … 0.2.
+    pts = np.c_[np.linspace(0.0, 3.0, 61), np.zeros(61), np.zeros(61)]
+    t = sh.clamped_cosine_coeffs(np.tile([0.0, 0.0, 1.0], (61, 1)), 6)
+    # Measured (max error over the lit floor / peak): r 0.1 (α 2.3°): blurred 0.1 %, plain 2.8 %;
+    # r 0.5 (α 11.5°): blurred 5.0 %, plain 20 %.
+    for radius, tol in ((0.1, 0.01), (0.5, 0.06)):
+        spot = LS.SpotLight((0.0, 0.0, 2.5), DOWN, math.radians(75.0), 0.3, radius=radius, power=1000.0)
+        exact = np.einsum("nc,nc->n", t, LS.spot_light_sh(spot, pts, 6, nodes=32)[:, :, 0])
+        blur = np.einsum("nc,nc->n", t, LS.spot_light_sh_centre(spot, pts, 6)[:, :, 0])
+        sharp = np.einsum("nc,nc->n", t, LS.spot_light_sh_centre(spot, pts, 6, blur=False)[:, :, 0])
+        lit = exact > 0.02 * exact.max()
+        err_blur = np.max(np.abs(blur - exact)[lit]) / exact.max()
+        err_sharp = np.max(np.abs(sharp - exact)[lit]) / exact.max()
+        assert err_blur < tol and err_blur < err_sharp / 3, (radius, err_blur, err_sharp)
+    # radius 0: the blurred factor is the plain one
+    d = np.array([[0.3, 0.0, -1.0]])
+    assert LS.spot_factor_blurred(d, DOWN, 1.0, 0.4, 0.0)[0] == pytest.approx(LS.spot_factor(d, DOWN, 1.0, 0.4)[0], rel=1e-12)
