@@ -294,3 +294,13 @@ def test_equivalent_cap_keeps_solid_angle_and_irradiance_direction():
         c = LS.area_light_cap_sh(light, far, 4, method)[0, :, 0]
         e = LS.area_light_sh(light, far, 4)[0, :, 0]
         assert rel_err(c, e) < 1e-3
+
+
+def test_mirrored_light_still_emits_along_its_minus_z():
+    m = np.diag([-1.0, 1.0, 1.0, 1.0])  # negative scale on x: a mirror
+    m[:3, 3] = (0.0, 0.0, 1.0)
+    verts, normal, area = LS.area_light_polygon("RECTANGLE", 1.0, 0.5, m)
+    assert normal[2] < 0 and area == pytest.approx(0.5)
+    light = LS.AreaLight(m, "RECTANGLE", 1.0, 0.5, power=10.0)
+    assert LS.area_light_sh(light, [[0.0, 0.0, 0.0]], 2)[0, 0, 0] > 0
+    assert not np.any(LS.area_light_sh(light, [[0.0, 0.0, 2.0]], 2))

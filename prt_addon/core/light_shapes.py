@@ -242,8 +242,9 @@ def polygon_sh(vertices, emit_normal, points, order: int, chunk: int = 4096) -> 
     lit = np.flatnonzero(q[:, 2] > 0.0)
     axes, inverses, _ = _axes_and_inverses(order)
     axes_local = axes @ frame.T  # (D, 3): the zonal axes in the polygon's frame
-    for a0 in range(0, lit.shape[0], chunk):
-        idx = lit[a0:a0 + chunk]
+    step = max(16, min(int(chunk), 2_000_000 // (xy.shape[0] * axes.shape[0])))  # ≲ 16 MB per temporary
+    for a0 in range(0, lit.shape[0], step):
+        idx = lit[a0:a0 + step]
         out[idx] = _polygon_rows(xy, q[idx], order, axes_local, inverses)
     return out.reshape(lead + (order * order,))
 
@@ -340,7 +341,9 @@ def area_light_polygon(shape: str, size: float, size_y: float = None, matrix_wor
     local = np.c_[xy, np.zeros(len(xy))]
     verts = local @ m[:3, :3].T + m[:3, 3]
     du, dv = m[:3, 0], m[:3, 1]
-    normal = -np.cross(du, dv)  # local −Z mapped by the inverse transpose (up to scale)
+    normal = np.cross(du, dv)  # the plane's normal (any scale or shear) …
+    if float(normal @ m[:3, 2]) > 0.0:  # … turned to the light's −Z side (mirrors included)
+        normal = -normal
     area = local_area * float(np.linalg.norm(np.cross(du, dv)))
     return verts, normal, area
 
