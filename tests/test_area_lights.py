@@ -304,3 +304,14 @@ def test_mirrored_light_still_emits_along_its_minus_z():
     light = LS.AreaLight(m, "RECTANGLE", 1.0, 0.5, power=10.0)
     assert LS.area_light_sh(light, [[0.0, 0.0, 0.0]], 2)[0, 0, 0] > 0
     assert not np.any(LS.area_light_sh(light, [[0.0, 0.0, 2.0]], 2))
+
+
+def test_cap_with_spread_is_right_far_from_the_light():
+    m = np.eye(4)
+    m[:3, 3] = (0.0, 0.0, 4.0)
+    light = LS.AreaLight(m, "SQUARE", 1.0, power=100.0, spread=math.radians(120.0))
+    pts = np.c_[np.linspace(-3, 3, 13), np.zeros(13), np.zeros(13)]
+    t = sh.clamped_cosine_coeffs(np.tile(UP, (13, 1)), 6)
+    exact = np.einsum("nc,nc->n", t, LS.area_light_sh(light, pts, 6)[:, :, 0])
+    cap = np.einsum("nc,nc->n", t, LS.area_light_cap_sh(light, pts, 6)[:, :, 0])
+    assert np.sqrt(np.mean((cap - exact) ** 2) / np.mean(exact**2)) < 0.02  # measured 1 % at d/size 4

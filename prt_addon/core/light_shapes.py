@@ -707,6 +707,7 @@ def area_light_cap_sh(light: AreaLight, points, order: int, method: str = "vecto
     along its irradiance vector ``½ Σ Θ_e n_e`` — exact in band 0, exact in direction in band 1.
     ``"centre"``: the cap points at the light's centre with the projected solid angle
     ``A cos θ_l / d²`` (clamped to 2π) — a Point-light-like evaluation plus one dot product.
+    ``spread < 180°``: times :func:`area_spread_factor` of the cap's direction.
     Errors against the exact projection and Cycles: docs/light_types.md.
     """
     order = sh._check_order(order)
@@ -725,6 +726,12 @@ def area_light_cap_sh(light: AreaLight, points, order: int, method: str = "vecto
         direction = d
     else:
         raise ValueError(f"method must be 'vector' or 'centre', got {method!r}")
+    if light.spread < math.pi:  # the spread factor of the cap's direction (ray leaving the light: −d̂)
+        length = np.linalg.norm(direction, axis=1)
+        cos_t = -(direction @ n_hat) / np.maximum(length, 1e-300)
+        spread = area_spread_factor(cos_t, light.spread)
+    else:
+        spread = None
     f = np.clip(omega / (2.0 * math.pi), 0.0, 1.0)  # 1 - cos α
     sin_alpha = np.sqrt(np.maximum(f * (2.0 - f), 0.0))
     ok = (omega > 0.0) & np.any(direction != 0.0, axis=1)
@@ -732,4 +739,6 @@ def area_light_cap_sh(light: AreaLight, points, order: int, method: str = "vecto
     if np.any(ok):
         unit = sh.sphere_light_coeffs(direction[ok], sin_alpha[ok], order)
         out[ok] = unit[:, :, None] * light.radiance[None, None, :]
+        if spread is not None:
+            out[ok] *= spread[ok, None, None]
     return out
