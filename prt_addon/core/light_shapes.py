@@ -156,7 +156,7 @@ def _edges(xy, q):
     h = q[:, 2:3]  # (N, 1) height above the plane (> 0 for lit points)
     e = np.stack([dx, dy, np.broadcast_to(-h, dx.shape)], axis=-1)  # p → vertex
     length = np.sqrt(dx * dx + dy * dy + h * h)
-    dx1, dy1, len1 = np.roll(dx, -1, axis=1), np.roll(dy, -1, axis=1), np.roll(length, -1, axis=1)
+    dx1, dy1 = np.roll(dx, -1, axis=1), np.roll(dy, -1, axis=1)
     # (v_i - p) × (v_{i+1} - p) with the plane at z = 0, written so no term cancels:
     cross = np.stack([h * (dy1 - dy), h * (dx - dx1), dx * dy1 - dy * dx1], axis=-1)
     cnorm = np.sqrt(np.einsum("nkc,nkc->nk", cross, cross))
