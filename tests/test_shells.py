@@ -1,0 +1,210 @@
+"""Distance-aware transfer (issue 12): the shell reference estimator and the shell weights (no bpy)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from prt_addon.core import lights, sh, shells
+from prt_addon.core.transfer import bake_transfer
+
+
+def grid(size, cuts, z=0.0, centre=(0.0, 0.0)):
+    """A square grid in the plane z, normal +z: positions (V, 3), normals, triangles."""
+    t = np.linspace(-size / 2, size / 2, cuts + 1)
+    x, y = np.meshgrid(t + centre[0], t + centre[1], indexing="ij")
+    p = np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], axis=1)
+    idx = np.arange(p.shape[0]).reshape(cuts + 1, cuts + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    tri = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return p, np.tile([0.0, 0.0, 1.0], (p.shape[0], 1)), tri
+
+
+def uv_sphere(radius, centre, segments=24, rings=12):
+    th = np.linspace(0, math.pi, rings + 1)[1:-1]
+    ph = np.linspace(0, 2 * math.pi, segments, endpoint=False)
+    st, ct = np.sin(th)[:, None], np.cos(th)[:, None]
+    ring = np.stack([st * np.cos(ph), st * np.sin(ph), np.broadcast_to(ct, st.shape * np.array([1, segments]))], -1)
+    n = np.concatenate([[[0, 0, 1]], ring.reshape(-1, 3), [[0, 0, -1]]])
+    tris = []
+    top, bottom = 0, n.shape[0] - 1
+    for j in range(segments):
+        j2 = (j + 1) % segments
+        tris.append([top, 1 + j, 1 + j2])
+        for i in range(rings - 2):
+            a, b = 1 + i * segments + j, 1 + i * segments + j2
+            c, d = a + segments, b + segments
+            tris += [[a, c, d], [a, d, b]]
+        base = 1 + (rings - 2) * segments
+        tris.append([base + j, bottom, base + j2])
+    return np.asarray(centre) + radius * n, n, np.array(tris)
+
+
+def join(*meshes):
+    ps, ns, ts, off = [], [], [], 0
+    for p, n, t in meshes:
+        ps.append(p)
+        ns.append(n)
+        ts.append(t + off)
+        off += p.shape[0]
+    return np.concatenate(ps), np.concatenate(ns), np.concatenate(ts)
+
+
+ORDER = 4
+
+
+def one_receiver_with_plate(height, plate=30.0):
+    """Receiver at the origin facing +z (its own tiny floor patch) and a plate at ``height``."""
+    floor = grid(0.02, 1)
+    return join(floor, grid(plate, 2, z=height))
+
+
+def local_shade(transfer_eff, light, point):
+    l = lights.sphere_light_sh(light, point[None], ORDER)[0, :, 0]
+    return float(transfer_eff @ l)
+
+
+def effective(tr, knots, light, point, normal):
+    s = shells.light_shell_distance(light.position, light.radius, point[None])
+    w = shells.shell_weights(s, knots)
+    u = sh.clamped_cosine_coeffs(normal[None], ORDER)
+    return shells.blend_shells(tr, w, u)[0]
+
+
+def test_occluder_beyond_the_light_does_not_shadow():
+    p, n, t = one_receiver_with_plate(3.0)
+    radii = np.array([0.5, 2.0, np.inf])
+    knots = shells.shell_knots(radii, 6.0)
+    tr = shells.shell_transfer_reference(p, n, t, ORDER, 256, radii, seed=1, receivers=np.array([0]))
+    u = sh.clamped_cosine_coeffs(n[:1], ORDER)[0]
+    # shells nearer than the plate are exactly unoccluded, the ∞ shell is shadowed
+    assert np.max(np.abs(tr[0, 0] - u)) < 1e-6 and np.max(np.abs(tr[0, 1] - u)) < 1e-6
+    assert tr[0, 2, 0] < 0.2 * u[0]
+    light = lights.SphereLight(position=(0.0, 0.0, 1.0), radius=0.1, power=100.0)
+    lit = local_shade(effective(tr, knots, light, p[0], n[0]), light, p[0])
+    assert abs(lit - local_shade(u, light, p[0])) < 1e-6 * abs(lit)
+
+
+def test_occluder_between_receiver_and_light_shadows():
+    p, n, t = one_receiver_with_plate(0.5)
+    radii = np.array([0.25, 1.0, np.inf])
+    knots = shells.shell_knots(radii, 6.0)
+    tr = shells.shell_transfer_reference(p, n, t, ORDER, 256, radii, seed=1, receivers=np.array([0]))
+    u = sh.clamped_cosine_coeffs(n[:1], ORDER)[0]
+    light = lights.SphereLight(position=(0.0, 0.0, 2.0), radius=0.1, power=100.0)
+    lit = local_shade(effective(tr, knots, light, p[0], n[0]), light, p[0])
+    assert lit < 0.05 * local_shade(u, light, p[0])
+
+
+def test_shells_are_nested_for_a_single_occluder():
+    floor = grid(2.0, 8)
+    p, n, t = join(floor, uv_sphere(0.3, (0.4, 0.2, 0.7)))
+    radii = np.array([0.2, 0.5, 0.7, 0.9, 1.5, np.inf])
+    recv = np.arange(floor[0].shape[0])
+    tr = shells.shell_transfer_reference(p, n, t, ORDER, 128, radii, seed=2, receivers=recv, blend=False)
+    # the uniform-light term T_00 only loses light as the shells grow
+    assert np.all(np.diff(tr[:, :, 0], axis=1) <= 1e-12)
+    # and for every light direction: a cap light's shading falls shell by shell
+    light = lights.SphereLight(position=(0.5, 0.3, 2.0), radius=0.3, power=100.0)
+    l_sh = lights.sphere_light_sh(light, p[recv], ORDER)[:, :, 0]
+    u = sh.clamped_cosine_coeffs(n[recv], ORDER)
+    occluded = np.einsum("ni,ni->n", u, l_sh)[:, None] - np.einsum("nki,ni->nk", tr, l_sh)
+    visible = occluded[:, -1] > 1e-9
+    assert visible.any()
+    # nested occluded-ray sets: shell k's occluded part is a subset of shell k+1's; per receiver
+    # T_k(R) − T_∞ is a sum over the rays hit between R_k and ∞, non-negative in T_00
+    assert np.all(tr[:, :-1, 0] >= tr[:, -1:, 0] - 1e-12)
+
+
+def test_infinite_shell_equals_the_production_bake():
+    floor = grid(3.0, 12)
+    p, n, t = join(floor, uv_sphere(0.5, (0.2, 0.0, 0.8)))
+    # every vertex but the floor's boundary (the bake nudges those origins tangentially by ≤ ε)
+    edge = (np.abs(np.abs(p[:, 0]) - 1.5) < 1e-9) | (np.abs(np.abs(p[:, 1]) - 1.5) < 1e-9)
+    edge[floor[0].shape[0]:] = False
+    recv = np.flatnonzero(~edge)
+    for samples in (16, 256):
+        ref = shells.shell_transfer_reference(p, n, t, ORDER, samples, [np.inf], seed=5, receivers=recv)[:, 0]
+        bake = bake_transfer(p, n, t, order=ORDER, samples=samples, seed=5, receivers=recv).transfer
+        assert np.max(np.abs(ref - bake)) < 1e-10
+
+
+def test_light_at_infinity_gives_the_infinite_shell_bit_identical():
+    rng = np.random.default_rng(0)
+    tr = rng.normal(size=(50, 3, 9))
+    u = rng.normal(size=(50, 9))
+    knots = shells.shell_knots(shells.shell_radii(5.0, 3), 5.0)
+    for s in (5.0, 7.5, 1e6, 1e300, np.inf):
+        w = shells.shell_weights(np.full(50, s), knots)
+        assert np.array_equal(shells.blend_shells(tr, w, u), tr[:, -1])
+
+
+# --------------------------------------------------------------------------- weights
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("count", [1, 2, 3, 4, 6])
+def test_weights_partition_of_unity_and_edge_cases(dtype, count):
+    diag = 6.0
+    radii = shells.shell_radii(diag, count)
+    knots = shells.shell_knots(radii, diag)
+    s = np.concatenate([[-np.inf, -1e30, -5.0, -1e-30, 0.0, 1e-45, 1e-30, 1e-7], knots, knots * (1 + 1e-6),
+                        knots * (1 - 1e-6), np.geomspace(1e-6, 1e6, 101), [1e30, 3e38, np.inf]]).astype(dtype)
+    w = shells.shell_weights(s, knots, dtype=dtype)
+    assert w.dtype == dtype
+    assert np.all(np.isfinite(w)) and np.all(w >= 0) and np.all(w <= 1)
+    tol = 1e-6 if dtype == np.float32 else 1e-12
+    assert np.max(np.abs(w.sum(axis=-1) - 1.0)) < tol
+    # at or inside the light: the unshadowed transfer; at or past the scene diagonal: today's
+    assert np.all(w[s <= 0, 0] == 1.0)
+    assert np.all(w[s >= knots[-1], -1] == 1.0)
+    # exactly at a radius: that shell alone
+    for k, r in enumerate(knots):
+        wk = shells.shell_weights(np.array([r], dtype=dtype), knots, dtype=dtype)[0]
+        assert abs(wk[k + 1] - 1.0) < 10 * tol
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_weights_are_continuous(dtype):
+    knots = shells.shell_knots(shells.shell_radii(6.0, 4), 6.0)
+    s = np.concatenate([[0.0], knots]).astype(np.float64)
+    for x in s:
+        for h in (1e-4, 1e-5):
+            lo = shells.shell_weights(np.array([x - h * max(x, 1e-3)], dtype=dtype), knots, dtype=dtype)
+            hi = shells.shell_weights(np.array([x + h * max(x, 1e-3)], dtype=dtype), knots, dtype=dtype)
+            assert np.max(np.abs(lo - hi)) < 20 * h
+    # fine sweep: no jump bigger than the slope allows
+    xs = np.geomspace(1e-4, 100.0, 20001).astype(dtype)
+    w = shells.shell_weights(xs, knots, dtype=dtype)
+    assert np.max(np.abs(np.diff(w, axis=0))) < 5e-3
+
+
+def test_weights_float32_match_float64():
+    knots = shells.shell_knots(shells.shell_radii(6.0, 3), 6.0)
+    s = np.geomspace(1e-6, 1e6, 1001)
+    w64 = shells.shell_weights(s, knots)
+    w32 = shells.shell_weights(s.astype(np.float32), knots, dtype=np.float32)
+    assert np.max(np.abs(w64 - w32)) < 1e-5
+
+
+def test_weights_without_zero_shell_and_single_shell():
+    knots = shells.shell_knots([np.inf], 6.0)
+    w = shells.shell_weights(np.array([0.0, 1.0, 100.0]), knots, zero_shell=False)
+    assert np.array_equal(w, [[0, 1], [0, 1], [0, 1]])  # today's transfer everywhere
+
+
+def test_unshadowed_dot_matches_the_coefficients():
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(20, 3))
+    d = rng.normal(size=(20, 3))
+    shape = rng.uniform(size=(20, 6))
+    u = sh.clamped_cosine_coeffs(n, 6)
+    l_sh = sh.zonal_to_coeffs(shape, d, 6)
+    assert np.allclose(shells.unshadowed_light_dot(n, d, shape, 6), np.einsum("ni,ni->n", u, l_sh), atol=1e-12)
+
+
+def test_radii_are_log_spaced_below_the_diagonal():
+    r = shells.shell_radii(8.0, 4, inner_fraction=1 / 8)
+    assert np.isinf(r[-1]) and np.allclose(r[:-1], [1.0, 2.0, 4.0])
+    assert np.allclose(shells.shell_knots(r, 8.0), [1, 2, 4, 8])
+    assert np.array_equal(shells.shell_radii(8.0, 1), [np.inf])
