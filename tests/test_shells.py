@@ -117,15 +117,15 @@ def test_shells_are_nested_for_a_single_occluder():
 
 
 def test_infinite_shell_equals_the_production_bake():
+    """Same seed, same rays: the reference's ∞ shell is the bake's SHADOWED transfer to 1e-10
+    (not bit-identical: the bake sums a basis table rounded to a 2^-52-relative grid in each
+    receiver's local frame and rotates it, the reference evaluates the basis at every ray; its
+    boundary nudge is a re-implementation, equal up to round-off)."""
     floor = grid(3.0, 12)
-    p, n, t = join(floor, uv_sphere(0.5, (0.2, 0.0, 0.8)))
-    # every vertex but the floor's boundary (the bake nudges those origins tangentially by ≤ ε)
-    edge = (np.abs(np.abs(p[:, 0]) - 1.5) < 1e-9) | (np.abs(np.abs(p[:, 1]) - 1.5) < 1e-9)
-    edge[floor[0].shape[0]:] = False
-    recv = np.flatnonzero(~edge)
+    p, n, t = join(floor, uv_sphere(0.5, (0.2, 0.0, 0.8)), grid(3.0, 6, z=0.0, centre=(3.0, 0.0)))
     for samples in (16, 256):
-        ref = shells.shell_transfer_reference(p, n, t, ORDER, samples, [np.inf], seed=5, receivers=recv)[:, 0]
-        bake = bake_transfer(p, n, t, order=ORDER, samples=samples, seed=5, receivers=recv).transfer
+        ref = shells.shell_transfer_reference(p, n, t, ORDER, samples, [np.inf], seed=5)[:, 0]
+        bake = bake_transfer(p, n, t, order=ORDER, samples=samples, seed=5).transfer
         assert np.max(np.abs(ref - bake)) < 1e-10
 
 

@@ -43,6 +43,7 @@ __all__ = [
     "unshadowed_light_dot",
     "shell_transfer_reference",
     "trace_hits",
+    "boundary_nudge",
 ]
 
 #: Default number of stored shells (the last one is ∞, today's transfer); see docs/local_lights.md.
@@ -191,14 +192,46 @@ def unshadowed_light_dot(normals, light_dirs, shape, order: int) -> np.ndarray:
 # --------------------------------------------------------------------------- reference estimator
 
 
+def boundary_nudge(positions, unit_normals, triangles, eps: float) -> np.ndarray:
+    """Tangential origin offsets (V, 3), as the bake's (docs/bake.md "Boundary nudge"): a vertex on
+    an edge not shared by exactly two triangles moves towards the area-weighted centroid of its
+    triangles, projected on its tangent plane, by ``min(eps, distance/4)``; others do not move.
+    (A vertex on a mesh boundary that touches another surface, e.g. a floor's edge at the foot of
+    a wall, otherwise starts its rays on that surface.)"""
+    p = np.asarray(positions, dtype=np.float64)
+    n = np.asarray(unit_normals, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64)
+    edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    boundary = np.zeros(p.shape[0], dtype=bool)
+    boundary[uniq[count != 2].ravel()] = True
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    cen = (a + b + c) / 3.0
+    acc_a = np.zeros(p.shape[0])
+    acc_c = np.zeros((p.shape[0], 3))
+    for k in range(3):
+        np.add.at(acc_a, tris[:, k], area)
+        np.add.at(acc_c, tris[:, k], area[:, None] * cen)
+    out = np.zeros_like(p)
+    has = boundary & (acc_a > 0.0)
+    d = acc_c[has] / acc_a[has, None] - p[has]
+    d -= np.einsum("ij,ij->i", d, n[has])[:, None] * n[has]
+    dist = np.linalg.norm(d, axis=1)
+    out[has] = d * np.minimum(0.25, eps / np.where(dist > 0.0, dist, np.inf))[:, None]
+    return out
+
+
 def trace_hits(positions, normals, triangles, samples: int, seed: int = 0, receivers=None,
-               order: int = 4, backend=None, chunk_rays: int = 1 << 17):
+               order: int = 4, backend=None, chunk_rays: int = 1 << 17, nudge: bool = True):
     """Cast the bake's rays and yield one record per chunk of receivers (a generator).
 
     Directions are the bake's (``sampling.DirectionSet`` with ``shift_levels(samples, order)``
     levels, per-receiver shifts from ``(seed, vertex index)``), origins ``p + ε n`` with
-    ``ε = RAY_OFFSET_REL × diagonal`` in coordinates re-centred on the bounding box (the bake also
-    nudges mesh-boundary vertices tangentially by ≤ ε; this reference does not). Each record is a
+    ``ε = RAY_OFFSET_REL × diagonal`` in coordinates re-centred on the bounding box, plus the
+    bake's tangential nudge of mesh-boundary vertices (:func:`boundary_nudge`, ``nudge=True``;
+    re-implemented here, so a boundary origin may differ from the bake's in the last bits and,
+    rarely, a grazing ray with it). Each record is a
     dict with ``rows`` (R,) indices into ``receivers``, ``dirs`` (R, S, 3) float64 unit directions
     (the float32 ray is their cast), ``prim`` (R, S) hit triangle (−1 = miss), ``u``, ``v``
     (R, S) float64 barycentrics (hit = (1−u−v)·v0 + u·v1 + v·v2), ``t`` (R, S) hit distance
@@ -219,6 +252,7 @@ def trace_hits(positions, normals, triangles, samples: int, seed: int = 0, recei
     length = np.linalg.norm(nrm, axis=1)
     unit = nrm / np.where(length == 0.0, 1.0, length)[:, None]
     rel = pos - centre
+    shift = boundary_nudge(rel, unit, tris, eps) if nudge else np.zeros_like(rel)
     own = backend is None
     rb = EmbreeBackend(rel, indices=tris) if own else backend
     vert32 = rel.astype(np.float32).astype(np.float64)
@@ -234,7 +268,7 @@ def trace_hits(positions, normals, triangles, samples: int, seed: int = 0, recei
             dirs32, _ = dirset.planar(n, q, k)  # exactly the bake's float32 rays (any row order)
             dirs32 = dirs32.reshape(3, rows.size, samples).transpose(1, 2, 0)
             dirs64 = np.einsum("rij,rsj->rsi", frame, dirset.local[q])
-            org = (rel[ids] + eps * n).astype(np.float32)
+            org = (rel[ids] + eps * n + shift[ids]).astype(np.float32)
             org_k = np.repeat(org, samples, axis=0)
             prim, u, v = rb.intersect(org_k, dirs32.reshape(-1, 3))
             prim = prim.astype(np.int64).reshape(rows.size, samples)
