@@ -371,3 +371,44 @@ def render(scene, engine, path, resolution, cycles_samples=32) -> float:
     t0 = time.perf_counter()
     bpy.ops.render.render(write_still=True)
     return time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------- issue 12: local lights
+
+
+def open_box_scene(*, size=4.0, height=2.0, floor_cuts=40, wall_cuts=(40, 20),
+                   light_location=(0.5, 0.3, 1.2), light_radius=0.25, light_power=300.0,
+                   albedo=0.8) -> SceneSpec:
+    """Issue 12's open box: a ``size`` × ``size`` floor (``floor_cuts``² quads) and three walls
+    ``height`` high (``wall_cuts`` = (along, up) quads) at x = ±size/2 and y = +size/2, facing
+    inwards, open at y = −size/2 and at the top; a Point light inside, below the rim; World black.
+    """
+    scene = reset()
+    zero_world(scene)
+    h = size / 2.0
+    along, up = wall_cuts
+
+    def wall(name, location, rotation, up_is_x):
+        bm = bmesh.new()
+        if up_is_x:  # local x ends up vertical (rotations about y)
+            bmesh.ops.create_grid(bm, x_segments=up, y_segments=along, size=h)
+            bmesh.ops.scale(bm, vec=(height / size, 1.0, 1.0), verts=bm.verts)
+        else:  # local y ends up vertical (rotation about x)
+            bmesh.ops.create_grid(bm, x_segments=along, y_segments=up, size=h)
+            bmesh.ops.scale(bm, vec=(1.0, height / size, 1.0), verts=bm.verts)
+        obj = _link(scene, name, bm, location)
+        obj.rotation_euler = rotation
+        return obj
+
+    objs = [
+        add_grid(scene, "BoxFloor", size, floor_cuts),
+        wall("WallPosX", (h, 0.0, height / 2), (0.0, -math.pi / 2, 0.0), True),
+        wall("WallNegX", (-h, 0.0, height / 2), (0.0, math.pi / 2, 0.0), True),
+        wall("WallPosY", (0.0, h, height / 2), (math.pi / 2, 0.0, 0.0), False),
+    ]
+    for obj in objs:
+        set_albedo(obj, albedo)
+    light = add_point_light(scene, "Light", light_location, light_radius, light_power)
+    cam = add_camera(scene, "Camera", (0.0, -7.0, 4.0), (0.0, 0.5, 0.6))
+    bpy.context.view_layer.update()  # world matrices of the new objects
+    return SceneSpec("open_box", [o.name for o in objs], [], light.name, cam.name)

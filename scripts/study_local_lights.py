@@ -1,0 +1,331 @@
+"""Issue 12 study: distance-aware transfer (shells) and near-light bounces against Cycles.
+
+    python scripts/study_local_lights.py --part direct        # shells × orders, open box + shadow scene
+    python scripts/study_local_lights.py --part bounce        # D2I on the open box, order 6
+    python scripts/study_local_lights.py --part timing        # D2I apply time and memory (~10k vertices)
+    python scripts/study_local_lights.py --part sun           # D2I vs interreflected transfer, Sun-lit box
+    python scripts/study_local_lights.py --part all
+
+Results are printed and merged into ``docs/local_lights_results.json``; docs/local_lights.md
+quotes them. Errors are report.py's: relative RMS ``‖p − g‖/‖g‖`` over the receivers' vertices,
+against Cycles' DIFFUSE vertex bake with the colour pass off (direct: ``Σ L_i T_i``; indirect:
+(direct + indirect) − direct bakes). World black, Soft Falloff off (scenes.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for path in (HERE, ROOT):
+    if path not in sys.path:
+        sys.path.insert(0, path)
+
+import bpy  # noqa: E402,F401
+import numpy as np  # noqa: E402
+
+import report  # noqa: E402
+import scenes  # noqa: E402
+from prt_addon.core import bounce, lights, sh, shading, shells  # noqa: E402
+from prt_addon.core.transfer import bake_transfer  # noqa: E402
+
+OUT = os.path.join(ROOT, "docs", "local_lights_results.json")
+ORDERS = (4, 6, 8)
+COUNTS = (2, 3, 4, 6)
+FRACTIONS = (1 / 2, 1 / 4, 1 / 8, 1 / 16, 1 / 32)
+BOX_LIGHTS = {"A": (0.5, 0.3, 1.2), "B": (-0.9, 1.1, 0.6)}
+SHADOW_LIGHTS = {"A": (0.0, 0.0, 2.5), "B": (1.2, -0.6, 2.2)}
+
+
+def log(msg):
+    print(msg, flush=True)
+
+
+def move_light(spec, location):
+    bpy.data.objects[spec.light].location = location
+    bpy.context.view_layer.update()
+
+
+def truth(spec, samples, indirect=False, bounces=8, seed=1):
+    bpy.context.scene.cycles.seed = seed
+    t0 = time.perf_counter()
+    vals, _ = report.cycles_truth(spec, samples, indirect, bounces, seed)
+    return vals[:, 0], time.perf_counter() - t0
+
+
+def diag_of(arrays):
+    p = arrays.positions
+    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+
+
+def configs(diag):
+    """(name, radii (K,), zero_shell) of every shell configuration studied."""
+    out = [("today (K=1)", np.array([np.inf]), False), ("K=1 + zero shell", np.array([np.inf]), True)]
+    for k in COUNTS:
+        for f in FRACTIONS:
+            r = shells.shell_radii(diag, k, f)
+            out.append((f"K={k} f=1/{round(1 / f)}", r, True))
+            if f == 1 / 8:
+                out.append((f"K={k} f=1/8 no zero shell", r, False))
+    return out
+
+
+def shade_white(t_eff, points, light):
+    """PRT's Σ L_i T_i (clamped) for a white receiver: what Cycles' bake returns."""
+    return shading.shade(t_eff, 1.0, positions=points, spheres=[light])[:, 0]
+
+
+def direct_study(scene_name, samples, truth_samples, results):
+    if scene_name == "open_box":
+        spec = scenes.open_box_scene()
+        positions = BOX_LIGHTS
+    else:
+        spec = scenes.shadow_scene(floor_cuts=40)
+        positions = SHADOW_LIGHTS
+    arrays = report.Arrays(spec)
+    recv = arrays.receivers
+    pts, nrm = arrays.positions[recv], arrays.normals[recv]
+    diag = diag_of(arrays)
+    base = report.SceneLight(spec).sphere
+    light_objs, truths = {}, {}
+    for key, loc in positions.items():
+        move_light(spec, loc)
+        truths[key], secs = truth(spec, truth_samples)
+        light_objs[key] = lights.SphereLight(np.array(loc), base.radius, base.power, base.color)
+        log(f"[{scene_name}] Cycles direct, light {key} at {loc}: {secs:.1f} s")
+    if scene_name == "open_box":
+        move_light(spec, positions["A"])
+        t2, _ = truth(spec, truth_samples, seed=2)
+        noise = float(np.linalg.norm(t2 - truths["A"]) / np.linalg.norm(truths["A"]) / math.sqrt(2))
+        log(f"  Cycles own noise at {truth_samples} spp: {100 * noise:.2f} %")
+        results.setdefault("noise", {})[f"{scene_name}_direct_{truth_samples}"] = noise
+    cfgs = configs(diag)
+    # one trace: every configuration's radii and each light's exact s = d − r as columns
+    cols, index = [], {}
+    for name, r, _ in cfgs:
+        key = tuple(r.tolist())
+        if key not in index:
+            index[key] = list(range(len(cols), len(cols) + len(r)))
+            cols.extend(r.tolist())
+    s_of = {k: shells.light_shell_distance(l.position, l.radius, pts) for k, l in light_objs.items()}
+    radii = np.tile(np.array(cols), (len(recv), 1))
+    exact_col, at_d_col = {}, {}
+    for k, s in s_of.items():
+        exact_col[k] = radii.shape[1]
+        at_d_col[k] = radii.shape[1] + 1
+        radii = np.concatenate([radii, s[:, None], s[:, None] + light_objs[k].radius], axis=1)
+    t0 = time.perf_counter()
+    tr = shells.shell_transfer_reference(arrays.positions, arrays.normals, arrays.triangles, max(ORDERS), samples,
+                                         radii, seed=0, receivers=recv)
+    log(f"  reference bake, {radii.shape[1]} shell columns, {len(recv)} receivers × {samples} rays: "
+        f"{time.perf_counter() - t0:.1f} s")
+    u_full = sh.clamped_cosine_coeffs(nrm, max(ORDERS))
+    rows = []
+    for order in ORDERS:
+        n2 = order * order
+        for key, light in light_objs.items():
+            g = truths[key]
+            row = {"order": order, "light": key}
+            p_exact = shade_white(tr[:, exact_col[key], :n2], pts, light)
+            row["exact (occluders nearer than d − r)"] = report.errors(p_exact, g)[0]
+            p_at_d = shade_white(tr[:, at_d_col[key], :n2], pts, light)
+            row["exact (occluders nearer than d)"] = report.errors(p_at_d, g)[0]
+            for name, r, zero in cfgs:
+                c = index[tuple(r.tolist())]
+                knots = shells.shell_knots(r, diag)
+                w = shells.shell_weights(s_of[key], knots, zero_shell=zero)
+                t_eff = shells.blend_shells(tr[:, c, :n2], w, u_full[:, :n2])
+                row[name] = report.errors(shade_white(t_eff, pts, light), g)[0]
+            rows.append(row)
+            best = min((v, k) for k, v in row.items() if k not in ("order", "light"))
+            log(f"  order {order} light {key}: today {100 * row['today (K=1)']:.1f} %, exact "
+                f"{100 * row['exact (occluders nearer than d − r)']:.1f} %, K=3 f=1/8 {100 * row['K=3 f=1/8']:.1f} %, "
+                f"best {best[1]} {100 * best[0]:.1f} %")
+    results.setdefault("direct", {})[scene_name] = {
+        "vertices": int(len(recv)), "samples": samples, "truth_samples": truth_samples, "diagonal": diag,
+        "lights": {k: list(v) for k, v in positions.items()}, "rows": rows}
+
+
+def _direct_light_all(arrays, tr_shells, radii, diag, light, order):
+    """Clamped direct ``E_d`` (V,) at every vertex from the shells (the default model)."""
+    n2 = order * order
+    s = shells.light_shell_distance(light.position, light.radius, arrays.positions)
+    w = shells.shell_weights(s, shells.shell_knots(radii, diag))
+    u = sh.clamped_cosine_coeffs(arrays.normals, order)
+    t_eff = shells.blend_shells(tr_shells[:, :, :n2], w, u)
+    return shade_white(t_eff, arrays.positions, light)
+
+
+def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
+    spec = scenes.open_box_scene()
+    arrays = report.Arrays(spec)
+    v_count = arrays.positions.shape[0]
+    diag = diag_of(arrays)
+    radii = shells.shell_radii(diag, count, fraction)
+    order = 6
+    t0 = time.perf_counter()
+    recs = list(shells.trace_hits(arrays.positions, arrays.normals, arrays.triangles, samples, seed=0, order=order))
+    F = bounce.operator_from_hits(recs, np.arange(v_count), samples, arrays.triangles, arrays.albedo[:, 0], v_count)
+    t_build = time.perf_counter() - t0
+    del recs
+    tr = shells.shell_transfer_reference(arrays.positions, arrays.normals, arrays.triangles, order, samples,
+                                         radii, seed=0)
+    base = report.SceneLight(spec).sphere
+    clustered = {cell: bounce.ClusteredBounce(F, bounce.cluster_ids(arrays.positions, arrays.normals, cell), bounces)
+                 for cell in (0.1, 0.2, 0.4)}
+    rows = []
+    for key, loc in BOX_LIGHTS.items():
+        move_light(spec, loc)
+        g_dir, _ = truth(spec, truth_samples)
+        g_tot, secs = truth(spec, truth_samples, indirect=True, bounces=bounces)
+        g_ind = g_tot - g_dir
+        light = lights.SphereLight(np.array(loc), base.radius, base.power, base.color)
+        e_d = _direct_light_all(arrays, tr, radii, diag, light, order)
+        row = {"light": key, "cycles_seconds": secs,
+               "direct": report.errors(e_d, g_dir)[0]}
+        b = bounce.bounce_light(F, e_d, bounces)[:, 0]
+        row["indirect exact F"] = report.errors(b, g_ind)[0]
+        row["total exact F"] = report.errors(e_d + b, g_tot)[0]
+        row["indirect with Cycles' direct as E"] = report.errors(bounce.bounce_light(F, g_dir, bounces)[:, 0], g_ind)[0]
+        row["indirect mean ratio"] = float(b.mean() / g_ind.mean())
+        for cell, cb in clustered.items():
+            bc = cb.apply(e_d)[:, 0]
+            row[f"indirect clustered {cell} m ({cb.c_count} clusters)"] = report.errors(bc, g_ind)[0]
+            row[f"total clustered {cell} m"] = report.errors(e_d + bc, g_tot)[0]
+            row[f"clustered {cell} m vs exact F"] = report.errors(bc, b)[0]
+        rows.append(row)
+        log(f"[bounce] light {key}: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in row.items()
+                                                 if isinstance(v, float) and k != "cycles_seconds"))
+    results["bounce"] = {"vertices": v_count, "samples": samples, "truth_samples": truth_samples,
+                         "bounces": bounces, "order": order, "shells": count, "inner_fraction": fraction,
+                         "build_seconds": t_build, "nnz": int(F.indices.size), "F_bytes": F.nbytes,
+                         "clustered_bytes": {str(c): cb.nbytes for c, cb in clustered.items()}, "rows": rows}
+
+
+def timing_study(results, bounces=8):
+    rows = []
+    for cuts, samples in ((40, 128), (40, 256), (40, 512), (64, 128), (64, 256)):
+        spec = scenes.open_box_scene(floor_cuts=cuts, wall_cuts=(cuts, cuts // 2))
+        arrays = report.Arrays(spec)
+        v = arrays.positions.shape[0]
+        t0 = time.perf_counter()
+        recs = shells.trace_hits(arrays.positions, arrays.normals, arrays.triangles, samples, seed=0, order=6)
+        F = bounce.operator_from_hits(recs, np.arange(v), samples, arrays.triangles, arrays.albedo[:, 0], v)
+        t_build = time.perf_counter() - t0
+        e = np.random.default_rng(0).uniform(size=(v, 3))
+        row = {"vertices": v, "samples": samples, "nnz": int(F.indices.size), "F_MB": F.nbytes / 2**20,
+               "build_s": t_build}
+
+        def best(fn, n=7):
+            ts = []
+            for _ in range(n):
+                t1 = time.perf_counter()
+                fn()
+                ts.append(time.perf_counter() - t1)
+            return float(np.median(ts))
+
+        row["exact_1_bounce_rgb_ms"] = 1e3 * best(lambda: F.apply(e))
+        row["exact_8_bounces_rgb_ms"] = 1e3 * best(lambda: bounce.bounce_light(F, e, bounces), 3)
+        for cell in (0.2, 0.4):
+            t1 = time.perf_counter()
+            cb = bounce.ClusteredBounce(F, bounce.cluster_ids(arrays.positions, arrays.normals, cell), bounces)
+            row[f"clustered_{cell}_build_s"] = time.perf_counter() - t1
+            row[f"clustered_{cell}_clusters"] = cb.c_count
+            row[f"clustered_{cell}_MB"] = cb.nbytes / 2**20
+            row[f"clustered_{cell}_all_bounces_rgb_ms"] = 1e3 * best(lambda: cb.apply(e))
+        rows.append(row)
+        log("[timing] " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+    results["timing"] = rows
+
+
+def sun_study(results, samples=1024, truth_samples=512, bounces=8):
+    from mathutils import Vector
+
+    spec = scenes.box_scene(cuts=10, albedo=0.8)
+    scene = bpy.context.scene
+    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    strength, angle = 3.0, math.radians(40.0)
+    direction = np.array([0.45, -0.3, 0.84])
+    direction /= np.linalg.norm(direction)
+    sun = bpy.data.lights.new("Sun", "SUN")
+    sun.energy, sun.angle = strength, angle
+    obj = bpy.data.objects.new("Sun", sun)
+    obj.rotation_euler = Vector(direction.tolist()).to_track_quat("Z", "Y").to_euler()
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.update()
+    spec.light = ""
+    walls = [bpy.data.objects[n] for n in spec.receivers]
+    scene.cycles.seed = 1
+    both = scenes.cycles_diffuse_bake(scene, walls, samples=truth_samples, indirect=True, bounces=bounces)
+    direct = scenes.cycles_diffuse_bake(scene, walls, samples=truth_samples, indirect=False)
+    g_ind = np.concatenate([both[o.name] - direct[o.name] for o in walls])[:, 0]
+    g_dir = np.concatenate([direct[o.name] for o in walls])[:, 0]
+    arrays = report.Arrays(spec)
+    p, n, t = arrays.positions, arrays.normals, arrays.triangles
+    order = 8
+    sin_a = math.sin(angle / 2)
+    l_sun = sh.sphere_light_coeffs(direction, sin_a, order, radiance=strength / (math.pi * sin_a**2))
+    kw = dict(order=order, samples=samples, seed=3)
+    inter = bake_transfer(p, n, t, kind="INTERREFLECTED", bounces=bounces, albedo=np.full(t.shape[0], 0.8),
+                          min_bounce_fraction=1e-4, **kw).transfer
+    shadowed = bake_transfer(p, n, t, **kw).transfer
+    e_d = np.maximum(shadowed @ l_sun, 0.0)
+    ours_ind_prt = (inter - shadowed) @ l_sun
+    recs = shells.trace_hits(p, n, t, samples, seed=3, order=order)
+    F = bounce.operator_from_hits(recs, np.arange(p.shape[0]), samples, t, np.full(t.shape[0], 0.8), p.shape[0])
+    b = bounce.bounce_light(F, e_d, bounces)[:, 0]
+    row = {"vertices": int(p.shape[0]), "samples": samples, "truth_samples": truth_samples,
+           "direct": report.errors(e_d, g_dir)[0],
+           "interreflected transfer indirect": report.errors(ours_ind_prt, g_ind)[0],
+           "D2I indirect": report.errors(b, g_ind)[0],
+           "D2I vs interreflected transfer": report.errors(b, ours_ind_prt)[0],
+           "D2I mean ratio": float(b.mean() / g_ind.mean()),
+           "interreflected mean ratio": float(ours_ind_prt.mean() / g_ind.mean())}
+    for cell in (0.2, 0.4):
+        cb = bounce.ClusteredBounce(F, bounce.cluster_ids(p, n, cell), bounces)
+        row[f"D2I clustered {cell} m indirect"] = report.errors(cb.apply(e_d)[:, 0], g_ind)[0]
+    log("[sun] " + ", ".join(f"{k} {v:.4g}" for k, v in row.items()))
+    results["sun"] = row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "sun", "all"])
+    ap.add_argument("--samples", type=int, default=512)
+    ap.add_argument("--truth", type=int, default=1024, help="Cycles samples per vertex")
+    ap.add_argument("--scenes", default="open_box,shadow")
+    ap.add_argument("--shells", type=int, default=shells.DEFAULT_SHELLS)
+    ap.add_argument("--inner", type=float, default=shells.DEFAULT_INNER_FRACTION)
+    args = ap.parse_args(argv)
+    results = {}
+    if os.path.exists(OUT):
+        with open(OUT, encoding="utf-8") as fh:
+            results = json.load(fh)
+    parts = ["direct", "bounce", "timing", "sun"] if args.part == "all" else [args.part]
+    for part in parts:
+        t0 = time.perf_counter()
+        if part == "direct":
+            for name in args.scenes.split(","):
+                direct_study(name, args.samples, args.truth, results)
+        elif part == "bounce":
+            bounce_study(args.samples, args.truth, args.shells, args.inner, results)
+        elif part == "timing":
+            timing_study(results)
+        else:
+            sun_study(results)
+        results.setdefault("commands", {})[part] = "python scripts/study_local_lights.py " + " ".join(
+            argv if argv is not None else sys.argv[1:])
+        log(f"{part}: {time.perf_counter() - t0:.0f} s")
+        with open(OUT, "w", encoding="utf-8") as fh:
+            json.dump(results, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
