@@ -155,11 +155,9 @@ def direct_study(scene_name, samples, truth_samples, results):
 def _direct_light_all(arrays, tr_shells, radii, diag, light, order):
     """Clamped direct ``E_d`` (V,) at every vertex from the shells (the default model)."""
     n2 = order * order
-    s = shells.light_shell_distance(light.position, light.radius, arrays.positions)
-    w = shells.shell_weights(s, shells.shell_knots(radii, diag))
-    u = sh.clamped_cosine_coeffs(arrays.normals, order)
-    t_eff = shells.blend_shells(tr_shells[:, :, :n2], w, u)
-    return shade_white(t_eff, arrays.positions, light)
+    e = shells.local_shell_sum(tr_shells[:, :, :n2], arrays.positions, arrays.normals, light,
+                               shells.shell_knots(radii, diag))
+    return np.maximum(e[:, 0], 0.0)
 
 
 def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
@@ -179,12 +177,25 @@ def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
     base = report.SceneLight(spec).sphere
     clustered = {cell: bounce.ClusteredBounce(F, bounce.cluster_ids(arrays.positions, arrays.normals, cell), bounces)
                  for cell in (0.1, 0.2, 0.4)}
+    ids, cell_b = bounce.cluster_for_budget(arrays.positions, arrays.normals, v_count)
+    clustered[round(cell_b, 4)] = bounce.ClusteredBounce(F, ids, bounces)
+    log(f"  budget clustering: cell {cell_b:.3f} m, {int(ids.max()) + 1} clusters")
+    # today's interreflected transfer, shaded LOCAL at each receiver (the issue's 56 % / 73 %)
+    kw = dict(order=order, samples=samples, seed=0)
+    inter = bake_transfer(arrays.positions, arrays.normals, arrays.triangles, kind="INTERREFLECTED",
+                          bounces=bounces, albedo=arrays.albedo[:, 0], min_bounce_fraction=1e-4, **kw).transfer
+    shadowed = bake_transfer(arrays.positions, arrays.normals, arrays.triangles, **kw).transfer
     rows = []
     for key, loc in BOX_LIGHTS.items():
         move_light(spec, loc)
         g_dir, _ = truth(spec, truth_samples)
         g_tot, secs = truth(spec, truth_samples, indirect=True, bounces=bounces)
         g_ind = g_tot - g_dir
+        if key == "A":
+            g_tot2, _ = truth(spec, truth_samples, indirect=True, bounces=bounces, seed=2)
+            noise = float(np.linalg.norm(g_tot2 - g_tot) / np.linalg.norm(g_ind) / math.sqrt(2))
+            results.setdefault("noise", {})[f"open_box_indirect_{truth_samples}"] = noise
+            log(f"  Cycles indirect noise at {truth_samples} spp: {100 * noise:.2f} % of the indirect")
         light = lights.SphereLight(np.array(loc), base.radius, base.power, base.color)
         e_d = _direct_light_all(arrays, tr, radii, diag, light, order)
         row = {"light": key, "cycles_seconds": secs,
@@ -194,6 +205,11 @@ def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
         row["total exact F"] = report.errors(e_d + b, g_tot)[0]
         row["indirect with Cycles' direct as E"] = report.errors(bounce.bounce_light(F, g_dir, bounces)[:, 0], g_ind)[0]
         row["indirect mean ratio"] = float(b.mean() / g_ind.mean())
+        pts = arrays.positions
+        t_inter = shade_white(inter, pts, light)
+        t_shad = shade_white(shadowed, pts, light)
+        row["today interreflected transfer: total"] = report.errors(t_inter, g_tot)[0]
+        row["today interreflected transfer: bounced part"] = report.errors(t_inter - t_shad, g_ind)[0]
         for cell, cb in clustered.items():
             bc = cb.apply(e_d)[:, 0]
             row[f"indirect clustered {cell} m ({cb.c_count} clusters)"] = report.errors(bc, g_ind)[0]
@@ -231,6 +247,20 @@ def timing_study(results, bounces=8):
             return float(np.median(ts))
 
         row["exact_1_bounce_rgb_ms"] = 1e3 * best(lambda: F.apply(e))
+        if samples == 128:
+            diag = diag_of(arrays)
+            radii = shells.shell_radii(diag, shells.DEFAULT_SHELLS)
+            knots = shells.shell_knots(radii, diag)
+            fake = np.random.default_rng(1).normal(size=(v, len(radii), 36))
+            light = report.SceneLight(spec).sphere
+            row["E_d_order6_K3_one_light_ms"] = 1e3 * best(
+                lambda: shells.local_shell_sum(fake, arrays.positions, arrays.normals, light, knots))
+        ids, cell_b = bounce.cluster_for_budget(arrays.positions, arrays.normals, v)
+        cb = bounce.ClusteredBounce(F, ids, bounces)
+        row["budget_cell_m"] = cell_b
+        row["budget_clusters"] = cb.c_count
+        row["budget_MB"] = cb.nbytes / 2**20
+        row["budget_all_bounces_rgb_ms"] = 1e3 * best(lambda: cb.apply(e), 15)
         row["exact_8_bounces_rgb_ms"] = 1e3 * best(lambda: bounce.bounce_light(F, e, bounces), 3)
         for cell in (0.2, 0.4):
             t1 = time.perf_counter()
@@ -290,6 +320,10 @@ def sun_study(results, samples=1024, truth_samples=512, bounces=8):
     for cell in (0.2, 0.4):
         cb = bounce.ClusteredBounce(F, bounce.cluster_ids(p, n, cell), bounces)
         row[f"D2I clustered {cell} m indirect"] = report.errors(cb.apply(e_d)[:, 0], g_ind)[0]
+    ids, cell_b = bounce.cluster_for_budget(p, n, p.shape[0])
+    cb = bounce.ClusteredBounce(F, ids, bounces)
+    row[f"D2I budget clustering ({cell_b:.3f} m, {cb.c_count} clusters) indirect"] = report.errors(
+        cb.apply(e_d)[:, 0], g_ind)[0]
     log("[sun] " + ", ".join(f"{k} {v:.4g}" for k, v in row.items()))
     results["sun"] = row
 

@@ -208,3 +208,19 @@ def test_radii_are_log_spaced_below_the_diagonal():
     assert np.isinf(r[-1]) and np.allclose(r[:-1], [1.0, 2.0, 4.0])
     assert np.allclose(shells.shell_knots(r, 8.0), [1, 2, 4, 8])
     assert np.array_equal(shells.shell_radii(8.0, 1), [np.inf])
+
+
+def test_local_shell_sum_equals_blended_transfer_shading():
+    rng = np.random.default_rng(4)
+    n_pts, order = 30, 5
+    pts = rng.uniform(-1, 1, size=(30, 3))
+    nrm = rng.normal(size=(30, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    tr = rng.normal(size=(n_pts, 3, order * order))
+    knots = shells.shell_knots(shells.shell_radii(3.0, 3), 3.0)
+    light = lights.SphereLight(position=(0.2, 0.1, 0.5), radius=0.3, power=50.0)
+    s = shells.light_shell_distance(light.position, light.radius, pts)
+    t_eff = shells.blend_shells(tr, shells.shell_weights(s, knots), sh.clamped_cosine_coeffs(nrm, order))
+    from prt_addon.core import shading
+    expect = shading.local_sum(t_eff, pts, [light])
+    assert np.allclose(shells.local_shell_sum(tr, pts, nrm, light, knots), expect, rtol=1e-10, atol=1e-12)

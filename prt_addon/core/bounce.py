@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["BounceOperator", "ClusteredBounce", "build_operator", "operator_from_hits", "bounce_light",
-           "cluster_ids"]
+           "cluster_ids", "cluster_for_budget"]
 
 
 class BounceOperator:
@@ -166,6 +166,19 @@ def cluster_ids(positions, normals, cell: float) -> np.ndarray:
     key = ((g[:, 0] * 100003 + g[:, 1]) * 100003 + g[:, 2]) * 6 + cls
     _, ids = np.unique(key, return_inverse=True)
     return ids.astype(np.int64)
+
+
+def cluster_for_budget(positions, normals, receivers: int, max_entries: float = 4e6):
+    """``(ids, cell)``: :func:`cluster_ids` with the smallest cell (doubling from 1/256 of the
+    bounding-box diagonal) whose ``receivers × clusters`` dense matrix holds at most
+    ``max_entries`` float32 (4e6 = 16 MB: measured ~2 ms per RGB apply here)."""
+    p = np.asarray(positions, dtype=np.float64)
+    cell = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) / 256.0 or 1.0
+    while True:
+        ids = cluster_ids(p, normals, cell)
+        if receivers * (int(ids.max()) + 1) <= max_entries:
+            return ids, cell
+        cell *= 2.0
 
 
 class ClusteredBounce:

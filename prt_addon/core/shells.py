@@ -40,6 +40,7 @@ __all__ = [
     "shell_weights",
     "light_shell_distance",
     "blend_shells",
+    "local_shell_sum",
     "unshadowed_light_dot",
     "shell_transfer_reference",
     "trace_hits",
@@ -187,6 +188,31 @@ def unshadowed_light_dot(normals, light_dirs, shape, order: int) -> np.ndarray:
         out += a[l] * f[:, l] * p
         p_prev, p = p, ((2 * l + 1) * c * p - l * p_prev) / (l + 1)
     return out
+
+
+def local_shell_sum(shells_t, positions, normals, light, knots, zero_shell: bool = True, window=None) -> np.ndarray:
+    """``Σ_i L_i T_i(s)`` (N, 3) of one LOCAL sphere light with shells interpolated at its
+    ``s = d − r`` — the CPU preview's (and the bounce source's) direct light; the node tree
+    computes the same per shading point. Not clamped (clamp the sum over all lights).
+
+    Per point: the light's factored SH ``A·f_l·y_lm(ω̂)`` (``lights.sphere_light_terms``), one dot
+    product per stored shell, the zero shell by :func:`unshadowed_light_dot`, and the weights of
+    :func:`shell_weights` on those K+1 scalars (cheaper than blending the vectors first).
+    """
+    from . import lights as _lights
+
+    t = np.asarray(shells_t)
+    n_sq = t.shape[-1]
+    order = int(round(math.sqrt(n_sq)))
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
+    y = sh.zonal_to_coeffs(shape, dirs, order)
+    dots = np.einsum("nki,ni->nk", t, y)
+    w = shell_weights(light_shell_distance(light.position, light.radius, p), knots, zero_shell)
+    total = np.einsum("nk,nk->n", w[:, 1:], dots)
+    if zero_shell:
+        total += w[:, 0] * unshadowed_light_dot(normals, dirs, shape, order)
+    return amp * total[:, None]
 
 
 # --------------------------------------------------------------------------- reference estimator
