@@ -147,9 +147,75 @@ def direct_study(scene_name, samples, truth_samples, results):
             log(f"  order {order} light {key}: today {100 * row['today (K=1)']:.1f} %, exact "
                 f"{100 * row['exact (occluders nearer than d − r)']:.1f} %, K=3 f=1/8 {100 * row['K=3 f=1/8']:.1f} %, "
                 f"best {best[1]} {100 * best[0]:.1f} %")
+    if scene_name == "open_box":
+        knots = shells.shell_knots(shells.shell_radii(diag, shells.DEFAULT_SHELLS), diag)
+        c = index[tuple(shells.shell_radii(diag, shells.DEFAULT_SHELLS).tolist())]
+        maps = {}
+        for key, light in light_objs.items():
+            today = shade_white(tr[:, index[(math.inf,)], :36], pts, light)
+            w = shells.shell_weights(s_of[key], knots)
+            ours = shade_white(shells.blend_shells(tr[:, c, :36], w, u_full[:, :36]), pts, light)
+            maps[key] = (truths[key], today, ours)
+        floor_maps(arrays, maps, os.path.join(ROOT, "docs", "images", "local_lights_floor.png"))
     results.setdefault("direct", {})[scene_name] = {
         "vertices": int(len(recv)), "samples": samples, "truth_samples": truth_samples, "diagonal": diag,
         "lights": {k: list(v) for k, v in positions.items()}, "rows": rows}
+
+
+def floor_maps(arrays, maps, path):
+    """Floor of the open box: Cycles, today's transfer and the default shells, order 6, per light."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a, b = arrays.slices["BoxFloor"]
+    xy = arrays.positions[a:b, :2]
+    fig, axes = plt.subplots(len(maps), 3, figsize=(11, 3.6 * len(maps)))
+    for i, (key, (g, today, ours)) in enumerate(maps.items()):
+        vmax = float(np.percentile(g[a:b], 99))
+        for j, (title, val) in enumerate((("Cycles (direct)", g), ("today: visibility to ∞", today),
+                                          (f"{shells.DEFAULT_SHELLS} shells at d − r", ours))):
+            ax = axes[i, j]
+            err = report.errors(val, g)[0]
+            im = ax.scatter(xy[:, 0], xy[:, 1], c=val[a:b], s=9, marker="s", vmin=0, vmax=vmax, cmap="inferno")
+            ax.set_title(f"light {key}: {title}" + ("" if j == 0 else f" ({100 * err:.1f} % whole box)"), fontsize=9)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.colorbar(im, ax=axes[i].tolist(), shrink=0.8, label="Σ L T (white floor)")
+    fig.suptitle("Open box floor, order 6, 512 rays; walls at x = ±2 and y = +2 (top of each panel)", fontsize=10)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def shells_plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, scene_name in zip(axes, ("open_box", "shadow")):
+        res = results["direct"].get(scene_name)
+        if not res:
+            continue
+        for order, colour in zip(ORDERS, ("C0", "C1", "C2")):
+            for light, style in (("A", "-"), ("B", ":")):
+                row = next(r for r in res["rows"] if r["order"] == order and r["light"] == light)
+                ks = [1] + list(COUNTS)
+                ys = [row["today (K=1)"]] + [row[f"K={k} f=1/8"] for k in COUNTS]
+                ax.plot(ks, [100 * y for y in ys], style, color=colour, marker="o",
+                        label=f"order {order}, light {light}")
+                ax.axhline(100 * row["exact (occluders nearer than d − r)"], color=colour, ls=style, lw=0.6)
+        ax.set_xlabel("stored shells K (1 = today; radii D/8 … D, log-spaced)")
+        ax.set_ylabel("relative RMS vs Cycles direct [%]")
+        ax.set_title(f"{scene_name} (thin lines: exact cut at d − r)", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _direct_light_all(arrays, tr_shells, radii, diag, light, order):
@@ -358,6 +424,8 @@ def main(argv=None):
         log(f"{part}: {time.perf_counter() - t0:.0f} s")
         with open(OUT, "w", encoding="utf-8") as fh:
             json.dump(results, fh, indent=1)
+    if "direct" in results:
+        shells_plot(results, os.path.join(ROOT, "docs", "images", "local_lights_shells.png"))
     return 0
 
 
