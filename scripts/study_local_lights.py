@@ -152,7 +152,7 @@ def direct_study(scene_name, samples, truth_samples, results):
         c = index[tuple(shells.shell_radii(diag, shells.DEFAULT_SHELLS).tolist())]
         maps = {}
         for key, light in light_objs.items():
-            today = shade_white(tr[:, index[(math.inf,)], :36], pts, light)
+            today = shade_white(tr[:, index[(math.inf,)][0], :36], pts, light)
             w = shells.shell_weights(s_of[key], knots)
             ours = shade_white(shells.blend_shells(tr[:, c, :36], w, u_full[:, :36]), pts, light)
             maps[key] = (truths[key], today, ours)

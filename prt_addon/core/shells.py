@@ -167,19 +167,19 @@ def blend_shells(shells, weights, unshadowed=None) -> np.ndarray:
     return out
 
 
-def unshadowed_light_dot(normals, light_dirs, shape, order: int) -> np.ndarray:
+def unshadowed_light_dot(normals, light_dirs, shape, order: int, unit_vectors: bool = False) -> np.ndarray:
     """``Σ_i u_i(n) L_i`` for a zonal light ``L_lm = shape_l · y_lm(ω̂)`` (amplitude left out),
     by the addition theorem: ``Σ_l (A_l/π)·shape_l·(2l+1)/(4π)·P_l(n·ω̂)`` (N,).
 
     This is how the node tree gets the implicit zero shell without storing it: one dot product
     ``n·ω̂`` and an order-``n`` Legendre recurrence per light (``A_l`` the clamped-cosine zonal
-    factors, ``sh.clamped_cosine_zonal``).
+    factors, ``sh.clamped_cosine_zonal``). ``unit_vectors=True`` skips normalising both inputs.
     """
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     w = np.asarray(light_dirs, dtype=np.float64).reshape(-1, 3)
-    n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    w = w / np.linalg.norm(w, axis=1, keepdims=True)
     c = np.einsum("ij,ij->i", n, w)
+    if not unit_vectors:
+        c = c / np.sqrt(np.einsum("ij,ij->i", n, n) * np.einsum("ij,ij->i", w, w))
     f = np.asarray(shape, dtype=np.float64).reshape(-1, order)
     a = sh.clamped_cosine_zonal(order) / math.pi * (2 * np.arange(order) + 1) / (4 * math.pi)
     p_prev, p = np.ones_like(c), c
@@ -206,12 +206,14 @@ def local_shell_sum(shells_t, positions, normals, light, knots, zero_shell: bool
     order = int(round(math.sqrt(n_sq)))
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
-    y = sh.zonal_to_coeffs(shape, dirs, order)
-    dots = np.einsum("nki,ni->nk", t, y)
-    w = shell_weights(light_shell_distance(light.position, light.radius, p), knots, zero_shell)
+    dist = np.sqrt(np.einsum("ij,ij->i", dirs, dirs))
+    unit = dirs / np.maximum(dist, 1e-300)[:, None]
+    y = sh.zonal_to_coeffs(shape, unit, order)
+    dots = np.matmul(t, y[:, :, None])[:, :, 0]  # (N, K)
+    w = shell_weights(dist - float(light.radius), knots, zero_shell)
     total = np.einsum("nk,nk->n", w[:, 1:], dots)
     if zero_shell:
-        total += w[:, 0] * unshadowed_light_dot(normals, dirs, shape, order)
+        total += w[:, 0] * unshadowed_light_dot(normals, unit, shape, order, unit_vectors=True)
     return amp * total[:, None]
 
 
