@@ -174,12 +174,12 @@ def floor_maps(arrays, maps, path):
     fig, axes = plt.subplots(len(maps), 3, figsize=(11, 3.6 * len(maps)))
     for i, (key, (g, today, ours)) in enumerate(maps.items()):
         vmax = float(np.percentile(g[a:b], 99))
-        for j, (title, val) in enumerate((("Cycles (direct)", g), ("today: visibility to ∞", today),
-                                          (f"{shells.DEFAULT_SHELLS} shells at d − r", ours))):
+        for j, (title, val) in enumerate((("Cycles", g), ("today (∞)", today),
+                                          (f"{shells.DEFAULT_SHELLS} shells", ours))):
             ax = axes[i, j]
             err = report.errors(val, g)[0]
             im = ax.scatter(xy[:, 0], xy[:, 1], c=val[a:b], s=9, marker="s", vmin=0, vmax=vmax, cmap="inferno")
-            ax.set_title(f"light {key}: {title}" + ("" if j == 0 else f" ({100 * err:.1f} % whole box)"), fontsize=9)
+            ax.set_title(f"light {key}: {title}" + ("" if j == 0 else f", {100 * err:.1f} % (box)"), fontsize=9)
             ax.set_aspect("equal")
             ax.set_xticks([])
             ax.set_yticks([])
@@ -245,6 +245,7 @@ def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
                  for cell in (0.1, 0.2, 0.4)}
     ids, cell_b = bounce.cluster_for_budget(arrays.positions, arrays.normals, v_count)
     clustered[round(cell_b, 4)] = bounce.ClusteredBounce(F, ids, bounces)
+    subsets = {k: bounce.ClusteredBounce(F, ids, bounces, per_cluster=k) for k in (1, 4, 8)}
     log(f"  budget clustering: cell {cell_b:.3f} m, {int(ids.max()) + 1} clusters")
     # today's interreflected transfer, shaded LOCAL at each receiver (the 56 % / 73 %)
     kw = dict(order=order, samples=samples, seed=0)
@@ -281,6 +282,11 @@ def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
             row[f"indirect clustered {cell} m ({cb.c_count} clusters)"] = report.errors(bc, g_ind)[0]
             row[f"total clustered {cell} m"] = report.errors(e_d + bc, g_tot)[0]
             row[f"clustered {cell} m vs exact F"] = report.errors(bc, b)[0]
+        for k, cb in subsets.items():
+            bc = cb.apply(e_d)[:, 0]  # reads e_d only at cb.source_vertices
+            row[f"indirect budget clusters, E at {k}/cluster ({cb.source_vertices.size} vertices)"] = \
+                report.errors(bc, g_ind)[0]
+            row[f"total budget clusters, E at {k}/cluster"] = report.errors(e_d + bc, g_tot)[0]
         rows.append(row)
         log(f"[bounce] light {key}: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in row.items()
                                                  if isinstance(v, float) and k != "cycles_seconds"))
@@ -327,6 +333,18 @@ def timing_study(results, bounces=8):
         row["budget_clusters"] = cb.c_count
         row["budget_MB"] = cb.nbytes / 2**20
         row["budget_all_bounces_rgb_ms"] = 1e3 * best(lambda: cb.apply(e), 15)
+        if samples == 128:
+            sub = bounce.ClusteredBounce(F, ids, bounces, per_cluster=4)
+            src = sub.source_vertices
+            fake_src = fake[src]
+
+            def handler():  # one light change: E_d at the source vertices, then every bounce
+                e_src = np.maximum(shells.local_shell_sum(fake_src, arrays.positions[src], arrays.normals[src],
+                                                          light, knots), 0.0)
+                return sub.apply_sources(e_src)
+
+            row["handler_sources"] = int(src.size)
+            row["handler_E_at_4_per_cluster_plus_bounces_rgb_ms"] = 1e3 * best(handler, 15)
         row["exact_8_bounces_rgb_ms"] = 1e3 * best(lambda: bounce.bounce_light(F, e, bounces), 3)
         for cell in (0.2, 0.4):
             t1 = time.perf_counter()

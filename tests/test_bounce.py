@@ -87,3 +87,14 @@ def test_furnace_inside_a_closed_box():
         assert np.allclose(bounce.bounce_light(op, e, b), expect, rtol=1e-5)
         clustered = bounce.ClusteredBounce(op, bounce.cluster_ids(p, n, 0.3), bounces=b)
         assert np.allclose(clustered.apply(e), expect, rtol=1e-4)
+
+
+def test_source_subset_is_exact_for_light_uniform_per_cluster():
+    rng = np.random.default_rng(5)
+    op = random_operator(rng)
+    ids = rng.integers(0, 6, 40)
+    full = bounce.ClusteredBounce(op, ids, bounces=3)
+    sub = bounce.ClusteredBounce(op, ids, bounces=3, per_cluster=2)
+    assert sub.source_vertices.size <= 12
+    e = rng.uniform(size=6)[ids][:, None]  # constant within each cluster
+    assert np.allclose(sub.apply_sources(e[sub.source_vertices]), full.apply(e), rtol=1e-5)

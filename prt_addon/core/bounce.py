@@ -189,9 +189,13 @@ class ClusteredBounce:
     sums of ``F`` (how much light each sends); ``H = A_R G`` (C, C) is the cluster-to-cluster
     bounce, ``A_R`` the average over the receivers' rows. ``Q = G Σ_{j<bounces} H^j`` (N, C)
     float32. Needs ``F.receivers`` to hold every source vertex for bounces ≥ 2.
+
+    ``per_cluster`` (optional): the cluster averages read the direct light at only that many
+    vertices per cluster (those that send the most light, their weights renormalised), so the
+    handler evaluates ``E`` at ``source_vertices`` (M ≤ per_cluster × C) instead of every vertex.
     """
 
-    def __init__(self, F: BounceOperator, clusters, bounces: int):
+    def __init__(self, F: BounceOperator, clusters, bounces: int, per_cluster: int | None = None):
         clusters = np.asarray(clusters, dtype=np.int64)
         c_count = int(clusters.max()) + 1
         self.clusters = clusters
@@ -210,6 +214,18 @@ class ClusteredBounce:
         alpha = np.where(csum[clusters] > 0, send / np.where(csum[clusters] > 0, csum[clusters], 1.0),
                          1.0 / count[clusters])
         self.alpha = alpha
+        if per_cluster is None:
+            src = np.arange(F.n_vertices)
+        else:
+            order = np.lexsort((-alpha, clusters))  # by cluster, most-sending first
+            first = np.searchsorted(clusters[order], np.arange(c_count))
+            rank = np.arange(order.size) - first[clusters[order]]
+            src = np.sort(order[rank < int(per_cluster)])
+        w_src = alpha[src]
+        norm = np.bincount(clusters[src], weights=w_src, minlength=c_count)
+        self.source_vertices = src
+        self.src_clusters = clusters[src]
+        self.src_alpha = w_src / np.where(norm > 0, norm, 1.0)[self.src_clusters]
         # H = A_R G with A_R the same weighted average over receiver rows
         rcl = clusters[F.receivers]
         h = np.zeros((c_count, c_count))
@@ -227,13 +243,20 @@ class ClusteredBounce:
 
     @property
     def nbytes(self) -> int:
-        return int(self.Q.nbytes + self.clusters.nbytes + self.alpha.nbytes)
+        return int(self.Q.nbytes + self.source_vertices.nbytes + self.src_clusters.nbytes + self.src_alpha.nbytes)
 
-    def apply(self, direct) -> np.ndarray:
-        e = np.asarray(direct, dtype=np.float64)
+    def apply_sources(self, direct_at_sources) -> np.ndarray:
+        """``B`` (N, c) from the direct light (M, c) at ``source_vertices``: one bincount per channel
+        and one (N, C) × (C, c) product, for all the bounces."""
+        e = np.asarray(direct_at_sources, dtype=np.float64)
         if e.ndim == 1:
             e = e[:, None]
         a = np.empty((self.c_count, e.shape[1]), dtype=np.float32)
         for c in range(e.shape[1]):
-            a[:, c] = np.bincount(self.clusters, weights=self.alpha * e[:, c], minlength=self.c_count)
+            a[:, c] = np.bincount(self.src_clusters, weights=self.src_alpha * e[:, c], minlength=self.c_count)
         return (self.Q @ a).astype(np.float64)
+
+    def apply(self, direct) -> np.ndarray:
+        """``B`` (N, c) from the direct light (V, c) at every vertex."""
+        e = np.asarray(direct, dtype=np.float64)
+        return self.apply_sources(e[self.source_vertices])
