@@ -412,9 +412,68 @@ def sun_study(results, samples=1024, truth_samples=512, bounces=8):
     results["sun"] = row
 
 
+def _pct(v):
+    return f"{100 * v:.1f}"
+
+
+def tables(results) -> dict:
+    """The markdown tables docs/local_lights.md quotes, from the results file."""
+    out = {}
+    for scene_name, tag in (("open_box", "DIRECT_BOX_TABLE"), ("shadow", "DIRECT_SHADOW_TABLE")):
+        res = results.get("direct", {}).get(scene_name)
+        if not res:
+            continue
+        rows = res["rows"]
+        keys = [k for k in rows[0] if k not in ("order", "light")]
+        lines = ["| transfer | " + " | ".join(f"order {r['order']}, {r['light']}" for r in rows) + " |",
+                 "|---|" + "---|" * len(rows)]
+        for k in keys:
+            name = f"**{k}** (default)" if k == "K=3 f=1/8" else k
+            lines.append(f"| {name} | " + " | ".join(_pct(r[k]) for r in rows) + " |")
+        out[tag] = "\n".join(lines)
+    b = results.get("bounce")
+    if b:
+        keys = [k for k in b["rows"][0] if k not in ("light", "cycles_seconds")]
+        lines = ["| quantity (relative RMS vs Cycles unless stated) | light A | light B (moved, no re-bake) |",
+                 "|---|---|---|"]
+        for k in keys:
+            vals = [r[k] for r in b["rows"]]
+            cell = [f"{v:.3f}" if "ratio" in k else f"{_pct(v)} %" for v in vals]
+            lines.append(f"| {k} | " + " | ".join(cell) + " |")
+        out["BOUNCE_TABLE"] = "\n".join(lines)
+        out["BOUNCE_NOISE"] = _pct(results["noise"][f"open_box_indirect_{b['truth_samples']}"])
+    sun = results.get("sun")
+    if sun:
+        lines = ["| quantity | value |", "|---|---|"]
+        for k, v in sun.items():
+            if k in ("vertices", "samples", "truth_samples"):
+                continue
+            lines.append(f"| {k} | " + (f"{v:.3f}" if "ratio" in k else f"{_pct(v)} %") + " |")
+        out["SUN_TABLE"] = "\n".join(lines)
+    t = results.get("timing")
+    if t:
+        cols = [("vertices", "vertices", "{}"), ("samples", "rays", "{}"), ("nnz", "F entries", "{:,}"),
+                ("F_MB", "F [MB]", "{:.1f}"), ("build_s", "trace + build F [s]", "{:.1f}"),
+                ("exact_1_bounce_rgb_ms", "exact F, 1 bounce [ms]", "{:.0f}"),
+                ("budget_clusters", "clusters", "{}"), ("budget_MB", "Q [MB]", "{:.1f}"),
+                ("budget_all_bounces_rgb_ms", "clustered, all 8 bounces [ms]", "{:.2f}"),
+                ("clustered_0.2_clusters", "0.2 m clusters", "{}"),
+                ("clustered_0.2_all_bounces_rgb_ms", "0.2 m: all bounces [ms]", "{:.1f}")]
+        lines = ["| " + " | ".join(c[1] for c in cols) + " |", "|" + "---|" * len(cols)]
+        for r in t:
+            lines.append("| " + " | ".join(c[2].format(r[c[0]]) for c in cols) + " |")
+        out["TIMING_TABLE"] = "\n".join(lines)
+        big = next((r for r in t if r["vertices"] > 10000 and "E_d_order6_K3_one_light_ms" in r), None)
+        if big:
+            out["HANDLER_ED"] = f"{big['E_d_order6_K3_one_light_ms']:.1f}"
+            out["HANDLER_SOURCES"] = f"{big.get('handler_sources', 0):,}"
+            out["HANDLER_TOTAL"] = f"{big.get('handler_E_at_4_per_cluster_plus_bounces_rgb_ms', float('nan')):.1f}"
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "sun", "all"])
+    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "sun", "all", "tables"])
     ap.add_argument("--samples", type=int, default=512)
     ap.add_argument("--truth", type=int, default=1024, help="Cycles samples per vertex")
     ap.add_argument("--scenes", default="open_box,shadow")
@@ -425,6 +484,10 @@ def main(argv=None):
     if os.path.exists(OUT):
         with open(OUT, encoding="utf-8") as fh:
             results = json.load(fh)
+    if args.part == "tables":
+        for tag, text in tables(results).items():
+            print(f"<!-- {tag} -->\n{text}\n")
+        return 0
     parts = ["direct", "bounce", "timing", "sun"] if args.part == "all" else [args.part]
     for part in parts:
         t0 = time.perf_counter()
