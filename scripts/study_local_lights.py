@@ -246,6 +246,7 @@ def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
     ids, cell_b = bounce.cluster_for_budget(arrays.positions, arrays.normals, v_count)
     clustered[round(cell_b, 4)] = bounce.ClusteredBounce(F, ids, bounces)
     subsets = {k: bounce.ClusteredBounce(F, ids, bounces, per_cluster=k) for k in (1, 4, 8)}
+    interp = bounce.InterpolatedBounce(subsets[4], arrays.positions, arrays.normals, cell_b)
     log(f"  budget clustering: cell {cell_b:.3f} m, {int(ids.max()) + 1} clusters")
     # today's interreflected transfer, shaded LOCAL at each receiver (the 56 % / 73 %)
     kw = dict(order=order, samples=samples, seed=0)
@@ -287,6 +288,10 @@ def bounce_study(samples, truth_samples, count, fraction, results, bounces=8):
             row[f"indirect budget clusters, E at {k}/cluster ({cb.source_vertices.size} vertices)"] = \
                 report.errors(bc, g_ind)[0]
             row[f"total budget clusters, E at {k}/cluster"] = report.errors(e_d + bc, g_tot)[0]
+        bi = interp.apply(e_d)[:, 0]
+        row["indirect interpolated clusters, E at 4/cluster"] = report.errors(bi, g_ind)[0]
+        row["total interpolated clusters, E at 4/cluster"] = report.errors(e_d + bi, g_tot)[0]
+        row["interpolated vs exact F"] = report.errors(bi, b)[0]
         rows.append(row)
         log(f"[bounce] light {key}: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in row.items()
                                                  if isinstance(v, float) and k != "cycles_seconds"))
@@ -344,6 +349,15 @@ def timing_study(results, bounces=8):
                 return sub.apply_sources(e_src)
 
             row["handler_sources"] = int(src.size)
+            interp = bounce.InterpolatedBounce(sub, arrays.positions, arrays.normals, cell_b)
+            row["interpolated_MB"] = interp.nbytes / 2**20
+
+            def handler_interp():
+                e_src = np.maximum(shells.local_shell_sum(fake_src, arrays.positions[src], arrays.normals[src],
+                                                          light, knots), 0.0)
+                return interp.apply_sources(e_src)
+
+            row["handler_interpolated_rgb_ms"] = 1e3 * best(handler_interp, 15)
             row["handler_E_at_4_per_cluster_plus_bounces_rgb_ms"] = 1e3 * best(handler, 15)
         row["exact_8_bounces_rgb_ms"] = 1e3 * best(lambda: bounce.bounce_light(F, e, bounces), 3)
         for cell in (0.2, 0.4):

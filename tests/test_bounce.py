@@ -87,6 +87,8 @@ def test_furnace_inside_a_closed_box():
         assert np.allclose(bounce.bounce_light(op, e, b), expect, rtol=1e-5)
         clustered = bounce.ClusteredBounce(op, bounce.cluster_ids(p, n, 0.3), bounces=b)
         assert np.allclose(clustered.apply(e), expect, rtol=1e-4)
+        interp = bounce.InterpolatedBounce(clustered, p, n, 0.3)
+        assert np.allclose(interp.apply(e), expect, rtol=1e-4)
 
 
 def test_source_subset_is_exact_for_light_uniform_per_cluster():

@@ -35,7 +35,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["BounceOperator", "ClusteredBounce", "build_operator", "operator_from_hits", "bounce_light",
-           "cluster_ids", "cluster_for_budget"]
+           "cluster_ids", "cluster_for_budget",
+           "InterpolatedBounce"]
 
 
 class BounceOperator:
@@ -144,7 +145,7 @@ def bounce_light(F, direct, bounces: int) -> np.ndarray:
     e = np.asarray(direct, dtype=np.float64)
     if e.ndim == 1:
         e = e[:, None]
-    if isinstance(F, ClusteredBounce):
+    if isinstance(F, (ClusteredBounce, InterpolatedBounce)):
         return F.apply(e)
     total = np.zeros((F.receivers.size, e.shape[1]))
     prev = e
@@ -260,3 +261,69 @@ class ClusteredBounce:
         """``B`` (N, c) from the direct light (V, c) at every vertex."""
         e = np.asarray(direct, dtype=np.float64)
         return self.apply_sources(e[self.source_vertices])
+
+
+class InterpolatedBounce:
+    """:class:`ClusteredBounce` evaluated at cluster level and interpolated to the receivers.
+
+    ``B_c = (R Q) a`` (C, c) with ``R`` the plain average over each cluster's receivers, then per
+    receiver an inverse-square-distance blend of the ``k`` nearest cluster centroids of the same
+    normal class (``w ∝ 1/(|p − c|² + (cell/2)²)``): a (C, C) product and an (N, k) gather per
+    light change, whatever N. Indirect light is smooth; the interpolation adds its error (stated
+    in docs/local_lights.md).
+    """
+
+    def __init__(self, clustered: ClusteredBounce, positions, normals, cell: float, k: int = 4):
+        p = np.asarray(positions, dtype=np.float64)[clustered.receivers]
+        n = np.asarray(normals, dtype=np.float64)[clustered.receivers]
+        cl = clustered.clusters[clustered.receivers]
+        c_count = clustered.c_count
+        count = np.bincount(cl, minlength=c_count).astype(np.float64)
+        inv = 1.0 / np.where(count > 0, count, 1.0)
+        qc = np.zeros((c_count, c_count))
+        np.add.at(qc, cl, clustered.Q.astype(np.float64))
+        self.Qc = (qc * inv[:, None]).astype(np.float32)
+        centre = np.stack([np.bincount(cl, weights=p[:, j], minlength=c_count) for j in range(3)], axis=1)
+        centre *= inv[:, None]
+        axis = np.argmax(np.abs(n), axis=1)
+        cls = axis * 2 + (n[np.arange(n.shape[0]), axis] > 0)
+        ccls = np.full(c_count, -1)
+        ccls[cl] = cls
+        k = int(min(k, c_count))
+        idx = np.empty((p.shape[0], k), dtype=np.int32)
+        wts = np.empty((p.shape[0], k), dtype=np.float32)
+        h2 = (0.5 * float(cell)) ** 2
+        for a in range(0, p.shape[0], 4096):
+            d2 = ((p[a:a + 4096, None, :] - centre[None, :, :]) ** 2).sum(axis=2)
+            d2 = np.where(ccls[None, :] == cls[a:a + 4096, None], d2, np.inf)
+            part = np.argpartition(d2, k - 1, axis=1)[:, :k]
+            dd = np.take_along_axis(d2, part, axis=1)
+            w = np.where(np.isfinite(dd), 1.0 / (dd + h2), 0.0)
+            own = np.argmin(d2, axis=1)
+            w_sum = w.sum(axis=1, keepdims=True)
+            bad = w_sum[:, 0] <= 0
+            part[bad, 0], w[bad, 0], w_sum[bad] = own[bad], 1.0, 1.0
+            idx[a:a + 4096], wts[a:a + 4096] = part, w / w_sum
+        self.idx, self.wts = idx, wts
+        self.inner = clustered
+        self.receivers = clustered.receivers
+        self.source_vertices = clustered.source_vertices
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.Qc.nbytes + self.idx.nbytes + self.wts.nbytes + self.source_vertices.nbytes
+                   + self.inner.src_clusters.nbytes + self.inner.src_alpha.nbytes)
+
+    def apply_sources(self, direct_at_sources) -> np.ndarray:
+        e = np.asarray(direct_at_sources, dtype=np.float64)
+        if e.ndim == 1:
+            e = e[:, None]
+        inner = self.inner
+        a = np.empty((inner.c_count, e.shape[1]), dtype=np.float32)
+        for c in range(e.shape[1]):
+            a[:, c] = np.bincount(inner.src_clusters, weights=inner.src_alpha * e[:, c], minlength=inner.c_count)
+        bc = self.Qc @ a  # (C, c)
+        return np.einsum("nk,nkc->nc", self.wts, bc[self.idx]).astype(np.float64)
+
+    def apply(self, direct) -> np.ndarray:
+        return self.apply_sources(np.asarray(direct, dtype=np.float64)[self.source_vertices])
