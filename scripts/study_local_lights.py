@@ -3,8 +3,10 @@
     python scripts/study_local_lights.py --part direct        # shells × orders, open box + shadow scene
     python scripts/study_local_lights.py --part bounce        # D2I on the open box, order 6
     python scripts/study_local_lights.py --part timing        # D2I apply time and memory (~10k vertices)
+    python scripts/study_local_lights.py --part handler       # one light change at ~10k vertices, isolated
     python scripts/study_local_lights.py --part sun           # D2I vs interreflected transfer, Sun-lit box
     python scripts/study_local_lights.py --part all
+    python scripts/study_local_lights.py --part tables        # fill docs/local_lights.md's tables
 
 Results are printed and merged into ``docs/local_lights_results.json``; docs/local_lights.md
 quotes them. Errors are report.py's: relative RMS ``‖p − g‖/‖g‖`` over the receivers' vertices,
@@ -18,6 +20,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import time
 
@@ -372,6 +375,43 @@ def timing_study(results, bounces=8):
     results["timing"] = rows
 
 
+def handler_study(results, bounces=8, repeats=41):
+    """One light change at ~10k vertices, timed in isolation: the direct light at the interpolated
+    operator's source vertices (K = 3 shells, order 6, one light) and every bounce."""
+    spec = scenes.open_box_scene(floor_cuts=64, wall_cuts=(64, 32))
+    arrays = report.Arrays(spec)
+    v = arrays.positions.shape[0]
+    recs = shells.trace_hits(arrays.positions, arrays.normals, arrays.triangles, 128, seed=0, order=6)
+    F = bounce.operator_from_hits(recs, np.arange(v), 128, arrays.triangles, arrays.albedo[:, 0], v)
+    ids, cell = bounce.cluster_for_budget(arrays.positions, arrays.normals, v)
+    dense = bounce.ClusteredBounce(F, ids, bounces, per_cluster=4)
+    interp = bounce.InterpolatedBounce(dense, arrays.positions, arrays.normals, cell)
+    src = dense.source_vertices
+    diag = diag_of(arrays)
+    knots = shells.shell_knots(shells.shell_radii(diag, shells.DEFAULT_SHELLS), diag)
+    t_src = np.random.default_rng(1).normal(size=(src.size, shells.DEFAULT_SHELLS, 36))
+    light = report.SceneLight(spec).sphere
+    p_src, n_src = arrays.positions[src], arrays.normals[src]
+    e_src = np.random.default_rng(2).uniform(size=(src.size, 3))
+
+    def med(fn):
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return 1e3 * float(np.median(ts))
+
+    row = {"vertices": v, "sources": int(src.size), "clusters": int(dense.c_count),
+           "direct_at_sources_ms": med(lambda: shells.local_shell_sum(t_src, p_src, n_src, light, knots)),
+           "interpolated_apply_ms": med(lambda: interp.apply_sources(e_src)),
+           "dense_apply_ms": med(lambda: dense.apply_sources(e_src)),
+           "load_average": os.getloadavg()[0]}
+    row["light_change_interpolated_ms"] = row["direct_at_sources_ms"] + row["interpolated_apply_ms"]
+    log("[handler] " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+    results["handler"] = row
+
+
 def sun_study(results, samples=1024, truth_samples=512, bounces=8):
     from mathutils import Vector
 
@@ -422,6 +462,9 @@ def sun_study(results, samples=1024, truth_samples=512, bounces=8):
     cb = bounce.ClusteredBounce(F, ids, bounces)
     row[f"D2I budget clustering ({cell_b:.3f} m, {cb.c_count} clusters) indirect"] = report.errors(
         cb.apply(e_d)[:, 0], g_ind)[0]
+    sub = bounce.ClusteredBounce(F, ids, bounces, per_cluster=4)
+    interp = bounce.InterpolatedBounce(sub, p, n, cell_b)
+    row["D2I interpolated, E at 4/cluster, indirect"] = report.errors(interp.apply(e_d)[:, 0], g_ind)[0]
     log("[sun] " + ", ".join(f"{k} {v:.4g}" for k, v in row.items()))
     results["sun"] = row
 
@@ -472,22 +515,34 @@ def tables(results) -> dict:
                 ("budget_clusters", "clusters", "{}"), ("budget_MB", "Q [MB]", "{:.1f}"),
                 ("budget_all_bounces_rgb_ms", "clustered, all 8 bounces [ms]", "{:.2f}"),
                 ("clustered_0.2_clusters", "0.2 m clusters", "{}"),
-                ("clustered_0.2_all_bounces_rgb_ms", "0.2 m: all bounces [ms]", "{:.1f}")]
+                ("clustered_0.2_all_bounces_rgb_ms", "0.2 m: all bounces [ms]", "{:.1f}"),
+                ("E_d_order6_K3_one_light_ms", "E_d all vertices, 1 light, o6 K3 [ms]", "{:.1f}"),
+                ("handler_E_at_4_per_cluster_plus_bounces_rgb_ms", "light change, clustered [ms]", "{:.1f}"),
+                ("interpolated_MB", "interpolated [MB]", "{:.2f}"),
+                ("handler_interpolated_rgb_ms", "light change, interpolated [ms]", "{:.1f}")]
         lines = ["| " + " | ".join(c[1] for c in cols) + " |", "|" + "---|" * len(cols)]
         for r in t:
-            lines.append("| " + " | ".join(c[2].format(r[c[0]]) for c in cols) + " |")
+            lines.append("| " + " | ".join(c[2].format(r[c[0]]) if c[0] in r else "–" for c in cols) + " |")
         out["TIMING_TABLE"] = "\n".join(lines)
         big = next((r for r in t if r["vertices"] > 10000 and "E_d_order6_K3_one_light_ms" in r), None)
         if big:
             out["HANDLER_ED"] = f"{big['E_d_order6_K3_one_light_ms']:.1f}"
             out["HANDLER_SOURCES"] = f"{big.get('handler_sources', 0):,}"
             out["HANDLER_TOTAL"] = f"{big.get('handler_E_at_4_per_cluster_plus_bounces_rgb_ms', float('nan')):.1f}"
+            out["HANDLER_INTERP"] = f"{big.get('handler_interpolated_rgb_ms', float('nan')):.1f}"
+    h = results.get("handler")
+    if h:
+        out["ISO_DIRECT"] = f"{h['direct_at_sources_ms']:.2f}"
+        out["ISO_INTERP"] = f"{h['interpolated_apply_ms']:.2f}"
+        out["ISO_TOTAL"] = f"{h['light_change_interpolated_ms']:.1f}"
+        out["ISO_DENSE"] = f"{h['dense_apply_ms']:.1f}"
+        out["ISO_LOAD"] = f"{h['load_average']:.1f}"
     return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "sun", "all", "tables"])
+    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "handler", "sun", "all", "tables"])
     ap.add_argument("--samples", type=int, default=512)
     ap.add_argument("--truth", type=int, default=1024, help="Cycles samples per vertex")
     ap.add_argument("--scenes", default="open_box,shadow")
@@ -498,11 +553,21 @@ def main(argv=None):
     if os.path.exists(OUT):
         with open(OUT, encoding="utf-8") as fh:
             results = json.load(fh)
-    if args.part == "tables":
+    if args.part == "tables":  # print them and fill docs/local_lights.md between its markers
+        doc_path = os.path.join(ROOT, "docs", "local_lights.md")
+        with open(doc_path, encoding="utf-8") as fh:
+            doc = fh.read()
         for tag, text in tables(results).items():
-            print(f"<!-- {tag} -->\n{text}\n")
+            print(f"{tag}:\n{text}\n")
+            block = "\n" in text
+            pattern = re.compile(rf"<!-- BEGIN {tag} -->.*?<!-- END {tag} -->", re.S)
+            fill = f"<!-- BEGIN {tag} -->\n{text}\n<!-- END {tag} -->" if block else \
+                f"<!-- BEGIN {tag} -->{text}<!-- END {tag} -->"
+            doc = pattern.sub(lambda _m, f=fill: f, doc)
+        with open(doc_path, "w", encoding="utf-8") as fh:
+            fh.write(doc)
         return 0
-    parts = ["direct", "bounce", "timing", "sun"] if args.part == "all" else [args.part]
+    parts = ["direct", "bounce", "timing", "handler", "sun"] if args.part == "all" else [args.part]
     for part in parts:
         t0 = time.perf_counter()
         if part == "direct":
@@ -512,6 +577,8 @@ def main(argv=None):
             bounce_study(args.samples, args.truth, args.shells, args.inner, results)
         elif part == "timing":
             timing_study(results)
+        elif part == "handler":
+            handler_study(results)
         else:
             sun_study(results)
         results.setdefault("commands", {})[part] = "python scripts/study_local_lights.py " + " ".join(
