@@ -100,3 +100,37 @@ def test_source_subset_is_exact_for_light_uniform_per_cluster():
     assert sub.source_vertices.size <= 12
     e = rng.uniform(size=6)[ids][:, None]  # constant within each cluster
     assert np.allclose(sub.apply_sources(e[sub.source_vertices]), full.apply(e), rtol=1e-5)
+
+
+def open_box(cuts=6):
+    """Floor and four walls of a unit box, normals inwards, open at the top."""
+    p, n, t = closed_box(cuts)
+    # closed_box's sixth part is the top (z = +0.5, normal −z): drop it
+    per = (cuts + 1) ** 2
+    keep_v = np.ones(p.shape[0], dtype=bool)
+    top = [i for i in range(6) if np.allclose(n[i * per], [0, 0, -1])][0]
+    keep_v[top * per:(top + 1) * per] = False
+    keep_t = keep_v[t].all(axis=1)
+    new = np.cumsum(keep_v) - 1
+    return p[keep_v], n[keep_v], new[t[keep_t]]
+
+
+def test_d2i_equals_interreflected_transfer_for_a_distant_light():
+    """Same seed, same rays: for one distant light, F-bounces of T·L are (T_inter − T_shadowed)·L
+    (the bake's bounce is the same linear operator on transfer vectors), up to F's float32."""
+    from prt_addon.core import sh
+    from prt_addon.core.transfer import bake_transfer
+
+    p, n, t = open_box()
+    order, samples, seed, bounces = 4, 64, 7, 3
+    albedo = np.full(t.shape[0], 0.6)
+    kw = dict(order=order, samples=samples, seed=seed)
+    shadowed = bake_transfer(p, n, t, **kw).transfer
+    inter = bake_transfer(p, n, t, kind="INTERREFLECTED", bounces=bounces, albedo=albedo,
+                          min_bounce_fraction=0.0, **kw).transfer
+    light = sh.sphere_light_coeffs(np.array([0.3, -0.2, 0.9]), 0.3, order, radiance=5.0)
+    recs = shells.trace_hits(p, n, t, samples, seed=seed, order=order)
+    op = bounce.operator_from_hits(recs, np.arange(p.shape[0]), samples, t, albedo, p.shape[0])
+    b = bounce.bounce_light(op, shadowed @ light, bounces)[:, 0]
+    expect = (inter - shadowed) @ light
+    assert np.max(np.abs(b - expect)) < 1e-5 * np.max(np.abs(expect))
