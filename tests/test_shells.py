@@ -224,3 +224,13 @@ def test_local_shell_sum_equals_blended_transfer_shading():
     from prt_addon.core import shading
     expect = shading.local_sum(t_eff, pts, [light])
     assert np.allclose(shells.local_shell_sum(tr, pts, nrm, light, knots), expect, rtol=1e-10, atol=1e-12)
+
+
+def test_weights_accept_the_radii_directly():
+    r = shells.shell_radii(6.0, 4)
+    s = np.geomspace(1e-3, 1e3, 50)
+    expect = shells.shell_weights(s, shells.shell_knots(r, 6.0))
+    assert np.allclose(shells.shell_weights(s, r), expect, atol=1e-12)
+    assert np.array_equal(shells.shell_weights(s, r, scene_diagonal=6.0), expect)
+    with pytest.raises(ValueError):
+        shells.shell_weights(s, shells.shell_radii(6.0, 2))

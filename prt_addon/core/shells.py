@@ -98,11 +98,14 @@ def shell_knots(radii, scene_diagonal: float) -> np.ndarray:
     return knots
 
 
-def shell_weights(s, knots, zero_shell: bool = True, dtype=np.float64) -> np.ndarray:
+def shell_weights(s, knots, zero_shell: bool = True, dtype=np.float64, scene_diagonal=None) -> np.ndarray:
     """Weights (..., K+1) of the shells at occluder distance ``s`` (any shape; ``s = d − r``).
 
     ``knots`` (K,) from :func:`shell_knots` (finite, increasing; the last is the ∞ shell's knot,
-    the scene diagonal). Column 0 is the implicit shell at 0 (the unshadowed transfer), columns
+    the scene diagonal). The radii themselves (ending with ``inf``) are accepted too: the ∞
+    shell's knot is then ``scene_diagonal``, or, without it, the next log step after the last
+    finite radius (``R_{K−1}²/R_{K−2}``, which is ``D`` for :func:`shell_radii`; needs two finite
+    radii). Column 0 is the implicit shell at 0 (the unshadowed transfer), columns
     1..K the stored shells. Piecewise linear, a partition of unity:
 
     * ``0 ≤ s ≤ R_1``: linear in ``s`` from the unshadowed transfer to ``T_1``
@@ -124,6 +127,12 @@ def shell_weights(s, knots, zero_shell: bool = True, dtype=np.float64) -> np.nda
     """
     x = np.clip(np.asarray(s, dtype=dtype), dtype(-S_CEIL), dtype(S_CEIL))
     knots = np.asarray(knots, dtype=np.float64).reshape(-1)
+    if knots.size and np.isinf(knots[-1]):
+        if scene_diagonal is None:
+            if knots.size < 3:
+                raise ValueError("radii with fewer than two finite values need scene_diagonal for the ∞ shell's knot")
+            scene_diagonal = knots[-2] * knots[-2] / knots[-3]
+        knots = shell_knots(knots, scene_diagonal)
     k_count = knots.size
     one, zero = dtype(1.0), dtype(0.0)
 
