@@ -5,6 +5,7 @@
     python scripts/study_local_lights.py --part timing        # D2I apply time and memory (~10k vertices)
     python scripts/study_local_lights.py --part handler       # one light change at ~10k vertices, isolated
     python scripts/study_local_lights.py --part sun           # D2I vs interreflected transfer, Sun-lit box
+    python scripts/study_local_lights.py --part mixed         # finite shells at a lower order than the ∞ shell
     python scripts/study_local_lights.py --part all
     python scripts/study_local_lights.py --part tables        # fill docs/local_lights.md's tables
 
@@ -375,6 +376,48 @@ def timing_study(results, bounces=8):
     results["timing"] = rows
 
 
+def mixed_study(samples, truth_samples, results):
+    """Finite shells stored as differences from the ∞ shell at a lower order ``n'``:
+    ``T_eff = T_∞ + w_0 (u − T_∞) + Σ_k w_k trunc_{n'}(T_k − T_∞)`` (the zero shell at full order,
+    it is analytic). Storage ``n² + (K−1)·n'²``."""
+    out = {}
+    for scene_name in ("open_box", "shadow"):
+        spec = scenes.open_box_scene() if scene_name == "open_box" else scenes.shadow_scene(floor_cuts=40)
+        positions = BOX_LIGHTS if scene_name == "open_box" else SHADOW_LIGHTS
+        arrays = report.Arrays(spec)
+        recv = arrays.receivers
+        pts, nrm = arrays.positions[recv], arrays.normals[recv]
+        diag = diag_of(arrays)
+        radii = shells.shell_radii(diag, shells.DEFAULT_SHELLS)
+        knots = shells.shell_knots(radii, diag)
+        tr = shells.shell_transfer_reference(arrays.positions, arrays.normals, arrays.triangles, 8, samples, radii,
+                                             seed=0, receivers=recv)
+        u8 = sh.clamped_cosine_coeffs(nrm, 8)
+        base = report.SceneLight(spec).sphere
+        rows = []
+        for key, loc in positions.items():
+            move_light(spec, loc)
+            g, _ = truth(spec, truth_samples)
+            light = lights.SphereLight(np.array(loc), base.radius, base.power, base.color)
+            w = shells.shell_weights(shells.light_shell_distance(light.position, light.radius, pts), knots)
+            for n_full, n_low in ((4, 4), (4, 3), (5, 5), (5, 3), (5, 2), (6, 6), (6, 4), (6, 3), (6, 2),
+                                  (8, 8), (8, 4), (8, 3)):
+                n2, m2 = n_full * n_full, n_low * n_low
+                t_inf = tr[:, -1, :n2]
+                t_eff = t_inf + w[:, :1] * (u8[:, :n2] - t_inf)
+                for k in range(len(radii) - 1):
+                    delta = tr[:, k, :n2] - t_inf
+                    delta[:, m2:] = 0.0
+                    t_eff = t_eff + w[:, k + 1 : k + 2] * delta
+                attrs = -(-n2 // 4) + (len(radii) - 1) * -(-m2 // 4)
+                rows.append({"light": key, "order": n_full, "shell_order": n_low, "attributes": attrs,
+                             "rms": report.errors(shade_white(t_eff, pts, light), g)[0]})
+        out[scene_name] = rows
+        log(f"[mixed] {scene_name}: " + ", ".join(f"{r['light']} o{r['order']}/{r['shell_order']} "
+                                                  f"({r['attributes']} attrs) {100 * r['rms']:.1f} %" for r in rows))
+    results["mixed"] = out
+
+
 def handler_study(results, bounces=8, repeats=41):
     """One light change at ~10k vertices, timed in isolation: the direct light at the interpolated
     operator's source vertices (K = 3 shells, order 6, one light) and every bounce."""
@@ -530,6 +573,21 @@ def tables(results) -> dict:
             out["HANDLER_SOURCES"] = f"{big.get('handler_sources', 0):,}"
             out["HANDLER_TOTAL"] = f"{big.get('handler_E_at_4_per_cluster_plus_bounces_rgb_ms', float('nan')):.1f}"
             out["HANDLER_INTERP"] = f"{big.get('handler_interpolated_rgb_ms', float('nan')):.1f}"
+    mixed = results.get("mixed")
+    if mixed and "open_box" in mixed:
+        combos = sorted({(r["order"], r["shell_order"], r["attributes"]) for r in mixed["open_box"]},
+                        key=lambda c: (c[0], -c[1]))
+        lines = ["| ∞ shell order | finite shells' order | attributes (K = 3) | open box A | open box B | shadow A | shadow B |",
+                 "|---|---|---|---|---|---|---|"]
+        for o, m, a in combos:
+            cells = []
+            for sc in ("open_box", "shadow"):
+                for lt in ("A", "B"):
+                    r = next((x for x in mixed.get(sc, []) if x["order"] == o and x["shell_order"] == m
+                              and x["light"] == lt), None)
+                    cells.append(f"{_pct(r['rms'])} %" if r else "–")
+            lines.append(f"| {o} | {m} | {a} | " + " | ".join(cells) + " |")
+        out["MIXED_TABLE"] = "\n".join(lines)
     h = results.get("handler")
     if h:
         out["ISO_DIRECT"] = f"{h['direct_at_sources_ms']:.2f}"
@@ -542,7 +600,7 @@ def tables(results) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "handler", "sun", "all", "tables"])
+    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "handler", "sun", "mixed", "all", "tables"])
     ap.add_argument("--samples", type=int, default=512)
     ap.add_argument("--truth", type=int, default=1024, help="Cycles samples per vertex")
     ap.add_argument("--scenes", default="open_box,shadow")
@@ -567,7 +625,7 @@ def main(argv=None):
         with open(doc_path, "w", encoding="utf-8") as fh:
             fh.write(doc)
         return 0
-    parts = ["direct", "bounce", "timing", "handler", "sun"] if args.part == "all" else [args.part]
+    parts = ["direct", "bounce", "timing", "handler", "sun", "mixed"] if args.part == "all" else [args.part]
     for part in parts:
         t0 = time.perf_counter()
         if part == "direct":
@@ -579,6 +637,8 @@ def main(argv=None):
             timing_study(results)
         elif part == "handler":
             handler_study(results)
+        elif part == "mixed":
+            mixed_study(args.samples, args.truth, results)
         else:
             sun_study(results)
         results.setdefault("commands", {})[part] = "python scripts/study_local_lights.py " + " ".join(
