@@ -201,9 +201,9 @@ class ClusteredBounce:
         c_count = int(clusters.max()) + 1
         self.clusters = clusters
         n = F.receivers.size
-        grey = F.data if F.data.ndim == 1 else F.data.mean(axis=1)
         if F.data.ndim == 2:
             raise NotImplementedError("ClusteredBounce handles grey albedo; use one operator per channel")
+        grey = F.data
         rows = np.repeat(np.arange(n), np.diff(F.indptr))
         g = np.zeros((n, c_count))
         np.add.at(g, (rows, clusters[F.indices]), grey)
@@ -237,7 +237,6 @@ class ClusteredBounce:
             term = term @ h
             series += term
         self.Q = (g @ series).astype(np.float32)
-        self.G = g.astype(np.float32)
         self.c_count = c_count
         self.bounces = int(bounces)
         self.receivers = F.receivers
