@@ -6,6 +6,7 @@
     python scripts/study_local_lights.py --part handler       # one light change at ~10k vertices, isolated
     python scripts/study_local_lights.py --part sun           # D2I vs interreflected transfer, Sun-lit box
     python scripts/study_local_lights.py --part mixed         # finite shells at a lower order than the ∞ shell
+    python scripts/study_local_lights.py --part rays          # intersect vs occluded: same hits? throughput
     python scripts/study_local_lights.py --part all
     python scripts/study_local_lights.py --part tables        # fill docs/local_lights.md's tables
 
@@ -418,6 +419,44 @@ def mixed_study(samples, truth_samples, results):
     results["mixed"] = out
 
 
+def rays_study(results, samples=256):
+    """``intersect`` vs ``occluded`` on the bake's rays of the ~10k-vertex box: same blocked set?
+    and raw throughput of each (two alternating runs each)."""
+    from prt_addon.core import sampling
+    from prt_addon.core.rays import EmbreeBackend
+
+    spec = scenes.open_box_scene(floor_cuts=64, wall_cuts=(64, 32))
+    arrays = report.Arrays(spec)
+    p = arrays.positions - arrays.positions.mean(axis=0)
+    n = arrays.normals
+    rb = EmbreeBackend(p, indices=arrays.triangles)
+    try:
+        ids = np.arange(p.shape[0])
+        dirset = sampling.DirectionSet(samples)
+        q, k = sampling.receiver_shifts(0, ids)
+        dirs, _ = dirset.planar(n, q, k)
+        dirs = np.ascontiguousarray(dirs.T)
+        org = np.repeat((p + 1e-5 * diag_of(arrays) * n).astype(np.float32), samples, axis=0)
+        rb.occluded(org[:1024], dirs[:1024])
+        row = {"rays": int(org.shape[0]), "load_average": os.getloadavg()[0]}
+        rates = {"occluded": [], "intersect": []}
+        blocked = hit = None
+        for _ in range(2):
+            t0 = time.perf_counter()
+            blocked = rb.occluded(org, dirs)
+            rates["occluded"].append(org.shape[0] / (time.perf_counter() - t0) / 1e6)
+            t0 = time.perf_counter()
+            hit = rb.intersect(org, dirs)[0] >= 0
+            rates["intersect"].append(org.shape[0] / (time.perf_counter() - t0) / 1e6)
+        row["occluded_Mrays_s"] = rates["occluded"]
+        row["intersect_Mrays_s"] = rates["intersect"]
+        row["blocked_differ"] = int(np.count_nonzero(blocked != hit))
+    finally:
+        rb.close()
+    log(f"[rays] {row}")
+    results["rays"] = row
+
+
 def handler_study(results, bounces=8, repeats=41):
     """One light change at ~10k vertices, timed in isolation: the direct light at the interpolated
     operator's source vertices (K = 3 shells, order 6, one light) and every bounce."""
@@ -600,7 +639,7 @@ def tables(results) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "handler", "sun", "mixed", "all", "tables"])
+    ap.add_argument("--part", default="all", choices=["direct", "bounce", "timing", "handler", "sun", "mixed", "rays", "all", "tables"])
     ap.add_argument("--samples", type=int, default=512)
     ap.add_argument("--truth", type=int, default=1024, help="Cycles samples per vertex")
     ap.add_argument("--scenes", default="open_box,shadow")
@@ -625,7 +664,7 @@ def main(argv=None):
         with open(doc_path, "w", encoding="utf-8") as fh:
             fh.write(doc)
         return 0
-    parts = ["direct", "bounce", "timing", "handler", "sun", "mixed"] if args.part == "all" else [args.part]
+    parts = ["direct", "bounce", "timing", "handler", "sun", "mixed", "rays"] if args.part == "all" else [args.part]
     for part in parts:
         t0 = time.perf_counter()
         if part == "direct":
@@ -637,6 +676,8 @@ def main(argv=None):
             timing_study(results)
         elif part == "handler":
             handler_study(results)
+        elif part == "rays":
+            rays_study(results)
         elif part == "mixed":
             mixed_study(args.samples, args.truth, results)
         else:
