@@ -234,3 +234,100 @@ def test_weights_accept_the_radii_directly():
     assert np.array_equal(shells.shell_weights(s, r, scene_diagonal=6.0), expect)
     with pytest.raises(ValueError):
         shells.shell_weights(s, shells.shell_radii(6.0, 2))
+
+
+# --------------------------------------------------------------------------- Blender math nodes
+
+
+def _weight_nodes(nt, s_socket, knots):
+    """The node-friendly weights of ``shell_weights`` from Math nodes only → K+1 sockets."""
+
+    def math(op, a, b, clamp=False):
+        node = nt.nodes.new("ShaderNodeMath")
+        node.operation = op
+        node.use_clamp = clamp
+        for i, v in enumerate((a, b)):
+            if isinstance(v, (int, float)):
+                node.inputs[i].default_value = float(v)
+            else:
+                nt.links.new(v, node.inputs[i])
+        return node.outputs[0]
+
+    x = math("MINIMUM", math("MAXIMUM", s_socket, -shells.S_CEIL), shells.S_CEIL)
+    ell = math("LOGARITHM", math("MAXIMUM", x, shells.S_FLOOR), float(np.e))
+    lk = np.log(knots)
+    inv_r1 = 1.0 / knots[0]
+    out = [math("ADD", math("MULTIPLY", x, -inv_r1), 1.0, clamp=True)]
+    rise = math("MULTIPLY", x, inv_r1, clamp=True)
+    for k in range(len(knots)):
+        if k > 0:
+            rise = math("MULTIPLY", math("SUBTRACT", ell, float(lk[k - 1])), 1.0 / (lk[k] - lk[k - 1]), clamp=True)
+        if k + 1 < len(knots):
+            fall = math("MULTIPLY", math("SUBTRACT", float(lk[k + 1]), ell), 1.0 / (lk[k + 1] - lk[k]), clamp=True)
+            out.append(math("MINIMUM", rise, fall))
+        else:
+            out.append(rise)
+    return out
+
+
+@pytest.mark.slow
+def test_weights_from_blender_math_nodes_match_float32(empty_scene):
+    """Cycles EMIT bake of a material computing the weights with Math nodes == float32 numpy."""
+    import bpy
+
+    scene = empty_scene
+    knots = shells.shell_knots(shells.shell_radii(6.0, 3), 6.0)
+    s = np.concatenate([[-3e38, -1e30, -2.0, -1e-30, 0.0, 1e-38, 1e-30, 1e-7, 1e-3], knots,
+                        knots * (1 + 1e-5), knots * (1 - 1e-5), np.geomspace(1e-3, 1e3, 40), [1e30, 3e38]])
+    # one separate triangle per value (all three corners equal), so the inset bake sample sees s exactly
+    verts, faces = [], []
+    for i in range(s.size):
+        x = 3.0 * i
+        verts += [(x, 0, 0), (x + 1, 0, 0), (x, 1, 0)]
+        faces.append((3 * i, 3 * i + 1, 3 * i + 2))
+    me = bpy.data.meshes.new("weights")
+    me.from_pydata(verts, [], faces)
+    attr = me.attributes.new("s", "FLOAT", "POINT")
+    attr.data.foreach_set("value", np.repeat(s, 3).astype(np.float32))
+    ob = bpy.data.objects.new("weights", me)
+    scene.collection.objects.link(ob)
+    mat = bpy.data.materials.new("weights")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    em = nt.nodes.new("ShaderNodeEmission")
+    comb = nt.nodes.new("ShaderNodeCombineXYZ")
+    node = nt.nodes.new("ShaderNodeAttribute")
+    node.attribute_name = "s"
+    w = _weight_nodes(nt, node.outputs["Fac"], knots)
+    nt.links.new(comb.outputs[0], em.inputs["Color"])
+    nt.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    me.materials.append(mat)
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 1
+    scene.cycles.device = "CPU"
+    scene.render.bake.target = "VERTEX_COLORS"
+    bpy.context.view_layer.update()
+    baked = []
+    for group in (w[0:3], w[3:]):
+        for i, sock in enumerate(group):
+            nt.links.new(sock, comb.inputs[i])
+        for i in range(len(group), 3):
+            for link in list(comb.inputs[i].links):
+                nt.links.remove(link)
+            comb.inputs[i].default_value = 0.0
+        col = me.attributes.get("_bake") or me.attributes.new("_bake", "FLOAT_COLOR", "POINT")
+        me.attributes.active_color = col
+        ob.select_set(True)
+        bpy.context.view_layer.objects.active = ob
+        bpy.ops.object.bake(type="EMIT")
+        vals = np.empty(len(me.vertices) * 4, dtype=np.float32)
+        col.data.foreach_get("color", vals)
+        baked.append(vals.reshape(-1, 4)[::3, : len(group)])
+    nodes = np.concatenate(baked, axis=1)
+    ref = shells.shell_weights(s.astype(np.float32), knots, dtype=np.float32)
+    assert np.all(np.isfinite(nodes))
+    print("node weights vs float32 numpy: max abs diff", float(np.max(np.abs(nodes - ref))), "max", float(nodes.max()))
+    assert np.max(np.abs(nodes - ref)) < 2e-5
