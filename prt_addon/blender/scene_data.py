@@ -76,14 +76,37 @@ def _get(collection, name, width, dtype):
     return out.reshape(-1, width) if width > 1 else out
 
 
+def _attribute(mesh, name, count, width, dtype, prop):
+    """The values of the attribute ``name`` as ``(count, width)`` (or ``(count,)``), or None when
+    the mesh has no such attribute of that size. Attribute data is read with one memory copy;
+    the same values through ``MeshVertex``/``MeshLoop`` RNA cost 30–250 ms per million elements."""
+    attribute = mesh.attributes.get(name)
+    if attribute is None or len(attribute.data) != count:
+        return None
+    out = np.empty(count * width, dtype=dtype)
+    attribute.data.foreach_get(prop, out)
+    return out.reshape(-1, width) if width > 1 else out
+
+
 def mesh_positions(mesh) -> np.ndarray:
     """(V, 3) float32 local vertex positions."""
-    return _get(mesh.vertices, "co", 3, np.float32)
+    out = _attribute(mesh, "position", len(mesh.vertices), 3, np.float32, "vector")
+    return out if out is not None else _get(mesh.vertices, "co", 3, np.float32)
 
 
 def corner_verts(mesh) -> np.ndarray:
     """(L,) int32 vertex index of each face corner."""
-    return _get(mesh.loops, "vertex_index", 1, np.int32)
+    out = _attribute(mesh, ".corner_vert", len(mesh.loops), 1, np.int32, "value")
+    return out if out is not None else _get(mesh.loops, "vertex_index", 1, np.int32)
+
+
+def triangle_materials(mesh) -> np.ndarray:
+    """(T,) int32 material index of each loop triangle (its face's)."""
+    faces = _get(mesh.loop_triangle_polygons, "value", 1, np.int32)
+    material = _attribute(mesh, "material_index", len(mesh.polygons), 1, np.int32, "value")
+    if material is None:  # no attribute: every face uses slot 0
+        return np.zeros(len(faces), dtype=np.int32)
+    return material[faces]
 
 
 def storage_domain(mesh) -> str:
@@ -104,12 +127,23 @@ class MeshRows:
     domain: str
 
 
-def mesh_rows(mesh) -> MeshRows:
-    """Rows of ``mesh``: vertices (POINT) or distinct (vertex, corner normal) pairs (CORNER)."""
-    co = mesh_positions(mesh).astype(np.float64)
-    verts = corner_verts(mesh).astype(np.int64)
+def _first_corners(verts: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(V,) the lowest corner index of each vertex (``len(verts)`` for a vertex without corners)."""
+    first = np.full(vertex_count, len(verts), dtype=np.int64)
+    np.minimum.at(first, verts, np.arange(len(verts), dtype=np.int64))
+    return first
+
+
+def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
+    """Rows of ``mesh``: vertices (POINT) or distinct (vertex, corner normal) pairs (CORNER).
+
+    ``co`` and ``verts``: :func:`mesh_positions` and :func:`corner_verts` of ``mesh`` when the
+    caller has read them already.
+    """
+    co = (mesh_positions(mesh) if co is None else co).astype(np.float64)
+    verts = (corner_verts(mesh) if verts is None else verts).astype(np.int64)
     tri_loops = _get(mesh.loop_triangles, "loops", 3, np.int32).astype(np.int64)
-    material = _get(mesh.loop_triangles, "material_index", 1, np.int32).astype(np.int64)
+    material = triangle_materials(mesh).astype(np.int64)
     domain = storage_domain(mesh)
     if domain == "POINT":
         normals = _get(mesh.vertex_normals, "vector", 3, np.float32).astype(np.float64)
@@ -119,20 +153,26 @@ def mesh_rows(mesh) -> MeshRows:
         return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
                         np.arange(len(co), dtype=np.int64), domain)
     corner_normals = _get(mesh.corner_normals, "vector", 3, np.float32)
-    keys = np.empty((len(verts), 4), dtype=np.int32)
-    keys[:, 0] = verts
-    keys[:, 1:] = np.rint(corner_normals * NORMAL_QUANTUM_INV)  # equal to ~1.5e-5: one row
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    del keys
-    first_verts = verts[first]
-    if len(first) == len(np.unique(first_verts)):
-        # The normals do not actually split (e.g. a flat-shaded plane): store per vertex.
+    keys = np.empty((len(verts), 3), dtype=np.int32)
+    keys[:] = np.rint(corner_normals * NORMAL_QUANTUM_INV)  # equal to ~1.5e-5: one row
+    first = _first_corners(verts, len(co))
+    used = first < len(verts)
+    if np.array_equal(keys, keys[first[verts]]):
+        # Every corner of a vertex has its first corner's normal: the normals do not actually
+        # split (e.g. a flat-shaded plane), so the mesh is stored per vertex, with the normal
+        # of each vertex's first corner (what the distinct-pairs path below would pick).
         normals = np.zeros_like(co)
-        normals[first_verts] = corner_normals[first]
+        normals[used] = corner_normals[first[used]]
         return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
                         np.arange(len(co), dtype=np.int64), "POINT")
+    pairs = np.empty((len(verts), 4), dtype=np.int32)
+    pairs[:, 0] = verts
+    pairs[:, 1:] = keys
+    del keys
+    _, first, inverse = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
+    del pairs
     inverse = inverse.reshape(-1).astype(np.int64)
-    return MeshRows(co[first_verts], corner_normals[first].astype(np.float64),
+    return MeshRows(co[verts[first]], corner_normals[first].astype(np.float64),
                     inverse[tri_loops].reshape(-1, 3), material, inverse, domain)
 
 
@@ -170,9 +210,21 @@ def matrix_hash(matrix) -> str:
     return _digest(np.asarray(matrix, dtype=np.float32).reshape(4, 4))
 
 
-def mesh_hash(mesh) -> str:
-    """Hash of a mesh's positions, corner→vertex map and normals domain (cheap: no normals)."""
-    return _digest(mesh_positions(mesh), corner_verts(mesh), mesh.normals_domain.encode())
+def mesh_hash(mesh, co=None, verts=None) -> str:
+    """Hash of a mesh's positions, corner→vertex map and normals domain (cheap: no normals).
+
+    ``co`` and ``verts``: :func:`mesh_positions` and :func:`corner_verts` of ``mesh`` when the
+    caller has read them already.
+    """
+    co = mesh_positions(mesh) if co is None else co
+    verts = corner_verts(mesh) if verts is None else verts
+    return _digest(co, verts, mesh.normals_domain.encode())
+
+
+def rows_and_hash(mesh) -> tuple[MeshRows, str]:
+    """``(mesh_rows(mesh), mesh_hash(mesh))``, reading the positions and corners once."""
+    co, verts = mesh_positions(mesh), corner_verts(mesh)
+    return mesh_rows(mesh, co, verts), mesh_hash(mesh, co, verts)
 
 
 def same_placement(matrix, other) -> bool:
@@ -487,7 +539,7 @@ def extract(depsgraph, objects) -> SceneArrays:
             if key is not None and key in rows_cache:
                 rows, digest = rows_cache[key]
             else:
-                rows, digest = mesh_rows(mesh), mesh_hash(mesh)
+                rows, digest = rows_and_hash(mesh)
                 if key is not None:
                     rows_cache[key] = (rows, digest)
             start = add_rows(rows, matrix, name, slot_table(ob), True)
@@ -500,10 +552,10 @@ def extract(depsgraph, objects) -> SceneArrays:
         if key in found:
             continue
         with _evaluated_mesh(obj.evaluated_get(depsgraph)) as mesh:
-            rows = mesh_rows(mesh)
+            rows, digest = rows_and_hash(mesh)
             matrix = np.array(obj.matrix_world, dtype=np.float64)
             start = add_rows(rows, matrix, obj.name, np.full((1, 3), DEFAULT_ALBEDO), False)
-            found[key] = (start, rows, matrix, mesh_hash(mesh), False)
+            found[key] = (start, rows, matrix, digest, False)
         notes.append(f"Object '{obj.name}' is hidden or casts no shadow: it is baked as a receiver only.")
 
     pieces, receivers = [], []
