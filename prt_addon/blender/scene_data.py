@@ -55,7 +55,8 @@ MAX_COORDINATE = 1e20
 
 
 def _bad_coordinates(*arrays) -> bool:
-    return any(not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_COORDINATE) for a in arrays)
+    # One pass each: the largest magnitude is NaN (never <= the bound) if any value is NaN.
+    return any(np.size(a) and not np.abs(a).max() <= MAX_COORDINATE for a in arrays)
 
 
 def _non_finite_message(name: str) -> str:
@@ -109,6 +110,92 @@ def triangle_materials(mesh) -> np.ndarray:
     return material[faces]
 
 
+#: At most this share of a mesh's triangles is read one by one from ``loop_triangles`` by
+#: :func:`triangle_corners` (n-gons, quads that are not clearly convex); more, and all are read.
+ITEMWISE_TRIANGLES = 1 / 64
+#: A quad is split on its 0–2 diagonal without asking Blender when both of Blender's flip tests
+#: say so by more than this share of their scale (float32 round-off is ~1e-7 of it).
+QUAD_MARGIN = 1e-4
+
+
+def _convex_quads(columns, corners, normals) -> np.ndarray:
+    """(Q,) True where Blender keeps a quad's 0–2 split whichever of its two tests it runs.
+
+    ``columns``: the x, y, z float32 columns of the vertex positions; ``corners``: four (Q,)
+    arrays of vertex indices; ``normals`` (Q, 3) face normals. Blender triangulates a quad
+    ``0 1 2 3`` as ``(0 1 2), (0 2 3)`` unless ``is_quad_flip_v3_first_third_fast`` (or, when face
+    normals are cached, ``..._with_normal``; ``BLI_math_geom``) finds the 0–2 diagonal
+    degenerate. Both tests are evaluated here with a margin for float32 round-off, so an
+    ambiguous quad is not claimed either way.
+    """
+    v1, v2, v3, v4 = ([c[k] for c in columns] for k in corners)
+    d12, d13, d14 = ([a - b for a, b in zip(v, v1)] for v in (v2, v3, v4))
+
+    def cross(a, b):
+        return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    s12, s13, s14 = (np.sqrt(dot(d, d)) for d in (d12, d13, d14))
+    # Without the normal: flipped when cross(d12, d13) · cross(d14, d13) > 0.
+    keep = dot(cross(d12, d13), cross(d14, d13)) < -QUAD_MARGIN * (s12 * s13) * (s14 * s13)
+    # With the normal: flipped when (v4 − v1)·t ≥ 0 or (v2 − v1)·t ≤ 0, t = (v3 − v1) × n.
+    tangent = cross(d13, tuple(normals.T))
+    reach = np.sqrt(np.maximum(np.maximum(dot(v1, v1), dot(v2, v2)), dot(v4, v4))) + s12 + s14
+    margin = QUAD_MARGIN * reach * s13
+    keep &= dot(d14, tangent) < -margin
+    keep &= dot(d12, tangent) > margin
+    return keep
+
+
+def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
+    """(T, 3) int32 face-corner indices of each loop triangle, equal to ``loop_triangles.loops``.
+
+    Triangles and clearly convex quads are split as Blender splits them (see
+    :func:`_convex_quads`); the triangles of other faces are read from ``loop_triangles``, one by
+    one when they are few (reading all of them costs ~0.22 s per million vertices).
+    """
+    faces = _get(mesh.loop_triangle_polygons, "value", 1, np.int32)  # computes the triangulation
+    co = mesh_positions(mesh) if co is None else co
+    verts = corner_verts(mesh) if verts is None else verts
+    count = len(faces)
+    per_face = np.bincount(faces, minlength=len(mesh.polygons)).astype(np.int32)
+    if count == 0 or int(per_face.sum()) + 2 * len(per_face) != len(verts):
+        return _get(mesh.loop_triangles, "loops", 3, np.int32)
+    first_tri = np.cumsum(per_face, dtype=np.int32) - per_face
+    start = first_tri + 2 * np.arange(len(per_face), dtype=np.int32)  # first corner of each face
+    out = np.empty((count, 3), dtype=np.int32)
+    if count == 2 * len(per_face):  # all quads: (0 1 2), (0 2 3); then verts is (P, 4)
+        pairs = out.reshape(-1, 2, 3)
+        pairs[:] = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
+        pairs += start[:, None, None]
+        unknown = np.zeros(count, dtype=bool)
+    else:  # a fan (0, j+1, j+2) for triangle j of its face: right for triangles and quads
+        base = start[faces]
+        out[:, 0] = base
+        np.subtract(np.arange(count, dtype=np.int32), first_tri[faces], out=out[:, 1])
+        out[:, 1] += base + 1
+        out[:, 2] = out[:, 1] + 1
+        unknown = per_face[faces] > 2  # n-gons: Blender's polyfill
+    every = count == 2 * len(per_face)
+    quads = np.arange(len(per_face)) if every else np.flatnonzero(per_face == 2)
+    if len(quads):
+        normals = _get(mesh.polygon_normals, "vector", 3, np.float32)
+        corners = verts.reshape(-1, 4).T if every else [verts[start[quads] + k] for k in range(4)]
+        columns = [np.ascontiguousarray(co[:, k]) for k in range(3)]
+        unsure = quads[~_convex_quads(columns, corners, normals if every else normals[quads])]
+        unknown[first_tri[unsure]] = True
+        unknown[first_tri[unsure] + 1] = True
+    rest = np.flatnonzero(unknown)
+    if len(rest) > ITEMWISE_TRIANGLES * count:
+        return _get(mesh.loop_triangles, "loops", 3, np.int32)
+    if len(rest):
+        triangles = mesh.loop_triangles
+        out[rest] = [triangles[int(t)].loops[:] for t in rest]
+    return out
+
+
 def storage_domain(mesh) -> str:
     """'POINT' when ``normals_domain`` is 'POINT', else 'CORNER' (``mesh_rows`` may still pick
     'POINT' for a mesh whose corner normals turn out not to split)."""
@@ -140,40 +227,43 @@ def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
     ``co`` and ``verts``: :func:`mesh_positions` and :func:`corner_verts` of ``mesh`` when the
     caller has read them already.
     """
-    co = (mesh_positions(mesh) if co is None else co).astype(np.float64)
-    verts = (corner_verts(mesh) if verts is None else verts).astype(np.int64)
-    tri_loops = _get(mesh.loop_triangles, "loops", 3, np.int32).astype(np.int64)
+    co32 = mesh_positions(mesh) if co is None else co
+    verts32 = corner_verts(mesh) if verts is None else verts
+    tri_loops = triangle_corners(mesh, co32, verts32)
+    co = co32.astype(np.float64)
     material = triangle_materials(mesh).astype(np.int64)
     domain = storage_domain(mesh)
     if domain == "POINT":
         normals = _get(mesh.vertex_normals, "vector", 3, np.float32).astype(np.float64)
         used = np.zeros(len(co), dtype=bool)
-        used[verts] = True
+        used[verts32] = True
         normals[~used] = 0.0
-        return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
+        return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
                         np.arange(len(co), dtype=np.int64), domain)
     corner_normals = _get(mesh.corner_normals, "vector", 3, np.float32)
-    keys = np.empty((len(verts), 3), dtype=np.int32)
-    keys[:] = np.rint(corner_normals * NORMAL_QUANTUM_INV)  # equal to ~1.5e-5: one row
-    first = _first_corners(verts, len(co))
-    used = first < len(verts)
-    if np.array_equal(keys, keys[first[verts]]):
+    keys = np.empty((3, len(verts32)), dtype=np.int32)  # one contiguous row per component
+    keys.T[:] = np.rint(corner_normals * NORMAL_QUANTUM_INV)  # equal to ~1.5e-5: one row
+    first = _first_corners(verts32, len(co))
+    used = first < len(verts32)
+    of_first = first[verts32]  # each corner's vertex's first corner
+    if all(np.array_equal(k, k[of_first]) for k in keys):
         # Every corner of a vertex has its first corner's normal: the normals do not actually
         # split (e.g. a flat-shaded plane), so the mesh is stored per vertex, with the normal
         # of each vertex's first corner (what the distinct-pairs path below would pick).
         normals = np.zeros_like(co)
         normals[used] = corner_normals[first[used]]
-        return MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
+        return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
                         np.arange(len(co), dtype=np.int64), "POINT")
-    pairs = np.empty((len(verts), 4), dtype=np.int32)
-    pairs[:, 0] = verts
-    pairs[:, 1:] = keys
+    del of_first
+    pairs = np.empty((len(verts32), 4), dtype=np.int32)
+    pairs[:, 0] = verts32
+    pairs[:, 1:] = keys.T
     del keys
     _, first, inverse = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
     del pairs
     inverse = inverse.reshape(-1).astype(np.int64)
-    return MeshRows(co[verts[first]], corner_normals[first].astype(np.float64),
-                    inverse[tri_loops].reshape(-1, 3), material, inverse, domain)
+    return MeshRows(co[verts32[first]], corner_normals[first].astype(np.float64),
+                    inverse[tri_loops], material, inverse, domain)
 
 
 def to_world(rows: MeshRows, matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,8 +279,11 @@ def to_world(rows: MeshRows, matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray
     normals = rows.normals @ np.linalg.inv(linear)
     length = np.linalg.norm(normals, axis=1)
     ok = length > 1e-12
-    normals[ok] /= length[ok, None]
-    normals[~ok] = 0.0
+    if ok.all():
+        normals /= length[:, None]
+    else:
+        normals[ok] /= length[ok, None]
+        normals[~ok] = 0.0
     triangles = rows.triangles if np.linalg.det(linear) >= 0 else rows.triangles[:, [0, 2, 1]]
     return positions, normals, triangles
 
@@ -201,7 +294,7 @@ def to_world(rows: MeshRows, matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _digest(*parts) -> str:
     h = hashlib.blake2b(digest_size=8)
     for part in parts:
-        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).tobytes())
+        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part))  # no copy
     return h.hexdigest()
 
 
@@ -485,6 +578,23 @@ def object_transfer(piece: ObjectSlice, transfer: np.ndarray, rows: np.ndarray |
     return out
 
 
+def _joined(parts, empty_shape, dtype) -> np.ndarray:
+    """``np.concatenate(parts)``; the one part itself when there is one (no copy)."""
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate(parts) if parts else np.zeros(empty_shape, dtype=dtype)
+
+
+def _sorted_unique(parts) -> np.ndarray:
+    """``np.unique`` of the concatenated int64 ``parts``, without the sort when already increasing."""
+    if not parts:
+        return np.zeros(0, dtype=np.int64)
+    joined = np.concatenate(parts)
+    if np.all(joined[1:] > joined[:-1]):
+        return joined
+    return np.unique(joined)
+
+
 def extract(depsgraph, objects) -> SceneArrays:
     """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``."""
     wanted = {obj.name_full: obj for obj in objects}
@@ -505,8 +615,12 @@ def extract(depsgraph, objects) -> SceneArrays:
         positions.append(p)
         normals.append(n)
         if occludes and len(t):
-            triangles.append(t + start)
-            albedo.append(table[np.clip(rows.material_index, 0, len(table) - 1)])
+            triangles.append(t + start if start else t)
+            if len(table) == 1:  # one slot (or none): a broadcast, not a gather
+                albedo.append(np.empty((len(t), 3)))
+                albedo[-1][:] = table[0]
+            else:
+                albedo.append(table[np.clip(rows.material_index, 0, len(table) - 1)])
         count += len(p)
         return start
 
@@ -559,11 +673,11 @@ def extract(depsgraph, objects) -> SceneArrays:
         notes.append(f"Object '{obj.name}' is hidden or casts no shadow: it is baked as a receiver only.")
 
     pieces, receivers = [], []
-    all_normals = np.concatenate(normals) if normals else np.zeros((0, 3))
+    all_normals = _joined(normals, (0, 3), np.float64)
     for obj in objects:
         start, rows, matrix, digest, occludes = found[obj.name_full]
         local = np.arange(len(rows.positions), dtype=np.int64) + start
-        has_normal = np.any(all_normals[local] != 0.0, axis=1)
+        has_normal = np.any(all_normals[start : start + len(local)] != 0.0, axis=1)
         element_rows = rows.element_rows + start
         element_rows = np.where(has_normal[rows.element_rows], element_rows, -1)
         receivers.append(local[has_normal])
@@ -575,11 +689,11 @@ def extract(depsgraph, objects) -> SceneArrays:
                                   occludes, len(obj.data.vertices)))
     digests.sort()
     return SceneArrays(
-        positions=np.concatenate(positions) if positions else np.zeros((0, 3)),
+        positions=_joined(positions, (0, 3), np.float64),
         normals=all_normals,
-        triangles=np.concatenate(triangles) if triangles else np.zeros((0, 3), dtype=np.int64),
-        albedo=np.concatenate(albedo) if albedo else np.zeros((0, 3)),
-        receivers=np.unique(np.concatenate(receivers)) if receivers else np.zeros(0, dtype=np.int64),
+        triangles=_joined(triangles, (0, 3), np.int64),
+        albedo=_joined(albedo, (0, 3), np.float64),
+        receivers=_sorted_unique(receivers),
         objects=pieces,
         occluders=occluders,
         occluder_hash=_digest("\n".join("|".join(e) for e in digests).encode()),
