@@ -199,20 +199,238 @@ def part_c():
             "bound": int(out[4]), "gap": float(out[5]), "latency": float(out[6])}
 
 
+# --------------------------------------------------------------------------- (e) end to end
+
+
+def e_scene(bpy, floor_cuts=315, sphere_segments=64):
+    """The issue's shape: a flat-shaded grid floor (``floor_cuts``² quads, ~100k vertices whose
+    normals do not split) under a smooth UV sphere; both selected, order 4, 256 samples."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=floor_cuts, y_subdivisions=floor_cuts, size=8.0)
+    floor_ob = bpy.context.object
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=sphere_segments, ring_count=sphere_segments // 2,
+                                         radius=1.0, location=(0.0, 0.0, 1.2))
+    bpy.ops.object.shade_smooth()
+    sphere = bpy.context.object
+    for ob in (floor_ob, sphere):
+        ob.select_set(True)
+    return bpy.context.scene, [floor_ob, sphere]
+
+
+def _timed(fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0
+
+
+def part_e_child(out_path, repeats, blend_dir, million_cuts):
+    """In a fresh process with bpy: the operator, its phases and raw embreex, interleaved; load
+    and save of the saved scene; ``prepare_bake`` of a 1M-vertex grid and its parts."""
+    import contextlib
+    import io
+    import json
+
+    import bpy
+
+    import prt_addon
+    from prt_addon.blender import bake, scene_data
+
+    repeats, million_cuts = int(repeats), int(million_cuts)
+    prt_addon.register()
+    scene, objects = e_scene(bpy)
+    scene.prt.order, scene.prt.samples, scene.prt.transfer = 4, 256, "SHADOWED"
+    prepared = bake.prepare_bake(scene, objects)
+    arrays = prepared.arrays
+    p, n, t = arrays.positions, arrays.normals, arrays.triangles
+    backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
+    stats = type("Stats", (), {"ray_offset": RAY_OFFSET_REL * float(np.linalg.norm(
+        p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
+    runs = []
+    for _ in range(repeats):
+        with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
+            _, op_s = _timed(bpy.ops.prt.bake)
+        report = json.loads(scene.prt.last_bake)
+        prep, prep_s = _timed(bake.prepare_bake, scene, objects)
+        computed, compute_s = _timed(bake.compute_bake, prep)
+        _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
+        raw_s, raw_rays = 0.0, 0
+        for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
+            t0 = time.perf_counter()
+            backend.occluded(o, d)
+            raw_s += time.perf_counter() - t0
+            raw_rays += o.shape[0]
+        rays = int(report["rays"])
+        runs.append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
+                     "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
+                     "op_rate": rays / op_s, "core_rate": rays / computed.seconds})
+    result = {"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
+              "runs": runs}
+    # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
+    if blend_dir:
+        loads, saves = [], []
+        path = os.path.join(blend_dir, "e.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+        for _ in range(3):
+            _, s_load = _timed(bpy.ops.wm.open_mainfile, filepath=path, load_ui=False)
+            _, s_save = _timed(bpy.ops.wm.save_as_mainfile, filepath=os.path.join(blend_dir, "copy.blend"),
+                               copy=True, check_existing=False)
+            loads.append(s_load)
+            saves.append(s_save)
+        result["load"], result["save"] = statistics.median(loads), statistics.median(saves)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.ops.mesh.primitive_cube_add()
+        scene = bpy.context.scene
+        scene.prt.order, scene.prt.samples, scene.prt.transfer = 1, 1, "UNSHADOWED"
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.join(blend_dir, "tiny.blend"), check_existing=False)
+    # prepare_bake of a 1M-vertex flat grid (normals do not split), and its parts timed alone.
+    if million_cuts:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.ops.mesh.primitive_grid_add(x_subdivisions=million_cuts, y_subdivisions=million_cuts, size=20.0)
+        grid = bpy.context.object
+        scene = bpy.context.scene
+        depsgraph = bake.depsgraph_of(scene)
+        mesh = grid.evaluated_get(depsgraph).data
+        matrix = np.array(grid.matrix_world)
+        parts = {}
+
+        def part(name, fn, *args):
+            value, seconds = _timed(fn, *args)
+            parts.setdefault(name, []).append(seconds)
+            return value
+
+        for _ in range(repeats):
+            part("prepare_bake", bake.prepare_bake, scene, [grid])
+            part("validate_receiver", scene_data.validate_receiver, grid, depsgraph)
+            co = part("mesh_positions", scene_data.mesh_positions, mesh)
+            verts = part("corner_verts", scene_data.corner_verts, mesh)
+            if hasattr(scene_data, "triangle_corners"):  # this branch
+                part("triangle_corners", scene_data.triangle_corners, mesh, co, verts)
+                rows = part("mesh_rows", scene_data.mesh_rows, mesh, co, verts)
+                part("mesh_hash", scene_data.mesh_hash, mesh, co, verts)
+            else:  # before: mesh_rows reads everything itself
+                part("loop_triangles.loops", scene_data._get, mesh.loop_triangles, "loops", 3, np.int32)
+                rows = part("mesh_rows", scene_data.mesh_rows, mesh)
+                part("mesh_hash", scene_data.mesh_hash, mesh)
+            part("to_world", scene_data.to_world, rows, matrix)
+            part("extract", scene_data.extract, depsgraph, [grid])
+        result["million"] = {"vertices": len(grid.data.vertices), "domain": grid.data.normals_domain,
+                             "stored": rows.domain, "parts": {k: statistics.median(v) for k, v in parts.items()}}
+    with open(out_path, "w") as fh:
+        json.dump(result, fh)
+
+
+def _run_child(root, args):
+    """``part_e_child`` in a fresh interpreter with the ``prt_addon`` of ``root``."""
+    code = ("import sys; sys.path[:0] = [{!r}, {!r}, {!r}]; import bench_bake; bench_bake.part_e_child(*sys.argv[1:])"
+            .format(root, ROOT, os.path.join(ROOT, "scripts")))
+    subprocess.run([sys.executable, "-c", code, *args], check=True, stdout=subprocess.DEVNULL)
+
+
+def _wall(cmd, repeats):
+    """Median wall time of a subprocess (process start included)."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def part_e(repeats=3, compare_root=None, million_cuts=999):
+    """(e) end to end: ``bpy.ops.prt.bake()`` and its phases against raw embreex on the same rays
+    (in a child process with bpy), then ``scripts/bake.py`` as a subprocess. ``compare_root``: a
+    checkout (or ``git archive``) of another version whose ``prt_addon`` runs the same child
+    right after, for before/after figures in one run."""
+    import json
+    import tempfile
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, root in (("this", ROOT), ("compare", compare_root)):
+            if root is None:
+                continue
+            path = os.path.join(tmp, f"{label}.json")
+            _run_child(os.path.abspath(root), [path, str(repeats), tmp if label == "this" else "",
+                                               str(million_cuts)])
+            with open(path) as fh:
+                out[label] = json.load(fh)
+        cli = [sys.executable, os.path.join(ROOT, "scripts", "bake.py")]
+        summary = os.path.join(tmp, "summary.json")
+        out["cli"] = {
+            "python": _wall([sys.executable, "-c", "pass"], repeats),
+            "import_bpy": _wall([sys.executable, "-c", "import bpy"], repeats),
+            "tiny": _wall(cli + [os.path.join(tmp, "tiny.blend"), "-o", os.path.join(tmp, "out")], repeats),
+            "scene": _wall(cli + [os.path.join(tmp, "e.blend"), "-o", os.path.join(tmp, "out"),
+                                  "--json", summary], repeats),
+        }
+        with open(summary) as fh:
+            files = json.load(fh)["files"][0]
+        out["cli"]["file_seconds"] = files["seconds"]
+        out["cli"]["bake_seconds"] = sum(o["seconds"] for o in files["objects"])
+    return out
+
+
+def _print_e(e, repeats):
+    def med(result, key):
+        return statistics.median(r[key] for r in result["runs"])
+
+    for label, result in ((k, e[k]) for k in ("this", "compare") if k in e):
+        tag = "(e)" if label == "this" else "(e, compare)"
+        raw = med(result, "raw_rate")
+        ratios = [r["op_rate"] / r["raw_rate"] for r in result["runs"]]
+        print(f"| {tag} scene | {result['vertices']} vertices, {result['triangles']} triangles,"
+              f" {result['runs'][0]['rays'] / 1e6:.1f} M rays, order 4, 256 samples | ~100k vertices |")
+        print(f"| {tag} `bpy.ops.prt.bake()` (median of {repeats}) | {med(result, 'op'):.3f} s,"
+              f" {med(result, 'op_rate') / 1e6:.2f} Mrays/s | |")
+        print(f"| {tag} phases: prepare / compute (core) / commit | {med(result, 'prepare'):.3f} /"
+              f" {med(result, 'compute'):.3f} ({med(result, 'core'):.3f}) / {med(result, 'commit'):.3f} s | |")
+        print(f"| {tag} raw embreex occluded, same rays | {raw / 1e6:.2f} Mrays/s | |")
+        print(f"| {tag} operator / raw (runs {', '.join(f'{r:.0%}' for r in ratios)}) |"
+              f" **{statistics.median(ratios):.0%}** | ≥ 85 % |")
+        print(f"| {tag} core (compute_bake's rays/s) / raw | {med(result, 'core_rate') / raw:.0%} | |")
+        million = result.get("million")
+        if million:
+            parts = million["parts"]
+            total = parts.pop("prepare_bake")
+            per_m = total / (million["vertices"] / 1e6)
+            print(f"| {tag} `prepare_bake`, {million['vertices'] / 1e6:.2f} M-vertex grid ({million['domain']}"
+                  f" normals, stored {million['stored']}) | **{total:.3f} s** ({per_m:.3f} s per M vertices) |"
+                  f" ≤ 0.3 s per M |")
+            print(f"| {tag} its parts, each timed alone | "
+                  f"{', '.join(f'{k} {v * 1e3:.0f} ms' for k, v in parts.items())} | |")
+    cli = e["cli"]
+    print(f"| (e) CLI `scripts/bake.py` on the scene, process start included | {cli['scene']:.2f} s"
+          f" (file {cli['file_seconds']:.2f} s: open, bake {cli['bake_seconds']:.2f} s, save) | |")
+    print(f"| (e) CLI fixed costs: near-empty bake (one cube, UNSHADOWED, order 1) | {cli['tiny']:.2f} s | |")
+    print(f"| (e) of which: Python start / `import bpy` (with start) | {cli['python']:.2f} s /"
+          f" {cli['import_bpy']:.2f} s | |")
+    this = e["this"]
+    if "load" in this:
+        print(f"| (e) open / save of the scene's .blend (in process) | {this['load']:.3f} s /"
+              f" {this['save']:.3f} s | |")
+
+
 # --------------------------------------------------------------------------- report
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c)")
+    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e)")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats for part a")
     ap.add_argument("--child-c", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--compare-root", metavar="DIR",
+                    help="part e: also run the child with the prt_addon of DIR (e.g. a git archive of main)")
+    ap.add_argument("--million-cuts", type=int, default=999,
+                    help="part e: grid subdivisions of the prepare_bake timing (999: 1M vertices; 0: skip)")
     args = ap.parse_args(argv)
     if args.child_c:
         part_c_child()
         return
     print(f"command: {os.path.relpath(sys.executable)} scripts/bench_bake.py --parts {args.parts}"
-          f" --repeats {args.repeats}  (cpu_count={os.cpu_count()},"
+          f" --repeats {args.repeats}"
+          + (f" --million-cuts {args.million_cuts}" + (f" --compare-root {args.compare_root}" if args.compare_root else "")
+             if "e" in args.parts else "")
+          + f"  (cpu_count={os.cpu_count()},"
           f" load average {os.getloadavg()[0]:.2f} at the start)\n")
     print("| measurement | value | target |")
     print("| --- | --- | --- |")
@@ -236,6 +454,8 @@ def main(argv=None):
         print(f"| (c) peak RSS (chunk bound {c['bound'] / 2**20:.0f} MiB) | **{c['rss'] / 2**30:.2f} GiB** | < 2 GB |")
         print(f"| (c) longest gap between progress calls | {c['gap']:.2f} s | ≤ 0.25 s |")
         print(f"| (c) cancel (at one third) to BakeCancelled | {c['latency']:.2f} s | ≤ 0.5 s |")
+    if "e" in args.parts:
+        _print_e(part_e(args.repeats, args.compare_root, args.million_cuts), args.repeats)
 
 
 if __name__ == "__main__":
