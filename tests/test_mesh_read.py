@@ -1,0 +1,229 @@
+"""The fast mesh reads of ``scene_data`` equal the straightforward ones bit for bit.
+
+``scene_data`` reads positions, corners and material indices as attribute data, computes the
+loop triangles of triangles and clearly convex quads itself, and tells whether a mesh's corner
+normals split by comparing each corner with its vertex's first corner. The references below are
+the plain RNA reads and the ``np.unique`` over (vertex, quantised normal) pairs that
+``mesh_rows`` used before; every array must be equal to the bit, on meshes whose normals do not
+split (flat grid, smooth sphere, custom normals that agree) and on meshes whose normals do
+(sharp cube, flat sphere, cylinder with flat caps), with n-gons, several materials, loose
+vertices, concave, warped and degenerate quads, and coordinates far from the origin.
+"""
+
+import bpy
+import numpy as np
+import pytest
+
+from prt_addon.blender import scene_data as sd
+
+
+def _rna(collection, name, width, dtype):
+    out = np.empty(len(collection) * width, dtype=dtype)
+    collection.foreach_get(name, out)
+    return out.reshape(-1, width) if width > 1 else out
+
+
+def reference_rows(mesh) -> sd.MeshRows:
+    """``mesh_rows`` as it was: RNA reads of every element and ``np.unique`` over corners."""
+    co = _rna(mesh.vertices, "co", 3, np.float32).astype(np.float64)
+    verts = _rna(mesh.loops, "vertex_index", 1, np.int32).astype(np.int64)
+    tri_loops = _rna(mesh.loop_triangles, "loops", 3, np.int32).astype(np.int64)
+    material = _rna(mesh.loop_triangles, "material_index", 1, np.int32).astype(np.int64)
+    if mesh.normals_domain == "POINT":
+        normals = _rna(mesh.vertex_normals, "vector", 3, np.float32).astype(np.float64)
+        used = np.zeros(len(co), dtype=bool)
+        used[verts] = True
+        normals[~used] = 0.0
+        return sd.MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
+                           np.arange(len(co), dtype=np.int64), "POINT")
+    corner_normals = _rna(mesh.corner_normals, "vector", 3, np.float32)
+    keys = np.empty((len(verts), 4), dtype=np.int32)
+    keys[:, 0] = verts
+    keys[:, 1:] = np.rint(corner_normals * sd.NORMAL_QUANTUM_INV)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    first_verts = verts[first]
+    if len(first) == len(np.unique(first_verts)):
+        normals = np.zeros_like(co)
+        normals[first_verts] = corner_normals[first]
+        return sd.MeshRows(co, normals, verts[tri_loops].reshape(-1, 3), material,
+                           np.arange(len(co), dtype=np.int64), "POINT")
+    inverse = inverse.reshape(-1).astype(np.int64)
+    return sd.MeshRows(co[first_verts], corner_normals[first].astype(np.float64),
+                       inverse[tri_loops].reshape(-1, 3), material, inverse, "CORNER")
+
+
+def _same_bits(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def assert_rows_equal(mesh, expect_domain=None):
+    ref = reference_rows(mesh)
+    got = sd.mesh_rows(mesh)
+    for name in ("positions", "normals", "triangles", "material_index", "element_rows"):
+        assert _same_bits(getattr(got, name), getattr(ref, name)), f"{mesh.name}: {name} differs"
+    assert got.domain == ref.domain
+    if expect_domain is not None:
+        assert got.domain == expect_domain
+    tri = _rna(mesh.loop_triangles, "loops", 3, np.int32)
+    assert _same_bits(sd.triangle_corners(mesh), tri)
+    co = _rna(mesh.vertices, "co", 3, np.float32)
+    verts = _rna(mesh.loops, "vertex_index", 1, np.int32)
+    assert _same_bits(sd.mesh_positions(mesh), co) and _same_bits(sd.corner_verts(mesh), verts)
+    assert sd.mesh_hash(mesh) == sd._digest(co, verts, mesh.normals_domain.encode())
+    assert sd.rows_and_hash(mesh)[1] == sd.mesh_hash(mesh)
+    return got
+
+
+def _object():
+    return bpy.context.object
+
+
+def _mesh_from(name, points, faces):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(map(float, p)) for p in points], [], faces)
+    mesh.update()
+    return mesh
+
+
+# --------------------------------------------------------------------------- normals do not split
+
+
+def test_flat_grid_face_normals_do_not_split(empty_scene):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=40, y_subdivisions=30, size=3.0)
+    mesh = _object().data
+    assert mesh.normals_domain == "FACE"
+    assert_rows_equal(mesh, "POINT")
+
+
+def test_smooth_sphere_point_domain(empty_scene):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12)
+    bpy.ops.object.shade_smooth()
+    mesh = _object().data
+    assert mesh.normals_domain == "POINT"
+    assert_rows_equal(mesh, "POINT")
+
+
+def test_corner_domain_whose_normals_do_not_split(empty_scene):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=6, y_subdivisions=6)
+    mesh = _object().data
+    mesh.shade_smooth()
+    boundary = next(e for e in mesh.edges if sum(e.key in p.edge_keys for p in mesh.polygons) == 1)
+    boundary.use_edge_sharp = True  # a sharp edge with one face: corner normals, none split
+    mesh.update()
+    assert mesh.normals_domain == "CORNER"
+    assert_rows_equal(mesh, "POINT")
+
+
+def test_custom_normals(empty_scene):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=6, y_subdivisions=6)
+    mesh = _object().data
+    mesh.normals_split_custom_set_from_vertices([(0.0, 0.6, 0.8)] * len(mesh.vertices))
+    mesh.update()
+    assert mesh.normals_domain == "CORNER"
+    assert_rows_equal(mesh)
+
+
+def test_flat_plane_far_from_the_origin_with_loose_vertices(empty_scene):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=9, y_subdivisions=9, location=(1e5, -3e4, 7.0))
+    bpy.ops.object.transform_apply(location=True)
+    mesh = _object().data
+    mesh.vertices.add(3)
+    mesh.vertices[-1].co = (1.0, 2.0, 3.0)
+    mesh.update()
+    got = assert_rows_equal(mesh, "POINT")
+    assert not np.any(got.normals[-3:])
+
+
+# --------------------------------------------------------------------------- normals split
+
+
+def test_sharp_cube_splits(empty_scene):
+    bpy.ops.mesh.primitive_cube_add()
+    assert_rows_equal(_object().data, "CORNER")
+
+
+def test_flat_sphere_with_triangle_fans_splits(empty_scene):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)
+    mesh = _object().data
+    assert mesh.normals_domain == "FACE"
+    assert_rows_equal(mesh, "CORNER")
+
+
+def test_cylinder_smooth_side_flat_ngon_caps_and_two_materials(empty_scene):
+    bpy.ops.mesh.primitive_cylinder_add(vertices=12)
+    ob = _object()
+    mesh = ob.data
+    for polygon in mesh.polygons:
+        polygon.use_smooth = polygon.loop_total == 4
+        polygon.material_index = 1 if polygon.loop_total > 4 else 0
+    mesh.update()
+    assert mesh.normals_domain == "CORNER"
+    got = assert_rows_equal(mesh, "CORNER")
+    assert set(got.material_index.tolist()) == {0, 1}
+
+
+def test_smooth_sphere_with_one_sharp_quad_splits_its_four_vertices(empty_scene):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6)
+    mesh = _object().data
+    mesh.shade_smooth()
+    quad = next(p for p in mesh.polygons if p.loop_total == 4)
+    for edge in mesh.edges:
+        edge.use_edge_sharp = edge.key in quad.edge_keys
+    mesh.update()
+    got = assert_rows_equal(mesh, "CORNER")
+    assert len(got.positions) == len(mesh.vertices) + 4
+
+
+def test_monkey_sharp_by_angle(empty_scene):
+    bpy.ops.mesh.primitive_monkey_add()
+    mesh = _object().data
+    mesh.set_sharp_from_angle(angle=0.5)
+    mesh.update()
+    assert_rows_equal(mesh)
+
+
+# --------------------------------------------------------------------------- quads Blender may flip
+
+
+@pytest.mark.parametrize("case", ["random", "tiny_far", "degenerate", "concave"])
+def test_loop_triangles_of_awkward_quads(empty_scene, case):
+    rng = np.random.default_rng(3)
+    count = 3000
+    points = rng.normal(size=(4 * count, 3))
+    if case == "tiny_far":  # float32 spacing near 1e5 is ~0.008: sizes of a few ulps
+        points = points * 1e-2 + 1e5
+    if case == "degenerate":  # repeated and collinear corners
+        points[1::8] = points[0::8]
+        points[2::12] = 0.5 * (points[0::12] + points[3::12])
+    if case == "concave":  # planar darts: the 0–2 diagonal outside or inside the quad
+        points[:, 2] = 0.0
+        points[2::4] = 0.1 * points[0::4] + 0.05 * rng.normal(size=(count, 3)) * [1, 1, 0]
+    faces = [tuple(range(4 * k, 4 * k + 4)) for k in range(count)]
+    mesh = _mesh_from(case, points, faces)
+    assert_rows_equal(mesh)
+    # Face normals computed before the triangulation (Blender then runs its other flip test).
+    other = _mesh_from(case + "_normals_first", points, faces)
+    _rna(other.polygon_normals, "vector", 3, np.float32)
+    other.update()
+    assert_rows_equal(other)
+
+
+def test_a_few_awkward_quads_among_many_are_read_one_by_one(empty_scene, monkeypatch):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30)
+    mesh = _object().data
+    mesh.vertices[40].co.z = 5.0  # warps the four quads around it
+    mesh.vertices[41].co = mesh.vertices[42].co  # and makes two of them degenerate
+    mesh.update()
+    reads = []
+    real = sd._get
+
+    def spy(collection, name, width, dtype):
+        reads.append(name)
+        return real(collection, name, width, dtype)
+
+    monkeypatch.setattr(sd, "_get", spy)
+    assert _same_bits(sd.triangle_corners(mesh), _rna(mesh.loop_triangles, "loops", 3, np.int32))
+    assert "loops" not in reads  # not the whole triangle list
+    monkeypatch.undo()
+    assert_rows_equal(mesh)
