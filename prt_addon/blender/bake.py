@@ -384,7 +384,8 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
         values = scene_data.object_transfer(piece, transfer, rows)
         mean_rel = max_rel = 0.0
         if len(piece.rows):
-            rel = stderr[np.searchsorted(rows, piece.rows)] / unit_norm
+            same = len(piece.rows) == len(rows) and np.array_equal(piece.rows, rows)
+            rel = (stderr if same else stderr[np.searchsorted(rows, piece.rows)]) / unit_norm
             rel = rel[np.isfinite(rel)]
             if rel.size:
                 mean_rel, max_rel = float(rel.mean()), float(rel.max())

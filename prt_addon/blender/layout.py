@@ -96,15 +96,20 @@ def clear_transfer(mesh) -> bool:
 
 
 def pack(transfer: np.ndarray, order: int) -> np.ndarray:
-    """(E, n²) or (E, 3, n²) → (channels·ceil(n²/4), E, 4) float32, zero-padded."""
+    """(E, n²) or (E, 3, n²) → (channels·ceil(n²/4), E, 4) float32, zero-padded, C-contiguous
+    (each attribute's values one contiguous block, ready for ``foreach_set``)."""
     t = np.asarray(transfer)
     if t.ndim == 2:
         t = t[:, None, :]
     count, channels, n2 = t.shape
     per_channel = -(-n2 // 4)
-    padded = np.zeros((count, channels, per_channel * 4), dtype=np.float32)
-    padded[:, :, :n2] = t
-    return padded.reshape(count, channels * per_channel, 4).transpose(1, 0, 2)
+    out = np.zeros((channels, per_channel, count, 4), dtype=np.float32)
+    full = n2 // 4
+    if full:
+        out[:, :full] = t[:, :, : 4 * full].reshape(count, channels, full, 4).transpose(1, 2, 0, 3)
+    if n2 > 4 * full:
+        out[:, full, :, : n2 - 4 * full] = t[:, :, 4 * full :].transpose(1, 0, 2)
+    return out.reshape(channels * per_channel, count, 4)
 
 
 def unpack(packed: np.ndarray, order: int, channels: int) -> np.ndarray:
@@ -124,7 +129,9 @@ def write_transfer(mesh, transfer, meta: dict) -> list[str]:
     Returns the attribute names written. Raises :class:`LayoutError` (nothing changed) on a
     shape, domain or finiteness mismatch.
     """
-    t = np.asarray(transfer, dtype=np.float64)
+    t = np.asarray(transfer)
+    if t.dtype != np.float32:  # float32 (what a bake hands over) is checked and stored as it is
+        t = t.astype(np.float64)
     order = int(meta["order"])
     domain = str(meta["domain"])
     if domain not in DOMAINS:
@@ -135,7 +142,7 @@ def write_transfer(mesh, transfer, meta: dict) -> list[str]:
         raise LayoutError(
             f"Mesh '{mesh.name}': transfer of shape {t.shape} does not fit order {order} on "
             f"{expected} {domain.lower()} elements.")
-    if not (np.all(np.isfinite(t)) and np.all(np.abs(t) <= np.finfo(np.float32).max)):
+    if t.size and not np.abs(t).max() <= np.finfo(np.float32).max:  # NaN is never <=: refused too
         raise LayoutError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
     packed = pack(t, order)
     names = attribute_names(order, channels)

@@ -562,6 +562,8 @@ def object_transfer(piece: ObjectSlice, transfer: np.ndarray, rows: np.ndarray |
     """
     transfer = np.asarray(transfer)
     rows = piece.rows if rows is None else np.asarray(rows)
+    if len(rows) == len(piece.element_rows) == len(transfer) and np.array_equal(piece.element_rows, rows):
+        return transfer  # one value per element, in order (one object stored per vertex)
     out = np.zeros((len(piece.element_rows),) + transfer.shape[1:], dtype=transfer.dtype)
     valid = piece.element_rows >= 0
     if len(rows) == 0 or not np.any(valid):
