@@ -359,10 +359,17 @@ def load_addon():
     return prt_addon
 
 
-def open_blend(path: str):
+_UNCHANGED = []  # the path open_blend opened last, while nothing has changed it since
+
+
+def open_blend(path: str, *, reuse: bool = False):
+    """Open ``path``. ``reuse``: not again when it is the file opened last and still unchanged
+    (``check_file`` only reads), which saves a second read of a lone input."""
     import bpy
 
-    bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    if not (reuse and _UNCHANGED == [path]):
+        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    _UNCHANGED[:] = [path]
     return bpy.context.scene
 
 
@@ -406,7 +413,8 @@ def bake_file(addon, path, out, args, label) -> dict:
 
     bake = import_module(f"{addon.__name__}.blender.bake")
     t0 = time.perf_counter()
-    scene = open_blend(path)
+    scene = open_blend(path, reuse=True)
+    _UNCHANGED.clear()  # the bake below changes the open file
     objects = resolve_objects(scene, args.objects, path)
     settings = effective_settings(scene, args)
     for key, value in settings.items():
