@@ -313,6 +313,7 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
                 part("mesh_hash", scene_data.mesh_hash, mesh)
             part("to_world", scene_data.to_world, rows, matrix)
             part("extract", scene_data.extract, depsgraph, [grid])
+            part("occluder_hash (staleness)", scene_data.occluder_hash, depsgraph)
         result["million"] = {"vertices": len(grid.data.vertices), "domain": grid.data.normals_domain,
                              "stored": rows.domain, "parts": {k: statistics.median(v) for k, v in parts.items()}}
     with open(out_path, "w") as fh:
