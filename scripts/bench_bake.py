@@ -247,22 +247,26 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
         p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
     runs = []
     for _ in range(repeats):
+        c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
         with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
             _, op_s = _timed(bpy.ops.prt.bake)
+        op_cpu = time.process_time() - c0
         report = json.loads(scene.prt.last_bake)
         prep, prep_s = _timed(bake.prepare_bake, scene, objects)
         computed, compute_s = _timed(bake.compute_bake, prep)
         _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
-        raw_s, raw_rays = 0.0, 0
+        raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
         for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             backend.occluded(o, d)
             raw_s += time.perf_counter() - t0
+            raw_cpu += time.process_time() - c0
             raw_rays += o.shape[0]
         rays = int(report["rays"])
         runs.append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
                      "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
-                     "op_rate": rays / op_s, "core_rate": rays / computed.seconds})
+                     "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
+                     "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
     result = {"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
               "runs": runs}
     # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
@@ -305,14 +309,14 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
             verts = part("corner_verts", scene_data.corner_verts, mesh)
             if hasattr(scene_data, "triangle_corners"):  # this branch
                 part("triangle_corners", scene_data.triangle_corners, mesh, co, verts)
-                rows = part("mesh_rows", scene_data.mesh_rows, mesh, co, verts)
+                rows = part("mesh_rows (with triangle_corners)", scene_data.mesh_rows, mesh, co, verts)
                 part("mesh_hash", scene_data.mesh_hash, mesh, co, verts)
             else:  # before: mesh_rows reads everything itself
                 part("loop_triangles.loops", scene_data._get, mesh.loop_triangles, "loops", 3, np.int32)
-                rows = part("mesh_rows", scene_data.mesh_rows, mesh)
+                rows = part("mesh_rows (with the reads)", scene_data.mesh_rows, mesh)
                 part("mesh_hash", scene_data.mesh_hash, mesh)
             part("to_world", scene_data.to_world, rows, matrix)
-            part("extract", scene_data.extract, depsgraph, [grid])
+            part("extract (all reads, rows, to_world, hash)", scene_data.extract, depsgraph, [grid])
             part("occluder_hash (staleness)", scene_data.occluder_hash, depsgraph)
         result["million"] = {"vertices": len(grid.data.vertices), "domain": grid.data.normals_domain,
                              "stored": rows.domain, "parts": {k: statistics.median(v) for k, v in parts.items()}}
@@ -388,6 +392,7 @@ def _print_e(e, repeats):
         print(f"| {tag} raw embreex occluded, same rays | {raw / 1e6:.2f} Mrays/s | |")
         print(f"| {tag} operator / raw (runs {', '.join(f'{r:.0%}' for r in ratios)}) |"
               f" **{statistics.median(ratios):.0%}** | ≥ 85 % |")
+        print(f"| {tag} CPU time per ray, raw / operator (load-independent) | {med(result, 'cpu_ratio'):.0%} | |")
         print(f"| {tag} core (compute_bake's rays/s) / raw | {med(result, 'core_rate') / raw:.0%} | |")
         million = result.get("million")
         if million:
