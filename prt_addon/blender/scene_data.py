@@ -681,13 +681,15 @@ def extract(depsgraph, objects) -> SceneArrays:
         local = np.arange(len(rows.positions), dtype=np.int64) + start
         has_normal = np.any(all_normals[start : start + len(local)] != 0.0, axis=1)
         element_rows = rows.element_rows + start
-        element_rows = np.where(has_normal[rows.element_rows], element_rows, -1)
-        receivers.append(local[has_normal])
+        every = bool(has_normal.all())  # the usual case: no masking needed
+        if not every:
+            element_rows = np.where(has_normal[rows.element_rows], element_rows, -1)
+        receivers.append(local if every else local[has_normal])
         n_extra = extra.get(obj.name_full, 0)
         if n_extra:
             notes.append(instanced_message(obj.name, n_extra))
-        pieces.append(ObjectSlice(obj.name, obj, rows.domain, element_rows, local[has_normal],
-                                  int((~has_normal).sum()), matrix_hash(matrix), digest, n_extra,
+        pieces.append(ObjectSlice(obj.name, obj, rows.domain, element_rows, receivers[-1],
+                                  0 if every else int((~has_normal).sum()), matrix_hash(matrix), digest, n_extra,
                                   occludes, len(obj.data.vertices)))
     digests.sort()
     return SceneArrays(
