@@ -224,6 +224,36 @@ def test_spot_and_area_lights_are_named_as_left_out(clean, kind):
     assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
 
 
+def _material_reading(ob, uv_maps=(), colours=()):
+    """Give ``ob`` a material whose Base Color reads the named UV maps (through image textures)
+    and colour attributes, mixed together."""
+    mat = bpy.data.materials.new(f"{ob.name} reads")
+    nt = mat.node_tree
+    sources = []
+    for name in uv_maps:
+        uv = nt.nodes.new("ShaderNodeUVMap")
+        uv.uv_map = name
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        nt.links.new(uv.outputs[0], tex.inputs["Vector"])
+        sources.append(tex.outputs["Color"])
+    for name in colours:
+        node = nt.nodes.new("ShaderNodeVertexColor")
+        node.layer_name = name
+        sources.append(node.outputs["Color"])
+    colour = sources[0] if sources else None
+    for other in sources[1:]:
+        mix = nt.nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        nt.links.new(colour, mix.inputs[6])
+        nt.links.new(other, mix.inputs[7])
+        colour = mix.outputs[2]
+    if colour is not None:
+        nt.links.new(colour, nt.nodes["Principled BSDF"].inputs["Base Color"])
+    ob.data.materials.clear()
+    ob.data.materials.append(mat)
+    return mat
+
+
 @pytest.mark.parametrize("order, uv_maps, fires", [
     (7, 0, False),  # 13 attributes
     (7, 1, False),  # 13 + 1 = 14: exactly at the limit
@@ -232,8 +262,10 @@ def test_spot_and_area_lights_are_named_as_left_out(clean, kind):
 ])
 def test_eevee_attribute_limit(addon, order, uv_maps, fires):
     ob = _grid("Floor", 4.0, 24)
-    for i in range(uv_maps):
-        ob.data.uv_layers.new(name=f"UV{i}")
+    names = [f"UV{i}" for i in range(uv_maps)]
+    for name in names:
+        ob.data.uv_layers.new(name=name)
+    _material_reading(ob, names)
     assert bpy.ops.prt.add_light() == {"FINISHED"}
     addon.prt.order = order
     found = [w for w in warnings.collect(addon) if w.kind == "EEVEE_LIMIT"]
@@ -255,14 +287,45 @@ def test_eevee_limit_uses_the_baked_order_and_ignores_prt_attributes(clean):
     floor.data.color_attributes.new("paint", "FLOAT_COLOR", "POINT")
     scene.prt.order = 4
     assert len(floor.data.uv_layers) == 0
-    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]  # 4 PRT + 1 paint = 5
-    for i in range(9):
-        floor.data.color_attributes.new(f"paint{i}", "FLOAT_COLOR", "POINT")
-    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]  # 4 + 10 = 14: at the limit
+    names = ["paint"] + [f"paint{i}" for i in range(9)]
+    for name in names[1:]:
+        floor.data.color_attributes.new(name, "FLOAT_COLOR", "POINT")
+    _material_reading(floor, colours=names)
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]  # 4 PRT + 10 read = 14: at the limit
     floor.data.color_attributes.new("one_too_many", "BYTE_COLOR", "CORNER")
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]  # not read by the material: free
+    _material_reading(floor, colours=names + ["one_too_many"])
     found = [w for w in warnings.collect(scene) if w.kind == "EEVEE_LIMIT"]
     assert [w.object_name for w in found] == ["Floor"]
-    assert "needs 15 attributes (11 UV/colour)" in found[0].message
+    assert "needs 15 attributes (11 read by its material)" in found[0].message
+
+
+def test_an_unused_colour_attribute_neither_warns_nor_sends_the_preview_to_the_cpu(addon):
+    """Issue 16 item 4: an order-7 floor (13 attributes) with a colour attribute and a UV map
+    its material never reads: no EEVEE_LIMIT warning, and the preview stays on the GPU path —
+    the warning and the fallback use one count (``preview.attribute_budget``)."""
+    from prt_addon.blender import preview
+
+    ob = _grid("Floor", 4.0, 24)
+    ob.data.color_attributes.new("unused", "FLOAT_COLOR", "POINT")
+    ob.data.uv_layers.new(name="UnusedUV")
+    _material_reading(ob)
+    assert bpy.ops.prt.add_light() == {"FINISHED"}
+    addon.prt.order = 7
+    addon.prt.samples = 4
+    ob.select_set(True)
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(addon)]
+    assert preview.attribute_budget(ob, 7, 1) == (13, 0)
+    assert not [m for m in preview.set_enabled(addon, True) if "'Floor'" in m]
+    assert preview.node_group.group_node(ob.material_slots[0].material) is not None  # GPU path
+    # Once the material reads both, both agree that 15 do not fit.
+    preview.set_enabled(addon, False)
+    _material_reading(ob, uv_maps=["UnusedUV"], colours=["unused"])
+    assert preview.attribute_budget(ob, 7, 1) == (15, 2)
+    assert "EEVEE_LIMIT" in [k for k, _ in _kinds(addon)]
+    assert any("'Floor' at order 7 needs 15" in m for m in preview.set_enabled(addon, True))
+    assert "EEVEE_LIMIT" in [k for k, _ in _kinds(addon)]
 
 
 def test_panel_cache_redoes_geometry_checks_only_after_geometry_changes(clean, monkeypatch):

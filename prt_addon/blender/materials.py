@@ -105,6 +105,18 @@ def attributes_read(socket) -> set:
     return names
 
 
+def albedo_attributes(material) -> set:
+    """Geometry attributes the albedo branch of ``material`` (or of its original) reads.
+
+    What a preview material reads besides the transfer (or ``prt_shaded``): the Base Color's
+    upstream nodes, found in the user's material (node names survive ``Material.copy()``).
+    """
+    material = original_material(material)
+    if material is None or material.node_tree is None:
+        return set()
+    return attributes_read(base_color_source(material.node_tree)[0])
+
+
 def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 

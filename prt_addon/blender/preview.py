@@ -21,10 +21,16 @@ CPU_ATTRIBUTE_NODE = "PRT CPU Shaded"
 ADDED_SLOT_KEY = "prt_preview_added_slot"
 
 
-def attribute_budget(order, channels, albedo_socket) -> tuple[int, int]:
-    """(attributes the preview reads, EEVEE's limit) for a transfer and an albedo branch."""
-    n = layout.attribute_count(order, channels) + len(materials.attributes_read(albedo_socket))
-    return n, settings.EEVEE_MAX_ATTRIBUTES
+def attribute_budget(ob, order, channels) -> tuple[int, int]:
+    """(geometry attributes ``ob``'s preview material reads at most, of them not transfer).
+
+    The transfer's attributes plus what each material's albedo branch reads (UV maps, colour
+    attributes, ``materials.albedo_attributes``), the maximum over the object's slots: EEVEE
+    counts per material, and a colour attribute no material reads costs nothing. The one count
+    behind both the preview's CPU fallback and the panel's ``EEVEE_LIMIT`` warning.
+    """
+    others = max((len(materials.albedo_attributes(slot.material)) for slot in ob.material_slots), default=0)
+    return layout.attribute_count(order, channels) + others, others
 
 
 def _clear_prt_nodes(tree):
@@ -178,8 +184,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         lights = cpu_preview.lights_at(light_sets, scene, order)
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         shown = _enable_object(ob)
-        budget = max((attribute_budget(order, channels, materials.preview_albedo_source(m)[0])[0]
-                      for m in shown if m.node_tree is not None), default=0)
+        budget = attribute_budget(ob, order, channels)[0]
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:

@@ -18,8 +18,9 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
 - ``INSTANCED``: a baked object that collection instances show at other placements: they all
   display its one bake, whose shadows are those of the object's own place.
-- ``EEVEE_LIMIT``: the bake's attributes plus the mesh's UV maps and colour attributes exceed
-  EEVEE's 14 geometry attributes per material (4 coefficients each).
+- ``EEVEE_LIMIT``: the bake's attributes plus the UV maps and colour attributes the material
+  reads exceed EEVEE's 14 geometry attributes per material (4 coefficients each); counted by
+  ``preview.attribute_budget``, the same count that sends the preview to the CPU path.
 
 ``collect`` runs every check; ``cached`` (what the panel draws) redoes the O(vertices) ones
 only after geometry changed (see ``note_updates``).
@@ -37,7 +38,7 @@ from mathutils import Vector
 
 from ..core import lights as core_lights
 from ..core.sampling import fibonacci_sphere
-from . import bake, cpu_preview, layout, scene_data, scene_lights, settings
+from . import bake, cpu_preview, layout, preview, scene_data, scene_lights, settings
 
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
@@ -315,17 +316,6 @@ def max_order_fitting(other_attributes: int, channels: int = 1) -> int:
     return int(math.isqrt(max(slots, 0)))
 
 
-def _other_attributes(mesh) -> int:
-    """UV maps and colour attributes that are not PRT transfer (they count against the limit)."""
-    ours = set()
-    if layout.has_transfer(mesh):
-        meta = mesh[layout.META_KEY]
-        ours = {str(n) for n in (meta.get("attributes") or ())}
-    ours.add(cpu_preview.CPU_ATTRIBUTE)  # the CPU preview's own colour attribute
-    colours = [a for a in mesh.color_attributes if a.name not in ours and not layout.TRANSFER_NAME.match(a.name)]
-    return len(mesh.uv_layers) + len(colours)
-
-
 def eevee_limit_warnings(scene, meshes):
     out = []
     for ob in meshes:
@@ -335,13 +325,12 @@ def eevee_limit_warnings(scene, meshes):
             meta = mesh[layout.META_KEY]
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
-        other = _other_attributes(mesh)
-        needed = layout.attribute_count(order, channels) + other
+        needed, other = preview.attribute_budget(ob, order, channels)
         if needed > settings.EEVEE_MAX_ATTRIBUTES:
             fit = max_order_fitting(other, channels)
             out.append(PRTWarning(
                 "EEVEE_LIMIT",
-                f"'{ob.name}' at order {order} needs {needed} attributes ({other} UV/colour) but EEVEE "
+                f"'{ob.name}' at order {order} needs {needed} attributes ({other} read by its material) but EEVEE "
                 f"reads at most {settings.EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
                 f"slower CPU path (order ≤ {fit} fits).",
                 ob.name))
