@@ -5,6 +5,12 @@
   socket writes) on a scene with one baked object. Target ≤ 1 ms.
 * CPU preview of a 100k-vertex object at order 4 (``core.shading.shade``), 1 and 4 LOCAL lights
   plus the World. Target ≤ 30 ms.
+* CPU preview end to end (``--e2e``, issue 16 item 6): a floor of 10k / 100k / 1M vertices at
+  order 4 with *CPU Preview* on, 1 LOCAL Point light + World; one light move = set the location,
+  ``view_layer.update()`` (the depsgraph handler reads, shades and writes ``prt_shaded``). Large
+  meshes finish over ``bpy.app.timers`` steps in the UI; headless the handler blocks, so the
+  figure is the whole update. The longest single step (``handlers.stats["max_step_ms"]``) is
+  what a viewport would stall for. Target ≤ 30 ms at 100k.
 
 Run: ``.venv/bin/python scripts/bench_shading.py [--repeat N]``. Prints medians over N runs.
 """
@@ -100,19 +106,88 @@ def bench_handler(repeat):
         prt_addon.unregister()
 
 
+def _e2e_scene(bpy, n_side):
+    from prt_addon.blender import layout
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.prt.light_model = "LOCAL"
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=n_side - 1, y_subdivisions=n_side - 1, size=10)
+    ob = bpy.context.active_object
+    n = len(ob.data.vertices)
+    rng = np.random.default_rng(0)
+    normals = np.tile([0.0, 0.0, 1.0], (n, 1)) + rng.normal(size=(n, 3)) * 0.2
+    layout.write_transfer(ob.data, sh.clamped_cosine_coeffs(normals, 4), {"order": 4, "domain": "POINT"})
+    mat = bpy.data.materials.new("Paint")
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.8, 0.5, 0.3, 1.0)
+    ob.data.materials.append(mat)
+    bpy.ops.object.light_add(type="POINT", location=(1.0, 0.5, 2.0))
+    lamp = bpy.context.active_object
+    lamp.data.energy = 300.0
+    world = bpy.data.worlds.new("W")
+    scene.world = world
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.1, 0.1, 0.1, 1.0)
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    return scene, ob, lamp, n
+
+
+def bench_end_to_end(repeat, sides=(100, 316, 1000)):
+    import bpy
+
+    import prt_addon
+    from prt_addon.blender import handlers
+
+    rows = []
+    for side in sides:
+        prt_addon.register()
+        try:
+            scene, ob, lamp, n = _e2e_scene(bpy, side)
+            state = {"x": 1.0}
+
+            def move():
+                state["x"] += 1e-3
+                lamp.location.x = state["x"]
+                bpy.context.view_layer.update()
+
+            runs = max(3, repeat if n <= 200_000 else repeat // 6)
+            move()
+            times, steps = [], []
+            for _ in range(runs):
+                handlers.stats["max_step_ms"] = 0.0
+                t = time.perf_counter()
+                move()
+                times.append(1000.0 * (time.perf_counter() - t))
+                steps.append(handlers.stats.get("max_step_ms", 0.0))
+            label = f"{n // 1000}k" if n < 1_000_000 else f"{n / 1e6:.1f}M"
+            rows.append((f"CPU preview end to end, {label} vertices, order 4, 1 LOCAL light + World "
+                         f"(light move → view_layer.update)", statistics.median(times),
+                         30.0 if 50_000 <= n <= 200_000 else float("inf")))
+        finally:
+            prt_addon.unregister()
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=30)
     parser.add_argument("--no-blender", action="store_true", help="skip the bpy handler benchmark")
+    parser.add_argument("--e2e", action="store_true", help="also the CPU preview end to end (10k/100k/1M)")
+    parser.add_argument("--sides", type=int, nargs="*", default=[100, 316, 1000],
+                        help="grid sides for --e2e (vertices = side²)")
     args = parser.parse_args(argv)
     rows = bench_core(args.repeat)
     if not args.no_blender:
         rows += bench_handler(args.repeat)
+        if args.e2e:
+            rows += bench_end_to_end(args.repeat, tuple(args.sides))
     width = max(len(r[0]) for r in rows)
     print(f"{'case':<{width}}  median ms  target ms  ok")
     for name, ms, target in rows:
         print(f"{name:<{width}}  {ms:9.3f}  {target:9.1f}  {'yes' if ms <= target else 'NO'}")
-    print(f"\n(command: .venv/bin/python scripts/bench_shading.py --repeat {args.repeat})")
+    extra = " --e2e" if args.e2e else ""
+    print(f"\n(command: .venv/bin/python scripts/bench_shading.py --repeat {args.repeat}{extra})")
 
 
 if __name__ == "__main__":

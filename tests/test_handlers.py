@@ -208,10 +208,10 @@ def test_live_cpu_preview_for_every_object(addon):
         a.data.foreach_get("color", v)
         return v.reshape(-1, 4)[:, :3]
 
-    np.testing.assert_allclose(stored(), cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(stored(), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     lamp.location = (1.0, -1.0, 0.8)
     bpy.context.view_layer.update()
-    np.testing.assert_allclose(stored(), cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(stored(), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     assert ob.material_slots[0].material.node_tree.nodes.get(node_group.GROUP_NODE) is not None  # GPU too
     scene.prt.cpu_preview = False  # its update syncs the preview
     assert cpu_preview.CPU_ATTRIBUTE not in ob.data.attributes

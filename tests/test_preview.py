@@ -379,13 +379,13 @@ def test_eevee_limit_falls_back_to_cpu_with_message(addon):
     attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
     vals = np.empty(len(attr.data) * 4, dtype=np.float32)
     attr.data.foreach_get("color", vals)
-    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     # The CPU path follows a moved light through the handler.
     lamp = next(o for o in scene.objects if o.type == "LIGHT")
     lamp.location = (-1.0, -1.0, 1.0)
     bpy.context.view_layer.update()
     attr.data.foreach_get("color", vals)
-    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_shade(scene, ob), rtol=1e-6)
+    np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     # Order 7 (13 attributes) fits — until the albedo branch reads two UV-mapped images.
     scene.prt.preview = False
     write_affine(ob, 7)
@@ -814,3 +814,74 @@ def test_drivers_saved_with_keyframes_are_repaired_on_refresh_and_on_load(addon,
     assert _driver_keyframes(bpy) == 0  # load_post repaired them
     ob = bpy.context.scene.objects["Floor"]
     assert rel_err(_emit_image(bpy, ob), ref).max() < 1e-4
+
+
+# --------------------------------------------------------------------------- textures on the CPU path
+
+
+def _textured_floor(bpy, scene, order, size=8, seed=3):
+    """A floor at ``order`` whose Base Color is a high-contrast image texture (UV-mapped), lit
+    by a DISTANT Point light and the World: Σ L_i T_i is then linear in the transfer, so the
+    per-vertex CPU irradiance interpolates to exactly what the node group computes per pixel."""
+    cycles(scene)
+    scene.prt.light_model = "DISTANT"
+    ob = grid(bpy, 6)
+    write_affine(ob, order)
+    mat = material(bpy, ob, name="Tiles")
+    image = bpy.data.images.new("tiles", size, size)
+    rng = np.random.default_rng(seed)
+    rgba = np.ones((size * size, 4), dtype=np.float32)
+    rgba[:, :3] = rng.uniform(0.05, 0.95, size=(size * size, 3))
+    image.pixels.foreach_set(rgba.ravel())
+    tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    tex.interpolation = "Closest"
+    mat.node_tree.links.new(tex.outputs["Color"], mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"])
+    point(bpy, (0.5, 0.3, 3.0), 0.3, 500.0)
+    world(bpy, scene, (0.2, 0.2, 0.2))
+    return ob, tex
+
+
+def test_textured_material_cpu_and_gpu_paths_agree_per_pixel_at_order_8(addon):
+    """Issue 16 item 3: the CPU path stores the irradiance and its material multiplies it by the
+    Base Color's own source, so a textured floor at order 8 (too many attributes for EEVEE, CPU
+    path) reads back in Cycles pixel for pixel as the node group (GPU path) shades it. Before,
+    the CPU path baked the image's *mean* into ``prt_shaded``, tens of per cent off per texel."""
+    import bpy
+
+    from prt_addon.blender import preview
+
+    scene = addon
+    ob, tex = _textured_floor(bpy, scene, 8)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    mat = ob.material_slots[0].material
+    assert records.record(ob)["fallback"]
+    albedo = mat.node_tree.nodes[preview.CPU_ALBEDO_NODE]
+    assert albedo.inputs[1].links[0].from_node.name == tex.name  # the copy's own texture node
+    cpu = _emit_image(bpy, ob, size=16)
+    # The GPU path of the same material: Cycles evaluates the order-8 node group (EEVEE cannot).
+    preview._wire_preview(mat, node_group.build_group(8, 1, 0, "none"), False)
+    cpu_preview.write_distant(scene)
+    gpu = _emit_image(bpy, ob, size=16)
+    assert gpu.min() > 0.0 and np.ptp(gpu) > 0.2  # lit everywhere, the texture's contrast shows
+    np.testing.assert_allclose(cpu, gpu, rtol=2e-5, atol=1e-7)  # float32 round-off
+
+
+def test_cpu_preview_attribute_is_the_irradiance_before_albedo(addon):
+    """``prt_shaded`` holds ``max(0, Σ L_i T_i)``, not the image-mean-shaded colour."""
+    import bpy
+
+    scene = addon
+    ob, _tex = _textured_floor(bpy, scene, 8)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
+    vals = np.empty(len(attr.data) * 4, dtype=np.float32)
+    attr.data.foreach_get("color", vals)
+    stored = vals.reshape(-1, 4)[:, :3]
+    irradiance = cpu_preview.cpu_irradiance(scene, ob)
+    np.testing.assert_allclose(stored, irradiance, rtol=1e-6)
+    mean = materials.element_albedo(ob, "POINT")  # the image's mean: what the old path baked in
+    np.testing.assert_allclose(cpu_preview.cpu_shade(scene, ob), irradiance * mean, rtol=1e-12)
+    assert np.abs(stored - irradiance * mean).max() > 0.1

@@ -735,7 +735,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
         attr = plane.data.attributes[cpu_preview.CPU_ATTRIBUTE]
         vals = np.empty(len(attr.data) * 4, dtype=np.float32)
         attr.data.foreach_get("color", vals)
-        np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], shaded, rtol=1e-6)
+        np.testing.assert_allclose(0.5 * vals.reshape(-1, 4)[:, :3], shaded, rtol=1e-6)  # irradiance × albedo 0.5
 
 
 def _cpu_attribute(ob):
@@ -762,7 +762,7 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     scene.prt.preview = True
     bpy.context.view_layer.update()
     lit = _cpu_attribute(floor)
-    assert lit.max() > 0.0 and np.allclose(lit, cpu_preview.cpu_shade(scene, floor), rtol=1e-6)
+    assert lit.max() > 0.0 and np.allclose(lit, cpu_preview.cpu_irradiance(scene, floor), rtol=1e-6)
     bpy.data.objects.remove(bpy.data.objects["Point"])
     bpy.context.view_layer.update()
     assert not np.any(_cpu_attribute(floor)) and not np.any(_cpu_attribute(ball))
@@ -777,7 +777,7 @@ def test_deleting_the_light_then_a_baked_object_under_the_distant_live_preview(a
     bpy.data.objects.remove(ball)
     bpy.context.view_layer.update()
     assert handlers.sync(scene) in ("skip", "values", "rebuild")
-    np.testing.assert_allclose(_cpu_attribute(floor), cpu_preview.cpu_shade(scene, floor), rtol=1e-6)
+    np.testing.assert_allclose(_cpu_attribute(floor), cpu_preview.cpu_irradiance(scene, floor), rtol=1e-6)
     preview.set_enabled(scene, False)
     assert _materials(floor) == ["FloorPaint"]
     assert not [m for m in bpy.data.materials if preview.MATERIAL_KEY in m.keys()]

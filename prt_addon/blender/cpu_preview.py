@@ -3,13 +3,19 @@
 * ``write_distant``: the ``L0 … L{n²-1}`` inputs of every preview material's group node — Sun,
   World and (DISTANT model) Point lights projected once per object at its world bounding-box
   centre (``object_distant``).
-* ``write_cpu``: the same maths as the node group in numpy (``cpu_shade``), written to the
-  colour attribute ``prt_shaded`` of the objects whose preview falls back to it (EEVEE's
-  attribute limit), or of every baked object when ``scene.prt.cpu_preview`` is on.
+* ``write_cpu``: the same maths as the node group in numpy, up to the albedo: the irradiance
+  ``max(0, Σ_i L_i T_i)`` (``cpu_irradiance``) written to the colour attribute ``prt_shaded``
+  of the objects whose preview falls back to it (EEVEE's attribute limit), or of every baked
+  object when ``scene.prt.cpu_preview`` is on. The fallback material multiplies it by the
+  material's albedo source (``preview``), so textures show as on the GPU path. Reads are cached
+  per object, unchanged objects skipped, large meshes finished over timer steps (below).
 """
 
 from __future__ import annotations
 
+import time
+
+import bpy
 import numpy as np
 
 from ..core import lights as core_lights
@@ -27,8 +33,7 @@ def lights_at(light_sets: dict, scene, order: int, depsgraph=None):
     return lights
 
 
-def _world_positions(ob, domain, matrix=None) -> np.ndarray:
-    mesh = ob.data
+def _local_positions(mesh, domain) -> np.ndarray:
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
     mesh.vertices.foreach_get("co", co)
     co = co.reshape(-1, 3).astype(np.float64)
@@ -36,8 +41,7 @@ def _world_positions(ob, domain, matrix=None) -> np.ndarray:
         idx = np.empty(len(mesh.loops), dtype=np.int32)
         mesh.loops.foreach_get("vertex_index", idx)
         co = co[idx]
-    m = np.array(ob.matrix_world, dtype=np.float64) if matrix is None else matrix
-    return co @ m[:3, :3].T + m[:3, 3]
+    return co
 
 
 def object_center(ob) -> np.ndarray:
@@ -56,25 +60,52 @@ def object_distant(scene_light_set, ob, model, window="none") -> np.ndarray:
                                        center=object_center(ob), window=win)
 
 
-def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
-    """The CPU preview of ``ob`` (E, 3): the same maths as the node group, in float64."""
-    transfer, meta = layout.read_transfer(ob.data)
-    order = int(meta["order"])
+def _inputs(scene, ob, light_set, depsgraph):
+    """(spheres, distant (n², 3), window, placed matrix) ``ob``'s CPU preview shades with."""
     model, window = settings.light_model_and_window(scene)
-    if light_set is None or light_set.order != order:
-        light_set = scene_lights.collect(scene, order, depsgraph=depsgraph)
-    domain = str(meta["domain"])
     placed = scene_lights.evaluated(ob, depsgraph)
     distant = object_distant(light_set, placed, model, window)
-    spheres = light_set.spheres if model == "LOCAL" else ()
-    positions = _world_positions(ob, domain, np.array(placed.matrix_world, dtype=np.float64))
-    return shading.shade(transfer, materials.element_albedo(ob, domain), positions=positions,
-                         spheres=spheres, distant=distant, window=None if window == "none" else window)
+    spheres = tuple(light_set.spheres) if model == "LOCAL" else ()
+    return spheres, distant, None if window == "none" else window, np.array(placed.matrix_world, dtype=np.float64)
+
+
+def _irradiance(transfer, positions, spheres, distant, window) -> np.ndarray:
+    """``min(max(0, Σ_i L_i T_i), AMPLITUDE_MAX)`` (E, 3): ``core.shading.shade`` at albedo 1."""
+    return shading.shade(transfer, 1.0, positions=positions, spheres=spheres, distant=distant, window=window)
+
+
+def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
+    """What the CPU preview stores in ``prt_shaded`` for ``ob`` (E, 3), in float64.
+
+    The irradiance ``max(0, Σ_i L_i T_i)`` before albedo (RGB for coloured transfer): the
+    preview material multiplies it by the material's own albedo source (``preview``), texture
+    and all, exactly as the node group does on the GPU path. Reads the mesh afresh (no cache).
+    """
+    transfer, meta = layout.read_transfer(ob.data)
+    order = int(meta["order"])
+    if light_set is None or light_set.order != order:
+        light_set = scene_lights.collect(scene, order, depsgraph=depsgraph)
+    spheres, distant, window, matrix = _inputs(scene, ob, light_set, depsgraph)
+    positions = _local_positions(ob.data, str(meta["domain"])) @ matrix[:3, :3].T + matrix[:3, 3]
+    return _irradiance(transfer, positions, spheres, distant, window)
+
+
+def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
+    """What the CPU preview shows for an untextured ``ob`` (E, 3): ``cpu_irradiance`` times the
+    albedo the bake reads (``materials.element_albedo``; an image's mean, so only a reference)."""
+    meta = layout.read_meta(ob.data)
+    irradiance = cpu_irradiance(scene, ob, light_set, depsgraph)
+    return np.minimum(irradiance * materials.element_albedo(ob, str(meta["domain"])), core_lights.AMPLITUDE_MAX)
 
 
 def write_cpu_preview(ob, values, domain) -> None:
-    """Store CPU-shaded values (E, 3) in the FLOAT_COLOR attribute ``prt_shaded``."""
-    mesh = ob.data
+    """Store CPU values (E, 3) in the FLOAT_COLOR attribute ``prt_shaded`` (alpha 1)."""
+    rgba = np.ones((len(values), 4), dtype=np.float32)
+    rgba[:, :3] = np.nan_to_num(values, nan=0.0, posinf=core_lights.AMPLITUDE_MAX)
+    _store(ob.data, rgba.ravel(), domain)
+
+
+def _cpu_attribute(mesh, domain):
     attr = mesh.attributes.get(CPU_ATTRIBUTE)
     if attr is not None and (attr.domain != domain or attr.data_type != "FLOAT_COLOR"):
         mesh.attributes.remove(attr)
@@ -84,9 +115,11 @@ def write_cpu_preview(ob, values, domain) -> None:
         attr = mesh.attributes.new(CPU_ATTRIBUTE, "FLOAT_COLOR", domain)
         if active and mesh.attributes.get(active) is not None:
             mesh.attributes.active_color_name = active
-    rgba = np.ones((len(values), 4), dtype=np.float32)
-    rgba[:, :3] = np.nan_to_num(values, nan=0.0, posinf=core_lights.AMPLITUDE_MAX)
-    attr.data.foreach_set("color", rgba.ravel())
+    return attr
+
+
+def _store(mesh, rgba_flat, domain) -> None:
+    _cpu_attribute(mesh, domain).data.foreach_set("color", rgba_flat)
     mesh.update_tag()
 
 
@@ -122,21 +155,178 @@ def write_distant(scene, light_sets=None, depsgraph=None) -> int:
     return written
 
 
-def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None) -> int:
-    """Recompute ``prt_shaded`` for fallback objects (or every baked object with ``cpu_all``)."""
+# --------------------------------------------------------------------------- live CPU preview
+#
+# Per object a cache (``_Entry``) holds what a light move does not change: the transfer as read
+# (float32), the local positions, the world positions of the last placement and the RGBA output
+# buffer that ``foreach_set`` writes. It is keyed by the mesh's pointer, element count and bake
+# metadata, so a re-bake, an undo or a load (``forget``) reads afresh. An object whose inputs
+# (lights, World, placement) equal those of its last write is skipped. The work of one update is
+# a generator per object that yields between chunks: headless, during renders and for small
+# meshes it runs to the end inside the handler; in the UI, what does not fit ``STEP_MS`` carries
+# on in ``bpy.app.timers`` steps (a newer update restarts it with the newer lights).
+
+STEP_MS = 30.0  # longest stretch of CPU-preview work per handler call or timer step
+CHUNK = 16384  # elements shaded between two time checks
+use_timers = None  # None: whenever Blender runs with a UI (bpy.app.background is False)
+stats = {"steps": 0, "max_step_ms": 0.0, "reads": 0, "writes": 0, "skips": 0}
+
+
+class _Entry:
+    __slots__ = ("key", "transfer", "local", "matrix", "world", "rgba", "written")
+
+    def __init__(self, key, transfer, local):
+        self.key, self.transfer, self.local = key, transfer, local
+        self.matrix = self.world = self.written = None
+        self.rgba = np.ones((len(transfer), 4), dtype=np.float32)
+
+
+_cache: dict = {}  # object name → _Entry
+_pending: list = []  # generators of the update in progress (timers)
+
+
+def forget(name=None) -> None:
+    """Drop the cached reads of object ``name`` (or of all; after re-bake, undo, load)."""
+    if name is None:
+        _cache.clear()
+        _pending.clear()
+    else:
+        _cache.pop(name, None)
+
+
+_PROBES = 16  # transfer values sampled into the key: a re-bake with the same metadata shows too
+
+
+def _key(ob, meta) -> tuple:
+    mesh = ob.data
+    names = meta.get("attributes") or ()
+    first = mesh.attributes.get(str(names[0])) if len(names) else None
+    probes = ()
+    if first is not None and len(first.data):
+        data = first.data
+        probes = tuple(tuple(data[int(i)].color) for i in np.linspace(0, len(data) - 1, _PROBES))
+    return (mesh.as_pointer(), mesh.name_full, len(mesh.vertices), len(mesh.loops),
+            tuple(sorted((k, str(v)) for k, v in meta.items())), probes)
+
+
+def _entry(ob, meta):
+    key = _key(ob, meta)
+    entry = _cache.get(ob.name_full)
+    if entry is None or entry.key != key:
+        transfer, _ = layout.read_transfer(ob.data)
+        entry = _cache[ob.name_full] = _Entry(key, transfer, _local_positions(ob.data, str(meta["domain"])))
+        stats["reads"] += 1
+    return entry
+
+
+def _signature(spheres, distant, window, matrix) -> tuple:
+    lights = tuple((tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff) for s in spheres)
+    return lights, distant.tobytes(), window, matrix.tobytes()
+
+
+def _object_job(scene, ob, light_set, depsgraph):
+    """Shade ``ob`` into its cached buffer, yielding between chunks; True when it wrote."""
+    meta = layout.read_meta(ob.data)
+    entry = _entry(ob, meta)
+    spheres, distant, window, matrix = _inputs(scene, ob, light_set, depsgraph)
+    sig = _signature(spheres, distant, window, matrix)
+    if entry.written == sig and CPU_ATTRIBUTE in ob.data.attributes:
+        stats["skips"] += 1
+        return False
+    name, key, domain = ob.name_full, entry.key, str(meta["domain"])
+    if spheres and (entry.world is None or not np.array_equal(entry.matrix, matrix)):
+        entry.world = entry.local @ matrix[:3, :3].T + matrix[:3, 3]
+        entry.matrix = matrix
+    positions = entry.world if spheres else None
+    count = len(entry.transfer)
+    for lo in range(0, count, CHUNK):
+        hi = min(count, lo + CHUNK)
+        entry.rgba[lo:hi, :3] = _irradiance(entry.transfer[lo:hi], None if positions is None else positions[lo:hi],
+                                            spheres, distant, window)
+        if hi < count:
+            yield
+    ob = bpy.data.objects.get(name)
+    if ob is None or _cache.get(name) is not entry or _key(ob, layout.read_meta(ob.data)) != key:
+        return False  # deleted, re-baked or undone in between: a later update redoes it
+    _store(ob.data, entry.rgba.ravel(), domain)
+    entry.written = sig
+    stats["writes"] += 1
+    return True
+
+
+def _run(jobs, budget_ms) -> tuple[int, bool]:
+    """Advance ``jobs`` (a list, consumed) for ``budget_ms`` (None: to the end) → (writes, done)."""
+    start = time.perf_counter()
+    written = 0
+    while jobs:
+        try:
+            next(jobs[0])
+        except StopIteration as stop:
+            jobs.pop(0)
+            written += bool(stop.value)
+        except (layout.LayoutError, ReferenceError) as exc:
+            jobs.pop(0)
+            if not isinstance(exc, ReferenceError):
+                records.messages[getattr(exc, "name", "") or "CPU preview"] = str(exc)
+        if budget_ms is not None and jobs and 1000.0 * (time.perf_counter() - start) >= budget_ms:
+            break
+    ms = 1000.0 * (time.perf_counter() - start)
+    stats["steps"] += 1
+    stats["max_step_ms"] = max(stats["max_step_ms"], ms)
+    return written, not jobs
+
+
+def _timer_step():
+    _run(_pending, STEP_MS)
+    return 0.0 if _pending else None
+
+
+def _timers_wanted(blocking) -> bool:
+    if blocking:
+        return False
+    wanted = (not bpy.app.background) if use_timers is None else bool(use_timers)
+    return wanted and not bpy.app.is_job_running("RENDER")
+
+
+def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None, blocking=True) -> int:
+    """Recompute ``prt_shaded`` for fallback objects (or every baked object with ``cpu_all``).
+
+    ``blocking=False`` (the depsgraph handler in the UI) does at most ``STEP_MS`` of work here
+    and the rest in timer steps; otherwise every object is finished before returning. Returns
+    the objects written (so far).
+    """
     cpu_all = cpu_all or settings.cpu_for_all(scene)
     light_sets = {} if light_sets is None else light_sets
-    count = 0
+    jobs = []
     for ob in bake.baked_objects(scene):
         record = records.record(ob)
         if record is None or not (cpu_all or record.get("fallback")):
             continue
         try:
-            meta = layout.read_meta(ob.data)
-            order = int(meta["order"])
+            order = int(layout.read_meta(ob.data)["order"])
             lights = lights_at(light_sets, scene, order, depsgraph)
-            write_cpu_preview(ob, cpu_shade(scene, ob, lights, depsgraph), str(meta["domain"]))
-            count += 1
-        except layout.LayoutError as exc:
+            jobs.append(_guard(ob.name, _object_job(scene, ob, lights, depsgraph)))
+        except (layout.LayoutError, KeyError, TypeError, ValueError) as exc:
             records.messages[ob.name] = str(exc)
-    return count
+    _pending.clear()  # a newer update supersedes what a timer had left
+    timers = _timers_wanted(blocking)
+    written, done = _run(jobs, STEP_MS if timers else None)
+    if not done:
+        _pending.extend(jobs)
+        if not bpy.app.timers.is_registered(_timer_step):
+            bpy.app.timers.register(_timer_step, first_interval=0.0)
+    return written
+
+
+def _guard(name, job):
+    """``job`` with its LayoutError naming the object (for ``records.messages``)."""
+    try:
+        return (yield from job)
+    except layout.LayoutError as exc:
+        exc.name = name
+        raise
+
+
+def finish() -> int:
+    """Run what timers still have to do, now (tests, scripts); returns the objects written."""
+    return _run(_pending, None)[0]

@@ -57,15 +57,18 @@ def _signatures(scene, depsgraph=None):
 
 
 def forget(*_args) -> None:
-    """Drop every cached signature (after load, undo, redo, or unregister)."""
+    """Drop every cached signature and CPU-preview read (after load, undo, redo, or unregister)."""
     _state.clear()
+    cpu_preview.forget()
 
 
-def sync(scene, force: bool = False, depsgraph=None) -> str:
+def sync(scene, force: bool = False, depsgraph=None, blocking: bool = True) -> str:
     """Bring ``scene``'s preview up to date; returns what was done ("skip", "values", "rebuild").
 
     ``depsgraph`` (the one a handler receives) is where light and object transforms are read:
     during an animation render it is the render's own, whose frame the originals do not show.
+    ``blocking=False`` (depsgraph updates in the UI) lets a large CPU preview finish in timer
+    steps (``cpu_preview.write_cpu``); frame changes and renders always finish here.
     """
     global _busy
     if _busy or scene is None or getattr(scene, "prt", None) is None or not scene.prt.preview:
@@ -94,7 +97,7 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
             if not local or old[2] != new[2]:
                 cpu_preview.write_distant(scene, light_sets, depsgraph)
                 done = "values"
-            if cpu_preview.write_cpu(scene, False, light_sets, depsgraph):
+            if cpu_preview.write_cpu(scene, False, light_sets, depsgraph, blocking=blocking):
                 done = "values"
             stats["writes" if done == "values" else "skipped"] += 1
         _state[key] = _signatures(scene, depsgraph)
@@ -106,7 +109,7 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
 
 @persistent
 def on_depsgraph_update(scene, depsgraph=None):
-    sync(scene, depsgraph=depsgraph)
+    sync(scene, depsgraph=depsgraph, blocking=False)
     if depsgraph is not None:
         warnings.note_updates(depsgraph)
 

@@ -6,18 +6,21 @@ For every material slot of a baked object the preview makes a copy of the slot's
 object-linked slot. The original materials are never edited: turning the preview off restores
 every slot's link and material exactly from the record (``records``). When the transfer plus
 what the albedo branch reads do not fit EEVEE's attributes, the copy emits the CPU preview's
-colour attribute instead (``cpu_preview``). docs/shading.md has the user-facing version.
+colour attribute (the irradiance, ``cpu_preview``) times the same albedo source instead. docs/shading.md has the user-facing version.
 """
 
 from __future__ import annotations
 
 import bpy
 
+from ..core import lights as core_lights
 from . import bake, cpu_preview, drivers, layout, materials, node_group, records, settings
 from .materials import MATERIAL_KEY
 
 EMISSION_NODE = "PRT Emission"
-CPU_ATTRIBUTE_NODE = "PRT CPU Shaded"
+CPU_ATTRIBUTE_NODE = "PRT CPU Shaded"  # reads the irradiance the CPU preview writes
+CPU_ALBEDO_NODE = "PRT CPU Albedo"  # irradiance × the material's albedo source
+CPU_CLAMP_NODE = "PRT CPU Clamp"  # min(·, AMPLITUDE_MAX), as the node group ends
 ADDED_SLOT_KEY = "prt_preview_added_slot"
 
 
@@ -35,7 +38,8 @@ def attribute_budget(ob, order, channels) -> tuple[int, int]:
 
 def _clear_prt_nodes(tree):
     for node in list(tree.nodes):
-        if node.name in (node_group.GROUP_NODE, EMISSION_NODE, CPU_ATTRIBUTE_NODE):
+        if node.name in (node_group.GROUP_NODE, EMISSION_NODE, CPU_ATTRIBUTE_NODE, CPU_ALBEDO_NODE,
+                         CPU_CLAMP_NODE):
             tree.nodes.remove(node)
 
 
@@ -53,23 +57,37 @@ def _wire_preview(material, group, fallback):
     x = max((n.location.x for n in outs), default=0.0)
     emission.location = (x, 300.0)
     if fallback:
+        # The CPU preview stores the irradiance max(0, Σ L_i T_i); the albedo is multiplied here,
+        # from the same source the node group's Albedo input gets (texture and all).
         attr = tree.nodes.new("ShaderNodeAttribute")
         attr.name = attr.label = CPU_ATTRIBUTE_NODE
         attr.attribute_type = "GEOMETRY"
         attr.attribute_name = cpu_preview.CPU_ATTRIBUTE
-        attr.location = (x - 200.0, 300.0)
-        tree.links.new(attr.outputs["Color"], emission.inputs["Color"])
+        attr.location = (x - 600.0, 300.0)
+        albedo = tree.nodes.new("ShaderNodeVectorMath")
+        albedo.name = albedo.label = CPU_ALBEDO_NODE
+        albedo.operation = "MULTIPLY"
+        albedo.location = (x - 400.0, 300.0)
+        tree.links.new(attr.outputs["Color"], albedo.inputs[0])
+        clamp = tree.nodes.new("ShaderNodeVectorMath")
+        clamp.name = clamp.label = CPU_CLAMP_NODE
+        clamp.operation = "MINIMUM"
+        clamp.inputs[1].default_value = (core_lights.AMPLITUDE_MAX,) * 3
+        clamp.location = (x - 200.0, 300.0)
+        tree.links.new(albedo.outputs["Vector"], clamp.inputs[0])
+        albedo_input, shaded = albedo.inputs[1], clamp.outputs["Vector"]
     else:
         node = tree.nodes.new("ShaderNodeGroup")
         node.name = node.label = node_group.GROUP_NODE
         node.node_tree = group
         node.location = (x - 200.0, 300.0)
-        if source is not None:
-            tree.links.new(source, node.inputs["Albedo"])
-        else:
-            rgba = default if default is not None else tuple(material.diffuse_color)
-            node.inputs["Albedo"].default_value = tuple(max(0.0, min(1.0, float(v))) for v in rgba[:3])
-        tree.links.new(node.outputs["Color"], emission.inputs["Color"])
+        albedo_input, shaded = node.inputs["Albedo"], node.outputs["Color"]
+    if source is not None:
+        tree.links.new(source, albedo_input)
+    else:
+        rgba = default if default is not None else tuple(material.diffuse_color)
+        albedo_input.default_value = tuple(max(0.0, min(1.0, float(v))) for v in rgba[:3])
+    tree.links.new(shaded, emission.inputs["Color"])
     for out in outs:
         tree.links.new(emission.outputs["Emission"], out.inputs["Surface"])
     return source
@@ -200,7 +218,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         for mat in shown:
             node = node_group.group_node(mat)
             current = node.node_tree if node is not None else None
-            has_cpu = mat.node_tree.nodes.get(CPU_ATTRIBUTE_NODE) is not None
+            has_cpu = mat.node_tree.nodes.get(CPU_ALBEDO_NODE) is not None  # not in files before 16.3
             if (fallback and not has_cpu) or (not fallback and current is not group):
                 _wire_preview(mat, group, fallback)
         record = records.record(ob)
@@ -212,6 +230,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         if records.record(ob) is not None and (ob.type != "MESH" or not layout.has_transfer(ob.data)):
             _disable_object(ob)
     _cleanup()
+    cpu_preview.forget()  # a structural change: the CPU preview reads every mesh afresh
     out.extend(n for ls in light_sets.values() for n in ls.notes)
     cpu_preview.write_distant(scene, light_sets)
     cpu_preview.write_cpu(scene, cpu_all, light_sets)
