@@ -134,10 +134,14 @@ def _e2e_scene(bpy, n_side):
 
 
 def bench_end_to_end(repeat, sides=(100, 316, 1000)):
+    """Per size: the light move end to end (blocking, as headless), the core shading of the same
+    object alone (``core.shading.shade`` through ``cpu_preview``), and with timers on the
+    longest single step (the handler's share plus each ``bpy.app.timers`` step, run by hand:
+    background Blender runs no timers)."""
     import bpy
 
     import prt_addon
-    from prt_addon.blender import handlers
+    from prt_addon.blender import cpu_preview, layout, scene_lights
 
     rows = []
     for side in sides:
@@ -153,17 +157,38 @@ def bench_end_to_end(repeat, sides=(100, 316, 1000)):
 
             runs = max(3, repeat if n <= 200_000 else repeat // 6)
             move()
-            times, steps = [], []
+            times = []
             for _ in range(runs):
-                handlers.stats["max_step_ms"] = 0.0
                 t = time.perf_counter()
                 move()
                 times.append(1000.0 * (time.perf_counter() - t))
-                steps.append(handlers.stats.get("max_step_ms", 0.0))
-            label = f"{n // 1000}k" if n < 1_000_000 else f"{n / 1e6:.1f}M"
-            rows.append((f"CPU preview end to end, {label} vertices, order 4, 1 LOCAL light + World "
-                         f"(light move → view_layer.update)", statistics.median(times),
-                         30.0 if 50_000 <= n <= 200_000 else float("inf")))
+            assert cpu_preview.stats["writes"] >= runs
+            transfer, _ = layout.read_transfer(ob.data)
+            light_set = scene_lights.collect(scene, 4)
+            spheres, distant, window, m = cpu_preview._inputs(scene, ob, light_set, None)
+            positions = cpu_preview._local_positions(ob.data, "POINT") @ m[:3, :3].T + m[:3, 3]
+            core = median_ms(lambda: cpu_preview._irradiance(transfer, positions, spheres, distant, window),
+                             runs)
+            cpu_preview.use_timers = True
+            steps, totals = [], []
+            try:
+                for _ in range(runs):
+                    cpu_preview.stats["max_step_ms"] = 0.0
+                    t = time.perf_counter()
+                    move()
+                    while cpu_preview._timer_step() is not None:
+                        pass
+                    totals.append(1000.0 * (time.perf_counter() - t))
+                    steps.append(cpu_preview.stats["max_step_ms"])
+            finally:
+                cpu_preview.use_timers = None
+            label = f"{round(n / 1000)}k" if n < 1_000_000 else f"{n / 1e6:.1f}M"
+            head = f"CPU preview, {label} vertices, order 4, 1 LOCAL light + World"
+            target = 30.0 if 50_000 <= n <= 200_000 else float("inf")
+            rows.append((f"{head}: end to end (light move → view_layer.update)", statistics.median(times), target))
+            rows.append((f"{head}: core shading alone", core, target))
+            rows.append((f"{head}: with timers, longest step", statistics.median(steps), 50.0))
+            rows.append((f"{head}: with timers, until written", statistics.median(totals), float("inf")))
         finally:
             prt_addon.unregister()
     return rows

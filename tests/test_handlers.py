@@ -215,3 +215,111 @@ def test_live_cpu_preview_for_every_object(addon):
     assert ob.material_slots[0].material.node_tree.nodes.get(node_group.GROUP_NODE) is not None  # GPU too
     scene.prt.cpu_preview = False  # its update syncs the preview
     assert cpu_preview.CPU_ATTRIBUTE not in ob.data.attributes
+
+
+# --------------------------------------------------------------------------- CPU preview end to end
+
+
+def _stored(ob):
+    a = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
+    v = np.empty(len(a.data) * 4, dtype=np.float32)
+    a.data.foreach_get("color", v)
+    return v.reshape(-1, 4)[:, :3]
+
+
+def _cpu_scene(addon, n=2):
+    """``n`` floors at order 4 with *CPU Preview* on, one LOCAL Point light and the World."""
+    from tests.test_preview import grid, write_affine
+
+    scene = addon
+    ob, _, (lamp,) = preview_scene(bpy, scene, 4, "LOCAL", 1, subdiv=16)
+    others = []
+    for k in range(1, n):
+        other = grid(bpy, 8, name=f"Floor{k}")
+        other.location = (5.0 * k, 0.0, 0.0)
+        bpy.context.view_layer.update()
+        write_affine(other, 4, seed=k)
+        others.append(other)
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    return scene, [ob] + others, lamp
+
+
+def test_light_moves_read_each_mesh_once_and_skip_unchanged_objects(addon, monkeypatch):
+    """Issue 16 item 6: a light move reads no transfer (the cache holds it; before, every update
+    read every attribute and the albedo of every polygon), and an object whose inputs did not
+    change is not written again; a re-bake, an undo or a load reads afresh."""
+    from prt_addon.blender import handlers, layout
+
+    scene, (floor, other), lamp = _cpu_scene(addon)
+    reads = []
+    real = layout.read_transfer
+    monkeypatch.setattr(layout, "read_transfer", lambda mesh: reads.append(mesh.name) or real(mesh))
+    for k in range(3):
+        lamp.location.x += 0.1
+        bpy.context.view_layer.update()
+        for ob in (floor, other):
+            np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
+    reads.clear()
+    lamp.location.x += 0.1
+    bpy.context.view_layer.update()
+    assert reads == []
+    # Moving one floor: with a LOCAL light only that floor's inputs changed.
+    written = dict(cpu_preview.stats)
+    other.location.y += 0.5
+    bpy.context.view_layer.update()
+    assert cpu_preview.stats["writes"] - written["writes"] == 1
+    assert cpu_preview.stats["skips"] - written["skips"] == 1
+    np.testing.assert_allclose(_stored(other), cpu_preview.cpu_irradiance(scene, other), rtol=1e-6)
+    # A re-bake with the very same metadata (only the values differ) is read afresh (the cache
+    # key samples the transfer; the handler's signatures cannot see such a change).
+    from tests.test_preview import write_affine
+
+    write_affine(floor, 4, seed=7)
+    bpy.context.view_layer.update()
+    assert cpu_preview.write_cpu(scene) == 1  # Floor1 unchanged: skipped
+    np.testing.assert_allclose(_stored(floor), cpu_preview.cpu_irradiance(scene, floor), rtol=1e-6)
+    assert floor.data.name in reads
+    reads.clear()
+    handlers.on_undo()
+    lamp.location.x += 0.1
+    bpy.context.view_layer.update()
+    assert sorted(reads) == sorted([floor.data.name, other.data.name])
+
+
+def test_large_meshes_finish_over_timer_steps_and_frame_changes_block(addon, monkeypatch):
+    """With timers (the UI) a light move does at most ``STEP_MS`` of work in the handler and
+    the rest in ``bpy.app.timers`` steps, the attribute written whole at the end; a newer move
+    restarts the job; a frame change (renders) finishes every pending job before returning."""
+    from prt_addon.blender import handlers
+
+    scene, (floor, other), lamp = _cpu_scene(addon)
+    monkeypatch.setattr(cpu_preview, "use_timers", True)
+    monkeypatch.setattr(cpu_preview, "CHUNK", 32)
+    monkeypatch.setattr(cpu_preview, "STEP_MS", 0.0)  # one chunk per step
+    before = _stored(floor).copy()
+    lamp.location = (0.3, -0.4, 1.5)
+    bpy.context.view_layer.update()
+    assert cpu_preview.pending() and bpy.app.timers.is_registered(cpu_preview._timer_step)
+    np.testing.assert_array_equal(_stored(floor), before)  # nothing half-written
+    steps = 0
+    while cpu_preview._timer_step() is not None:
+        steps += 1
+        if steps == 3:  # a newer move supersedes the job in progress
+            lamp.location = (-0.6, 0.2, 1.2)
+            bpy.context.view_layer.update()
+    assert steps > len(floor.data.vertices) // 32 and not cpu_preview.pending()
+    for ob in (floor, other):
+        np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
+    bpy.app.timers.unregister(cpu_preview._timer_step) if bpy.app.timers.is_registered(cpu_preview._timer_step) else None
+    # Frame changes block: an animated light is right on every frame, nothing left pending.
+    lamp.location = (0.0, 0.0, 1.0)
+    lamp.keyframe_insert("location", frame=1)
+    lamp.location = (1.0, 1.0, 2.0)
+    lamp.keyframe_insert("location", frame=9)
+    for frame in (3, 7):
+        scene.frame_set(frame)
+        assert not cpu_preview.pending()
+        np.testing.assert_allclose(_stored(floor), cpu_preview.cpu_irradiance(scene, floor), rtol=1e-6)
+    assert handlers.sync(scene) in ("skip", "values")

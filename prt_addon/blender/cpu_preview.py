@@ -74,6 +74,13 @@ def _irradiance(transfer, positions, spheres, distant, window) -> np.ndarray:
     return shading.shade(transfer, 1.0, positions=positions, spheres=spheres, distant=distant, window=window)
 
 
+def _clamped(total) -> np.ndarray:
+    """``shading.shade``'s ending at albedo 1: clamp at 0, finite, at most AMPLITUDE_MAX."""
+    np.maximum(total, 0.0, out=total)
+    return np.minimum(np.nan_to_num(total, nan=0.0, posinf=core_lights.AMPLITUDE_MAX, neginf=0.0),
+                      core_lights.AMPLITUDE_MAX)
+
+
 def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     """What the CPU preview stores in ``prt_shaded`` for ``ob`` (E, 3), in float64.
 
@@ -168,16 +175,17 @@ def write_distant(scene, light_sets=None, depsgraph=None) -> int:
 
 STEP_MS = 30.0  # longest stretch of CPU-preview work per handler call or timer step
 CHUNK = 16384  # elements shaded between two time checks
+FLOAT64_VALUES = 1 << 22  # transfers up to this many values (32 MB) are cached as float64
 use_timers = None  # None: whenever Blender runs with a UI (bpy.app.background is False)
 stats = {"steps": 0, "max_step_ms": 0.0, "reads": 0, "writes": 0, "skips": 0}
 
 
 class _Entry:
-    __slots__ = ("key", "transfer", "local", "matrix", "world", "rgba", "written")
+    __slots__ = ("key", "transfer", "local", "matrix", "world", "rgba", "written", "distant", "distant_sum")
 
     def __init__(self, key, transfer, local):
         self.key, self.transfer, self.local = key, transfer, local
-        self.matrix = self.world = self.written = None
+        self.matrix = self.world = self.written = self.distant = self.distant_sum = None
         self.rgba = np.ones((len(transfer), 4), dtype=np.float32)
 
 
@@ -214,6 +222,8 @@ def _entry(ob, meta):
     entry = _cache.get(ob.name_full)
     if entry is None or entry.key != key:
         transfer, _ = layout.read_transfer(ob.data)
+        if transfer.size <= FLOAT64_VALUES:
+            transfer = transfer.astype(np.float64)  # same values; numpy's mixed-type sums are ~3× slower
         entry = _cache[ob.name_full] = _Entry(key, transfer, _local_positions(ob.data, str(meta["domain"])))
         stats["reads"] += 1
     return entry
@@ -239,12 +249,25 @@ def _object_job(scene, ob, light_set, depsgraph):
         entry.matrix = matrix
     positions = entry.world if spheres else None
     count = len(entry.transfer)
+    # With LOCAL lights the distant part (World, Suns) rarely changes when a light moves: its
+    # sum Σ L_i T_i is kept per object and only the local part is shaded again.
+    keep = bool(spheres)
+    if keep and (entry.distant is None or not np.array_equal(entry.distant, distant)):
+        part = np.empty((count, 3))  # kept only once complete (a newer update may cut in)
+        for lo in range(0, count, CHUNK):
+            hi = min(count, lo + CHUNK)
+            part[lo:hi] = shading.distant_sum(entry.transfer[lo:hi], distant)
+            yield
+        entry.distant, entry.distant_sum = distant, part
     for lo in range(0, count, CHUNK):
         hi = min(count, lo + CHUNK)
-        entry.rgba[lo:hi, :3] = _irradiance(entry.transfer[lo:hi], None if positions is None else positions[lo:hi],
-                                            spheres, distant, window)
-        if hi < count:
-            yield
+        if keep:
+            total = shading.local_sum(entry.transfer[lo:hi], positions[lo:hi], spheres, window)
+            total += entry.distant_sum[lo:hi]
+            entry.rgba[lo:hi, :3] = _clamped(total)
+        else:
+            entry.rgba[lo:hi, :3] = _irradiance(entry.transfer[lo:hi], None, (), distant, window)
+        yield
     ob = bpy.data.objects.get(name)
     if ob is None or _cache.get(name) is not entry or _key(ob, layout.read_meta(ob.data)) != key:
         return False  # deleted, re-baked or undone in between: a later update redoes it
@@ -325,6 +348,11 @@ def _guard(name, job):
     except layout.LayoutError as exc:
         exc.name = name
         raise
+
+
+def pending() -> bool:
+    """True while timer steps still have CPU-preview work to do."""
+    return bool(_pending)
 
 
 def finish() -> int:

@@ -77,6 +77,8 @@ def sync(scene, force: bool = False, depsgraph=None, blocking: bool = True) -> s
     start = time.perf_counter()
     try:
         stats["calls"] += 1
+        if blocking and cpu_preview.pending():
+            cpu_preview.finish()  # a frame change or render must not see a half-done timer job
         new = _signatures(scene, depsgraph)
         key = scene.name_full
         old = _state.get(key)
