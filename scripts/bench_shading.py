@@ -156,12 +156,7 @@ def bench_end_to_end(repeat, sides=(100, 316, 1000)):
                 bpy.context.view_layer.update()
 
             runs = max(3, repeat if n <= 200_000 else repeat // 6)
-            move()
-            times = []
-            for _ in range(runs):
-                t = time.perf_counter()
-                move()
-                times.append(1000.0 * (time.perf_counter() - t))
+            end_to_end = median_ms(move, runs)
             assert cpu_preview.stats["writes"] >= runs
             transfer, _ = layout.read_transfer(ob.data)
             light_set = scene_lights.collect(scene, 4)
@@ -185,7 +180,7 @@ def bench_end_to_end(repeat, sides=(100, 316, 1000)):
             label = f"{round(n / 1000)}k" if n < 1_000_000 else f"{n / 1e6:.1f}M"
             head = f"CPU preview, {label} vertices, order 4, 1 LOCAL light + World"
             target = 30.0 if 50_000 <= n <= 200_000 else float("inf")
-            rows.append((f"{head}: end to end (light move → view_layer.update)", statistics.median(times), target))
+            rows.append((f"{head}: end to end (light move → view_layer.update)", end_to_end, target))
             rows.append((f"{head}: core shading alone", core, target))
             rows.append((f"{head}: with timers, longest step", statistics.median(steps), 50.0))
             rows.append((f"{head}: with timers, until written", statistics.median(totals), float("inf")))

@@ -6,6 +6,9 @@
   Point lights, once per baked object at its centre) and the CPU preview; when the *structure*
   changed (lights added/removed/hidden, a bake's order or layout, the light model) rebuild
   through ``preview.refresh``. LOCAL Point lights need no Python: drivers carry them.
+* The CPU preview (``cpu_preview.write_cpu``) in a depsgraph update does at most
+  ``cpu_preview.STEP_MS`` of work and leaves the rest to ``bpy.app.timers`` steps when Blender
+  has a UI; frame changes (animation renders) block and finish any pending step first.
 * ``load_post``: forget everything cached (no references survive a file load), clear the
   keyframes earlier versions left on the node groups' drivers (``drivers.repair``) and re-sync.
 * ``undo_post`` / ``redo_post``: forget the cache so the next update re-checks.
