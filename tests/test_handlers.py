@@ -312,7 +312,8 @@ def test_large_meshes_finish_over_timer_steps_and_frame_changes_block(addon, mon
     assert steps > len(floor.data.vertices) // 32 and not cpu_preview.pending()
     for ob in (floor, other):
         np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
-    bpy.app.timers.unregister(cpu_preview._timer_step) if bpy.app.timers.is_registered(cpu_preview._timer_step) else None
+    cpu_preview.forget()  # also drops the (background: never run) timer
+    assert not bpy.app.timers.is_registered(cpu_preview._timer_step)
     # Frame changes block: an animated light is right on every frame, nothing left pending.
     lamp.location = (0.0, 0.0, 1.0)
     lamp.keyframe_insert("location", frame=1)

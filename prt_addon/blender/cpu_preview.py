@@ -105,13 +105,6 @@ def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     return np.minimum(irradiance * materials.element_albedo(ob, str(meta["domain"])), core_lights.AMPLITUDE_MAX)
 
 
-def write_cpu_preview(ob, values, domain) -> None:
-    """Store CPU values (E, 3) in the FLOAT_COLOR attribute ``prt_shaded`` (alpha 1)."""
-    rgba = np.ones((len(values), 4), dtype=np.float32)
-    rgba[:, :3] = np.nan_to_num(values, nan=0.0, posinf=core_lights.AMPLITUDE_MAX)
-    _store(ob.data, rgba.ravel(), domain)
-
-
 def _cpu_attribute(mesh, domain):
     attr = mesh.attributes.get(CPU_ATTRIBUTE)
     if attr is not None and (attr.domain != domain or attr.data_type != "FLOAT_COLOR"):
@@ -198,6 +191,8 @@ def forget(name=None) -> None:
     if name is None:
         _cache.clear()
         _pending.clear()
+        if bpy.app.timers.is_registered(_timer_step):
+            bpy.app.timers.unregister(_timer_step)
     else:
         _cache.pop(name, None)
 
