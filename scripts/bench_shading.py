@@ -175,6 +175,14 @@ def bench_end_to_end(repeat, sides=(100, 316, 1000)):
                         pass
                     totals.append(1000.0 * (time.perf_counter() - t))
                     steps.append(cpu_preview.stats["max_step_ms"])
+                first = []  # after an undo or load (forget): the mesh is read again, in steps too
+                for _ in range(3):
+                    cpu_preview.forget()
+                    cpu_preview.stats["max_step_ms"] = 0.0
+                    move()
+                    while cpu_preview._timer_step() is not None:
+                        pass
+                    first.append(cpu_preview.stats["max_step_ms"])
             finally:
                 cpu_preview.use_timers = None
             label = f"{round(n / 1000)}k" if n < 1_000_000 else f"{n / 1e6:.1f}M"
@@ -184,6 +192,8 @@ def bench_end_to_end(repeat, sides=(100, 316, 1000)):
             rows.append((f"{head}: core shading alone", core, target))
             rows.append((f"{head}: with timers, longest step", statistics.median(steps), 50.0))
             rows.append((f"{head}: with timers, until written", statistics.median(totals), float("inf")))
+            rows.append((f"{head}: with timers, longest step after undo/load (reads the mesh)",
+                         statistics.median(first), 50.0))
         finally:
             prt_addon.unregister()
     return rows

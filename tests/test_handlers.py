@@ -262,9 +262,10 @@ def test_light_moves_read_each_mesh_once_and_skip_unchanged_objects(addon, monke
         for ob in (floor, other):
             np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     reads.clear()
+    before = cpu_preview.stats["reads"]
     lamp.location.x += 0.1
     bpy.context.view_layer.update()
-    assert reads == []
+    assert reads == [] and cpu_preview.stats["reads"] == before
     # Moving one floor: with a LOCAL light only that floor's inputs changed.
     written = dict(cpu_preview.stats)
     other.location.y += 0.5
@@ -278,14 +279,16 @@ def test_light_moves_read_each_mesh_once_and_skip_unchanged_objects(addon, monke
 
     write_affine(floor, 4, seed=7)
     bpy.context.view_layer.update()
+    before = cpu_preview.stats["reads"]
     assert cpu_preview.write_cpu(scene) == 1  # Floor1 unchanged: skipped
+    assert cpu_preview.stats["reads"] == before + 1
     np.testing.assert_allclose(_stored(floor), cpu_preview.cpu_irradiance(scene, floor), rtol=1e-6)
-    assert floor.data.name in reads
-    reads.clear()
     handlers.on_undo()
     lamp.location.x += 0.1
     bpy.context.view_layer.update()
-    assert sorted(reads) == sorted([floor.data.name, other.data.name])
+    assert cpu_preview.stats["reads"] == before + 3  # both floors afresh
+    for ob in (floor, other):
+        np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
 
 
 def test_large_meshes_finish_over_timer_steps_and_frame_changes_block(addon, monkeypatch):

@@ -33,9 +33,19 @@ def lights_at(light_sets: dict, scene, order: int, depsgraph=None):
     return lights
 
 
+def _read_co(mesh, out) -> None:
+    """Vertex positions into ``out`` (float32, V·3): the ``position`` attribute's ``foreach_get``
+    is a copy (1.4 ms at 1M vertices), ``vertices.foreach_get("co")`` goes item by item (31 ms)."""
+    position = mesh.attributes.get("position")
+    if position is not None and position.data_type == "FLOAT_VECTOR" and position.domain == "POINT":
+        position.data.foreach_get("vector", out)
+    else:
+        mesh.vertices.foreach_get("co", out)
+
+
 def _local_positions(mesh, domain) -> np.ndarray:
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-    mesh.vertices.foreach_get("co", co)
+    _read_co(mesh, co)
     co = co.reshape(-1, 3).astype(np.float64)
     if domain == "CORNER":
         idx = np.empty(len(mesh.loops), dtype=np.int32)
@@ -168,18 +178,25 @@ def write_distant(scene, light_sets=None, depsgraph=None) -> int:
 
 STEP_MS = 30.0  # longest stretch of CPU-preview work per handler call or timer step
 CHUNK = 16384  # elements shaded between two time checks
-FLOAT64_VALUES = 1 << 22  # transfers up to this many values (32 MB) are cached as float64
 use_timers = None  # None: whenever Blender runs with a UI (bpy.app.background is False)
 stats = {"steps": 0, "max_step_ms": 0.0, "reads": 0, "writes": 0, "skips": 0}
 
 
 class _Entry:
-    __slots__ = ("key", "transfer", "local", "matrix", "world", "rgba", "written", "distant", "distant_sum")
+    """What a light move does not change: the transfer as stored (``layout.pack``'s (A, E, 4)
+    float32; unpacked chunk by chunk), the local positions (float32), the distant sum and the
+    RGBA buffer ``foreach_set`` writes."""
 
-    def __init__(self, key, transfer, local):
-        self.key, self.transfer, self.local = key, transfer, local
-        self.matrix = self.world = self.written = self.distant = self.distant_sum = None
-        self.rgba = np.ones((len(transfer), 4), dtype=np.float32)
+    __slots__ = ("key", "packed", "order", "channels", "local", "rgba", "written", "distant", "distant_sum")
+
+    def __init__(self, key, packed, order, channels, local):
+        self.key, self.packed, self.order, self.channels, self.local = key, packed, order, channels, local
+        self.written = self.distant = self.distant_sum = None
+        self.rgba = np.ones((packed.shape[1], 4), dtype=np.float32)
+
+    def transfer(self, lo, hi) -> np.ndarray:
+        # float64: the same values, and numpy's mixed-type sums are ~3× slower
+        return layout.unpack(self.packed[:, lo:hi], self.order, self.channels).astype(np.float64)
 
 
 _cache: dict = {}  # object name → _Entry
@@ -212,15 +229,41 @@ def _key(ob, meta) -> tuple:
             tuple(sorted((k, str(v)) for k, v in meta.items())), probes)
 
 
-def _entry(ob, meta):
-    key = _key(ob, meta)
+def _entry(ob, key, meta):
+    """The cached reads of ``ob`` under ``key``; read afresh, one attribute per step, when they
+    differ (``layout.read_transfer``'s checks, without its whole-array unpack)."""
     entry = _cache.get(ob.name_full)
-    if entry is None or entry.key != key:
-        transfer, _ = layout.read_transfer(ob.data)
-        if transfer.size <= FLOAT64_VALUES:
-            transfer = transfer.astype(np.float64)  # same values; numpy's mixed-type sums are ~3× slower
-        entry = _cache[ob.name_full] = _Entry(key, transfer, _local_positions(ob.data, str(meta["domain"])))
-        stats["reads"] += 1
+    if entry is not None and entry.key == key:
+        return entry
+    name, mesh = ob.name_full, ob.data
+    order, channels, domain = int(meta["order"]), int(meta["channels"]), str(meta["domain"])
+    names = layout.attribute_names(order, channels)
+    count = layout.domain_size(mesh, domain)
+    if [str(n) for n in meta.get("attributes", ())] != names or count != meta.get("count", count):
+        raise layout.LayoutError(f"Mesh '{mesh.name}': the PRT metadata does not match the mesh; bake it again.")
+    packed = np.empty((len(names), count, 4), dtype=np.float32)
+    local = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    for slot in range(len(names) + 1):
+        ob = bpy.data.objects.get(name)
+        if ob is None or _key(ob, layout.read_meta(ob.data)) != key:
+            return None  # changed while it was read
+        if slot == len(names):
+            _read_co(ob.data, local)
+            yield
+            break
+        attribute = ob.data.attributes.get(names[slot])
+        if attribute is None or attribute.data_type != "FLOAT_COLOR" or attribute.domain != domain:
+            raise layout.LayoutError(f"Mesh '{mesh.name}': PRT attribute '{names[slot]}' is missing or altered; "
+                                     f"bake it again.")
+        attribute.data.foreach_get("color", packed[slot].ravel())
+        yield
+    local = local.reshape(-1, 3)
+    if domain == "CORNER":
+        idx = np.empty(len(ob.data.loops), dtype=np.int32)
+        ob.data.loops.foreach_get("vertex_index", idx)
+        local = local[idx]
+    entry = _cache[name] = _Entry(key, packed, order, channels, local)
+    stats["reads"] += 1
     return entry
 
 
@@ -232,18 +275,18 @@ def _signature(spheres, distant, window, matrix) -> tuple:
 def _object_job(scene, ob, light_set, depsgraph):
     """Shade ``ob`` into its cached buffer, yielding between chunks; True when it wrote."""
     meta = layout.read_meta(ob.data)
-    entry = _entry(ob, meta)
     spheres, distant, window, matrix = _inputs(scene, ob, light_set, depsgraph)
     sig = _signature(spheres, distant, window, matrix)
-    if entry.written == sig and CPU_ATTRIBUTE in ob.data.attributes:
+    name, key, domain = ob.name_full, _key(ob, meta), str(meta["domain"])
+    has_attribute = CPU_ATTRIBUTE in ob.data.attributes
+    entry = yield from _entry(ob, key, meta)  # ob is not used after a yield: it may be gone by then
+    if entry is None:
+        return False  # changed while it was read: a later update redoes it
+    if entry.written == sig and has_attribute:
         stats["skips"] += 1
         return False
-    name, key, domain = ob.name_full, entry.key, str(meta["domain"])
-    if spheres and (entry.world is None or not np.array_equal(entry.matrix, matrix)):
-        entry.world = entry.local @ matrix[:3, :3].T + matrix[:3, 3]
-        entry.matrix = matrix
-    positions = entry.world if spheres else None
-    count = len(entry.transfer)
+    count = len(entry.rgba)
+    rotation, offset = matrix[:3, :3].T, matrix[:3, 3]
     # With LOCAL lights the distant part (World, Suns) rarely changes when a light moves: its
     # sum Σ L_i T_i is kept per object and only the local part is shaded again.
     keep = bool(spheres)
@@ -251,17 +294,19 @@ def _object_job(scene, ob, light_set, depsgraph):
         part = np.empty((count, 3))  # kept only once complete (a newer update may cut in)
         for lo in range(0, count, CHUNK):
             hi = min(count, lo + CHUNK)
-            part[lo:hi] = shading.distant_sum(entry.transfer[lo:hi], distant)
+            part[lo:hi] = shading.distant_sum(entry.transfer(lo, hi), distant)
             yield
         entry.distant, entry.distant_sum = distant, part
     for lo in range(0, count, CHUNK):
         hi = min(count, lo + CHUNK)
+        transfer = entry.transfer(lo, hi)
         if keep:
-            total = shading.local_sum(entry.transfer[lo:hi], positions[lo:hi], spheres, window)
+            positions = entry.local[lo:hi].astype(np.float64) @ rotation + offset
+            total = shading.local_sum(transfer, positions, spheres, window)
             total += entry.distant_sum[lo:hi]
             entry.rgba[lo:hi, :3] = _clamped(total)
         else:
-            entry.rgba[lo:hi, :3] = _irradiance(entry.transfer[lo:hi], None, (), distant, window)
+            entry.rgba[lo:hi, :3] = _irradiance(transfer, None, (), distant, window)
         yield
     ob = bpy.data.objects.get(name)
     if ob is None or _cache.get(name) is not entry or _key(ob, layout.read_meta(ob.data)) != key:
