@@ -320,8 +320,9 @@ def _object_job(scene, ob, light_set, depsgraph):
 def _run(jobs, budget_ms) -> tuple[int, bool]:
     """Advance ``jobs`` (a list, consumed) for ``budget_ms`` (None: to the end) → (writes, done)."""
     start = time.perf_counter()
-    written = 0
+    written, piece = 0, 0.0
     while jobs:
+        before = time.perf_counter()
         try:
             next(jobs[0])
         except StopIteration as stop:
@@ -331,7 +332,9 @@ def _run(jobs, budget_ms) -> tuple[int, bool]:
             jobs.pop(0)
             if not isinstance(exc, ReferenceError):
                 records.messages[getattr(exc, "name", "") or "CPU preview"] = str(exc)
-        if budget_ms is not None and jobs and 1000.0 * (time.perf_counter() - start) >= budget_ms:
+        now = time.perf_counter()
+        piece = max(piece, now - before)  # stop before a piece like the longest so far would overrun
+        if budget_ms is not None and jobs and 1000.0 * (now - start + piece) > budget_ms:
             break
     ms = 1000.0 * (time.perf_counter() - start)
     stats["steps"] += 1
