@@ -5,6 +5,12 @@
   socket writes) on a scene with one baked object. Target ≤ 1 ms.
 * CPU preview of a 100k-vertex object at order 4 (``core.shading.shade``), 1 and 4 LOCAL lights
   plus the World. Target ≤ 30 ms.
+* CPU preview end to end (``--e2e``, issue 16 item 6): a floor of 10k / 100k / 1M vertices at
+  order 4 with *CPU Preview* on, 1 LOCAL Point light + World; one light move = set the location,
+  ``view_layer.update()`` (the depsgraph handler reads, shades and writes ``prt_shaded``). Large
+  meshes finish over ``bpy.app.timers`` steps in the UI; headless the handler blocks, so the
+  figure is the whole update. The longest single step (``handlers.stats["max_step_ms"]``) is
+  what a viewport would stall for. Target ≤ 30 ms at 100k.
 
 Run: ``.venv/bin/python scripts/bench_shading.py [--repeat N]``. Prints medians over N runs.
 """
@@ -100,19 +106,118 @@ def bench_handler(repeat):
         prt_addon.unregister()
 
 
+def _e2e_scene(bpy, n_side):
+    from prt_addon.blender import layout
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.prt.light_model = "LOCAL"
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=n_side - 1, y_subdivisions=n_side - 1, size=10)
+    ob = bpy.context.active_object
+    n = len(ob.data.vertices)
+    rng = np.random.default_rng(0)
+    normals = np.tile([0.0, 0.0, 1.0], (n, 1)) + rng.normal(size=(n, 3)) * 0.2
+    layout.write_transfer(ob.data, sh.clamped_cosine_coeffs(normals, 4), {"order": 4, "domain": "POINT"})
+    mat = bpy.data.materials.new("Paint")
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.8, 0.5, 0.3, 1.0)
+    ob.data.materials.append(mat)
+    bpy.ops.object.light_add(type="POINT", location=(1.0, 0.5, 2.0))
+    lamp = bpy.context.active_object
+    lamp.data.energy = 300.0
+    world = bpy.data.worlds.new("W")
+    scene.world = world
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.1, 0.1, 0.1, 1.0)
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    return scene, ob, lamp, n
+
+
+def bench_end_to_end(repeat, sides=(100, 316, 1000)):
+    """Per size: the light move end to end (blocking, as headless), the core shading of the same
+    object alone (``core.shading.shade`` through ``cpu_preview``), and with timers on the
+    longest single step (the handler's share plus each ``bpy.app.timers`` step, run by hand:
+    background Blender runs no timers)."""
+    import bpy
+
+    import prt_addon
+    from prt_addon.blender import cpu_preview, layout, scene_lights
+
+    rows = []
+    for side in sides:
+        prt_addon.register()
+        try:
+            scene, ob, lamp, n = _e2e_scene(bpy, side)
+            state = {"x": 1.0}
+
+            def move():
+                state["x"] += 1e-3
+                lamp.location.x = state["x"]
+                bpy.context.view_layer.update()
+
+            runs = max(3, repeat if n <= 200_000 else repeat // 6)
+            end_to_end = median_ms(move, runs)
+            assert cpu_preview.stats["writes"] >= runs
+            transfer, _ = layout.read_transfer(ob.data)
+            light_set = scene_lights.collect(scene, 4)
+            spheres, distant, window, m = cpu_preview._inputs(scene, ob, light_set, None)
+            positions = cpu_preview._local_positions(ob.data, "POINT") @ m[:3, :3].T + m[:3, 3]
+            core = median_ms(lambda: cpu_preview._irradiance(transfer, positions, spheres, distant, window),
+                             runs)
+            cpu_preview.use_timers = True
+            steps, totals = [], []
+            try:
+                for _ in range(runs):
+                    cpu_preview.stats["max_step_ms"] = 0.0
+                    t = time.perf_counter()
+                    move()
+                    while cpu_preview._timer_step() is not None:
+                        pass
+                    totals.append(1000.0 * (time.perf_counter() - t))
+                    steps.append(cpu_preview.stats["max_step_ms"])
+                first = []  # after an undo or load (forget): the mesh is read again, in steps too
+                for _ in range(3):
+                    cpu_preview.forget()
+                    cpu_preview.stats["max_step_ms"] = 0.0
+                    move()
+                    while cpu_preview._timer_step() is not None:
+                        pass
+                    first.append(cpu_preview.stats["max_step_ms"])
+            finally:
+                cpu_preview.use_timers = None
+            label = f"{round(n / 1000)}k" if n < 1_000_000 else f"{n / 1e6:.1f}M"
+            head = f"CPU preview, {label} vertices, order 4, 1 LOCAL light + World"
+            target = 30.0 if 50_000 <= n <= 200_000 else float("inf")
+            rows.append((f"{head}: end to end (light move → view_layer.update)", end_to_end, target))
+            rows.append((f"{head}: core shading alone", core, target))
+            rows.append((f"{head}: with timers, longest step", statistics.median(steps), 50.0))
+            rows.append((f"{head}: with timers, until written", statistics.median(totals), float("inf")))
+            rows.append((f"{head}: with timers, longest step after undo/load (reads the mesh)",
+                         statistics.median(first), 50.0))
+        finally:
+            prt_addon.unregister()
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=30)
     parser.add_argument("--no-blender", action="store_true", help="skip the bpy handler benchmark")
+    parser.add_argument("--e2e", action="store_true", help="also the CPU preview end to end (10k/100k/1M)")
+    parser.add_argument("--sides", type=int, nargs="*", default=[100, 316, 1000],
+                        help="grid sides for --e2e (vertices = side²)")
     args = parser.parse_args(argv)
     rows = bench_core(args.repeat)
     if not args.no_blender:
         rows += bench_handler(args.repeat)
+        if args.e2e:
+            rows += bench_end_to_end(args.repeat, tuple(args.sides))
     width = max(len(r[0]) for r in rows)
     print(f"{'case':<{width}}  median ms  target ms  ok")
     for name, ms, target in rows:
         print(f"{name:<{width}}  {ms:9.3f}  {target:9.1f}  {'yes' if ms <= target else 'NO'}")
-    print(f"\n(command: .venv/bin/python scripts/bench_shading.py --repeat {args.repeat})")
+    extra = " --e2e" if args.e2e else ""
+    print(f"\n(command: .venv/bin/python scripts/bench_shading.py --repeat {args.repeat}{extra})")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,9 @@
   Point lights, once per baked object at its centre) and the CPU preview; when the *structure*
   changed (lights added/removed/hidden, a bake's order or layout, the light model) rebuild
   through ``preview.refresh``. LOCAL Point lights need no Python: drivers carry them.
+* The CPU preview (``cpu_preview.write_cpu``) in a depsgraph update does at most
+  ``cpu_preview.STEP_MS`` of work and leaves the rest to ``bpy.app.timers`` steps when Blender
+  has a UI; frame changes (animation renders) block and finish any pending step first.
 * ``load_post``: forget everything cached (no references survive a file load), clear the
   keyframes earlier versions left on the node groups' drivers (``drivers.repair``) and re-sync.
 * ``undo_post`` / ``redo_post``: forget the cache so the next update re-checks.
@@ -57,15 +60,18 @@ def _signatures(scene, depsgraph=None):
 
 
 def forget(*_args) -> None:
-    """Drop every cached signature (after load, undo, redo, or unregister)."""
+    """Drop every cached signature and CPU-preview read (after load, undo, redo, or unregister)."""
     _state.clear()
+    cpu_preview.forget()
 
 
-def sync(scene, force: bool = False, depsgraph=None) -> str:
+def sync(scene, force: bool = False, depsgraph=None, blocking: bool = True) -> str:
     """Bring ``scene``'s preview up to date; returns what was done ("skip", "values", "rebuild").
 
     ``depsgraph`` (the one a handler receives) is where light and object transforms are read:
     during an animation render it is the render's own, whose frame the originals do not show.
+    ``blocking=False`` (depsgraph updates in the UI) lets a large CPU preview finish in timer
+    steps (``cpu_preview.write_cpu``); frame changes and renders always finish here.
     """
     global _busy
     if _busy or scene is None or getattr(scene, "prt", None) is None or not scene.prt.preview:
@@ -74,6 +80,8 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
     start = time.perf_counter()
     try:
         stats["calls"] += 1
+        if blocking and cpu_preview.pending():
+            cpu_preview.finish()  # a frame change or render must not see a half-done timer job
         new = _signatures(scene, depsgraph)
         key = scene.name_full
         old = _state.get(key)
@@ -94,7 +102,7 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
             if not local or old[2] != new[2]:
                 cpu_preview.write_distant(scene, light_sets, depsgraph)
                 done = "values"
-            if cpu_preview.write_cpu(scene, False, light_sets, depsgraph):
+            if cpu_preview.write_cpu(scene, False, light_sets, depsgraph, blocking=blocking):
                 done = "values"
             stats["writes" if done == "values" else "skipped"] += 1
         _state[key] = _signatures(scene, depsgraph)
@@ -106,7 +114,7 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
 
 @persistent
 def on_depsgraph_update(scene, depsgraph=None):
-    sync(scene, depsgraph=depsgraph)
+    sync(scene, depsgraph=depsgraph, blocking=False)
     if depsgraph is not None:
         warnings.note_updates(depsgraph)
 
