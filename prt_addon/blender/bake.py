@@ -465,8 +465,8 @@ def _current_depsgraph(scene):
 def staleness(scene, obj, meta) -> str | None:
     """Why ``obj``'s stored bake (``meta`` from ``layout.read_meta``) is stale, or None.
 
-    Reads the depsgraph as last evaluated (cheap, safe in a panel's draw); costs about 0.25 s
-    per million occluder vertices (the occluder hash).
+    Reads the depsgraph as last evaluated (cheap, safe in a panel's draw); costs about 0.06 s
+    per million occluder vertices (the occluder hash; docs/blender_bake.md, "Measured").
     """
     depsgraph = _current_depsgraph(scene)
     evaluated = obj.evaluated_get(depsgraph)
