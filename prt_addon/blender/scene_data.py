@@ -250,8 +250,11 @@ def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
         # Every corner of a vertex has its first corner's normal: the normals do not actually
         # split (e.g. a flat-shaded plane), so the mesh is stored per vertex, with the normal
         # of each vertex's first corner (what the distinct-pairs path below would pick).
-        normals = np.zeros_like(co)
-        normals[used] = corner_normals[first[used]]
+        if used.all():
+            normals = corner_normals[first].astype(np.float64)
+        else:  # loose vertices: no normal
+            normals = np.zeros_like(co)
+            normals[used] = corner_normals[first[used]]
         return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
                         np.arange(len(co), dtype=np.int64), "POINT")
     del of_first
