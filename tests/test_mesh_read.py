@@ -7,7 +7,9 @@ the plain RNA reads and the ``np.unique`` over (vertex, quantised normal) pairs 
 ``mesh_rows`` used before; every array must be equal to the bit, on meshes whose normals do not
 split (flat grid, smooth sphere, custom normals that agree) and on meshes whose normals do
 (sharp cube, flat sphere, cylinder with flat caps), with n-gons, several materials, loose
-vertices, concave, warped and degenerate quads, and coordinates far from the origin.
+vertices, concave, warped and degenerate quads, and coordinates far from the origin. On the
+write side, ``layout.pack`` of a float32 transfer (what a bake hands over, no longer widened to
+float64 first) equals the old float64 path's bits.
 """
 
 import bpy
@@ -227,3 +229,37 @@ def test_a_few_awkward_quads_among_many_are_read_one_by_one(empty_scene, monkeyp
     assert "loops" not in reads  # not the whole triangle list
     monkeypatch.undo()
     assert_rows_equal(mesh)
+
+
+# --------------------------------------------------------------------------- the write side
+
+
+def _reference_pack(transfer, order):
+    """``layout.pack`` as it was: via float64, zero-padded, a transposed view."""
+    t = np.asarray(transfer, dtype=np.float64)
+    if t.ndim == 2:
+        t = t[:, None, :]
+    count, channels, n2 = t.shape
+    per_channel = -(-n2 // 4)
+    padded = np.zeros((count, channels, per_channel * 4), dtype=np.float32)
+    padded[:, :, :n2] = t
+    return padded.reshape(count, channels * per_channel, 4).transpose(1, 0, 2)
+
+
+@pytest.mark.parametrize("order, channels", [(1, 1), (2, 1), (3, 1), (4, 3), (5, 3)])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_pack_and_write_of_float32_equal_the_float64_path(empty_scene, order, channels, dtype):
+    from prt_addon.blender import layout
+
+    rng = np.random.default_rng(order)
+    bpy.ops.mesh.primitive_cube_add()
+    mesh = _object().data
+    shape = (8, order * order) if channels == 1 else (8, 3, order * order)
+    t = (rng.normal(size=shape) * 10.0 ** rng.integers(-30, 6, size=shape)).astype(dtype)
+    packed = layout.pack(t, order)
+    assert packed.flags.c_contiguous and _same_bits(packed, np.ascontiguousarray(_reference_pack(t, order)))
+    names = layout.write_transfer(mesh, t, {"order": order, "domain": "POINT"})
+    stored = [np.empty(32, np.float32) for _ in names]
+    for name, values in zip(names, stored):
+        mesh.attributes[name].data.foreach_get("color", values)
+    assert _same_bits(np.stack(stored), _reference_pack(t.astype(np.float64), order).reshape(len(names), -1))
