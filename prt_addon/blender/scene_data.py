@@ -141,7 +141,7 @@ def _convex_quads(columns, corners, normals) -> np.ndarray:
     # Without the normal: flipped when cross(d12, d13) · cross(d14, d13) > 0.
     keep = dot(cross(d12, d13), cross(d14, d13)) < -QUAD_MARGIN * (s12 * s13) * (s14 * s13)
     # With the normal: flipped when (v4 − v1)·t ≥ 0 or (v2 − v1)·t ≤ 0, t = (v3 − v1) × n.
-    tangent = cross(d13, tuple(normals.T))
+    tangent = cross(d13, tuple(np.ascontiguousarray(normals.T)))
     reach = np.sqrt(np.maximum(np.maximum(dot(v1, v1), dot(v2, v2)), dot(v4, v4))) + s12 + s14
     margin = QUAD_MARGIN * reach * s13
     keep &= dot(d14, tangent) < -margin
@@ -182,7 +182,10 @@ def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
     quads = np.arange(len(per_face)) if every else np.flatnonzero(per_face == 2)
     if len(quads):
         normals = _get(mesh.polygon_normals, "vector", 3, np.float32)
-        corners = verts.reshape(-1, 4).T if every else [verts[start[quads] + k] for k in range(4)]
+        if every:  # one contiguous index array per corner: faster gathers
+            corners = np.ascontiguousarray(verts.reshape(-1, 4).T)
+        else:
+            corners = [verts[start[quads] + k] for k in range(4)]
         columns = [np.ascontiguousarray(co[:, k]) for k in range(3)]
         unsure = quads[~_convex_quads(columns, corners, normals if every else normals[quads])]
         unknown[first_tri[unsure]] = True
