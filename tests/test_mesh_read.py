@@ -211,6 +211,20 @@ def test_loop_triangles_of_awkward_quads(empty_scene, case):
     assert_rows_equal(other)
 
 
+def test_triangles_and_pentagons_as_many_triangles_as_quads_would_make(empty_scene):
+    # A pentagon and a triangle: 4 triangles for 2 faces and 8 corners, like two quads; read as
+    # quads, corners 0–3 and 4–7 would both be convex, and wrong.
+    points = [(0, 0, 0), (2, 0, 0), (3, 1, 0), (1, 2, 0), (-1, 1, 0), (-2, 1, 0), (-2, 2, 0), (-1, 2, 0)]
+    mesh = _mesh_from("pentagon_tri", points, [(0, 1, 2, 3, 4), (5, 6, 7)])
+    assert_rows_equal(mesh)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=4, y_subdivisions=4)  # and quads beside them
+    grid = _object().data
+    bm_points = [tuple(v.co) for v in grid.vertices] + [(p[0] + 9, p[1], p[2]) for p in points]
+    n = len(grid.vertices)
+    faces = [tuple(p.vertices) for p in grid.polygons] + [(n, n + 1, n + 2), tuple(range(n + 3, n + 8))]
+    assert_rows_equal(_mesh_from("mixed", bm_points, faces))
+
+
 def test_a_few_awkward_quads_among_many_are_read_one_by_one(empty_scene, monkeypatch):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30)
     mesh = _object().data

@@ -166,7 +166,8 @@ def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
     first_tri = np.cumsum(per_face, dtype=np.int32) - per_face
     start = first_tri + 2 * np.arange(len(per_face), dtype=np.int32)  # first corner of each face
     out = np.empty((count, 3), dtype=np.int32)
-    if count == 2 * len(per_face):  # all quads: (0 1 2), (0 2 3); then verts is (P, 4)
+    every = bool(np.all(per_face == 2))  # all quads (a triangle and a pentagon also make 2 × P)
+    if every:  # (0 1 2), (0 2 3); then verts is (P, 4)
         pairs = out.reshape(-1, 2, 3)
         pairs[:] = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
         pairs += start[:, None, None]
@@ -178,7 +179,6 @@ def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
         out[:, 1] += base + 1
         out[:, 2] = out[:, 1] + 1
         unknown = per_face[faces] > 2  # n-gons: Blender's polyfill
-    every = count == 2 * len(per_face)
     quads = np.arange(len(per_face)) if every else np.flatnonzero(per_face == 2)
     if len(quads):
         normals = _get(mesh.polygon_normals, "vector", 3, np.float32)
