@@ -456,7 +456,8 @@ def staleness(scene, obj, meta, depsgraph=None, occluders_now=None) -> str | Non
     ``mesh_hash`` of the evaluated mesh, ``occluder_hash`` of every occluding instance; one the
     metadata lacks is not compared) with the same hashes now, in ``depsgraph`` (default: the
     view layer's as last evaluated — no evaluation forced, safe in a panel's draw). The occluder
-    hash costs about 0.25 s per million occluder vertices: a caller checking several objects
+    hash costs about 0.06 s per million occluder vertices (docs/blender_bake.md,
+    "Measured"): a caller checking several objects
     passes it once as ``occluders_now``. An unshadowed bake casts no rays, so only its own
     object and mesh matter.
     """

@@ -142,7 +142,7 @@ def _convex_quads(columns, corners, normals) -> np.ndarray:
     # Without the normal: flipped when cross(d12, d13) · cross(d14, d13) > 0.
     keep = dot(cross(d12, d13), cross(d14, d13)) < -QUAD_MARGIN * (s12 * s13) * (s14 * s13)
     # With the normal: flipped when (v4 − v1)·t ≥ 0 or (v2 − v1)·t ≤ 0, t = (v3 − v1) × n.
-    tangent = cross(d13, tuple(normals.T))
+    tangent = cross(d13, tuple(np.ascontiguousarray(normals.T)))
     reach = np.sqrt(np.maximum(np.maximum(dot(v1, v1), dot(v2, v2)), dot(v4, v4))) + s12 + s14
     margin = QUAD_MARGIN * reach * s13
     keep &= dot(d14, tangent) < -margin
@@ -167,7 +167,8 @@ def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
     first_tri = np.cumsum(per_face, dtype=np.int32) - per_face
     start = first_tri + 2 * np.arange(len(per_face), dtype=np.int32)  # first corner of each face
     out = np.empty((count, 3), dtype=np.int32)
-    if count == 2 * len(per_face):  # all quads: (0 1 2), (0 2 3); then verts is (P, 4)
+    every = bool(np.all(per_face == 2))  # all quads (a triangle and a pentagon also make 2 × P)
+    if every:  # (0 1 2), (0 2 3); then verts is (P, 4)
         pairs = out.reshape(-1, 2, 3)
         pairs[:] = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
         pairs += start[:, None, None]
@@ -179,11 +180,13 @@ def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
         out[:, 1] += base + 1
         out[:, 2] = out[:, 1] + 1
         unknown = per_face[faces] > 2  # n-gons: Blender's polyfill
-    every = count == 2 * len(per_face)
     quads = np.arange(len(per_face)) if every else np.flatnonzero(per_face == 2)
     if len(quads):
         normals = _get(mesh.polygon_normals, "vector", 3, np.float32)
-        corners = verts.reshape(-1, 4).T if every else [verts[start[quads] + k] for k in range(4)]
+        if every:  # one contiguous index array per corner: faster gathers
+            corners = np.ascontiguousarray(verts.reshape(-1, 4).T)
+        else:
+            corners = [verts[start[quads] + k] for k in range(4)]
         columns = [np.ascontiguousarray(co[:, k]) for k in range(3)]
         unsure = quads[~_convex_quads(columns, corners, normals if every else normals[quads])]
         unknown[first_tri[unsure]] = True
@@ -251,8 +254,11 @@ def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
         # Every corner of a vertex has its first corner's normal: the normals do not actually
         # split (e.g. a flat-shaded plane), so the mesh is stored per vertex, with the normal
         # of each vertex's first corner (what the distinct-pairs path below would pick).
-        normals = np.zeros_like(co)
-        normals[used] = corner_normals[first[used]]
+        if used.all():
+            normals = corner_normals[first].astype(np.float64)
+        else:  # loose vertices: no normal
+            normals = np.zeros_like(co)
+            normals[used] = corner_normals[first[used]]
         return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
                         np.arange(len(co), dtype=np.int64), "POINT")
     del of_first
