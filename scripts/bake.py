@@ -3,7 +3,7 @@
 With the ``bpy`` module::
 
     python scripts/bake.py IN.blend [IN2.blend ...] -o OUT_DIR [--order N] [--samples S]
-        [--transfer T] [--bounces B] [--seed K] [--objects NAME ...] [--json SUMMARY.json]
+        [--transfer T] [--bounces B] [--seed K] [--shells K] [--objects NAME ...] [--json SUMMARY.json]
         [--jobs K] [--shard i/N] [--in-place] [--no-preview]
     python scripts/bake.py merge SHARD.npz [SHARD.npz ...] -o OUT.blend [--json SUMMARY.json]
 
@@ -118,6 +118,8 @@ def bake_parser() -> argparse.ArgumentParser:
     p.add_argument("--transfer", type=_transfer)
     p.add_argument("--bounces", type=_positive_int("bounces", 1, limits.MAX_BOUNCES))
     p.add_argument("--seed", type=_positive_int("seed", 0))
+    p.add_argument("--shells", type=_positive_int("shells", 1, limits.MAX_SHELLS),
+                   help="distance shells for the Local model's Point lights (1: visibility to infinity)")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="mesh objects to bake (default: all visible meshes)")
     p.add_argument("--json", metavar="SUMMARY.json", help="write the figures per file and object")
     p.add_argument("--jobs", type=_positive_int("jobs", 1), default=1, help="files baked in parallel processes")
@@ -539,6 +541,8 @@ def bake_shard(bake, scene, objects, shard, path, out, bar) -> dict:
     payload = {}
     for j, part in enumerate(computed.parts):
         payload.update({f"rows_{j}": part.rows, f"transfer_{j}": part.transfer, f"stderr_{j}": part.stderr})
+        if part.shells is not None:
+            payload[f"shells_{j}"] = part.shells
 
     def write(tmp):
         with open(tmp, "wb") as fh:
@@ -557,7 +561,8 @@ def _read_shard(path, bake):
             header = json.loads(str(data["header"]))
             if header.get("version") != SHARD_VERSION:
                 raise CLIError(f"'{path}' is a shard of format {header.get('version')!r}; this tool reads {SHARD_VERSION}")
-            parts = [bake.ComputedPart(data[f"rows_{j}"], data[f"transfer_{j}"], data[f"stderr_{j}"], **figures)
+            parts = [bake.ComputedPart(data[f"rows_{j}"], data[f"transfer_{j}"], data[f"stderr_{j}"], **figures,
+                                       shells=data[f"shells_{j}"] if f"shells_{j}" in data.files else None)
                      for j, figures in enumerate(header["parts"])]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CLIError(f"'{path}' is not a PRT shard file ({exc.__class__.__name__})") from None

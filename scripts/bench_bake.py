@@ -5,6 +5,7 @@ Run from the repository root::
     .venv/bin/python scripts/bench_bake.py            # all three parts
     .venv/bin/python scripts/bench_bake.py --parts a  # throughput only (a, b, c or any mix)
     .venv/bin/python scripts/bench_bake.py --parts s  # the skip test (needs the bpy module)
+    .venv/bin/python scripts/bench_bake.py --parts k  # distance shells: 3-shell bake vs raw intersect
 
 (a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
     raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
@@ -26,6 +27,10 @@ Run from the repository root::
     queried as the bake does) against the ray time it saves (receivers skipped × samples × the
     bake's own seconds per ray on that scene) and against the bake's ray time. Medians of
     ``--repeats`` runs.
+
+(k) Distance shells (issue 12): the scene of (a), a shadowed order-4, 256-sample bake with
+    ``shells=3`` against raw ``EmbreeBackend.intersect(..., with_distance=True)`` (closest hits
+    with their distance, what the shells need) on the same rays, same run, interleaved, medians.
 
 Prints a Markdown table and the command line.
 """
@@ -126,6 +131,32 @@ def part_a(repeats=3):
         "threads": backend.threads,
         "cpu_ratio": statistics.median(r[3] for r in rows),
     }
+
+
+def part_k(repeats=3, shells=3):
+    """(k): a ``shells``-shell bake against raw closest-hit queries with distance, same rays."""
+    p, n, t = throughput_scene()
+    samples = 256
+    backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
+    rows = []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        res = bake_transfer(p, n, t, order=4, samples=samples, seed=0, shells=shells)
+        bake_cpu = time.process_time() - c0
+        raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
+        for o, d in rays_like_the_bake(p, n, t, samples, 0, res.stats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            backend.intersect(o, d, with_distance=True)
+            raw_s += time.perf_counter() - t0
+            raw_cpu += time.process_time() - c0
+            raw_rays += o.shape[0]
+        rows.append((res.stats.rays / res.stats.seconds, raw_rays / raw_s,
+                     (raw_cpu / raw_rays) / (bake_cpu / res.stats.rays)))
+    backend.close()
+    ratios = [r[0] / r[1] for r in rows]
+    return {"vertices": p.shape[0], "rays": res.stats.rays, "shells": shells,
+            "bake_rate": statistics.median(r[0] for r in rows), "raw_rate": statistics.median(r[1] for r in rows),
+            "ratio": statistics.median(ratios), "ratios": ratios, "cpu_ratio": statistics.median(r[2] for r in rows)}
 
 
 # --------------------------------------------------------------------------- (b) sample efficiency
@@ -498,7 +529,7 @@ def _print_e(e, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e, s)")
+    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e, k, s)")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats for part a")
     ap.add_argument("--child-c", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--compare-root", metavar="DIR",
@@ -549,6 +580,14 @@ def main(argv=None):
                   f" skipped; skip test / ray time saved | {r['own'] * 1e3:.1f} ms / {r['saved'] * 1e3:.0f} ms"
                   f" = **{r['share']:.1%}** ({r['of_bake']:.1%} of the bake's own ray time) | ≤ 10 % |")
         print(f"| (s) load average at the end | {os.getloadavg()[0]:.2f} | |")
+    if "k" in args.parts:
+        k = part_k(args.repeats)
+        print(f"| (k) {k['shells']}-shell bake, {k['vertices']} vertices, {k['rays'] / 1e6:.1f} M rays (median of"
+              f" {args.repeats}) | {k['bake_rate'] / 1e6:.2f} Mrays/s | |")
+        print(f"| (k) raw embreex intersect with distance, same rays | {k['raw_rate'] / 1e6:.2f} Mrays/s | |")
+        print(f"| (k) shells bake / raw intersect (median; runs {', '.join(f'{r:.0%}' for r in k['ratios'])}) | "
+              f"**{k['ratio']:.0%}** | ≥ 85 % |")
+        print(f"| (k) CPU time per ray, raw intersect / shells bake (load-independent) | {k['cpu_ratio']:.0%} | |")
     if "e" in args.parts:
         _print_e(part_e(args.repeats, args.compare_root, args.million_cuts), args.repeats)
 

@@ -31,11 +31,15 @@ import scenes  # noqa: E402
 GOLDEN = os.path.join(ROOT, "tests", "data", "golden.json")
 
 # Small versions of the report's scenes, each with the transfer the report bakes it with.
+# ``shells`` is pinned: at 1 the cases prove today's bakes bit-identical (layout version 1);
+# ``shadow_shells`` (builder ``shadow``) pins the default 3 distance shells (layout version 2).
 CASES = {
-    "shadow": ({"floor_cuts": 16, "sphere_segments": 16}, {"transfer": "SHADOWED", "order": 4, "samples": 64}),
-    "suzanne": ({"floor_cuts": 12}, {"transfer": "SHADOWED", "order": 3, "samples": 32}),
-    "demo": ({"floor_cuts": 20}, {"transfer": "INTERREFLECTED", "order": 4, "samples": 32, "bounces": 2}),
-    "box": ({"cuts": 6}, {"transfer": "INTERREFLECTED", "order": 5, "samples": 48, "bounces": 3}),
+    "shadow": ({"floor_cuts": 16, "sphere_segments": 16}, {"transfer": "SHADOWED", "order": 4, "samples": 64, "shells": 1}),
+    "suzanne": ({"floor_cuts": 12}, {"transfer": "SHADOWED", "order": 3, "samples": 32, "shells": 1}),
+    "demo": ({"floor_cuts": 20}, {"transfer": "INTERREFLECTED", "order": 4, "samples": 32, "bounces": 2, "shells": 1}),
+    "box": ({"cuts": 6}, {"transfer": "INTERREFLECTED", "order": 5, "samples": 48, "bounces": 3, "shells": 1}),
+    "shadow_shells": ({"floor_cuts": 16, "sphere_segments": 16},
+                      {"transfer": "SHADOWED", "order": 4, "samples": 64, "shells": 3}),
 }
 
 
@@ -144,7 +148,7 @@ def fingerprint_case(name: str) -> dict:
     from prt_addon.blender import bake
 
     scene_kwargs, settings = CASES[name]
-    spec = scenes.BUILDERS[name](**scene_kwargs)
+    spec = scenes.BUILDERS[name.split("_")[0]](**scene_kwargs)
     scene = bpy.context.scene
     # bmesh's UV sphere and Suzanne come out with their faces in a run-dependent order, so
     # every mesh is rebuilt with its faces sorted: the same scene, the same element order.

@@ -364,6 +364,32 @@ def test_bvhtree_and_embreex_agree(addon):
         assert np.allclose(x, y, atol=1e-6)
 
 
+def test_bvhtree_and_embreex_hit_distances_agree():
+    """``intersect(with_distance=True)``: the same closest hits and their distance ``t`` (what the
+    distance shells mask by) from both backends; ``inf`` on a miss."""
+    from prt_addon.blender.bvh_backend import BVHBackend
+    from prt_addon.core.rays import EmbreeBackend
+
+    rng = np.random.default_rng(3)
+    tv = rng.uniform(-0.6, 0.6, size=(200, 3, 3)) + rng.uniform(-1.5, 1.5, size=(200, 1, 3))
+    o = rng.uniform(-0.2, 0.2, size=(500, 3)).astype(np.float32)
+    d = rng.normal(size=(500, 3))
+    d = (d / np.linalg.norm(d, axis=1)[:, None] * 1.5).astype(np.float32)  # not unit: t in units of |d|
+    e = EmbreeBackend(tv, threads=1)
+    pe, ue, ve, te = e.intersect(o, d, with_distance=True)
+    pb, ub, vb, tb = BVHBackend(tv).intersect(o, d, with_distance=True)
+    e.close()
+    assert np.array_equal(pe, pb) and (pe >= 0).sum() > 50 and (pe < 0).sum() > 10
+    hit = pe >= 0
+    assert np.all(np.isinf(te[~hit])) and np.all(np.isinf(tb[~hit]))
+    assert np.allclose(te[hit], tb[hit], rtol=1e-5, atol=1e-6)
+    point = o[hit] + te[hit, None] * d[hit]
+    tri = tv[pe[hit]]
+    bary = tri[:, 0] * (1 - ue[hit] - ve[hit])[:, None] + tri[:, 1] * ue[hit, None] + tri[:, 2] * ve[hit, None]
+    assert np.allclose(point, bary, atol=1e-5)
+    assert len(e.intersect(o, d)) == 3
+
+
 def test_missing_embreex_falls_back_to_bvhtree_and_says_so(addon, monkeypatch):
     from prt_addon.core import rays
 
@@ -429,8 +455,11 @@ def test_error_while_casting_rays_changes_none(addon):
                 raise RuntimeError("simulated failure in the middle of the ray casting")
             return self.inner.occluded(origins, dirs)
 
-        def intersect(self, origins, dirs):
-            return self.inner.intersect(origins, dirs)
+        def intersect(self, origins, dirs, with_distance=False):  # what distance shells cast
+            self.calls += 1
+            if self.calls == 2:
+                raise RuntimeError("simulated failure in the middle of the ray casting")
+            return self.inner.intersect(origins, dirs, with_distance=with_distance)
 
     settings = {**SHADOWED, "samples": 4096}  # enough rays for several chunks
     with pytest.raises(RuntimeError, match="middle of the ray casting"):
@@ -443,11 +472,11 @@ def test_write_error_on_the_third_of_five_restores_the_first_two(addon, monkeypa
     real = layout.write_transfer
     calls = []
 
-    def failing(mesh, transfer, meta):
+    def failing(mesh, transfer, meta, shells=None):
         calls.append(mesh.name)
         if len(calls) == 3:
             raise layout.LayoutError(f"Mesh '{mesh.name}': simulated write failure.")
-        return real(mesh, transfer, meta)
+        return real(mesh, transfer, meta, shells=shells)
 
     monkeypatch.setattr(layout, "write_transfer", failing)
     with pytest.raises(PRTBakeError, match="Mesh 'Ball2': simulated write failure"):

@@ -71,7 +71,7 @@ def test_save_reload_round_trip_is_bit_exact(empty_scene, tmp_path, domain, chan
     assert np.array_equal(back.view(np.uint32), expected.view(np.uint32))  # bit for bit
     for key, value in meta.items():
         assert meta_back[key] == value
-    assert meta_back["layout_version"] == layout.LAYOUT_VERSION
+    assert meta_back["layout_version"] == 1  # no distance shells: exactly version 1
     assert meta_back["channels"] == channels and meta_back["count"] == count
 
 
@@ -108,8 +108,8 @@ def test_colour_attribute_selection_is_kept(empty_scene):
 def test_other_layout_version_is_refused_with_a_message(empty_scene):
     mesh = _cube().data
     layout.write_transfer(mesh, _random_transfer(8, 2), {"order": 2, "domain": "POINT"})
-    mesh["prt"]["layout_version"] = 2
-    with pytest.raises(layout.LayoutError, match=r"Mesh 'Cube' was baked with attribute layout version 2"):
+    mesh["prt"]["layout_version"] = 3
+    with pytest.raises(layout.LayoutError, match=r"Mesh 'Cube' was baked with attribute layout version 3"):
         layout.read_transfer(mesh)
     del mesh["prt"]["layout_version"]
     with pytest.raises(layout.LayoutError, match="version None"):
@@ -176,3 +176,72 @@ def test_snapshot_restore_is_byte_identical(empty_scene):
     back, meta = layout.read_transfer(mesh)
     assert np.array_equal(back.view(np.uint32), t.astype(np.float32).view(np.uint32))
     assert meta["seed"] == 3 and _prt_attributes(mesh) == ["prt_t0", "prt_t1", "prt_t2"]
+
+
+# --------------------------------------------------------------------------- version 2: distance shells
+
+
+def _shell_meta(kind="SHADOWED", shells=3):
+    return {"order": 3, "domain": "POINT", "transfer": kind, "shells": shells,
+            "shell_radii": [0.5, 1.25], "shell_top": 4.0}
+
+
+@pytest.mark.parametrize("kind,channels", [("SHADOWED", 1), ("INTERREFLECTED", 3)])
+def test_version_2_shells_round_trip_bit_exact(empty_scene, tmp_path, kind, channels):
+    mesh = _cube().data
+    t = _random_transfer(8, 3, channels)
+    stored = 2 if kind == "SHADOWED" else 3  # SHADOWED: the ∞ direct shell is prt_t*
+    rng = np.random.default_rng(5)
+    shells = rng.normal(size=(8, stored, 9)).astype(np.float32)
+    if kind == "SHADOWED":
+        shells_all = np.concatenate([shells, t.astype(np.float32)[:, None]], axis=1)
+    else:
+        shells_all = shells
+    names = layout.write_transfer(mesh, t, _shell_meta(kind), shells=shells)
+    assert names == layout.attribute_names(3, channels)  # prt_t* as in version 1
+    path = str(tmp_path / "shells.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    mesh = bpy.data.objects["Cube"].data
+    meta = layout.read_meta(mesh)
+    assert meta["layout_version"] == 2 and meta["shells"] == 3 and meta["shell_top"] == 4.0
+    assert list(meta["shell_radii"]) == [0.5, 1.25]
+    assert list(meta["shell_attributes"]) == [f"prt_s{j}_t{k}" for j in range(stored) for k in range(3)]
+    back, _ = layout.read_transfer(mesh)
+    assert np.array_equal(back, t.astype(np.float32))
+    got, radii, top = layout.read_shells(mesh)
+    assert np.array_equal(got.view(np.uint32), shells_all.view(np.uint32)) and got.shape == (8, 3, 9)
+    assert list(radii) == [0.5, 1.25] and top == 4.0
+    assert np.array_equal(layout.shell_knots(meta), [0.5, 1.25, 4.0])
+    # clear removes the shell attributes as well
+    assert layout.clear_transfer(mesh)
+    assert _prt_attributes(mesh) == [] and not layout.has_transfer(mesh)
+
+
+def test_version_1_files_still_read_and_have_no_shells(empty_scene):
+    mesh = _cube().data
+    t = _random_transfer(8, 3)
+    # what earlier versions wrote: version 1 metadata, no shell keys, prt_t* only
+    layout.write_transfer(mesh, t, {"order": 3, "domain": "POINT", "shells": 3, "shell_radii": [1.0, 2.0],
+                                    "shell_top": 4.0})  # shell keys without shells are dropped
+    meta = layout.read_meta(mesh)
+    assert meta["layout_version"] == 1 and "shells" not in meta and "shell_radii" not in meta
+    assert layout.read_shells(mesh) is None and layout.shell_count(meta) == 1 and layout.shell_knots(meta) is None
+    assert np.array_equal(layout.read_transfer(mesh)[0], t.astype(np.float32))
+
+
+def test_shells_rewrite_never_duplicates_and_bad_shells_change_nothing(empty_scene):
+    mesh = _cube().data
+    shells = np.zeros((8, 2, 9), np.float32)
+    layout.write_transfer(mesh, _random_transfer(8, 3), _shell_meta(), shells=shells)
+    assert len(_prt_attributes(mesh)) == 9
+    layout.write_transfer(mesh, _random_transfer(8, 3), {"order": 3, "domain": "POINT"})  # a K = 1 re-bake
+    assert _prt_attributes(mesh) == ["prt_t0", "prt_t1", "prt_t2"]
+    before = layout.snapshot(mesh)
+    with pytest.raises(layout.LayoutError, match="distance shells of shape"):
+        layout.write_transfer(mesh, _random_transfer(8, 3), _shell_meta(), shells=np.zeros((8, 5, 9)))
+    with pytest.raises(layout.LayoutError, match="NaN"):
+        layout.write_transfer(mesh, _random_transfer(8, 3), _shell_meta(), shells=np.full((8, 2, 9), np.nan))
+    after = layout.snapshot(mesh)
+    assert [a[0] for a in after["attributes"]] == [a[0] for a in before["attributes"]]

@@ -168,11 +168,11 @@ def test_unexpected_failure_writing_the_third_object_changes_none(five, monkeypa
     real = layout.write_transfer
     calls = []
 
-    def failing(mesh, transfer, meta):
+    def failing(mesh, transfer, meta, shells=None):
         calls.append(mesh.name)
         if len(calls) == 3:
             raise MemoryError("out of memory writing the attributes")
-        return real(mesh, transfer, meta)
+        return real(mesh, transfer, meta, shells=shells)
 
     monkeypatch.setattr(layout, "write_transfer", failing)
     with pytest.raises(RuntimeError) as info:

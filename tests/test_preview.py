@@ -814,3 +814,73 @@ def test_drivers_saved_with_keyframes_are_repaired_on_refresh_and_on_load(addon,
     assert _driver_keyframes(bpy) == 0  # load_post repaired them
     ob = bpy.context.scene.objects["Floor"]
     assert rel_err(_emit_image(bpy, ob), ref).max() < 1e-4
+
+
+# --------------------------------------------------------------------------- distance shells (layout v2)
+
+
+SHELL_KNOTS = np.array([0.4, 1.1, 3.0])  # radii 0.4, 1.1 and the ∞ shell's knot D = 3
+
+
+def write_affine_shells(ob, order, kind="SHADOWED"):
+    """Affine fields for the transfer and each direct shell (version 2 layout)."""
+    from prt_addon.blender import layout
+
+    p = vertex_positions(ob)
+    fields = [affine_transfer(order, seed, scale=0.3) for seed in (11, 12, 13)]  # shells 0, 1, ∞
+    transfer = affine_transfer(order, 14)
+    meta = {"order": order, "domain": "POINT", "transfer": kind, "shells": 3,
+            "shell_radii": SHELL_KNOTS[:2].tolist(), "shell_top": float(SHELL_KNOTS[2])}
+    if kind == "SHADOWED":
+        stored = np.stack([fields[0](p), fields[1](p)], axis=1)
+        layout.write_transfer(ob.data, fields[2](p), meta, shells=stored)
+        return fields[2], fields
+    layout.write_transfer(ob.data, transfer(p), meta, shells=np.stack([f(p) for f in fields], axis=1))
+    return transfer, fields
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind,order", [("SHADOWED", 4), ("INTERREFLECTED", 3)])
+def test_shell_nodes_equal_numpy_at_every_edge(addon, kind, order):
+    """The group with distance shells (Cycles EMIT read-back) equals ``shading.shade(shells=…)``
+    in float64, for lights with the shading point inside them (r > d), touching (d → 0 − r),
+    at a shell radius exactly (s = R_1 at the grid's centre), between knots, and far away
+    (d → ∞, the ∞ shell alone): finite everywhere, continuous (no jump larger than the maths').
+    INTERREFLECTED stores its ∞ direct shell too (4 + 3 × 4 = 16 attributes at order 4, beyond
+    EEVEE's 14: order 3 here)."""
+    import bpy
+
+    from prt_addon.blender import scene_lights
+
+    scene = addon
+    cycles(scene)
+    scene.prt.light_model = "LOCAL"
+    ob = grid(bpy, 12)
+    field, fields = write_affine_shells(ob, order, kind)
+    material(bpy, ob)
+    world(bpy, scene, (0.1, 0.2, 0.3))
+    specs = [((0.3, 0.2, 0.05), 0.3, 20.0),                 # r > d near (0.3, 0.2): s < 0
+             ((0.0, 0.0, 0.4 + 0.1), 0.1, 40.0),            # s = R_1 exactly above the centre
+             ((-1.2, 0.8, 1.6), 0.2, 300.0),               # between knots
+             ((5e3, -3e3, 4e3), 0.5, 3e8)]                  # far: the ∞ shell only
+    for spec in specs:
+        point(bpy, *spec)
+    pb = bake_positions(bpy, ob)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    group = node_group.group_node(ob.material_slots[0].material).node_tree
+    assert group.get("prt_shells") == 3 and " s3" in group.name
+    got = bake(bpy, ob)
+    ls = scene_lights.collect(scene, order)
+    shells_pb = np.stack([f(pb) for f in fields], axis=1)
+    ref = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"),
+                        shells=(shells_pb, SHELL_KNOTS, np.tile([0.0, 0.0, 1.0], (pb.shape[0], 1))))
+    assert np.all(np.isfinite(got)) and ref.max() > 0.05
+    err = rel_err(got, ref)
+    print(f"{kind}: shells nodes vs numpy, max relative error {err.max():.2e}")
+    assert err.max() < 1e-4
+    # the per-vertex CPU preview: the bake's inset points alone (the lights touching the grid
+    # have steep gradients), 7.4e-3 measured
+    cpu = cpu_preview.cpu_shade(scene, ob)
+    assert rel_err(got, cpu).max() < 1.5e-2

@@ -350,13 +350,13 @@ def test_clear_with_the_preview_on_then_undo_and_redo(addon):
 # --------------------------------------------------------------------------- other layout versions
 
 
-@pytest.mark.parametrize("version", [0, 2, None])
+@pytest.mark.parametrize("version", [0, 3, None])
 def test_a_file_baked_with_another_layout_version_is_refused_with_a_message(addon, tmp_path, version):
-    # A file whose 'Ball' was baked with layout version 0 or 2 (or before versioning: no key)
+    # A file whose 'Ball' was baked with layout version 0 or 3 (or before versioning: no key)
     # is loaded and the preview turned on: nothing raises, the ball keeps the user's material
     # (its bake cannot be read), the floor's preview works, the panel says what is wrong and
     # how to fix it, and re-baking replaces the old bake with a version-1 one bit-identical to
-    # a fresh bake.
+    # a fresh bake (version 2: the default bake has distance shells).
     from prt_addon.blender import preview, warnings
     from tests.test_ui import _draw
 
@@ -387,7 +387,7 @@ def test_a_file_baked_with_another_layout_version_is_refused_with_a_message(addo
                for m in messages), messages
     assert f"layout version {version}" in _draw().text()
     bake.bake_objects(scene, [floor, ball])
-    assert layout.read_meta(ball.data)["layout_version"] == layout.LAYOUT_VERSION == 1
+    assert layout.read_meta(ball.data)["layout_version"] == layout.LAYOUT_VERSION == 2
     assert _state(ball)[1] == fresh[1]  # the same attributes, byte for byte
 
 

@@ -331,3 +331,126 @@ def test_weights_from_blender_math_nodes_match_float32(empty_scene):
     assert np.all(np.isfinite(nodes))
     print("node weights vs float32 numpy: max abs diff", float(np.max(np.abs(nodes - ref))), "max", float(nodes.max()))
     assert np.max(np.abs(nodes - ref)) < 2e-5
+
+
+# --------------------------------------------------------------------------- the production bake
+
+
+def _bake_knots(baked):
+    return shells.shell_knots(np.concatenate([baked.shell_radii, [np.inf]]), baked.shell_top)
+
+
+def _shell_scene():
+    floor = grid(3.0, 12)
+    return join(floor, uv_sphere(0.5, (0.2, 0.0, 0.8)), grid(3.0, 6, z=0.0, centre=(3.0, 0.0)))
+
+
+def test_production_shells_match_the_reference_at_finite_radii():
+    """``bake_transfer(shells=3)`` against ``shells.shell_transfer_reference`` at the bake's own
+    radii: 1e-10, as at ∞, on every receiver none of whose rays ends within 1e-5 (relative) of a
+    radius (the bake compares embree's float32 ``t``, the reference a float64 distance from the
+    barycentrics: such a ray may fall on either side)."""
+    p, n, t = _shell_scene()
+    for samples in (16, 256):
+        baked = bake_transfer(p, n, t, order=ORDER, samples=samples, seed=5, shells=3)
+        assert baked.shells.shape == (p.shape[0], 3, ORDER * ORDER) and baked.shell_radii.shape == (2,)
+        radii = np.concatenate([baked.shell_radii, [np.inf]])
+        assert np.allclose(radii[:-1], shells.shell_radii(baked.shell_top, 3)[:-1], rtol=0, atol=0)
+        ref = shells.shell_transfer_reference(p, n, t, ORDER, samples, radii, seed=5)
+        near = np.zeros(p.shape[0], dtype=bool)
+        for rec in shells.trace_hits(p, n, t, samples, seed=5, order=ORDER):
+            rel = np.abs(rec["t"][:, :, None] / radii[None, None, :-1] - 1.0)
+            near[rec["ids"]] = (rel < 1e-5).any(axis=(1, 2))
+        assert np.count_nonzero(near) <= 2
+        assert np.max(np.abs(ref[~near] - baked.shells[~near])) < 1e-10
+        # the finite shells do see occluders (the sphere is 0.3–1.3 m above the floor)
+        assert np.max(np.abs(baked.shells[:, 0] - baked.shells[:, 2])) > 0.05
+
+
+def test_production_shells_keep_the_classic_bake_bit_identical():
+    p, n, t = _shell_scene()
+    albedo = np.full(t.shape[0], 0.6)
+    for kind in ("SHADOWED", "INTERREFLECTED"):
+        kw = dict(order=ORDER, samples=32, kind=kind, bounces=2, albedo=albedo, seed=3)
+        plain = bake_transfer(p, n, t, **kw)
+        one = bake_transfer(p, n, t, shells=1, **kw)
+        three = bake_transfer(p, n, t, shells=3, **kw)
+        assert plain.shells is None and one.shells is None and one.stats.shells == 1
+        for other in (one, three):
+            assert np.array_equal(other.transfer, plain.transfer)
+            assert np.array_equal(other.stderr, plain.stderr)
+            assert np.array_equal(other.visibility, plain.visibility)
+        assert three.stats.shells == 3
+        if kind == "SHADOWED":
+            assert np.array_equal(three.shells[:, -1], three.transfer)
+            shadowed = three
+        else:  # the shells are the direct transfer, as a SHADOWED bake's
+            assert np.array_equal(three.shells, shadowed.shells)
+    # unshadowed: no rays, no shells
+    assert bake_transfer(p, n, t, order=ORDER, samples=8, kind="UNSHADOWED", shells=3).shells is None
+
+
+def test_production_occluder_beyond_the_light_does_not_shadow():
+    p, n, t = one_receiver_with_plate(3.0, plate=4.0)
+    baked = bake_transfer(p, n, t, order=ORDER, samples=256, seed=1, shells=3, receivers=np.array([0]))
+    assert baked.shell_radii[1] < 3.0  # both finite shells end before the plate
+    u = sh.clamped_cosine_coeffs(n[:1], ORDER)
+    assert np.max(np.abs(baked.shells[0, :2] - u)) < 1e-12
+    assert baked.shells[0, 2, 0] < 0.8 * u[0, 0]
+    light = lights.SphereLight(position=(0.0, 0.0, 1.0), radius=0.1, power=100.0)
+    knots = _bake_knots(baked)
+    lit = shells.local_shell_sum(baked.shells, p[:1], n[:1], light, knots)[0, 0]
+    free = shells.local_shell_sum(np.repeat(u[:, None], 3, axis=1), p[:1], n[:1], light, knots)[0, 0]
+    assert lit > 0 and abs(lit - free) < 1e-6 * abs(free)
+    today = float(baked.transfer[0] @ lights.sphere_light_sh(light, p[:1], ORDER)[0, :, 0])
+    assert today < 0.8 * lit
+
+
+def test_production_occluder_between_receiver_and_light_shadows():
+    p, n, t = one_receiver_with_plate(0.5, plate=4.0)
+    baked = bake_transfer(p, n, t, order=ORDER, samples=256, seed=1, shells=3, receivers=np.array([0]))
+    u = sh.clamped_cosine_coeffs(n[:1], ORDER)
+    light = lights.SphereLight(position=(0.0, 0.0, 2.0), radius=0.1, power=100.0)
+    knots = _bake_knots(baked)
+    lit = shells.local_shell_sum(baked.shells, p[:1], n[:1], light, knots)[0, 0]
+    free = shells.local_shell_sum(np.repeat(u[:, None], 3, axis=1), p[:1], n[:1], light, knots)[0, 0]
+    assert lit < 0.05 * free
+
+
+def test_production_shells_are_nested_for_a_single_occluder():
+    floor = grid(2.0, 8)
+    p, n, t = join(floor, uv_sphere(0.3, (0.4, 0.2, 0.7)))
+    recv = np.arange(floor[0].shape[0])
+    baked = bake_transfer(p, n, t, order=ORDER, samples=128, seed=2, shells=6, receivers=recv)
+    assert np.all(np.diff(baked.shell_radii) > 0)
+    assert np.all(np.diff(baked.shells[:, :, 0], axis=1) <= 1e-12)
+    assert np.any(np.diff(baked.shells[:, :, 0], axis=1) < -1e-3)
+
+
+def test_production_hit_records_are_the_first_pass_front_face_hits():
+    """``keep_hits``: per baked vertex its front-face hits in ray order, the ones
+    ``shells.trace_hits`` finds with the same rays (receivers off mesh boundaries, whose nudge
+    is re-implemented there)."""
+    p, n, t = _shell_scene()
+    from prt_addon.core.geometry import boundary_vertices
+
+    for kind, shell_count in (("SHADOWED", 3), ("INTERREFLECTED", 1)):
+        recv = np.arange(0, p.shape[0], 3)
+        baked = bake_transfer(p, n, t, order=ORDER, samples=32, seed=4, kind=kind, bounces=1,
+                              albedo=np.full(t.shape[0], 0.5), receivers=recv, shells=shell_count, keep_hits=True)
+        rows, counts, prim, u, v = baked.hits
+        expect_rows = recv if kind == "SHADOWED" else np.union1d(recv, np.unique(t))
+        assert np.array_equal(rows, expect_rows) and counts.shape == rows.shape
+        assert prim.shape == u.shape == v.shape == (int(counts.sum()),)
+        offs = np.concatenate([[0], np.cumsum(counts)])
+        edge = boundary_vertices(t, p.shape[0])
+        checked = 0
+        for rec in shells.trace_hits(p, n, t, 32, seed=4, receivers=rows, order=ORDER):
+            for r, vid in zip(rec["rows"], rec["ids"]):
+                if edge[vid]:
+                    continue
+                mine = prim[offs[r]:offs[r + 1]]
+                theirs = rec["prim"][r - rec["rows"][0]][rec["front"][r - rec["rows"][0]]]
+                assert np.array_equal(mine, theirs)
+                checked += 1
+        assert checked > rows.size // 2

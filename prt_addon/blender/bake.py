@@ -21,7 +21,7 @@ from ..core import transfer as core_transfer
 from . import layout, scene_data
 from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
-from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, TRANSFER_KINDS
+from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, TRANSFER_KINDS
 
 __all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
@@ -83,8 +83,9 @@ def resolve_settings(scene, settings=None) -> dict:
     try:
         out["order"], out["samples"] = int(out["order"]), int(out["samples"])
         out["bounces"], out["seed"] = int(out["bounces"]), int(out["seed"])
+        out["shells"] = int(out["shells"])
     except (TypeError, ValueError):
-        raise PRTBakeError("The bake settings order, samples, bounces and seed must be integers.") from None
+        raise PRTBakeError("The bake settings order, samples, bounces, seed and shells must be integers.") from None
     out["transfer"] = str(out["transfer"]).upper()
     if not 1 <= out["order"] <= MAX_ORDER:
         raise PRTBakeError(f"The SH order must be between 1 and {MAX_ORDER}, not {out['order']}.")
@@ -94,6 +95,8 @@ def resolve_settings(scene, settings=None) -> dict:
         raise PRTBakeError(f"The transfer type must be one of {', '.join(TRANSFER_KINDS)}, not {out['transfer']!r}.")
     if out["bounces"] < 0 or out["seed"] < 0:
         raise PRTBakeError("The bounce count and the seed must not be negative.")
+    if not 1 <= out["shells"] <= MAX_SHELLS:
+        raise PRTBakeError(f"The number of distance shells must be between 1 and {MAX_SHELLS}, not {out['shells']}.")
     return out
 
 
@@ -175,6 +178,9 @@ class ComputedPart:
     ``rows`` (N,) int64 sorted rows of ``PreparedBake.arrays``; ``transfer`` (N, n²) or
     (N, 3, n²) float32; ``stderr`` (N,) absolute standard error of each row's direct transfer;
     ``rays`` cast, ``skipped`` receivers that needed no rays, core ``seconds``, ``backend`` name.
+    Distance shells (``shells`` > 1 in the settings, when rays were cast): ``shells`` (N, K, n²)
+    float32 the direct transfer per shell (``core.transfer.TransferBake.shells``), ``shell_radii``
+    the K − 1 finite radii and ``shell_top`` the bake's diagonal ``D``; None otherwise.
     """
 
     rows: np.ndarray
@@ -184,10 +190,15 @@ class ComputedPart:
     skipped: int = 0
     seconds: float = 0.0
     backend: str = "none"
+    shells: np.ndarray | None = None
+    shell_radii: list | None = None
+    shell_top: float | None = None
 
     def figures(self) -> dict:
-        """The scalar fields as a JSON-ready dict (``ComputedPart(rows, transfer, stderr, **it)``)."""
-        return {"rays": self.rays, "skipped": self.skipped, "seconds": self.seconds, "backend": self.backend}
+        """The scalar fields as a JSON-ready dict (``ComputedPart(rows, transfer, stderr, **it)``;
+        ``shells`` is an array, stored beside them)."""
+        return {"rays": self.rays, "skipped": self.skipped, "seconds": self.seconds, "backend": self.backend,
+                "shell_radii": self.shell_radii, "shell_top": self.shell_top}
 
 
 @dataclass
@@ -260,30 +271,42 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
         baked = core_transfer.bake_transfer(
             arrays.positions, arrays.normals, arrays.triangles, order=config["order"],
             samples=config["samples"], kind=config["transfer"], bounces=config["bounces"],
-            albedo=arrays.albedo, seed=config["seed"], receivers=receivers,
+            albedo=arrays.albedo, seed=config["seed"], receivers=receivers, shells=config["shells"],
             backend=_ray_backend(prepared.backend, notes), progress=progress, cancel=cancel)
         stats = baked.stats
         with np.errstate(over="ignore"):  # stored as float32; an overflow becomes inf, which the layout refuses
             transfer = np.asarray(baked.transfer).astype(np.float32)
+            shells = None if baked.shells is None else np.asarray(baked.shells).astype(np.float32)
         part = ComputedPart(receivers, transfer, np.asarray(baked.stderr, dtype=np.float64),
                             rays=int(stats.rays), skipped=int(stats.skipped_receivers),
-                            seconds=float(stats.seconds), backend=str(stats.backend))
+                            seconds=float(stats.seconds), backend=str(stats.backend), shells=shells,
+                            shell_radii=None if shells is None else [float(r) for r in baked.shell_radii],
+                            shell_top=None if shells is None else float(baked.shell_top))
     if cancel is not None and cancel():
         raise core_transfer.BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
     return ComputedBake([part], notes)
 
 
-def _joined(computed: ComputedBake, prepared: PreparedBake) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rows, transfer, stderr) of every part, sorted by row; refuses gaps and overlaps."""
+def _joined(computed: ComputedBake, prepared: PreparedBake):
+    """(rows, transfer, stderr, shells) of every part, sorted by row; refuses gaps and overlaps.
+
+    ``shells`` is None or ``(array (N, K, n²), radii, top)``; every part must agree on them."""
     arrays = prepared.arrays
     parts = [p for p in computed.parts if len(p.rows)]
+    with_shells = {p.shells is not None for p in parts}
+    if len(with_shells) > 1 or len({(tuple(p.shell_radii or ()), p.shell_top) for p in parts}) > 1:
+        raise PRTBakeError("The computed parts disagree on the distance shells; nothing was written.")
+    shells = None
     if len(parts) == 1:  # one compute_bake call: its rows are sorted already, no copy
         rows, transfer, stderr = parts[0].rows, parts[0].transfer, parts[0].stderr
+        shells = parts[0].shells
     elif parts:
         rows = np.concatenate([p.rows for p in parts])
         order = np.argsort(rows, kind="stable")
         transfer = np.concatenate([p.transfer for p in parts])[order]
         stderr = np.concatenate([p.stderr for p in parts])[order]
+        if parts[0].shells is not None:
+            shells = np.concatenate([p.shells for p in parts])[order]
         rows = rows[order]
     else:
         coefficients = prepared.settings["order"] ** 2
@@ -291,7 +314,9 @@ def _joined(computed: ComputedBake, prepared: PreparedBake) -> tuple[np.ndarray,
     if not np.array_equal(rows, arrays.receivers):
         raise PRTBakeError("The computed transfer does not cover every receiver of the bake exactly once; "
                            "nothing was written.")
-    return rows, transfer, stderr
+    if shells is not None:
+        shells = (shells, list(parts[0].shell_radii), float(parts[0].shell_top))
+    return rows, transfer, stderr, shells
 
 
 def _object_figures(config, pieces, parts) -> list[tuple[int, int, float]]:
@@ -331,7 +356,7 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
     for piece in arrays.objects:
         if not _exists(piece.obj):
             raise PRTBakeError(f"Object '{piece.name}' was deleted during the bake; nothing was written.")
-    rows, transfer, stderr = _joined(computed, prepared)
+    rows, transfer, stderr, shells = _joined(computed, prepared)
     parts = computed.parts
     rays = int(sum(p.rays for p in parts))
     seconds = computed.seconds
@@ -357,13 +382,22 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
             seconds=obj_seconds, rays_per_s=rays_per_s, backend=backend, skipped=skipped,
             no_normal=piece.no_normal, stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
-        results.append((piece, values))
+        stored = None
+        if shells is not None:
+            # SHADOWED: the ∞ direct shell is the transfer itself; INTERREFLECTED keeps it too,
+            # since the transfer then holds the bounces (docs/architecture.md, layout v2).
+            keep = shells[0] if config["transfer"] == "INTERREFLECTED" else shells[0][:, :-1]
+            stored = (scene_data.object_transfer(piece, keep, rows), shells[1], shells[2])
+        results.append((piece, values, stored))
     del transfer
     channels = max((o.channels for o in report.objects), default=1)
     needed = layout.attribute_count(config["order"], channels)
+    if shells is not None:
+        needed = layout.attribute_count(config["order"], channels) + layout.attribute_count(config["order"]) * (
+            shells[0].shape[1] - (0 if config["transfer"] == "INTERREFLECTED" else 1))
     if needed > EEVEE_MAX_ATTRIBUTES:
         report.notes.append(
-            f"Order {config['order']} needs {needed} attributes per mesh, more than the "
+            f"Order {config['order']}{_shells_phrase(shells)} needs {needed} attributes per mesh, more than the "
             f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
             f"cannot show all of it.")
     _write_all(results, config, arrays.occluder_hash, backend)
@@ -393,12 +427,17 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
     return commit_bake(scene, prepared, compute_bake(prepared, progress=progress, cancel=cancel))
 
 
+def _shells_phrase(shells) -> str:
+    return "" if shells is None else f" with {shells[0].shape[1]} distance shells"
+
+
 def _write_all(results, config, occluder_hash, backend: str) -> None:
-    """Write every ``(ObjectSlice, storage-domain values)``; on any failure put every mesh back."""
-    snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, _values in results]
+    """Write every ``(ObjectSlice, storage-domain values, stored shells or None)``; on any failure
+    put every mesh back."""
+    snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, _values, _shells in results]
     written = []
     try:
-        for piece, values in results:
+        for piece, values, stored in results:
             meta = {
                 "samples": config["samples"], "transfer": config["transfer"],
                 "bounces": config["bounces"] if config["transfer"] == "INTERREFLECTED" else 0,
@@ -407,7 +446,9 @@ def _write_all(results, config, occluder_hash, backend: str) -> None:
                 "occluder_hash": occluder_hash,
             }
             written.append(piece.obj.data)
-            layout.write_transfer(piece.obj.data, values, meta)
+            if stored is not None:
+                meta.update(shells=config["shells"], shell_radii=stored[1], shell_top=stored[2])
+            layout.write_transfer(piece.obj.data, values, meta, shells=None if stored is None else stored[0])
     except Exception as exc:
         for mesh, snap in snapshots:
             if mesh in written:

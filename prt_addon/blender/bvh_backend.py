@@ -53,9 +53,21 @@ class BVHBackend:
         """(K,) bool: the ray hits a triangle at some distance > 0."""
         return self._cast(origins, dirs)[0] >= 0
 
-    def intersect(self, origins, dirs):
-        """Closest hit: (prim (K,) int32, -1 = miss; u, v (K,) float32 barycentrics)."""
+    def hit_distance(self, origins, dirs) -> np.ndarray:
+        """(K,) float32 distance of the closest hit along each ray, ``inf`` on a miss."""
+        return self.intersect(origins, dirs, with_distance=True)[3]
+
+    def intersect(self, origins, dirs, with_distance: bool = False):
+        """Closest hit: (prim (K,) int32, -1 = miss; u, v (K,) float32 barycentrics), and with
+        ``with_distance`` its distance ``t`` (K,) float32 along the ray (``inf`` on a miss)."""
         prim, hits = self._cast(origins, dirs)
+        t = None
+        if with_distance:
+            o = np.asarray(origins, dtype=np.float32).astype(np.float64)
+            d = np.asarray(dirs, dtype=np.float32).astype(np.float64)
+            length = np.sqrt(np.einsum("ij,ij->i", d, d))
+            dist = np.sqrt(np.einsum("ij,ij->i", hits - o, hits - o)) / np.where(length > 0.0, length, 1.0)
+            t = np.where(prim >= 0, dist, np.inf).astype(np.float32)
         u = np.zeros(prim.shape[0], dtype=np.float32)
         v = np.zeros(prim.shape[0], dtype=np.float32)
         hit = prim >= 0
@@ -72,7 +84,7 @@ class BVHBackend:
             total = np.where(over, bu + bv, 1.0)
             u[hit] = bu / total
             v[hit] = bv / total
-        return prim, u, v
+        return (prim, u, v, t) if with_distance else (prim, u, v)
 
 
 def make_bvh_backend(triangle_vertices) -> BVHBackend:

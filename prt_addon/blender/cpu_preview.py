@@ -67,9 +67,29 @@ def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     placed = scene_lights.evaluated(ob, depsgraph)
     distant = object_distant(light_set, placed, model, window)
     spheres = light_set.spheres if model == "LOCAL" else ()
-    positions = _world_positions(ob, domain, np.array(placed.matrix_world, dtype=np.float64))
+    matrix = np.array(placed.matrix_world, dtype=np.float64)
+    positions = _world_positions(ob, domain, matrix)
+    shell_data = None
+    if spheres and layout.shell_count(meta) > 1:
+        shells_t, _radii, _top = layout.read_shells(ob.data)
+        shell_data = (shells_t, layout.shell_knots(meta), _world_normals(ob, domain, matrix))
     return shading.shade(transfer, materials.element_albedo(ob, domain), positions=positions,
-                         spheres=spheres, distant=distant, window=None if window == "none" else window)
+                         spheres=spheres, distant=distant, window=None if window == "none" else window,
+                         shells=shell_data)
+
+
+def _world_normals(ob, domain, matrix) -> np.ndarray:
+    """Unit world-space normals (E, 3) of the storage domain (what the zero shell needs)."""
+    mesh = ob.data
+    if domain == "CORNER":
+        nrm = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+        mesh.corner_normals.foreach_get("vector", nrm)
+    else:
+        nrm = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+        mesh.vertex_normals.foreach_get("vector", nrm)
+    n = nrm.reshape(-1, 3).astype(np.float64) @ np.linalg.inv(matrix[:3, :3])
+    length = np.linalg.norm(n, axis=1)
+    return n / np.where(length > 0.0, length, 1.0)[:, None]
 
 
 def write_cpu_preview(ob, values, domain) -> None:

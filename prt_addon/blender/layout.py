@@ -1,9 +1,11 @@
-"""Transfer vectors ↔ mesh attributes: the versioned attribute layout (version 1).
+"""Transfer vectors ↔ mesh attributes: the versioned attribute layout (versions 1 and 2).
 
 The layout (attribute names and packing, domains, the ``mesh["prt"]`` metadata) is specified in
-docs/architecture.md, *Attribute layout, version 1*. ``write_transfer`` replaces a previous bake
+docs/architecture.md, *Attribute layout*. Version 2 adds the distance shells (``prt_s{j}_t{k}``,
+and the ``shells``, ``shell_radii``, ``shell_top``, ``shell_attributes`` metadata); a bake without
+shells is written as version 1, exactly as before. ``write_transfer`` replaces a previous bake
 (never duplicates) and leaves the mesh's active and default colour attributes as they were;
-``read_transfer`` refuses a layout of another version with a :class:`LayoutError`.
+the readers accept versions 1 and 2 and refuse others with a :class:`LayoutError`.
 """
 
 from __future__ import annotations
@@ -12,11 +14,13 @@ import re
 
 import numpy as np
 
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2  #: what a bake with distance shells writes (one without writes version 1)
+READ_VERSIONS = (1, 2)
 META_KEY = "prt"
 DOMAINS = ("POINT", "CORNER")
-#: Names of layout v1 transfer attributes (``prt_t{k}``, ``prt_tr{k}``, ``prt_tg{k}``, ``prt_tb{k}``).
-TRANSFER_NAME = re.compile(r"^prt_t(?:[rgb])?\d+$")
+#: Names of layout transfer attributes (``prt_t{k}``, ``prt_tr{k}``, ``prt_tg{k}``, ``prt_tb{k}``;
+#: version 2's shells ``prt_s{j}_t{k}``).
+TRANSFER_NAME = re.compile(r"^prt_(?:s\d+_)?t(?:[rgb])?\d+$")
 COEFFS_PER_ATTRIBUTE = 4  # FLOAT_COLOR: r, g, b, a
 _CHANNEL_PREFIX = {1: ("prt_t",), 3: ("prt_tr", "prt_tg", "prt_tb")}
 
@@ -36,6 +40,12 @@ def attribute_names(order: int, channels: int = 1) -> list[str]:
     return [f"{prefix}{k}" for prefix in _CHANNEL_PREFIX[channels] for k in range(per_channel)]
 
 
+def shell_attribute_names(order: int, stored: int) -> list[str]:
+    """Names of ``stored`` direct shells (single channel, packed like ``prt_t*``), shell-major."""
+    per = attribute_count(order)
+    return [f"prt_s{j}_t{k}" for j in range(stored) for k in range(per)]
+
+
 def domain_size(mesh, domain: str) -> int:
     """Number of elements of ``mesh`` in a storage domain (vertices or face corners)."""
     return len(mesh.vertices) if domain == "POINT" else len(mesh.loops)
@@ -51,6 +61,7 @@ def _owned_attribute_names(mesh) -> list[str]:
     meta = mesh.get(META_KEY)
     if meta is not None and hasattr(meta, "get"):
         names.update(str(n) for n in (meta.get("attributes") or ()))
+        names.update(str(n) for n in (meta.get("shell_attributes") or ()))
     names.update(a.name for a in mesh.attributes if TRANSFER_NAME.match(a.name))
     return sorted(n for n in names
                   if getattr(mesh.attributes.get(n), "data_type", None) == "FLOAT_COLOR")
@@ -116,12 +127,15 @@ def unpack(packed: np.ndarray, order: int, channels: int) -> np.ndarray:
     return np.ascontiguousarray(per[:, 0, :] if channels == 1 else per)
 
 
-def write_transfer(mesh, transfer, meta: dict) -> list[str]:
-    """Store ``transfer`` on ``mesh`` in layout v1, replacing any previous bake.
+def write_transfer(mesh, transfer, meta: dict, shells=None) -> list[str]:
+    """Store ``transfer`` on ``mesh`` in layout v1 (v2 with ``shells``), replacing any previous bake.
 
     ``transfer``: (E, n²) or (E, 3, n²) for the E elements of ``meta["domain"]``; stored as
     float32. ``meta`` needs ``order`` and ``domain``; ``samples``, ``transfer``, ``bounces``,
     ``seed`` and any further str/int/float entries (hashes, backend) are stored as given.
+    ``shells`` (E, J, n²): the direct shells to store (J = K − 1 finite ones for SHADOWED, whose
+    ∞ shell is ``transfer``; all K for INTERREFLECTED), with ``meta["shells"]`` (K),
+    ``meta["shell_radii"]`` (K − 1 radii) and ``meta["shell_top"]``; then ``layout_version`` is 2.
     Returns the attribute names written. Raises :class:`LayoutError` (nothing changed) on a
     shape, domain or finiteness mismatch.
     """
@@ -142,18 +156,44 @@ def write_transfer(mesh, transfer, meta: dict) -> list[str]:
         raise LayoutError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
     packed = pack(t, order)
     names = attribute_names(order, channels)
-    for name in names:
+    shell_names, shell_packed, version = [], None, 1
+    if shells is not None:
+        st = np.asarray(shells)
+        if st.dtype != np.float32:
+            st = st.astype(np.float64)
+        k_count = int(meta.get("shells", 0))
+        radii = list(meta.get("shell_radii") or ())
+        if (st.ndim != 3 or st.shape[0] != expected or st.shape[2] != order * order
+                or st.shape[1] not in (k_count - 1, k_count) or k_count < 2 or len(radii) != k_count - 1
+                or not float(meta.get("shell_top") or 0.0) > 0.0):
+            raise LayoutError(f"Mesh '{mesh.name}': distance shells of shape {st.shape} do not fit "
+                              f"{k_count} shells of order {order} on {expected} {domain.lower()} elements.")
+        if st.size and not np.abs(st).max() <= np.finfo(np.float32).max:
+            raise LayoutError(f"Mesh '{mesh.name}': the distance shells hold NaN or infinite values.")
+        shell_names = shell_attribute_names(order, st.shape[1])
+        shell_packed = np.concatenate([pack(st[:, j], order) for j in range(st.shape[1])])
+        version = 2
+    for name in names + shell_names:
         other = mesh.attributes.get(name)
         if other is not None and other.data_type != "FLOAT_COLOR":
             raise LayoutError(
                 f"Mesh '{mesh.name}' has its own {other.data_type} attribute '{name}', a name the "
                 f"PRT layout needs; rename it before baking.")
     record = {key: value for key, value in meta.items() if value is not None}
-    record.update(layout_version=LAYOUT_VERSION, order=order, domain=domain, channels=channels,
+    if version == 1:
+        for key in ("shells", "shell_radii", "shell_top", "shell_attributes"):
+            record.pop(key, None)
+    record.update(layout_version=version, order=order, domain=domain, channels=channels,
                   count=expected, attributes=names)
+    if version == 2:
+        record.update(shell_attributes=shell_names, shell_radii=[float(r) for r in record["shell_radii"]],
+                      shell_top=float(record["shell_top"]), shells=int(record["shells"]))
     clear_transfer(mesh)
     with _ColorSelection(mesh):
         for name, values in zip(names, packed):
+            attribute = mesh.attributes.new(name, "FLOAT_COLOR", domain)
+            attribute.data.foreach_set("color", values.ravel())
+        for name, values in zip(shell_names, shell_packed if shell_packed is not None else ()):
             attribute = mesh.attributes.new(name, "FLOAT_COLOR", domain)
             attribute.data.foreach_set("color", values.ravel())
     mesh[META_KEY] = record
@@ -169,11 +209,67 @@ def read_meta(mesh) -> dict:
     if not isinstance(meta, dict):
         raise LayoutError(f"Mesh '{mesh.name}': the PRT metadata is not a property group.")
     version = meta.get("layout_version")
-    if version != LAYOUT_VERSION:
+    if version not in READ_VERSIONS:
         raise LayoutError(
             f"Mesh '{mesh.name}' was baked with attribute layout version {version!r}, but this "
-            f"add-on reads version {LAYOUT_VERSION}; bake it again.")
+            f"add-on reads versions {', '.join(map(str, READ_VERSIONS))}; bake it again.")
     return meta
+
+
+def shell_count(meta: dict) -> int:
+    """Distance shells K of a bake's metadata (1 for version 1: visibility to infinity only)."""
+    return int(meta.get("shells", 1)) if meta.get("layout_version") == 2 else 1
+
+
+def shell_knots(meta: dict):
+    """The K interpolation knots (``core.shells.shell_knots``: the finite radii, then ``D``) of a
+    version-2 bake, float64; None for a bake without shells."""
+    if shell_count(meta) < 2:
+        return None
+    return np.array([float(r) for r in meta["shell_radii"]] + [float(meta["shell_top"])])
+
+
+def stored_shell_attributes(meta: dict) -> list[list[str]]:
+    """Per stored shell, its attribute names (packing order); [] without shells."""
+    names = [str(n) for n in (meta.get("shell_attributes") or ())] if shell_count(meta) > 1 else []
+    per = attribute_count(int(meta["order"])) if names else 1
+    return [names[j:j + per] for j in range(0, len(names), per)]
+
+
+def _read_packed(mesh, names, domain, count) -> np.ndarray:
+    packed = np.empty((len(names), count, 4), dtype=np.float32)
+    for slot, name in enumerate(names):
+        attribute = mesh.attributes.get(name)
+        if attribute is None or attribute.data_type != "FLOAT_COLOR" or attribute.domain != domain:
+            raise LayoutError(f"Mesh '{mesh.name}': PRT attribute '{name}' is missing or altered; bake it again.")
+        attribute.data.foreach_get("color", packed[slot].ravel())
+    return packed
+
+
+def read_shells(mesh):
+    """The distance shells of ``mesh``'s bake: ``(shells (E, K, n²) float32, radii (K − 1,),
+    shell_top)``, the last shell the ∞ one (direct); None for a bake without shells (version 1).
+    LayoutError if the attributes or metadata are inconsistent."""
+    transfer, meta = read_transfer(mesh)
+    k_count = shell_count(meta)
+    if k_count < 2:
+        return None
+    order, domain = int(meta["order"]), str(meta["domain"])
+    groups = stored_shell_attributes(meta)
+    radii = np.array([float(r) for r in meta.get("shell_radii") or ()])
+    expected = shell_attribute_names(order, len(groups))
+    if len(groups) not in (k_count - 1, k_count) or radii.size != k_count - 1 or \
+            [n for g in groups for n in g] != expected:
+        raise LayoutError(f"Mesh '{mesh.name}': the PRT shell metadata is inconsistent; bake it again.")
+    count = transfer.shape[0]
+    out = np.empty((count, k_count, order * order), dtype=np.float32)
+    for j, names in enumerate(groups):
+        out[:, j] = unpack(_read_packed(mesh, names, domain, count), order, 1)
+    if len(groups) == k_count - 1:
+        if transfer.ndim != 2:
+            raise LayoutError(f"Mesh '{mesh.name}': the PRT shell metadata is inconsistent; bake it again.")
+        out[:, -1] = transfer  # SHADOWED: the ∞ direct shell is the transfer
+    return out, radii, float(meta["shell_top"])
 
 
 def read_transfer(mesh) -> tuple[np.ndarray, dict]:
@@ -191,13 +287,7 @@ def read_transfer(mesh) -> tuple[np.ndarray, dict]:
         raise LayoutError(
             f"Mesh '{mesh.name}' changed since the bake ({meta.get('count')} → {count} "
             f"{domain.lower()} elements); bake it again.")
-    packed = np.empty((len(names), count, 4), dtype=np.float32)
-    for slot, name in enumerate(names):
-        attribute = mesh.attributes.get(name)
-        if attribute is None or attribute.data_type != "FLOAT_COLOR" or attribute.domain != domain:
-            raise LayoutError(f"Mesh '{mesh.name}': PRT attribute '{name}' is missing or altered; bake it again.")
-        attribute.data.foreach_get("color", packed[slot].ravel())
-    return unpack(packed, order, channels), meta
+    return unpack(_read_packed(mesh, names, domain, count), order, channels), meta
 
 
 def snapshot(mesh) -> dict:

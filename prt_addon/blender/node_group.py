@@ -6,6 +6,14 @@ inputs; each LOCAL Point light is a sphere light evaluated **in the node tree** 
 point from its position, radius, ``Φ = colour·power/(2π)`` and Soft Falloff (value nodes that
 ``drivers`` keep equal to the light), with the factorisation of ``core/lights.py``:
 ``L_lm = Φ/max(q, r)² · f_l(sin α) · y_lm(ω̂)``, ``sin α = r/q``, ``q² = d² + s·r²``.
+
+With distance shells (layout v2, ``shells`` K > 1, LOCAL Point lights present) each light is
+dotted with every stored shell and blended by the weights of ``core.shells.shell_weights`` at
+``s = d − r`` (docs/local_lights.md 1.3), the implicit zero shell (the unshadowed transfer) from
+``n·ω̂`` by the addition theorem (``shells.unshadowed_light_dot``). The knots differ per object
+(each bake's own diagonal), so they are group inputs set per preview material
+(:func:`shell_inputs`); Sun, World and DISTANT lights read ``prt_t*`` only. For INTERREFLECTED
+the Point lights keep today's bounce, ``(T − T_∞,direct)·L``, on top of the shells' direct light.
 """
 
 from __future__ import annotations
@@ -13,9 +21,11 @@ from __future__ import annotations
 import math
 
 import bpy
+import numpy as np
 
 from ..core import lights as core_lights
 from ..core import sh
+from ..core import shells as core_shells
 from . import layout
 
 GROUP_PREFIX = "PRT Shade"
@@ -169,8 +179,82 @@ def _cap_shape(g: _Graph, x, order, sigma):
     return f
 
 
-def group_name(order, channels, n_points, window="none"):
-    return f"{GROUP_PREFIX} o{order} c{channels} p{n_points} {window}"
+def group_name(order, channels, n_points, window="none", shells=1, stored=0):
+    """The shared group's name; one with distance shells (``shells`` K, ``stored`` attribute sets)
+    adds ``s{K}`` (SHADOWED: K − 1 stored) or ``s{K}r`` (INTERREFLECTED: all K stored)."""
+    base = f"{GROUP_PREFIX} o{order} c{channels} p{n_points} {window}"
+    if shells > 1 and n_points:
+        base += f" s{shells}" + ("r" if stored == shells else "")
+    return base
+
+
+def shell_constant_count(shells: int) -> int:
+    """Values the group's shell inputs hold: ``1/R_1``, the K ``log`` knots, the K − 1 ``1/Δ_k``."""
+    return 2 * shells
+
+
+def shell_constants(knots) -> list[float]:
+    """``[1/R_1, ℓ_1 … ℓ_K, 1/(ℓ_2 − ℓ_1) … 1/(ℓ_K − ℓ_{K−1})]`` of the knots (K,) (float64
+    here; the inputs store them as float32, as ``shell_weights(dtype=np.float32)`` rounds them)."""
+    k = [float(v) for v in knots]
+    ell = [math.log(v) for v in k]
+    return [1.0 / k[0]] + ell + [1.0 / (ell[i + 1] - ell[i]) for i in range(len(k) - 1)]
+
+
+def shell_input_names(shells: int) -> list[str]:
+    return [f"Shells {i}" for i in range(-(-shell_constant_count(shells) // 3))]
+
+
+def shell_inputs(node, knots) -> None:
+    """Set a preview material's group node's shell inputs from its bake's knots."""
+    values = shell_constants(knots)
+    names = shell_input_names(len(knots))
+    values = np.array(values + [0.0] * (3 * len(names) - len(values)), dtype=np.float32)
+    for i, name in enumerate(names):
+        socket = node.inputs.get(name)
+        if socket is not None and not np.array_equal(np.array(socket.default_value, dtype=np.float32),
+                                                     values[3 * i: 3 * i + 3]):
+            socket.default_value = values[3 * i: 3 * i + 3].tolist()  # only on a change: no update loop
+
+
+def _shell_weights(g, s, consts, k_count):
+    """The node-friendly weights ``w_0 … w_K`` (docs/local_lights.md 1.3) of ``s`` (a socket),
+    ``consts`` the sockets/values of :func:`shell_constants`."""
+    inv_r1, ell_k, inv_d = consts[0], consts[1:1 + k_count], consts[1 + k_count:]
+
+    def clamp(v):
+        return g.math("MINIMUM", g.math("MAXIMUM", v, 0.0), 1.0)
+
+    x = g.math("MINIMUM", g.math("MAXIMUM", s, -core_shells.S_CEIL), core_shells.S_CEIL)
+    ell = g.math("LOGARITHM", g.math("MAXIMUM", x, core_shells.S_FLOOR), math.e)
+    xr = g.mul(x, inv_r1)
+    out = [clamp(g.sub(1.0, xr))]
+    rise = clamp(xr)
+    for k in range(k_count):
+        if k > 0:
+            rise = clamp(g.mul(g.sub(ell, ell_k[k - 1]), inv_d[k - 1]))
+        if k + 1 < k_count:
+            fall = clamp(g.mul(g.sub(ell_k[k + 1], ell), inv_d[k]))
+            out.append(g.math("MINIMUM", rise, fall))
+        else:
+            out.append(rise)
+    return out
+
+
+def _unshadowed_dot(g, normal, ux, uy, uz, f, order):
+    """``Σ_l (A_l/π)·f_l·(2l+1)/(4π)·P_l(n·ω̂)`` (``shells.unshadowed_light_dot``) in nodes."""
+    a = sh.clamped_cosine_zonal(order) / math.pi * (2 * np.arange(order) + 1) / (4 * math.pi)
+    c = g.vec("DOT_PRODUCT", g.vec("NORMALIZE", normal), g.combine(ux, uy, uz), out=1)
+    out = g.mul(f[0], float(a[0]))
+    p_prev, p = 1.0, c
+    for l in range(1, order):
+        if float(a[l]) != 0.0:
+            out = g.math("MULTIPLY_ADD", g.mul(f[l], float(a[l])), p, out)
+        if l + 1 < order:
+            p_prev, p = p, g.math("MULTIPLY_ADD", g.mul(c, p), (2.0 * l + 1.0) / (l + 1.0),
+                                  g.mul(p_prev, -l / (l + 1.0)))
+    return out
+
 
 
 def _transfer_sum(g, weights, attrs_per_channel):
@@ -199,9 +283,13 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none"):
-    """The shared shading node group (created once; rebuilt only if it is incomplete)."""
-    name = group_name(order, channels, n_points, window)
+def build_group(order, channels, n_points, window="none", shells=1, stored=0):
+    """The shared shading node group (created once; rebuilt only if it is incomplete).
+
+    ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
+    INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells."""
+    use_shells = shells > 1 and n_points > 0
+    name = group_name(order, channels, n_points, window, shells, stored)
     tree = bpy.data.node_groups.get(name)
     if tree is not None and tree.get("prt_complete"):
         return tree
@@ -220,6 +308,9 @@ def build_group(order, channels, n_points, window="none"):
         s = tree.interface.new_socket(f"L{i}", in_out="INPUT", socket_type="NodeSocketVector")
         s.default_value = (0.0, 0.0, 0.0)
         s.min_value, s.max_value = -core_lights.AMPLITUDE_MAX, core_lights.AMPLITUDE_MAX
+    if use_shells:
+        for nm in shell_input_names(shells):  # after the L inputs: write_distant's indices hold
+            tree.interface.new_socket(nm, in_out="INPUT", socket_type="NodeSocketVector").default_value = (0.0, 0.0, 0.0)
     g = _Graph(tree)
     gin = g.new("NodeGroupInput")
     gout = g.new("NodeGroupOutput")
@@ -228,6 +319,20 @@ def build_group(order, channels, n_points, window="none"):
     attrs = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
              for nm in names]
     attrs_per_channel = [attrs[c * per:(c + 1) * per] for c in range(channels)]
+    shell_attrs = []
+    if use_shells:
+        names_s = layout.shell_attribute_names(order, stored)
+        per_s = layout.attribute_count(order)
+        nodes_s = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
+                   for nm in names_s]
+        shell_attrs = [[nodes_s[j * per_s:(j + 1) * per_s]] for j in range(stored)]
+        if stored == shells - 1:
+            shell_attrs.append(attrs_per_channel)  # SHADOWED: the ∞ direct shell is prt_t*
+        consts = []
+        for nm in shell_input_names(shells):
+            consts.extend(g.separate(gin.outputs[nm]))
+        consts = consts[:shell_constant_count(shells)]
+        normal = g.new("ShaderNodeNewGeometry").outputs["Normal"]
 
     # Distant light: Σ_i L_i ⊙ T_i.
     split = {node.name: g.separate(node.outputs["Color"]) + (node.outputs["Alpha"],) for node in attrs}
@@ -258,7 +363,18 @@ def build_group(order, channels, n_points, window="none"):
         y = _basis(g, ux, uy, uz, order)
         band = sh.band_of(order)
         weights = [g.mul(f[band[i]], y[i]) for i in range(n2)]
-        sums = _transfer_sum(g, weights, attrs_per_channel)
+        if use_shells:
+            dots = [_transfer_sum(g, weights, sa)[0] for sa in shell_attrs]  # single channel each
+            w = _shell_weights(g, g.sub(g.math("SQRT", d2), r), consts, shells)
+            blended = g.mul(w[0], _unshadowed_dot(g, normal, ux, uy, uz, f, order))
+            for k in range(shells):
+                blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
+            if stored == shells:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
+                sums = [g.add(g.sub(part, dots[-1]), blended) for part in _transfer_sum(g, weights, attrs_per_channel)]
+            else:
+                sums = [blended]
+        else:
+            sums = _transfer_sum(g, weights, attrs_per_channel)
         reach = g.math("MAXIMUM", d_eff, rad.outputs[0])
         inv2 = g.math("DIVIDE", 1.0, g.mul(reach, reach))
         amp = g.vec("MINIMUM", _scale(g, phi.outputs[0], inv2), (core_lights.AMPLITUDE_MAX,) * 3)
@@ -272,6 +388,8 @@ def build_group(order, channels, n_points, window="none"):
     tree["prt_complete"] = 1
     tree["prt_order"] = order
     tree["prt_points"] = n_points
+    if use_shells:
+        tree["prt_shells"] = shells
     return tree
 
 

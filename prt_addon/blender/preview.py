@@ -21,10 +21,21 @@ CPU_ATTRIBUTE_NODE = "PRT CPU Shaded"
 ADDED_SLOT_KEY = "prt_preview_added_slot"
 
 
-def attribute_budget(order, channels, albedo_socket) -> tuple[int, int]:
-    """(attributes the preview reads, EEVEE's limit) for a transfer and an albedo branch."""
-    n = layout.attribute_count(order, channels) + len(materials.attributes_read(albedo_socket))
+def attribute_budget(order, channels, albedo_socket, shell_sets=0) -> tuple[int, int]:
+    """(attributes the preview reads, EEVEE's limit) for a transfer, ``shell_sets`` stored
+    distance shells the group reads (LOCAL Point lights, layout v2) and an albedo branch."""
+    n = (layout.attribute_count(order, channels) + shell_sets * layout.attribute_count(order)
+         + len(materials.attributes_read(albedo_socket)))
     return n, settings.EEVEE_MAX_ATTRIBUTES
+
+
+def shell_use(meta, n_points) -> tuple[int, int]:
+    """(shells K, stored shell attribute sets) the preview group of a bake reads: (1, 0) without
+    shells or without LOCAL Point lights (then only ``prt_t*`` is read)."""
+    k_count = layout.shell_count(meta)
+    if k_count < 2 or not n_points:
+        return 1, 0
+    return k_count, len(layout.stored_shell_attributes(meta))
 
 
 def _clear_prt_nodes(tree):
@@ -177,20 +188,22 @@ def refresh(scene, cpu_all=False) -> list[str]:
             continue
         lights = cpu_preview.lights_at(light_sets, scene, order)
         n_points = len(lights.spheres) if model == "LOCAL" else 0
+        k_count, stored = shell_use(meta, n_points)
         shown = _enable_object(ob)
-        budget = max((attribute_budget(order, channels, materials.preview_albedo_source(m)[0])[0]
+        budget = max((attribute_budget(order, channels, materials.preview_albedo_source(m)[0], stored)[0]
                       for m in shown if m.node_tree is not None), default=0)
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:
-            msg = (f"'{ob.name}' at order {order} needs {budget} geometry attributes but EEVEE reads at most "
+            with_shells = f" with {k_count} distance shells" if stored else ""
+            msg = (f"'{ob.name}' at order {order}{with_shells} needs {budget} geometry attributes but EEVEE reads at most "
                    f"{settings.EEVEE_MAX_ATTRIBUTES} per material; its preview uses the CPU path (colour "
                    f"attribute '{cpu_preview.CPU_ATTRIBUTE}').")
             records.messages[ob.name] = msg
             out.append(msg)
         else:
             records.messages.pop(ob.name, None)
-            group = node_group.build_group(order, channels, n_points, window)
+            group = node_group.build_group(order, channels, n_points, window, k_count, stored)
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)
@@ -198,6 +211,8 @@ def refresh(scene, cpu_all=False) -> list[str]:
             has_cpu = mat.node_tree.nodes.get(CPU_ATTRIBUTE_NODE) is not None
             if (fallback and not has_cpu) or (not fallback and current is not group):
                 _wire_preview(mat, group, fallback)
+            if not fallback and stored:
+                node_group.shell_inputs(node_group.group_node(mat), layout.shell_knots(meta))
         record = records.record(ob)
         record["fallback"] = bool(fallback)
         records.store_record(ob, record)

@@ -4,7 +4,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
 from . import handlers, preview
-from .settings import BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES
+from .settings import BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES, MAX_SHELLS
 
 
 def _preview_update(self, context):
@@ -54,6 +54,22 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
         default=BAKE_DEFAULTS["bounces"],
         min=1,
         max=MAX_BOUNCES,
+    )
+    shells: IntProperty(
+        name="Shells",
+        description=(
+            "Distance shells of the shadowed transfer: how far occluders are counted, so a Point "
+            "light is shadowed only by what lies between it and the surface (a lamp inside a room "
+            "is not shadowed by the wall behind it). 1 = visibility to infinity, the classic PRT. "
+            "Only the Local light model's Point lights use them (Sun, World and the Distant model "
+            "read the infinite shell), but they are baked whatever the model, so it can be "
+            "switched after the bake. Each shell beyond the first stores as much as the transfer "
+            "itself (EEVEE reads 14 attributes: order 4 with 3 shells fits, higher orders use the "
+            "CPU preview)"
+        ),
+        default=BAKE_DEFAULTS["shells"],
+        min=1,
+        max=MAX_SHELLS,
     )
     light_model: EnumProperty(
         name="Light Model",

@@ -11,13 +11,15 @@ from ..core.transfer import KINDS as TRANSFER_KINDS
 MAX_ORDER = 32  # the SH core is exact to at least this order
 MAX_SAMPLES = 1 << 16
 MAX_BOUNCES = 16
+#: Distance shells (docs/local_lights.md): 1 is visibility to infinity (classic PRT).
+MAX_SHELLS = 8
 #: The bake settings and their defaults, in the order the CLI and the report list them.
-BAKE_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0}
+BAKE_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0, "shells": 3}
 #: Geometry attributes one EEVEE material can read: a material reading a 15th fails to compile
 #: (measured; docs/shading.md).
 EEVEE_MAX_ATTRIBUTES = 14
 
-__all__ = ["TRANSFER_KINDS", "MAX_ORDER", "MAX_SAMPLES", "MAX_BOUNCES", "BAKE_DEFAULTS",
+__all__ = ["TRANSFER_KINDS", "MAX_ORDER", "MAX_SAMPLES", "MAX_BOUNCES", "MAX_SHELLS", "BAKE_DEFAULTS",
            "EEVEE_MAX_ATTRIBUTES", "light_model_and_window", "cpu_for_all"]
 
 

@@ -7,9 +7,16 @@ A *RayBackend* is any object with
 * ``occluded(origins, dirs) -> (K,) bool`` — True where the ray from ``origins[k]`` along
   ``dirs[k]`` hits any triangle at a distance ``t ≥ 0`` (embree's ``tnear`` is 0, so a surface
   through the origin may count: callers offset their origins);
-* ``intersect(origins, dirs) -> (prim, u, v)`` — the closest hit: ``prim`` (K,) int32 triangle
-  index into the ``triangle_vertices`` the backend was built from (``-1`` = miss), ``u``, ``v``
-  (K,) float32 barycentrics, the hit point being ``(1-u-v)·v0 + u·v1 + v·v2``.
+* ``intersect(origins, dirs, with_distance=False) -> (prim, u, v)`` — the closest hit: ``prim``
+  (K,) int32 triangle index into the ``triangle_vertices`` the backend was built from (``-1`` =
+  miss), ``u``, ``v`` (K,) float32 barycentrics, the hit point being ``(1-u-v)·v0 + u·v1 + v·v2``;
+  with ``with_distance=True`` also ``t`` (K,) float32, the hit's distance along the ray in units of
+  the direction's length (``inf`` on a miss): ``(prim, u, v, t)``. The distance-aware transfer
+  (``core.shells``, ``bake_transfer(shells=K)``) masks hits by it.
+* optionally ``hit_distance(origins, dirs) -> t`` — the same closest hit's ``t`` alone (``inf``
+  on a miss), ``t < inf`` exactly where ``intersect`` finds a hit: what the distance shells need
+  when no hit record is kept (embreex's ``DISTANCE`` query returns nothing else, so it skips the
+  barycentrics and ids). ``bake_transfer`` falls back to ``intersect(..., with_distance=True)``.
 
 A backend may set ``concurrent = True`` when its calls release the GIL and may run in a worker
 thread; ``bake_transfer`` then prepares the next chunk of rays while one is being cast.
@@ -50,6 +57,10 @@ EMBREE_CHUNK = 16384
 BUILD_CHUNK = 1 << 17
 
 
+#: embreex's start value of ``tfar`` (what a missed ray keeps), as float32.
+_NO_HIT = np.float32(1e37)
+
+
 class BackendUnavailable(RuntimeError):
     """The requested ray backend cannot be used on this system (e.g. embreex is not installed)."""
 
@@ -62,7 +73,7 @@ class RayBackend:
     def occluded(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
-    def intersect(self, origins: np.ndarray, dirs: np.ndarray):  # pragma: no cover
+    def intersect(self, origins: np.ndarray, dirs: np.ndarray, with_distance: bool = False):  # pragma: no cover
         raise NotImplementedError
 
 
@@ -230,12 +241,28 @@ class EmbreeBackend:
         self._map(work, o.shape[0])
         return out
 
-    def intersect(self, origins, dirs):
+    def hit_distance(self, origins, dirs) -> np.ndarray:
+        """(K,) float32 distance of the closest hit along each ray, ``inf`` on a miss."""
+        o, d = _check_rays(origins, dirs)
+        out = np.empty(o.shape[0], dtype=np.float32)
+
+        def work(s, e):
+            # query='DISTANCE' returns tfar, left at its start value 1e37 on a miss.
+            t = self._scene.run(o[s:e], d[s:e], query="DISTANCE")
+            out[s:e] = np.where(t < _NO_HIT, t, np.float32(np.inf))
+
+        self._map(work, o.shape[0])
+        return out
+
+    def intersect(self, origins, dirs, with_distance: bool = False):
+        """Closest hits ``(prim, u, v)``, or ``(prim, u, v, t)`` with ``with_distance`` (embreex's
+        ``tfar``, ``inf`` on a miss)."""
         o, d = _check_rays(origins, dirs)
         k = o.shape[0]
         prim = np.empty(k, dtype=np.int32)
         u = np.empty(k, dtype=np.float32)
         v = np.empty(k, dtype=np.float32)
+        t = np.empty(k, dtype=np.float32) if with_distance else None
 
         def work(s, e):
             res = self._scene.run(o[s:e], d[s:e], output=1)
@@ -244,12 +271,14 @@ class EmbreeBackend:
             prim[s:e] = np.where(hit, self._base[np.where(hit, geom, 0)] + res["primID"], -1)
             u[s:e] = res["u"]
             v[s:e] = res["v"]
+            if t is not None:
+                t[s:e] = np.where(hit, res["tfar"], np.float32(np.inf))
 
         self._map(work, k)
         miss = prim < 0
         u[miss] = 0.0
         v[miss] = 0.0
-        return prim, u, v
+        return (prim, u, v, t) if with_distance else (prim, u, v)
 
 
 def embreex_available() -> bool:

@@ -16,7 +16,7 @@ import numpy as np
 from . import lights as _lights
 from . import sh
 
-__all__ = ["transfer_order", "shade", "local_sum", "distant_sum"]
+__all__ = ["transfer_order", "shade", "local_sum", "local_shells_sum", "distant_sum"]
 
 
 def transfer_order(transfer) -> int:
@@ -50,6 +50,26 @@ def local_sum(transfer, positions, spheres, window=None) -> np.ndarray:
     return out
 
 
+def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, window=None) -> np.ndarray:
+    """``local_sum`` with distance shells (N, 3): each sphere light blended over ``shells_t``
+    (N, K, n², the direct shells, the last ∞) at its ``s = d − r`` by ``core.shells.local_shell_sum``
+    (the implicit zero shell from ``normals``); when ``transfer`` holds more than the ∞ direct
+    shell (INTERREFLECTED), today's bounce ``(T − T_∞,direct)·L`` is added on top — the node
+    group's maths."""
+    from . import shells as _shells
+
+    t = np.asarray(transfer)
+    st = np.asarray(shells_t)
+    out = np.zeros((t.shape[0], 3))
+    extra = t.astype(np.float64) - (st[:, -1].astype(np.float64) if t.ndim == 2 else st[:, None, -1].astype(np.float64))
+    bounce = bool(np.any(extra != 0.0))
+    for light in spheres:
+        out += _shells.local_shell_sum(st, positions, normals, light, knots, window=window)
+    if bounce:
+        out += local_sum(extra, positions, spheres, window)
+    return out
+
+
 def distant_sum(transfer, coeffs) -> np.ndarray:
     """``Σ_i L_i T_i`` for one distant light vector ``coeffs`` (n², 3) → (N, 3)."""
     t = np.asarray(transfer)
@@ -66,8 +86,12 @@ CHUNK = 8192
 """Points shaded per block: keeps the (block, n²) basis in cache (measured ~2-4× faster at 100k)."""
 
 
-def shade(transfer, albedo=1.0, *, positions=None, spheres=(), distant=None, window=None) -> np.ndarray:
+def shade(transfer, albedo=1.0, *, positions=None, spheres=(), distant=None, window=None,
+          shells=None) -> np.ndarray:
     """Shaded radiance (N, 3): ``albedo · max(0, local_sum + distant_sum)``.
+
+    ``shells``: None, or ``(shells_t (N, K, n²), knots (K,), normals (N, 3))`` — the LOCAL sphere
+    lights then use the distance shells (:func:`local_shells_sum`).
 
     ``albedo`` is a scalar, RGB (3,) or per point (N, 3); ``spheres`` are LOCAL sphere lights
     (need ``positions``, world space); ``distant`` (n², 3) holds everything projected once.
@@ -92,7 +116,10 @@ def shade(transfer, albedo=1.0, *, positions=None, spheres=(), distant=None, win
         hi = min(n, lo + CHUNK)
         block = t[lo:hi]
         total = np.zeros((hi - lo, 3))
-        if len(spheres):
+        if len(spheres) and shells is not None:
+            total += local_shells_sum(block, shells[0][lo:hi], shells[1], p[lo:hi],
+                                      np.asarray(shells[2])[lo:hi], spheres, window)
+        elif len(spheres):
             total += local_sum(block, p[lo:hi], spheres, window)
         if distant is not None:
             total += distant_sum(block, distant)

@@ -15,6 +15,12 @@ SHADOWED, per receiver with occluded fraction ``p`` of its ``S`` cosine-weighted
 ``u`` the unshadowed transfer (``sh.clamped_cosine_coeffs``): exact when nothing is hit, exactly
 zero when everything is. The sums are taken in the receiver's local frame and turned once
 (``sh.zyz_rotate``).
+
+Distance-aware transfer (``shells=K > 1``, docs/local_lights.md): the same rays, cast as closest-hit
+queries with the hit distance ``t``; shell ``k`` applies the estimator above to the mask
+``hit & (t < R_k)``, with ``R = core.shells.shell_radii(D, K)`` and ``D`` the diagonal of the
+bake's bounding box (the one the ray offset uses). The last shell (``R = ∞``) is the plain ``hit``
+mask, so ``transfer`` is bit-identical to a ``K = 1`` bake, which keeps occlusion queries.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import sampling, sh
+from . import shells as _shells
 from .embree_native import shared_handover_available
 from .geometry import surface_nudge
 from .progress import BakeCancelled, ProgressClock
@@ -106,21 +113,42 @@ class BakeStats:
     chunk_memory_bytes: int = 0  #: bound on one chunk's temporaries (``chunk_memory_bound``)
     ray_offset: float = 0.0  #: ε, the origin offset along the normal (world units)
     hits_stored: bool = False  #: interreflection kept first-pass hits (else re-cast per bounce)
+    shells: int = 1  #: distance shells baked (1: visibility to infinity only)
 
 
 @dataclass
 class TransferBake:
     """Per receiver: ``transfer`` (N, n²) or (N, 3, n²) float64; ``stderr`` (N,) absolute
     standard error of the direct transfer vector; ``visibility`` (N,) fraction of unoccluded
-    rays (1 for skipped receivers, 0 for degenerate ones) — ambient occlusion for free."""
+    rays (1 for skipped receivers, 0 for degenerate ones) — ambient occlusion for free.
+
+    Distance shells (``bake_transfer(shells=K)``, K > 1; None otherwise): ``shells`` (N, K, n²)
+    float64, the *direct* (single-channel, no bounces) transfer counting only occluders nearer
+    than each radius, in radius order, the last the ∞ shell (for SHADOWED equal to ``transfer``);
+    ``shell_radii`` (K − 1,) the finite radii (world units); ``shell_top`` the bake's bounding-box
+    diagonal ``D`` (the ∞ shell's interpolation knot, ``core.shells.shell_knots``; set whenever
+    rays could be cast).
+
+    ``hits`` (``keep_hits=True``): the first pass's front-face hit records, ``(rows, counts, prim,
+    u, v)``: ``rows`` (M,) int64 the *baked vertices* as indices into ``positions``, ascending
+    (the sorted unique receivers; for INTERREFLECTED every triangle vertex as well, since those
+    are baked too); ``counts`` (M,) int64 front-face hits of each row's rays (0 for rows that cast
+    none: skipped, degenerate); ``prim`` int32, ``u``, ``v`` float32 (sum(counts),) the hits,
+    row after row, each row's in its ray order (a ray weighs ``1/samples``; hit point
+    ``(1−u−v)·v0 + u·v1 + v·v2`` of triangle ``prim``). Back-face hits block but are not listed.
+    """
 
     transfer: np.ndarray
     stats: BakeStats
     stderr: np.ndarray | None = None
     visibility: np.ndarray | None = None
+    shells: np.ndarray | None = None
+    shell_radii: np.ndarray | None = None
+    shell_top: float | None = None
+    hits: tuple | None = None
 
 
-def chunk_memory_bound(order: int, samples: int) -> int:
+def chunk_memory_bound(order: int, samples: int, shells: int = 1) -> int:
     """Peak bytes of one bake's temporaries (not counting inputs and the (N, n²) output).
 
     About 160 bytes per ray of a chunk of at most ``max(MAX_CHUNK_RAYS, samples)`` rays: four
@@ -128,12 +156,14 @@ def chunk_memory_bound(order: int, samples: int) -> int:
     being summed, with its float64 mask), or, for interreflection (cast one chunk at a time), one
     chunk's hit records and their float64 temporaries; plus two gather sub-batches of
     ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger) and the local basis
-    table (levels × samples × order² float64, at most ``sampling.TABLE_ELEMENTS``).
+    table (levels × samples × order² float64, at most ``sampling.TABLE_ELEMENTS``). With ``shells``
+    K > 1, 16 bytes per ray and extra shell more (the hit distances and each shell's mask and
+    float64 weights).
     """
     chunk = max(MAX_CHUNK_RAYS, samples)
     gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
     table = sampling.shift_levels(samples, order) * samples * order * order
-    return int(160 * chunk + 2 * 8 * gather + 8 * table)
+    return int(160 * chunk + 16 * (max(1, shells) - 1) * chunk + 2 * 8 * gather + 8 * table)
 
 
 def unshadowed_norm(order: int) -> float:
@@ -236,6 +266,8 @@ def bake_transfer(
     progress=None,
     cancel=None,
     min_bounce_fraction=1e-3,
+    shells=1,
+    keep_hits=False,
 ) -> TransferBake:
     """Bake SH transfer for ``receivers`` (indices into ``positions``; default all).
 
@@ -250,6 +282,11 @@ def bake_transfer(
     of work; ``cancel()`` is polled between chunks (each about ``TARGET_CHUNK_SECONDS``) and a True
     raises ``BakeCancelled``.
 
+    ``shells`` K ≥ 1 distance shells (see the module docstring and ``TransferBake``); 1 is the
+    classic bake (visibility to infinity, occlusion queries). Shells need rays: an UNSHADOWED bake,
+    or one with no triangles, returns ``shells=None`` whatever K. ``keep_hits`` returns the first
+    pass's front-face hits (``TransferBake.hits``; they are kept in memory whatever their size).
+
     Returns ``TransferBake``: transfer (N, n²), or (N, 3, n²) for interreflection with non-grey
     albedo, float64, in receiver order.
     """
@@ -257,6 +294,7 @@ def bake_transfer(
     order = sh._check_order(order)
     samples = _as_int(samples, "samples", 1)
     bounces = _as_int(bounces, "bounces", 0)
+    shells = _as_int(shells, "shells", 1)
     if kind not in KINDS:
         raise ValueError(f"transfer kind must be one of {', '.join(KINDS)}, got {kind!r}")
     pos = _as_points(positions, "positions")
@@ -283,7 +321,8 @@ def bake_transfer(
         raise ValueError(f"min_bounce_fraction must be in [0, 1), got {min_bounce_fraction!r}")
     rho = _check_albedo(albedo, tris.shape[0]) if kind == "INTERREFLECTED" else None
     clock.tick()
-    job = _Bake(pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_bounce_fraction)
+    job = _Bake(pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_bounce_fraction,
+                shells, bool(keep_hits))
     return job.run(backend)
 
 
@@ -294,7 +333,8 @@ class _Bake:
     receivers, plus every triangle vertex when bounces need them.
     """
 
-    def __init__(self, pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_fraction):
+    def __init__(self, pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_fraction,
+                 shells=1, keep_hits=False):
         self.pos, self.tris, self.recv = pos, tris, recv
         self.order, self.samples, self.kind, self.seed = order, samples, kind, seed
         self.n_sq = order * order
@@ -310,8 +350,14 @@ class _Bake:
         self.channels = 3 if self.colour else 1
         self.stats = BakeStats(
             kind=kind, order=order, samples=samples, backend="none", receivers=int(recv.size),
-            channels=self.channels, chunk_memory_bytes=chunk_memory_bound(order, samples),
+            channels=self.channels, chunk_memory_bytes=chunk_memory_bound(order, samples, shells),
         )
+        # Shells need rays (an unshadowed bake, or one without triangles, has one exact shell).
+        self.k_shells = shells if kind != "UNSHADOWED" and tris.shape[0] > 0 else 1
+        self.stats.shells = self.k_shells
+        self.keep_hits = keep_hits
+        self.shell_top = None
+        self.radii32 = None
 
         self.in_tris = np.zeros(v_count, dtype=bool)
         self.in_tris[tris.ravel()] = True
@@ -326,6 +372,7 @@ class _Bake:
         self.stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
         self.ok = ~degenerate[self.bake_ids]
         self.direct = None  # (M, n²), see _start_direct
+        self.finite = None  # (M, K − 1, n²) the finite shells' direct transfer (K > 1)
         self.stderr = np.zeros(m_count)
         self.visible = np.where(self.ok, 1.0, 0.0)
         self.chunk_rays = 1 << 15
@@ -351,7 +398,8 @@ class _Bake:
             self._set_up_frame()
             self._set_up_rays(backend)
             self._plan()
-            self._run_pass(self._first_chunks(), self.do_bounce, self._on_direct)
+            self._run_pass(self._first_chunks(), self.do_bounce or self.keep_hits, self._on_direct,
+                           with_t=self.k_shells > 1)
             total = self.direct
             if self.do_bounce:
                 total = total.copy() if not self.colour else np.repeat(total[:, None, :], 3, axis=1)
@@ -390,10 +438,34 @@ class _Bake:
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
         if clock.progress is not None:
             clock.progress(1.0, stats.rays_per_s)
+        extra = {"shell_top": self.shell_top, "hits": self._hit_records() if self.keep_hits else None}
+        if self.k_shells > 1:
+            extra["shell_radii"] = self.radii.copy()
+            extra["shells"] = np.concatenate([self.finite[where], self.direct[where][:, None, :]], axis=1)
         if np.array_equal(where, np.arange(self.bake_ids.size)):  # every row, in order: no copies
-            return TransferBake(transfer=total, stats=stats, stderr=self.stderr, visibility=self.visible)
+            return TransferBake(transfer=total, stats=stats, stderr=self.stderr, visibility=self.visible, **extra)
         return TransferBake(transfer=total[where], stats=stats, stderr=self.stderr[where],
-                            visibility=self.visible[where])
+                            visibility=self.visible[where], **extra)
+
+    def _hit_records(self):
+        """``TransferBake.hits`` from the stored first-pass records (chunks in cast order)."""
+        m_count = self.bake_ids.size
+        counts = np.zeros(m_count, dtype=np.int64)
+        if not self.hit_store:
+            empty = np.zeros(0, dtype=np.float32)
+            return self.bake_ids.copy(), counts, np.zeros(0, dtype=np.int32), empty, empty.copy()
+        rows = np.concatenate([r for r, _ in self.hit_store])
+        per = np.concatenate([h[0] for _, h in self.hit_store]).astype(np.int64)
+        prim = np.concatenate([h[1] for _, h in self.hit_store])
+        u = np.concatenate([h[2] for _, h in self.hit_store])
+        v = np.concatenate([h[3] for _, h in self.hit_store])
+        starts = np.cumsum(per) - per
+        order = np.argsort(rows, kind="stable")
+        sorted_counts = per[order]
+        new_starts = np.cumsum(sorted_counts) - sorted_counts
+        take = np.repeat(starts[order] - new_starts, sorted_counts) + np.arange(int(sorted_counts.sum()))
+        counts[rows[order]] = sorted_counts
+        return self.bake_ids.copy(), counts, prim[take], u[take], v[take]
 
     # ----------------------------------------------------------------- set-up
 
@@ -406,6 +478,10 @@ class _Bake:
         diag = float(np.linalg.norm(hi - lo))
         self.eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
         self.stats.ray_offset = self.eps
+        self.shell_top = diag if diag > 0.0 else 1.0
+        if self.k_shells > 1:
+            self.radii = _shells.shell_radii(self.shell_top, self.k_shells)[:-1]
+            self.radii32 = self.radii.astype(np.float32)  # compared with embree's float32 t
         self.clock.tick()
 
     def _set_up_rays(self, backend):
@@ -443,7 +519,7 @@ class _Bake:
         self.rel_pos = pos - shift
         self.nudge = surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
-        self.tri_unit = self.unit[tris] if self.do_bounce else None  # (T, 3, 3), front-face test
+        self.tri_unit = self.unit[tris] if self.do_bounce or self.keep_hits else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
         self.ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
         self.hemi = HemisphereTest(pos - self.centre, tris, clock.tick)
@@ -493,13 +569,15 @@ class _Bake:
         samples = self.samples
         self.candidates = np.flatnonzero(self.ok)
         self.active = self.candidates[:0]  # rows that got rays, known after the first pass
-        self.store_ok = self.do_bounce and self.candidates.size * samples * 12 <= HIT_STORE_BYTES
+        self.store_ok = self.keep_hits or (self.do_bounce and self.candidates.size * samples * 12 <= HIT_STORE_BYTES)
         self.stats.hits_stored = bool(self.store_ok)
         self.bounce_units = self.bounces * (_STORED_BOUNCE_COST if self.store_ok else 1.0) if self.do_bounce else 0.0
         self.clock.total = max(1.0, self.candidates.size * samples * (1.0 + self.bounce_units))
         self.unit_cost = 1.0
         self.recv_rows = np.bincount(np.searchsorted(self.bake_ids, self.recv), minlength=self.bake_ids.size)
         self.direct = np.zeros((self.bake_ids.size, self.n_sq))
+        if self.k_shells > 1:
+            self.finite = np.zeros((self.bake_ids.size, self.k_shells - 1, self.n_sq))
 
     def _first_chunks(self):
         """Row chunks of the first pass: the skip rule, applied per block of candidates as the
@@ -513,6 +591,8 @@ class _Bake:
             skip = rows[empty]
             if skip.size:
                 self.direct[skip] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[skip]], self.order)
+                if self.finite is not None:
+                    self.finite[skip] = self.direct[skip][:, None, :]
                 self.stats.skipped_receivers += int(self.recv_rows[skip].sum())
                 clock.advance(skip.size * samples * (1.0 + self.bounce_units), 0)
             parts.append(rows[~empty])
@@ -546,12 +626,23 @@ class _Bake:
         org = np.repeat(origin.view(_RAY12).ravel(), self.samples).view(np.float32).reshape(-1, 3)
         return _Chunk(rows, planar.T, org, q, angles)
 
-    def _cast(self, job, with_hits):
-        """(K,) bool: the ray was blocked; plus front-face hit records when bounces need them."""
+    def _cast(self, job, with_hits, with_t=False):
+        """(K,) bool: the ray was blocked; front-face hit records when bounces need them; the hit
+        distances (K,) float32 (``inf`` on a miss) when shells need them (else None)."""
         rb = self.rb
         if not with_hits:
-            return np.asarray(rb.occluded(job.org, job.dirs), dtype=bool), None
-        prim, u, v = rb.intersect(job.org, job.dirs)
+            if not with_t:
+                return np.asarray(rb.occluded(job.org, job.dirs), dtype=bool), None, None
+            if hasattr(rb, "hit_distance"):
+                t = np.asarray(rb.hit_distance(job.org, job.dirs), dtype=np.float32)
+                return t < np.float32(np.inf), None, t
+            prim, _u, _v, t = rb.intersect(job.org, job.dirs, with_distance=True)
+            return prim >= 0, None, t
+        t = None
+        if with_t:
+            prim, u, v, t = rb.intersect(job.org, job.dirs, with_distance=True)
+        else:
+            prim, u, v = rb.intersect(job.org, job.dirs)
         blocked = prim >= 0
         hit = np.flatnonzero(blocked)
         ph, uh, vh = prim[hit], u[hit].astype(np.float64), v[hit].astype(np.float64)
@@ -561,7 +652,7 @@ class _Bake:
         front = np.einsum("ij,ij->i", nh, job.dirs[hit].astype(np.float64)) < 0.0
         fh = hit[front]
         counts = np.bincount(fh // self.samples, minlength=job.rows.size)
-        return blocked, (counts, prim[fh], u[fh], v[fh])
+        return blocked, (counts, prim[fh], u[fh], v[fh]), t
 
     def _on_direct(self, job, result):
         """Direct transfer of one chunk: blend of the control-variate and free-ray forms.
@@ -569,26 +660,49 @@ class _Bake:
         The occluded rays' basis sum is taken in each receiver's local frame, one matrix product
         per local set (exact: see ``sampling.local_basis_table``); the free rays' is the set's total
         minus it. The blend is turned into the receiver's frame once (``sh.zyz_rotate``)."""
-        blocked, hits = result
-        rows, samples, order = job.rows, self.samples, self.order
+        blocked, hits, t = result
+        rows, samples, order, k_count, n_sq = job.rows, self.samples, self.order, self.k_shells, self.n_sq
         mask = blocked.reshape(rows.size, samples)
-        n_occ = np.add.reduce(mask.view(np.uint8), axis=1, dtype=np.int64)
+        if k_count > 1:
+            # One (R, K, S) stack of masks, shell-major within each receiver: the finite shells'
+            # ``hit & (t < R_k)``, then the ∞ shell's ``hit`` (today's mask). A local set's rows
+            # are then one contiguous (rows·K, S) block: one matmul per set, one rotation.
+            dist = t.reshape(rows.size, samples)
+            masks = np.empty((rows.size, k_count, samples), dtype=bool)
+            for k in range(k_count - 1):
+                np.less(dist, self.radii32[k], out=masks[:, k])
+                masks[:, k] &= mask
+            masks[:, k_count - 1] = mask
+        else:
+            masks = mask[:, None, :]
+        n_occ = np.add.reduce(masks.view(np.uint8), axis=2, dtype=np.int64)  # (R, K)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        occ = np.empty((rows.size, self.n_sq))  # Σ_occluded y(ℓ), local frame
-        weights = mask.astype(np.float64)
-        cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1))  # rows are sorted by set
+        occ = np.empty((rows.size, k_count, n_sq))  # Σ_occluded y(ℓ), local frame
+        weights = masks.astype(np.float64).reshape(rows.size * k_count, samples)
+        occ_rows = occ.reshape(rows.size * k_count, n_sq)
+        cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
         for level in range(self.dirset.levels):
             a, e = cuts[level], cuts[level + 1]
             if e > a:
-                np.matmul(weights[a:e], self.ytab[level], out=occ[a:e])
+                np.matmul(weights[a:e], self.ytab[level], out=occ_rows[a:e])
         total = self.yall[job.q]  # Σ_all y(ℓ)
-        free = total - occ
         # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
         # unshadowed transfer: exactly u when nothing is hit, exactly 0 when everything is.
-        local = (w[:, None] * total - occ) / samples
         unshadowed = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], order)
-        self.direct[rows] = (1.0 - w)[:, None] * unshadowed + sh.zyz_rotate(local, job.angles, order)
+        if k_count == 1:
+            w, frac, occ = w[:, 0], frac[:, 0], occ[:, 0]
+            local = (w[:, None] * total - occ) / samples
+            self.direct[rows] = (1.0 - w)[:, None] * unshadowed + sh.zyz_rotate(local, job.angles, order)
+        else:
+            local = (w[:, :, None] * total[:, None, :] - occ) / samples
+            angles = tuple(np.repeat(a, k_count) for a in job.angles)
+            turned = sh.zyz_rotate(local.reshape(-1, n_sq), angles, order).reshape(rows.size, k_count, n_sq)
+            shells = (1.0 - w)[:, :, None] * unshadowed[:, None, :] + turned
+            self.direct[rows] = shells[:, -1]
+            self.finite[rows] = shells[:, :-1]
+            w, frac, occ = w[:, -1], frac[:, -1], occ[:, -1]  # the ∞ shell's, for visibility and stderr
+        free = total - occ
         self.visible[rows] = 1.0 - frac
         if samples > 1:
             y2 = self.n_sq / (4.0 * math.pi)  # Σ_i y_i(ω)² for every ω; norms are frame-free
@@ -597,13 +711,14 @@ class _Bake:
             var = (1.0 - w) ** 2 * np.maximum(var_a, 0.0) + w**2 * np.maximum(var_b, 0.0)
             self.stderr[rows] = np.sqrt(var / (samples - 1))
         else:
-            self.stderr[rows] = np.where((n_occ > 0) & (n_occ < samples), np.inf, 0.0)
+            n_inf = n_occ[:, -1]  # the ∞ shell's
+            self.stderr[rows] = np.where((n_inf > 0) & (n_inf < samples), np.inf, 0.0)
         if hits is not None and self.store_ok:
             self.hit_store.append((rows, hits))
 
     # ----------------------------------------------------------------- passes
 
-    def _run_pass(self, chunks, with_hits, on_result):
+    def _run_pass(self, chunks, with_hits, on_result, with_t=False):
         """Cast the rays of every row chunk from ``chunks`` once; ``on_result(job, result)``.
 
         With a concurrent backend ``CHUNKS_IN_FLIGHT`` chunks are submitted ahead, each from its
@@ -622,7 +737,8 @@ class _Bake:
                         more = False
                         break
                     job = self._prepare(rows)
-                    cast = ahead.submit(self._cast, job, with_hits) if ahead else self._cast(job, with_hits)
+                    cast = (ahead.submit(self._cast, job, with_hits, with_t) if ahead
+                            else self._cast(job, with_hits, with_t))
                     queue.append((job, cast))
                 if not queue:
                     break
