@@ -722,3 +722,25 @@ def test_commit_refuses_an_object_deleted_after_preparing(addon):
     with pytest.raises(PRTBakeError, match="Object 'Ball' was deleted during the bake; nothing was written."):
         bake.commit_bake(addon, prepared, computed)
     assert _state(floor) == before
+
+
+def test_shells_go_through_the_bake_phases_and_the_report(addon):
+    """``shells`` from the settings to the core, the layout (version 2) and the report; a K = 1
+    bake is version 1 with no shell keys; an UNSHADOWED one has no shells whatever K."""
+    floor, ball = _floor(cuts=4), _sphere()
+    report = bake.bake_objects(addon, [floor, ball], settings={**SHADOWED, "shells": 3})
+    meta = layout.read_meta(floor.data)
+    assert meta["layout_version"] == 2 and meta["shells"] == 3 and len(meta["shell_radii"]) == 2
+    assert report.shells == 3 and report.shell_radii == list(meta["shell_radii"]) and report.shell_top == meta["shell_top"]
+    assert json.loads(addon.prt.last_bake)["settings"]["shells"] == 3
+    shells_t, radii, top = layout.read_shells(floor.data)
+    assert shells_t.shape[1] == 3 and np.array_equal(shells_t[:, -1], layout.read_transfer(floor.data)[0])
+    assert np.all(shells_t[:, 0, 0] >= shells_t[:, -1, 0] - 1e-6)  # nearer shells see less occlusion
+    one = bake.bake_objects(addon, [floor, ball], settings={**SHADOWED, "shells": 1})
+    meta1 = layout.read_meta(floor.data)
+    assert meta1["layout_version"] == 1 and "shells" not in meta1 and one.shells == 1
+    assert not [a.name for a in floor.data.attributes if a.name.startswith("prt_s")]
+    bake.bake_objects(addon, [floor], settings={**SHADOWED, "transfer": "UNSHADOWED", "shells": 3})
+    assert layout.read_meta(floor.data)["layout_version"] == 1
+    with pytest.raises(PRTBakeError, match="distance shells must be between 1 and 8"):
+        bake.bake_objects(addon, [floor], settings={**SHADOWED, "shells": 9})

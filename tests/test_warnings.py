@@ -34,6 +34,7 @@ def clean(addon):
     scene = addon
     scene.prt.order = 4
     scene.prt.samples = 16
+    scene.prt.shells = 1  # visibility to infinity: the enclosure warnings below apply to Point lights
     floor = _grid("Floor", 4.0, 24)
     ball = _ball("Ball", (0.0, 0.0, 1.0))
     assert bpy.ops.prt.add_light() == {"FINISHED"}
@@ -128,6 +129,26 @@ def test_light_inside_a_closed_room_fires(clean):
     assert "'Room'" in found[0].message
     light.location = (0.5, -0.5, 6.0)  # outside the room's bounds again
     assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+
+
+def test_distance_shells_make_a_point_light_in_a_room_moot(clean):
+    """Baked with shells (the default 3) under the Local model, a Point light in a closed room is
+    shadowed only by what lies in front of it: no warning. The Distant model, or a bake with one
+    shell, still gets it."""
+    scene, floor, ball, light = clean
+    _room("Room", 8.0)
+    light.location = (0.5, -0.5, 2.0)
+    assert ("LIGHT_INSIDE", light.name) in _kinds(scene)  # the fixture bakes 1 shell
+    scene.prt.shells = 3
+    for ob in (floor, ball):
+        ob.select_set(True)
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert warnings.shells_make_enclosure_moot(scene, [floor, ball])
+    assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+    scene.prt.light_model = "DISTANT"
+    assert ("LIGHT_INSIDE", light.name) in _kinds(scene)
+    message = next(w.message for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE")
+    assert "2 or more Shells" in message
 
 
 def _plane(name, size, location, rotation=(0.0, 0.0, 0.0)):

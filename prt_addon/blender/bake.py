@@ -62,6 +62,11 @@ class BakeReport:
     seconds: float = 0.0
     rays_per_s: float = 0.0
     backend: str = "none"
+    #: distance shells baked (``settings["shells"]`` when rays were cast, else 1), their finite
+    #: radii and the bake's diagonal D (None without shells)
+    shells: int = 1
+    shell_radii: list | None = None
+    shell_top: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -365,6 +370,8 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
     report = BakeReport(settings=dict(config), ignored=list(prepared.ignored),
                         notes=list(dict.fromkeys(prepared.notes + computed.notes)),
                         occluders=len(arrays.occluders), rays=rays, rays_per_s=rays_per_s, backend=backend)
+    if shells is not None:
+        report.shells, report.shell_radii, report.shell_top = int(shells[0].shape[1]), list(shells[1]), shells[2]
     unit_norm = core_transfer.unshadowed_norm(config["order"])
     results = []
     for piece, (obj_rays, skipped, obj_seconds) in zip(arrays.objects, _object_figures(config, arrays.objects, parts)):

@@ -101,6 +101,9 @@ class PRT_PT_panel(bpy.types.Panel):
         sub = col.column()
         sub.enabled = settings.transfer == "INTERREFLECTED"
         sub.prop(settings, "bounces")
+        sub = col.column()
+        sub.enabled = settings.transfer != "UNSHADOWED"
+        sub.prop(settings, "shells")
         col.prop(settings, "light_model")
         col.prop(settings, "window")
         col.prop(settings, "cpu_preview")

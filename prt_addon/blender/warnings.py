@@ -203,20 +203,42 @@ def enclosure(scene, depsgraph, point) -> tuple[float, list[str]]:
     return hits / len(_DIRECTIONS), sorted(names, key=lambda n: -names[n])
 
 
-def light_inside_warnings(scene, lights, occluders, depsgraph):
+def shells_make_enclosure_moot(scene, receivers=()) -> bool:
+    """True when Point lights are shaded with distance shells: the Local light model, and every
+    baked receiver has 2 or more shells (none baked yet: ``scene.prt.shells`` ≥ 2). Then a Point
+    light is shadowed only by what lies between it and the surface, so an enclosing room is lit."""
+    model, _window = settings.light_model_and_window(scene)
+    if model != "LOCAL":
+        return False
+    counts = []
+    for ob in receivers:
+        if ob.type == "MESH" and layout.has_transfer(ob.data):
+            try:
+                counts.append(layout.shell_count(layout.read_meta(ob.data)))
+            except layout.LayoutError:
+                counts.append(1)
+    if counts:
+        return min(counts) > 1
+    return int(getattr(getattr(scene, "prt", None), "shells", 1)) > 1
+
+
+def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     """Lights that geometry surrounds in ≥ ``ENCLOSED_FRACTION`` of all directions.
 
     Only a light inside the occluders' joint bounding box can be surrounded (outside it, a whole
-    half-space of directions is free), so only those lights cast rays.
+    half-space of directions is free), so only those lights cast rays. Point lights are left out
+    when distance shells shade them (:func:`shells_make_enclosure_moot`): with shells the warning
+    holds for Spot and Area lights, the Distant model and bakes with 1 shell only.
     """
     out = []
+    moot = shells_make_enclosure_moot(scene, receivers)
     boxes = [world_bounds(ob) for ob in occluders if getattr(ob, "visible_shadow", True)]
     if not boxes or depsgraph is None:
         return out
     lo = [min(b[0][i] for b in boxes) for i in range(3)]
     hi = [max(b[1][i] for b in boxes) for i in range(3)]
     for light in lights:
-        if light.data.type == "SUN":
+        if light.data.type == "SUN" or (moot and light.data.type == "POINT"):
             continue
         p = light.matrix_world.translation
         if not all(lo[i] < p[i] < hi[i] for i in range(3)):
@@ -234,7 +256,8 @@ def light_inside_warnings(scene, lights, occluders, depsgraph):
                 f"Light '{light.name}' is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions "
                 f"from it hit geometry): PRT's shadows reach past the light, so surfaces with geometry "
                 f"behind the light get nothing from it (a light in a closed room lights nothing); move "
-                f"it out or open the enclosure.",
+                f"it out or open the enclosure — or, for a Point light, use the Local light model and "
+                f"bake with 2 or more Shells, which count only what lies in front of the light.",
                 light.name))
     return out
 
@@ -438,7 +461,7 @@ def instanced_warnings(depsgraph):
 def _light_warnings(scene, occluders, lights, receivers, depsgraph):
     """The checks that follow lights: bounds, a few rays per light (cached per light position
     and geometry state), light settings and attribute counts."""
-    return (light_inside_warnings(scene, lights, occluders, depsgraph) + soft_falloff_warnings(lights)
+    return (light_inside_warnings(scene, lights, occluders, depsgraph, receivers) + soft_falloff_warnings(lights)
             + unsupported_light_warnings(lights) + settings_warnings(scene, receivers)
             + eevee_limit_warnings(scene, receivers))
 
