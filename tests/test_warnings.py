@@ -347,3 +347,21 @@ def test_world_bounds_follow_the_transform(addon):
     lo, hi = warnings.world_bounds(ob)
     assert tuple(lo) == pytest.approx((9.0, 0.0, -1.0), abs=1e-6)
     assert tuple(hi) == pytest.approx((11.0, 0.0, 1.0), abs=1e-6)
+
+
+def test_eevee_limit_counts_the_distance_shells_the_preview_reads(clean):
+    """Order 4 with 3 shells reads 12 attributes (fits); order 5 reads 3 × 7 = 21 (the CPU path)
+    while the Local model has Point lights, only 7 under the Distant model."""
+    scene, floor, ball, _light = clean
+    scene.prt.shells = 3
+    for ob in (floor, ball):
+        ob.select_set(True)
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]
+    scene.prt.order = 5
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    found = [w for w in warnings.collect(scene) if w.kind == "EEVEE_LIMIT" and w.object_name == "Floor"]
+    assert found and "with 3 distance shells needs 21 attributes" in found[0].message
+    assert "order ≤ 4 fits" in found[0].message
+    scene.prt.light_model = "DISTANT"
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]

@@ -229,6 +229,16 @@ def shell_knots(meta: dict):
     return np.array([float(r) for r in meta["shell_radii"]] + [float(meta["shell_top"])])
 
 
+def preview_shells(meta: dict, n_points: int) -> tuple[int, int]:
+    """(shells K, stored shell attribute sets) the preview's node group reads for a bake:
+    (1, 0) without shells or without LOCAL Point lights (``n_points``), when only ``prt_t*`` is
+    read. EEVEE's attribute budget counts ``stored · attribute_count(order)`` more."""
+    k_count = shell_count(meta)
+    if k_count < 2 or not n_points:
+        return 1, 0
+    return k_count, len(stored_shell_attributes(meta))
+
+
 def stored_shell_attributes(meta: dict) -> list[list[str]]:
     """Per stored shell, its attribute names (packing order); [] without shells."""
     names = [str(n) for n in (meta.get("shell_attributes") or ())] if shell_count(meta) > 1 else []

@@ -29,14 +29,6 @@ def attribute_budget(order, channels, albedo_socket, shell_sets=0) -> tuple[int,
     return n, settings.EEVEE_MAX_ATTRIBUTES
 
 
-def shell_use(meta, n_points) -> tuple[int, int]:
-    """(shells K, stored shell attribute sets) the preview group of a bake reads: (1, 0) without
-    shells or without LOCAL Point lights (then only ``prt_t*`` is read)."""
-    k_count = layout.shell_count(meta)
-    if k_count < 2 or not n_points:
-        return 1, 0
-    return k_count, len(layout.stored_shell_attributes(meta))
-
 
 def _clear_prt_nodes(tree):
     for node in list(tree.nodes):
@@ -188,7 +180,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
             continue
         lights = cpu_preview.lights_at(light_sets, scene, order)
         n_points = len(lights.spheres) if model == "LOCAL" else 0
-        k_count, stored = shell_use(meta, n_points)
+        k_count, stored = layout.preview_shells(meta, n_points)
         shown = _enable_object(ob)
         budget = max((attribute_budget(order, channels, materials.preview_albedo_source(m)[0], stored)[0]
                       for m in shown if m.node_tree is not None), default=0)

@@ -351,20 +351,25 @@ def _other_attributes(mesh) -> int:
 
 def eevee_limit_warnings(scene, meshes):
     out = []
+    model, _window = settings.light_model_and_window(scene)
+    points = model == "LOCAL" and any(ob.type == "LIGHT" and ob.data.type == "POINT" for ob in scene.objects)
     for ob in meshes:
         mesh = ob.data
-        order, channels = int(scene.prt.order), 1
+        order, channels, stored, with_shells = int(scene.prt.order), 1, 0, ""
         if layout.has_transfer(mesh):
             meta = mesh[layout.META_KEY]
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
+            meta_dict = meta.to_dict() if hasattr(meta, "to_dict") else dict(meta)
+            k_count, stored = layout.preview_shells(meta_dict, int(points))
+            with_shells = f" with {k_count} distance shells" if stored else ""
         other = _other_attributes(mesh)
-        needed = layout.attribute_count(order, channels) + other
+        needed = layout.attribute_count(order, channels + stored) + other
         if needed > settings.EEVEE_MAX_ATTRIBUTES:
-            fit = max_order_fitting(other, channels)
+            fit = max_order_fitting(other, channels + stored)
             out.append(PRTWarning(
                 "EEVEE_LIMIT",
-                f"'{ob.name}' at order {order} needs {needed} attributes ({other} UV/colour) but EEVEE "
+                f"'{ob.name}' at order {order}{with_shells} needs {needed} attributes ({other} UV/colour) but EEVEE "
                 f"reads at most {settings.EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
                 f"slower CPU path (order ≤ {fit} fits).",
                 ob.name))
