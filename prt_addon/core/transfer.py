@@ -76,6 +76,9 @@ CHUNKS_IN_FLIGHT = 3
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
+#: Multiply-adds per matmul of the shells' stacked masks: at most OpenBLAS's single-thread
+#: bound (65536 × 4), so a block never wakes its worker threads.
+_SHELL_GEMM_ELEMENTS = 1 << 18
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.4, 0.6
 #: Progress weight of a bounce over stored hits, relative to casting the rays.
@@ -682,10 +685,14 @@ class _Bake:
         weights = masks.astype(np.float64).reshape(rows.size * k_count, samples)
         occ_rows = occ.reshape(rows.size * k_count, n_sq)
         cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
+        # With shells the product is K times larger: in blocks small enough that OpenBLAS keeps
+        # it on this thread (its worker threads would spin against embree's on these cores).
+        block = _SHELL_GEMM_ELEMENTS // (samples * n_sq) if k_count > 1 else 0
         for level in range(self.dirset.levels):
             a, e = cuts[level], cuts[level + 1]
-            if e > a:
-                np.matmul(weights[a:e], self.ytab[level], out=occ_rows[a:e])
+            for s in range(a, e, max(1, block) if block else max(1, e - a)):
+                z = min(e, s + block) if block else e
+                np.matmul(weights[s:z], self.ytab[level], out=occ_rows[s:z])
         total = self.yall[job.q]  # Σ_all y(ℓ)
         # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
         # unshadowed transfer: exactly u when nothing is hit, exactly 0 when everything is.
