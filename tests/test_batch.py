@@ -76,6 +76,17 @@ def read_bakes(path):
     return out, bpy.context.scene
 
 
+def read_shells(path):
+    """{object name: distance shells (E, K, n²) float32} of every baked mesh in ``path``."""
+    import bpy
+
+    from prt_addon.blender import layout
+
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return {o.name: layout.read_shells(o.data)[0] for o in bpy.data.objects
+            if o.type == "MESH" and layout.has_transfer(o.data)}
+
+
 # --------------------------------------------------------------------------- argument handling
 
 
@@ -140,6 +151,7 @@ def test_module_invocation_uses_everything_after_the_script():
     (["a.blend", "-o", "o", "--samples", "many"], "samples must be an integer, got 'many'"),
     (["a.blend", "-o", "o", "--transfer", "GLOSSY"], "transfer must be one of"),
     (["a.blend", "-o", "o", "--bounces", "0"], "bounces must be between 1 and 16"),
+    (["a.blend", "-o", "o", "--shells", "9"], "shells must be between 1 and 8, got 9"),
     (["a.blend", "-o", "o", "--jobs", "0"], "jobs must be at least 1"),
     (["a.blend", "-o", "o", "--shard", "3/2"], "0 ≤ i < N"),
     (["a.blend", "-o", "o", "--shard", "half"], "shard must look like i/N"),
@@ -280,7 +292,7 @@ def test_in_place_rewrites_the_input(blend_dir, tmp_path):
 @pytest.mark.slow
 def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
     source = blend_dir / "shadow.blend"
-    common = ["--order", "4", "--samples", "32", "--seed", "5"]
+    common = ["--order", "4", "--samples", "32", "--seed", "5", "--shells", "3"]
     assert run(source, "-o", tmp_path / "single", *common, "--json", tmp_path / "s.json").returncode == 0
     shards = []
     entries = []
@@ -314,7 +326,10 @@ def test_shards_merge_bit_identically_to_one_bake(blend_dir, tmp_path):
         b, meta_b = joined[name]
         assert a.dtype == b.dtype == np.float32
         assert np.array_equal(a.view(np.uint32), b.view(np.uint32))  # bit for bit
-        assert meta_a == meta_b
+        assert meta_a == meta_b and meta_a["layout_version"] == 2 and meta_a["shells"] == 3
+    shells_single, shells_joined = read_shells(tmp_path / "single" / "shadow.blend"), read_shells(merged)
+    for name in single:  # the distance shells merge bit for bit too
+        assert np.array_equal(shells_single[name].view(np.uint32), shells_joined[name].view(np.uint32))
     summary = json.loads((tmp_path / "m.json").read_text())["files"][0]
     for o in summary["objects"]:
         assert o["rays"] == (o["receivers"] - o["skipped"]) * 32
