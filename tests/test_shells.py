@@ -454,3 +454,29 @@ def test_production_hit_records_are_the_first_pass_front_face_hits():
                 assert np.array_equal(mine, theirs)
                 checked += 1
         assert checked > rows.size // 2
+
+
+def test_hit_distance_is_the_closest_hit_of_intersect():
+    """``EmbreeBackend.hit_distance`` (embreex's DISTANCE query, what the shells bake casts) is
+    ``intersect(..., with_distance=True)``'s ``t`` bit for bit, finite exactly where ``intersect``
+    and ``occluded`` find a hit; ``t`` is in units of the direction's length."""
+    from prt_addon.core.rays import EmbreeBackend
+
+    rng = np.random.default_rng(7)
+    tv = rng.uniform(-0.6, 0.6, size=(300, 3, 3)) + rng.uniform(-1.5, 1.5, size=(300, 1, 3))
+    o = rng.uniform(-0.2, 0.2, size=(20000, 3)).astype(np.float32)
+    d = rng.normal(size=(20000, 3))
+    d = (d / np.linalg.norm(d, axis=1)[:, None] * 2.0).astype(np.float32)
+    be = EmbreeBackend(tv, threads=2, chunk=4096)
+    try:
+        prim, u, v, t = be.intersect(o, d, with_distance=True)
+        dist = be.hit_distance(o, d)
+        assert np.array_equal(dist, t) and dist.dtype == np.float32
+        assert np.array_equal(np.isfinite(dist), prim >= 0) and np.array_equal(prim >= 0, be.occluded(o, d))
+        assert 0.2 < np.mean(prim >= 0) < 0.95
+        hit = prim >= 0
+        tri = tv[prim[hit]]
+        point = tri[:, 0] * (1 - u[hit] - v[hit])[:, None] + tri[:, 1] * u[hit, None] + tri[:, 2] * v[hit, None]
+        assert np.allclose(o[hit] + t[hit, None] * d[hit], point, atol=1e-5)
+    finally:
+        be.close()
