@@ -153,7 +153,7 @@ def test_panel_is_registered_in_the_sidebar_tab(scene):
 def test_draw_without_a_bake(scene):
     layout = _draw()
     props = [c[1] for c in layout.calls if c[0] == "prop"]
-    for name in ("order", "samples", "transfer", "bounces", "light_model", "seed", "preview", "exclude"):
+    for name in ("order", "samples", "transfer", "bounces", "shells", "light_model", "seed", "preview", "exclude"):
         assert name in props
     ops = layout.operators()
     assert ("prt.bake", "Bake Selected", {"scope": "SELECTED"}) in ops

@@ -365,3 +365,11 @@ def test_eevee_limit_counts_the_distance_shells_the_preview_reads(clean):
     assert "order ≤ 4 fits" in found[0].message
     scene.prt.light_model = "DISTANT"
     assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]
+
+
+def test_changing_the_shells_after_the_bake_says_so(clean):
+    scene, *_ = clean  # baked with 1 shell
+    assert "SETTINGS" not in [k for k, _ in _kinds(scene)]
+    scene.prt.shells = 3
+    found = [w for w in warnings.collect(scene) if w.kind == "SETTINGS"]
+    assert found and "shells 1 → 3" in found[0].message

@@ -321,6 +321,11 @@ def settings_warnings(scene, meshes):
             baked.pop("bounces")
         changed = [f"{name} {baked[key]} → {getattr(prt, key)}" for key, name in _SETTINGS
                    if key in baked and baked[key] is not None and str(baked[key]) != str(getattr(prt, key))]
+        # Shells are baked only where rays were cast (not UNSHADOWED, not without occluders).
+        if baked.get("transfer") != "UNSHADOWED" and meta.get("backend", "none") != "none":
+            had = layout.shell_count({"layout_version": meta.get("layout_version"), "shells": meta.get("shells", 1)})
+            if had != int(getattr(prt, "shells", had)):
+                changed.append(f"shells {had} → {int(prt.shells)}")
         if changed:
             out.append(PRTWarning(
                 "SETTINGS", f"'{ob.name}' was baked with other settings ({', '.join(changed)}); bake "
