@@ -34,6 +34,7 @@ def clean(addon):
     scene = addon
     scene.prt.order = 4
     scene.prt.samples = 16
+    scene.prt.shells = 1  # visibility to infinity: the enclosure warnings below apply to Point lights
     floor = _grid("Floor", 4.0, 24)
     ball = _ball("Ball", (0.0, 0.0, 1.0))
     assert bpy.ops.prt.add_light() == {"FINISHED"}
@@ -128,6 +129,26 @@ def test_light_inside_a_closed_room_fires(clean):
     assert "'Room'" in found[0].message
     light.location = (0.5, -0.5, 6.0)  # outside the room's bounds again
     assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+
+
+def test_distance_shells_make_a_point_light_in_a_room_moot(clean):
+    """Baked with shells (the default 3) under the Local model, a Point light in a closed room is
+    shadowed only by what lies in front of it: no warning. The Distant model, or a bake with one
+    shell, still gets it."""
+    scene, floor, ball, light = clean
+    _room("Room", 8.0)
+    light.location = (0.5, -0.5, 2.0)
+    assert ("LIGHT_INSIDE", light.name) in _kinds(scene)  # the fixture bakes 1 shell
+    scene.prt.shells = 3
+    for ob in (floor, ball):
+        ob.select_set(True)
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert warnings.shells_make_enclosure_moot(scene, [floor, ball])
+    assert "LIGHT_INSIDE" not in [k for k, _ in _kinds(scene)]
+    scene.prt.light_model = "DISTANT"
+    assert ("LIGHT_INSIDE", light.name) in _kinds(scene)
+    message = next(w.message for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE")
+    assert "2 or more Shells" in message
 
 
 def _plane(name, size, location, rotation=(0.0, 0.0, 0.0)):
@@ -313,6 +334,7 @@ def test_an_unused_colour_attribute_neither_warns_nor_sends_the_preview_to_the_c
     assert bpy.ops.prt.add_light() == {"FINISHED"}
     addon.prt.order = 7
     addon.prt.samples = 4
+    addon.prt.shells = 1  # the transfer alone: 13 attributes (distance shells would add theirs)
     ob.select_set(True)
     assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
     assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(addon)]
@@ -389,3 +411,29 @@ def test_world_bounds_follow_the_transform(addon):
     lo, hi = warnings.world_bounds(ob)
     assert tuple(lo) == pytest.approx((9.0, 0.0, -1.0), abs=1e-6)
     assert tuple(hi) == pytest.approx((11.0, 0.0, 1.0), abs=1e-6)
+
+
+def test_eevee_limit_counts_the_distance_shells_the_preview_reads(clean):
+    """Order 4 with 3 shells reads 12 attributes (fits); order 5 reads 3 × 7 = 21 (the CPU path)
+    while the Local model has Point lights, only 7 under the Distant model."""
+    scene, floor, ball, _light = clean
+    scene.prt.shells = 3
+    for ob in (floor, ball):
+        ob.select_set(True)
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]
+    scene.prt.order = 5
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    found = [w for w in warnings.collect(scene) if w.kind == "EEVEE_LIMIT" and w.object_name == "Floor"]
+    assert found and "with 3 distance shells needs 21 attributes" in found[0].message
+    assert "order ≤ 4 fits" in found[0].message
+    scene.prt.light_model = "DISTANT"
+    assert "EEVEE_LIMIT" not in [k for k, _ in _kinds(scene)]
+
+
+def test_changing_the_shells_after_the_bake_says_so(clean):
+    scene, *_ = clean  # baked with 1 shell
+    assert "SETTINGS" not in [k for k, _ in _kinds(scene)]
+    scene.prt.shells = 3
+    found = [w for w in warnings.collect(scene) if w.kind == "SETTINGS"]
+    assert found and "shells 1 → 3" in found[0].message

@@ -79,6 +79,32 @@ def _inputs(scene, ob, light_set, depsgraph):
     return spheres, distant, None if window == "none" else window, np.array(placed.matrix_world, dtype=np.float64)
 
 
+def _local_normals(mesh, domain) -> np.ndarray:
+    """Object-space normals (E, 3) float64 of the storage domain (what the zero shell needs)."""
+    if domain == "CORNER":
+        nrm = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+        mesh.corner_normals.foreach_get("vector", nrm)
+    else:
+        nrm = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+        mesh.vertex_normals.foreach_get("vector", nrm)
+    return nrm.reshape(-1, 3).astype(np.float64)
+
+
+def _to_world_normals(local_normals, matrix) -> np.ndarray:
+    """Unit world-space normals: object-space normals times the inverse transpose of ``matrix``."""
+    n = local_normals @ np.linalg.inv(matrix[:3, :3])
+    length = np.linalg.norm(n, axis=1)
+    return n / np.where(length > 0.0, length, 1.0)[:, None]
+
+
+def _shell_inputs(ob, meta):
+    """(direct shells (E, K, n²), knots) of a LOCAL shells bake (layout v2), or None."""
+    if layout.shell_count(meta) <= 1:
+        return None
+    shells_t, _radii, _top = layout.read_shells(ob.data)
+    return shells_t, layout.shell_knots(meta)
+
+
 def _irradiance(transfer, positions, spheres, distant, window) -> np.ndarray:
     """``min(max(0, Σ_i L_i T_i), AMPLITUDE_MAX)`` (E, 3): ``core.shading.shade`` at albedo 1."""
     return shading.shade(transfer, 1.0, positions=positions, spheres=spheres, distant=distant, window=window)
@@ -103,8 +129,13 @@ def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     if light_set is None or light_set.order != order:
         light_set = scene_lights.collect(scene, order, depsgraph=depsgraph)
     spheres, distant, window, matrix = _inputs(scene, ob, light_set, depsgraph)
-    positions = _local_positions(ob.data, str(meta["domain"])) @ matrix[:3, :3].T + matrix[:3, 3]
-    return _irradiance(transfer, positions, spheres, distant, window)
+    domain = str(meta["domain"])
+    positions = _local_positions(ob.data, domain) @ matrix[:3, :3].T + matrix[:3, 3]
+    shells = _shell_inputs(ob, meta) if spheres else None
+    if shells is not None:
+        shells = (*shells, _to_world_normals(_local_normals(ob.data, domain), matrix))
+    return shading.shade(transfer, 1.0, positions=positions, spheres=spheres, distant=distant, window=window,
+                         shells=shells)
 
 
 def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
@@ -187,10 +218,12 @@ class _Entry:
     float32; unpacked chunk by chunk), the local positions (float32), the distant sum and the
     RGBA buffer ``foreach_set`` writes."""
 
-    __slots__ = ("key", "packed", "order", "channels", "local", "rgba", "written", "distant", "distant_sum")
+    __slots__ = ("key", "packed", "order", "channels", "local", "rgba", "written", "distant", "distant_sum",
+                 "shells", "normals")
 
-    def __init__(self, key, packed, order, channels, local):
+    def __init__(self, key, packed, order, channels, local, shells=None, normals=None):
         self.key, self.packed, self.order, self.channels, self.local = key, packed, order, channels, local
+        self.shells, self.normals = shells, normals  # distance shells (and knots), object-space normals
         self.written = self.distant = self.distant_sum = None
         self.rgba = np.ones((packed.shape[1], 4), dtype=np.float32)
 
@@ -262,7 +295,9 @@ def _entry(ob, key, meta):
         idx = np.empty(len(ob.data.loops), dtype=np.int32)
         ob.data.loops.foreach_get("vertex_index", idx)
         local = local[idx]
-    entry = _cache[name] = _Entry(key, packed, order, channels, local)
+    shells = _shell_inputs(ob, meta)
+    normals = _local_normals(ob.data, domain) if shells is not None else None
+    entry = _cache[name] = _Entry(key, packed, order, channels, local, shells, normals)
     stats["reads"] += 1
     return entry
 
@@ -287,6 +322,7 @@ def _object_job(scene, ob, light_set, depsgraph):
         return False
     count = len(entry.rgba)
     rotation, offset = matrix[:3, :3].T, matrix[:3, 3]
+    shells = entry.shells if spheres else None
     # With LOCAL lights the distant part (World, Suns) rarely changes when a light moves: its
     # sum Σ L_i T_i is kept per object and only the local part is shaded again.
     keep = bool(spheres)
@@ -302,7 +338,12 @@ def _object_job(scene, ob, light_set, depsgraph):
         transfer = entry.transfer(lo, hi)
         if keep:
             positions = entry.local[lo:hi].astype(np.float64) @ rotation + offset
-            total = shading.local_sum(transfer, positions, spheres, window)
+            if shells is not None:
+                normals = _to_world_normals(entry.normals[lo:hi], matrix)
+                total = shading.local_shells_sum(transfer, shells[0][lo:hi], shells[1], positions, normals,
+                                                 spheres, window)
+            else:
+                total = shading.local_sum(transfer, positions, spheres, window)
             total += entry.distant_sum[lo:hi]
             entry.rgba[lo:hi, :3] = _clamped(total)
         else:

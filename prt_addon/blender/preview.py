@@ -24,16 +24,18 @@ CPU_CLAMP_NODE = "PRT CPU Clamp"  # min(·, AMPLITUDE_MAX), as the node group en
 ADDED_SLOT_KEY = "prt_preview_added_slot"
 
 
-def attribute_budget(ob, order, channels) -> tuple[int, int]:
+def attribute_budget(ob, order, channels, shell_sets=0) -> tuple[int, int]:
     """(geometry attributes ``ob``'s preview material reads at most, of them not transfer).
 
-    The transfer's attributes plus what each material's albedo branch reads (UV maps, colour
+    The transfer's attributes, ``shell_sets`` stored distance shells the group reads (LOCAL
+    Point lights, layout v2), plus what each material's albedo branch reads (UV maps, colour
     attributes, ``materials.albedo_attributes``), the maximum over the object's slots: EEVEE
     counts per material, and a colour attribute no material reads costs nothing. The one count
     behind both the preview's CPU fallback and the panel's ``EEVEE_LIMIT`` warning.
     """
     others = max((len(materials.albedo_attributes(slot.material)) for slot in ob.material_slots), default=0)
-    return layout.attribute_count(order, channels) + others, others
+    return layout.attribute_count(order, channels) + shell_sets * layout.attribute_count(order) + others, others
+
 
 
 def _clear_prt_nodes(tree):
@@ -201,19 +203,21 @@ def refresh(scene, cpu_all=False) -> list[str]:
             continue
         lights = cpu_preview.lights_at(light_sets, scene, order)
         n_points = len(lights.spheres) if model == "LOCAL" else 0
+        k_count, stored = layout.preview_shells(meta, n_points)
         shown = _enable_object(ob)
-        budget = attribute_budget(ob, order, channels)[0]
+        budget = attribute_budget(ob, order, channels, stored)[0]
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:
-            msg = (f"'{ob.name}' at order {order} needs {budget} geometry attributes but EEVEE reads at most "
+            with_shells = f" with {k_count} distance shells" if stored else ""
+            msg = (f"'{ob.name}' at order {order}{with_shells} needs {budget} geometry attributes but EEVEE reads at most "
                    f"{settings.EEVEE_MAX_ATTRIBUTES} per material; its preview uses the CPU path (colour "
                    f"attribute '{cpu_preview.CPU_ATTRIBUTE}').")
             records.messages[ob.name] = msg
             out.append(msg)
         else:
             records.messages.pop(ob.name, None)
-            group = node_group.build_group(order, channels, n_points, window)
+            group = node_group.build_group(order, channels, n_points, window, k_count, stored)
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)
@@ -221,6 +225,8 @@ def refresh(scene, cpu_all=False) -> list[str]:
             has_cpu = mat.node_tree.nodes.get(CPU_ALBEDO_NODE) is not None  # not in files before 16.3
             if (fallback and not has_cpu) or (not fallback and current is not group):
                 _wire_preview(mat, group, fallback)
+            if not fallback and stored:
+                node_group.shell_inputs(node_group.group_node(mat), layout.shell_knots(meta))
         record = records.record(ob)
         record["fallback"] = bool(fallback)
         records.store_record(ob, record)

@@ -204,20 +204,42 @@ def enclosure(scene, depsgraph, point) -> tuple[float, list[str]]:
     return hits / len(_DIRECTIONS), sorted(names, key=lambda n: -names[n])
 
 
-def light_inside_warnings(scene, lights, occluders, depsgraph):
+def shells_make_enclosure_moot(scene, receivers=()) -> bool:
+    """True when Point lights are shaded with distance shells: the Local light model, and every
+    baked receiver has 2 or more shells (none baked yet: ``scene.prt.shells`` ≥ 2). Then a Point
+    light is shadowed only by what lies between it and the surface, so an enclosing room is lit."""
+    model, _window = settings.light_model_and_window(scene)
+    if model != "LOCAL":
+        return False
+    counts = []
+    for ob in receivers:
+        if ob.type == "MESH" and layout.has_transfer(ob.data):
+            try:
+                counts.append(layout.shell_count(layout.read_meta(ob.data)))
+            except layout.LayoutError:
+                counts.append(1)
+    if counts:
+        return min(counts) > 1
+    return int(getattr(getattr(scene, "prt", None), "shells", 1)) > 1
+
+
+def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     """Lights that geometry surrounds in ≥ ``ENCLOSED_FRACTION`` of all directions.
 
     Only a light inside the occluders' joint bounding box can be surrounded (outside it, a whole
-    half-space of directions is free), so only those lights cast rays.
+    half-space of directions is free), so only those lights cast rays. Point lights are left out
+    when distance shells shade them (:func:`shells_make_enclosure_moot`): with shells the warning
+    holds for Spot and Area lights, the Distant model and bakes with 1 shell only.
     """
     out = []
+    moot = shells_make_enclosure_moot(scene, receivers)
     boxes = [world_bounds(ob) for ob in occluders if getattr(ob, "visible_shadow", True)]
     if not boxes or depsgraph is None:
         return out
     lo = [min(b[0][i] for b in boxes) for i in range(3)]
     hi = [max(b[1][i] for b in boxes) for i in range(3)]
     for light in lights:
-        if light.data.type == "SUN":
+        if light.data.type == "SUN" or (moot and light.data.type == "POINT"):
             continue
         p = light.matrix_world.translation
         if not all(lo[i] < p[i] < hi[i] for i in range(3)):
@@ -235,7 +257,8 @@ def light_inside_warnings(scene, lights, occluders, depsgraph):
                 f"Light '{light.name}' is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions "
                 f"from it hit geometry): PRT's shadows reach past the light, so surfaces with geometry "
                 f"behind the light get nothing from it (a light in a closed room lights nothing); move "
-                f"it out or open the enclosure.",
+                f"it out or open the enclosure — or, for a Point light, use the Local light model and "
+                f"bake with 2 or more Shells, which count only what lies in front of the light.",
                 light.name))
     return out
 
@@ -299,6 +322,11 @@ def settings_warnings(scene, meshes):
             baked.pop("bounces")
         changed = [f"{name} {baked[key]} → {getattr(prt, key)}" for key, name in _SETTINGS
                    if key in baked and baked[key] is not None and str(baked[key]) != str(getattr(prt, key))]
+        # Shells are baked only where rays were cast (not UNSHADOWED, not without occluders).
+        if baked.get("transfer") != "UNSHADOWED" and meta.get("backend", "none") != "none":
+            had = layout.shell_count({"layout_version": meta.get("layout_version"), "shells": meta.get("shells", 1)})
+            if had != int(getattr(prt, "shells", had)):
+                changed.append(f"shells {had} → {int(prt.shells)}")
         if changed:
             out.append(PRTWarning(
                 "SETTINGS", f"'{ob.name}' was baked with other settings ({', '.join(changed)}); bake "
@@ -318,19 +346,24 @@ def max_order_fitting(other_attributes: int, channels: int = 1) -> int:
 
 def eevee_limit_warnings(scene, meshes):
     out = []
+    model, _window = settings.light_model_and_window(scene)
+    points = model == "LOCAL" and any(ob.type == "LIGHT" and ob.data.type == "POINT" for ob in scene.objects)
     for ob in meshes:
         mesh = ob.data
-        order, channels = int(scene.prt.order), 1
+        order, channels, stored, with_shells = int(scene.prt.order), 1, 0, ""
         if layout.has_transfer(mesh):
             meta = mesh[layout.META_KEY]
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
-        needed, other = preview.attribute_budget(ob, order, channels)
+            meta_dict = meta.to_dict() if hasattr(meta, "to_dict") else dict(meta)
+            k_count, stored = layout.preview_shells(meta_dict, int(points))
+            with_shells = f" with {k_count} distance shells" if stored else ""
+        needed, other = preview.attribute_budget(ob, order, channels, stored)
         if needed > settings.EEVEE_MAX_ATTRIBUTES:
-            fit = max_order_fitting(other, channels)
+            fit = max_order_fitting(other, channels + stored)
             out.append(PRTWarning(
                 "EEVEE_LIMIT",
-                f"'{ob.name}' at order {order} needs {needed} attributes ({other} read by its material) but EEVEE "
+                f"'{ob.name}' at order {order}{with_shells} needs {needed} attributes ({other} read by its material) but EEVEE "
                 f"reads at most {settings.EEVEE_MAX_ATTRIBUTES} per material; the preview falls back to the "
                 f"slower CPU path (order ≤ {fit} fits).",
                 ob.name))
@@ -427,7 +460,7 @@ def instanced_warnings(depsgraph):
 def _light_warnings(scene, occluders, lights, receivers, depsgraph):
     """The checks that follow lights: bounds, a few rays per light (cached per light position
     and geometry state), light settings and attribute counts."""
-    return (light_inside_warnings(scene, lights, occluders, depsgraph) + soft_falloff_warnings(lights)
+    return (light_inside_warnings(scene, lights, occluders, depsgraph, receivers) + soft_falloff_warnings(lights)
             + unsupported_light_warnings(lights) + settings_warnings(scene, receivers)
             + eevee_limit_warnings(scene, receivers))
 
