@@ -955,3 +955,35 @@ def test_shell_nodes_equal_numpy_at_every_edge(addon, kind, order):
     # have steep gradients), 7.4e-3 measured
     cpu = cpu_preview.cpu_shade(scene, ob)
     assert rel_err(got, cpu).max() < 1.5e-2
+
+
+def test_cached_cpu_preview_with_shells_equals_the_uncached_irradiance(addon):
+    """The CPU preview's cached, chunked path (``write_cpu``) shades LOCAL Point lights through
+    the distance shells exactly as ``cpu_irradiance`` (read afresh), before and after a move."""
+    import bpy
+
+    import scenes
+    from prt_addon.blender import bake
+
+    spec = scenes.open_box_scene(floor_cuts=8, wall_cuts=(8, 4))
+    scene = bpy.context.scene
+    scene.prt.order, scene.prt.samples, scene.prt.shells = 3, 16, 3
+    scene.prt.cpu_preview = True
+    objects = [bpy.data.objects[n] for n in spec.receivers]
+    bake.bake_objects(scene, objects)
+    from prt_addon.blender import layout
+
+    assert all(layout.shell_count(layout.read_meta(ob.data)) == 3 for ob in objects)
+    scene.prt.preview = True
+    light = bpy.data.objects[spec.light]
+    for location in (tuple(light.location), (0.4, -0.6, 0.7)):
+        light.location = location
+        bpy.context.view_layer.update()
+        cpu_preview.write_cpu(scene, blocking=True)
+        for ob in objects:
+            attr = ob.data.attributes[cpu_preview.CPU_ATTRIBUTE]
+            vals = np.empty(len(attr.data) * 4, dtype=np.float32)
+            attr.data.foreach_get("color", vals)
+            ref = cpu_preview.cpu_irradiance(scene, ob)
+            np.testing.assert_allclose(vals.reshape(-1, 4)[:, :3], ref, rtol=1e-5, atol=1e-7)
+            assert ref.max() > 0.0
