@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 import scenes  # noqa: E402
 from prt_addon.blender import layout  # noqa: E402
 from prt_addon.blender.settings import EEVEE_MAX_ATTRIBUTES  # noqa: E402
-from prt_addon.core import lights, sh, shading  # noqa: E402
+from prt_addon.core import lights, sh, shading, shells  # noqa: E402
 from prt_addon.core.rays import make_backend  # noqa: E402
 from prt_addon.core.transfer import bake_transfer  # noqa: E402
 
@@ -114,18 +114,23 @@ class SceneLight:
         self.world_strength = float(bg.inputs["Strength"].default_value)
 
 
-def shade(arrays, transfer, light, order, model="LOCAL", window=None):
+def shade(arrays, transfer, light, order, model="LOCAL", window=None, shell_data=None):
     """PRT outgoing radiance of a white surface per receiver, ``max(0, Σ L_i T_i)`` → (R, 3).
 
     LOCAL evaluates the sphere light at every vertex; DISTANT projects it once per object at the
     centre of the object's bounding box (classic PRT). The World is distant light in both.
+    ``shell_data``: ``(direct shells (R, K, n²), knots)`` from ``bake_shells`` — the LOCAL
+    light then sees only the occluders in front of it (distance shells).
     """
     points = arrays.positions[arrays.receivers]
     t = transfer[..., : order * order]
     world = lights.world_sh(light.world_color, light.world_strength, order)
     if model == "LOCAL":
+        extra = None
+        if shell_data is not None:
+            extra = (shell_data[0], shell_data[1], arrays.normals[arrays.receivers])
         return shading.shade(t, 1.0, positions=points, spheres=[light.sphere], distant=world,
-                             window=window)
+                             window=window, shells=extra)
     out = np.empty((len(points), 3))
     start = 0
     for name in arrays.spec.receivers:
@@ -175,6 +180,23 @@ def bake_ours(arrays, order, samples, kind="SHADOWED", bounces=0, seed=0):
     if transfer.shape[0] != len(arrays.receivers):  # a bake of every vertex (interreflection)
         transfer = transfer[arrays.receivers]
     return transfer, seconds
+
+
+def bake_shells(arrays, order, samples, kind="SHADOWED", bounces=0, count=shells.DEFAULT_SHELLS, seed=0):
+    """A bake with ``count`` distance shells: (transfer, (direct shells, knots), seconds)."""
+    t0 = time.perf_counter()
+    albedo = arrays.albedo if kind == "INTERREFLECTED" else None
+    result = bake_transfer(arrays.positions, arrays.normals, arrays.triangles, order=order,
+                           samples=samples, kind=kind, bounces=bounces, albedo=albedo, seed=seed,
+                           receivers=arrays.receivers, shells=count)
+    seconds = time.perf_counter() - t0
+    transfer, direct = np.asarray(result.transfer), np.asarray(result.shells)
+    if transfer.shape[0] != len(arrays.receivers):  # a bake of every vertex (interreflection)
+        transfer = transfer[arrays.receivers]
+    if direct.shape[0] != len(arrays.receivers):
+        direct = direct[arrays.receivers]
+    knots = shells.shell_knots(np.append(result.shell_radii, np.inf), result.shell_top)
+    return transfer, (direct, knots), seconds
 
 
 def bake_seed_estimator(arrays, order, samples, seed=0, backend=None):
@@ -235,7 +257,7 @@ def run(config, out_dir, log=print):
         spec = scenes.BUILDERS[scene_name](**kwargs)
         arrays = Arrays(spec)
         light = SceneLight(spec)
-        indirect = scene_name == "box"
+        indirect = scene_name in ("box", "open_box")
         kind = "INTERREFLECTED" if indirect else "SHADOWED"
         bounces = config["bounces"] if indirect else 0
         res = {"vertices": int(len(arrays.receivers)), "triangles": int(len(arrays.triangles)),
@@ -263,12 +285,16 @@ def run(config, out_dir, log=print):
                 row[f"{model.lower()}_update_s"] = update_time(arrays, transfer, light, order, model)
             pred = shade(arrays, transfer, light, order, "LOCAL", window="hanning")
             row["hanning_rms"], row["hanning_max"] = errors(pred, truth)
+            _t, shell_data, row["shells_bake_s"] = bake_shells(arrays, order, config["samples"], kind, bounces)
+            row["shells"] = shells.DEFAULT_SHELLS
+            row["shells_rms"], row["shells_max"] = errors(
+                shade(arrays, transfer, light, order, "LOCAL", shell_data=shell_data), truth)
             if indirect:
                 shadowed, _ = bake_ours(arrays, order, config["samples"], "SHADOWED", 0)
                 row["shadowed_only_rms"], _ = errors(shade(arrays, shadowed, light, order), truth)
             rows.append(row)
             log(f"  order {order}: LOCAL {100 * row['local_rms']:.1f} % (max {100 * row['local_max']:.1f} %), "
-                f"DISTANT {100 * row['distant_rms']:.1f} %, bake {t_bake:.2f} s")
+                f"LOCAL with {row['shells']} shells {100 * row['shells_rms']:.1f} %, DISTANT {100 * row['distant_rms']:.1f} %, bake {t_bake:.2f} s")
         res["orders"] = rows
 
         # samples sweep at the report order: ours vs seed estimator vs Cycles at matched samples
@@ -446,15 +472,18 @@ def summary_lines(results):
     default_order, default_samples = 4, 256
     lines += [f"Defaults (`scene.prt`): order {default_order} ({storage_bytes(default_order)[0]} attributes, "
               f"{storage_bytes(default_order)[1]} bytes per vertex), {default_samples} samples.", "",
-              f"| scene | vertices | rel. RMS at the defaults | noise part (vs converged PRT) | order 8, {cfg['samples']} samples "
+              f"| scene | vertices | rel. RMS at the defaults, 1 shell | noise part (vs converged PRT) "
+              f"| order 4, 3 shells, {cfg['samples']} samples | order 8, {cfg['samples']} samples "
               "| bake at the defaults [s] |",
-              "|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|"]
     for name, res in scenes_.items():
         s = _row(res["samples"], samples=default_samples, order=default_order)
         o8 = _row(res["orders"], order=8)
+        o4 = _row(res["orders"], order=4)
         if s is None:
             continue
         lines.append(f"| {name} | {res['vertices']} | {_pct(s['ours_rms'])} | {_pct(s['ours_noise_rms'])} | "
+                     f"{_pct(o4['shells_rms']) if o4 and 'shells_rms' in o4 else '–'} | "
                      f"{_pct(o8['local_rms']) if o8 else '–'} | {s['ours_bake_s']:.2f} |")
     lines.append("")
     ratios = []
@@ -498,13 +527,14 @@ def write_markdown(results, out_dir, plots):
                   f"noise (two seeds) is {_pct(res['truth']['self_rel_rms'])} relative RMS.", "",
                   f"### SH order at {cfg['samples']} samples", "",
                   "| order | attributes | bytes/vertex | EEVEE | bake [s] | LOCAL rel. RMS | LOCAL max | "
-                  "LOCAL + Hanning | DISTANT rel. RMS | DISTANT max | update LOCAL [ms] | update DISTANT [ms] |"
+                  "LOCAL, 3 shells | LOCAL + Hanning | DISTANT rel. RMS | DISTANT max | update LOCAL [ms] | update DISTANT [ms] |"
                   + (" SHADOWED only |" if res["bounces"] else ""),
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if res["bounces"] else "")]
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if res["bounces"] else "")]
         for r in res["orders"]:
             lines.append(
                 f"| {r['order']} | {r['attributes']} | {r['bytes_per_vertex']} | {'yes' if r['eevee_fits'] else 'no (CPU preview)'} "
-                f"| {r['bake_s']:.2f} | {_pct(r['local_rms'])} | {_pct(r['local_max'])} | {_pct(r['hanning_rms'])} "
+                f"| {r['bake_s']:.2f} | {_pct(r['local_rms'])} | {_pct(r['local_max'])} "
+                f"| {_pct(r['shells_rms']) if 'shells_rms' in r else '–'} | {_pct(r['hanning_rms'])} "
                 f"| {_pct(r['distant_rms'])} | {_pct(r['distant_max'])} | {1000 * r['local_update_s']:.2f} "
                 f"| {1000 * r['distant_update_s']:.2f} |"
                 + (f" {_pct(r['shadowed_only_rms'])} |" if res["bounces"] else ""))
@@ -535,9 +565,10 @@ def write_markdown(results, out_dir, plots):
 
 def full_config():
     return {
-        "scenes": ["shadow", "demo", "suzanne", "box"],
+        "scenes": ["shadow", "demo", "suzanne", "box", "open_box"],
         "scene_kwargs": {"shadow": {"floor_cuts": 64}, "demo": {"floor_cuts": 80},
-                         "suzanne": {"floor_cuts": 48, "subdivisions": 2}, "box": {"cuts": 24}},
+                         "suzanne": {"floor_cuts": 48, "subdivisions": 2}, "box": {"cuts": 24},
+                         "open_box": {}},
         "orders": [2, 3, 4, 5, 6, 7, 8],
         "samples": 512,
         "sweep_order": 4,

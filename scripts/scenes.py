@@ -412,3 +412,6 @@ def open_box_scene(*, size=4.0, height=2.0, floor_cuts=40, wall_cuts=(40, 20),
     cam = add_camera(scene, "Camera", (0.0, -7.0, 4.0), (0.0, 0.5, 0.6))
     bpy.context.view_layer.update()  # world matrices of the new objects
     return SceneSpec("open_box", [o.name for o in objs], [], light.name, cam.name)
+
+
+BUILDERS["open_box"] = open_box_scene
