@@ -18,7 +18,7 @@ import numpy as np
 
 from ..core import rays
 from ..core import transfer as core_transfer
-from . import layout, scene_data
+from . import bounce_preview, layout, scene_data
 from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
 from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, TRANSFER_KINDS
@@ -367,6 +367,7 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
             f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
             f"cannot show all of it.")
     _write_all(results, config, arrays.occluder_hash, backend)
+    report.notes.extend(bounce_preview.store(scene, prepared, computed))  # near-light bounces (D2I)
     report.seconds = prepared.seconds + seconds + time.perf_counter() - start
     prt = getattr(scene, "prt", None)
     if prt is not None:

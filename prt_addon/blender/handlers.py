@@ -25,7 +25,7 @@ import time
 import bpy
 from bpy.app.handlers import persistent
 
-from . import bake, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings
+from . import bake, bounce_preview, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings
 
 _busy = False
 _state: dict = {}  # scene name → (structure signature, value signature)
@@ -39,7 +39,7 @@ def _bake_signature(scene) -> tuple:
         get = meta.get if meta is not None and hasattr(meta, "get") else (lambda k, d=None: d)
         parts.append((ob.name, ob.data.name, get("order"), get("channels"), get("domain"),
                       tuple(str(a) for a in (get("attributes") or ())), get("mesh_hash"),
-                      len(ob.material_slots)))
+                      len(ob.material_slots), bounce_preview.signature(ob)))
     return tuple(parts)
 
 
@@ -59,6 +59,7 @@ def _signatures(scene, depsgraph=None):
 def forget(*_args) -> None:
     """Drop every cached signature (after load, undo, redo, or unregister)."""
     _state.clear()
+    bounce_preview.forget()
 
 
 def sync(scene, force: bool = False, depsgraph=None) -> str:
@@ -84,6 +85,7 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
             if bpy.app.is_job_running("RENDER"):
                 return "deferred"
             preview.refresh(scene)
+            bounce_preview.write(scene, {}, depsgraph)
             stats["rebuilds"] += 1
             done = "rebuild"
         else:
@@ -96,6 +98,8 @@ def sync(scene, force: bool = False, depsgraph=None) -> str:
                 done = "values"
             if cpu_preview.write_cpu(scene, False, light_sets, depsgraph):
                 done = "values"
+            if (old[1] != new[1] or old[3] != new[3]) and bounce_preview.write(scene, light_sets, depsgraph):
+                done = "values"  # near-light bounces follow the Point lights
             stats["writes" if done == "values" else "skipped"] += 1
         _state[key] = _signatures(scene, depsgraph)
         return done

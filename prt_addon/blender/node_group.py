@@ -199,9 +199,11 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none"):
-    """The shared shading node group (created once; rebuilt only if it is incomplete)."""
-    name = group_name(order, channels, n_points, window)
+def build_group(order, channels, n_points, window="none", bounce=False):
+    """The shared shading node group (created once; rebuilt only if it is incomplete).
+
+    ``bounce``: add the near-light bounces (attribute ``prt_bounce``) before the albedo."""
+    name = group_name(order, channels, n_points, window) + (" bounce" if bounce else "")
     tree = bpy.data.node_groups.get(name)
     if tree is not None and tree.get("prt_complete"):
         return tree
@@ -266,6 +268,9 @@ def build_group(order, channels, n_points, window="none"):
         total = g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
     clamped = g.vec("MAXIMUM", total, (0.0, 0.0, 0.0))
+    if bounce:  # total = ρ·(max(0, Σ L·T) + prt_bounce)
+        clamped = g.vec("ADD", clamped, g.new("ShaderNodeAttribute", attribute_type="GEOMETRY",
+                                              attribute_name="prt_bounce", name="prt_bounce").outputs["Color"])
     shaded = g.vec("MULTIPLY", clamped, gin.outputs["Albedo"])
     shaded = g.vec("MINIMUM", shaded, (core_lights.AMPLITUDE_MAX,) * 3)
     tree.links.new(shaded, gout.inputs["Color"])

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import bake, cpu_preview, drivers, layout, materials, node_group, records, settings
+from . import bake, bounce_preview, cpu_preview, drivers, layout, materials, node_group, records, settings
 from .materials import MATERIAL_KEY
 
 EMISSION_NODE = "PRT Emission"
@@ -179,7 +179,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         shown = _enable_object(ob)
         budget = max((attribute_budget(order, channels, materials.preview_albedo_source(m)[0])[0]
-                      for m in shown if m.node_tree is not None), default=0)
+                      for m in shown if m.node_tree is not None), default=0) + bounce_preview.has_bounce(ob)
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:
@@ -190,7 +190,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
             out.append(msg)
         else:
             records.messages.pop(ob.name, None)
-            group = node_group.build_group(order, channels, n_points, window)
+            group = node_group.build_group(order, channels, n_points, window, bounce_preview.has_bounce(ob))
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)

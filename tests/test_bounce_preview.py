@@ -1,0 +1,238 @@
+"""Near-light bounces in the preview (issue 12 part 2): bake-side operator, handler, node tree.
+
+The fast tests bake a small box; the slow ones compare the open box at order 6 with Cycles'
+DIFFUSE bakes (direct, indirect, total), before and after moving the light without re-baking, and
+the Sun-lit box (whose bounces stay in the interreflected transfer: ``prt_bounce`` is zero there).
+"""
+
+import math
+import os
+
+import bpy
+import numpy as np
+import pytest
+
+from prt_addon.core import shells as core_shells
+
+D2I = {"transfer": "INTERREFLECTED", "order": 6, "samples": 128, "bounces": 8, "seed": 0}
+
+
+def bake_d2i(scene, objects, shells=3, **settings):
+    from prt_addon.blender import bake
+
+    config = dict(D2I, **settings)
+    prepared = bake.prepare_bake(scene, objects, settings=config)
+    prepared.settings["shells"] = shells  # until scene.prt.shells exists on this branch
+    return bake.commit_bake(scene, prepared, bake.compute_bake(prepared))
+
+
+def bounce_values(ob):
+    attr = ob.data.attributes["prt_bounce"]
+    v = np.empty(len(attr.data) * 4, dtype=np.float32)
+    attr.data.foreach_get("color", v)
+    return v.reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def small_box(addon, cuts=(12, 6)):
+    import scenes
+
+    spec = scenes.open_box_scene(floor_cuts=cuts[0], wall_cuts=cuts)
+    return spec, [bpy.data.objects[n] for n in spec.receivers]
+
+
+def test_bake_stores_the_operator_and_the_handler_follows_the_light(addon):
+    from prt_addon.blender import bounce_preview, handlers, node_group
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    group = scene[bounce_preview.SCENE_KEY]
+    assert len(group.keys()) == 1
+    key = list(group.keys())[0]
+    for ob in objs:
+        assert ob.data[bounce_preview.MESH_KEY]["key"] == key
+        assert bounce_preview.has_bounce(ob)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert node_group.group_name(6, 1, 1) + " bounce" in bpy.data.node_groups
+    tree = bpy.data.node_groups[node_group.group_name(6, 1, 1) + " bounce"]
+    assert tree.nodes["prt_bounce"].attribute_name == "prt_bounce"
+    first = np.concatenate([bounce_values(ob) for ob in objs])
+    assert first.min() >= 0.0 and first.max() > 0.0
+    # nothing moved: no write at all
+    writes = bounce_preview.stats["writes"]
+    bpy.context.view_layer.update()
+    bpy.context.view_layer.update()
+    assert bounce_preview.stats["writes"] == writes
+    # the light moves: new values, the same as a direct evaluation at the new position
+    light = bpy.data.objects[spec.light]
+    light.location = (-0.9, 1.1, 0.6)
+    bpy.context.view_layer.update()
+    assert bounce_preview.stats["writes"] == writes + len(objs)
+    moved = np.concatenate([bounce_values(ob) for ob in objs])
+    assert not np.allclose(moved, first)
+    # a Sun adds no near-light bounce (its bounces are in prt_t*)
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    scene.collection.objects.link(sun)
+    bpy.context.view_layer.update()
+    assert np.allclose(np.concatenate([bounce_values(ob) for ob in objs]), moved, atol=1e-7)
+    # DISTANT model: Point lights go through prt_t*, the bounce attribute is zero
+    scene.prt.light_model = "DISTANT"
+    bpy.context.view_layer.update()
+    assert np.all(np.concatenate([bounce_values(ob) for ob in objs]) == 0.0)
+    assert handlers.stats["calls"] > 0
+
+
+def test_saved_and_reopened_file_shades_the_same(addon, tmp_path):
+    from prt_addon.blender import bounce_preview
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    before = {ob.name: bounce_values(ob) for ob in objs}
+    path = str(tmp_path / "d2i.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    for name, values in before.items():
+        ob = bpy.data.objects[name]
+        ob.data.attributes.remove(ob.data.attributes["prt_bounce"])  # recomputed from the sidecar
+    bounce_preview.forget()
+    assert bounce_preview.write(scene) == len(before)
+    for name, values in before.items():
+        assert np.array_equal(bounce_values(bpy.data.objects[name]), values)
+    # the light moves after the reload: the handler still follows it
+    bpy.data.objects[spec.light].location = (-0.9, 1.1, 0.6)
+    bpy.context.view_layer.update()
+    after = np.concatenate([bounce_values(bpy.data.objects[n]) for n in before])
+    assert not np.allclose(after, np.concatenate(list(before.values())))
+
+
+def test_undo_and_rebake_without_bounces(addon):
+    from prt_addon.blender import bake, bounce_preview, handlers
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    handlers.on_undo()
+    assert not bounce_preview._cache
+    bpy.data.objects[spec.light].location = (-0.9, 1.1, 0.6)
+    bpy.context.view_layer.update()  # re-checks after the undo, reads the sidecar again
+    assert bounce_preview._cache
+    # a bake without shells drops the operator, the attribute and the bounce group
+    bake.bake_objects(scene, objs, settings=D2I)
+    assert not any(bounce_preview.MESH_KEY in ob.data for ob in objs)
+    assert not any("prt_bounce" in ob.data.attributes for ob in objs)
+    assert len(scene[bounce_preview.SCENE_KEY].keys()) == 0
+    bpy.context.view_layer.update()
+    assert not any(t.name.endswith(" bounce") for t in bpy.data.node_groups)
+
+
+def test_scene_without_bounces_is_unchanged(addon):
+    from prt_addon.blender import bake, bounce_preview
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake.bake_objects(scene, objs, settings=dict(D2I, transfer="SHADOWED"))
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert bounce_preview.SCENE_KEY not in scene
+    assert not any(bounce_preview.MESH_KEY in ob.data or "prt_bounce" in ob.data.attributes for ob in objs)
+    assert not any(t.name.endswith(" bounce") for t in bpy.data.node_groups)
+    assert bounce_preview.write(scene) == 0
+
+
+# --------------------------------------------------------------------------- Cycles (slow)
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+@pytest.mark.slow
+def test_open_box_near_light_bounces_match_cycles(addon):
+    """Order 6, K = 3 shells, 256 rays, 8 bounces; Cycles 256 spp (its own indirect noise is
+    about 9.6 % there: 4.8 % at 1024 spp, docs/local_lights.md)."""
+    import scenes
+    from prt_addon.blender import bounce_preview, scene_lights, scene_data
+
+    spec = scenes.open_box_scene()
+    scene = bpy.context.scene
+    objs = [bpy.data.objects[n] for n in spec.receivers]
+    bake_d2i(scene, objs, samples=256)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    # direct light at every vertex from the reference shells (what the node tree computes with
+    # the distance-aware transfer), the bounce from the handler's attribute
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    arrays = scene_data.extract(depsgraph, objs)
+    p, n, t = arrays.positions, arrays.normals, arrays.triangles
+    op = bounce_preview._operator(objs[0].data[bounce_preview.MESH_KEY]["key"])
+    tr = core_shells.shell_transfer_reference(p, n, t, 6, 256, np.concatenate([op["radii"], [np.inf]]), seed=0)
+    rows = np.concatenate([piece.element_rows for piece in arrays.objects])
+    light = bpy.data.objects[spec.light]
+    for location in ((0.5, 0.3, 1.2), (-0.9, 1.1, 0.6)):
+        light.location = location
+        bpy.context.view_layer.update()
+        sphere = scene_lights.collect(scene, 6).spheres[0]
+        e_d = np.maximum(core_shells.local_shell_sum(tr, p, n, sphere, op["knots"])[:, 0], 0.0)[rows]
+        b = np.concatenate([bounce_values(ob)[:, 0] for ob in objs])
+        scene.cycles.seed = 1
+        both = scenes.cycles_diffuse_bake(scene, objs, samples=256, indirect=True, bounces=8)
+        direct = scenes.cycles_diffuse_bake(scene, objs, samples=256, indirect=False)
+        g_dir = np.concatenate([direct[o.name][:, 0] for o in objs])
+        g_tot = np.concatenate([both[o.name][:, 0] for o in objs])
+        g_ind = g_tot - g_dir
+        errs = _rel(e_d, g_dir), _rel(b, g_ind), _rel(e_d + b, g_tot)
+        print(f"light at {location}: direct {100 * errs[0]:.1f} %, indirect {100 * errs[1]:.1f} %, "
+              f"total {100 * errs[2]:.1f} %, indirect mean ratio {b.mean() / g_ind.mean():.3f}")
+        assert errs[0] < 0.2 and errs[1] < 0.2 and errs[2] < 0.2
+        assert abs(b.mean() / g_ind.mean() - 1.0) < 0.1
+
+
+@pytest.mark.slow
+def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
+    """A Sun's bounces come from prt_t* (exact for distant light); D2I adds nothing for it."""
+    from mathutils import Vector
+
+    import scenes
+    from prt_addon.blender import layout, scene_data
+    from prt_addon.core import sh
+    from prt_addon.core.transfer import bake_transfer
+
+    spec = scenes.box_scene(cuts=10, albedo=0.8)
+    scene = bpy.context.scene
+    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    strength, angle = 3.0, math.radians(40.0)
+    direction = np.array([0.45, -0.3, 0.84])
+    direction /= np.linalg.norm(direction)
+    sun = bpy.data.lights.new("Sun", "SUN")
+    sun.energy, sun.angle = strength, angle
+    sun_obj = bpy.data.objects.new("Sun", sun)
+    sun_obj.rotation_euler = Vector(direction.tolist()).to_track_quat("Z", "Y").to_euler()
+    scene.collection.objects.link(sun_obj)
+    bpy.context.view_layer.update()
+    walls = [bpy.data.objects[name] for name in spec.receivers]
+    bake_d2i(scene, walls, order=8, samples=1024, seed=3)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert all(np.all(bounce_values(ob) == 0.0) for ob in walls)
+    scene.cycles.seed = 1
+    both = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=True, bounces=8)
+    direct = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=False)
+    g_ind = np.concatenate([both[o.name] - direct[o.name] for o in walls])[:, 0]
+    arrays = scene_data.extract(bpy.context.evaluated_depsgraph_get(), walls)
+    shadowed = bake_transfer(arrays.positions, arrays.normals, arrays.triangles, order=8, samples=1024,
+                             seed=3).transfer
+    sin_a = math.sin(angle / 2)
+    l_sun = sh.sphere_light_coeffs(direction, sin_a, 8, radiance=strength / (math.pi * sin_a**2))
+    inter = np.concatenate([layout.read_transfer(ob.data)[0] for ob in walls])
+    rows = np.concatenate([piece.element_rows for piece in arrays.objects])
+    ours = (inter - shadowed[rows]) @ l_sun
+    err = _rel(ours, g_ind)
+    print(f"Sun-lit box indirect: {100 * err:.1f} % (Cycles' own noise 5.5 %)")
+    assert err < 0.09  # measured 5.6 % by the study (docs/local_lights.md 2.5)
