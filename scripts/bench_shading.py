@@ -5,6 +5,8 @@
   socket writes) on a scene with one baked object. Target ≤ 1 ms.
 * CPU preview of a 100k-vertex object at order 4 (``core.shading.shade``), 1 and 4 LOCAL lights
   plus the World. Target ≤ 30 ms.
+* ``--bounce``: near-light bounces on a 10 660-vertex open box, end to end per light change
+  through ``view_layer.update()``. Target ≤ 5 ms for the bounce.
 
 Run: ``.venv/bin/python scripts/bench_shading.py [--repeat N]``. Prints medians over N runs.
 """
@@ -19,6 +21,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
 from prt_addon.core import lights, sh, shading  # noqa: E402
 
@@ -100,19 +103,100 @@ def bench_handler(repeat):
         prt_addon.unregister()
 
 
+def bench_bounce(repeat, cuts=64, samples=128):
+    """Near-light bounces (issue 12): the open box (``cuts`` → 10 660 vertices at 64), an
+    INTERREFLECTED bake at order 6 with 3 shells and 8 bounces, the LOCAL preview on. Per light
+    change, medians of ``view_layer.update()`` end to end (handler included) with and without the
+    bounce write, the write alone, and an update where nothing moved. Target ≤ 5 ms for the bounce."""
+    import bpy
+
+    import prt_addon
+    import scenes
+    from prt_addon.blender import bake, bounce_preview
+
+    prt_addon.register()
+    try:
+        spec = scenes.open_box_scene(floor_cuts=cuts, wall_cuts=(cuts, cuts // 2))
+        scene = bpy.context.scene
+        objs = [bpy.data.objects[n] for n in spec.receivers]
+        vertices = sum(len(o.data.vertices) for o in objs)
+        config = {"transfer": "INTERREFLECTED", "order": 6, "samples": samples, "bounces": 8, "seed": 0}
+        prepared = bake.prepare_bake(scene, objs, settings=config)
+        prepared.settings["shells"] = 3
+        t0 = time.perf_counter()
+        computed = bake.compute_bake(prepared)
+        t1 = time.perf_counter()
+        bake.commit_bake(scene, prepared, computed)
+        t2 = time.perf_counter()
+        group = scene[bounce_preview.SCENE_KEY]
+        op = group[list(group.keys())[0]]
+        scene_bytes = sum(len(op[k]) * 4 for k in op.keys() if hasattr(op[k], "__len__"))
+        mesh_bytes = sum(8 * len(o.data[bounce_preview.MESH_KEY]["idx"]) for o in objs)
+        scene.prt.preview = True
+        bpy.context.view_layer.update()
+        light = bpy.data.objects[spec.light]
+        state = {"x": 0.5}
+
+        def change():
+            state["x"] = -state["x"] * 0.999
+            light.location.x = state["x"]
+            t = time.perf_counter()
+            bpy.context.view_layer.update()
+            return 1000.0 * (time.perf_counter() - t)
+
+        def medians(n):
+            for _ in range(3):
+                change()
+            ms, bounce_ms = [], []
+            for _ in range(n):
+                ms.append(change())
+                bounce_ms.append(bounce_preview.stats["last_ms"])
+            return statistics.median(ms), statistics.median(bounce_ms)
+
+        full, write_ms = medians(repeat)
+        real = bounce_preview.write
+        bounce_preview.write = lambda *a, **k: 0
+        try:
+            without, _ = medians(repeat)
+        finally:
+            bounce_preview.write = real
+
+        def still():
+            t = time.perf_counter()
+            bpy.context.view_layer.update()
+            return 1000.0 * (time.perf_counter() - t)
+
+        idle = median_ms(still, repeat)
+        tag = f"{vertices} vertices, {samples} rays, {int(op['clusters'])} clusters, {len(op['src_clusters'])} sources"
+        print(f"[bounce] {tag}: bake {t1 - t0:.1f} s, D2I build + store {t2 - t1:.1f} s, "
+              f"sidecar {scene_bytes / 1e6:.2f} MB scene + {mesh_bytes / 1e6:.2f} MB meshes")
+        return [(f"light change, view_layer.update(), with bounces ({tag})", full, 5.0 + without),
+                (f"light change, view_layer.update(), bounce write disabled", without, float("inf")),
+                ("bounce write alone (bounce_preview.write: E at sources, all bounces, 4 attributes)", write_ms, 5.0),
+                ("view_layer.update(), nothing moved", idle, 1.0)]
+    finally:
+        prt_addon.unregister()
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=30)
     parser.add_argument("--no-blender", action="store_true", help="skip the bpy handler benchmark")
+    parser.add_argument("--bounce", action="store_true", help="only the near-light bounce benchmark")
+    parser.add_argument("--cuts", type=int, default=64, help="--bounce: open box floor cuts (64 → 10 660 vertices)")
+    parser.add_argument("--samples", type=int, default=128, help="--bounce: rays per vertex")
     args = parser.parse_args(argv)
-    rows = bench_core(args.repeat)
-    if not args.no_blender:
+    if args.bounce:
+        rows = bench_bounce(args.repeat, args.cuts, args.samples)
+    else:
+        rows = bench_core(args.repeat)
+    if not args.no_blender and not args.bounce:
         rows += bench_handler(args.repeat)
     width = max(len(r[0]) for r in rows)
     print(f"{'case':<{width}}  median ms  target ms  ok")
     for name, ms, target in rows:
         print(f"{name:<{width}}  {ms:9.3f}  {target:9.1f}  {'yes' if ms <= target else 'NO'}")
-    print(f"\n(command: .venv/bin/python scripts/bench_shading.py --repeat {args.repeat})")
+    print(f"\n(command: .venv/bin/python scripts/bench_shading.py {' '.join(sys.argv[1:] if argv is None else argv)})")
 
 
 if __name__ == "__main__":

@@ -146,6 +146,43 @@ def test_scene_without_bounces_is_unchanged(addon):
     assert bounce_preview.write(scene) == 0
 
 
+def test_frame_change_follows_an_animated_light(addon):
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    scene.prt.preview = True
+    light = bpy.data.objects[spec.light]
+    light.location = (-0.9, 1.1, 0.6)
+    bpy.context.view_layer.update()
+    expected = np.concatenate([bounce_values(ob) for ob in objs])
+    light.location = (0.5, 0.3, 1.2)
+    light.keyframe_insert("location", frame=1)
+    light.location = (-0.9, 1.1, 0.6)
+    light.keyframe_insert("location", frame=10)
+    scene.frame_set(1)
+    at_one = np.concatenate([bounce_values(ob) for ob in objs])
+    scene.frame_set(10)  # frame_change_post: the evaluated light's position
+    assert np.allclose(np.concatenate([bounce_values(ob) for ob in objs]), expected, atol=1e-6)
+    assert not np.allclose(at_one, expected)
+
+
+def test_coloured_albedo_gets_one_operator_per_channel(addon):
+    import scenes
+    from prt_addon.blender import bounce_preview
+
+    spec, objs = small_box(addon)
+    scenes.set_albedo(objs[1], (0.9, 0.2, 0.1))
+    scene = bpy.context.scene
+    report = bake_d2i(scene, objs)
+    assert any("one operator per colour channel" in note for note in report.notes)
+    op = bounce_preview._operator(objs[0].data[bounce_preview.MESH_KEY]["key"])
+    assert op["Qc"].shape[0] == 3 and op["src_alpha"].shape[0] == 3
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    floor = bounce_values(objs[0])
+    assert floor[:, 0].sum() > floor[:, 2].sum() > 0.0  # the red wall bounces red onto the floor
+
+
 # --------------------------------------------------------------------------- Cycles (slow)
 
 
@@ -163,6 +200,18 @@ def test_open_box_near_light_bounces_match_cycles(addon):
     spec = scenes.open_box_scene()
     scene = bpy.context.scene
     objs = [bpy.data.objects[n] for n in spec.receivers]
+    light = bpy.data.objects[spec.light]
+    locations = ((0.5, 0.3, 1.2), (-0.9, 1.1, 0.6))
+    truth = []
+    for location in locations:  # Cycles first: the preview's Emission materials would bake black
+        light.location = location
+        scene.cycles.seed = 1
+        both = scenes.cycles_diffuse_bake(scene, objs, samples=256, indirect=True, bounces=8)
+        direct = scenes.cycles_diffuse_bake(scene, objs, samples=256, indirect=False)
+        truth.append((np.concatenate([direct[o.name][:, 0] for o in objs]),
+                      np.concatenate([both[o.name][:, 0] for o in objs])))
+    light.location = locations[0]
+    bpy.context.view_layer.update()
     bake_d2i(scene, objs, samples=256)
     scene.prt.preview = True
     bpy.context.view_layer.update()
@@ -174,18 +223,12 @@ def test_open_box_near_light_bounces_match_cycles(addon):
     op = bounce_preview._operator(objs[0].data[bounce_preview.MESH_KEY]["key"])
     tr = core_shells.shell_transfer_reference(p, n, t, 6, 256, np.concatenate([op["radii"], [np.inf]]), seed=0)
     rows = np.concatenate([piece.element_rows for piece in arrays.objects])
-    light = bpy.data.objects[spec.light]
-    for location in ((0.5, 0.3, 1.2), (-0.9, 1.1, 0.6)):
+    for location, (g_dir, g_tot) in zip(locations, truth):
         light.location = location
-        bpy.context.view_layer.update()
+        bpy.context.view_layer.update()  # the handler, no re-bake
         sphere = scene_lights.collect(scene, 6).spheres[0]
         e_d = np.maximum(core_shells.local_shell_sum(tr, p, n, sphere, op["knots"])[:, 0], 0.0)[rows]
         b = np.concatenate([bounce_values(ob)[:, 0] for ob in objs])
-        scene.cycles.seed = 1
-        both = scenes.cycles_diffuse_bake(scene, objs, samples=256, indirect=True, bounces=8)
-        direct = scenes.cycles_diffuse_bake(scene, objs, samples=256, indirect=False)
-        g_dir = np.concatenate([direct[o.name][:, 0] for o in objs])
-        g_tot = np.concatenate([both[o.name][:, 0] for o in objs])
         g_ind = g_tot - g_dir
         errs = _rel(e_d, g_dir), _rel(b, g_ind), _rel(e_d + b, g_tot)
         print(f"light at {location}: direct {100 * errs[0]:.1f} %, indirect {100 * errs[1]:.1f} %, "
@@ -217,13 +260,13 @@ def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     scene.collection.objects.link(sun_obj)
     bpy.context.view_layer.update()
     walls = [bpy.data.objects[name] for name in spec.receivers]
+    scene.cycles.seed = 1
+    both = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=True, bounces=8)
+    direct = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=False)
     bake_d2i(scene, walls, order=8, samples=1024, seed=3)
     scene.prt.preview = True
     bpy.context.view_layer.update()
     assert all(np.all(bounce_values(ob) == 0.0) for ob in walls)
-    scene.cycles.seed = 1
-    both = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=True, bounces=8)
-    direct = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=False)
     g_ind = np.concatenate([both[o.name] - direct[o.name] for o in walls])[:, 0]
     arrays = scene_data.extract(bpy.context.evaluated_depsgraph_get(), walls)
     shadowed = bake_transfer(arrays.positions, arrays.normals, arrays.triangles, order=8, samples=1024,
