@@ -183,6 +183,26 @@ def test_coloured_albedo_gets_one_operator_per_channel(addon):
     assert floor[:, 0].sum() > floor[:, 2].sum() > 0.0  # the red wall bounces red onto the floor
 
 
+def test_cpu_preview_adds_the_bounce_before_the_albedo(addon):
+    from prt_addon.blender import cpu_preview
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    bpy.data.objects[spec.light].location = (-0.9, 1.1, 0.6)
+    bpy.context.view_layer.update()
+    floor = objs[0]
+    with_bounce = cpu_preview.cpu_shade(scene, floor)
+    entry = floor.data.pop("prt_bounce")  # the same shading without the operator
+    try:
+        plain = cpu_preview.cpu_shade(scene, floor)
+    finally:
+        floor.data["prt_bounce"] = entry
+    assert np.allclose(with_bounce - plain, 0.8 * bounce_values(floor), atol=1e-5)
+
+
 # --------------------------------------------------------------------------- Cycles (slow)
 
 

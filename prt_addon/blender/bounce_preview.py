@@ -372,3 +372,19 @@ def write(scene, light_sets=None, depsgraph=None) -> int:
     stats["writes"] += count
     stats["last_ms"] = 1000.0 * (time.perf_counter() - start)
     return count
+
+
+def add_cpu(scene, ob, shaded, albedo, light_set=None, depsgraph=None) -> np.ndarray:
+    """The CPU preview's ``ρ·(max(0, Σ L·T)) + ρ·B`` (E, 3) for ``ob`` (``shaded`` unchanged without
+    bounces): the same bounce the node group adds from ``prt_bounce``, computed afresh."""
+    entry = mesh_entry(ob.data) if ob.type == "MESH" else None
+    if entry is None or settings.light_model_and_window(scene)[0] != "LOCAL":
+        return shaded
+    key, idx, wts = entry
+    op = _operator(key)
+    if op is None or len(idx) != len(shaded):
+        return shaded
+    if light_set is None or light_set.order != op["order"]:
+        light_set = scene_lights.collect(scene, op["order"], depsgraph=depsgraph)
+    bc = cluster_light(op, light_set.spheres, settings.light_model_and_window(scene)[1]).astype(np.float32)
+    return shaded + np.asarray(albedo) * np.einsum("nk,nkc->nc", wts, bc[idx])

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..core import lights as core_lights
 from ..core import shading
-from . import bake, layout, materials, node_group, records, scene_lights, settings
+from . import bake, bounce_preview, layout, materials, node_group, records, scene_lights, settings
 
 CPU_ATTRIBUTE = "prt_shaded"
 
@@ -68,8 +68,10 @@ def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     distant = object_distant(light_set, placed, model, window)
     spheres = light_set.spheres if model == "LOCAL" else ()
     positions = _world_positions(ob, domain, np.array(placed.matrix_world, dtype=np.float64))
-    return shading.shade(transfer, materials.element_albedo(ob, domain), positions=positions,
-                         spheres=spheres, distant=distant, window=None if window == "none" else window)
+    albedo = materials.element_albedo(ob, domain)
+    shaded = shading.shade(transfer, albedo, positions=positions,
+                           spheres=spheres, distant=distant, window=None if window == "none" else window)
+    return bounce_preview.add_cpu(scene, ob, shaded, albedo, light_set, depsgraph)  # near-light bounces
 
 
 def write_cpu_preview(ob, values, domain) -> None:
