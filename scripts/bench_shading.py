@@ -147,17 +147,18 @@ def bench_bounce(repeat, cuts=64, samples=128):
         def medians(n):
             for _ in range(3):
                 change()
-            ms, bounce_ms = [], []
+            ms, bounce_ms, cpu_ms = [], [], []
             for _ in range(n):
                 ms.append(change())
                 bounce_ms.append(bounce_preview.stats["last_ms"])
-            return statistics.median(ms), statistics.median(bounce_ms)
+                cpu_ms.append(bounce_preview.stats["last_cpu_ms"])
+            return statistics.median(ms), statistics.median(bounce_ms), statistics.median(cpu_ms)
 
-        full, write_ms = medians(repeat)
+        full, write_ms, write_cpu = medians(repeat)
         real = bounce_preview.write
         bounce_preview.write = lambda *a, **k: 0
         try:
-            without, _ = medians(repeat)
+            without = medians(repeat)[0]
         finally:
             bounce_preview.write = real
 
@@ -173,6 +174,7 @@ def bench_bounce(repeat, cuts=64, samples=128):
         return [(f"light change, view_layer.update(), with bounces ({tag})", full, 5.0 + without),
                 (f"light change, view_layer.update(), bounce write disabled", without, float("inf")),
                 ("bounce write alone (bounce_preview.write: E at sources, all bounces, 4 attributes)", write_ms, 5.0),
+                ("bounce write alone, CPU time of its thread (time.thread_time)", write_cpu, 5.0),
                 ("view_layer.update(), nothing moved", idle, 1.0)]
     finally:
         prt_addon.unregister()

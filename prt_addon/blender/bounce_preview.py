@@ -56,7 +56,7 @@ PER_CLUSTER = 4
 NEIGHBOURS = 4
 
 _cache: dict = {}  # key → decoded scene-level arrays; (mesh name, key) → (idx, wts)
-stats = {"writes": 0, "last_ms": 0.0}
+stats = {"writes": 0, "last_ms": 0.0, "last_cpu_ms": 0.0}
 
 
 def forget(*_args) -> None:
@@ -310,11 +310,10 @@ def cluster_light(op, spheres, window="none") -> np.ndarray:
     a = np.empty((c_count, 3), dtype=np.float32)
     for ch in range(3):
         a[:, ch] = np.bincount(cl, weights=alpha[min(ch, alpha.shape[0] - 1)] * e[:, ch], minlength=c_count)
-    if qc.shape[0] == 1:
-        out[:] = qc[0] @ a
-    else:
-        for ch in range(3):
-            out[:, ch] = qc[ch] @ a[:, ch]
+    # c_einsum, not BLAS: OpenBLAS' threads, woken for this small product on two busy cores,
+    # cost 2–10 ms (measured) where a single-threaded matrix-vector product takes 0.05 ms.
+    for ch in range(3):
+        out[:, ch] = np.einsum("ij,j->i", qc[min(ch, qc.shape[0] - 1)], a[:, ch])
     return out
 
 
@@ -342,7 +341,7 @@ def write(scene, light_sets=None, depsgraph=None) -> int:
     """
     import time
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     light_sets = {} if light_sets is None else light_sets
     model, window = settings.light_model_and_window(scene)
     per_key: dict = {}
@@ -371,6 +370,7 @@ def write(scene, light_sets=None, depsgraph=None) -> int:
         count += 1
     stats["writes"] += count
     stats["last_ms"] = 1000.0 * (time.perf_counter() - start)
+    stats["last_cpu_ms"] = 1000.0 * (time.thread_time() - cpu)
     return count
 
 
