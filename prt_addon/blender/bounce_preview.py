@@ -276,7 +276,7 @@ def mesh_entry(mesh):
     hit = _cache.get(ck)
     if hit is None:
         k = int(entry.get("k", NEIGHBOURS))
-        idx = np.frombuffer(memoryview(entry["idx"]), np.int32).reshape(-1, k)
+        idx = np.frombuffer(memoryview(entry["idx"]), np.int32).reshape(-1, k).astype(np.intp)
         wts = np.frombuffer(memoryview(entry["wts"]), np.float32).reshape(-1, k)
         hit = _cache[ck] = (key, idx, wts)
     return hit
@@ -317,6 +317,15 @@ def cluster_light(op, spheres, window="none") -> np.ndarray:
     return out
 
 
+def element_values(bc_t, idx, wts) -> np.ndarray:
+    """(E, 4) float32 RGBA, alpha 1: each element's blend of its clusters' bounce ``bc_t`` (3, C)."""
+    rgba = np.empty((idx.shape[0], 4), dtype=np.float32)
+    rgba[:, 3] = 1.0
+    for ch in range(3):  # per channel: half the time of one (E, k, 3) gather
+        rgba[:, ch] = np.einsum("nk,nk->n", wts, bc_t[ch][idx])
+    return rgba
+
+
 def _write_attribute(mesh, values, domain) -> None:
     attr = mesh.attributes.get(ATTRIBUTE)
     if attr is not None and (attr.domain != domain or attr.data_type != "FLOAT_COLOR"):
@@ -327,8 +336,11 @@ def _write_attribute(mesh, values, domain) -> None:
         attr = mesh.attributes.new(ATTRIBUTE, "FLOAT_COLOR", domain)
         if active and mesh.attributes.get(active) is not None:
             mesh.attributes.active_color_name = active
-    rgba = np.ones((len(values), 4), dtype=np.float32)
-    rgba[:, :3] = values
+    if values.shape[1] == 4:
+        rgba = values
+    else:
+        rgba = np.ones((len(values), 4), dtype=np.float32)
+        rgba[:, :3] = values
     attr.data.foreach_set("color", rgba.ravel())
     mesh.update_tag()
 
@@ -364,9 +376,8 @@ def write(scene, light_sets=None, depsgraph=None) -> int:
                 if lights is None:
                     lights = light_sets[op["order"]] = scene_lights.collect(scene, op["order"], depsgraph=depsgraph)
                 per_key[key] = cluster_light(op, lights.spheres, window)
-        bc = per_key[key].astype(np.float32)
-        values = np.einsum("nk,nkc->nc", wts, bc[idx])
-        _write_attribute(ob.data, values, str(ob.data[layout.META_KEY].get("domain", "POINT")))
+        bc_t = np.ascontiguousarray(per_key[key].T, dtype=np.float32)
+        _write_attribute(ob.data, element_values(bc_t, idx, wts), str(ob.data[layout.META_KEY].get("domain", "POINT")))
         count += 1
     stats["writes"] += count
     stats["last_ms"] = 1000.0 * (time.perf_counter() - start)
@@ -386,5 +397,6 @@ def add_cpu(scene, ob, shaded, albedo, light_set=None, depsgraph=None) -> np.nda
         return shaded
     if light_set is None or light_set.order != op["order"]:
         light_set = scene_lights.collect(scene, op["order"], depsgraph=depsgraph)
-    bc = cluster_light(op, light_set.spheres, settings.light_model_and_window(scene)[1]).astype(np.float32)
-    return shaded + np.asarray(albedo) * np.einsum("nk,nkc->nc", wts, bc[idx])
+    bc_t = np.ascontiguousarray(cluster_light(op, light_set.spheres, settings.light_model_and_window(scene)[1]).T,
+                                dtype=np.float32)
+    return shaded + np.asarray(albedo) * element_values(bc_t, idx, wts)[:, :3]
