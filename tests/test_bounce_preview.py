@@ -83,6 +83,25 @@ def test_bake_stores_the_operator_and_the_handler_follows_the_light(addon):
     assert handlers.stats["calls"] > 0
 
 
+def test_operator_built_on_the_compute_thread_and_at_commit_for_shards(addon):
+    from prt_addon.blender import bake, bounce_preview
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    prepared = bake.prepare_bake(scene, objs, settings=D2I)
+    prepared.settings["shells"] = 3
+    whole = bake.compute_bake(prepared)
+    assert whole.bounce is not None  # built by compute_bake (the modal bake's worker thread)
+    bake.commit_bake(scene, prepared, whole)
+    key = objs[0].data[bounce_preview.MESH_KEY]["key"]
+    rows = prepared.arrays.receivers
+    shards = [bake.compute_bake(prepared, rows=rows[: len(rows) // 2]), bake.compute_bake(prepared, rows=rows[len(rows) // 2:])]
+    assert all(getattr(c, "bounce", None) is None for c in shards)
+    bake.commit_bake(scene, prepared, bake.ComputedBake.combine(shards))  # built at commit: the same operator
+    assert objs[0].data[bounce_preview.MESH_KEY]["key"] == key
+    assert list(scene[bounce_preview.SCENE_KEY].keys()) == [key]
+
+
 def test_saved_and_reopened_file_shades_the_same(addon, tmp_path):
     from prt_addon.blender import bounce_preview
 

@@ -270,7 +270,7 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
                             seconds=float(stats.seconds), backend=str(stats.backend))
     if cancel is not None and cancel():
         raise core_transfer.BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
-    return ComputedBake([part], notes)
+    return bounce_preview.attach(ComputedBake([part], notes), prepared, rows)  # D2I operator, this thread
 
 
 def _joined(computed: ComputedBake, prepared: PreparedBake) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -366,8 +366,9 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
             f"Order {config['order']} needs {needed} attributes per mesh, more than the "
             f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
             f"cannot show all of it.")
+    bounce = bounce_preview.built(scene, prepared, computed)  # near-light bounces (D2I), before any write
     _write_all(results, config, arrays.occluder_hash, backend)
-    report.notes.extend(bounce_preview.store(scene, prepared, computed))  # near-light bounces (D2I)
+    report.notes.extend(bounce_preview.store(scene, prepared, bounce))
     report.seconds = prepared.seconds + seconds + time.perf_counter() - start
     prt = getattr(scene, "prt", None)
     if prt is not None:

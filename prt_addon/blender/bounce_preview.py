@@ -1,6 +1,7 @@
 """Near-light bounces in the live preview: direct-to-indirect transfer (issue 12, part 2).
 
-Bake side (:func:`store`, called by ``bake.commit_bake``): for an INTERREFLECTED bake with
+Bake side (:func:`attach` from ``bake.compute_bake``, on its thread; :func:`built` and
+:func:`store` from ``bake.commit_bake``, before and after the attributes are written): for an INTERREFLECTED bake with
 ``shells > 1`` the first pass's front-face hits of every object baked together become the bounce
 operator ``F`` (``core.bounce``), clustered within a budget (``ClusteredBounce``, at most
 ``MAX_CLUSTERS`` clusters and ``MAX_BUILD_ENTRIES`` dense entries while building) and interpolated
@@ -198,11 +199,30 @@ def _array(group, name, dtype):
     return a.reshape(tuple(int(s) for s in shape)) if shape is not None else a
 
 
-def store(scene, prepared, computed) -> list[str]:
-    """Build and store the bounce operator of a committed bake, or drop an old one; notes."""
-    config, arrays = prepared.settings, prepared.arrays
+def attach(computed, prepared, rows=None):
+    """``computed`` with the operator built (``computed.bounce``) when the bake wants one and
+    covers every receiver (``rows`` None): ``bake.compute_bake`` calls it on its own (worker)
+    thread. Shards and merges build it at commit instead (:func:`built`)."""
+    if rows is None and wanted(prepared.settings):
+        computed.bounce = build(prepared.arrays, prepared.settings, shell_count(prepared.settings), computed)
+    return computed
+
+
+def built(scene, prepared, computed):
+    """The operator for ``commit_bake`` (built by :func:`attach`, else now), or None."""
+    if not wanted(prepared.settings, scene):
+        return None
+    done = getattr(computed, "bounce", None)
+    if done is None:
+        done = build(prepared.arrays, prepared.settings, shell_count(prepared.settings, scene), computed)
+    return done
+
+
+def store(scene, prepared, built_) -> list[str]:
+    """Store the operator (from :func:`built`) with the committed bake, or drop an old one; notes."""
+    arrays = prepared.arrays
     meshes = [piece.obj.data for piece in arrays.objects]
-    if not wanted(config, scene):
+    if built_ is None:
         for mesh in meshes:
             if MESH_KEY in mesh:
                 del mesh[MESH_KEY]
@@ -210,9 +230,8 @@ def store(scene, prepared, computed) -> list[str]:
                 mesh.attributes.remove(mesh.attributes[ATTRIBUTE])
         _collect_garbage()
         return []
-    built = build(arrays, config, shell_count(config, scene), computed)
-    per_mesh = [(piece, element_arrays(built, piece.element_rows)) for piece in arrays.objects]
-    part = built["scene"]
+    per_mesh = [(piece, element_arrays(built_, piece.element_rows)) for piece in arrays.objects]
+    part = built_["scene"]
     key = _digest([part[n] for n in ("Qc", "src_clusters", "src_alpha", "src_positions", "src_shells")]
                   + [a for _p, pair in per_mesh for a in pair] + [np.array([part["top"], part["bounces"]])])
     if SCENE_KEY not in scene:
@@ -362,7 +381,7 @@ def write(scene, light_sets=None, depsgraph=None) -> int:
         if ob.type != "MESH":
             continue
         entry = mesh_entry(ob.data)
-        if entry is None:
+        if entry is None or ob.data.library is not None:
             continue
         key, idx, wts = entry
         op = _operator(key)
