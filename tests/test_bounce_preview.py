@@ -222,6 +222,29 @@ def test_cpu_preview_adds_the_bounce_before_the_albedo(addon):
     assert np.allclose(with_bounce - plain, 0.8 * bounce_values(floor), atol=1e-5)
 
 
+def test_node_tree_adds_the_bounce_before_the_albedo(addon):
+    """A Cycles EMIT bake of the preview equals the CPU shading ρ·(max(0, Σ L·T) + prt_bounce)."""
+    from prt_addon.blender import cpu_preview
+    from tests.test_preview import bake as emit_bake
+    from tests.test_preview import cycles, rel_err
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    scene.prt.preview = True
+    bpy.data.objects[spec.light].location = (-0.9, 1.1, 0.6)
+    bpy.context.view_layer.update()
+    floor = objs[0]
+    cycles(scene)
+    got = emit_bake(bpy, floor)
+    with_bounce = cpu_preview.cpu_shade(scene, floor)
+    plain = with_bounce - 0.8 * bounce_values(floor)
+    assert np.abs(with_bounce - plain).max() > 0.02 * with_bounce.max()
+    # the bake's points are inset by ~1.5e-4 of the spacing (tests/test_preview.py)
+    assert rel_err(got, with_bounce).max() < 5e-3
+    assert rel_err(got, plain).max() > 2e-2
+
+
 # --------------------------------------------------------------------------- Cycles (slow)
 
 
