@@ -194,7 +194,8 @@ def _to_idprops(part: dict) -> dict:
 
 
 def _array(group, name, dtype):
-    a = np.frombuffer(memoryview(group[name]), dtype=dtype) if len(group[name]) else np.zeros(0, dtype)
+    # a copy: a view would outlive the ID property (re-bake, undo, file load free it)
+    a = np.frombuffer(memoryview(group[name]), dtype=dtype).copy() if len(group[name]) else np.zeros(0, dtype)
     shape = group.get(name + "_shape")
     return a.reshape(tuple(int(s) for s in shape)) if shape is not None else a
 
@@ -296,7 +297,9 @@ def mesh_entry(mesh):
     if hit is None:
         k = int(entry.get("k", NEIGHBOURS))
         idx = np.frombuffer(memoryview(entry["idx"]), np.int32).reshape(-1, k).astype(np.intp)
-        wts = np.frombuffer(memoryview(entry["wts"]), np.float32).reshape(-1, k)
+        wts = np.frombuffer(memoryview(entry["wts"]), np.float32).reshape(-1, k).copy()  # not a view
+        if len(_cache) > 256:  # bounded: names and numbers only, rebuilt on demand
+            _cache.clear()
         hit = _cache[ck] = (key, idx, wts)
     return hit
 
