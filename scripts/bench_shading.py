@@ -169,7 +169,8 @@ def bench_bounce(repeat, cuts=64, samples=128):
 
         idle = median_ms(still, repeat)
         tag = f"{vertices} vertices, {samples} rays, {int(op['clusters'])} clusters, {len(op['src_clusters'])} sources"
-        print(f"[bounce] {tag}: bake {t1 - t0:.1f} s, D2I build + store {t2 - t1:.1f} s, "
+        print(f"[bounce] {tag}: bake {t1 - t0:.1f} s of which the D2I build {bounce_preview.stats['build_s']:.1f} s "
+              f"(re-traced until core.transfer keeps the hits), commit {t2 - t1:.1f} s, "
               f"sidecar {scene_bytes / 1e6:.2f} MB scene + {mesh_bytes / 1e6:.2f} MB meshes")
         return [(f"light change, view_layer.update(), with bounces ({tag})", full, 5.0 + without),
                 (f"light change, view_layer.update(), bounce write disabled", without, float("inf")),

@@ -57,7 +57,7 @@ PER_CLUSTER = 4
 NEIGHBOURS = 4
 
 _cache: dict = {}  # key → decoded scene-level arrays; (mesh name, key) → (idx, wts)
-stats = {"writes": 0, "last_ms": 0.0, "last_cpu_ms": 0.0}
+stats = {"writes": 0, "last_ms": 0.0, "last_cpu_ms": 0.0, "build_s": 0.0}
 
 
 def forget(*_args) -> None:
@@ -123,6 +123,16 @@ def build(arrays, config, k_count, computed=None) -> dict:
     Returns ``{"scene": {...}, "rows": (V,) row of each scene row in ``idx``/``wts`` or −1,
     "idx": (N, k), "wts": (N, k)}``.
     """
+    import time
+
+    start = time.perf_counter()
+    try:
+        return _build(arrays, config, k_count, computed)
+    finally:
+        stats["build_s"] = time.perf_counter() - start
+
+
+def _build(arrays, config, k_count, computed):
     op, shells_at, radii, top = _first_pass(arrays, config, k_count, computed)
     pos, nrm = arrays.positions, arrays.normals
     n_recv = op.receivers.size
