@@ -233,6 +233,27 @@ def box_scene(*, size=2.0, cuts=10, light_height=2.6, light_offset=0.4, light_ra
     return SceneSpec("box", [w.name for w in walls], [], light.name, cam.name)
 
 
+def sun_box_scene(*, cuts=10, albedo=0.8, strength=3.0, angle=math.radians(40.0),
+                  direction=(0.45, -0.3, 0.84)):
+    """:func:`box_scene` lit by a Sun (``strength``, ``angle``, shining along ``−direction``)
+    instead of its Point light: the interreflection tests' scene. Returns (spec, unit direction)."""
+    from mathutils import Vector
+
+    spec = box_scene(cuts=cuts, albedo=albedo)
+    scene = bpy.context.scene
+    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    sun = bpy.data.lights.new("Sun", "SUN")
+    sun.energy, sun.angle = strength, angle
+    obj = bpy.data.objects.new("Sun", sun)
+    obj.rotation_euler = Vector(d.tolist()).to_track_quat("Z", "Y").to_euler()  # shines along -Z
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.update()
+    spec.light = ""
+    return spec, d
+
+
 def demo_scene(*, floor_size=8.0, floor_cuts=48, light_location=(1.2, -0.8, 3.2),
                light_radius=0.5, light_power=1500.0, world_strength=0.15) -> SceneSpec:
     """The demo: a floor, a sphere, a Suzanne and a cube, one Point light and a dim grey World."""

@@ -495,21 +495,9 @@ def handler_study(results, bounces=8, repeats=41):
 
 
 def sun_study(results, samples=1024, truth_samples=512, bounces=8):
-    from mathutils import Vector
-
-    spec = scenes.box_scene(cuts=10, albedo=0.8)
-    scene = bpy.context.scene
-    bpy.data.objects.remove(bpy.data.objects[spec.light])
     strength, angle = 3.0, math.radians(40.0)
-    direction = np.array([0.45, -0.3, 0.84])
-    direction /= np.linalg.norm(direction)
-    sun = bpy.data.lights.new("Sun", "SUN")
-    sun.energy, sun.angle = strength, angle
-    obj = bpy.data.objects.new("Sun", sun)
-    obj.rotation_euler = Vector(direction.tolist()).to_track_quat("Z", "Y").to_euler()
-    scene.collection.objects.link(obj)
-    bpy.context.view_layer.update()
-    spec.light = ""
+    spec, direction = scenes.sun_box_scene(strength=strength, angle=angle)
+    scene = bpy.context.scene
     walls = [bpy.data.objects[n] for n in spec.receivers]
     scene.cycles.seed = 1
     both = scenes.cycles_diffuse_bake(scene, walls, samples=truth_samples, indirect=True, bounces=bounces)

@@ -302,25 +302,14 @@ def test_open_box_near_light_bounces_match_cycles(addon):
 @pytest.mark.slow
 def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     """A Sun's bounces come from prt_t* (exact for distant light); D2I adds nothing for it."""
-    from mathutils import Vector
-
     import scenes
     from prt_addon.blender import layout, scene_data
     from prt_addon.core import sh
     from prt_addon.core.transfer import bake_transfer
 
-    spec = scenes.box_scene(cuts=10, albedo=0.8)
-    scene = bpy.context.scene
-    bpy.data.objects.remove(bpy.data.objects[spec.light])
     strength, angle = 3.0, math.radians(40.0)
-    direction = np.array([0.45, -0.3, 0.84])
-    direction /= np.linalg.norm(direction)
-    sun = bpy.data.lights.new("Sun", "SUN")
-    sun.energy, sun.angle = strength, angle
-    sun_obj = bpy.data.objects.new("Sun", sun)
-    sun_obj.rotation_euler = Vector(direction.tolist()).to_track_quat("Z", "Y").to_euler()
-    scene.collection.objects.link(sun_obj)
-    bpy.context.view_layer.update()
+    spec, direction = scenes.sun_box_scene(strength=strength, angle=angle)
+    scene = bpy.context.scene
     walls = [bpy.data.objects[name] for name in spec.receivers]
     scene.cycles.seed = 1
     both = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=True, bounces=8)

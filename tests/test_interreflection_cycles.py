@@ -53,20 +53,11 @@ def _mesh_arrays(objects):
 
 def test_open_box_indirect_light_matches_cycles():
     import bpy
-    from mathutils import Vector
 
     import scenes
 
-    spec = scenes.box_scene(cuts=10, albedo=0.8)
+    spec, _ = scenes.sun_box_scene(strength=SUN_STRENGTH, angle=SUN_ANGLE, direction=SUN_DIR)
     scene = bpy.context.scene
-    bpy.data.objects.remove(bpy.data.objects[spec.light])
-    sun = bpy.data.lights.new("Sun", "SUN")
-    sun.energy = SUN_STRENGTH
-    sun.angle = SUN_ANGLE
-    sun_obj = bpy.data.objects.new("Sun", sun)
-    sun_obj.rotation_euler = Vector(SUN_DIR.tolist()).to_track_quat("Z", "Y").to_euler()  # shines along -Z
-    scene.collection.objects.link(sun_obj)
-    bpy.context.view_layer.update()
     walls = [bpy.data.objects[name] for name in spec.receivers]
 
     # Cycles: 512 samples per vertex, 8 diffuse bounces. Its indirect noise is 5.5 % relative RMS

@@ -100,15 +100,7 @@ def _first_pass(arrays, config, k_count, computed=None):
     radii = core_shells.shell_radii(diag, k_count)
     rho = arrays.albedo
     records = core_shells.trace_hits(pos, nrm, tris, samples, seed=seed, receivers=recv, order=order)
-    rows, prim, u, v = [], [], [], []
-    for rec in records:
-        r, s = np.nonzero(rec["front"])
-        rows.append(rec["rows"][r])
-        prim.append(rec["prim"][r, s])
-        u.append(rec["u"][r, s])
-        v.append(rec["v"][r, s])
-    cat = np.concatenate
-    op = core_bounce.build_operator(recv, cat(rows), cat(prim), cat(u), cat(v), 1.0 / samples, tris, rho, v_count)
+    op = core_bounce.operator_from_hits(records, recv, samples, tris, rho, v_count)
 
     def shells_at(vertices):
         return core_shells.shell_transfer_reference(pos, nrm, tris, order, samples, radii, seed=seed,
