@@ -329,4 +329,5 @@ def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     ours = (inter - shadowed[rows]) @ l_sun
     err = _rel(ours, g_ind)
     print(f"Sun-lit box indirect: {100 * err:.1f} % (Cycles' own noise 5.5 %)")
-    assert err < 0.09  # measured 5.6 % by the study (docs/local_lights.md 2.5)
+    # measured 5.6 % (deterministic: fixed seeds), as the study's 5.6 % (docs/local_lights.md 2.5)
+    assert err < 0.06
