@@ -102,6 +102,43 @@ def test_operator_built_on_the_compute_thread_and_at_commit_for_shards(addon):
     assert list(scene[bounce_preview.SCENE_KEY].keys()) == [key]
 
 
+def test_operator_from_the_bakes_own_hits_equals_the_retrace(addon):
+    """The swap point: ``TransferBake.hits``/``shells`` (the contract with core.transfer), made
+    here from the reference functions, give the same operator as the re-trace."""
+    from types import SimpleNamespace
+
+    from prt_addon.blender import bake, bounce_preview
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    prepared = bake.prepare_bake(scene, objs[:3], settings=D2I)  # the last wall only occludes
+    prepared.settings["shells"] = 3
+    arrays = prepared.arrays
+    retraced = bounce_preview.build(arrays, prepared.settings, 3)
+    p, n, t = arrays.positions, arrays.normals, arrays.triangles
+    baked_rows = np.flatnonzero(np.any(n != 0.0, axis=1))  # INTERREFLECTED: every triangle vertex
+    assert baked_rows.size > arrays.receivers.size
+    rows, counts, prim, u, v = [], [], [], [], []
+    for rec in core_shells.trace_hits(p, n, t, 128, seed=0, receivers=baked_rows, order=6):
+        rows.append(rec["ids"])
+        counts.append(rec["front"].sum(axis=1))
+        r, s = np.nonzero(rec["front"])
+        prim.append(rec["prim"][r, s])
+        u.append(rec["u"][r, s])
+        v.append(rec["v"][r, s])
+    diag = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+    radii = core_shells.shell_radii(diag, 3)
+    fake = SimpleNamespace(hits=tuple(np.concatenate(x) for x in (rows, counts, prim, u, v)),
+                           shells=core_shells.shell_transfer_reference(p, n, t, 6, 128, radii, seed=0,
+                                                                       receivers=arrays.receivers),
+                           shell_radii=radii[:-1], shell_top=diag)
+    computed = SimpleNamespace(baked=fake)
+    from_bake = bounce_preview.build(arrays, prepared.settings, 3, computed)
+    for name, value in retraced["scene"].items():
+        assert np.allclose(from_bake["scene"][name], value, rtol=1e-6, atol=1e-9), name
+    assert np.array_equal(from_bake["idx"], retraced["idx"])
+
+
 def test_saved_and_reopened_file_shades_the_same(addon, tmp_path):
     from prt_addon.blender import bounce_preview
 

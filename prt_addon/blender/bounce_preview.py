@@ -36,6 +36,7 @@ and evaluates ``shells.shell_transfer_reference`` (the same estimator, ~1e-10) a
 from __future__ import annotations
 
 import hashlib
+import math
 
 import bpy
 import numpy as np
@@ -92,6 +93,9 @@ def _first_pass(arrays, config, k_count, computed=None):
     order, samples, seed = int(config["order"]), int(config["samples"]), int(config["seed"])
     v_count = pos.shape[0]
     has_normal = np.any(nrm != 0.0, axis=1)
+    baked = getattr(computed, "baked", None)
+    if getattr(baked, "hits", None) is not None and getattr(baked, "shells", None) is not None:
+        return _from_bake(arrays, config, baked, has_normal)
     recv = np.flatnonzero(has_normal)
     used = np.zeros(v_count, dtype=bool)
     used[tris.ravel()] = True
@@ -107,6 +111,43 @@ def _first_pass(arrays, config, k_count, computed=None):
                                                     receivers=vertices)
 
     return op, shells_at, radii[:-1], diag
+
+
+def _from_bake(arrays, config, baked, has_normal):
+    """:func:`_first_pass` from the bake's own first pass (the contract with ``core.transfer``):
+    ``baked.hits = (rows, counts, prim, u, v)`` — per baked vertex ``rows`` (its id), its
+    front-face hits in that order; ``baked.shells`` (N, K, n²) direct transfer of the bake's
+    receivers (``arrays.receivers``), ``shell_radii`` (K−1,), ``shell_top`` D. Sources that are
+    not receivers (triangle vertices of objects not baked) get the reference shells."""
+    pos, nrm, tris = arrays.positions, arrays.normals, arrays.triangles
+    samples, seed = int(config["samples"]), int(config["seed"])
+    rows_v, counts, prim, u, v = baked.hits
+    rows_v = np.asarray(rows_v, dtype=np.int64)
+    keep = has_normal[rows_v]
+    new_row = np.cumsum(keep) - 1
+    recv_rows = new_row[np.repeat(np.arange(rows_v.size), np.asarray(counts, dtype=np.int64))]
+    op = core_bounce.build_operator(rows_v[keep], recv_rows, prim, u, v, 1.0 / samples, tris, arrays.albedo,
+                                    pos.shape[0])
+    table = np.asarray(baked.shells)
+    known = np.asarray(arrays.receivers, dtype=np.int64)
+    radii = np.asarray(baked.shell_radii, dtype=np.float64).reshape(-1)
+    top = float(baked.shell_top)
+    order = int(round(math.sqrt(table.shape[-1])))
+
+    def shells_at(vertices):
+        vertices = np.asarray(vertices, dtype=np.int64)
+        at = np.minimum(np.searchsorted(known, vertices), max(known.size - 1, 0))
+        found = known.size > 0 and known[at] == vertices
+        found = np.broadcast_to(found, vertices.shape)
+        out = np.empty((vertices.size,) + table.shape[1:])
+        out[found] = table[at[found]]
+        if not np.all(found):
+            out[~found] = core_shells.shell_transfer_reference(
+                pos, nrm, tris, order, samples, np.concatenate([radii, [np.inf]]), seed=seed,
+                receivers=vertices[~found])
+        return out
+
+    return op, shells_at, radii, top
 
 
 def build(arrays, config, k_count, computed=None) -> dict:
@@ -202,12 +243,18 @@ def _array(group, name, dtype):
     return a.reshape(tuple(int(s) for s in shape)) if shape is not None else a
 
 
-def attach(computed, prepared, rows=None):
+def attach(computed, prepared, rows=None, baked=None):
     """``computed`` with the operator built (``computed.bounce``) when the bake wants one and
     covers every receiver (``rows`` None): ``bake.compute_bake`` calls it on its own (worker)
-    thread. Shards and merges build it at commit instead (:func:`built`)."""
+    thread. Shards and merges build it at commit instead (:func:`built`). ``baked``: the core's
+    ``TransferBake``; with ``hits`` and ``shells`` (``bake_transfer(..., shells=K,
+    keep_hits=True)``) the operator comes from its first pass instead of a re-trace."""
     if rows is None and wanted(prepared.settings):
-        computed.bounce = build(prepared.arrays, prepared.settings, shell_count(prepared.settings), computed)
+        computed.baked = baked
+        try:
+            computed.bounce = build(prepared.arrays, prepared.settings, shell_count(prepared.settings), computed)
+        finally:
+            del computed.baked  # the hits are large: not kept past the build
     return computed
 
 
