@@ -222,6 +222,59 @@ def test_frame_change_follows_an_animated_light(addon):
     assert not np.allclose(at_one, expected)
 
 
+def test_animation_render_shows_each_frames_bounce(addon, tmp_path):
+    """A Cycles animation render (frame_change_post on the render's depsgraph) shows the bounce of
+    the frame being rendered: each frame equals a still render with the light standing there."""
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs)
+    light = bpy.data.objects[spec.light]
+    light.location = (0.5, 0.3, 1.2)
+    light.keyframe_insert("location", frame=1)
+    light.location = (-0.9, 1.1, 0.6)
+    light.keyframe_insert("location", frame=3)
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.prt.preview = True
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples, scene.cycles.device = 1, "CPU"
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.render.resolution_percentage = 100
+    scene.cycles.filter_width = 0.01
+    scene.cycles.use_denoising = False
+    scene.view_settings.view_transform = "Standard"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    cam.location = (0.0, 0.0, 5.0)
+    cam.data.type, cam.data.ortho_scale = "ORTHO", 3.6
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+
+    def pixels(path):
+        img = bpy.data.images.load(path)
+        try:
+            return np.array(img.pixels[:], dtype=np.float32).reshape(16, 16, 4)[..., :3]
+        finally:
+            bpy.data.images.remove(img)
+
+    scene.render.filepath = str(tmp_path / "anim_")
+    scene.frame_set(2)  # the UI stands on another frame than the ones checked
+    bpy.ops.render.render(animation=True)
+    for frame in (1, 3):
+        scene.frame_set(frame)
+        still = str(tmp_path / f"still_{frame}.exr")
+        scene.render.filepath = still
+        bpy.ops.render.render(write_still=True)
+        anim = pixels(str(tmp_path / f"anim_{frame:04d}.exr"))
+        assert np.abs(anim - pixels(still)).max() <= 1e-5 * max(1.0, float(anim.max())), frame
+        floor = objs[0]
+        saved = bounce_values(floor)
+        floor.data.attributes["prt_bounce"].data.foreach_set("color", np.zeros(4 * len(saved), np.float32))
+        floor.data.update_tag()
+        bpy.ops.render.render(write_still=True)
+        assert np.abs(anim - pixels(still)).max() > 1e-3  # the bounce is visible in the image
+
+
 def test_coloured_albedo_gets_one_operator_per_channel(addon):
     import scenes
     from prt_addon.blender import bounce_preview
