@@ -139,6 +139,32 @@ def test_operator_from_the_bakes_own_hits_equals_the_retrace(addon):
     assert np.array_equal(from_bake["idx"], retraced["idx"])
 
 
+def test_operator_built_in_pieces_is_the_same(addon, monkeypatch):
+    from prt_addon.blender import bake, bounce_preview
+    from prt_addon.core import bounce as core_bounce
+
+    spec, objs = small_box(addon)
+    scenes_ = __import__("scenes")
+    scenes_.set_albedo(objs[1], (0.9, 0.2, 0.1))  # coloured: (nnz, 3) data
+    prepared = bake.prepare_bake(bpy.context.scene, objs, settings=D2I)
+    a = prepared.arrays
+    recv = np.flatnonzero(np.any(a.normals != 0.0, axis=1))
+
+    def records():
+        return core_shells.trace_hits(a.positions, a.normals, a.triangles, 128, seed=0, receivers=recv, order=6,
+                                      chunk_rays=128 * 40)  # many records
+
+    whole = core_bounce.operator_from_hits(records(), recv, 128, a.triangles, a.albedo, len(a.positions))
+    monkeypatch.setattr(bounce_preview, "HITS_PER_PIECE", 5000)
+    made = []
+    real = core_bounce.build_operator
+    monkeypatch.setattr(core_bounce, "build_operator", lambda *args: made.append(1) or real(*args))
+    pieces = bounce_preview._chunked_operator(records(), recv, 128, a.triangles, a.albedo, len(a.positions))
+    assert len(made) > 3 and whole.data.ndim == 2
+    for name in ("receivers", "indptr", "indices", "data"):
+        assert np.array_equal(getattr(pieces, name), getattr(whole, name)), name
+
+
 def test_saved_and_reopened_file_shades_the_same(addon, tmp_path):
     from prt_addon.blender import bounce_preview
 

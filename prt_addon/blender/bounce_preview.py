@@ -104,13 +104,47 @@ def _first_pass(arrays, config, k_count, computed=None):
     radii = core_shells.shell_radii(diag, k_count)
     rho = arrays.albedo
     records = core_shells.trace_hits(pos, nrm, tris, samples, seed=seed, receivers=recv, order=order)
-    op = core_bounce.operator_from_hits(records, recv, samples, tris, rho, v_count)
+    op = _chunked_operator(records, recv, samples, tris, rho, v_count)
 
     def shells_at(vertices):
         return core_shells.shell_transfer_reference(pos, nrm, tris, order, samples, radii, seed=seed,
                                                     receivers=vertices)
 
     return op, shells_at, radii[:-1], diag
+
+
+#: Hits turned into ``F`` at a time (``build_operator`` needs ~180 bytes per hit while merging).
+HITS_PER_PIECE = 1 << 19
+
+
+def _chunked_operator(records, recv, samples, tris, rho, v_count) -> core_bounce.BounceOperator:
+    """``core.bounce.operator_from_hits`` in pieces of whole receiver rows, so the build's peak
+    memory is bounded by ``HITS_PER_PIECE`` hits plus ``F`` itself (8 bytes an entry, ~1.1 entries a
+    ray; 16 for coloured albedo). The same operator: a row's hits never straddle two pieces."""
+    pieces, buf, count, first = [], [], 0, 0
+
+    def flush(end):
+        if end > first:
+            local = [(r - first, p, a, b) for r, p, a, b in buf]
+            cat = [np.concatenate([x[j] for x in local]) if local else np.zeros(0) for j in range(4)]
+            pieces.append(core_bounce.build_operator(recv[first:end], cat[0].astype(np.int64), cat[1].astype(np.int64),
+                                                     cat[2], cat[3], 1.0 / samples, tris, rho, v_count))
+
+    for rec in records:
+        r, s = np.nonzero(rec["front"])
+        buf.append((rec["rows"][r], rec["prim"][r, s], rec["u"][r, s], rec["v"][r, s]))
+        count += r.size
+        if count >= HITS_PER_PIECE:
+            end = int(rec["rows"][-1]) + 1
+            flush(end)
+            buf, count, first = [], 0, end
+    flush(len(recv))
+    if len(pieces) == 1:
+        return pieces[0]
+    offsets = np.cumsum([0] + [p.indices.size for p in pieces])
+    indptr = np.concatenate([p.indptr[:-1] + o for p, o in zip(pieces, offsets)] + [offsets[-1:]])
+    return core_bounce.BounceOperator(recv, indptr, np.concatenate([p.indices for p in pieces]),
+                                      np.concatenate([p.data for p in pieces]), v_count)
 
 
 def _from_bake(arrays, config, baked, has_normal):
