@@ -401,6 +401,9 @@ def test_open_box_near_light_bounces_match_cycles(addon):
     op = bounce_preview._operator(objs[0].data[bounce_preview.MESH_KEY]["key"])
     tr = core_shells.shell_transfer_reference(p, n, t, 6, 256, np.concatenate([op["radii"], [np.inf]]), seed=0)
     rows = np.concatenate([piece.element_rows for piece in arrays.objects])
+    from prt_addon.blender import layout
+
+    stored = [layout.read_transfer(ob.data)[0].copy() for ob in objs]
     for location, (g_dir, g_tot) in zip(locations, truth):
         light.location = location
         bpy.context.view_layer.update()  # the handler, no re-bake
@@ -413,6 +416,8 @@ def test_open_box_near_light_bounces_match_cycles(addon):
               f"total {100 * errs[2]:.1f} %, indirect mean ratio {b.mean() / g_ind.mean():.3f}")
         assert errs[0] < 0.2 and errs[1] < 0.2 and errs[2] < 0.2
         assert abs(b.mean() / g_ind.mean() - 1.0) < 0.1
+    for ob, before in zip(objs, stored):  # no re-bake
+        np.testing.assert_array_equal(layout.read_transfer(ob.data)[0], before)
 
 
 @pytest.mark.slow
