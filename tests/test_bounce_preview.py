@@ -361,6 +361,24 @@ def test_node_tree_adds_the_bounce_before_the_albedo(addon):
     assert rel_err(got, plain).max() > 2e-2
 
 
+def test_a_lone_plane_and_a_scene_without_occluders(addon):
+    """Nothing to bounce off: a zero bounce; nothing casting shadows: no operator at all."""
+    import scenes
+    from prt_addon.blender import bounce_preview
+
+    scene = bpy.context.scene
+    plane = scenes.add_grid(scene, "Plane", 2.0, 6)
+    scenes.add_point_light(scene, "Lamp", (0.0, 0.0, 1.0), 0.1, 100.0)
+    bake_d2i(scene, [plane])
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    assert np.all(bounce_values(plane) == 0.0)
+    plane.visible_camera = plane.visible_shadow = False  # receiver only: no triangles occlude
+    bpy.context.view_layer.update()
+    bake_d2i(scene, [plane])
+    assert not bounce_preview.has_bounce(plane)
+
+
 # --------------------------------------------------------------------------- Cycles (slow)
 
 

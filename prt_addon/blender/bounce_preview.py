@@ -74,10 +74,11 @@ def shell_count(config, scene=None) -> int:
     return int(k or 1)
 
 
-def wanted(config, scene=None) -> bool:
-    """D2I is built for INTERREFLECTED bakes with bounces and more than one shell."""
+def wanted(config, scene=None, arrays=None) -> bool:
+    """D2I is built for INTERREFLECTED bakes with bounces and more than one shell (and something
+    to bounce off: triangles, in ``arrays`` when given)."""
     return (str(config.get("transfer")) == "INTERREFLECTED" and int(config.get("bounces", 0)) > 0
-            and shell_count(config, scene) > 1)
+            and shell_count(config, scene) > 1 and (arrays is None or len(arrays.triangles) > 0))
 
 
 # --------------------------------------------------------------------------- bake side (no bpy)
@@ -283,7 +284,7 @@ def attach(computed, prepared, rows=None, baked=None):
     thread. Shards and merges build it at commit instead (:func:`built`). ``baked``: the core's
     ``TransferBake``; with ``hits`` and ``shells`` (``bake_transfer(..., shells=K,
     keep_hits=True)``) the operator comes from its first pass instead of a re-trace."""
-    if rows is None and wanted(prepared.settings):
+    if rows is None and wanted(prepared.settings, None, prepared.arrays):
         computed.baked = baked
         try:
             computed.bounce = build(prepared.arrays, prepared.settings, shell_count(prepared.settings), computed)
@@ -294,7 +295,7 @@ def attach(computed, prepared, rows=None, baked=None):
 
 def built(scene, prepared, computed):
     """The operator for ``commit_bake`` (built by :func:`attach`, else now), or None."""
-    if not wanted(prepared.settings, scene):
+    if not wanted(prepared.settings, scene, prepared.arrays):
         return None
     done = getattr(computed, "bounce", None)
     if done is None:
