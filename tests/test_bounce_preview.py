@@ -205,7 +205,10 @@ def test_undo_and_rebake_without_bounces(addon):
     bpy.data.objects[spec.light].location = (-0.9, 1.1, 0.6)
     bpy.context.view_layer.update()  # re-checks after the undo, reads the sidecar again
     assert bounce_preview._cache
-    # a bake without shells drops the operator, the attribute and the bounce group
+    # Clear Bake on one object drops its data; a bake without shells drops the rest
+    bake.clear_objects([objs[0]])
+    assert bounce_preview.MESH_KEY not in objs[0].data and "prt_bounce" not in objs[0].data.attributes
+    assert len(scene[bounce_preview.SCENE_KEY].keys()) == 1  # the other objects still use it
     bake.bake_objects(scene, objs, settings=D2I)
     assert not any(bounce_preview.MESH_KEY in ob.data for ob in objs)
     assert not any("prt_bounce" in ob.data.attributes for ob in objs)

@@ -430,6 +430,7 @@ def clear_objects(objects) -> list[str]:
             raise PRTBakeError(f"Object '{obj.name}' is in Edit Mode; switch to Object Mode before clearing its bake.")
         if obj.data.library is not None or not obj.data.is_editable:
             raise PRTBakeError(f"Object '{obj.name}': its mesh '{obj.data.name}' is linked from a library and cannot be changed.")
+    bounce_preview.drop([obj.data for obj in meshes])
     return [obj.name for obj in meshes if layout.clear_transfer(obj.data)]
 
 

@@ -308,12 +308,7 @@ def store(scene, prepared, built_) -> list[str]:
     arrays = prepared.arrays
     meshes = [piece.obj.data for piece in arrays.objects]
     if built_ is None:
-        for mesh in meshes:
-            if MESH_KEY in mesh:
-                del mesh[MESH_KEY]
-            if ATTRIBUTE in mesh.attributes:
-                mesh.attributes.remove(mesh.attributes[ATTRIBUTE])
-        _collect_garbage()
+        drop(meshes)
         return []
     per_mesh = [(piece, element_arrays(built_, piece.element_rows)) for piece in arrays.objects]
     part = built_["scene"]
@@ -333,6 +328,16 @@ def store(scene, prepared, built_) -> list[str]:
     if getattr(getattr(scene, "prt", None), "preview", False):
         write(scene)
     return notes
+
+
+def drop(meshes) -> None:
+    """Remove the bounce data and attribute of ``meshes`` (a bake without bounces, Clear Bake)."""
+    for mesh in meshes:
+        if MESH_KEY in mesh:
+            del mesh[MESH_KEY]
+        if ATTRIBUTE in mesh.attributes:
+            mesh.attributes.remove(mesh.attributes[ATTRIBUTE])
+    _collect_garbage()
 
 
 def _collect_garbage() -> None:
