@@ -18,7 +18,7 @@ import numpy as np
 
 from ..core import rays
 from ..core import transfer as core_transfer
-from . import layout, scene_data
+from . import bounce_preview, layout, scene_data
 from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
 from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, TRANSFER_KINDS
@@ -289,7 +289,9 @@ def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=Non
                             shell_top=None if shells is None else float(baked.shell_top))
     if cancel is not None and cancel():
         raise core_transfer.BakeCancelled("the bake was cancelled")  # Esc during the last chunk still counts
-    return ComputedBake([part], notes)
+    # The D2I operator, on this thread, by a re-trace (bounce_preview._first_pass): the bake's own
+    # hits would do (``keep_hits``), but shards build it at commit, and both must agree to the bit.
+    return bounce_preview.attach(ComputedBake([part], notes), prepared, rows)
 
 
 def _joined(computed: ComputedBake, prepared: PreparedBake):
@@ -407,7 +409,9 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
             f"Order {config['order']}{_shells_phrase(shells)} needs {needed} attributes per mesh, more than the "
             f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
             f"cannot show all of it.")
+    bounce = bounce_preview.built(scene, prepared, computed)  # near-light bounces (D2I), before any write
     _write_all(results, config, arrays.occluder_hash, backend)
+    report.notes.extend(bounce_preview.store(scene, prepared, bounce))
     report.seconds = prepared.seconds + seconds + time.perf_counter() - start
     prt = getattr(scene, "prt", None)
     if prt is not None:
@@ -476,6 +480,7 @@ def clear_objects(objects) -> list[str]:
             raise PRTBakeError(f"Object '{obj.name}' is in Edit Mode; switch to Object Mode before clearing its bake.")
         if obj.data.library is not None or not obj.data.is_editable:
             raise PRTBakeError(f"Object '{obj.name}': its mesh '{obj.data.name}' is linked from a library and cannot be changed.")
+    bounce_preview.drop([obj.data for obj in meshes])
     return [obj.name for obj in meshes if layout.clear_transfer(obj.data)]
 
 

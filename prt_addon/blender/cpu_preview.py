@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core import lights as core_lights
 from ..core import shading
-from . import bake, layout, materials, node_group, records, scene_lights, settings
+from . import bake, bounce_preview, layout, materials, node_group, records, scene_lights, settings
 
 CPU_ATTRIBUTE = "prt_shaded"
 
@@ -105,6 +105,17 @@ def _shell_inputs(ob, meta):
     return shells_t, layout.shell_knots(meta)
 
 
+def _local_part(transfer, shells, positions, normals, spheres, window, bounce) -> np.ndarray:
+    """``Σ L·T`` of the LOCAL sphere lights (N, 3), through the distance shells when baked.
+
+    With near-light bounces (``bounce``) the lights read the direct shells alone: their bounce
+    is ``prt_bounce`` (``bounce_preview``), not the interreflected transfer's."""
+    if shells is None:
+        return shading.local_sum(transfer, positions, spheres, window)
+    t = shells[0][:, -1] if bounce else transfer
+    return shading.local_shells_sum(t, shells[0], shells[1], positions, normals, spheres, window)
+
+
 def _irradiance(transfer, positions, spheres, distant, window) -> np.ndarray:
     """``min(max(0, Σ_i L_i T_i), AMPLITUDE_MAX)`` (E, 3): ``core.shading.shade`` at albedo 1."""
     return shading.shade(transfer, 1.0, positions=positions, spheres=spheres, distant=distant, window=window)
@@ -132,10 +143,13 @@ def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     domain = str(meta["domain"])
     positions = _local_positions(ob.data, domain) @ matrix[:3, :3].T + matrix[:3, 3]
     shells = _shell_inputs(ob, meta) if spheres else None
-    if shells is not None:
-        shells = (*shells, _to_world_normals(_local_normals(ob.data, domain), matrix))
-    return shading.shade(transfer, 1.0, positions=positions, spheres=spheres, distant=distant, window=window,
-                         shells=shells)
+    if not spheres:
+        return _irradiance(transfer, positions, (), distant, window)
+    normals = _to_world_normals(_local_normals(ob.data, domain), matrix) if shells is not None else None
+    bounce = bounce_preview.has_bounce(ob)
+    total = shading.distant_sum(transfer, distant) + _local_part(
+        transfer, shells, positions, normals, spheres, window, bounce)
+    return bounce_preview.add_cpu(scene, ob, _clamped(total), 1.0, light_set, depsgraph)
 
 
 def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
@@ -314,6 +328,7 @@ def _object_job(scene, ob, light_set, depsgraph):
     sig = _signature(spheres, distant, window, matrix)
     name, key, domain = ob.name_full, _key(ob, meta), str(meta["domain"])
     has_attribute = CPU_ATTRIBUTE in ob.data.attributes
+    bounce = bool(spheres) and bounce_preview.has_bounce(ob)
     entry = yield from _entry(ob, key, meta)  # ob is not used after a yield: it may be gone by then
     if entry is None:
         return False  # changed while it was read: a later update redoes it
@@ -338,12 +353,9 @@ def _object_job(scene, ob, light_set, depsgraph):
         transfer = entry.transfer(lo, hi)
         if keep:
             positions = entry.local[lo:hi].astype(np.float64) @ rotation + offset
-            if shells is not None:
-                normals = _to_world_normals(entry.normals[lo:hi], matrix)
-                total = shading.local_shells_sum(transfer, shells[0][lo:hi], shells[1], positions, normals,
-                                                 spheres, window)
-            else:
-                total = shading.local_sum(transfer, positions, spheres, window)
+            part = None if shells is None else (shells[0][lo:hi], shells[1])
+            normals = None if shells is None else _to_world_normals(entry.normals[lo:hi], matrix)
+            total = _local_part(transfer, part, positions, normals, spheres, window, bounce)
             total += entry.distant_sum[lo:hi]
             entry.rgba[lo:hi, :3] = _clamped(total)
         else:
@@ -352,6 +364,9 @@ def _object_job(scene, ob, light_set, depsgraph):
     ob = bpy.data.objects.get(name)
     if ob is None or _cache.get(name) is not entry or _key(ob, layout.read_meta(ob.data)) != key:
         return False  # deleted, re-baked or undone in between: a later update redoes it
+    if bounce:  # the near-light bounces, added before the material's albedo as in the node group
+        entry.rgba[:, :3] = bounce_preview.add_cpu(scene, ob, entry.rgba[:, :3].astype(np.float64), 1.0,
+                                                   light_set, depsgraph)
     _store(ob.data, entry.rgba.ravel(), domain)
     entry.written = sig
     stats["writes"] += 1

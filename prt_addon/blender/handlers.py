@@ -28,7 +28,7 @@ import time
 import bpy
 from bpy.app.handlers import persistent
 
-from . import bake, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings
+from . import bake, bounce_preview, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings
 
 _busy = False
 _state: dict = {}  # scene name → (structure signature, value signature)
@@ -42,7 +42,7 @@ def _bake_signature(scene) -> tuple:
         get = meta.get if meta is not None and hasattr(meta, "get") else (lambda k, d=None: d)
         parts.append((ob.name, ob.data.name, get("order"), get("channels"), get("domain"),
                       tuple(str(a) for a in (get("attributes") or ())), get("mesh_hash"),
-                      len(ob.material_slots)))
+                      len(ob.material_slots), bounce_preview.signature(ob)))
     return tuple(parts)
 
 
@@ -63,6 +63,7 @@ def forget(*_args) -> None:
     """Drop every cached signature and CPU-preview read (after load, undo, redo, or unregister)."""
     _state.clear()
     cpu_preview.forget()
+    bounce_preview.forget()
 
 
 def sync(scene, force: bool = False, depsgraph=None, blocking: bool = True) -> str:
@@ -92,6 +93,7 @@ def sync(scene, force: bool = False, depsgraph=None, blocking: bool = True) -> s
             if bpy.app.is_job_running("RENDER"):
                 return "deferred"
             preview.refresh(scene)
+            bounce_preview.write(scene, {}, depsgraph)
             stats["rebuilds"] += 1
             done = "rebuild"
         else:
@@ -104,6 +106,8 @@ def sync(scene, force: bool = False, depsgraph=None, blocking: bool = True) -> s
                 done = "values"
             if cpu_preview.write_cpu(scene, False, light_sets, depsgraph, blocking=blocking):
                 done = "values"
+            if (old[1] != new[1] or old[3] != new[3]) and bounce_preview.write(scene, light_sets, depsgraph):
+                done = "values"  # near-light bounces follow the Point lights
             stats["writes" if done == "values" else "skipped"] += 1
         _state[key] = _signatures(scene, depsgraph)
         return done

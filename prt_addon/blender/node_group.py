@@ -283,13 +283,15 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none", shells=1, stored=0):
+def build_group(order, channels, n_points, window="none", shells=1, stored=0, bounce=False):
     """The shared shading node group (created once; rebuilt only if it is incomplete).
 
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
-    INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells."""
+    INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells.
+    ``bounce``: add the near-light bounces (attribute ``prt_bounce``) before the albedo; the
+    Point lights then read the direct shells alone (their bounce is ``prt_bounce``)."""
     use_shells = shells > 1 and n_points > 0
-    name = group_name(order, channels, n_points, window, shells, stored)
+    name = group_name(order, channels, n_points, window, shells, stored) + (" bounce" if bounce else "")
     tree = bpy.data.node_groups.get(name)
     if tree is not None and tree.get("prt_complete"):
         return tree
@@ -369,7 +371,7 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0):
             blended = g.mul(w[0], _unshadowed_dot(g, normal, ux, uy, uz, f, order))
             for k in range(shells):
                 blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
-            if stored == shells:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
+            if stored == shells and not bounce:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
                 sums = [g.add(g.sub(part, dots[-1]), blended) for part in _transfer_sum(g, weights, attrs_per_channel)]
             else:
                 sums = [blended]
@@ -382,6 +384,9 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0):
         total = g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
     clamped = g.vec("MAXIMUM", total, (0.0, 0.0, 0.0))
+    if bounce:  # total = ρ·(max(0, Σ L·T) + prt_bounce)
+        clamped = g.vec("ADD", clamped, g.new("ShaderNodeAttribute", attribute_type="GEOMETRY",
+                                              attribute_name="prt_bounce", name="prt_bounce").outputs["Color"])
     shaded = g.vec("MULTIPLY", clamped, gin.outputs["Albedo"])
     shaded = g.vec("MINIMUM", shaded, (core_lights.AMPLITUDE_MAX,) * 3)
     tree.links.new(shaded, gout.inputs["Color"])

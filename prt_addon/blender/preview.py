@@ -14,7 +14,7 @@ from __future__ import annotations
 import bpy
 
 from ..core import lights as core_lights
-from . import bake, cpu_preview, drivers, layout, materials, node_group, records, settings
+from . import bake, bounce_preview, cpu_preview, drivers, layout, materials, node_group, records, settings
 from .materials import MATERIAL_KEY
 
 EMISSION_NODE = "PRT Emission"
@@ -205,7 +205,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         k_count, stored = layout.preview_shells(meta, n_points)
         shown = _enable_object(ob)
-        budget = attribute_budget(ob, order, channels, stored)[0]
+        budget = attribute_budget(ob, order, channels, stored)[0] + bounce_preview.has_bounce(ob)
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:
@@ -217,7 +217,8 @@ def refresh(scene, cpu_all=False) -> list[str]:
             out.append(msg)
         else:
             records.messages.pop(ob.name, None)
-            group = node_group.build_group(order, channels, n_points, window, k_count, stored)
+            group = node_group.build_group(order, channels, n_points, window, k_count, stored,
+                                           bounce_preview.has_bounce(ob))
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)

@@ -299,7 +299,9 @@ def trace_hits(positions, normals, triangles, samples: int, seed: int = 0, recei
         for a in range(0, recv.size, per):
             rows = np.arange(a, min(recv.size, a + per))
             ids = recv[rows]
-            n = unit[ids]
+            # a receiver without a normal casts its rays about +z (its transfer is 0 anyway:
+            # ``degenerate`` below), so every direction stays a unit vector
+            n = np.where((length[ids] == 0.0)[:, None], [[0.0, 0.0, 1.0]], unit[ids])
             q, k = sampling.receiver_shifts(seed, ids, dirset.levels)
             frame, _ = sampling.sampling_frames(n, k)
             dirs32, _ = dirset.planar(n, q, k)  # exactly the bake's float32 rays (any row order)
