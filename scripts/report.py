@@ -3,7 +3,7 @@
     python scripts/report.py            # full report → docs/report/ (report.md, *.png, results.json)
     python scripts/report.py --quick    # tiny scene, < 1 min → --out (default out/report-quick)
 
-Ground truth is a Cycles DIFFUSE vertex-colour bake with the colour pass off (DESIGN.md §4) at
+Ground truth is a Cycles DIFFUSE vertex-colour bake with the colour pass off at
 high samples: per vertex ``(1/π) ∫ L V max(0, n·ω) dω`` (direct only, or direct + indirect for
 the interreflection box), which is exactly PRT's ``Σ L_i T_i`` with the albedo left out.
 
@@ -13,7 +13,7 @@ Errors, over the receiving vertices of a scene (all channels):
 * max error ``= max |p − g| / max g`` (relative to the brightest vertex).
 
 Sweeps: SH order 2–8, samples 16–1024, light radius, light model (LOCAL / DISTANT), windowing.
-Baselines: the seed's estimator (uniform sphere directions, one direction set shared by every
+Baselines: a naive estimator (uniform sphere directions, one direction set shared by every
 vertex, no control variate — implemented here only, as a baseline), the DISTANT model, and
 Cycles itself at the same sample counts. Per-frame update time is the CPU time to project the
 light and shade every receiving vertex (the work a light move costs); storage is the FLOAT_COLOR
@@ -200,7 +200,7 @@ def bake_shells(arrays, order, samples, kind="SHADOWED", bounces=0, count=shells
 
 
 def bake_seed_estimator(arrays, order, samples, seed=0, backend=None):
-    """The seed's estimator: uniform sphere, one shared direction set, no control variate.
+    """A naive estimator: uniform sphere, one shared direction set, no control variate.
 
     ``T_i ≈ (4π / S) Σ_j V(ω_j) max(0, n·ω_j) y_i(ω_j) / π`` with the same S directions for every
     vertex; the ray origin is offset along the normal by 1e-4 of the scene's size.
@@ -465,7 +465,7 @@ def _row(rows, **match):
 
 
 def summary_lines(results):
-    """The key figures: defaults, estimator against the seed's, DESIGN.md §2's order sweep."""
+    """The key figures: defaults, estimator against a naive one, the reference order sweep."""
     cfg = results["config"]
     scenes_ = results["scenes"]
     lines = ["## Summary", ""]
@@ -493,7 +493,7 @@ def summary_lines(results):
             if r is not None and "seed_noise_rms" in r and r["ours_noise_rms"] > 0:
                 ratios.append(f"{name} {n} rays: {r['seed_noise_rms'] / r['ours_noise_rms']:.1f}×")
     if ratios:
-        lines += [f"Estimator noise, the seed's estimator over ours at equal rays (order {cfg['sweep_order']}): "
+        lines += [f"Estimator noise, a naive estimator over ours at equal rays (order {cfg['sweep_order']}): "
                   + "; ".join(ratios) + ".", ""]
     shadow = scenes_.get("shadow")
     if shadow:
@@ -501,11 +501,11 @@ def summary_lines(results):
         cells = [(o, _row(shadow["orders"], order=o)) for o in design]
         cells = [(o, r) for o, r in cells if r is not None]
         if cells:
-            lines += ["DESIGN.md §2's figures (floor under a sphere occluder, light radius 0.5 at height 2.5, "
+            lines += ["Reference figures (floor under a sphere occluder, light radius 0.5 at height 2.5, "
                       "LOCAL) against this run's `shadow` scene:", "",
                       "| order | " + " | ".join(str(o) for o, _ in cells) + " |",
                       "|---|" + "---|" * len(cells),
-                      "| DESIGN.md | " + " | ".join(f"{design[o]} %" for o, _ in cells) + " |",
+                      "| reference | " + " | ".join(f"{design[o]} %" for o, _ in cells) + " |",
                       "| this report | " + " | ".join(_pct(r["local_rms"]) for _, r in cells) + " |", ""]
     return lines
 

@@ -1,7 +1,7 @@
 """Reusable test, report and demo scenes built in code with ``bpy``, plus a Cycles ground truth.
 
 Every builder starts from a factory-empty file, zeroes the World (a new World in Blender 5 has a
-0.05 grey background), turns Soft Falloff off on Point lights (DESIGN.md §2 units) and returns a
+0.05 grey background), turns Soft Falloff off on Point lights (docs/shading.md units) and returns a
 :class:`SceneSpec` naming what it built. Meshes are smooth-shaded grids, spheres and Suzannes so
 ``mesh.normals_domain == 'POINT'`` and a POINT colour attribute holds one value per vertex.
 
@@ -173,7 +173,7 @@ def set_albedo(obj, albedo) -> bpy.types.Material:
 def shadow_scene(*, floor_size=6.0, floor_cuts=24, sphere_radius=0.5, sphere_height=1.0,
                  sphere_segments=24, light_height=2.5, light_radius=0.5, light_power=1000.0,
                  albedo=0.8) -> SceneSpec:
-    """DESIGN.md §2's case: a floor under a sphere occluder, a sphere light above, World black.
+    """The classic case: a floor under a sphere occluder, a sphere light above, World black.
 
     The floor (the receiver) is centred at the origin; the sphere sits at ``sphere_height`` and
     the light at ``light_height`` straight above it.
@@ -311,7 +311,7 @@ def vertex_normals(obj) -> np.ndarray:
 
 def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
                         attribute="cycles_gt") -> dict:
-    """Cycles DIFFUSE vertex-colour bake of ``objects`` with the colour pass off (DESIGN.md §4).
+    """Cycles DIFFUSE vertex-colour bake of ``objects`` with the colour pass off.
 
     With the colour pass off Cycles returns the outgoing radiance of a white diffuse surface,
     ``(1/π) ∫ L V max(0, n·ω) dω``, which is exactly PRT's ``Σ L_i T_i`` (albedo left out).

@@ -6,7 +6,7 @@ World black) lit by a Sun instead of its Point light. A Sun is the same cap of h
 measures the transfer, not the light model (a Point light 0.6 m above the rim would be seen at very
 different angles from a receiver and from the wall that bounces light to it).
 
-Light units (DESIGN.md §2): a Sun of strength S is irradiance S on a surface facing it, i.e. a cap of
+Light units (docs/shading.md): a Sun of strength S is irradiance S on a surface facing it, i.e. a cap of
 radiance ``S / (π sin²(angle/2))``. Cycles' DIFFUSE vertex bake with the colour pass off returns
 ``Σ L_i T_i`` (albedo of the receiver left out); indirect = (direct + indirect) − direct.
 """

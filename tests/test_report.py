@@ -39,7 +39,7 @@ def test_storage_counts_layout_attributes():
 
 
 def test_seed_estimator_is_the_unbiased_uniform_sphere_estimate(empty_scene):
-    """On a lone floor nothing occludes, so the seed's estimator must scatter around the exact
+    """On a lone floor nothing occludes, so the naive estimator must scatter around the exact
     clamped cosine with the i.i.d. standard error of a uniform-sphere estimate."""
     floor = scenes.add_grid(empty_scene, "Floor", 2.0, 1)
     import bpy
@@ -81,7 +81,7 @@ def test_quick_report_writes_the_table_and_a_plot_in_under_a_minute(tmp_path):
     rows = results["scenes"]["shadow"]["orders"]
     for r in rows:
         assert 0.0 < r["local_rms"] < 1.0 and math.isfinite(r["local_max"])
-    # the error falls from order 2 to 6 (band limit), and our estimator beats the seed's
+    # the error falls from order 2 to 6 (band limit), and our estimator beats the naive one
     assert rows[-1]["local_rms"] < rows[0]["local_rms"]
     for r in results["scenes"]["shadow"]["samples"]:
         assert r["ours_noise_rms"] < r["seed_noise_rms"]

@@ -28,7 +28,7 @@ def sphere_quadrature(n_theta, n_phi):
 
 
 def seed_sheval3(d):
-    """The seed's hard-coded order-3 SHEval, transcribed term by term."""
+    """The classic hard-coded order-3 SHEval, transcribed term by term."""
     x, y, z = d.T
     out = np.empty((len(d), 9))
     z2 = z * z
@@ -55,7 +55,7 @@ def seed_sheval3(d):
 
 def test_order3_equals_seed_polynomial():
     d = random_dirs(2000)
-    # 1e-14: the seed's constants carry 16 significant digits; values are O(1).
+    # 1e-14: its constants carry 16 significant digits; values are O(1).
     assert np.max(np.abs(sh.eval_basis(d, 3) - seed_sheval3(d))) <= 1e-14
 
 

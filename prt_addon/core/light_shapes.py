@@ -29,7 +29,7 @@ All geometry is done in the polygon's own frame (plane ``z = 0``, emitting towar
 the edge-plane normals ``(v_i - p) × (v_{i+1} - p)`` are exact to relative round-off even for a
 point a hair above the plane, so grazing points stay accurate.
 
-Spot lights are Point lights (sphere of radius ``shadow_soft_size``, DESIGN.md §2 units) whose
+Spot lights are Point lights (sphere of radius ``shadow_soft_size``, ``lights.point_radiance`` units) whose
 radiance along each ray is multiplied by :func:`spot_factor` of the *ray's* direction
 (light sample → shading point) against the light's −Z axis — measured against Cycles.
 

@@ -1,6 +1,6 @@
 """Light descriptions in Blender's units → SH radiance coefficients (pure numpy, float64).
 
-Conventions (DESIGN.md §2, measured against Cycles):
+Conventions (measured against Cycles; docs/shading.md):
 
 * A **sphere light** (Blender Point light) of power ``P`` [W], radius ``r`` [m] and colour ``c``
   has surface radiance ``L_e = c·P / (4π² r²)``. Seen from a point at distance ``d`` it is a cap

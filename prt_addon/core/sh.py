@@ -1,6 +1,6 @@
 """Real spherical harmonics, exact and stable at any order (pure numpy, float64).
 
-Convention (pinned by tests, identical to the seed's ``SHEval``):
+Convention (pinned by tests, identical to the classic ``SHEval`` code's):
 
 * index ``i = l*(l+1) + m`` (0-based); order ``n`` means bands ``l = 0 .. n-1``, ``n*n`` coefficients;
 * real, orthonormal over the unit sphere, Condon–Shortley phase included, so

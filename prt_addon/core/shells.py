@@ -1,6 +1,6 @@
 """Distance-aware transfer ("shells") for local lights near geometry (pure numpy + embreex).
 
-Issue 12, DESIGN.md §7. The transfer of shell ``k`` counts only occluders nearer than ``R_k``::
+See docs/local_lights.md. The transfer of shell ``k`` counts only occluders nearer than ``R_k``::
 
     T_k(p) = (1/π) ∫ V_{R_k}(p, ω) max(0, n·ω) y(ω) dω,   V_R(p, ω) = 0 iff a hit at t < R
 
