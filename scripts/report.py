@@ -297,7 +297,7 @@ def run(config, out_dir, log=print):
                 f"LOCAL with {row['shells']} shells {100 * row['shells_rms']:.1f} %, DISTANT {100 * row['distant_rms']:.1f} %, bake {t_bake:.2f} s")
         res["orders"] = rows
 
-        # samples sweep at the report order: ours vs seed estimator vs Cycles at matched samples
+        # samples sweep at the report order: ours vs a naive estimator vs Cycles at matched samples
         order = config["sweep_order"]
         reference, _ = bake_ours(arrays, order, config["reference_samples"], kind, bounces, seed=7)
         ref_shade = shade(arrays, reference, light, order)
@@ -319,7 +319,7 @@ def run(config, out_dir, log=print):
             row["cycles_rms"], row["cycles_max"] = errors(cyc, truth)
             rows.append(row)
             log(f"  {samples} samples: ours {100 * row['ours_rms']:.1f} % (noise {100 * row['ours_noise_rms']:.2f} %), "
-                + (f"seed {100 * row['seed_rms']:.1f} % (noise {100 * row['seed_noise_rms']:.2f} %), " if not indirect else "")
+                + (f"naive {100 * row['seed_rms']:.1f} % (noise {100 * row['seed_noise_rms']:.2f} %), " if not indirect else "")
                 + f"Cycles {100 * row['cycles_rms']:.1f} % in {t_cyc:.2f} s")
         res["samples"] = rows
 
@@ -383,7 +383,7 @@ def make_plots(results, out_dir):
         ax.loglog(s, [100 * r["ours_noise_rms"] for r in rows], "o-", color=colours[name], label=f"{name} ours")
         if "seed_noise_rms" in rows[0]:
             ax.loglog(s, [100 * r["seed_noise_rms"] for r in rows], "s:", color=colours[name], alpha=0.6,
-                      label=f"{name} seed estimator")
+                      label=f"{name} naive estimator")
     _dress(ax, "rays per vertex", "relative RMS noise vs converged PRT [%]",
            f"Estimator noise (order {results['config']['sweep_order']})", which="both")
     fig.tight_layout()
@@ -397,7 +397,7 @@ def make_plots(results, out_dir):
                   color=colours[name], label=f"{name} PRT")
         if "seed_rms" in rows[0]:
             ax.loglog([r["seed_bake_s"] for r in rows], [100 * r["seed_rms"] for r in rows], "s:",
-                      color=colours[name], alpha=0.6, label=f"{name} seed est.")
+                      color=colours[name], alpha=0.6, label=f"{name} naive est.")
         ax.loglog([r["cycles_s"] for r in rows], [100 * r["cycles_rms"] for r in rows], "^--",
                   color=colours[name], alpha=0.8, label=f"{name} Cycles")
     _dress(ax, "bake time [s] (16 … 1024 samples)", "relative RMS error vs Cycles truth [%]", "Error vs bake time",
@@ -539,8 +539,8 @@ def write_markdown(results, out_dir, plots):
                 f"| {1000 * r['distant_update_s']:.2f} |"
                 + (f" {_pct(r['shadowed_only_rms'])} |" if res["bounces"] else ""))
         lines += ["", f"### Samples at order {cfg['sweep_order']} (noise = against a {cfg['reference_samples']}-sample PRT bake)", "",
-                  "| samples | PRT bake [s] | PRT rel. RMS | PRT max | PRT noise | seed est. bake [s] | seed est. rel. RMS "
-                  "| seed est. noise | Cycles [s] | Cycles rel. RMS | Cycles max |",
+                  "| samples | PRT bake [s] | PRT rel. RMS | PRT max | PRT noise | naive est. bake [s] | naive est. rel. RMS "
+                  "| naive est. noise | Cycles [s] | Cycles rel. RMS | Cycles max |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in res["samples"]:
             seed = (f"{r['seed_bake_s']:.2f} | {_pct(r['seed_rms'])} | {_pct(r['seed_noise_rms'])}"
