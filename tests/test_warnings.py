@@ -233,8 +233,8 @@ def test_soft_falloff_fires_where_the_projection_does_not_model_it(clean, monkey
     assert "SOFT_FALLOFF" not in [k for k, _ in _kinds(scene)]
 
 
-@pytest.mark.parametrize("kind", ["SPOT", "AREA"])
-def test_spot_and_area_lights_are_named_as_left_out(clean, kind):
+@pytest.mark.parametrize("kind", ["AREA"])
+def test_area_lights_are_named_as_left_out(clean, kind):
     scene, *_ = clean
     ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", kind))
     scene.collection.objects.link(ob)
@@ -243,6 +243,14 @@ def test_spot_and_area_lights_are_named_as_left_out(clean, kind):
     assert [w.object_name for w in found] == ["Odd"] and kind.title() in found[0].message
     ob.hide_set(True)
     assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
+
+
+def test_spot_lights_are_prt_lights_not_left_out(clean):
+    scene, *_ = clean
+    ob = bpy.data.objects.new("Cone", bpy.data.lights.new("Cone", "SPOT"))
+    scene.collection.objects.link(ob)
+    ob.location = (0.0, 0.0, 5.0)
+    assert not [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
 
 
 def _material_reading(ob, uv_maps=(), colours=()):
@@ -362,7 +370,7 @@ def test_panel_cache_redoes_geometry_checks_only_after_geometry_changes(clean, m
     assert len(calls) == 1  # nothing changed: the O(vertices) checks are not redone
 
     light.location.x += 0.5  # a light moving is not a geometry change ...
-    light.data.type = "SPOT"
+    light.data.type = "AREA"
     bpy.context.view_layer.update()
     found, fresh = warnings.cached(scene)
     assert len(calls) == 1 and fresh

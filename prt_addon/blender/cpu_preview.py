@@ -303,7 +303,8 @@ def _entry(ob, key, meta):
 
 
 def _signature(spheres, distant, window, matrix) -> tuple:
-    lights = tuple((tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff) for s in spheres)
+    lights = tuple((tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff)
+                   + (() if s.spot_axis is None else (tuple(s.spot_axis), s.spot_size, s.spot_blend)) for s in spheres)
     return lights, distant.tobytes(), window, matrix.tobytes()
 
 

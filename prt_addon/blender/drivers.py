@@ -1,7 +1,9 @@
-"""Drivers that copy each LOCAL Point light into its slot of a shading node group.
+"""Drivers that copy each LOCAL Point or Spot light into its slot of a shading node group.
 
 Simple expressions of the light's world location, ``shadow_soft_size``, ``use_soft_falloff``,
-``energy`` and ``color``: no Python auto-run is needed, and renders see them.
+``energy`` and ``color``, and for a Spot its world −Z (``matrix_world`` column 2) and the two
+smoothstep constants of ``spot_size`` and ``spot_blend``: no Python auto-run is needed, and
+renders see them.
 """
 
 from __future__ import annotations
@@ -20,12 +22,16 @@ def _drive(tree, path, index, expression, variables):
     for name, kind, ident, spec in variables:
         var = drv.variables.new()
         var.name = name
-        var.type = kind
+        var.type = "SINGLE_PROP" if kind == "OBJECT_PROP" else kind
         target = var.targets[0]
         if kind == "TRANSFORMS":
             target.id = ident
             target.transform_type = spec
             target.transform_space = "WORLD_SPACE"
+        elif kind == "OBJECT_PROP":
+            target.id_type = "OBJECT"
+            target.id = ident
+            target.data_path = spec
         else:
             target.id_type = "LIGHT"
             target.id = ident
@@ -86,4 +92,18 @@ def target_lights(tree, light_objects) -> None:
             _drive(tree, f'nodes["light{j}_phi"].inputs[{k}].default_value', None,
                    f"e*c/{_TWO_PI}",
                    [("e", "SINGLE_PROP", ob.data, "energy"), ("c", "SINGLE_PROP", ob.data, f"color[{k}]")])
+        if tree.nodes.get(f"light{j}_axis") is not None and ob.data.type == "SPOT":
+            _spot_drivers(tree, j, ob)
     tree["prt_lights"] = names
+
+
+def _spot_drivers(tree, j, ob) -> None:
+    """Slot ``j``'s Spot: the axis −Z (``matrix_world[2]`` is the Z column in an RNA path) and
+    ``light_shapes.spot_smoothstep_terms`` (``inv_width = 1e30`` for a hard edge)."""
+    for k in range(3):
+        _drive(tree, f'nodes["light{j}_axis"].inputs[{k}].default_value', None, "-z",
+               [("z", "OBJECT_PROP", ob, f"matrix_world[2][{k}]")])
+    size = ("s", "SINGLE_PROP", ob.data, "spot_size")
+    _drive(tree, f'nodes["light{j}_cone"].inputs[0].default_value', None, "cos(s/2)", [size])
+    _drive(tree, f'nodes["light{j}_cone"].inputs[1].default_value', None, "1/max((1-cos(s/2))*b, 1e-30)",
+           [size, ("b", "SINGLE_PROP", ob.data, "spot_blend")])

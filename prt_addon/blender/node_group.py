@@ -179,12 +179,15 @@ def _cap_shape(g: _Graph, x, order, sigma):
     return f
 
 
-def group_name(order, channels, n_points, window="none", shells=1, stored=0):
+def group_name(order, channels, n_points, window="none", shells=1, stored=0, spots=()):
     """The shared group's name; one with distance shells (``shells`` K, ``stored`` attribute sets)
-    adds ``s{K}`` (SHADOWED: K − 1 stored) or ``s{K}r`` (INTERREFLECTED: all K stored)."""
+    adds ``s{K}`` (SHADOWED: K − 1 stored) or ``s{K}r`` (INTERREFLECTED: all K stored); one whose
+    slots hold Spot lights (``spots``, one bool per slot) adds ``k`` and a P/S letter per slot."""
     base = f"{GROUP_PREFIX} o{order} c{channels} p{n_points} {window}"
     if shells > 1 and n_points:
         base += f" s{shells}" + ("r" if stored == shells else "")
+    if any(spots[:n_points]):
+        base += " k" + "".join("S" if s else "P" for s in spots[:n_points])
     return base
 
 
@@ -283,13 +286,15 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none", shells=1, stored=0):
+def build_group(order, channels, n_points, window="none", shells=1, stored=0, spots=()):
     """The shared shading node group (created once; rebuilt only if it is incomplete).
 
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
-    INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells."""
+    INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells.
+    ``spots`` (one bool per slot): the slots that hold a Spot light get its cone factor."""
     use_shells = shells > 1 and n_points > 0
-    name = group_name(order, channels, n_points, window, shells, stored)
+    spots = tuple(bool(v) for v in spots[:n_points]) + (False,) * max(0, n_points - len(spots))
+    name = group_name(order, channels, n_points, window, shells, stored, spots)
     tree = bpy.data.node_groups.get(name)
     if tree is not None and tree.get("prt_complete"):
         return tree
@@ -359,7 +364,8 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0):
         d_eff = g.math("MAXIMUM", q, core_lights.DIST_MIN)
         x = g.math("DIVIDE", rad.outputs[0], d_eff)
         f = _cap_shape(g, x, order, sigma)
-        ux, uy, uz = g.separate(g.vec("NORMALIZE", d_vec))
+        u = g.vec("NORMALIZE", d_vec)
+        ux, uy, uz = g.separate(u)
         y = _basis(g, ux, uy, uz, order)
         band = sh.band_of(order)
         weights = [g.mul(f[band[i]], y[i]) for i in range(n2)]
@@ -379,6 +385,8 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0):
         inv2 = g.math("DIVIDE", 1.0, g.mul(reach, reach))
         amp = g.vec("MINIMUM", _scale(g, phi.outputs[0], inv2), (core_lights.AMPLITUDE_MAX,) * 3)
         amp = g.vec("MAXIMUM", amp, (-core_lights.AMPLITUDE_MAX,) * 3)  # a negative power subtracts
+        if spots[j]:
+            amp = _scale(g, amp, _spot_cone(g, j, u, x))
         total = g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
     clamped = g.vec("MAXIMUM", total, (0.0, 0.0, 0.0))
@@ -391,6 +399,31 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0):
     if use_shells:
         tree["prt_shells"] = shells
     return tree
+
+
+def _spot_cone(g, j, u, x):
+    """Slot ``j``'s Spot cone factor (``core.lights.spot_cone``) in nodes: ``u`` the unit
+    direction to the light, ``x = r/max(q, DIST_MIN)`` the cap's ``sin α``; the value nodes
+    ``light{j}_axis`` (world −Z) and ``light{j}_cone`` (``cos_half``, ``inv_width`` of
+    ``light_shapes.spot_smoothstep_terms``) are kept by drivers. Three smoothsteps at
+    ``γ − α/√2, γ, γ + α/√2`` weighted ¼ ½ ¼ (``light_shapes.spot_factor_blurred``)."""
+    axis = g.new("ShaderNodeCombineXYZ", name=f"light{j}_axis", label=f"light {j} spot axis")
+    cone = g.new("ShaderNodeCombineXYZ", name=f"light{j}_cone", label=f"light {j} cos_half, inv_width")
+    cos_half, inv_width = cone.inputs[0], cone.inputs[1]
+    cos_half.default_value, inv_width.default_value = -1.0, 1e30  # factor 1 until the drivers run
+    cos_g = g.mul(g.vec("DOT_PRODUCT", u, g.vec("NORMALIZE", axis.outputs[0]), out=1), -1.0)
+    gamma = g.math("ARCCOSINE", g.math("MINIMUM", g.math("MAXIMUM", cos_g, -1.0), 1.0))
+    s = g.mul(g.math("ARCSINE", g.math("MINIMUM", x, 1.0)), 1.0 / math.sqrt(2.0))
+    sep = g.separate(cone.outputs[0])
+
+    def smooth(angle):
+        t = g.mul(g.sub(g.math("COSINE", angle), sep[0]), sep[1])
+        t.node.use_clamp = True
+        return g.mul(g.mul(t, t), g.math("MULTIPLY_ADD", t, -2.0, 3.0))
+
+    out = g.mul(smooth(gamma), 0.5)
+    out = g.math("MULTIPLY_ADD", smooth(g.sub(gamma, s)), 0.25, out)  # cos is even: |γ − s| needless
+    return g.math("MULTIPLY_ADD", smooth(g.math("MINIMUM", g.add(gamma, s), math.pi)), 0.25, out)
 
 
 def _scale(g, vector, factor):

@@ -10,8 +10,11 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
   at 2 m and 0.24 % at 0.7 m from a 0.5 m light, where the sphere model is 4 % and 11 % off).
 * **Sun** lights (same visibility rule): direction = the object's world +Z (a Sun shines down
   its local −Z), strength ``energy`` [W/m²], angular diameter ``angle``.
-* **Spot** and **Area** lights are not PRT lights (a cone or a rectangle is not a zonal cap):
-  they are left out and named in :attr:`SceneLights.notes`.
+* **Spot** lights (same visibility rule): a Point light (same position, radius, power, colour
+  and Soft Falloff conventions, measured in docs/light_types.md) times its cone about the
+  object's world −Z, ``spot_size`` (full angle) and ``spot_blend`` (``core.lights.spot_cone``).
+  They take a Point-light slot (in ``spheres``); :attr:`SceneLights.spot_mask` says which.
+* **Area** lights are not PRT lights yet: they are left out and named in :attr:`SceneLights.notes`.
 * The **World**: its Background node's Color × Strength when the Color is unlinked; an
   Environment Texture (equirectangular image, optionally behind a Mapping node whose rotation is
   applied) projected to SH; anything else is left out with a note. No World: black.
@@ -19,7 +22,7 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from mathutils import Euler
@@ -41,6 +44,11 @@ class SceneLights:
     suns: list = field(default_factory=list)
     world: np.ndarray | None = None  # (n², 3) or None
     notes: list = field(default_factory=list)
+
+    @property
+    def spot_mask(self) -> tuple:
+        """One bool per ``spheres`` slot: True for a Spot (its slot has a cone)."""
+        return tuple(s.spot_axis is not None for s in self.spheres)
 
     def distant(self) -> np.ndarray:
         """Sun + World coefficients (n², 3): what every shading point shares."""
@@ -81,6 +89,13 @@ def sphere_light(ob) -> core_lights.SphereLight:
     )
 
 
+def spot_light(ob) -> core_lights.SphereLight:
+    """A Spot: the Point light's sphere plus its cone about the object's world −Z."""
+    z = np.array(ob.matrix_world.to_3x3().col[2], dtype=np.float64)
+    return replace(sphere_light(ob), spot_axis=-z, spot_size=float(ob.data.spot_size),
+                   spot_blend=float(ob.data.spot_blend))
+
+
 def sun_light(ob) -> core_lights.SunLight:
     data = ob.data
     z = np.array(ob.matrix_world.to_3x3().col[2], dtype=np.float64)
@@ -103,14 +118,14 @@ def collect(scene, order: int, view_layer=None, depsgraph=None) -> SceneLights:
         ob = evaluated(original, depsgraph)
         kind = ob.data.type
         try:
-            if kind == "POINT":
-                out.spheres.append(sphere_light(ob))
+            if kind in ("POINT", "SPOT"):
+                out.spheres.append(sphere_light(ob) if kind == "POINT" else spot_light(ob))
                 out.sphere_names.append(original.name)
             elif kind == "SUN":
                 out.suns.append(sun_light(ob))
             else:
-                out.notes.append(f"{kind.title()} light '{ob.name}' is not a PRT light (only Point and "
-                                 f"Sun lights and the World are); it is left out of the preview.")
+                out.notes.append(f"{kind.title()} light '{ob.name}' is not a PRT light (only Point, Spot "
+                                 f"and Sun lights and the World are); it is left out of the preview.")
         except ValueError as exc:
             out.notes.append(f"Light '{ob.name}' is left out: {exc}.")
     out.world = world_sh(scene.world, order, out.notes)
@@ -249,7 +264,8 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
         d = ob.data
         parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
-                      float(getattr(d, "angle", 0.0)), bool(getattr(d, "use_soft_falloff", False))))
+                      float(getattr(d, "angle", 0.0)), bool(getattr(d, "use_soft_falloff", False)))
+                     + ((float(d.spot_size), float(d.spot_blend)) if d.type == "SPOT" else ()))
     world = scene.world
     if world is not None:
         bg = _background(world)

@@ -14,7 +14,7 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
-- ``UNSUPPORTED_LIGHT``: a Spot or Area light, which the PRT preview leaves out.
+- ``UNSUPPORTED_LIGHT``: an Area light, which the PRT preview leaves out.
 - ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
 - ``INSTANCED``: a baked object that collection instances show at other placements: they all
   display its one bake, whose shadows are those of the object's own place.
@@ -227,9 +227,9 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     """Lights that geometry surrounds in ≥ ``ENCLOSED_FRACTION`` of all directions.
 
     Only a light inside the occluders' joint bounding box can be surrounded (outside it, a whole
-    half-space of directions is free), so only those lights cast rays. Point lights are left out
-    when distance shells shade them (:func:`shells_make_enclosure_moot`): with shells the warning
-    holds for Spot and Area lights, the Distant model and bakes with 1 shell only.
+    half-space of directions is free), so only those lights cast rays. Point and Spot lights are
+    left out when distance shells shade them (:func:`shells_make_enclosure_moot`): with shells the
+    warning holds for Area lights, the Distant model and bakes with 1 shell only.
     """
     out = []
     moot = shells_make_enclosure_moot(scene, receivers)
@@ -239,7 +239,7 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     lo = [min(b[0][i] for b in boxes) for i in range(3)]
     hi = [max(b[1][i] for b in boxes) for i in range(3)]
     for light in lights:
-        if light.data.type == "SUN" or (moot and light.data.type == "POINT"):
+        if light.data.type == "SUN" or (moot and light.data.type in ("POINT", "SPOT")):
             continue
         p = light.matrix_world.translation
         if not all(lo[i] < p[i] < hi[i] for i in range(3)):
@@ -257,7 +257,7 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
                 f"Light '{light.name}' is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions "
                 f"from it hit geometry): PRT's shadows reach past the light, so surfaces with geometry "
                 f"behind the light get nothing from it (a light in a closed room lights nothing); move "
-                f"it out or open the enclosure — or, for a Point light, use the Local light model and "
+                f"it out or open the enclosure — or, for a Point or Spot light, use the Local light model and "
                 f"bake with 2 or more Shells, which count only what lies in front of the light.",
                 light.name))
     return out
@@ -292,12 +292,12 @@ def soft_falloff_warnings(lights):
 
 
 def unsupported_light_warnings(lights):
-    """Spot and Area lights: not zonal caps, so not PRT lights (the preview leaves them out)."""
+    """Area lights: not PRT lights yet (the preview leaves them out); Spot lights are."""
     return [PRTWarning(
         "UNSUPPORTED_LIGHT",
-        f"{light.data.type.title()} light '{light.name}' is left out of the PRT preview: only Point "
-        f"and Sun lights and the World are PRT lights; use a Point light instead.",
-        light.name) for light in lights if light.data.type in {"SPOT", "AREA"}]
+        f"{light.data.type.title()} light '{light.name}' is left out of the PRT preview: only Point, "
+        f"Spot and Sun lights and the World are PRT lights; use a Point or Spot light instead.",
+        light.name) for light in lights if light.data.type in {"AREA"}]
 
 
 # --- settings changed since the bake -----------------------------------------------------------

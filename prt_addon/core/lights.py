@@ -41,6 +41,7 @@ __all__ = [
     "point_radiance",
     "point_amplitude_factor",
     "sphere_light_terms",
+    "spot_cone",
     "sphere_light_sh",
     "sun_sh",
     "world_sh",
@@ -96,6 +97,10 @@ class SphereLight:
     color: np.ndarray = field(default_factory=lambda: np.ones(3))
     name: str = ""
     soft_falloff: bool = False
+    spot_axis: np.ndarray | None = None
+    """A Blender Spot: its world −Z (unit); ``None`` for a Point light (no cone)."""
+    spot_size: float = math.pi
+    spot_blend: float = 0.0
 
     def __post_init__(self):
         p = np.asarray(self.position, dtype=np.float64).reshape(-1)
@@ -105,6 +110,13 @@ class SphereLight:
         self.radius = _nonneg(self.radius, f"radius of light '{self.name}'")
         self.power = _finite(self.power, f"power of light '{self.name}'")  # < 0 subtracts, as in Cycles
         self.color = _rgb(self.color, f"colour of light '{self.name}'")
+        if self.spot_axis is not None:
+            a = np.asarray(self.spot_axis, dtype=np.float64).reshape(-1)
+            if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.any(a):
+                raise ValueError(f"spot '{self.name}' has no valid axis {self.spot_axis!r}")
+            self.spot_axis = a / np.linalg.norm(a)
+            self.spot_size = float(np.clip(_finite(self.spot_size, f"spot size of '{self.name}'"), 0.0, math.pi))
+            self.spot_blend = float(np.clip(_finite(self.spot_blend, f"spot blend of '{self.name}'"), 0.0, 1.0))
 
     @property
     def amplitude_factor(self) -> np.ndarray:
@@ -164,9 +176,28 @@ def sphere_light_terms(light: SphereLight, points, order: int, window=None):
     order = sh._check_order(order)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
-    return _terms(light.position[None, :] - p, np.full(n, light.radius),
-                  np.broadcast_to(light.amplitude_factor, (n, 3)), order, window,
-                  np.full(n, float(light.soft_falloff)))
+    amp, shape, dirs = _terms(light.position[None, :] - p, np.full(n, light.radius),
+                              np.broadcast_to(light.amplitude_factor, (n, 3)), order, window,
+                              np.full(n, float(light.soft_falloff)))
+    if light.spot_axis is not None:
+        amp = amp * spot_cone(light, dirs)[:, None]
+    return amp, shape, dirs
+
+
+def spot_cone(light: SphereLight, dirs) -> np.ndarray:
+    """A Spot's cone factor (M,) for directions ``dirs`` (M, 3) from the shading points to the
+    light: ``light_shapes.spot_factor_blurred`` with the cap's ``sin α = r/max(q, DIST_MIN)``
+    (``q² = d² + s·r²``, as :func:`_terms`), what the node group evaluates per shading point
+    (docs/light_types.md). 1 for a Point light."""
+    from .light_shapes import spot_factor_blurred
+
+    dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    if light.spot_axis is None:
+        return np.ones(dirs.shape[0])
+    d2 = np.einsum("nk,nk->n", dirs, dirs)
+    q = np.sqrt(d2 + float(light.soft_falloff) * light.radius * light.radius)
+    x = light.radius / np.maximum(q, DIST_MIN)
+    return spot_factor_blurred(-dirs, light.spot_axis, light.spot_size, light.spot_blend, np.minimum(x, 1.0))
 
 
 def _terms(dirs, radius, phi, order, window, soft=0.0):
@@ -278,6 +309,9 @@ def project_distant(order: int, spheres=(), suns=(), world=None, center=(0.0, 0.
         phi = np.array([light.amplitude_factor for light in spheres])
         soft = np.array([float(light.soft_falloff) for light in spheres])
         amp, shape, dirs = _terms(pos - c, radius, phi, order, window, soft)  # all lights at once
+        for i, light in enumerate(spheres):
+            if light.spot_axis is not None:  # a Spot: its cone factor at the centre
+                amp[i] *= spot_cone(light, dirs[i:i + 1])[0]
         out += sh.zonal_to_coeffs(shape, dirs, order).T @ amp
     for sun in suns:
         out += sun_sh(sun, order, window)
