@@ -531,7 +531,7 @@ def test_coloured_transfer_and_window_in_nodes(addon, order, window):
     assert rel_err(got, ref).max() < 1e-4  # as test_emit_bake_equals_numpy
 
 
-def test_area_lights_are_named_and_left_out(addon):
+def test_spot_and_area_lights_take_slots_and_are_not_left_out(addon):
     import bpy
 
     from prt_addon.blender import preview
@@ -540,9 +540,11 @@ def test_area_lights_are_named_and_left_out(addon):
     ob, _, _ = preview_scene(bpy, scene, 3, "LOCAL", 1, subdiv=4)
     bpy.ops.object.light_add(type="AREA", location=(0, 0, 2))
     bpy.context.active_object.name = "Panel"
+    bpy.ops.object.light_add(type="SPOT", location=(0, 0, 2))
+    bpy.context.active_object.name = "Cone"
     msgs = preview.set_enabled(scene, True)
-    assert any("Area light 'Panel'" in m and "left out" in m for m in msgs), msgs
-    assert node_group.group_name(3, 1, 1) in bpy.data.node_groups  # the Area takes no slot
+    assert not any("left out" in m for m in msgs), msgs
+    assert node_group.group_name(3, 1, 3, kinds="SAP") in bpy.data.node_groups  # Cone, Panel, Point
 
 
 def test_original_material_lookup(addon):

@@ -31,7 +31,7 @@ def test_scene_lights_reads_a_spot_as_a_point_light_with_a_cone(addon):
     ob = spot(bpy, (0.5, -0.2, 2.0), rotation=(0.3, 0.0, 0.0), soft=True)
     bpy.context.view_layer.update()
     ls = scene_lights.collect(addon, 4)
-    assert ls.notes == [] and ls.spot_mask == (True,) and ls.sphere_names == ["Cone"]
+    assert ls.notes == [] and ls.slot_kinds == "S" and ls.sphere_names == ["Cone"]
     s = ls.spheres[0]
     np.testing.assert_allclose(s.spot_axis, -np.array(ob.matrix_world.col[2][:3]), atol=1e-7)
     assert s.spot_size == pytest.approx(math.radians(60.0)) and s.spot_blend == pytest.approx(0.3)
@@ -65,7 +65,7 @@ def test_spot_nodes_equal_numpy_and_reaiming_needs_no_rebake(addon, model):
     bpy.context.view_layer.update()
     if model == "LOCAL":
         names = [t.name for t in bpy.data.node_groups if t.name.startswith(node_group.GROUP_PREFIX)]
-        assert names == [node_group.group_name(4, 1, 2, spots=(True, False))], names  # "Cone" < "Point"
+        assert names == [node_group.group_name(4, 1, 2, kinds="SP")], names  # "Cone" < "Point"
     before = bake(bpy, ob)
     ref = reference(bpy, scene, ob, field, pb)
     assert ref.max() > 0.05

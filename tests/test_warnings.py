@@ -233,21 +233,31 @@ def test_soft_falloff_fires_where_the_projection_does_not_model_it(clean, monkey
     assert "SOFT_FALLOFF" not in [k for k, _ in _kinds(scene)]
 
 
-@pytest.mark.parametrize("kind", ["AREA"])
-def test_area_lights_are_named_as_left_out(clean, kind):
+@pytest.mark.parametrize("setting", ["spread", "shadow", "linking"])
+def test_light_settings_prt_leaves_out_are_named(clean, setting):
     scene, *_ = clean
-    ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", kind))
+    ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", "AREA"))
     scene.collection.objects.link(ob)
     ob.location = (0.0, 0.0, 5.0)
+    assert not [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
+    if setting == "spread":
+        ob.data.spread = 1.0
+    elif setting == "shadow":
+        ob.data.use_shadow = False
+    else:
+        ob.light_linking.receiver_collection = bpy.data.collections.new("Lit")
+    bpy.context.view_layer.update()
     found = [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
-    assert [w.object_name for w in found] == ["Odd"] and kind.title() in found[0].message
+    word = {"spread": "spread", "shadow": "Shadow", "linking": "linking"}[setting]
+    assert [w.object_name for w in found] == ["Odd"] and word in found[0].message, found
     ob.hide_set(True)
     assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
 
 
-def test_spot_lights_are_prt_lights_not_left_out(clean):
+@pytest.mark.parametrize("kind", ["SPOT", "AREA"])
+def test_spot_and_area_lights_are_prt_lights_not_left_out(clean, kind):
     scene, *_ = clean
-    ob = bpy.data.objects.new("Cone", bpy.data.lights.new("Cone", "SPOT"))
+    ob = bpy.data.objects.new("Cone", bpy.data.lights.new("Cone", kind))
     scene.collection.objects.link(ob)
     ob.location = (0.0, 0.0, 5.0)
     assert not [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
@@ -370,12 +380,12 @@ def test_panel_cache_redoes_geometry_checks_only_after_geometry_changes(clean, m
     assert len(calls) == 1  # nothing changed: the O(vertices) checks are not redone
 
     light.location.x += 0.5  # a light moving is not a geometry change ...
-    light.data.type = "AREA"
+    light.data.use_shadow = False
     bpy.context.view_layer.update()
     found, fresh = warnings.cached(scene)
     assert len(calls) == 1 and fresh
     assert [w.kind for w in found] == ["UNSUPPORTED_LIGHT"]  # ... but the light checks are redone
-    light.data.type = "POINT"
+    light.data.use_shadow = True
 
     ball.location.z += 0.3  # the depsgraph handler marks the geometry checks due
     bpy.context.view_layer.update()

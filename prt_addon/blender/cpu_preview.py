@@ -303,7 +303,9 @@ def _entry(ob, key, meta):
 
 
 def _signature(spheres, distant, window, matrix) -> tuple:
-    lights = tuple((tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff)
+    lights = tuple((s.matrix_world.tobytes(), s.shape, s.size, s.size_y, s.power, tuple(s.color), s.spread)
+                   if core_lights.is_area(s) else
+                   (tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff)
                    + (() if s.spot_axis is None else (tuple(s.spot_axis), s.spot_size, s.spot_blend)) for s in spheres)
     return lights, distant.tobytes(), window, matrix.tobytes()
 

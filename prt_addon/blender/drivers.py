@@ -80,6 +80,9 @@ def target_lights(tree, light_objects) -> None:
         for fc in list(tree.animation_data.drivers):
             tree.driver_remove(fc.data_path, fc.array_index)
     for j, ob in enumerate(light_objects):
+        if tree.nodes.get(f"light{j}_area") is not None:
+            _area_drivers(tree, j, ob)
+            continue
         pos = f'nodes["light{j}_pos"].inputs[{{}}].default_value'
         for k, axis in enumerate("XYZ"):
             _drive(tree, pos.format(k), None, "v", [("v", "TRANSFORMS", ob, f"LOC_{axis}")])
@@ -95,6 +98,46 @@ def target_lights(tree, light_objects) -> None:
         if tree.nodes.get(f"light{j}_axis") is not None and ob.data.type == "SPOT":
             _spot_drivers(tree, j, ob)
     tree["prt_lights"] = names
+
+
+_QUAD = "h < 2"  # Light.shape as a driver reads it: SQUARE 0, RECTANGLE 1, DISK 4, ELLIPSE 5
+_USES_Y = "h == 1 or h == 5"
+
+
+def _area_drivers(tree, j, ob) -> None:
+    """Slot ``j``'s Area light: its 8 world vertices (corners and edge midpoints of a Square or
+    Rectangle, the equal-area octagon of a Disk or Ellipse, ``light_shapes.ellipse_polygon``),
+    the emitting normal −Z, ``c·P/π`` and the area ``A`` (the nodes divide: ``L_e = c·P/(π A)``,
+    ``light_shapes.area_light_radiance``), all from
+    ``matrix_world``, ``shape``, ``size``, ``size_y``, ``energy`` and ``color``."""
+    from ..core.lights import AREA_SLOT_SIDES
+
+    data = ob.data
+    size, size_y, shape = (("s", "SINGLE_PROP", data, "size"), ("w", "SINGLE_PROP", data, "size_y"),
+                           ("h", "SINGLE_PROP", data, "shape"))
+    n = AREA_SLOT_SIDES
+    octagon = math.sqrt((2.0 * math.pi / n) / math.sin(2.0 * math.pi / n))
+    for k in range(n):
+        t = 2.0 * math.pi * k / n
+        cu, su = round(math.cos(t), 12), round(math.sin(t), 12)
+        qu, qv = (cu / max(abs(cu), abs(su)), su / max(abs(cu), abs(su)))  # the square's ring
+        eu, ev = octagon * math.cos(t), octagon * math.sin(t)
+        expr = (f"t + 0.5*s*({qu!r} if {_QUAD} else {eu!r})*x"
+                f" + 0.5*(w if {_USES_Y} else s)*({qv!r} if {_QUAD} else {ev!r})*y")
+        for i in range(3):
+            _drive(tree, f'nodes["light{j}_v{k}"].inputs[{i}].default_value', None, expr,
+                   [("t", "OBJECT_PROP", ob, f"matrix_world[3][{i}]"), ("x", "OBJECT_PROP", ob, f"matrix_world[0][{i}]"),
+                    ("y", "OBJECT_PROP", ob, f"matrix_world[1][{i}]"), size, size_y, shape])
+    for i in range(3):
+        _drive(tree, f'nodes["light{j}_n"].inputs[{i}].default_value', None, "-z",
+               [("z", "OBJECT_PROP", ob, f"matrix_world[2][{i}]")])
+    cols = [(f"{c}{i}", "OBJECT_PROP", ob, f"matrix_world[{k}][{i}]") for c, k in (("a", 0), ("b", 1)) for i in range(3)]
+    cross = "sqrt((a1*b2-a2*b1)*(a1*b2-a2*b1) + (a2*b0-a0*b2)*(a2*b0-a0*b2) + (a0*b1-a1*b0)*(a0*b1-a1*b0))"
+    area = f"s*(w if {_USES_Y} else s)*(1 if {_QUAD} else pi/4)*{cross}"  # a driver expression holds 255 bytes
+    _drive(tree, f'nodes["light{j}_area"].outputs[0].default_value', None, area, [size, size_y, shape] + cols)
+    for i in range(3):
+        _drive(tree, f'nodes["light{j}_le"].inputs[{i}].default_value', None, "e*c/pi",
+               [("e", "SINGLE_PROP", data, "energy"), ("c", "SINGLE_PROP", data, f"color[{i}]")])
 
 
 def _spot_drivers(tree, j, ob) -> None:

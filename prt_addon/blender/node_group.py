@@ -179,16 +179,21 @@ def _cap_shape(g: _Graph, x, order, sigma):
     return f
 
 
-def group_name(order, channels, n_points, window="none", shells=1, stored=0, spots=()):
+def group_name(order, channels, n_points, window="none", shells=1, stored=0, kinds=""):
     """The shared group's name; one with distance shells (``shells`` K, ``stored`` attribute sets)
     adds ``s{K}`` (SHADOWED: K − 1 stored) or ``s{K}r`` (INTERREFLECTED: all K stored); one whose
-    slots hold Spot lights (``spots``, one bool per slot) adds ``k`` and a P/S letter per slot."""
+    slots hold Spot or Area lights (``kinds``, a P/S/A letter per slot) adds ``k{kinds}``."""
     base = f"{GROUP_PREFIX} o{order} c{channels} p{n_points} {window}"
     if shells > 1 and n_points:
         base += f" s{shells}" + ("r" if stored == shells else "")
-    if any(spots[:n_points]):
-        base += " k" + "".join("S" if s else "P" for s in spots[:n_points])
+    kinds = _kinds(kinds, n_points)
+    if kinds.strip("P"):
+        base += " k" + kinds
     return base
+
+
+def _kinds(kinds, n_points) -> str:
+    return "".join(kinds)[:n_points].ljust(n_points, "P")
 
 
 def shell_constant_count(shells: int) -> int:
@@ -286,15 +291,16 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none", shells=1, stored=0, spots=()):
+def build_group(order, channels, n_points, window="none", shells=1, stored=0, kinds=""):
     """The shared shading node group (created once; rebuilt only if it is incomplete).
 
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
     INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells.
-    ``spots`` (one bool per slot): the slots that hold a Spot light get its cone factor."""
+    ``kinds`` (a letter per slot): ``S`` slots get the Spot cone factor, ``A`` slots are Area
+    lights shaded by their equivalent cap (:func:`_area_slot`)."""
     use_shells = shells > 1 and n_points > 0
-    spots = tuple(bool(v) for v in spots[:n_points]) + (False,) * max(0, n_points - len(spots))
-    name = group_name(order, channels, n_points, window, shells, stored, spots)
+    kinds = _kinds(kinds, n_points)
+    name = group_name(order, channels, n_points, window, shells, stored, kinds)
     tree = bpy.data.node_groups.get(name)
     if tree is not None and tree.get("prt_complete"):
         return tree
@@ -353,6 +359,9 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, sp
     if n_points:
         position = g.new("ShaderNodeNewGeometry").outputs["Position"]
     for j in range(n_points):
+        if kinds[j] == "A":
+            total = _area_slot(g, j, position, order, attrs_per_channel, total)
+            continue
         pos = g.new("ShaderNodeCombineXYZ", name=f"light{j}_pos", label=f"light {j} position")
         rad = g.new("ShaderNodeValue", name=f"light{j}_radius", label=f"light {j} radius")
         phi = g.new("ShaderNodeCombineXYZ", name=f"light{j}_phi", label=f"light {j} colour·power/2π")
@@ -385,7 +394,7 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, sp
         inv2 = g.math("DIVIDE", 1.0, g.mul(reach, reach))
         amp = g.vec("MINIMUM", _scale(g, phi.outputs[0], inv2), (core_lights.AMPLITUDE_MAX,) * 3)
         amp = g.vec("MAXIMUM", amp, (-core_lights.AMPLITUDE_MAX,) * 3)  # a negative power subtracts
-        if spots[j]:
+        if kinds[j] == "S":
             amp = _scale(g, amp, _spot_cone(g, j, u, x))
         total = g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
@@ -399,6 +408,59 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, sp
     if use_shells:
         tree["prt_shells"] = shells
     return tree
+
+
+def _area_slot(g, j, position, order, attrs_per_channel, total):
+    """Slot ``j``'s Area light (``core.lights.area_local_sh``): a cap of radiance ``L_e`` with the
+    8-vertex polygon's exact solid angle Ω (a fan of Van Oosterom–Strackee triangles) along its
+    irradiance vector ``½ Σ_e Θ_e n_e``, one-sided (Ω = 0 on or behind the plane); the whole
+    transfer (no shells). Value nodes kept by drivers: ``light{j}_v0 … v7`` (world vertices),
+    ``light{j}_n`` (the emitting normal, −Z), ``light{j}_le`` (``c·P/π``) and ``light{j}_area``."""
+    verts = [g.new("ShaderNodeCombineXYZ", name=f"light{j}_v{k}", label=f"light {j} vertex {k}")
+             for k in range(core_lights.AREA_SLOT_SIDES)]
+    normal = g.new("ShaderNodeCombineXYZ", name=f"light{j}_n", label=f"light {j} emitting normal")
+    le = g.new("ShaderNodeCombineXYZ", name=f"light{j}_le", label=f"light {j} colour·power/π")
+    area = g.new("ShaderNodeValue", name=f"light{j}_area", label=f"light {j} area").outputs[0]
+    inv_area = g.math("DIVIDE", g.math("GREATER_THAN", area, core_lights.AREA_MIN * (1.0 - 1e-6)),
+                      g.math("MAXIMUM", area, core_lights.AREA_MIN))  # dark below AREA_MIN
+    radiance = g.vec("MINIMUM", _scale(g, le.outputs[0], inv_area), (core_lights.AMPLITUDE_MAX,) * 3)
+    radiance = g.vec("MAXIMUM", radiance, (-core_lights.AMPLITUDE_MAX,) * 3)
+    a = [g.vec("SUBTRACT", v.outputs[0], position) for v in verts]
+    ln = [g.vec("LENGTH", v, out=1) for v in a]
+    k_count = len(a)
+    # irradiance vector: Θ_e / |a_i × a_{i+1}| · (a_i × a_{i+1}) per edge
+    vector = None
+    dots = []
+    for i in range(k_count):
+        cr = g.vec("CROSS_PRODUCT", a[i], a[(i + 1) % k_count])
+        dt = g.vec("DOT_PRODUCT", a[i], a[(i + 1) % k_count], out=1)
+        dots.append(dt)
+        cl = g.vec("LENGTH", cr, out=1)
+        term = _scale(g, cr, g.math("DIVIDE", g.math("ARCTAN2", cl, dt), cl))
+        vector = term if vector is None else g.vec("ADD", vector, term)
+    # solid angle: the fan (0, i, i+1), 2·atan2(a_0·(a_i × a_{i+1}), |a_0||a_i||a_{i+1}| + …)
+    omega = 0.0
+    for i in range(1, k_count - 1):
+        det = g.vec("DOT_PRODUCT", a[0], g.vec("CROSS_PRODUCT", a[i], a[i + 1]), out=1)
+        d0i = dots[0] if i == 1 else g.vec("DOT_PRODUCT", a[0], a[i], out=1)
+        d0j = dots[-1] if i + 1 == k_count - 1 else g.vec("DOT_PRODUCT", a[0], a[i + 1], out=1)
+        den = g.mul(g.mul(ln[0], ln[i]), ln[i + 1])
+        den = g.math("MULTIPLY_ADD", d0i, ln[i + 1], den)
+        den = g.math("MULTIPLY_ADD", d0j, ln[i], den)
+        den = g.math("MULTIPLY_ADD", dots[i], ln[0], den)
+        omega = g.add(omega, g.math("ARCTAN2", det, den))
+    front = g.math("LESS_THAN", g.vec("DOT_PRODUCT", a[0], normal.outputs[0], out=1), 0.0)
+    omega = g.mul(g.mul(g.math("ABSOLUTE", omega), 2.0), front)
+    f = g.math("MINIMUM", g.mul(omega, 1.0 / (2.0 * math.pi)), 1.0)  # 1 − cos α
+    x = g.math("MINIMUM", g.math("SQRT", g.math("MAXIMUM", g.mul(f, g.sub(2.0, f)), 0.0)), 1.0 - 1e-6)
+    shape = _cap_shape(g, x, order, [1.0] * order)
+    toward = g.math("SIGN", g.vec("DOT_PRODUCT", vector, a[0], out=1))
+    ux, uy, uz = g.separate(g.vec("NORMALIZE", _scale(g, vector, toward)))
+    y = _basis(g, ux, uy, uz, order)
+    band = sh.band_of(order)
+    sums = _transfer_sum(g, [g.mul(shape[band[i]], y[i]) for i in range(order * order)], attrs_per_channel)
+    amp = _scale(g, radiance, g.mul(g.mul(x, x), 2.0 * math.pi))
+    return g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
 
 def _spot_cone(g, j, u, x):

@@ -218,7 +218,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         else:
             records.messages.pop(ob.name, None)
             group = node_group.build_group(order, channels, n_points, window, k_count, stored,
-                                           lights.spot_mask if n_points else ())
+                                           lights.slot_kinds if n_points else "")
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)

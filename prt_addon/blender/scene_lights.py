@@ -14,7 +14,11 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
   and Soft Falloff conventions, measured in docs/light_types.md) times its cone about the
   object's world −Z, ``spot_size`` (full angle) and ``spot_blend`` (``core.lights.spot_cone``).
   They take a Point-light slot (in ``spheres``); :attr:`SceneLights.spot_mask` says which.
-* **Area** lights are not PRT lights yet: they are left out and named in :attr:`SceneLights.notes`.
+* **Area** lights (Square, Rectangle, Disk, Ellipse; same visibility rule): ``core.light_shapes.AreaLight``
+  from ``matrix_world`` (scale included), ``shape``, ``size``, ``size_y``, power, colour and
+  ``spread``, radiance ``c·P/(π A)``, emitting towards −Z. LOCAL: a slot shaded by the equivalent
+  cap of its 8-vertex polygon (``core.lights.area_local_sh``), spread taken as 180° (a narrower
+  spread is named in the notes); DISTANT: the exact polygon SH at each object's centre.
 * The **World**: its Background node's Color × Strength when the Color is unlinked; an
   Environment Texture (equirectangular image, optionally behind a Mapping node whose rotation is
   applied) projected to SH; anything else is left out with a note. No World: black.
@@ -22,6 +26,7 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -46,9 +51,10 @@ class SceneLights:
     notes: list = field(default_factory=list)
 
     @property
-    def spot_mask(self) -> tuple:
-        """One bool per ``spheres`` slot: True for a Spot (its slot has a cone)."""
-        return tuple(s.spot_axis is not None for s in self.spheres)
+    def slot_kinds(self) -> str:
+        """One letter per ``spheres`` slot: ``P`` Point, ``S`` Spot (a cone), ``A`` Area."""
+        return "".join("A" if core_lights.is_area(s) else "S" if s.spot_axis is not None else "P"
+                       for s in self.spheres)
 
     def distant(self) -> np.ndarray:
         """Sun + World coefficients (n², 3): what every shading point shares."""
@@ -96,6 +102,16 @@ def spot_light(ob) -> core_lights.SphereLight:
                    spot_blend=float(ob.data.spot_blend))
 
 
+def area_light(ob):
+    from ..core.light_shapes import AreaLight
+
+    data = ob.data
+    return AreaLight(matrix_world=np.array(ob.matrix_world, dtype=np.float64), shape=data.shape,
+                     size=float(data.size), size_y=float(data.size_y), power=float(data.energy),
+                     color=np.array(data.color[:3], dtype=np.float64), spread=float(getattr(data, "spread", math.pi)),
+                     name=ob.name)
+
+
 def sun_light(ob) -> core_lights.SunLight:
     data = ob.data
     z = np.array(ob.matrix_world.to_3x3().col[2], dtype=np.float64)
@@ -118,14 +134,17 @@ def collect(scene, order: int, view_layer=None, depsgraph=None) -> SceneLights:
         ob = evaluated(original, depsgraph)
         kind = ob.data.type
         try:
-            if kind in ("POINT", "SPOT"):
-                out.spheres.append(sphere_light(ob) if kind == "POINT" else spot_light(ob))
+            if kind in ("POINT", "SPOT", "AREA"):
+                out.spheres.append({"POINT": sphere_light, "SPOT": spot_light, "AREA": area_light}[kind](ob))
+                if kind == "AREA" and out.spheres[-1].spread < math.pi - 1e-6:
+                    out.notes.append(f"Area light '{ob.name}': its spread of {math.degrees(out.spheres[-1].spread):.0f}° "
+                                     f"is shaded as 180° by the Local preview (Distant projects it exactly).")
                 out.sphere_names.append(original.name)
             elif kind == "SUN":
                 out.suns.append(sun_light(ob))
             else:
-                out.notes.append(f"{kind.title()} light '{ob.name}' is not a PRT light (only Point, Spot "
-                                 f"and Sun lights and the World are); it is left out of the preview.")
+                out.notes.append(f"{kind.title()} light '{ob.name}' is not a PRT light (only Point, Spot, "
+                                 f"Area and Sun lights and the World are); it is left out of the preview.")
         except ValueError as exc:
             out.notes.append(f"Light '{ob.name}' is left out: {exc}.")
     out.world = world_sh(scene.world, order, out.notes)
@@ -265,7 +284,8 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
         parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
                       float(getattr(d, "angle", 0.0)), bool(getattr(d, "use_soft_falloff", False)))
-                     + ((float(d.spot_size), float(d.spot_blend)) if d.type == "SPOT" else ()))
+                     + ((float(d.spot_size), float(d.spot_blend)) if d.type == "SPOT" else ())
+                     + ((d.shape, float(d.size), float(d.size_y), float(d.spread)) if d.type == "AREA" else ()))
     world = scene.world
     if world is not None:
         bg = _background(world)

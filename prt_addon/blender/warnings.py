@@ -14,7 +14,8 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
-- ``UNSUPPORTED_LIGHT``: an Area light, which the PRT preview leaves out.
+- ``UNSUPPORTED_LIGHT``: a light setting the PRT preview leaves out (light linking, Shadow off,
+  a light node tree, an Area light's spread below 180°).
 - ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
 - ``INSTANCED``: a baked object that collection instances show at other placements: they all
   display its one bake, whose shadows are those of the object's own place.
@@ -292,12 +293,28 @@ def soft_falloff_warnings(lights):
 
 
 def unsupported_light_warnings(lights):
-    """Area lights: not PRT lights yet (the preview leaves them out); Spot lights are."""
-    return [PRTWarning(
-        "UNSUPPORTED_LIGHT",
-        f"{light.data.type.title()} light '{light.name}' is left out of the PRT preview: only Point, "
-        f"Spot and Sun lights and the World are PRT lights; use a Point or Spot light instead.",
-        light.name) for light in lights if light.data.type in {"AREA"}]
+    """What a light has that PRT does not model (every light type is a PRT light): light linking,
+    shadows turned off, a light node tree (IES, textures), an Area light's spread under 180°."""
+    out = []
+    for light in lights:
+        data = light.data
+        left = []
+        link = getattr(light, "light_linking", None)
+        if link is not None and (link.receiver_collection is not None or link.blocker_collection is not None):
+            left.append("its light linking (it lights and is shadowed by every object)")
+        if not getattr(data, "use_shadow", True):
+            left.append("Shadow turned off (PRT shadows it as baked)")
+        if getattr(data, "use_nodes", False):
+            left.append("its node tree (IES or textures are not evaluated)")
+        if data.type == "AREA" and float(getattr(data, "spread", math.pi)) < math.pi - 1e-6:
+            left.append(f"its spread of {math.degrees(float(data.spread)):.0f}° (the Local preview shades 180°; "
+                        f"Distant projects it exactly)")
+        if left:
+            out.append(PRTWarning(
+                "UNSUPPORTED_LIGHT",
+                f"{data.type.title()} light '{light.name}': PRT leaves out " + "; ".join(left) + ".",
+                light.name))
+    return out
 
 
 # --- settings changed since the bake -----------------------------------------------------------
@@ -396,7 +413,7 @@ def band_limit_report(scene) -> list[dict]:
     for light in scene_lights.light_objects(scene):
         kind = light.data.type
         receiver = ""
-        if kind == "POINT":
+        if kind in ("POINT", "SPOT"):  # a Spot's cap is its sphere's
             p = np.array(light.matrix_world.translation)
             r = float(light.data.shadow_soft_size)
             if centres:

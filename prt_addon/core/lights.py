@@ -42,6 +42,8 @@ __all__ = [
     "point_amplitude_factor",
     "sphere_light_terms",
     "spot_cone",
+    "is_area",
+    "area_local_sh",
     "sphere_light_sh",
     "sun_sh",
     "world_sh",
@@ -184,6 +186,35 @@ def sphere_light_terms(light: SphereLight, points, order: int, window=None):
     return amp, shape, dirs
 
 
+AREA_SLOT_SIDES = 8
+"""A LOCAL Area light's polygon in the node group: 8 vertices (a Square or Rectangle with its
+edge midpoints, a Disk or Ellipse as the equal-area octagon, docs/light_types.md)."""
+
+
+AREA_MIN = 1e-12
+"""A LOCAL Area light of less area [m²] (under 1 µm across) is dark in the preview, nodes and CPU
+alike (DISTANT takes the point limit, ``light_shapes.area_light_sh``)."""
+
+
+def is_area(light) -> bool:
+    """True for a ``light_shapes.AreaLight`` (a LOCAL slot shaded by its equivalent cap)."""
+    return hasattr(light, "shape") and hasattr(light, "matrix_world")
+
+
+def area_local_sh(light, points, order: int) -> np.ndarray:
+    """What the node group evaluates for a LOCAL Area light (N, n², 3): the equivalent cap
+    (``light_shapes.area_light_cap_sh``, exact solid angle along the irradiance vector) of its
+    8-vertex polygon, spread taken as 180° (``scene_lights`` names a narrower one)."""
+    from dataclasses import replace
+
+    from .light_shapes import area_light_cap_sh
+
+    slot = replace(light, sides=AREA_SLOT_SIDES, spread=math.pi)
+    if not slot.polygon()[2] >= AREA_MIN:  # its solid angle is float noise times a huge radiance
+        return np.zeros((np.asarray(points).reshape(-1, 3).shape[0], order * order, 3))
+    return area_light_cap_sh(slot, points, order)
+
+
 def spot_cone(light: SphereLight, dirs) -> np.ndarray:
     """A Spot's cone factor (M,) for directions ``dirs`` (M, 3) from the shading points to the
     light: ``light_shapes.spot_factor_blurred`` with the cap's ``sin α = r/max(q, DIST_MIN)``
@@ -303,6 +334,15 @@ def project_distant(order: int, spheres=(), suns=(), world=None, center=(0.0, 0.
     order = sh._check_order(order)
     out = np.zeros((order * order, 3))
     c = np.asarray(center, dtype=np.float64).reshape(3)
+    areas = [light for light in spheres if is_area(light)]
+    spheres = [light for light in spheres if not is_area(light)]
+    if areas:
+        from dataclasses import replace
+
+        from .light_shapes import DISK_SIDES, area_light_sh
+
+        for light in areas:  # exact polygon (64-gon Disk/Ellipse, spread by quadrature) at the centre
+            out += area_light_sh(replace(light, sides=DISK_SIDES), c[None], order)[0]
     if len(spheres):
         pos = np.array([light.position for light in spheres])
         radius = np.array([light.radius for light in spheres])

@@ -44,6 +44,10 @@ def local_sum(transfer, positions, spheres, window=None) -> np.ndarray:
         raise ValueError(f"{p.shape[0]} positions for {t.shape[0]} transfer vectors")
     out = np.zeros((t.shape[0], 3))
     for light in spheres:
+        if _lights.is_area(light):  # the equivalent cap, RGB per point (no window, as the nodes)
+            c = _lights.area_local_sh(light, p, order)
+            out += np.einsum("ni,nic->nc", t, c) if t.ndim == 2 else np.einsum("nci,nic->nc", t, c)
+            continue
         amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
         s = _dot(t, sh.zonal_to_coeffs(shape, dirs, order))
         out += amp * (s[:, None] if s.ndim == 1 else s)
@@ -63,10 +67,14 @@ def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, win
     out = np.zeros((t.shape[0], 3))
     extra = t.astype(np.float64) - (st[:, -1].astype(np.float64) if t.ndim == 2 else st[:, None, -1].astype(np.float64))
     bounce = bool(np.any(extra != 0.0))
+    areas = [light for light in spheres if _lights.is_area(light)]
+    spheres = [light for light in spheres if not _lights.is_area(light)]
     for light in spheres:
         out += _shells.local_shell_sum(st, positions, normals, light, knots, window=window)
     if bounce:
         out += local_sum(extra, positions, spheres, window)
+    if areas:  # Area lights take no shells: the whole transfer, as the node group
+        out += local_sum(t, positions, areas, window)
     return out
 
 
