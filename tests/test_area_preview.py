@@ -159,57 +159,17 @@ def test_area_with_distance_shells_nodes_equal_numpy(addon):
     """With distance shells an Area light takes the whole transfer (no shells), nodes and CPU alike."""
     import bpy
 
-    from prt_addon.blender import materials
-    from prt_addon.core import shading
-    from tests.test_preview import SHELL_KNOTS, cycles, grid, material, write_affine_shells
+    from tests.test_spot_preview import shells_case
 
-    scene = addon
-    order = 4
-    cycles(scene)
-    scene.prt.light_model = "LOCAL"
-    ob = grid(bpy, 12)
-    field, fields = write_affine_shells(ob, order, "SHADOWED")
-    material(bpy, ob)
-    world(bpy, scene, (0.1, 0.2, 0.3))
-    area(bpy, (0.3, -0.2, 0.6), (0.4, 0.2, 0.0), "DISK", 0.8)
-    point(bpy, (-1.2, 0.8, 1.6), 0.2, 300.0)
-    pb = bake_positions(bpy, ob)
-    scene.prt.preview = True
-    bpy.context.view_layer.update()
-    group = node_group.group_node(ob.material_slots[0].material).node_tree
-    assert " s3" in group.name and group.name.endswith(" kAP")
-    got = bake(bpy, ob)
-    ls = scene_lights.collect(scene, order)
-    shells_pb = np.stack([f(pb) for f in fields], axis=1)
-    ref = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
-                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"),
-                        shells=(shells_pb, SHELL_KNOTS, np.tile([0.0, 0.0, 1.0], (pb.shape[0], 1))))
-    assert np.all(np.isfinite(got)) and ref.max() > 0.05
-    assert rel_err(got, ref).max() < 1e-4
+    shells_case(bpy, addon, lambda: area(bpy, (0.3, -0.2, 0.6), (0.4, 0.2, 0.0), "DISK", 0.8), "AP")
 
 
 @pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
 def test_live_cpu_preview_follows_a_rotated_area_light(addon, model):
     import bpy
 
-    from tests.test_handlers import _stored
+    from tests.test_spot_preview import live_cpu_case
 
-    scene = addon
-    ob, _, _ = preview_scene(bpy, scene, 4, model, 0, subdiv=12)
+    ob, _, _ = preview_scene(bpy, addon, 4, model, 0, subdiv=12)
     lamp = area(bpy, (0.3, 0.2, 0.9), (0.35, -0.2, 0.3), "RECTANGLE", 1.0, 0.6)
-    scene.prt.cpu_preview = True
-    scene.prt.preview = True
-    bpy.context.view_layer.update()
-    stored_t = layout.read_transfer(ob.data)[0].copy()
-    first = _stored(ob).copy()
-    np.testing.assert_allclose(first, cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
-    lamp.rotation_euler = (-0.6, 0.3, 1.0)
-    bpy.context.view_layer.update()
-    second = _stored(ob).copy()
-    np.testing.assert_allclose(second, cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
-    assert np.abs(second - first).max() > 0.05 * first.max()
-    lamp.data.shape = "ELLIPSE"
-    bpy.context.view_layer.update()
-    np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
-    assert np.abs(_stored(ob) - second).max() > 0.0
-    np.testing.assert_array_equal(layout.read_transfer(ob.data)[0], stored_t)
+    live_cpu_case(bpy, addon, ob, lamp, (-0.6, 0.3, 1.0), lambda: setattr(lamp.data, "shape", "ELLIPSE"))

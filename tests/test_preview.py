@@ -912,6 +912,24 @@ def write_affine_shells(ob, order, kind="SHADOWED"):
     return transfer, fields
 
 
+def shells_read_back(bpy, scene, ob, field, fields, order):
+    """(the preview's group, its EMIT read-back, ``shading.shade(shells=…)`` at the bake points)
+    of a floor written by :func:`write_affine_shells` (normals +z)."""
+    from prt_addon.blender import scene_lights
+
+    pb = bake_positions(bpy, ob)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    group = node_group.group_node(ob.material_slots[0].material).node_tree
+    got = bake(bpy, ob)
+    ls = scene_lights.collect(scene, order)
+    shells_pb = np.stack([f(pb) for f in fields], axis=1)
+    ref = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
+                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"),
+                        shells=(shells_pb, SHELL_KNOTS, np.tile([0.0, 0.0, 1.0], (pb.shape[0], 1))))
+    return group, got, ref
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("kind,order", [("SHADOWED", 4), ("INTERREFLECTED", 3)])
 def test_shell_nodes_equal_numpy_at_every_edge(addon, kind, order):
@@ -922,8 +940,6 @@ def test_shell_nodes_equal_numpy_at_every_edge(addon, kind, order):
     INTERREFLECTED stores its ∞ direct shell too (4 + 3 × 4 = 16 attributes at order 4, beyond
     EEVEE's 14: order 3 here)."""
     import bpy
-
-    from prt_addon.blender import scene_lights
 
     scene = addon
     cycles(scene)
@@ -938,17 +954,8 @@ def test_shell_nodes_equal_numpy_at_every_edge(addon, kind, order):
              ((5e3, -3e3, 4e3), 0.5, 3e8)]                  # far: the ∞ shell only
     for spec in specs:
         point(bpy, *spec)
-    pb = bake_positions(bpy, ob)
-    scene.prt.preview = True
-    bpy.context.view_layer.update()
-    group = node_group.group_node(ob.material_slots[0].material).node_tree
+    group, got, ref = shells_read_back(bpy, scene, ob, field, fields, order)
     assert group.get("prt_shells") == 3 and " s3" in group.name
-    got = bake(bpy, ob)
-    ls = scene_lights.collect(scene, order)
-    shells_pb = np.stack([f(pb) for f in fields], axis=1)
-    ref = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
-                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"),
-                        shells=(shells_pb, SHELL_KNOTS, np.tile([0.0, 0.0, 1.0], (pb.shape[0], 1))))
     assert np.all(np.isfinite(got)) and ref.max() > 0.05
     err = rel_err(got, ref)
     print(f"{kind}: shells nodes vs numpy, max relative error {err.max():.2e}")

@@ -10,7 +10,7 @@ import pytest
 from prt_addon.blender import cpu_preview, layout, node_group, scene_lights
 from prt_addon.core import light_shapes, lights, sh
 from tests.test_preview import (bake, bake_positions, cycles, grid, material, point, preview_scene, reference,
-                                rel_err, world, write_affine)
+                                rel_err, world)
 
 
 def spot(bpy, loc, rotation=(0.0, 0.0, 0.0), size=math.radians(60.0), blend=0.3, radius=0.1, power=500.0,
@@ -190,41 +190,34 @@ def test_spot_aimed_down_matches_cycles_inside_the_cone_and_at_the_blend(addon):
     assert lamp.data.type == "SPOT"
 
 
+def shells_case(bpy, scene, add_light, kinds):
+    """A SHADOWED 3-shell floor (order 4) lit by ``add_light()`` and a Point light, read back:
+    the group (named ``… s3 k{kinds}``) equals ``shading.shade(shells=…)``."""
+    from tests.test_preview import shells_read_back, write_affine_shells
+
+    cycles(scene)
+    scene.prt.light_model = "LOCAL"
+    ob = grid(bpy, 12)
+    field, fields = write_affine_shells(ob, 4, "SHADOWED")
+    material(bpy, ob)
+    world(bpy, scene, (0.1, 0.2, 0.3))
+    add_light()
+    point(bpy, (-1.2, 0.8, 1.6), 0.2, 300.0)
+    group, got, ref = shells_read_back(bpy, scene, ob, field, fields, 4)
+    assert " s3" in group.name and group.name.endswith(f" k{kinds}")
+    assert np.all(np.isfinite(got)) and ref.max() > 0.05
+    err = rel_err(got, ref)
+    print(f"{kinds} with shells: nodes vs numpy, max relative error {err.max():.2e}")
+    assert err.max() < 1e-4
+
+
 def test_spot_with_distance_shells_nodes_equal_numpy(addon):
     """A Spot takes the Point light's distance shells: the group with shells (Cycles EMIT
     read-back) equals ``shading.shade(shells=…)``, whose sphere-light terms carry the cone."""
     import bpy
 
-    from prt_addon.blender import materials
-    from prt_addon.core import shading
-    from tests.test_preview import SHELL_KNOTS, write_affine_shells
-
-    scene = addon
-    order = 4
-    cycles(scene)
-    scene.prt.light_model = "LOCAL"
-    ob = grid(bpy, 12)
-    field, fields = write_affine_shells(ob, order, "SHADOWED")
-    material(bpy, ob)
-    world(bpy, scene, (0.1, 0.2, 0.3))
-    spot(bpy, (0.3, -0.2, 0.6), rotation=(0.4, 0.2, 0.0), size=math.radians(80.0), blend=0.5, radius=0.2,
-         power=200.0)
-    point(bpy, (-1.2, 0.8, 1.6), 0.2, 300.0)
-    pb = bake_positions(bpy, ob)
-    scene.prt.preview = True
-    bpy.context.view_layer.update()
-    group = node_group.group_node(ob.material_slots[0].material).node_tree
-    assert " s3" in group.name and group.name.endswith(" kSP")
-    got = bake(bpy, ob)
-    ls = scene_lights.collect(scene, order)
-    shells_pb = np.stack([f(pb) for f in fields], axis=1)
-    ref = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
-                        distant=cpu_preview.object_distant(ls, ob, "LOCAL"),
-                        shells=(shells_pb, SHELL_KNOTS, np.tile([0.0, 0.0, 1.0], (pb.shape[0], 1))))
-    assert np.all(np.isfinite(got)) and ref.max() > 0.05
-    err = rel_err(got, ref)
-    print(f"spot with shells: nodes vs numpy, max relative error {err.max():.2e}")
-    assert err.max() < 1e-4
+    shells_case(bpy, addon, lambda: spot(bpy, (0.3, -0.2, 0.6), rotation=(0.4, 0.2, 0.0), size=math.radians(80.0),
+                                         blend=0.5, radius=0.2, power=200.0), "SP")
 
 
 @pytest.mark.parametrize("model", ["LOCAL", "DISTANT"])
@@ -233,22 +226,27 @@ def test_live_cpu_preview_follows_a_reaimed_spot(addon, model):
     ``prt_shaded`` through the depsgraph handler, equal to the uncached irradiance; no re-bake."""
     import bpy
 
+    ob, _, lamp = _spot_scene(bpy, addon, 4, model)
+    live_cpu_case(bpy, addon, ob, lamp, (-0.5, 0.1, 0.0), lambda: setattr(lamp.data, "spot_size", math.radians(20.0)))
+
+
+def live_cpu_case(bpy, scene, ob, lamp, rotation, change):
+    """CPU Preview on: ``prt_shaded`` equals the uncached irradiance after the handler ran, before
+    and after rotating ``lamp`` to ``rotation`` and after ``change()``; the transfer is untouched."""
     from tests.test_handlers import _stored
 
-    scene = addon
-    ob, _, lamp = _spot_scene(bpy, scene, 4, model)
     scene.prt.cpu_preview = True
     scene.prt.preview = True
     bpy.context.view_layer.update()
     stored_t = layout.read_transfer(ob.data)[0].copy()
     first = _stored(ob).copy()
     np.testing.assert_allclose(first, cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
-    lamp.rotation_euler = (-0.5, 0.1, 0.0)
+    lamp.rotation_euler = rotation
     bpy.context.view_layer.update()
     second = _stored(ob).copy()
     np.testing.assert_allclose(second, cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     assert np.abs(second - first).max() > 0.05 * first.max()
-    lamp.data.spot_size = math.radians(20.0)
+    change()
     bpy.context.view_layer.update()
     np.testing.assert_allclose(_stored(ob), cpu_preview.cpu_irradiance(scene, ob), rtol=1e-6)
     assert np.abs(_stored(ob) - second).max() > 0.0
