@@ -40,12 +40,12 @@ def test_scene_lights_reads_area_lights(addon):
     assert any("spread" in n for n in scene_lights.collect(addon, 4).notes)
 
 
-@pytest.mark.parametrize("shape", SHAPES)
-def test_area_nodes_equal_numpy_and_rotating_needs_no_rebake(addon, shape):
+@pytest.mark.parametrize("shape,model", [(s, "LOCAL") for s in SHAPES] + [("DISK", "DISTANT"), ("RECTANGLE", "DISTANT")])
+def test_area_nodes_equal_numpy_and_rotating_needs_no_rebake(addon, shape, model):
     import bpy
 
     scene = addon
-    ob, field, _ = preview_scene(bpy, scene, 4, "LOCAL", 0, subdiv=12)
+    ob, field, _ = preview_scene(bpy, scene, 4, model, 0, subdiv=12)
     lamp = area(bpy, (0.3, 0.2, 0.9), (0.35, -0.2, 0.3), shape, 1.0, 0.6, scale=(1.2, 0.8, 1.0))
     point(bpy, (-1.0, 0.5, 0.7), 0.0, 50.0, (0.4, 0.6, 1.0))
     world(bpy, scene, (0.05, 0.05, 0.05))
@@ -53,18 +53,18 @@ def test_area_nodes_equal_numpy_and_rotating_needs_no_rebake(addon, shape):
     scene.prt.preview = True
     bpy.context.view_layer.update()
     names = [t.name for t in bpy.data.node_groups if t.name.startswith(node_group.GROUP_PREFIX)]
-    assert names == [node_group.group_name(4, 1, 2, kinds="AP")], names
+    assert names == [node_group.group_name(4, 1, 2, kinds="AP") if model == "LOCAL" else node_group.group_name(4, 1, 0)]
     before = bake(bpy, ob)
     ref = reference(bpy, scene, ob, field, pb)
     err = rel_err(before, ref)
-    print(f"{shape}: nodes vs numpy, max relative error {err.max():.2e}")
+    print(f"{shape} {model}: nodes vs numpy, max relative error {err.max():.2e}")
     assert ref.max() > 0.05 and err.max() < 1e-4
     stored = layout.read_transfer(ob.data)[0].copy()
     lamp.rotation_euler = (-0.5, 0.3, 1.0)
     bpy.context.view_layer.update()
     after = bake(bpy, ob)
     assert rel_err(after, reference(bpy, scene, ob, field, pb)).max() < 1e-4
-    assert np.abs(after - before).max() > 0.1 * before.max()
+    assert np.abs(after - before).max() > (0.1 if model == "LOCAL" else 0.05) * before.max()  # DISTANT: at the centre
     np.testing.assert_array_equal(layout.read_transfer(ob.data)[0], stored)
     assert rel_err(after, cpu_preview.cpu_shade(scene, ob)).max() < 5e-3
 
