@@ -41,6 +41,7 @@ import math
 import bpy
 import numpy as np
 
+from ..core import lights as core_lights
 from ..core import bounce as core_bounce
 from ..core import shells as core_shells
 from . import layout, scene_lights, settings
@@ -408,11 +409,16 @@ def has_bounce(ob) -> bool:
 
 
 def cluster_light(op, spheres, window="none") -> np.ndarray:
-    """``B_c`` (C, 3): every bounce of the Point lights' direct light, per cluster."""
+    """``B_c`` (C, 3): every bounce of the Point and Spot lights' direct light, per cluster.
+
+    Area lights are left out of the near-light bounces (they are not shaded through the
+    distance shells); their bounce is the interreflected transfer's, as for Sun and World."""
     shells_t = op["src_shells"]
     total = np.zeros((shells_t.shape[0], 3))
     win = None if window == "none" else window
     for light in spheres:
+        if core_lights.is_area(light):
+            continue
         total += core_shells.local_shell_sum(shells_t, op["src_positions"], op["src_normals"], light,
                                              op["knots"], window=win)
     e = np.maximum(total, 0.0)

@@ -112,8 +112,8 @@ def _local_part(transfer, shells, positions, normals, spheres, window, bounce) -
     is ``prt_bounce`` (``bounce_preview``), not the interreflected transfer's."""
     if shells is None:
         return shading.local_sum(transfer, positions, spheres, window)
-    t = shells[0][:, -1] if bounce else transfer
-    return shading.local_shells_sum(t, shells[0], shells[1], positions, normals, spheres, window)
+    return shading.local_shells_sum(transfer, shells[0], shells[1], positions, normals, spheres, window,
+                                    transfer_bounce=not bounce)
 
 
 def _irradiance(transfer, positions, spheres, distant, window) -> np.ndarray:
@@ -317,7 +317,10 @@ def _entry(ob, key, meta):
 
 
 def _signature(spheres, distant, window, matrix) -> tuple:
-    lights = tuple((tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff) for s in spheres)
+    lights = tuple((s.matrix_world.tobytes(), s.shape, s.size, s.size_y, s.power, tuple(s.color), s.spread)
+                   if core_lights.is_area(s) else
+                   (tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff)
+                   + (() if s.spot_axis is None else (tuple(s.spot_axis), s.spot_size, s.spot_blend)) for s in spheres)
     return lights, distant.tobytes(), window, matrix.tobytes()
 
 

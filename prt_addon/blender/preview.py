@@ -218,7 +218,8 @@ def refresh(scene, cpu_all=False) -> list[str]:
         else:
             records.messages.pop(ob.name, None)
             group = node_group.build_group(order, channels, n_points, window, k_count, stored,
-                                           bounce_preview.has_bounce(ob))
+                                           lights.slot_kinds if n_points else "",
+                                           bounce=bounce_preview.has_bounce(ob))
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)

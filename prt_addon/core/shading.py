@@ -44,29 +44,38 @@ def local_sum(transfer, positions, spheres, window=None) -> np.ndarray:
         raise ValueError(f"{p.shape[0]} positions for {t.shape[0]} transfer vectors")
     out = np.zeros((t.shape[0], 3))
     for light in spheres:
+        if _lights.is_area(light):  # the equivalent cap, RGB per point (no window, as the nodes)
+            c = _lights.area_local_sh(light, p, order)
+            out += np.einsum("ni,nic->nc", t, c) if t.ndim == 2 else np.einsum("nci,nic->nc", t, c)
+            continue
         amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
         s = _dot(t, sh.zonal_to_coeffs(shape, dirs, order))
         out += amp * (s[:, None] if s.ndim == 1 else s)
     return out
 
 
-def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, window=None) -> np.ndarray:
+def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, window=None,
+                     transfer_bounce=True) -> np.ndarray:
     """``local_sum`` with distance shells (N, 3): each sphere light blended over ``shells_t``
     (N, K, n², the direct shells, the last ∞) at its ``s = d − r`` by ``core.shells.local_shell_sum``
     (the implicit zero shell from ``normals``); when ``transfer`` holds more than the ∞ direct
-    shell (INTERREFLECTED), today's bounce ``(T − T_∞,direct)·L`` is added on top — the node
-    group's maths."""
+    shell (INTERREFLECTED), the transfer's bounce ``(T − T_∞,direct)·L`` is added on top unless
+    ``transfer_bounce`` is False (near-light bounces replace it) — the node group's maths."""
     from . import shells as _shells
 
     t = np.asarray(transfer)
     st = np.asarray(shells_t)
     out = np.zeros((t.shape[0], 3))
     extra = t.astype(np.float64) - (st[:, -1].astype(np.float64) if t.ndim == 2 else st[:, None, -1].astype(np.float64))
-    bounce = bool(np.any(extra != 0.0))
+    bounce = transfer_bounce and bool(np.any(extra != 0.0))
+    areas = [light for light in spheres if _lights.is_area(light)]
+    spheres = [light for light in spheres if not _lights.is_area(light)]
     for light in spheres:
         out += _shells.local_shell_sum(st, positions, normals, light, knots, window=window)
     if bounce:
         out += local_sum(extra, positions, spheres, window)
+    if areas:  # Area lights take no shells: the whole transfer, as the node group
+        out += local_sum(t, positions, areas, window)
     return out
 
 
