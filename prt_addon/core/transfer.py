@@ -76,18 +76,16 @@ CHUNKS_IN_FLIGHT = 3
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
-#: Multiply-adds per matmul of the shells' stacked masks: at most OpenBLAS's single-thread
-#: bound (65536 × 4), so a block never wakes its worker threads.
-_SHELL_GEMM_ELEMENTS = 1 << 18
+#: Multiply-adds per matmul of a chunk's masks by a basis table: at most OpenBLAS's single-thread
+#: bound (65536 × 4), so a block never wakes its worker threads, which spin for about 0.1 s
+#: after each call against embree's on these cores (docs/bake.md, "Measured").
+_GEMM_ELEMENTS = 1 << 18
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.4, 0.6
 #: Progress weight of a bounce over stored hits, relative to casting the rays.
 _STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
 HIT_STORE_BYTES = 1 << 30
-#: One float32 (x, y, z) row as a single 12-byte item: repeating a receiver's origin for its rays
-#: is then one 1-D ``np.repeat`` (1.6 against 2.1 ns a ray for rows).
-_RAY12 = np.dtype((np.void, 12))
 #: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, each
 #: taking and giving back the GIL (docs/bake.md, "Backends": 32k and 128k are no faster).
 _EMBREE_CHUNK = 1 << 16
@@ -617,8 +615,8 @@ class _Bake:
     # ----------------------------------------------------------------- one chunk
 
     def _prepare(self, rows):
-        """One chunk's rays: float32 origins (offset and nudged) and directions (a (K, 3) view of
-        planar storage). Rows are reordered by local direction set, so that every set's receivers
+        """One chunk's rays: float32 origins (offset and nudged) and directions, each a (K, 3) view
+        of planar storage. Rows are reordered by local direction set, so that every set's receivers
         are one run in the chunk's arrays."""
         by_set, q, k = self.dirset.shifts_by_set(self.bake_ids[rows], self.seed)
         rows = rows[by_set]
@@ -626,8 +624,11 @@ class _Bake:
         n = self.unit[ids]
         planar, angles = self.dirset.planar(n, q, k)
         origin = (self.rel_pos[ids] + self.eps * n + self.nudge[ids]).astype(np.float32)
-        org = np.repeat(origin.view(_RAY12).ravel(), self.samples).view(np.float32).reshape(-1, 3)
-        return _Chunk(rows, planar.T, org, q, angles)
+        # Planar too: each component broadcast along a receiver's rays (0.13 ms for 262k rays,
+        # against 0.8 ms for a ``np.repeat`` of 12-byte rows), cast as a (K, 3) strided view.
+        org = np.empty((3, rows.size, self.samples), dtype=np.float32)
+        org[...] = origin.T[:, :, None]
+        return _Chunk(rows, planar.T, org.reshape(3, -1).T, q, angles)
 
     def _cast(self, job, with_hits, with_t=False):
         """(K,) bool: the ray was blocked; front-face hit records when bounces need them; the hit
@@ -685,13 +686,13 @@ class _Bake:
         weights = masks.astype(np.float64).reshape(rows.size * k_count, samples)
         occ_rows = occ.reshape(rows.size * k_count, n_sq)
         cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
-        # With shells the product is K times larger: in blocks small enough that OpenBLAS keeps
-        # it on this thread (its worker threads would spin against embree's on these cores).
-        block = _SHELL_GEMM_ELEMENTS // (samples * n_sq) if k_count > 1 else 0
+        # In blocks small enough that OpenBLAS keeps each product on this thread (its worker
+        # threads would spin against embree's on these cores); exact in any blocking.
+        block = max(1, _GEMM_ELEMENTS // (samples * n_sq))
         for level in range(self.dirset.levels):
             a, e = cuts[level], cuts[level + 1]
-            for s in range(a, e, max(1, block) if block else max(1, e - a)):
-                z = min(e, s + block) if block else e
+            for s in range(a, e, block):
+                z = min(e, s + block)
                 np.matmul(weights[s:z], self.ytab[level], out=occ_rows[s:z])
         total = self.yall[job.q]  # Σ_all y(ℓ)
         # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
