@@ -68,7 +68,7 @@ MIN_CHUNK_RAYS = 1 << 12
 #: Chunks are sized to take about this long, so progress and cancel stay responsive.
 TARGET_CHUNK_SECONDS = 0.08
 #: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
-SKIP_BLOCK = 4096
+SKIP_BLOCK = 1024
 #: Chunks submitted ahead to a concurrent backend, each cast from its own thread: a third queued
 #: chunk hides the GIL waits between embree calls (docs/bake.md, "Backends").
 CHUNKS_IN_FLIGHT = 3
@@ -522,8 +522,14 @@ class _Bake:
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce or self.keep_hits else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
-        self.ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
+        ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
+        # A column of ones after the basis: the product then also counts each receiver's
+        # occluded rays (exactly: integers), in place of a reduction over the mask.
+        self.ytab = np.concatenate([ytab, np.ones(ytab.shape[:2] + (1,))], axis=2)
         self.hemi = HemisphereTest(pos - self.centre, tris, clock.tick)
+        # Every row starts as its unshadowed transfer (what a skipped row keeps, and the blend's
+        # ``u``), computed here while embree may still be building its BVH on the worker.
+        self._start_direct()
         if self.rb is None:
             self.rb = self._wait(self.building)
 
@@ -576,7 +582,6 @@ class _Bake:
         self.clock.total = max(1.0, self.candidates.size * samples * (1.0 + self.bounce_units))
         self.unit_cost = 1.0
         self.recv_rows = np.bincount(np.searchsorted(self.bake_ids, self.recv), minlength=self.bake_ids.size)
-        self.direct = np.zeros((self.bake_ids.size, self.n_sq))
         if self.k_shells > 1:
             self.finite = np.zeros((self.bake_ids.size, self.k_shells - 1, self.n_sq))
 
@@ -590,8 +595,7 @@ class _Bake:
             ids = self.bake_ids[rows]
             empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps, ids)
             skip = rows[empty]
-            if skip.size:
-                self.direct[skip] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[skip]], self.order)
+            if skip.size:  # ``direct`` holds their unshadowed transfer already (``_start_direct``)
                 if self.finite is not None:
                     self.finite[skip] = self.direct[skip][:, None, :]
                 self.stats.skipped_receivers += int(self.recv_rows[skip].sum())
@@ -679,29 +683,36 @@ class _Bake:
             masks[:, k_count - 1] = mask
         else:
             masks = mask[:, None, :]
-        n_occ = np.add.reduce(masks.view(np.uint8), axis=2, dtype=np.int64)  # (R, K)
-        frac = n_occ / samples
-        w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        occ = np.empty((rows.size, k_count, n_sq))  # Σ_occluded y(ℓ), local frame
+        # Σ_occluded y(ℓ) in the local frame, and (last column, ``ytab``'s ones) the count of
+        # occluded rays: (R, K, n² + 1).
+        occ_n = np.empty((rows.size, k_count, n_sq + 1))
         weights = masks.astype(np.float64).reshape(rows.size * k_count, samples)
-        occ_rows = occ.reshape(rows.size * k_count, n_sq)
+        occ_rows = occ_n.reshape(rows.size * k_count, n_sq + 1)
         cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
         # In blocks small enough that OpenBLAS keeps each product on this thread (its worker
         # threads would spin against embree's on these cores); exact in any blocking.
-        block = max(1, _GEMM_ELEMENTS // (samples * n_sq))
+        block = max(1, _GEMM_ELEMENTS // (samples * (n_sq + 1)))
         for level in range(self.dirset.levels):
             a, e = cuts[level], cuts[level + 1]
             for s in range(a, e, block):
                 z = min(e, s + block)
                 np.matmul(weights[s:z], self.ytab[level], out=occ_rows[s:z])
+        occ, n_occ = occ_n[..., :n_sq], occ_n[..., n_sq]  # (R, K, n²), (R, K)
+        frac = n_occ / samples
+        w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
         total = self.yall[job.q]  # Σ_all y(ℓ)
         # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
-        # unshadowed transfer: exactly u when nothing is hit, exactly 0 when everything is.
-        unshadowed = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], order)
+        # unshadowed transfer (the rows' start value, ``_start_direct``): exactly u when nothing
+        # is hit, exactly 0 when everything is.
+        unshadowed = self.direct[rows]
         if k_count == 1:
-            w, frac, occ = w[:, 0], frac[:, 0], occ[:, 0]
+            # ``occ`` contiguous, as the stderr's reductions below have always read it.
+            w, frac, occ = w[:, 0], frac[:, 0], np.ascontiguousarray(occ[:, 0])
             local = (w[:, None] * total - occ) / samples
-            self.direct[rows] = (1.0 - w)[:, None] * unshadowed + sh.zyz_rotate(local, job.angles, order)
+            turned = sh.zyz_rotate(local, job.angles, order)
+            unshadowed *= (1.0 - w)[:, None]
+            turned += unshadowed
+            self.direct[rows] = turned
         else:
             local = (w[:, :, None] * total[:, None, :] - occ) / samples
             angles = tuple(np.repeat(a, k_count) for a in job.angles)
@@ -709,7 +720,7 @@ class _Bake:
             shells = (1.0 - w)[:, :, None] * unshadowed[:, None, :] + turned
             self.direct[rows] = shells[:, -1]
             self.finite[rows] = shells[:, :-1]
-            w, frac, occ = w[:, -1], frac[:, -1], occ[:, -1]  # the ∞ shell's, for visibility and stderr
+            w, frac, occ = w[:, -1], frac[:, -1], np.ascontiguousarray(occ[:, -1])  # the ∞ shell's, for visibility and stderr
         free = total - occ
         self.visible[rows] = 1.0 - frac
         if samples > 1:
