@@ -82,6 +82,9 @@ GATHER_ELEMENTS = 1 << 22
 _GEMM_ELEMENTS = 1 << 18
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.4, 0.6
+#: A chunk with fewer occluded rays than this fraction sums the table rows of its occluded rays
+#: (``_occluded_sums``) instead of multiplying its whole mask by the table: the same exact sums.
+SPARSE_FRACTION = 0.05
 #: Progress weight of a bounce over stored hits, relative to casting the rays.
 _STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
@@ -685,18 +688,7 @@ class _Bake:
             masks = mask[:, None, :]
         # Σ_occluded y(ℓ) in the local frame, and (last column, ``ytab``'s ones) the count of
         # occluded rays: (R, K, n² + 1).
-        occ_n = np.empty((rows.size, k_count, n_sq + 1))
-        weights = masks.astype(np.float64).reshape(rows.size * k_count, samples)
-        occ_rows = occ_n.reshape(rows.size * k_count, n_sq + 1)
-        cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
-        # In blocks small enough that OpenBLAS keeps each product on this thread (its worker
-        # threads would spin against embree's on these cores); exact in any blocking.
-        block = max(1, _GEMM_ELEMENTS // (samples * (n_sq + 1)))
-        for level in range(self.dirset.levels):
-            a, e = cuts[level], cuts[level + 1]
-            for s in range(a, e, block):
-                z = min(e, s + block)
-                np.matmul(weights[s:z], self.ytab[level], out=occ_rows[s:z])
+        occ_n = self._occluded_sums(masks, job.q)
         occ, n_occ = occ_n[..., :n_sq], occ_n[..., n_sq]  # (R, K, n²), (R, K)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
@@ -734,6 +726,38 @@ class _Bake:
             self.stderr[rows] = np.where((n_inf > 0) & (n_inf < samples), np.inf, 0.0)
         if hits is not None and self.store_ok:
             self.hit_store.append((rows, hits))
+
+    def _occluded_sums(self, masks, q):
+        """(R, K, n² + 1): per receiver and shell, the sum of ``ytab`` rows (basis and a one) of
+        its local set ``q`` over the rays its mask (R, K, S) marks.
+
+        Every partial sum of table values is exact (``sampling.local_basis_table``), so any
+        order gives the same bits: a matrix product per local set, or, when few rays are
+        occluded, the occluded rays' rows gathered and summed per receiver (plus 0.0: a sum
+        that is exactly zero is +0 either way)."""
+        r_count, k_count, samples = masks.shape
+        width = self.ytab.shape[2]
+        flat = masks.reshape(-1)
+        if k_count == 1 and np.count_nonzero(flat) < SPARSE_FRACTION * flat.size:
+            hit = np.flatnonzero(flat)
+            row = hit // samples
+            vals = self.ytab.reshape(-1, width)[q[row] * samples + (hit - row * samples)]
+            sums = _segment_sums(vals, np.bincount(row, minlength=r_count))
+            sums += 0.0
+            return sums.reshape(r_count, 1, width)
+        out = np.empty((r_count, k_count, width))
+        weights = masks.astype(np.float64).reshape(r_count * k_count, samples)
+        out_rows = out.reshape(r_count * k_count, width)
+        cuts = np.searchsorted(q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
+        # In blocks small enough that OpenBLAS keeps each product on this thread (its worker
+        # threads would spin against embree's on these cores); exact in any blocking.
+        block = max(1, _GEMM_ELEMENTS // (samples * width))
+        for level in range(self.dirset.levels):
+            a, e = cuts[level], cuts[level + 1]
+            for s in range(a, e, block):
+                z = min(e, s + block)
+                np.matmul(weights[s:z], self.ytab[level], out=out_rows[s:z])
+        return out
 
     # ----------------------------------------------------------------- passes
 
