@@ -31,10 +31,11 @@ def _bake(monkeypatch, fraction, scene, **kw):
 @pytest.mark.parametrize("name", ["lit", "inside", "crowd"])
 def test_sparse_and_dense_occluded_sums_give_the_same_bits(monkeypatch, name, samples):
     scene = _scenes()[name]
-    for kw in ({}, {"kind": "INTERREFLECTED", "bounces": 1, "albedo": np.full(scene[2].shape[0], 0.5)}):
+    for kw in ({}, {"kind": "INTERREFLECTED", "bounces": 1, "albedo": np.full(scene[2].shape[0], 0.5)},
+               {"shells": 3}):
         dense = _bake(monkeypatch, 0.0, scene, samples=samples, **kw)  # always the matrix product
         sparse = _bake(monkeypatch, 2.0, scene, samples=samples, **kw)  # always the gathered rows
         assert dense.stats.rays == sparse.stats.rays > 0
-        for field in ("transfer", "stderr", "visibility"):
+        for field in ("transfer", "stderr", "visibility") + (("shells",) if "shells" in kw else ()):
             a, b = getattr(dense, field), getattr(sparse, field)
-            assert a.tobytes() == b.tobytes(), (name, samples, kw.get("kind"), field)
+            assert a.tobytes() == b.tobytes(), (name, samples, kw, field)

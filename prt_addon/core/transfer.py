@@ -673,22 +673,9 @@ class _Bake:
         minus it. The blend is turned into the receiver's frame once (``sh.zyz_rotate``)."""
         blocked, hits, t = result
         rows, samples, order, k_count, n_sq = job.rows, self.samples, self.order, self.k_shells, self.n_sq
-        mask = blocked.reshape(rows.size, samples)
-        if k_count > 1:
-            # One (R, K, S) stack of masks, shell-major within each receiver: the finite shells'
-            # ``hit & (t < R_k)``, then the ∞ shell's ``hit`` (today's mask). A local set's rows
-            # are then one contiguous (rows·K, S) block: one matmul per set, one rotation.
-            dist = t.reshape(rows.size, samples)
-            masks = np.empty((rows.size, k_count, samples), dtype=bool)
-            for k in range(k_count - 1):
-                np.less(dist, self.radii32[k], out=masks[:, k])
-                masks[:, k] &= mask
-            masks[:, k_count - 1] = mask
-        else:
-            masks = mask[:, None, :]
         # Σ_occluded y(ℓ) in the local frame, and (last column, ``ytab``'s ones) the count of
-        # occluded rays: (R, K, n² + 1).
-        occ_n = self._occluded_sums(masks, job.q)
+        # occluded rays: (R, K, n² + 1), shell-major within each receiver (one rotation).
+        occ_n = self._occluded_sums(blocked.reshape(rows.size, samples), t, job.q)
         occ, n_occ = occ_n[..., :n_sq], occ_n[..., n_sq]  # (R, K, n²), (R, K)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
@@ -727,24 +714,42 @@ class _Bake:
         if hits is not None and self.store_ok:
             self.hit_store.append((rows, hits))
 
-    def _occluded_sums(self, masks, q):
+    def _occluded_sums(self, mask, t, q):
         """(R, K, n² + 1): per receiver and shell, the sum of ``ytab`` rows (basis and a one) of
-        its local set ``q`` over the rays its mask (R, K, S) marks.
+        its local set ``q`` over the rays the shell's mask marks: ``mask`` (R, S) the blocked
+        rays for the ∞ shell (the last), ``mask & (t < R_k)`` for finite shell ``k`` (``t`` the
+        (R·S,) hit distances, None when K = 1).
 
         Every partial sum of table values is exact (``sampling.local_basis_table``), so any
         order gives the same bits: a matrix product per local set, or, when few rays are
         occluded, the occluded rays' rows gathered and summed per receiver (plus 0.0: a sum
         that is exactly zero is +0 either way)."""
-        r_count, k_count, samples = masks.shape
-        width = self.ytab.shape[2]
-        flat = masks.reshape(-1)
-        if k_count == 1 and np.count_nonzero(flat) < SPARSE_FRACTION * flat.size:
+        r_count, samples = mask.shape
+        k_count, width = self.k_shells, self.ytab.shape[2]
+        flat = mask.reshape(-1)
+        if np.count_nonzero(flat) < SPARSE_FRACTION * flat.size:
             hit = np.flatnonzero(flat)
             row = hit // samples
             vals = self.ytab.reshape(-1, width)[q[row] * samples + (hit - row * samples)]
-            sums = _segment_sums(vals, np.bincount(row, minlength=r_count))
-            sums += 0.0
-            return sums.reshape(r_count, 1, width)
+            out = np.empty((r_count, k_count, width))
+            near = t[hit] if k_count > 1 else None
+            for k in range(k_count):
+                sel = None if k == k_count - 1 else near < self.radii32[k]
+                v, r = (vals, row) if sel is None else (vals[sel], row[sel])
+                out[:, k] = _segment_sums(v, np.bincount(r, minlength=r_count))
+            out += 0.0
+            return out
+        if k_count > 1:
+            # One (R, K, S) stack of masks: the finite shells' ``hit & (t < R_k)``, then the ∞
+            # shell's ``hit``. A local set's rows are then one contiguous (rows·K, S) block.
+            dist = t.reshape(r_count, samples)
+            masks = np.empty((r_count, k_count, samples), dtype=bool)
+            for k in range(k_count - 1):
+                np.less(dist, self.radii32[k], out=masks[:, k])
+                masks[:, k] &= mask
+            masks[:, k_count - 1] = mask
+        else:
+            masks = mask[:, None, :]
         out = np.empty((r_count, k_count, width))
         weights = masks.astype(np.float64).reshape(r_count * k_count, samples)
         out_rows = out.reshape(r_count * k_count, width)
