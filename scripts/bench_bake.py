@@ -6,6 +6,7 @@ Run from the repository root::
     .venv/bin/python scripts/bench_bake.py --parts a  # throughput only (a, b, c or any mix)
     .venv/bin/python scripts/bench_bake.py --parts s  # the skip test (needs the bpy module)
     .venv/bin/python scripts/bench_bake.py --parts k  # distance shells: 3-shell bake vs raw intersect
+    .venv/bin/python scripts/bench_bake.py --parts e --million-cuts 0 --compare-root /tmp/before  # operator
 
 (a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
     raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
@@ -27,6 +28,13 @@ Run from the repository root::
     queried as the bake does) against the ray time it saves (receivers skipped × samples × the
     bake's own seconds per ray on that scene) and against the bake's ray time. Medians of
     ``--repeats`` runs.
+
+(e) End to end, in a child process with bpy (``--compare-root DIR`` runs the same child with the
+    ``prt_addon`` of DIR right after, for before/after figures): ``bpy.ops.prt.bake()`` and its
+    phases on a ~100k-vertex flat floor under a sphere, order 4, 256 samples, with shells = 1
+    against raw ``EmbreeBackend.occluded`` (the issue's comparison) and at the scene's default
+    distance shells against raw ``hit_distance`` (the closest-hit queries that bake casts), both in
+    every repeat, on the same rays; then ``scripts/bake.py`` as a subprocess.
 
 (k) Distance shells (issue 12): the scene of (a), a shadowed order-4, 256-sample bake with
     ``shells=3`` against raw ``EmbreeBackend.intersect(..., with_distance=True)`` (closest hits
@@ -353,30 +361,38 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
     backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
     stats = type("Stats", (), {"ray_offset": RAY_OFFSET_REL * float(np.linalg.norm(
         p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
-    runs = []
+    # The scene's default bake has distance shells (closest-hit queries, raw reference
+    # ``hit_distance``); the issue's comparison is the classic bake (shells = 1) against raw
+    # occlusion. Both, interleaved in every repeat.
+    default_shells = int(scene.prt.shells)
+    runs = {default_shells: [], 1: []}
     for _ in range(repeats):
-        c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
-        with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
-            _, op_s = _timed(bpy.ops.prt.bake)
-        op_cpu = time.process_time() - c0
-        report = json.loads(scene.prt.last_bake)
-        prep, prep_s = _timed(bake.prepare_bake, scene, objects)
-        computed, compute_s = _timed(bake.compute_bake, prep)
-        _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
-        raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
-        for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
-            t0, c0 = time.perf_counter(), time.process_time()
-            backend.occluded(o, d)
-            raw_s += time.perf_counter() - t0
-            raw_cpu += time.process_time() - c0
-            raw_rays += o.shape[0]
-        rays = int(report["rays"])
-        runs.append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
-                     "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
-                     "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
-                     "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
+        for shells in runs:
+            scene.prt.shells = shells
+            c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
+            with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
+                _, op_s = _timed(bpy.ops.prt.bake)
+            op_cpu = time.process_time() - c0
+            report = json.loads(scene.prt.last_bake)
+            prep, prep_s = _timed(bake.prepare_bake, scene, objects)
+            computed, compute_s = _timed(bake.compute_bake, prep)
+            _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
+            cast = backend.occluded if shells == 1 else backend.hit_distance
+            raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
+            for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
+                t0, c0 = time.perf_counter(), time.process_time()
+                cast(o, d)
+                raw_s += time.perf_counter() - t0
+                raw_cpu += time.process_time() - c0
+                raw_rays += o.shape[0]
+            rays = int(report["rays"])
+            runs[shells].append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
+                                 "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
+                                 "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
+                                 "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
+    scene.prt.shells = default_shells
     result = {"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
-              "runs": runs}
+              "runs": runs[1], "shells": default_shells, "runs_shells": runs[default_shells]}
     # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
     if blend_dir:
         loads, saves = [], []
@@ -487,21 +503,27 @@ def _print_e(e, repeats):
     def med(result, key):
         return statistics.median(r[key] for r in result["runs"])
 
-    for label, result in ((k, e[k]) for k in ("this", "compare") if k in e):
-        tag = "(e)" if label == "this" else "(e, compare)"
-        raw = med(result, "raw_rate")
-        ratios = [r["op_rate"] / r["raw_rate"] for r in result["runs"]]
-        print(f"| {tag} scene | {result['vertices']} vertices, {result['triangles']} triangles,"
-              f" {result['runs'][0]['rays'] / 1e6:.1f} M rays, order 4, 256 samples | ~100k vertices |")
-        print(f"| {tag} `bpy.ops.prt.bake()` (median of {repeats}) | {med(result, 'op'):.3f} s,"
-              f" {med(result, 'op_rate') / 1e6:.2f} Mrays/s | |")
-        print(f"| {tag} phases: prepare / compute (core) / commit | {med(result, 'prepare'):.3f} /"
-              f" {med(result, 'compute'):.3f} ({med(result, 'core'):.3f}) / {med(result, 'commit'):.3f} s | |")
-        print(f"| {tag} raw embreex occluded, same rays | {raw / 1e6:.2f} Mrays/s | |")
-        print(f"| {tag} operator / raw (runs {', '.join(f'{r:.0%}' for r in ratios)}) |"
-              f" **{statistics.median(ratios):.0%}** | ≥ 85 % |")
-        print(f"| {tag} CPU time per ray, raw / operator (load-independent) | {med(result, 'cpu_ratio'):.0%} | |")
-        print(f"| {tag} core (compute_bake's rays/s) / raw | {med(result, 'core_rate') / raw:.0%} | |")
+    for label, both in ((k, e[k]) for k in ("this", "compare") if k in e):
+        tagged = [("", "runs", "occluded", "≥ 85 %")]
+        if both.get("runs_shells"):
+            tagged.append((f", {both['shells']} shells", "runs_shells", "closest-hit `hit_distance`", ""))
+        for extra, key, query, target in tagged:
+            tag = ("(e" if label == "this" else "(e, compare") + extra + ")"
+            result = {"runs": both[key]}
+            raw = med(result, "raw_rate")
+            ratios = [r["op_rate"] / r["raw_rate"] for r in result["runs"]]
+            print(f"| {tag} scene | {both['vertices']} vertices, {both['triangles']} triangles,"
+                  f" {result['runs'][0]['rays'] / 1e6:.1f} M rays, order 4, 256 samples | ~100k vertices |")
+            print(f"| {tag} `bpy.ops.prt.bake()` (median of {repeats}) | {med(result, 'op'):.3f} s,"
+                  f" {med(result, 'op_rate') / 1e6:.2f} Mrays/s | |")
+            print(f"| {tag} phases: prepare / compute (core) / commit | {med(result, 'prepare'):.3f} /"
+                  f" {med(result, 'compute'):.3f} ({med(result, 'core'):.3f}) / {med(result, 'commit'):.3f} s | |")
+            print(f"| {tag} raw embreex {query}, same rays | {raw / 1e6:.2f} Mrays/s | |")
+            print(f"| {tag} operator / raw (runs {', '.join(f'{r:.0%}' for r in ratios)}) |"
+                  f" **{statistics.median(ratios):.0%}** | {target} |")
+            print(f"| {tag} CPU time per ray, raw / operator (load-independent) | {med(result, 'cpu_ratio'):.0%} | |")
+            print(f"| {tag} core (compute_bake's rays/s) / raw | {med(result, 'core_rate') / raw:.0%} | |")
+        result = both
         million = result.get("million")
         if million:
             parts = million["parts"]

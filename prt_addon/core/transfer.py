@@ -160,13 +160,14 @@ def chunk_memory_bound(order: int, samples: int, shells: int = 1) -> int:
     being summed, with its float64 mask), or, for interreflection (cast one chunk at a time), one
     chunk's hit records and their float64 temporaries; plus two gather sub-batches of
     ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger) and the local basis
-    table (levels × samples × order² float64, at most ``sampling.TABLE_ELEMENTS``). With ``shells``
+    table with its column of ones (levels × samples × (order² + 1) float64, ``sampling.shift_levels``
+    keeping levels × samples × order² within ``sampling.TABLE_ELEMENTS``). With ``shells``
     K > 1, 16 bytes per ray and extra shell more (the hit distances and each shell's mask and
     float64 weights).
     """
     chunk = max(MAX_CHUNK_RAYS, samples)
     gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
-    table = sampling.shift_levels(samples, order) * samples * order * order
+    table = sampling.shift_levels(samples, order) * samples * (order * order + 1)
     return int(160 * chunk + 16 * (max(1, shells) - 1) * chunk + 2 * 8 * gather + 8 * table)
 
 
