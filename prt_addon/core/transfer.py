@@ -68,7 +68,7 @@ MIN_CHUNK_RAYS = 1 << 12
 #: Chunks are sized to take about this long, so progress and cancel stay responsive.
 TARGET_CHUNK_SECONDS = 0.08
 #: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
-SKIP_BLOCK = 4096
+SKIP_BLOCK = 1024
 #: Chunks submitted ahead to a concurrent backend, each cast from its own thread: a third queued
 #: chunk hides the GIL waits between embree calls (docs/bake.md, "Backends").
 CHUNKS_IN_FLIGHT = 3
@@ -76,18 +76,19 @@ CHUNKS_IN_FLIGHT = 3
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
-#: Multiply-adds per matmul of the shells' stacked masks: at most OpenBLAS's single-thread
-#: bound (65536 × 4), so a block never wakes its worker threads.
-_SHELL_GEMM_ELEMENTS = 1 << 18
+#: Multiply-adds per matmul of a chunk's masks by a basis table: at most OpenBLAS's single-thread
+#: bound (65536 × 4), so a block never wakes its worker threads, which spin for about 0.1 s
+#: after each call against embree's on these cores (docs/bake.md, "Measured").
+_GEMM_ELEMENTS = 1 << 18
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.4, 0.6
+#: A chunk with fewer occluded rays than this fraction sums the table rows of its occluded rays
+#: (``_occluded_sums``) instead of multiplying its whole mask by the table: the same exact sums.
+SPARSE_FRACTION = 0.05
 #: Progress weight of a bounce over stored hits, relative to casting the rays.
 _STORED_BOUNCE_COST = 0.15
 #: Interreflection keeps first-pass hits up to this many bytes, else re-casts per bounce.
 HIT_STORE_BYTES = 1 << 30
-#: One float32 (x, y, z) row as a single 12-byte item: repeating a receiver's origin for its rays
-#: is then one 1-D ``np.repeat`` (1.6 against 2.1 ns a ray for rows).
-_RAY12 = np.dtype((np.void, 12))
 #: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, each
 #: taking and giving back the GIL (docs/bake.md, "Backends": 32k and 128k are no faster).
 _EMBREE_CHUNK = 1 << 16
@@ -159,13 +160,14 @@ def chunk_memory_bound(order: int, samples: int, shells: int = 1) -> int:
     being summed, with its float64 mask), or, for interreflection (cast one chunk at a time), one
     chunk's hit records and their float64 temporaries; plus two gather sub-batches of
     ``GATHER_ELEMENTS`` float64 (or one receiver's rays when that is larger) and the local basis
-    table (levels × samples × order² float64, at most ``sampling.TABLE_ELEMENTS``). With ``shells``
+    table with its column of ones (levels × samples × (order² + 1) float64, ``sampling.shift_levels``
+    keeping levels × samples × order² within ``sampling.TABLE_ELEMENTS``). With ``shells``
     K > 1, 16 bytes per ray and extra shell more (the hit distances and each shell's mask and
     float64 weights).
     """
     chunk = max(MAX_CHUNK_RAYS, samples)
     gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
-    table = sampling.shift_levels(samples, order) * samples * order * order
+    table = sampling.shift_levels(samples, order) * samples * (order * order + 1)
     return int(160 * chunk + 16 * (max(1, shells) - 1) * chunk + 2 * 8 * gather + 8 * table)
 
 
@@ -524,8 +526,14 @@ class _Bake:
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce or self.keep_hits else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
-        self.ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
+        ytab, self.yall = sampling.local_basis_table(self.dirset.local, self.order)
+        # A column of ones after the basis: the product then also counts each receiver's
+        # occluded rays (exactly: integers), in place of a reduction over the mask.
+        self.ytab = np.concatenate([ytab, np.ones(ytab.shape[:2] + (1,))], axis=2)
         self.hemi = HemisphereTest(pos - self.centre, tris, clock.tick)
+        # Every row starts as its unshadowed transfer (what a skipped row keeps, and the blend's
+        # ``u``), computed here while embree may still be building its BVH on the worker.
+        self._start_direct()
         if self.rb is None:
             self.rb = self._wait(self.building)
 
@@ -578,7 +586,6 @@ class _Bake:
         self.clock.total = max(1.0, self.candidates.size * samples * (1.0 + self.bounce_units))
         self.unit_cost = 1.0
         self.recv_rows = np.bincount(np.searchsorted(self.bake_ids, self.recv), minlength=self.bake_ids.size)
-        self.direct = np.zeros((self.bake_ids.size, self.n_sq))
         if self.k_shells > 1:
             self.finite = np.zeros((self.bake_ids.size, self.k_shells - 1, self.n_sq))
 
@@ -592,8 +599,7 @@ class _Bake:
             ids = self.bake_ids[rows]
             empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps, ids)
             skip = rows[empty]
-            if skip.size:
-                self.direct[skip] = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[skip]], self.order)
+            if skip.size:  # ``direct`` holds their unshadowed transfer already (``_start_direct``)
                 if self.finite is not None:
                     self.finite[skip] = self.direct[skip][:, None, :]
                 self.stats.skipped_receivers += int(self.recv_rows[skip].sum())
@@ -617,8 +623,8 @@ class _Bake:
     # ----------------------------------------------------------------- one chunk
 
     def _prepare(self, rows):
-        """One chunk's rays: float32 origins (offset and nudged) and directions (a (K, 3) view of
-        planar storage). Rows are reordered by local direction set, so that every set's receivers
+        """One chunk's rays: float32 origins (offset and nudged) and directions, each a (K, 3) view
+        of planar storage. Rows are reordered by local direction set, so that every set's receivers
         are one run in the chunk's arrays."""
         by_set, q, k = self.dirset.shifts_by_set(self.bake_ids[rows], self.seed)
         rows = rows[by_set]
@@ -626,8 +632,11 @@ class _Bake:
         n = self.unit[ids]
         planar, angles = self.dirset.planar(n, q, k)
         origin = (self.rel_pos[ids] + self.eps * n + self.nudge[ids]).astype(np.float32)
-        org = np.repeat(origin.view(_RAY12).ravel(), self.samples).view(np.float32).reshape(-1, 3)
-        return _Chunk(rows, planar.T, org, q, angles)
+        # Planar too: each component broadcast along a receiver's rays (0.13 ms for 262k rays,
+        # against 0.8 ms for a ``np.repeat`` of 12-byte rows), cast as a (K, 3) strided view.
+        org = np.empty((3, rows.size, self.samples), dtype=np.float32)
+        org[...] = origin.T[:, :, None]
+        return _Chunk(rows, planar.T, org.reshape(3, -1).T, q, angles)
 
     def _cast(self, job, with_hits, with_t=False):
         """(K,) bool: the ray was blocked; front-face hit records when bounces need them; the hit
@@ -665,42 +674,25 @@ class _Bake:
         minus it. The blend is turned into the receiver's frame once (``sh.zyz_rotate``)."""
         blocked, hits, t = result
         rows, samples, order, k_count, n_sq = job.rows, self.samples, self.order, self.k_shells, self.n_sq
-        mask = blocked.reshape(rows.size, samples)
-        if k_count > 1:
-            # One (R, K, S) stack of masks, shell-major within each receiver: the finite shells'
-            # ``hit & (t < R_k)``, then the ∞ shell's ``hit`` (today's mask). A local set's rows
-            # are then one contiguous (rows·K, S) block: one matmul per set, one rotation.
-            dist = t.reshape(rows.size, samples)
-            masks = np.empty((rows.size, k_count, samples), dtype=bool)
-            for k in range(k_count - 1):
-                np.less(dist, self.radii32[k], out=masks[:, k])
-                masks[:, k] &= mask
-            masks[:, k_count - 1] = mask
-        else:
-            masks = mask[:, None, :]
-        n_occ = np.add.reduce(masks.view(np.uint8), axis=2, dtype=np.int64)  # (R, K)
+        # Σ_occluded y(ℓ) in the local frame, and (last column, ``ytab``'s ones) the count of
+        # occluded rays: (R, K, n² + 1), shell-major within each receiver (one rotation).
+        occ_n = self._occluded_sums(blocked.reshape(rows.size, samples), t, job.q)
+        occ, n_occ = occ_n[..., :n_sq], occ_n[..., n_sq]  # (R, K, n²), (R, K)
         frac = n_occ / samples
         w = np.clip((frac - _BLEND_LO) / (_BLEND_HI - _BLEND_LO), 0.0, 1.0)
-        occ = np.empty((rows.size, k_count, n_sq))  # Σ_occluded y(ℓ), local frame
-        weights = masks.astype(np.float64).reshape(rows.size * k_count, samples)
-        occ_rows = occ.reshape(rows.size * k_count, n_sq)
-        cuts = np.searchsorted(job.q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
-        # With shells the product is K times larger: in blocks small enough that OpenBLAS keeps
-        # it on this thread (its worker threads would spin against embree's on these cores).
-        block = _SHELL_GEMM_ELEMENTS // (samples * n_sq) if k_count > 1 else 0
-        for level in range(self.dirset.levels):
-            a, e = cuts[level], cuts[level + 1]
-            for s in range(a, e, max(1, block) if block else max(1, e - a)):
-                z = min(e, s + block) if block else e
-                np.matmul(weights[s:z], self.ytab[level], out=occ_rows[s:z])
         total = self.yall[job.q]  # Σ_all y(ℓ)
         # T = (1 − w)(u − Σ_occ/S) + w Σ_free/S = (1 − w) u + (w Σ_all − Σ_occ)/S, u the
-        # unshadowed transfer: exactly u when nothing is hit, exactly 0 when everything is.
-        unshadowed = sh.clamped_cosine_coeffs(self.unit[self.bake_ids[rows]], order)
+        # unshadowed transfer (the rows' start value, ``_start_direct``): exactly u when nothing
+        # is hit, exactly 0 when everything is.
+        unshadowed = self.direct[rows]
         if k_count == 1:
-            w, frac, occ = w[:, 0], frac[:, 0], occ[:, 0]
+            # ``occ`` contiguous, as the stderr's reductions below have always read it.
+            w, frac, occ = w[:, 0], frac[:, 0], np.ascontiguousarray(occ[:, 0])
             local = (w[:, None] * total - occ) / samples
-            self.direct[rows] = (1.0 - w)[:, None] * unshadowed + sh.zyz_rotate(local, job.angles, order)
+            turned = sh.zyz_rotate(local, job.angles, order)
+            unshadowed *= (1.0 - w)[:, None]
+            turned += unshadowed
+            self.direct[rows] = turned
         else:
             local = (w[:, :, None] * total[:, None, :] - occ) / samples
             angles = tuple(np.repeat(a, k_count) for a in job.angles)
@@ -708,7 +700,7 @@ class _Bake:
             shells = (1.0 - w)[:, :, None] * unshadowed[:, None, :] + turned
             self.direct[rows] = shells[:, -1]
             self.finite[rows] = shells[:, :-1]
-            w, frac, occ = w[:, -1], frac[:, -1], occ[:, -1]  # the ∞ shell's, for visibility and stderr
+            w, frac, occ = w[:, -1], frac[:, -1], np.ascontiguousarray(occ[:, -1])  # the ∞ shell's, for visibility and stderr
         free = total - occ
         self.visible[rows] = 1.0 - frac
         if samples > 1:
@@ -722,6 +714,56 @@ class _Bake:
             self.stderr[rows] = np.where((n_inf > 0) & (n_inf < samples), np.inf, 0.0)
         if hits is not None and self.store_ok:
             self.hit_store.append((rows, hits))
+
+    def _occluded_sums(self, mask, t, q):
+        """(R, K, n² + 1): per receiver and shell, the sum of ``ytab`` rows (basis and a one) of
+        its local set ``q`` over the rays the shell's mask marks: ``mask`` (R, S) the blocked
+        rays for the ∞ shell (the last), ``mask & (t < R_k)`` for finite shell ``k`` (``t`` the
+        (R·S,) hit distances, None when K = 1).
+
+        Every partial sum of table values is exact (``sampling.local_basis_table``), so any
+        order gives the same bits: a matrix product per local set, or, when few rays are
+        occluded, the occluded rays' rows gathered and summed per receiver (plus 0.0: a sum
+        that is exactly zero is +0 either way)."""
+        r_count, samples = mask.shape
+        k_count, width = self.k_shells, self.ytab.shape[2]
+        flat = mask.reshape(-1)
+        if np.count_nonzero(flat) < SPARSE_FRACTION * flat.size:
+            hit = np.flatnonzero(flat)
+            row = hit // samples
+            vals = self.ytab.reshape(-1, width)[q[row] * samples + (hit - row * samples)]
+            out = np.empty((r_count, k_count, width))
+            near = t[hit] if k_count > 1 else None
+            for k in range(k_count):
+                sel = None if k == k_count - 1 else near < self.radii32[k]
+                v, r = (vals, row) if sel is None else (vals[sel], row[sel])
+                out[:, k] = _segment_sums(v, np.bincount(r, minlength=r_count))
+            out += 0.0
+            return out
+        if k_count > 1:
+            # One (R, K, S) stack of masks: the finite shells' ``hit & (t < R_k)``, then the ∞
+            # shell's ``hit``. A local set's rows are then one contiguous (rows·K, S) block.
+            dist = t.reshape(r_count, samples)
+            masks = np.empty((r_count, k_count, samples), dtype=bool)
+            for k in range(k_count - 1):
+                np.less(dist, self.radii32[k], out=masks[:, k])
+                masks[:, k] &= mask
+            masks[:, k_count - 1] = mask
+        else:
+            masks = mask[:, None, :]
+        out = np.empty((r_count, k_count, width))
+        weights = masks.astype(np.float64).reshape(r_count * k_count, samples)
+        out_rows = out.reshape(r_count * k_count, width)
+        cuts = np.searchsorted(q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
+        # In blocks small enough that OpenBLAS keeps each product on this thread (its worker
+        # threads would spin against embree's on these cores); exact in any blocking.
+        block = max(1, _GEMM_ELEMENTS // (samples * width))
+        for level in range(self.dirset.levels):
+            a, e = cuts[level], cuts[level + 1]
+            for s in range(a, e, block):
+                z = min(e, s + block)
+                np.matmul(weights[s:z], self.ytab[level], out=out_rows[s:z])
+        return out
 
     # ----------------------------------------------------------------- passes
 
