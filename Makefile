@@ -4,11 +4,11 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: test test-fast bench demo report venv clean
+.PHONY: test test-fast test-matrix test-4.2 test-4.5 test-5.0 test-5.3 bench demo report venv clean
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt
+$(STAMP): requirements.txt requirements/common.txt
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required by bpy==5.0.1)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
@@ -31,8 +31,16 @@ demo: $(STAMP)
 report: $(STAMP)
 	$(PY) scripts/report.py
 
+## The whole suite on every release of the matrix (4.2 LTS, 4.5 LTS, 5.0.1, 5.3.1), each in
+## its own .venv-<leg> made from requirements/bpy-<leg>.txt; `make test-4.2` etc. run one leg.
+test-matrix:
+	bash scripts/matrix.sh
+
+test-4.2 test-4.5 test-5.0 test-5.3:
+	bash scripts/matrix.sh $(@:test-%=%)
+
 bench: $(STAMP)
 	$(PY) scripts/bench_sh.py
 
 clean:
-	rm -rf $(VENV) dist out .pytest_cache
+	rm -rf $(VENV) .venv-4.2 .venv-4.5 .venv-5.0 .venv-5.3 dist out .pytest_cache

@@ -713,7 +713,18 @@ def main(argv=None) -> int:
         return 130
 
 
-if __name__ == "__main__":
+def run_as_script():
+    """What ``-P scripts/bake.py`` and ``python scripts/bake.py`` run: :func:`main`, then exit with
+    its code (a zero code lets a Blender executable go on with its command line). The bpy module
+    of Blender 4.2 crashes in its own teardown at exit; ``compat.exit_process`` leaves first."""
     code = main()
-    if code:
-        sys.exit(code)
+    if ROOT not in sys.path:
+        sys.path.insert(0, ROOT)
+    from prt_addon.blender import compat
+
+    if code or compat.exit_crashes():
+        compat.exit_process(code)
+
+
+if __name__ == "__main__":
+    run_as_script()

@@ -31,3 +31,21 @@ def addon(empty_scene):
         yield empty_scene
     finally:
         prt_addon.unregister()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    session.config.stash[_EXIT_STATUS] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """Leave with pytest's own status where the bpy module crashes at exit (Blender 4.2; see
+    ``compat.exit_crashes``), after pytest has printed and written everything."""
+    if "bpy" in sys.modules:
+        from prt_addon.blender import compat
+
+        if compat.exit_crashes():
+            compat.exit_process(config.stash.get(_EXIT_STATUS, 0))
+
+
+_EXIT_STATUS = pytest.StashKey[int]()

@@ -107,7 +107,7 @@ bpy.ops.wm.open_mainfile(filepath={blend!r})           # what `blender -b IN.ble
 bake.inside_blender = lambda: True                      # a Blender executable has a binary_path
 sys.argv = ["blender", "-b", {blend!r}, "-P", {script!r}, "--", "-o", {out!r}, "--samples", "8",
             "--json", {summary!r}]
-sys.exit(bake.main())                                   # what `-P scripts/bake.py` runs
+bake.run_as_script()                                    # what `-P scripts/bake.py` runs
 """
 
 

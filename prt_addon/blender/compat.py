@@ -1,0 +1,190 @@
+"""What differs between the Blender releases the add-on supports (4.2 LTS … 5.x), in one place.
+
+Every version-dependent branch of the add-on, its tests and its scripts goes through here; none
+compares ``bpy.app.version`` anywhere else. Each helper tests for the feature itself (a property,
+an enum item, an operator) rather than for a version number, so a release that back-ports or
+drops something is handled by what it has. docs/compat.md lists each difference.
+
+- node trees on demand: in 4.x a new Material or World has no node tree until ``use_nodes``
+  is set; in 5.x both always have one (``use_nodes`` is deprecated there).
+- Soft Falloff (``Light.use_soft_falloff``, Point/Spot lights) exists from 4.0 only.
+- the default World: ``read_factory_settings(use_empty=True)`` leaves ``scene.world`` empty or
+  nodeless depending on the release.
+- EEVEE's engine id: ``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x.
+- the extensions API: ``bpy.ops.extensions`` and ``preferences.extensions`` (4.2+ only).
+- numpy 1.26 (Blender ≤ 5.0) against numpy 2.x (5.1+): see :func:`numpy_major`.
+- the bpy *module* of 4.2 crashes at interpreter exit (SIGSEGV, exit −11) once a registered
+  property callback has kept ``bpy`` alive: see :func:`exit_crashes` and :func:`exit_process`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import bpy
+import numpy as np
+
+__all__ = [
+    "VERSION",
+    "version_at_least",
+    "node_tree",
+    "uses_nodes",
+    "has_soft_falloff",
+    "soft_falloff",
+    "set_soft_falloff",
+    "default_world",
+    "eevee_engine",
+    "engine_is_eevee",
+    "has_extensions_api",
+    "numpy_major",
+    "exit_crashes",
+    "exit_process",
+]
+
+#: The running Blender's (major, minor, patch), for messages and the rare check no feature test
+#: can answer. Prefer the feature tests below.
+VERSION: tuple = tuple(bpy.app.version)
+
+
+def version_at_least(major: int, minor: int = 0, patch: int = 0) -> bool:
+    """True when the running Blender is at least ``major.minor.patch``."""
+    return VERSION >= (major, minor, patch)
+
+
+# --------------------------------------------------------------------------- node trees
+
+
+def node_tree(idblock):
+    """The node tree of a Material or World, created on demand.
+
+    Blender 4.x makes a new Material's or World's tree only when ``use_nodes`` is switched on;
+    5.x always has one. Returns ``idblock.node_tree`` (never ``None`` for a Material or World).
+    """
+    if getattr(idblock, "node_tree", None) is None:
+        idblock.use_nodes = True
+    return idblock.node_tree
+
+
+def uses_nodes(idblock) -> bool:
+    """Whether renders use ``idblock``'s node tree (4.x: ``use_nodes`` and a tree; 5.x: a tree)."""
+    if getattr(idblock, "node_tree", None) is None:
+        return False
+    return bool(getattr(idblock, "use_nodes", True))
+
+
+# --------------------------------------------------------------------------- lights
+
+
+def has_soft_falloff(light) -> bool:
+    """Whether this release's ``light`` (a Light datablock) has the Soft Falloff toggle (4.0+)."""
+    return hasattr(light, "use_soft_falloff")
+
+
+def soft_falloff(light) -> bool:
+    """The light's Soft Falloff; ``False`` where the release has none (hard inverse square)."""
+    return bool(getattr(light, "use_soft_falloff", False))
+
+
+def set_soft_falloff(light, value: bool) -> bool:
+    """Set Soft Falloff where the release has it; returns whether it was set."""
+    if not has_soft_falloff(light):
+        return False
+    light.use_soft_falloff = bool(value)
+    return True
+
+
+# --------------------------------------------------------------------------- World
+
+
+def default_world(scene, name: str = "World"):
+    """``scene.world`` with a node tree, made when the scene has none.
+
+    A factory-empty file has no World in some releases and a nodeless one in others; this gives
+    every release the same starting point: a World whose tree holds a Background node.
+    """
+    world = scene.world
+    if world is None:
+        world = bpy.data.worlds.new(name)
+        scene.world = world
+    tree = node_tree(world)
+    if not any(n.type == "BACKGROUND" for n in tree.nodes):
+        background = tree.nodes.new("ShaderNodeBackground")
+        output = next((n for n in tree.nodes if n.type == "OUTPUT_WORLD"), None)
+        if output is None:
+            output = tree.nodes.new("ShaderNodeOutputWorld")
+        tree.links.new(background.outputs["Background"], output.inputs["Surface"])
+    return world
+
+
+# --------------------------------------------------------------------------- render engines
+
+
+def _engine_items() -> list:
+    return bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+
+
+def eevee_engine() -> str:
+    """EEVEE's engine id: ``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x."""
+    items = _engine_items()
+    return next(e for e in ("BLENDER_EEVEE_NEXT", "BLENDER_EEVEE") if e in items)
+
+
+def engine_is_eevee(engine: str) -> bool:
+    """Whether ``engine`` (a ``scene.render.engine`` value) is EEVEE in any release."""
+    return engine in ("BLENDER_EEVEE", "BLENDER_EEVEE_NEXT")
+
+
+# --------------------------------------------------------------------------- extensions
+
+
+def has_extensions_api() -> bool:
+    """Whether this Blender installs extensions (``bpy.ops.extensions``, 4.2+)."""
+    prefs = getattr(bpy.context, "preferences", None)
+    return (hasattr(bpy.ops, "extensions") and prefs is not None
+            and hasattr(prefs, "extensions"))
+
+
+# --------------------------------------------------------------------------- numpy
+
+
+def numpy_major() -> int:
+    """numpy's major version: 1 with Blender ≤ 5.0 (numpy 1.26), 2 with 5.1+ (numpy 2.x).
+
+    The add-on's own numpy code is written to run on both (no ``np.trapz``, no list + tuple
+    of ``np.meshgrid``, no ``copy=False`` meaning "copy if needed").
+    """
+    return int(np.__version__.split(".")[0])
+
+
+# --------------------------------------------------------------------------- process exit
+
+
+def exit_crashes() -> bool:
+    """Whether this process would crash (SIGSEGV) in Blender's own teardown when Python exits.
+
+    Only the ``bpy`` *module* (no Blender executable: ``bpy.app.binary_path`` is empty) of
+    Blender 4.2 does: it runs its shutdown (``WM_exit``) from the bpy module's ``m_free``, and a
+    registered property ``update``/``get``/``set`` callback — every add-on has them — holds a
+    reference to ``bpy`` through its module globals that RNA never releases, even after
+    ``unregister()``. The module is then never freed, Python finalizes, and the C++ static
+    destructors free the Python UI classes of each editor (``SpaceType::~SpaceType`` →
+    ``bpy_class_free`` → ``PyGILState_Ensure`` with no interpreter). Blender 4.5+ shut down
+    before Python finalizes; a Blender executable (``blender -b … -P``) always does.
+    """
+    return not bpy.app.binary_path and VERSION < (4, 5, 0)
+
+
+def exit_process(code: int = 0):
+    """End the process with ``code``: ``sys.exit`` normally; where :func:`exit_crashes`, flush
+    the standard streams and leave through ``os._exit`` before the crashing teardown (the data
+    this process wrote is already saved and closed, which is all that teardown would add)."""
+    code = int(code or 0)
+    if exit_crashes():
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - a closed stream has nothing left to write
+                pass
+        os._exit(code)
+    sys.exit(code)
