@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 
 from prt_addon.blender import cpu_preview
+from prt_addon.blender import compat  # Blender 4.2–5.x differences
 from prt_addon.core import sh
 from tests.test_preview import bake, cycles, grid, point, world
 
 
 def diffuse(ob, rgb=(0.8, 0.8, 0.8)):
-    mat = bpy.data.materials.new("Diffuse")
+    mat = compat.new_material("Diffuse")
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")

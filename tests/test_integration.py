@@ -4,6 +4,7 @@ import bpy
 import numpy as np
 
 from prt_addon.blender import bake, cpu_preview, layout, preview
+from prt_addon.blender import compat  # Blender 4.2–5.x differences
 
 
 def _red_corner(scene):
@@ -13,7 +14,7 @@ def _red_corner(scene):
     bpy.ops.mesh.primitive_plane_add(size=2.0, location=(0.0, 1.0, 1.0), rotation=(1.5708, 0, 0))
     wall = bpy.context.active_object
     for ob, rgb in ((floor, (0.9, 0.1, 0.1)), (wall, (0.8, 0.8, 0.8))):
-        mat = bpy.data.materials.new(f"mat_{ob.name}")
+        mat = compat.new_material(f"mat_{ob.name}")
         mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*rgb, 1.0)
         ob.data.materials.append(mat)
     bpy.ops.object.light_add(type="POINT", location=(0.0, -1.0, 2.0))

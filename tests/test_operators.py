@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from prt_addon.blender import jobs, layout, operators, warnings
+from prt_addon.blender import compat  # Blender 4.2–5.x differences
 
 import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
@@ -30,7 +31,7 @@ def _ball(name, location, radius=0.4):
 
 
 def _material(ob, color):
-    mat = bpy.data.materials.new(f"{ob.name}-mat")
+    mat = compat.new_material(f"{ob.name}-mat")
     mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1.0)
     ob.data.materials.append(mat)
     return mat

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from prt_addon.blender import cpu_preview, materials, node_group, records, warnings
+from prt_addon.blender import compat  # Blender 4.2–5.x differences
 from prt_addon.core import sh, shading
 
 
@@ -57,7 +58,7 @@ def write_affine(ob, order, seed=0):
 
 
 def material(bpy, ob, rgb=(0.8, 0.5, 0.3), name="Paint"):
-    mat = bpy.data.materials.new(name)
+    mat = compat.new_material(name)
     mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = tuple(rgb) + (1.0,)
     ob.data.materials.append(mat)
     return mat
@@ -75,7 +76,7 @@ def point(bpy, loc, radius=0.2, power=300.0, color=(1.0, 1.0, 1.0), soft=False):
 
 
 def world(bpy, scene, rgb=(0.0, 0.0, 0.0), strength=1.0):
-    w = bpy.data.worlds.new("World")
+    w = compat.new_world("World")
     scene.world = w
     bg = w.node_tree.nodes["Background"]
     bg.inputs["Color"].default_value = tuple(rgb) + (1.0,)
@@ -109,7 +110,7 @@ def bake(bpy, ob, kind="EMIT", **kw):
 
 def bake_positions(bpy, ob):
     """World positions where Cycles' vertex-colour bake evaluates each vertex (slightly inset)."""
-    mat = bpy.data.materials.new("_position")
+    mat = compat.new_material("_position")
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
@@ -701,7 +702,7 @@ def _read_back(bpy, scene, ob, field, scale=1.0):
     from prt_addon.blender import scene_lights
 
     user = ob.data.materials[0]
-    probe = bpy.data.materials.new("_position")
+    probe = compat.new_material("_position")
     nt = probe.node_tree
     nt.nodes.clear()
     emission = nt.nodes.new("ShaderNodeEmission")

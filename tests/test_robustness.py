@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from prt_addon.blender import bake, cpu_preview, jobs, layout, node_group
+from prt_addon.blender import compat  # Blender 4.2–5.x differences
 from prt_addon.blender import scene_data as sd
 from prt_addon.blender.bake import PRTBakeError
 from prt_addon.core import lights, sh, shading
@@ -234,7 +235,7 @@ def _shadow_scene(scene, light=True):
     floor.name = "Floor"
     ball = _sphere("Ball", (0.2, 0.0, 0.8), radius=0.4)
     for ob, rgb in ((floor, (0.8, 0.8, 0.8)), (ball, (0.6, 0.3, 0.2))):
-        mat = bpy.data.materials.new(f"{ob.name}Paint")
+        mat = compat.new_material(f"{ob.name}Paint")
         mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = rgb + (1.0,)
         ob.data.materials.append(mat)
     if light:
@@ -566,7 +567,7 @@ def _after_the_hand_over_settles(pieces) -> int:
 
 def _grid_under_a_ball_arrays(n=33):
     s = np.linspace(-1.0, 1.0, n)
-    p = np.stack(np.meshgrid(s, s, indexing="ij") + [np.zeros((n, n))], -1).reshape(-1, 3)
+    p = np.stack([*np.meshgrid(s, s, indexing="ij"), np.zeros((n, n))], -1)  # numpy 2: a tuple.reshape(-1, 3)
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
@@ -700,7 +701,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     assert MAX_ORDER == 32
     scene = addon
     plane = _mesh_object(scene, "Plane", *_unwelded_quads(2, 1.0))
-    mat = bpy.data.materials.new("Grey")
+    mat = compat.new_material("Grey")
     mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.5, 0.5, 0.5, 1.0)
     plane.data.materials.append(mat)
     bpy.ops.object.light_add(type="POINT", location=(0.2, 0.1, 1.5))

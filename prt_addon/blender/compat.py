@@ -13,8 +13,9 @@ drops something is handled by what it has. docs/compat.md lists each difference.
 - EEVEE's engine id: ``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x.
 - the extensions API: ``bpy.ops.extensions`` and ``preferences.extensions`` (4.2+ only).
 - numpy 1.26 (Blender ≤ 5.0) against numpy 2.x (5.1+): see :func:`numpy_major`.
-- the bpy *module* of 4.2 crashes at interpreter exit (SIGSEGV, exit −11) once a registered
-  property callback has kept ``bpy`` alive: see :func:`exit_crashes` and :func:`exit_process`.
+- the bpy *module* of 4.2 crashes (SIGSEGV, exit −11) and that of 4.5 hangs at interpreter exit
+  once a registered property callback has kept ``bpy`` alive: see :func:`exit_crashes` and
+  :func:`exit_process`.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ __all__ = [
     "version_at_least",
     "node_tree",
     "uses_nodes",
+    "new_material",
+    "new_world",
     "has_soft_falloff",
     "soft_falloff",
     "set_soft_falloff",
@@ -64,6 +67,20 @@ def node_tree(idblock):
     if getattr(idblock, "node_tree", None) is None:
         idblock.use_nodes = True
     return idblock.node_tree
+
+
+def new_material(name: str):
+    """A new Material that has its node tree (Principled BSDF → Material Output) in every release."""
+    material = bpy.data.materials.new(name)
+    node_tree(material)
+    return material
+
+
+def new_world(name: str):
+    """A new World that has its node tree (Background → World Output) in every release."""
+    world = bpy.data.worlds.new(name)
+    node_tree(world)
+    return world
 
 
 def uses_nodes(idblock) -> bool:
@@ -161,18 +178,21 @@ def numpy_major() -> int:
 
 
 def exit_crashes() -> bool:
-    """Whether this process would crash (SIGSEGV) in Blender's own teardown when Python exits.
+    """Whether this process would crash or hang in Blender's own teardown when Python exits.
 
     Only the ``bpy`` *module* (no Blender executable: ``bpy.app.binary_path`` is empty) of
-    Blender 4.2 does: it runs its shutdown (``WM_exit``) from the bpy module's ``m_free``, and a
+    Blender 4.x does (measured: 4.2.23 segfaults, 4.5.18 deadlocks; 5.0.1 and 5.3.1 exit
+    cleanly): it runs its shutdown (``WM_exit``) from the bpy module's ``m_free``, and a
     registered property ``update``/``get``/``set`` callback — every add-on has them — holds a
     reference to ``bpy`` through its module globals that RNA never releases, even after
     ``unregister()``. The module is then never freed, Python finalizes, and the C++ static
-    destructors free the Python UI classes of each editor (``SpaceType::~SpaceType`` →
-    ``bpy_class_free`` → ``PyGILState_Ensure`` with no interpreter). Blender 4.5+ shut down
-    before Python finalizes; a Blender executable (``blender -b … -P``) always does.
+    destructors run on a Blender that was never shut down: in 4.2 they free the Python UI
+    classes of each editor (``SpaceType::~SpaceType`` → ``bpy_class_free`` →
+    ``PyGILState_Ensure`` with no interpreter), in 4.5 one waits forever on a condition variable
+    of a thread that was never stopped. Blender 5.0+ shut down before Python finalizes; a
+    Blender executable (``blender -b … -P``) always does.
     """
-    return not bpy.app.binary_path and VERSION < (4, 5, 0)
+    return not bpy.app.binary_path and VERSION < (5, 0, 0)
 
 
 def exit_process(code: int = 0):
