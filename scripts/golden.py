@@ -7,6 +7,12 @@ every driver, and the CPU and DISTANT preview values.
 
     .venv/bin/python scripts/golden.py            # print the fingerprints
     .venv/bin/python scripts/golden.py --write    # store them (only when behaviour is meant to change)
+    .venv-4.2/bin/python scripts/golden.py --write --release   # the same for one release
+
+The fingerprints depend on the release: Blender 4.x builds bmesh's UV sphere and Suzanne with
+other vertices than 5.x and has other node properties, so 4.2 and 4.5 keep their own
+``tests/data/golden-<X.Y>.json`` (see :func:`golden_file`); 5.0–5.3 share ``golden.json``. A change
+meant to alter behaviour rewrites every one of them (docs/compat.md).
 """
 
 from __future__ import annotations
@@ -29,6 +35,19 @@ for _path in (HERE, ROOT):
 import scenes  # noqa: E402
 
 GOLDEN = os.path.join(ROOT, "tests", "data", "golden.json")
+
+
+def release_file() -> str:
+    """``tests/data/golden-<X.Y>.json`` for the running Blender."""
+    major, minor = bpy.app.version[:2]
+    return os.path.join(ROOT, "tests", "data", f"golden-{major}.{minor}.json")
+
+
+def golden_file() -> str:
+    """The stored fingerprints for the running Blender: its own file where it has one, else
+    ``golden.json`` (written on 5.0.1)."""
+    own = release_file()
+    return own if os.path.exists(own) else GOLDEN
 
 # Small versions of the report's scenes, each with the transfer the report bakes it with.
 CASES = {
@@ -194,15 +213,17 @@ def fingerprints(names=None) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--write", action="store_true", help=f"store the fingerprints in {GOLDEN}")
+    ap.add_argument("--write", action="store_true", help="store the fingerprints in golden_file()")
+    ap.add_argument("--release", action="store_true", help="with --write: in this release's own file")
     args = ap.parse_args(argv)
+    target = release_file() if args.release else golden_file()
     prints = fingerprints()
     text = json.dumps(prints, indent=1, sort_keys=True)
     if args.write:
-        os.makedirs(os.path.dirname(GOLDEN), exist_ok=True)
-        with open(GOLDEN, "w") as fh:
+        os.makedirs(os.path.dirname(target), exist_ok=True)
+        with open(target, "w") as fh:
             fh.write(text + "\n")
-        print(f"wrote {GOLDEN}")
+        print(f"wrote {target}")
     else:
         print(text)
 

@@ -21,6 +21,15 @@ import bpy  # first: the bpy module makes bmesh and mathutils importable
 import bmesh  # noqa: E402
 import numpy as np
 
+try:  # what differs between Blender releases (4.2 LTS … 5.x) lives in the add-on's compat
+    from prt_addon.blender import compat
+except ImportError:  # run from scripts/ without the repository root on sys.path
+    import os as _os
+    import sys as _sys
+
+    _sys.path.insert(0, _os.path.dirname(_os.path.dirname(_os.path.abspath(__file__))))
+    from prt_addon.blender import compat
+
 __all__ = [
     "SceneSpec",
     "reset",
@@ -65,10 +74,7 @@ def reset() -> bpy.types.Scene:
 
 def zero_world(scene, color=(0.0, 0.0, 0.0), strength=1.0) -> bpy.types.World:
     """Give ``scene`` a World whose Background is ``color`` × ``strength`` (black by default)."""
-    world = scene.world or bpy.data.worlds.new("World")
-    scene.world = world
-    if world.node_tree is None:  # Blender < 5 creates the tree only on request
-        world.use_nodes = True
+    world = compat.default_world(scene)  # 4.x: no World, or one without nodes, until asked
     background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
     background.inputs["Color"].default_value = (*color, 1.0)
     background.inputs["Strength"].default_value = strength
@@ -127,8 +133,7 @@ def add_point_light(scene, name, location, radius, power, color=(1.0, 1.0, 1.0))
     light.energy = power
     light.shadow_soft_size = radius
     light.color = color
-    if hasattr(light, "use_soft_falloff"):
-        light.use_soft_falloff = False
+    compat.set_soft_falloff(light, False)  # no such property before Blender 4.0
     obj = bpy.data.objects.new(name, light)
     obj.location = location
     scene.collection.objects.link(obj)
@@ -153,9 +158,7 @@ def add_camera(scene, name, location, target, lens=35.0):
 def set_albedo(obj, albedo) -> bpy.types.Material:
     """Give ``obj`` one Principled material with Base Color ``albedo`` (RGB or grey)."""
     rgb = (albedo,) * 3 if np.isscalar(albedo) else tuple(albedo)
-    mat = bpy.data.materials.new(f"{obj.name}_albedo")
-    if mat.node_tree is None:
-        mat.use_nodes = True
+    mat = compat.new_material(f"{obj.name}_albedo")
     bsdf = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Base Color"].default_value = (*rgb, 1.0)
     bsdf.inputs["Roughness"].default_value = 1.0
@@ -345,9 +348,8 @@ def _pass_filter(indirect):
 
 
 def eevee_engine() -> str:
-    """EEVEE's engine name in this Blender (``BLENDER_EEVEE`` from 4.2, ``…_NEXT`` in 4.1)."""
-    items = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
-    return next(e for e in ("BLENDER_EEVEE", "BLENDER_EEVEE_NEXT") if e in items)
+    """EEVEE's engine id in this Blender (``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x)."""
+    return compat.eevee_engine()
 
 
 def render(scene, engine, path, resolution, cycles_samples=32) -> float:

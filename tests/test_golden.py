@@ -20,7 +20,7 @@ def _flatten(tree, prefix=""):
 
 
 def test_bakes_and_node_trees_match_the_stored_fingerprints():
-    with open(golden.GOLDEN) as fh:
+    with open(golden.golden_file()) as fh:  # per release: Blender 4.x has other primitives
         stored = _flatten(json.load(fh))
     now = _flatten(json.loads(json.dumps(golden.fingerprints())))
     changed = sorted(k for k in stored.keys() | now.keys() if stored.get(k) != now.get(k))

@@ -470,7 +470,7 @@ def test_eevee_render_matches_cpu_at_pixels(addon, tmp_path):
     ob, field, _ = preview_scene(bpy, scene, 4, "LOCAL", 2, subdiv=8)
     scene.prt.preview = True
     bpy.context.view_layer.update()
-    scene.render.engine = "BLENDER_EEVEE"
+    scene.render.engine = compat.eevee_engine()
     res = 32
     scene.render.resolution_x = scene.render.resolution_y = res
     scene.render.resolution_percentage = 100

@@ -567,7 +567,7 @@ def _after_the_hand_over_settles(pieces) -> int:
 
 def _grid_under_a_ball_arrays(n=33):
     s = np.linspace(-1.0, 1.0, n)
-    p = np.stack([*np.meshgrid(s, s, indexing="ij"), np.zeros((n, n))], -1)  # numpy 2: a tuple.reshape(-1, 3)
+    p = np.stack([*np.meshgrid(s, s, indexing="ij"), np.zeros((n, n))], -1).reshape(-1, 3)  # numpy 2: a tuple
     idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])

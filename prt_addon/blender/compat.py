@@ -62,9 +62,10 @@ def node_tree(idblock):
     """The node tree of a Material or World, created on demand.
 
     Blender 4.x makes a new Material's or World's tree only when ``use_nodes`` is switched on;
-    5.x always has one. Returns ``idblock.node_tree`` (never ``None`` for a Material or World).
+    5.x always has one. The tree is switched on where it is off (4.x ``use_nodes = False``).
+    Returns ``idblock.node_tree`` (never ``None`` for a Material or World).
     """
-    if getattr(idblock, "node_tree", None) is None:
+    if getattr(idblock, "node_tree", None) is None or not getattr(idblock, "use_nodes", True):
         idblock.use_nodes = True
     return idblock.node_tree
 

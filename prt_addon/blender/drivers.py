@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+from . import compat
+
 _TWO_PI = repr(2.0 * math.pi)
 
 
@@ -79,7 +81,7 @@ def target_lights(tree, light_objects) -> None:
             _drive(tree, pos.format(k), None, "v", [("v", "TRANSFORMS", ob, f"LOC_{axis}")])
         _drive(tree, f'nodes["light{j}_radius"].outputs[0].default_value', None, "r",
                [("r", "SINGLE_PROP", ob.data, "shadow_soft_size")])
-        if hasattr(ob.data, "use_soft_falloff"):
+        if compat.has_soft_falloff(ob.data):
             _drive(tree, f'nodes["light{j}_soft"].outputs[0].default_value', None, "s",
                    [("s", "SINGLE_PROP", ob.data, "use_soft_falloff")])
         for k in range(3):

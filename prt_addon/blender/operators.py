@@ -26,6 +26,7 @@ from bpy.props import EnumProperty, IntProperty, StringProperty
 from mathutils import Vector
 
 from . import bake, scene_data, warnings
+from . import compat
 from .jobs import BakeJob, ConsoleProgress, format_seconds, unexpected_error
 
 SCOPE_ITEMS = (
@@ -333,8 +334,8 @@ class PRT_OT_add_light(bpy.types.Operator):
         data = bpy.data.lights.new("PRT Light", type="POINT")
         data.shadow_soft_size = radius
         data.energy = power
-        if hasattr(data, "use_soft_falloff") and data.use_soft_falloff not in warnings.soft_falloff_modelled():
-            data.use_soft_falloff = not data.use_soft_falloff
+        if compat.soft_falloff(data) not in warnings.soft_falloff_modelled():
+            compat.set_soft_falloff(data, not compat.soft_falloff(data))
         ob = bpy.data.objects.new("PRT Light", data)
         ob.location = location
         collection = context.collection or context.scene.collection

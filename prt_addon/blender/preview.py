@@ -14,6 +14,7 @@ from __future__ import annotations
 import bpy
 
 from . import bake, cpu_preview, drivers, layout, materials, node_group, records, settings
+from . import compat
 from .materials import MATERIAL_KEY
 
 EMISSION_NODE = "PRT Emission"
@@ -72,10 +73,14 @@ def _wire_preview(material, group, fallback):
 def _new_preview_material(ob, original, index):
     if original is not None:
         mat = original.copy()
+        if not compat.uses_nodes(original):  # Blender 4.x: renders with its Viewport Display colour
+            compat.node_tree(mat)
+            principled = next((n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
+            if principled is not None:
+                principled.inputs["Base Color"].default_value = tuple(original.diffuse_color)
     else:
         mat = bpy.data.materials.new("PRT")
-        if mat.node_tree is None:  # Blender 4.x; Blender 5 materials always have nodes
-            mat.use_nodes = True
+        compat.node_tree(mat)  # Blender 4.x makes the tree on request
         principled = next((n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
         if principled is not None:
             principled.inputs["Base Color"].default_value = (0.8, 0.8, 0.8, 1.0)

@@ -25,6 +25,7 @@ import numpy as np
 from mathutils import Euler
 
 from ..core import lights as core_lights
+from . import compat
 
 ENV_MAX_WIDTH = 512  # larger environment images are box-filtered down before projection
 
@@ -77,7 +78,7 @@ def sphere_light(ob) -> core_lights.SphereLight:
         power=float(data.energy),
         color=np.array(data.color[:3], dtype=np.float64),
         name=ob.name,
-        soft_falloff=bool(getattr(data, "use_soft_falloff", False)),
+        soft_falloff=compat.soft_falloff(data),
     )
 
 
@@ -249,7 +250,7 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
         d = ob.data
         parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
-                      float(getattr(d, "angle", 0.0)), bool(getattr(d, "use_soft_falloff", False))))
+                      float(getattr(d, "angle", 0.0)), compat.soft_falloff(d)))
     world = scene.world
     if world is not None:
         bg = _background(world)

@@ -38,6 +38,7 @@ from mathutils import Vector
 from ..core import lights as core_lights
 from ..core.sampling import fibonacci_sphere
 from . import bake, cpu_preview, layout, scene_data, scene_lights, settings
+from . import compat
 
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
@@ -254,7 +255,7 @@ def soft_falloff_warnings(lights):
     out = []
     for light in lights:
         data = light.data
-        if data.type != "POINT" or not hasattr(data, "use_soft_falloff"):
+        if data.type != "POINT" or not compat.has_soft_falloff(data):
             continue
         if bool(data.use_soft_falloff) not in modelled:
             state = "on" if data.use_soft_falloff else "off"
