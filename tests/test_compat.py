@@ -77,9 +77,8 @@ import sys
 sys.path.insert(0, {root!r})
 import bpy
 import prt_addon
-prt_addon.register()
-prt_addon.unregister()
-print("registered and unregistered", flush=True)
+prt_addon.register()  # left registered, as after `-P scripts/bake.py`
+print("registered", flush=True)
 {tail}
 """
 
@@ -93,7 +92,7 @@ def _run(tail, timeout=120):
 def test_exit_process_leaves_cleanly_with_the_code_after_the_add_on_ran(code):
     done = _run(f"from prt_addon.blender import compat\ncompat.exit_process({code})")
     assert done.returncode == code, done.stderr
-    assert "registered and unregistered" in done.stdout  # flushed before leaving
+    assert "registered" in done.stdout  # flushed before leaving
 
 
 def test_a_plain_exit_after_the_add_on_ran_is_clean_only_where_compat_says_so():

@@ -57,6 +57,10 @@ def version_at_least(major: int, minor: int = 0, patch: int = 0) -> bool:
 
 # --------------------------------------------------------------------------- node trees
 
+#: 4.x: Materials and Worlds may render without their node tree (``use_nodes`` off). 5.x always
+#: uses the tree, and reading ``use_nodes`` there is deprecated (removed in 6.0).
+_NODES_OPTIONAL = not version_at_least(5)
+
 
 def node_tree(idblock):
     """The node tree of a Material or World, created on demand.
@@ -65,7 +69,7 @@ def node_tree(idblock):
     5.x always has one. The tree is switched on where it is off (4.x ``use_nodes = False``).
     Returns ``idblock.node_tree`` (never ``None`` for a Material or World).
     """
-    if getattr(idblock, "node_tree", None) is None or not getattr(idblock, "use_nodes", True):
+    if getattr(idblock, "node_tree", None) is None or (_NODES_OPTIONAL and not idblock.use_nodes):
         idblock.use_nodes = True
     return idblock.node_tree
 
@@ -88,7 +92,7 @@ def uses_nodes(idblock) -> bool:
     """Whether renders use ``idblock``'s node tree (4.x: ``use_nodes`` and a tree; 5.x: a tree)."""
     if getattr(idblock, "node_tree", None) is None:
         return False
-    return bool(getattr(idblock, "use_nodes", True))
+    return bool(idblock.use_nodes) if _NODES_OPTIONAL else True
 
 
 # --------------------------------------------------------------------------- lights
