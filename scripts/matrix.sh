@@ -67,6 +67,7 @@ make_venv() {  # make_venv LEG PYTHON: (re)creates .venv-LEG when its pins chang
 
 declare -A result seconds
 status=0
+total_passed=0 total_failed=0 total_skipped=0
 for leg in "${legs[@]}"; do
     if [ ! -f "requirements/bpy-$leg.txt" ]; then
         echo "matrix: unknown leg '$leg' (known: $ALL_LEGS)"; status=1; continue
@@ -94,6 +95,11 @@ for leg in "${legs[@]}"; do
     seconds[$leg]=$((SECONDS - tstart))
     summary="$(grep -E '(passed|failed|error|no tests ran)' "$log" | tail -n1 | sed -E 's/^=+ //; s/ =+$//')"
     rm -f "$log"
+    count() { grep -oE "[0-9]+ $1" <<<"$summary" | grep -oE '^[0-9]+' || echo 0; }
+    total_passed=$((total_passed + $(count passed)))
+    total_failed=$((total_failed + $(count failed) + $(count error)))
+    total_skipped=$((total_skipped + $(count skipped)))
+    [ "$code" -ne 0 ] && [ "$(count failed)" -eq 0 ] && [ "$(count error)" -eq 0 ] && total_failed=$((total_failed + 1))
     if [ "$code" -ne 0 ]; then status=1; result[$leg]="FAILED (exit $code): $summary"
     else result[$leg]="ok: $summary"; fi
     [ "$installed" -gt 1 ] && result[$leg]+=" (+${installed}s install)"
@@ -103,4 +109,6 @@ echo "matrix summary:"
 for leg in "${legs[@]}"; do
     [ -n "${result[$leg]:-}" ] && printf '  Blender %-4s %5ss  %s\n' "$leg" "${seconds[$leg]}" "${result[$leg]}"
 done
+# one plain closing line for all legs (a leg that exited non-zero without a failed test counts one)
+echo "matrix: $total_passed passed, $total_failed failed, $total_skipped skipped"
 exit $status
