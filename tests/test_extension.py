@@ -54,7 +54,7 @@ out["install"] = sorted(bpy.ops.extensions.package_install_files(
     filepath=sys.argv[1], repo="user_default", enable_on_install=True))
 out["enabled"] = sorted(k for k in bpy.context.preferences.addons.keys() if "prt" in k)
 import bl_ext.user_default.prt_addon as pkg  # noqa: E402
-from bl_ext.user_default.prt_addon.blender import layout, ui  # noqa: E402
+from bl_ext.user_default.prt_addon.blender import compat, layout, ui  # noqa: E402
 
 out["package_file"] = pkg.__file__
 out["embreex_in_panel"] = ui.embreex_available()
@@ -89,6 +89,7 @@ out["enabled_after"] = sorted(k for k in bpy.context.preferences.addons.keys() i
 out["operator_after"] = hasattr(bpy.types, "PRT_OT_bake")
 out["scene_prop_after"] = hasattr(bpy.types.Scene, "prt")
 print("RESULT " + json.dumps(out))
+compat.exit_process(0)  # the bpy module of 4.2/4.5 crashes or hangs in its own exit
 '''
 
 
