@@ -10,8 +10,8 @@ every driver, and the CPU and DISTANT preview values.
     .venv-4.2/bin/python scripts/golden.py --write --release   # the same for one release
 
 The fingerprints depend on the release: Blender 4.x builds bmesh's UV sphere and Suzanne with
-other vertices than 5.x and has other node properties, so 4.2 and 4.5 keep their own
-``tests/data/golden-<X.Y>.json`` (see :func:`golden_file`); 5.0–5.3 share ``golden.json``. A change
+other vertices than 5.x, and 4.x and 5.3 have other node properties, so 4.2, 4.5 and 5.3 keep
+their own ``tests/data/golden-<X.Y>.json`` (see :func:`golden_file`); 5.0 has ``golden.json``. A change
 meant to alter behaviour rewrites every one of them (docs/compat.md).
 """
 

@@ -93,7 +93,8 @@ for leg in "${legs[@]}"; do
     ".venv-$leg/bin/python" -m pytest "${pytest_args[@]}" 2>&1 | tee "$log"
     code=${PIPESTATUS[0]}
     seconds[$leg]=$((SECONDS - tstart))
-    summary="$(grep -E '(passed|failed|error|no tests ran)' "$log" | tail -n1 | sed -E 's/^=+ //; s/ =+$//')"
+    summary="$(grep -E '(^|= )[0-9]+ (passed|failed|errors?|skipped|deselected|tests? collected)|no tests ran' "$log" \
+        | tail -n1 | sed -E 's/^=+ //; s/ =+$//')"
     rm -f "$log"
     count() { grep -oE "[0-9]+ $1" <<<"$summary" | grep -oE '^[0-9]+' || echo 0; }
     total_passed=$((total_passed + $(count passed)))
