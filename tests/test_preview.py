@@ -70,8 +70,7 @@ def point(bpy, loc, radius=0.2, power=300.0, color=(1.0, 1.0, 1.0), soft=False):
     ob.data.shadow_soft_size = radius
     ob.data.energy = power
     ob.data.color = color
-    if hasattr(ob.data, "use_soft_falloff"):
-        ob.data.use_soft_falloff = soft
+    compat.set_soft_falloff(ob.data, soft)
     return ob
 
 

@@ -707,8 +707,7 @@ def test_lowest_and_highest_orders_bake_store_and_shade(addon, order):
     bpy.ops.object.light_add(type="POINT", location=(0.2, 0.1, 1.5))
     lamp = bpy.context.object
     lamp.data.shadow_soft_size, lamp.data.energy = 0.4, 100.0
-    if hasattr(lamp.data, "use_soft_falloff"):
-        lamp.data.use_soft_falloff = False
+    compat.set_soft_falloff(lamp.data, False)
     scene.prt.order = order
     bpy.context.view_layer.update()
     report = bake.bake_objects(scene, [plane], settings={"order": order, "transfer": "UNSHADOWED"})
