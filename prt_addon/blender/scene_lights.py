@@ -33,6 +33,7 @@ import numpy as np
 from mathutils import Euler
 
 from ..core import lights as core_lights
+from . import compat
 
 ENV_MAX_WIDTH = 512  # larger environment images are box-filtered down before projection
 
@@ -91,7 +92,7 @@ def sphere_light(ob) -> core_lights.SphereLight:
         power=float(data.energy),
         color=np.array(data.color[:3], dtype=np.float64),
         name=ob.name,
-        soft_falloff=bool(getattr(data, "use_soft_falloff", False)),
+        soft_falloff=compat.soft_falloff(data),
     )
 
 
@@ -283,7 +284,7 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
         d = ob.data
         parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
-                      float(getattr(d, "angle", 0.0)), bool(getattr(d, "use_soft_falloff", False)))
+                      float(getattr(d, "angle", 0.0)), compat.soft_falloff(d))
                      + ((float(d.spot_size), float(d.spot_blend)) if d.type == "SPOT" else ())
                      + ((d.shape, float(d.size), float(d.size_y), float(d.spread)) if d.type == "AREA" else ()))
     world = scene.world
