@@ -5,7 +5,7 @@ import math
 import bpy
 import pytest
 
-from prt_addon.blender import layout, warnings
+from prt_addon.blender import compat, layout, warnings
 
 import scenes  # noqa: E402  (scripts/scenes.py, on sys.path through conftest.py)
 
@@ -266,7 +266,7 @@ def test_spot_and_area_lights_are_prt_lights_not_left_out(clean, kind):
 def _material_reading(ob, uv_maps=(), colours=()):
     """Give ``ob`` a material whose Base Color reads the named UV maps (through image textures)
     and colour attributes, mixed together."""
-    mat = bpy.data.materials.new(f"{ob.name} reads")
+    mat = compat.new_material(f"{ob.name} reads")
     nt = mat.node_tree
     sources = []
     for name in uv_maps:

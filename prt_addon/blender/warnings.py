@@ -292,6 +292,16 @@ def soft_falloff_warnings(lights):
     return out
 
 
+def _light_nodes_used(data) -> bool:
+    """A light's node tree does more than its default Emission (an IES texture, a texture, a
+    linked strength or colour). Blender 5.3 gives every light a default tree."""
+    if not compat.uses_nodes(data):
+        return False
+    nodes = data.node_tree.nodes
+    return (any(n.type not in {"EMISSION", "OUTPUT_LIGHT"} for n in nodes)
+            or any(sock.is_linked for n in nodes if n.type == "EMISSION" for sock in n.inputs))
+
+
 def unsupported_light_warnings(lights):
     """What a light has that PRT does not model (every light type is a PRT light): light linking,
     shadows turned off, a light node tree (IES, textures), an Area light's spread under 180°."""
@@ -304,7 +314,7 @@ def unsupported_light_warnings(lights):
             left.append("its light linking (it lights and is shadowed by every object)")
         if not getattr(data, "use_shadow", True):
             left.append("Shadow turned off (PRT shadows it as baked)")
-        if getattr(data, "use_nodes", False):
+        if _light_nodes_used(data):
             left.append("its node tree (IES or textures are not evaluated)")
         if data.type == "AREA" and float(getattr(data, "spread", math.pi)) < math.pi - 1e-6:
             left.append(f"its spread of {math.degrees(float(data.spread)):.0f}° (the Local preview shades 180°; "
