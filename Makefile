@@ -15,13 +15,14 @@ $(STAMP): requirements.txt requirements/common.txt
 	$(PY) -m pip install --quiet -r requirements.txt
 	touch $(STAMP)
 
-## The whole suite, slow tests included, headless.
-test: $(STAMP)
-	$(PY) -m pytest -q
+## The whole suite, slow tests included, headless, on the newest Blender release this machine
+## has the Python for (5.3.1 on Python 3.13; else 5.0.1), in its own .venv-<leg>.
+test:
+	bash scripts/matrix.sh newest
 
-## Everything except tests marked slow.
-test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+## Everything except tests marked slow, on the same release.
+test-fast:
+	bash scripts/matrix.sh newest -- -q -m "not slow"
 
 ## The headless demo: builds, bakes and renders a scene into out/ (under 5 minutes).
 demo: $(STAMP)

@@ -21,6 +21,8 @@ while [ $# -gt 0 ]; do
     esac
 done
 [ ${#legs[@]} -eq 0 ] && read -r -a legs <<<"$ALL_LEGS"
+NEWEST_REQUESTED=0
+[ "${legs[*]}" = "newest" ] && NEWEST_REQUESTED=1
 [ ${#pytest_args[@]} -eq 0 ] && pytest_args=(-q)
 
 python_version_for() {  # the CPython that bpy <leg> is built for
@@ -64,6 +66,14 @@ make_venv() {  # make_venv LEG PYTHON: (re)creates .venv-LEG when its pins chang
         && "$venv/bin/python" -m pip install --quiet -r "$req" \
         && touch "$stamp"
 }
+
+if [ "$NEWEST_REQUESTED" = 1 ]; then  # `make test`: the newest release this machine can run
+    legs=(5.0)
+    for leg in $(tr ' ' '\n' <<<"$ALL_LEGS" | sort -t. -k1,1nr -k2,2nr); do
+        if [ -n "$(find_python "$(python_version_for "$leg")")" ]; then legs=("$leg"); break; fi
+    done
+    echo "matrix: newest release with its Python here: ${legs[0]}"
+fi
 
 declare -A result seconds
 status=0
