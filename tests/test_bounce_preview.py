@@ -473,3 +473,21 @@ def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     print(f"Sun-lit box indirect: {100 * err:.1f} % (Cycles' own noise 5.5 %)")
     # measured 5.6 % (deterministic: fixed seeds), as the study's 5.6 % (docs/local_lights.md 2.5)
     assert err < 0.06
+
+
+def test_the_eevee_warning_and_the_preview_count_prt_bounce_alike(addon):
+    """One count (``preview.attribute_budget``) for the panel's EEVEE_LIMIT warning and the
+    preview's CPU fallback, ``prt_bounce`` included: order 4 with 3 shells (Interreflected) and
+    bounces needs 4 + 3 × 4 + 1 = 17 attributes in both."""
+    from prt_addon.blender import preview, records, warnings
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs, order=4)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    floor = objs[0]
+    assert preview.attribute_budget(floor, 4, 1, 3)[0] == 17
+    assert "needs 17 geometry attributes" in records.messages[floor.name]
+    found = [w for w in warnings.collect(scene) if w.kind == "EEVEE_LIMIT" and w.object_name == floor.name]
+    assert found and "needs 17 attributes" in found[0].message

@@ -28,13 +28,15 @@ def attribute_budget(ob, order, channels, shell_sets=0) -> tuple[int, int]:
     """(geometry attributes ``ob``'s preview material reads at most, of them not transfer).
 
     The transfer's attributes, ``shell_sets`` stored distance shells the group reads (LOCAL
-    Point lights, layout v2), plus what each material's albedo branch reads (UV maps, colour
+    Point lights, layout v2), ``prt_bounce`` when the object has near-light bounces, plus what each material's albedo branch reads (UV maps, colour
     attributes, ``materials.albedo_attributes``), the maximum over the object's slots: EEVEE
     counts per material, and a colour attribute no material reads costs nothing. The one count
     behind both the preview's CPU fallback and the panel's ``EEVEE_LIMIT`` warning.
     """
     others = max((len(materials.albedo_attributes(slot.material)) for slot in ob.material_slots), default=0)
-    return layout.attribute_count(order, channels) + shell_sets * layout.attribute_count(order) + others, others
+    own = layout.attribute_count(order, channels) + shell_sets * layout.attribute_count(order)
+    own += int(bounce_preview.has_bounce(ob))  # prt_bounce, the near-light bounces
+    return own + others, others
 
 
 
@@ -209,7 +211,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         k_count, stored = layout.preview_shells(meta, n_points)
         shown = _enable_object(ob)
-        budget = attribute_budget(ob, order, channels, stored)[0] + bounce_preview.has_bounce(ob)
+        budget = attribute_budget(ob, order, channels, stored)[0]
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:
