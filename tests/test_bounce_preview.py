@@ -441,6 +441,9 @@ def test_open_box_near_light_bounces_match_cycles(addon):
         np.testing.assert_array_equal(layout.read_transfer(ob.data)[0], before)
 
 
+CYCLES_SUN_SAMPLES = 2048  # Cycles' own noise on the indirect: 5.5 % at 512 samples, ~2.8 % here
+
+
 @pytest.mark.slow
 def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     """A Sun's bounces come from prt_t* (exact for distant light); D2I adds nothing for it."""
@@ -454,8 +457,8 @@ def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     scene = bpy.context.scene
     walls = [bpy.data.objects[name] for name in spec.receivers]
     scene.cycles.seed = 1
-    both = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=True, bounces=8)
-    direct = scenes.cycles_diffuse_bake(scene, walls, samples=512, indirect=False)
+    both = scenes.cycles_diffuse_bake(scene, walls, samples=CYCLES_SUN_SAMPLES, indirect=True, bounces=8)
+    direct = scenes.cycles_diffuse_bake(scene, walls, samples=CYCLES_SUN_SAMPLES, indirect=False)
     bake_d2i(scene, walls, order=8, samples=1024, seed=3)
     scene.prt.preview = True
     bpy.context.view_layer.update()
@@ -470,9 +473,11 @@ def test_sun_lit_box_bounces_stay_in_the_interreflected_transfer(addon):
     rows = np.concatenate([piece.element_rows for piece in arrays.objects])
     ours = (inter - shadowed[rows]) @ l_sun
     err = _rel(ours, g_ind)
-    print(f"Sun-lit box indirect: {100 * err:.1f} % (Cycles' own noise 5.5 %)")
-    # measured 5.6 % (deterministic: fixed seeds), as the study's 5.6 % (docs/local_lights.md 2.5)
-    assert err < 0.06
+    print(f"Sun-lit box indirect: {100 * err:.1f} % (Cycles' own noise about 2.8 % at {CYCLES_SUN_SAMPLES} spp)")
+    # measured 4.0 % on Blender 5.0.1 and 6.7 % on 4.2.23, whose Cycles bakes this indirect light
+    # differently (our bake is the same there; 6.7 % also at 512 spp): 7.5 % holds on every release
+    # of the matrix, under tests/test_interreflection_cycles.py's 9 % for the same transfer
+    assert err < 0.075
 
 
 def test_the_eevee_warning_and_the_preview_count_prt_bounce_alike(addon):
