@@ -49,6 +49,9 @@ __all__ = [
     "vertex_positions",
     "vertex_normals",
     "cycles_diffuse_bake",
+    "sky_world",
+    "gradient_world",
+    "gradient_world_sh",
 ]
 
 
@@ -80,6 +83,55 @@ def zero_world(scene, color=(0.0, 0.0, 0.0), strength=1.0) -> bpy.types.World:
     background.inputs["Strength"].default_value = strength
     world.color = color
     return world
+
+
+def sky_world(scene, elevation=0.5, rotation=0.0, strength=1.0, sun_disc=False) -> bpy.types.World:
+    """Give ``scene`` a physical Sky Texture World (``compat.physical_sky_type``), sun disc off
+    by default; ``elevation``/``rotation`` of the sun in radians."""
+    world = zero_world(scene, (1.0, 1.0, 1.0), strength)
+    tree = world.node_tree
+    sky = tree.nodes.new("ShaderNodeTexSky")
+    sky.sky_type = compat.physical_sky_type()
+    sky.sun_disc = bool(sun_disc)
+    sky.sun_elevation = float(elevation)
+    sky.sun_rotation = float(rotation)
+    tree.links.new(sky.outputs["Color"], next(n for n in tree.nodes if n.type == "BACKGROUND").inputs["Color"])
+    return world
+
+
+#: The gradient World of :func:`gradient_world`: radiance (R, G, B) = 1 + GRADIENT · (z, x, y).
+GRADIENT = 0.5
+
+
+def gradient_world(scene) -> bpy.types.World:
+    """A World whose radiance is linear in the direction ω = (x, y, z): R = 1 + ½z, G = 1 + ½x,
+    B = 1 + ½y (Texture Coordinate → Separate XYZ → Math → Combine Color). Its SH are bands 0
+    and 1 only, in closed form (:func:`gradient_world_sh`)."""
+    world = zero_world(scene, (1.0, 1.0, 1.0))
+    tree = world.node_tree
+    coords = tree.nodes.new("ShaderNodeTexCoord")
+    split = tree.nodes.new("ShaderNodeSeparateXYZ")
+    join = tree.nodes.new("ShaderNodeCombineColor")
+    tree.links.new(coords.outputs["Generated"], split.inputs["Vector"])
+    for axis, channel in (("Z", 0), ("X", 1), ("Y", 2)):
+        ramp = tree.nodes.new("ShaderNodeMath")
+        ramp.operation = "MULTIPLY_ADD"
+        ramp.inputs[1].default_value, ramp.inputs[2].default_value = GRADIENT, 1.0
+        tree.links.new(split.outputs[axis], ramp.inputs[0])
+        tree.links.new(ramp.outputs["Value"], join.inputs[channel])
+    tree.links.new(join.outputs["Color"], next(n for n in tree.nodes if n.type == "BACKGROUND").inputs["Color"])
+    return world
+
+
+def gradient_world_sh(order) -> np.ndarray:
+    """Exact SH (n², 3) of :func:`gradient_world`: ``L_00 = √(4π)``; ``∫ ½ ω_k y_1m dω`` gives
+    ``±½ √(4π/3)`` on band 1 (``y_1^{-1} = −c·y``, ``y_1^0 = c·z``, ``y_1^1 = −c·x``)."""
+    out = np.zeros((order * order, 3))
+    out[0] = math.sqrt(4.0 * math.pi)
+    if order > 1:
+        b = GRADIENT * math.sqrt(4.0 * math.pi / 3.0)
+        out[2, 0], out[3, 1], out[1, 2] = b, -b, -b
+    return out
 
 
 def _link(scene, name, bm, location=(0.0, 0.0, 0.0), smooth=True) -> bpy.types.Object:

@@ -10,6 +10,11 @@ drops something is handled by what it has. docs/compat.md lists each difference.
 - Soft Falloff (``Light.use_soft_falloff``, Point/Spot lights) exists from 4.0 only.
 - the default World: ``read_factory_settings(use_empty=True)`` leaves ``scene.world`` empty or
   nodeless depending on the release.
+- the panorama camera: its type (Equirectangular, …) and latitude/longitude ranges are properties
+  of the Camera in 4.x/5.x builds that have them there, of its Cycles settings (``camera.cycles``)
+  in releases that keep them in the Cycles add-on.
+- the Sky Texture's physical model: ``NISHITA`` in 4.x, ``MULTIPLE_SCATTERING`` (and
+  ``SINGLE_SCATTERING``) in 5.x.
 - EEVEE's engine id: ``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x.
 - the extensions API: ``bpy.ops.extensions`` and ``preferences.extensions`` (4.2+ only).
 - numpy 1.26 (Blender ≤ 5.0) against numpy 2.x (5.1+): see :func:`numpy_major`.
@@ -37,6 +42,8 @@ __all__ = [
     "soft_falloff",
     "set_soft_falloff",
     "default_world",
+    "set_equirectangular",
+    "physical_sky_type",
     "eevee_engine",
     "engine_is_eevee",
     "has_extensions_api",
@@ -137,6 +144,27 @@ def default_world(scene, name: str = "World"):
             output = tree.nodes.new("ShaderNodeOutputWorld")
         tree.links.new(background.outputs["Background"], output.inputs["Surface"])
     return world
+
+
+def set_equirectangular(camera) -> None:
+    """Make the Camera datablock ``camera`` a full-sphere equirectangular panorama (Cycles).
+
+    The panorama settings live on the Camera itself where it has ``panorama_type``, else on its
+    Cycles settings (``camera.cycles``, the Cycles add-on's property group). The full range is
+    set explicitly: latitude ±90°, longitude ±180°.
+    """
+    camera.type = "PANO"
+    holder = camera if hasattr(camera, "panorama_type") else camera.cycles
+    holder.panorama_type = "EQUIRECTANGULAR"
+    half_pi = 0.5 * np.pi
+    holder.latitude_min, holder.latitude_max = -half_pi, half_pi
+    holder.longitude_min, holder.longitude_max = -np.pi, np.pi
+
+
+def physical_sky_type() -> str:
+    """The Sky Texture's physical (Nishita) model: ``MULTIPLE_SCATTERING`` in 5.x, ``NISHITA`` in 4.x."""
+    items = bpy.types.ShaderNodeTexSky.bl_rna.properties["sky_type"].enum_items.keys()
+    return next(e for e in ("MULTIPLE_SCATTERING", "NISHITA", "HOSEK_WILKIE") if e in items)
 
 
 # --------------------------------------------------------------------------- render engines

@@ -19,9 +19,12 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
   ``spread``, radiance ``c·P/(π A)``, emitting towards −Z. LOCAL: a slot shaded by the equivalent
   cap of its 8-vertex polygon (``core.lights.area_local_sh``), spread taken as 180° (a narrower
   spread is named in the notes); DISTANT: the exact polygon SH at each object's centre.
-* The **World**: its Background node's Color × Strength when the Color is unlinked; an
-  Environment Texture (equirectangular image, optionally behind a Mapping node whose rotation is
-  applied) projected to SH; anything else is left out with a note. No World: black.
+* The **World**, exactly: its Background node's Color × Strength when both are unlinked; an
+  Environment Texture (equirectangular image, optionally behind a Mapping node that only rotates)
+  projected to SH. **Any other World** (Sky Texture, gradients, mixes, a linked Strength, other
+  projections) is rendered alone by Cycles into an equirectangular image and projected with exact
+  solid angles (``world_render``). No World, or an output with nothing linked: black. A strength
+  or result that is not finite or reaches ``AMPLITUDE_MAX`` leaves the World out with a note.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 from mathutils import Euler
 
 from ..core import lights as core_lights
-from . import compat
+from . import compat, world_render
 
 ENV_MAX_WIDTH = 512  # larger environment images are box-filtered down before projection
 
@@ -174,56 +177,113 @@ def _rgb_socket(socket) -> np.ndarray:
 
 
 def world_sh(world, order: int, notes: list | None = None) -> np.ndarray | None:
-    """The World's radiance as SH (n², 3), or ``None`` when it is black or absent."""
+    """The World's radiance as SH (n², 3), or ``None`` when it is black, absent or unusable.
+
+    Exact for a constant Background and a plain equirectangular Environment Texture (optionally
+    behind a rotating Mapping node); any other node tree is rendered by Cycles and projected
+    (``world_render``). A strength or result that is not finite, or reaches
+    ``core.lights.AMPLITUDE_MAX``, leaves the World out with a note naming it.
+    """
     notes = notes if notes is not None else []
     if world is None:
         return None
+    if not compat.uses_nodes(world):  # 4.x with Use Nodes off: the World's plain colour
+        return _checked(world, lambda: core_lights.world_sh(np.array(world.color[:3]), 1.0, order), notes)
     bg = _background(world)
     if bg is None:
-        if getattr(world, "node_tree", None) is None:
-            return core_lights.world_sh(np.array(world.color[:3]), 1.0, order)
         return None
-    if bg.bl_idname != "ShaderNodeBackground":
-        notes.append(f"World '{world.name}': its output is a '{bg.name}' node, not a Background; "
-                     f"the World is left out of the preview.")
+    strength = 1.0
+    if bg.bl_idname == "ShaderNodeBackground" and not bg.inputs["Strength"].is_linked:
+        strength = float(bg.inputs["Strength"].default_value)  # < 0 subtracts, as in Cycles
+        if not math.isfinite(strength) or abs(strength) >= core_lights.AMPLITUDE_MAX:
+            notes.append(f"World '{world.name}': its Background strength {strength:g} is not a usable number "
+                         f"(finite, below {core_lights.AMPLITUDE_MAX:g}); the World is left out of the preview.")
+            return None
+    exact = _checked(world, lambda: _exact_world(world, bg, order, strength, notes), notes)
+    if exact is not _RENDER:
+        return exact
+    if _uses_light_path(world.node_tree):
+        notes.append(f"World '{world.name}' uses a Light Path node: its projection is what camera rays see, "
+                     f"which may differ from what lights the scene in Cycles.")
+    image = world_render.world_image(world, order, notes)
+    if image is None:
         return None
-    strength_socket = bg.inputs["Strength"]
-    if strength_socket.is_linked:
-        notes.append(f"World '{world.name}': a linked Strength is not evaluated; 1 is used.")
-        strength = 1.0
-    else:
-        strength = float(strength_socket.default_value)  # < 0 subtracts, as in Cycles
+    if not np.all(np.isfinite(image)) or np.abs(image).max() >= core_lights.AMPLITUDE_MAX:
+        return _checked(world, lambda: np.full((order * order, 3), np.inf), notes)
+    return _checked(world, lambda: core_lights.equirect_sh(image, order), notes)
+
+
+_RENDER = object()  # "not a World this module projects exactly: render it"
+
+
+def _exact_world(world, bg, order, strength, notes):
+    """A constant or plain-environment World's SH, ``None`` when there is nothing to project,
+    or ``_RENDER`` for every other node tree."""
+    if bg.bl_idname != "ShaderNodeBackground" or bg.inputs["Strength"].is_linked:
+        return _RENDER
     color = bg.inputs["Color"]
     if not color.is_linked:
         return core_lights.world_sh(_rgb_socket(color), strength, order)
     source = color.links[0].from_node
-    if source.bl_idname == "ShaderNodeTexEnvironment" and source.image is not None:
-        if source.projection != "EQUIRECTANGULAR":
-            notes.append(f"World '{world.name}': only equirectangular environment images are "
-                         f"projected; the World is left out.")
-            return None
-        rotation = _mapping_rotation(source, world, notes)
-        return _environment_sh(source.image, order, rotation, strength, notes)
-    notes.append(f"World '{world.name}': Color comes from a '{source.name}' node, which is not "
-                 f"evaluated; the World is left out of the preview.")
+    if (source.bl_idname != "ShaderNodeTexEnvironment" or source.image is None
+            or source.projection != "EQUIRECTANGULAR"):
+        return _RENDER
+    rotation = _mapping_rotation(source)
+    if rotation is _RENDER:
+        return _RENDER
+    return _environment_sh(source.image, order, rotation, strength, notes)
+
+
+def _checked(world, project, notes):
+    """``project()`` when it is finite and below ``AMPLITUDE_MAX`` (or ``None`` / ``_RENDER``);
+    else ``None`` and a note naming the World."""
+    try:
+        coeffs = project()
+    except ValueError as exc:  # a colour or strength that is not a finite number
+        notes.append(f"World '{world.name}' is left out of the preview: {exc}.")
+        return None
+    if coeffs is None or coeffs is _RENDER or (np.all(np.isfinite(coeffs))
+                                               and np.abs(coeffs).max() < core_lights.AMPLITUDE_MAX):
+        return coeffs
+    notes.append(f"World '{world.name}' gives light that is not finite or reaches {core_lights.AMPLITUDE_MAX:g}; "
+                 f"it is left out of the preview.")
     return None
 
 
-def _mapping_rotation(env_node, world, notes):
+def _uses_light_path(tree, depth=0) -> bool:
+    for node in tree.nodes:
+        if node.bl_idname == "ShaderNodeLightPath":
+            return True
+        inner = getattr(node, "node_tree", None)
+        if inner is not None and depth < 8 and _uses_light_path(inner, depth + 1):
+            return True
+    return False
+
+
+def _mapping_rotation(env_node):
+    """The rotation of a Mapping node in front of ``env_node`` (``None``: no rotation), or
+    ``_RENDER`` when the vector comes from anything else than Texture Coordinate or a Mapping
+    that only rotates."""
     vector = env_node.inputs.get("Vector")
     if vector is None or not vector.is_linked:
         return None
     node = vector.links[0].from_node
-    if node.bl_idname != "ShaderNodeMapping":
-        if node.bl_idname != "ShaderNodeTexCoord":
-            notes.append(f"World '{world.name}': the environment's Vector comes from '{node.name}', "
-                         f"which is not evaluated; no rotation is applied.")
+    if node.bl_idname == "ShaderNodeTexCoord" and vector.links[0].from_socket.identifier == "Generated":
         return None
-    rot = node.inputs.get("Rotation")
-    if rot is None or rot.is_linked:
-        return None
+    if node.bl_idname != "ShaderNodeMapping" or node.vector_type not in ("POINT", "VECTOR", "TEXTURE"):
+        return _RENDER
+    inputs = {s.identifier: s for s in node.inputs}
+    rot, loc, scale = inputs.get("Rotation"), inputs.get("Location"), inputs.get("Scale")
+    source = inputs.get("Vector")
+    if (rot is None or any(s is not None and s.is_linked for s in (rot, loc, scale))
+            or (loc is not None and node.vector_type == "POINT" and any(v != 0.0 for v in loc.default_value))
+            or (scale is not None and any(v != 1.0 for v in scale.default_value))
+            or (source is not None and source.is_linked and not (
+                source.links[0].from_node.bl_idname == "ShaderNodeTexCoord"
+                and source.links[0].from_socket.identifier == "Generated"))):
+        return _RENDER
     m = np.array(Euler(rot.default_value[:3], "XYZ").to_matrix(), dtype=np.float64)
-    return m.T if node.vector_type in ("TEXTURE",) else m
+    return m.T if node.vector_type == "TEXTURE" else m
 
 
 def image_pixels(image) -> np.ndarray | None:
@@ -289,23 +349,5 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
                      + ((d.shape, float(d.size), float(d.size_y), float(d.spread)) if d.type == "AREA" else ()))
     world = scene.world
     if world is not None:
-        bg = _background(world)
-        if bg is not None:
-            vals = []
-            for s in bg.inputs:
-                if s.is_linked:
-                    vals.append(("linked", s.links[0].from_node.name))
-                elif hasattr(s, "default_value"):
-                    v = s.default_value
-                    vals.append(tuple(v) if hasattr(v, "__len__") else float(v))
-            env = [n for n in world.node_tree.nodes if n.bl_idname in ("ShaderNodeTexEnvironment", "ShaderNodeMapping")]
-            for n in env:
-                if n.bl_idname == "ShaderNodeMapping":
-                    vals.append(tuple(tuple(s.default_value) for s in n.inputs if hasattr(s, "default_value")
-                                      and hasattr(s.default_value, "__len__")))
-                else:
-                    vals.append((n.image.name_full if n.image else "", n.projection))
-            parts.append(("world", world.name, tuple(vals)))
-        else:
-            parts.append(("world", world.name, tuple(world.color)))
+        parts.append(("world", world.name, world_render.tree_hash(world), world_render.generation))
     return tuple(parts)
