@@ -12,6 +12,10 @@
 * ``load_post``: forget everything cached (no references survive a file load), clear the
   keyframes earlier versions left on the node groups' drivers (``drivers.repair``) and re-sync.
 * ``undo_post`` / ``redo_post``: forget the cache so the next update re-checks.
+* A World that is rendered to be projected (``world_render``: any World but a constant or a plain
+  environment image) renders in a child process; when it lands, ``world_render.on_ready`` calls
+  :func:`on_world_ready`, which re-syncs every previewing scene (the World's signature carries
+  ``world_render.generation``).
 * The panel's warnings (``warnings.cached``): every depsgraph update tells them whether geometry
   changed (``warnings.note_updates``); load, undo and redo drop them (``warnings.invalidate``).
 
@@ -28,7 +32,8 @@ import time
 import bpy
 from bpy.app.handlers import persistent
 
-from . import bake, bounce_preview, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings
+from . import (bake, bounce_preview, cpu_preview, drivers, layout, node_group, preview, scene_lights, settings, warnings,
+               world_render)
 
 _busy = False
 _state: dict = {}  # scene name → (structure signature, value signature)
@@ -151,6 +156,13 @@ def on_undo(*_args):
     warnings.invalidate()
 
 
+def on_world_ready():
+    """A rendered World landed (``world_render.poll``): bring every previewing scene up to date."""
+    for scene in bpy.data.scenes:
+        if getattr(scene, "prt", None) is not None and scene.prt.preview:
+            sync(scene, blocking=False)
+
+
 _HANDLERS = (
     ("depsgraph_update_post", on_depsgraph_update),
     ("frame_change_post", on_frame_change),
@@ -170,6 +182,8 @@ def register():
         for old in [h for h in lst if _ours(h) and h.__name__ == fn.__name__]:
             lst.remove(old)
         lst.append(fn)
+    world_render.on_ready[:] = [f for f in world_render.on_ready if getattr(f, "__name__", "") != "on_world_ready"]
+    world_render.on_ready.append(on_world_ready)
     warnings.invalidate()
 
 
@@ -178,5 +192,7 @@ def unregister():
         lst = getattr(bpy.app.handlers, name)
         for old in [h for h in lst if _ours(h)]:
             lst.remove(old)
+    world_render.on_ready[:] = [f for f in world_render.on_ready if getattr(f, "__name__", "") != "on_world_ready"]
+    world_render.cancel()
     forget()
     warnings.invalidate()

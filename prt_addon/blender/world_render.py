@@ -332,6 +332,19 @@ def finish() -> None:
         _start_wanted()
 
 
+def cancel() -> None:
+    """Stop the running render (its child process) and drop the waiting ones (unregister)."""
+    global _job
+    _wanted.clear()
+    job, _job = _job, None
+    if job is not None:
+        job.proc.kill()
+        job.proc.wait()
+        if job.proc.stderr:
+            job.proc.stderr.close()
+        shutil.rmtree(job.folder, ignore_errors=True)
+
+
 def forget() -> None:
     """Drop the cached images (a finished render still lands when collected)."""
     _images.clear()
