@@ -254,6 +254,71 @@ def test_light_settings_prt_leaves_out_are_named(clean, setting):
     assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
 
 
+@pytest.mark.parametrize("setting", ["ies", "diffuse", "portal"])
+def test_more_light_settings_prt_leaves_out_are_named(clean, setting):
+    scene, *_ = clean
+    ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", "AREA"))
+    scene.collection.objects.link(ob)
+    ob.location = (0.0, 0.0, 5.0)
+    assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
+    if setting == "ies":
+        tree = compat.node_tree(ob.data)
+        emission = next(n for n in tree.nodes if n.type == "EMISSION")
+        ies = tree.nodes.new("ShaderNodeTexIES")
+        tree.links.new(ies.outputs[0], emission.inputs["Strength"])
+    elif setting == "diffuse":
+        ob.visible_diffuse = False
+    else:
+        ob.data.cycles.is_portal = True
+    bpy.context.view_layer.update()
+    found = [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
+    word = {"ies": "IES texture", "diffuse": "Diffuse ray visibility", "portal": "portal"}[setting]
+    assert [w.object_name for w in found] == ["Odd"] and word in found[0].message, found
+    assert "node tree" not in found[0].message  # the IES is named once, as an IES
+
+
+def _emissive(ob, strength=5.0):
+    mat = compat.new_material(f"{ob.name} glow")
+    mat.node_tree.nodes["Principled BSDF"].inputs["Emission Strength"].default_value = strength
+    mat.node_tree.nodes["Principled BSDF"].inputs["Emission Color"].default_value = (1.0, 0.5, 0.2, 1.0)
+    ob.data.materials.append(mat)
+    return mat
+
+
+@pytest.mark.parametrize("what", ["emission", "shadow_catcher", "holdout", "diffuse", "world_diffuse",
+                                  "world_volume"])
+def test_scene_features_prt_leaves_out_are_named_once(clean, what):
+    """Each thing Cycles renders and PRT does not model gets one LEFT_OUT message, only when used."""
+    scene, floor, ball, _light = clean
+    scene.prt.preview = True  # the preview's own emission copies are not emissive meshes
+    assert "LEFT_OUT" not in [k for k, _ in _kinds(scene)]
+    if what == "emission":
+        glow = _emissive(ball, 0.0)  # an emission of strength 0 is no emission
+        assert "LEFT_OUT" not in [k for k, _ in _kinds(scene)]
+        glow.node_tree.nodes["Principled BSDF"].inputs["Emission Strength"].default_value = 5.0
+        _emissive(floor)
+    elif what == "diffuse":
+        ball.visible_diffuse = False
+        assert "LEFT_OUT" not in [k for k, _ in _kinds(scene)]  # only interreflections see it
+        scene.prt.transfer = "INTERREFLECTED"
+    elif what in ("shadow_catcher", "holdout"):
+        setattr(ball, f"is_{what}", True)
+    else:
+        world = compat.default_world(scene)
+        if what == "world_diffuse":
+            world.cycles_visibility.diffuse = False
+        else:
+            tree = world.node_tree
+            output = next(n for n in tree.nodes if n.type == "OUTPUT_WORLD")
+            tree.links.new(tree.nodes.new("ShaderNodeVolumePrincipled").outputs[0], output.inputs["Volume"])
+    found = [w for w in (bpy.context.view_layer.update() or warnings.collect(scene)) if w.kind == "LEFT_OUT"]
+    word = {"emission": "Emissive", "shadow_catcher": "shadow catcher", "holdout": "holdout",
+            "diffuse": "interreflections", "world_diffuse": "Diffuse ray visibility", "world_volume": "volume"}[what]
+    assert len(found) == 1 and word in found[0].message, found
+    if what == "emission":
+        assert "'Ball'" in found[0].message and "'Floor'" in found[0].message
+
+
 @pytest.mark.parametrize("kind", ["SPOT", "AREA"])
 def test_spot_and_area_lights_are_prt_lights_not_left_out(clean, kind):
     scene, *_ = clean

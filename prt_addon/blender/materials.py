@@ -13,7 +13,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from . import records
+from . import compat, records
 
 MATERIAL_KEY = "prt_preview_of"  # on a preview copy: the name of its original ("" for none)
 DEFAULT_ALBEDO = 0.8  # no material: 0.8 grey, Blender's default
@@ -53,6 +53,39 @@ def base_color_source(tree):
             return socket.links[0].from_socket, None
         return None, tuple(socket.default_value)
     return None, None
+
+
+_EMITTERS = {"ShaderNodeEmission": ("Color", "Strength"),
+             "ShaderNodeBsdfPrincipled": ("Emission Color", "Emission Strength")}
+
+
+def _emits(node, depth=0) -> bool:
+    pair = _EMITTERS.get(node.bl_idname)
+    if pair is not None:
+        color, strength = (node.inputs.get(k) for k in pair)
+        if color is None or strength is None:
+            return False
+        lit = strength.is_linked or float(strength.default_value) != 0.0
+        coloured = color.is_linked or any(float(v) != 0.0 for v in color.default_value[:3])
+        return lit and coloured
+    if depth > 16:
+        return False
+    return any(s.type == "SHADER" and s.is_linked and _emits(s.links[0].from_node, depth + 1)
+               for s in node.inputs)
+
+
+def material_emits(material) -> bool:
+    """Whether the user's ``material`` (a preview copy's original) emits light: an Emission
+    shader or a Principled BSDF's emission with non-zero strength and colour, anywhere in the
+    shader feeding its active output."""
+    material = original_material(material)
+    if material is None or not compat.uses_nodes(material):
+        return False
+    for out in sorted(output_nodes(material.node_tree), key=lambda n: not n.is_active_output)[:1]:
+        surface = out.inputs.get("Surface")
+        if surface is not None and surface.is_linked:
+            return _emits(surface.links[0].from_node)
+    return False
 
 
 def preview_albedo_source(material):

@@ -15,7 +15,11 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
 - ``UNSUPPORTED_LIGHT``: a light setting the PRT preview leaves out (light linking, Shadow off,
-  a light node tree, an Area light's spread below 180°).
+  an IES texture or another light node tree, an Area light's spread below 180°, Diffuse ray
+  visibility off, a light portal).
+- ``LEFT_OUT``: what else in the scene Cycles renders and PRT does not model, one message each:
+  emissive meshes, shadow catchers, holdouts, a mesh's Diffuse ray visibility under
+  interreflected transfer, the World's Diffuse ray visibility, a World volume.
 - ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
 - ``INSTANCED``: a baked object that collection instances show at other placements: they all
   display its one bake, whose shadows are those of the object's own place.
@@ -39,7 +43,7 @@ from mathutils import Vector
 
 from ..core import lights as core_lights
 from ..core.sampling import fibonacci_sphere
-from . import bake, compat, cpu_preview, layout, preview, scene_data, scene_lights, settings
+from . import bake, compat, cpu_preview, layout, materials, preview, scene_data, scene_lights, settings
 
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
@@ -292,6 +296,10 @@ def soft_falloff_warnings(lights):
     return out
 
 
+def _light_tree_has(data, idname) -> bool:
+    return compat.uses_nodes(data) and any(n.bl_idname == idname for n in data.node_tree.nodes)
+
+
 def _light_nodes_used(data) -> bool:
     """A light's node tree does more than its default Emission (an IES texture, a texture, a
     linked strength or colour). Blender 5.3 gives every light a default tree."""
@@ -304,7 +312,8 @@ def _light_nodes_used(data) -> bool:
 
 def unsupported_light_warnings(lights):
     """What a light has that PRT does not model (every light type is a PRT light): light linking,
-    shadows turned off, a light node tree (IES, textures), an Area light's spread under 180°."""
+    shadows turned off, an IES texture or another light node tree, an Area light's spread under
+    180°, Diffuse ray visibility off, an Area light used as a portal."""
     out = []
     for light in lights:
         data = light.data
@@ -314,8 +323,14 @@ def unsupported_light_warnings(lights):
             left.append("its light linking (it lights and is shadowed by every object)")
         if not getattr(data, "use_shadow", True):
             left.append("Shadow turned off (PRT shadows it as baked)")
-        if _light_nodes_used(data):
-            left.append("its node tree (IES or textures are not evaluated)")
+        if _light_tree_has(data, "ShaderNodeTexIES"):
+            left.append("its IES texture (PRT lights with the bare light)")
+        elif _light_nodes_used(data):
+            left.append("its node tree (textures and linked values are not evaluated)")
+        if not getattr(light, "visible_diffuse", True):
+            left.append("its Diffuse ray visibility being off (PRT still lights diffuse surfaces with it)")
+        if data.type == "AREA" and bool(getattr(getattr(data, "cycles", None), "is_portal", False)):
+            left.append("its use as a portal (Cycles does not emit from a portal; PRT lights with it)")
         if data.type == "AREA" and float(getattr(data, "spread", math.pi)) < math.pi - 1e-6:
             left.append(f"its spread of {math.degrees(float(data.spread)):.0f}° (the Local preview shades 180°; "
                         f"Distant projects it exactly)")
@@ -325,6 +340,55 @@ def unsupported_light_warnings(lights):
                 f"{data.type.title()} light '{light.name}': PRT leaves out " + "; ".join(left) + ".",
                 light.name))
     return out
+
+
+def left_out_warnings(scene, meshes):
+    """One LEFT_OUT warning per thing the scene really uses that PRT does not model: emissive
+    meshes (named together), shadow catchers, holdouts, meshes with Diffuse ray visibility off
+    when the transfer is interreflected, and the World's Diffuse ray visibility and volume."""
+    out = []
+    emits: dict = {}  # material name → emits (a material shared by many objects is read once)
+
+    def emitting(material):
+        key = material.name_full if material is not None else ""
+        if key not in emits:
+            emits[key] = materials.material_emits(material)
+        return emits[key]
+
+    emissive = [ob.name for ob in meshes if any(emitting(slot.material) for slot in ob.material_slots)]
+    if emissive:
+        out.append(PRTWarning("LEFT_OUT", f"Emissive {_names(emissive)}: PRT does not light other objects with "
+                              f"emission (only lights and the World are PRT lights).", emissive[0]))
+    checks = (("is_shadow_catcher", True, "shadow catcher", "PRT shades it as an ordinary surface"),
+              ("is_holdout", True, "holdout", "the PRT preview shows it shaded"))
+    for attr, value, what, why in checks:
+        names = [ob.name for ob in meshes if bool(getattr(ob, attr, False)) == value]
+        if names:
+            out.append(PRTWarning("LEFT_OUT", f"{_names(names)} {'is a' if len(names) == 1 else 'are'} "
+                                  f"{what}{'' if len(names) == 1 else 's'}: {why}.", names[0]))
+    if str(getattr(getattr(scene, "prt", None), "transfer", "")) == "INTERREFLECTED":
+        names = [ob.name for ob in meshes if not getattr(ob, "visible_diffuse", True)]
+        if names:
+            out.append(PRTWarning("LEFT_OUT", f"{_names(names)}: Diffuse ray visibility off is left out; "
+                                  f"PRT's interreflections still bounce off {'it' if len(names) == 1 else 'them'}.",
+                                  names[0]))
+    world = scene.world
+    if world is not None:
+        visibility = getattr(world, "cycles_visibility", None)
+        if visibility is not None and not visibility.diffuse:
+            out.append(PRTWarning("LEFT_OUT", f"World '{world.name}': its Diffuse ray visibility is off, so it "
+                                  f"does not light Cycles' diffuse surfaces; PRT lights with it.", world.name))
+        if compat.uses_nodes(world) and any(
+                n.bl_idname == "ShaderNodeOutputWorld" and n.inputs.get("Volume") is not None
+                and n.inputs["Volume"].is_linked for n in world.node_tree.nodes):
+            out.append(PRTWarning("LEFT_OUT", f"World '{world.name}': its volume is left out (PRT projects "
+                                  f"its surface only).", world.name))
+    return out
+
+
+def _names(names) -> str:
+    shown = ", ".join(f"'{n}'" for n in names[:3])
+    return shown + (f" and {len(names) - 3} more" if len(names) > 3 else "")
 
 
 # --- settings changed since the bake -----------------------------------------------------------
@@ -488,7 +552,8 @@ def _light_warnings(scene, occluders, lights, receivers, depsgraph):
     """The checks that follow lights: bounds, a few rays per light (cached per light position
     and geometry state), light settings and attribute counts."""
     return (light_inside_warnings(scene, lights, occluders, depsgraph, receivers) + soft_falloff_warnings(lights)
-            + unsupported_light_warnings(lights) + settings_warnings(scene, receivers)
+            + unsupported_light_warnings(lights) + left_out_warnings(scene, [ob for ob in occluders if ob.type == "MESH"])
+            + settings_warnings(scene, receivers)
             + eevee_limit_warnings(scene, receivers))
 
 
@@ -497,7 +562,8 @@ def _order(found):
     return sorted(found, key=lambda w: rank[w.kind])
 
 
-KINDS = ("STALE", "SETTINGS", "INSTANCED", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
+KINDS = ("STALE", "SETTINGS", "INSTANCED", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "LEFT_OUT",
+         "EEVEE_LIMIT")
 
 
 def collect(scene, view_layer=None, depsgraph=None):
