@@ -2,6 +2,7 @@
 
     python scripts/report.py            # full report → docs/report/ (report.md, *.png, results.json)
     python scripts/report.py --quick    # tiny scene, < 1 min → --out (default out/report-quick)
+    python scripts/report.py --light-types   # only the light-type scenes → docs/report/light_types.md
 
 Ground truth is a Cycles DIFFUSE vertex-colour bake with the colour pass off at
 high samples: per vertex ``(1/π) ∫ L V max(0, n·ω) dω`` (direct only, or direct + indirect for
@@ -40,7 +41,7 @@ import bpy  # noqa: E402  (the bpy module must be imported before bmesh/mathutil
 import numpy as np  # noqa: E402
 
 import scenes  # noqa: E402
-from prt_addon.blender import layout  # noqa: E402
+from prt_addon.blender import compat, layout, scene_lights  # noqa: E402
 from prt_addon.blender.settings import EEVEE_MAX_ATTRIBUTES  # noqa: E402
 from prt_addon.core import lights, sh, shading, shells  # noqa: E402
 from prt_addon.core.rays import make_backend  # noqa: E402
@@ -345,12 +346,131 @@ def run(config, out_dir, log=print):
             set_light_radius(spec, base_radius)
             res["radius"] = rows
         results["scenes"][scene_name] = res
+    if config.get("light_types"):
+        t0 = time.perf_counter()
+        results["light_types"] = run_light_types(config, log)
+        write_light_types(results["light_types"], out_dir, config["command"], time.perf_counter() - t0)
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "results.json"), "w", encoding="utf-8") as fh:
         json.dump(results, fh, indent=1)
     plots = make_plots(results, out_dir)
     write_markdown(results, out_dir, plots)
     return results
+
+
+# --------------------------------------------------------------------------- light types
+
+#: The light-type scenes (issue 14): ``scenes.shadow_scene`` with its Point light replaced by each
+#: type 2.5 m above the floor's centre (1000 W), or by a Sky Texture World alone.
+LIGHT_TYPES = {
+    "spot": {"type": "SPOT", "spot_size": math.radians(75.0), "spot_blend": 0.3, "radius": 0.1},
+    "area_square": {"type": "AREA", "shape": "SQUARE", "size": 1.0},
+    "area_disk": {"type": "AREA", "shape": "DISK", "size": 2.0 / math.sqrt(math.pi)},  # 1 m², as the square
+    "sky_world": {"type": "WORLD", "elevation": math.radians(35.0)},
+}
+AREA_ROTATION = (0.15, 0.1, 0.3)  # tilted, as in docs/light_types.md
+
+
+def light_type_scene(case, floor_cuts):
+    """``shadow_scene`` lit by the light type ``case`` only (a key of ``LIGHT_TYPES``)."""
+    what = LIGHT_TYPES[case]
+    spec = scenes.shadow_scene(floor_cuts=floor_cuts)
+    scene = bpy.context.scene
+    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    if what["type"] == "WORLD":
+        scenes.sky_world(scene, elevation=what["elevation"])
+        spec.light = ""
+    else:
+        data = bpy.data.lights.new(case, what["type"])
+        data.energy = 1000.0
+        if what["type"] == "SPOT":
+            data.spot_size, data.spot_blend, data.shadow_soft_size = what["spot_size"], what["spot_blend"], what["radius"]
+            compat.set_soft_falloff(data, False)
+        else:
+            data.shape, data.size = what["shape"], what["size"]
+        ob = bpy.data.objects.new(case, data)
+        ob.location = (0.0, 0.0, 2.5)
+        if what["type"] == "AREA":
+            ob.rotation_euler = AREA_ROTATION
+        scene.collection.objects.link(ob)
+        spec.light = ob.name
+    bpy.context.view_layer.update()
+    return spec
+
+
+def shade_scene_lights(arrays, transfer, light_set, model):
+    """``max(0, Σ L_i T_i)`` per receiver for the scene's own lights (``scene_lights.collect``):
+    LOCAL per vertex (the preview's forms), DISTANT once per object at its centre."""
+    order = light_set.order
+    t = transfer[..., : order * order]
+    points = arrays.positions[arrays.receivers]
+    if model == "LOCAL":
+        return shading.shade(t, 1.0, positions=points, spheres=light_set.spheres, distant=light_set.distant())
+    out = np.empty((len(points), 3))
+    start = 0
+    for name in arrays.spec.receivers:
+        a, b = arrays.slices[name]
+        p = arrays.positions[a:b]
+        coeffs = lights.project_distant(order, light_set.spheres, light_set.suns, light_set.world,
+                                        center=0.5 * (p.min(axis=0) + p.max(axis=0)))
+        out[start:start + b - a] = shading.shade(t[start:start + b - a], 1.0, distant=coeffs)
+        start += b - a
+    return out
+
+
+def run_light_types(config, log=print):
+    """Each light type against Cycles on the floor under a sphere, SHADOWED, per order."""
+    cfg = config["light_types"]
+    out = {"config": cfg, "cases": {}}
+    for case in cfg["cases"]:
+        spec = light_type_scene(case, cfg["floor_cuts"])
+        arrays = Arrays(spec)
+        truth, t_truth = cycles_truth(spec, cfg["truth_samples"], seed=1)
+        truth2, _ = cycles_truth(spec, cfg["truth_samples"], seed=2)
+        res = {"vertices": int(len(arrays.receivers)), "truth_seconds": t_truth,
+               "truth_noise": errors(truth2, truth)[0] / math.sqrt(2.0), "orders": []}
+        for order in cfg["orders"]:
+            transfer, t_bake = bake_ours(arrays, order, cfg["samples"])
+            t0 = time.perf_counter()
+            light_set = scene_lights.collect(bpy.context.scene, order)  # a Sky World renders here
+            row = {"order": order, "bake_s": t_bake, "lights_s": time.perf_counter() - t0}
+            for model in ("LOCAL", "DISTANT"):
+                row[f"{model.lower()}_rms"], row[f"{model.lower()}_max"] = errors(
+                    shade_scene_lights(arrays, transfer, light_set, model), truth)
+            res["orders"].append(row)
+            log(f"  [{case}] order {order}: LOCAL {_pct(row['local_rms'])}, DISTANT {_pct(row['distant_rms'])}")
+        out["cases"][case] = res
+    return out
+
+
+def light_types_lines(lt):
+    cfg = lt["config"]
+    lines = [f"## Light types: floor under a sphere ({cfg['floor_cuts']}² quads), SHADOWED, {cfg['samples']} samples", "",
+             "`scenes.shadow_scene` with its Point light replaced by each type 2.5 m above the floor's centre "
+             "(1000 W; Spot 75°, blend 0.3, radius 0.1 m aimed down; Square 1 m and Disk of 1 m², tilted "
+             f"{AREA_ROTATION} rad), or lit by a Sky Texture World alone (sun disc off, elevation 35°, "
+             "rendered and projected by `world_render`). Lights come from `scene_lights.collect` and are "
+             "shaded as the preview shades them. Cycles truth: DIFFUSE direct at "
+             f"{cfg['truth_samples']} samples.", "",
+             "| light | vertices | Cycles noise | order | LOCAL rel. RMS | LOCAL max | DISTANT rel. RMS | lights [s] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for case, res in lt["cases"].items():
+        for r in res["orders"]:
+            lines.append(f"| {case} | {res['vertices']} | {_pct(res['truth_noise'])} | {r['order']} | "
+                         f"{_pct(r['local_rms'])} | {_pct(r['local_max'])} | {_pct(r['distant_rms'])} | "
+                         f"{r['lights_s']:.2f} |")
+    return lines + [""]
+
+
+def write_light_types(lt, out_dir, command, seconds):
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "light_types.json"), "w", encoding="utf-8") as fh:
+        json.dump(lt, fh, indent=1)
+    head = ["# PRT light types against Cycles", "",
+            f"Generated by `{command}` in {seconds:.0f} s on this machine (Blender {bpy.app.version_string}); "
+            "errors as in report.md: relative RMS `‖p−g‖/‖g‖` and max error `max|p−g| / max g`.", ""]
+    with open(os.path.join(out_dir, "light_types.md"), "w", encoding="utf-8") as fh:
+        fh.write("\n".join(head + light_types_lines(lt)))
 
 
 # --------------------------------------------------------------------------- output
@@ -518,6 +638,8 @@ def write_markdown(results, out_dir, plots):
              f"{cfg['truth_samples']} samples (colour pass off, World as built, Soft Falloff off): relative "
              "RMS `‖p−g‖/‖g‖` and max error `max|p−g| / max g` over the receiving vertices.", ""]
     lines += summary_lines(results)
+    if "light_types" in results:
+        lines += light_types_lines(results["light_types"])
     for name in plots:
         lines += [f"![{name}]({name})", ""]
     for scene_name, res in results["scenes"].items():
@@ -579,7 +701,13 @@ def full_config():
         "radius_scenes": ["shadow"],
         "radius_orders": [2, 4, 6, 8],
         "radii": [0.05, 0.1, 0.25, 0.5, 1.0],
+        "light_types": light_types_config(),
     }
+
+
+def light_types_config():
+    return {"cases": list(LIGHT_TYPES), "floor_cuts": 32, "orders": [2, 4, 6, 8], "samples": 512,
+            "truth_samples": 1024}
 
 
 def quick_config():
@@ -596,6 +724,8 @@ def quick_config():
         "radius_scenes": [],
         "radius_orders": [],
         "radii": [],
+        "light_types": {"cases": ["area_square", "sky_world"], "floor_cuts": 10, "orders": [2, 6], "samples": 64,
+                        "truth_samples": 128},
     }
 
 
@@ -603,6 +733,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="a tiny scene in under a minute")
     p.add_argument("--out", help="output folder (default docs/report, or out/report-quick with --quick)")
+    p.add_argument("--light-types", action="store_true",
+                   help="only the light-type scenes (Spot, Area square and disk, Sky World) → light_types.md")
     args = p.parse_args(argv)
     config = quick_config() if args.quick else full_config()
     out = args.out or os.path.join(ROOT, "out/report-quick" if args.quick else "docs/report")
@@ -611,6 +743,13 @@ def main(argv=None):
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
+
+    if args.light_types:
+        command = config["command"] + " --light-types"
+        lt = run_light_types(config, log)
+        write_light_types(lt, out, command, time.perf_counter() - t0)
+        log(f"light types written to {out} in {time.perf_counter() - t0:.1f} s")
+        return 0
 
     config["seconds"] = 0.0
     results = run(config, out, log)

@@ -3,8 +3,9 @@ numerical projection of the same World.
 
 * **Cost**: for each order, the wall time of one World render through the child process (what a
   World change costs before the preview shows it), the same render in this process (what a
-  blocking main-thread render would cost), and the main-thread steps of the non-blocking path
-  (starting the child: the World's .blend copy and the spawn; collecting the image; projecting it).
+  blocking main-thread render would cost), the main-thread steps of the non-blocking path
+  (starting the child: the World's .blend copy and the spawn; collecting its result) and the
+  projection ``equirect_sh`` (done in the child, timed here).
 * **Error**, two Worlds:
   - the linear gradient World (``scenes.gradient_world``), whose SH are known in closed form;
   - a Sky Texture (sun disc off, elevation 35°), against the projection of a 1024 × 512 render at
@@ -76,29 +77,29 @@ def main(argv=None):
         height = world_render.image_height(order)
         row = {"order": order, "height": height, "width": 2 * height, "samples": world_render.SAMPLES}
         world_render.forget()
-        image, row["child_s"] = timed(lambda: world_render.world_image(sky, order, [], blocking=True))
+        (image, coeffs), row["child_s"] = timed(lambda: world_render.world_projection(sky, order, [], blocking=True))
         row["collect_ms"] = world_render.stats["last_collect_ms"]
-        coeffs, seconds = timed(lambda: lights.equirect_sh(image, order))
-        row["project_ms"] = 1000.0 * seconds
+        _, seconds = timed(lambda: lights.equirect_sh(image, order))
+        row["project_ms"] = 1000.0 * seconds  # done in the child; what it would cost the main thread
         _, row["in_process_s"] = timed(lambda: world_render.render_equirect(sky, height))
         world_render.forget()
-        world_render.world_image(sky, order, [], blocking=False)  # the UI's path: start, return
+        world_render.world_projection(sky, order, [], blocking=False)  # the UI's path: start, return
         row["start_ms"] = world_render.stats["last_start_ms"]
         world_render.cancel()
         row["sky_coeff"], row["sky_irradiance"] = errors(coeffs, lights.equirect_sh(reference_image, order), order)
         world_render.forget()
-        grad = lights.equirect_sh(world_render.world_image(gradient, order, [], blocking=True), order)
+        grad = world_render.world_projection(gradient, order, [], blocking=True)[1]
         row["gradient_coeff"], row["gradient_irradiance"] = errors(grad, scenes.gradient_world_sh(order), order)
         rows.append(row)
         print(json.dumps(row), flush=True)
     print(f"\nreference: {2 * REFERENCE_HEIGHT} x {REFERENCE_HEIGHT} px, {REFERENCE_SAMPLES} samples, "
           f"{ref_seconds:.1f} s in process; Blender {bpy.app.version_string}\n")
-    print("| order | image | child process (s) | in process (s) | main thread: start / collect / project (ms) "
+    print("| order | image | child process (s) | in process (s) | main thread: start / collect (ms) | projection (ms, in the child) "
           "| Sky: coefficients / irradiance | gradient: coefficients / irradiance |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['order']} | {r['width']} × {r['height']} | {r['child_s']:.2f} | {r['in_process_s']:.2f} "
-              f"| {r['start_ms']:.1f} / {r['collect_ms']:.1f} / {r['project_ms']:.1f} "
+              f"| {r['start_ms']:.1f} / {r['collect_ms']:.1f} | {r['project_ms']:.1f} "
               f"| {r['sky_coeff']:.1e} / {r['sky_irradiance']:.1e} "
               f"| {r['gradient_coeff']:.1e} / {r['gradient_irradiance']:.1e} |")
     if args.json:

@@ -11,6 +11,7 @@ import pytest
 
 import scenes
 from prt_addon.blender import compat, scene_lights, world_render
+from prt_addon.core import lights
 
 
 def _sky(scene, elevation=0.5):
@@ -92,9 +93,10 @@ def test_what_is_exact_and_what_is_rendered(empty_scene, monkeypatch):
 
     def fake(world, order, notes, blocking=None):
         rendered.append(world.name)
-        return np.full((world_render.image_height(order), 2 * world_render.image_height(order), 3), 0.25)
+        image = np.full((world_render.image_height(order), 2 * world_render.image_height(order), 3), 0.25)
+        return image, lights.equirect_sh(image, order)
 
-    monkeypatch.setattr(world_render, "world_image", fake)
+    monkeypatch.setattr(world_render, "world_projection", fake)
     scene = empty_scene
     exact = {"constant": lambda: scenes.zero_world(scene, (0.2, 0.3, 0.4), 2.0),
              "image": lambda: _env_world(scene),
@@ -152,7 +154,7 @@ def test_async_render_never_blocks_and_reports_when_done(empty_scene):
     try:
         notes = []
         t0 = time.perf_counter()
-        assert world_render.world_image(world, 3, notes, blocking=False) is None
+        assert world_render.world_projection(world, 3, notes, blocking=False) is None
         assert 1000.0 * (time.perf_counter() - t0) < 50.0 and world_render.stats["last_start_ms"] < 50.0
         assert world_render.pending() and "being rendered" in notes[0] and "'World'" in notes[0]
         slowest = 0.0
@@ -165,11 +167,12 @@ def test_async_render_never_blocks_and_reports_when_done(empty_scene):
         print(f"async World render: {world_render.stats['last_seconds']:.2f} s in the child, slowest poll "
               f"{slowest:.1f} ms, start {world_render.stats['last_start_ms']:.1f} ms")
         assert told == [True] and slowest < 50.0
-        first = world_render.world_image(world, 3, [], blocking=False)
-        assert first is not None and not world_render.pending() and first.shape == (48, 96, 3)
+        first = world_render.world_projection(world, 3, [], blocking=False)
+        assert first is not None and not world_render.pending()
+        assert first[0].shape == (48, 96, 3) and first[1].shape == (9, 3)
         next(n for n in world.node_tree.nodes if n.type == "TEX_SKY").sun_elevation = 0.2
         notes = []
-        assert world_render.world_image(world, 3, notes, blocking=False) is first  # previous, meanwhile
+        assert world_render.world_projection(world, 3, notes, blocking=False) is first  # previous, meanwhile
         assert "previous projection" in notes[0]
     finally:
         world_render.cancel()

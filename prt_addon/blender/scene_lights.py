@@ -205,12 +205,13 @@ def world_sh(world, order: int, notes: list | None = None) -> np.ndarray | None:
     if _uses_light_path(world.node_tree):
         notes.append(f"World '{world.name}' uses a Light Path node: its projection is what camera rays see, "
                      f"which may differ from what lights the scene in Cycles.")
-    image = world_render.world_image(world, order, notes)
-    if image is None:
+    found = world_render.world_projection(world, order, notes)
+    if found is None:
         return None
+    image, coeffs = found
     if not np.all(np.isfinite(image)) or np.abs(image).max() >= core_lights.AMPLITUDE_MAX:
         return _checked(world, lambda: np.full((order * order, 3), np.inf), notes)
-    return _checked(world, lambda: core_lights.equirect_sh(image, order), notes)
+    return _checked(world, lambda: coeffs, notes)
 
 
 _RENDER = object()  # "not a World this module projects exactly: render it"

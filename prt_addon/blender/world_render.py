@@ -11,14 +11,16 @@ solid angles:
   along ``core.lights.equirect_directions`` (row 0 at the bottom, the Environment Texture's
   convention). The render happens in a **separate process** (a child ``blender -b``, or the bpy
   module's Python) that loads a copy of the World written with ``bpy.data.libraries.write``: the
-  user's file, scenes, World and Render Result are never touched.
+  user's file, scenes, World and Render Result are never touched. The child also projects the
+  image (``equirect_sh`` costs 16 ms at order 8 and 0.4 s at order 12 here: too long for the UI's
+  thread).
 * **Size from the order**: height ``16 · order`` px (at least 32), width twice that. The pixel box
   attenuates band ``l`` by about ``1 − (π l / H)² / 24``: below 0.4 % at the highest band.
 * **Samples**: 16 per pixel (a camera ray sees the World directly; the only noise is the World's
   variation inside a pixel, docs/light_types.md measures it).
 * **Cache**: on :func:`tree_hash` (node types, their properties and input values, links, node
-  groups inside, images by name and state) and the image height, so the World is re-rendered
-  exactly when it changes.
+  groups inside, images by name and state) and the order, so the World is re-rendered exactly
+  when it changes.
 * **Never blocking the UI**: with a UI (not ``bpy.app.background``, no render job running) a
   change starts the child and returns at once; a ``bpy.app.timers`` poll every
   ``POLL_SECONDS`` collects the image and calls the ``on_ready`` callbacks (the handlers re-sync
@@ -41,6 +43,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core import lights as core_lights
 from . import compat
 
 PX_PER_ORDER = 16
@@ -59,8 +62,8 @@ on_ready: list = []
 generation = 0
 stats = {"renders": 0, "last_seconds": 0.0, "last_start_ms": 0.0, "last_collect_ms": 0.0}
 
-_images: dict = {}  # (tree hash, height) → (H, W, 3) float64 image, or an error sentence
-_latest: dict = {}  # World name → its most recent image (shown while a newer one renders)
+_results: dict = {}  # (tree hash, order) → (image (H, W, 3), SH (n², 3)), or an error sentence
+_latest: dict = {}  # (World name, order) → its most recent result (shown while a newer one renders)
 _MAX_IMAGES = 8
 
 
@@ -204,15 +207,16 @@ def render_equirect(world, height: int, samples: int = SAMPLES, path: str | None
 
 
 def child_main(argv) -> None:
-    """Entry of the child process: ``BLEND WORLD OUT.npy HEIGHT SAMPLES``."""
-    blend, name, out, height, samples = argv[:5]
+    """Entry of the child process: ``BLEND WORLD OUT.npz ORDER SAMPLES`` → ``image``, ``coeffs``."""
+    blend, name, out, order, samples = argv[:5]
     bpy.ops.wm.read_factory_settings(use_empty=True)
     with bpy.data.libraries.load(blend, link=False) as (_src, dst):
         dst.worlds = [name]
     world = dst.worlds[0]
     if hasattr(world, "cycles_visibility"):
         world.cycles_visibility.camera = True  # the copy only: the panorama must see it
-    np.save(out, render_equirect(world, int(height), int(samples)).astype(np.float32))
+    image = render_equirect(world, image_height(int(order)), int(samples))
+    np.savez(out, image=image.astype(np.float32), coeffs=core_lights.equirect_sh(image, int(order)))
     sys.stdout.flush()
     compat.exit_process(0)
 
@@ -238,7 +242,7 @@ class _Job:
 
     @property
     def out(self) -> str:
-        return os.path.join(self.folder, "world.npy")
+        return os.path.join(self.folder, "world.npz")
 
 
 _job: _Job | None = None
@@ -251,7 +255,7 @@ def _start(world, key) -> _Job:
     folder = tempfile.mkdtemp(prefix="prt_world_")
     blend = os.path.join(folder, "world.blend")
     bpy.data.libraries.write(blend, {world}, path_remap="ABSOLUTE", fake_user=True)
-    args = [blend, world.name, os.path.join(folder, "world.npy"), str(key[1]), str(SAMPLES)]
+    args = [blend, world.name, os.path.join(folder, "world.npz"), str(key[1]), str(SAMPLES)]
     proc = subprocess.Popen(_child_command(args), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             stdin=subprocess.DEVNULL)
     stats["last_start_ms"] = 1000.0 * (time.perf_counter() - t0)
@@ -265,7 +269,8 @@ def _collect(job: _Job) -> None:
     try:
         err = job.proc.stderr.read().decode(errors="replace") if job.proc.stderr else ""
         if job.proc.returncode == 0 and os.path.exists(job.out):
-            result = np.load(job.out).astype(np.float64)
+            with np.load(job.out) as data:
+                result = (data["image"].astype(np.float64), data["coeffs"])
         else:
             tail = " ".join(err.strip().splitlines()[-2:])[-300:]
             result = f"the Cycles render failed (exit {job.proc.returncode}{': ' + tail if tail else ''})"
@@ -273,11 +278,11 @@ def _collect(job: _Job) -> None:
         if job.proc.stderr:
             job.proc.stderr.close()
         shutil.rmtree(job.folder, ignore_errors=True)
-    if len(_images) >= _MAX_IMAGES:
-        _images.pop(next(iter(_images)))
-    _images[job.key] = result
+    if len(_results) >= _MAX_IMAGES:
+        _results.pop(next(iter(_results)))
+    _results[job.key] = result
     if not isinstance(result, str):
-        _latest[job.world_name] = result
+        _latest[(job.world_name, job.key[1])] = result
     stats["renders"] += 1
     stats["last_seconds"] = time.perf_counter() - job.started
     stats["last_collect_ms"] = 1000.0 * (time.perf_counter() - t0)
@@ -312,7 +317,7 @@ def _start_wanted() -> None:
         key, name = _wanted.popitem()
         _wanted.clear()  # only the newest request matters
         world = bpy.data.worlds.get(name)
-        if world is not None and key not in _images and tree_hash(world) == key[0]:
+        if world is not None and key not in _results and tree_hash(world) == key[0]:
             _job = _start(world, key)
             if bpy.app.timers is not None and not bpy.app.timers.is_registered(poll):
                 bpy.app.timers.register(poll, first_interval=POLL_SECONDS)
@@ -346,8 +351,8 @@ def cancel() -> None:
 
 
 def forget() -> None:
-    """Drop the cached images (a finished render still lands when collected)."""
-    _images.clear()
+    """Drop the cached results (a finished render still lands when collected)."""
+    _results.clear()
     _latest.clear()
 
 
@@ -356,34 +361,34 @@ def should_block() -> bool:
     return bool(bpy.app.background) or bool(bpy.app.is_job_running("RENDER"))
 
 
-def world_image(world, order: int, notes: list, blocking: bool | None = None):
-    """The World's rendered radiance image (H, 2H, 3) for SH ``order``, or ``None``.
+def world_projection(world, order: int, notes: list, blocking: bool | None = None):
+    """(radiance image (H, 2H, 3), its SH (n², 3)) of the rendered World at SH ``order``, or ``None``.
 
-    Cached per :func:`tree_hash` and height. ``blocking=None`` decides by :func:`should_block`;
-    without blocking a new World starts rendering in the background and its previous image (or
+    Cached per :func:`tree_hash` and order. ``blocking=None`` decides by :func:`should_block`;
+    without blocking a new World starts rendering in the background and its previous result (or
     ``None``) is returned with a note saying so.
     """
     global _job
-    key = (tree_hash(world), image_height(order))
-    found = _images.get(key)
+    key = (tree_hash(world), int(order))
+    found = _results.get(key)
     if found is None:
         if blocking if blocking is not None else should_block():
             if _job is not None and _job.key == key:
                 finish()
             else:
                 finish()
-                if key not in _images:
+                if key not in _results:
                     _wait(_start(world, key))
-            found = _images.get(key)
+            found = _results.get(key)
         else:
             _wanted.pop(key, None)
             _wanted[key] = world.name  # the newest request last
             if _job is None:
                 _start_wanted()
             notes.append(f"World '{world.name}' is being rendered for its projection; "
-                         + ("its previous projection is shown meanwhile." if world.name in _latest
+                         + ("its previous projection is shown meanwhile." if (world.name, key[1]) in _latest
                             else "it lights the preview once the render is done (a second or two)."))
-            return _latest.get(world.name)
+            return _latest.get((world.name, key[1]))
     if isinstance(found, str):
         notes.append(f"World '{world.name}' is left out of the preview: {found}.")
         return None
