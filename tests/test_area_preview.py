@@ -117,25 +117,32 @@ EQUAL_AREA = {"SQUARE": (1.0, 1.0), "RECTANGLE": (math.sqrt(2.0), math.sqrt(0.5)
               "ELLIPSE": (2.0 * math.sqrt(2.0 / math.pi), math.sqrt(2.0 / math.pi))}
 
 
+def unlit_shadow_scene():
+    """``scenes.shadow_scene`` without its Point light, the add-on registered on it: (scene, floor)."""
+    import bpy
+    import prt_addon
+    import scenes
+
+    prt_addon.unregister()  # shadow_scene loads factory settings: register again on its file
+    spec = scenes.shadow_scene()
+    prt_addon.register()
+    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    return bpy.context.scene, bpy.data.objects[spec.receivers[0]]
+
+
 @pytest.mark.slow
 def test_area_lights_on_a_floor_under_a_sphere_match_cycles_at_order_6(addon):
     """``scenes.shadow_scene`` with its Point light replaced by each Area shape (1 m², 2.5 m up,
     tilted (0.15, 0.1, 0.3) rad, 1000 W), SHADOWED order 6, 256 rays: the node group's EMIT
     read-back (albedo out) against Cycles' DIFFUSE bake (128 samples), relative RMS over the floor."""
     import bpy
-    import prt_addon
     import scenes
 
     from prt_addon.blender import bake as prt_bake
     from tests.test_preview import bake as emit_bake
     from tests.test_preview import cycles
 
-    prt_addon.unregister()  # shadow_scene loads factory settings: register again on its file
-    spec = scenes.shadow_scene()
-    prt_addon.register()
-    scene = bpy.context.scene
-    floor = bpy.data.objects[spec.receivers[0]]
-    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    scene, floor = unlit_shadow_scene()
     prt_bake.bake_objects(scene, [floor], settings={"order": 6, "samples": 256, "transfer": "SHADOWED",
                                                     "seed": 0, "shells": 1})
     lamp = area(bpy, (0.0, 0.0, 2.5), (0.15, 0.1, 0.3), power=1000.0, color=(1.0, 1.0, 1.0))

@@ -233,7 +233,7 @@ def test_soft_falloff_fires_where_the_projection_does_not_model_it(clean, monkey
     assert "SOFT_FALLOFF" not in [k for k, _ in _kinds(scene)]
 
 
-@pytest.mark.parametrize("setting", ["spread", "shadow", "linking"])
+@pytest.mark.parametrize("setting", ["spread", "shadow", "linking", "ies", "diffuse", "portal"])
 def test_light_settings_prt_leaves_out_are_named(clean, setting):
     scene, *_ = clean
     ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", "AREA"))
@@ -244,37 +244,24 @@ def test_light_settings_prt_leaves_out_are_named(clean, setting):
         ob.data.spread = 1.0
     elif setting == "shadow":
         ob.data.use_shadow = False
-    else:
+    elif setting == "linking":
         ob.light_linking.receiver_collection = bpy.data.collections.new("Lit")
-    bpy.context.view_layer.update()
-    found = [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
-    word = {"spread": "spread", "shadow": "Shadow", "linking": "linking"}[setting]
-    assert [w.object_name for w in found] == ["Odd"] and word in found[0].message, found
-    ob.hide_set(True)
-    assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
-
-
-@pytest.mark.parametrize("setting", ["ies", "diffuse", "portal"])
-def test_more_light_settings_prt_leaves_out_are_named(clean, setting):
-    scene, *_ = clean
-    ob = bpy.data.objects.new("Odd", bpy.data.lights.new("Odd", "AREA"))
-    scene.collection.objects.link(ob)
-    ob.location = (0.0, 0.0, 5.0)
-    assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
-    if setting == "ies":
+    elif setting == "ies":
         tree = compat.node_tree(ob.data)
-        emission = next(n for n in tree.nodes if n.type == "EMISSION")
         ies = tree.nodes.new("ShaderNodeTexIES")
-        tree.links.new(ies.outputs[0], emission.inputs["Strength"])
+        tree.links.new(ies.outputs[0], next(n for n in tree.nodes if n.type == "EMISSION").inputs["Strength"])
     elif setting == "diffuse":
         ob.visible_diffuse = False
     else:
         ob.data.cycles.is_portal = True
     bpy.context.view_layer.update()
     found = [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
-    word = {"ies": "IES texture", "diffuse": "Diffuse ray visibility", "portal": "portal"}[setting]
+    word = {"spread": "spread", "shadow": "Shadow", "linking": "linking", "ies": "IES texture",
+            "diffuse": "Diffuse ray visibility", "portal": "portal"}[setting]
     assert [w.object_name for w in found] == ["Odd"] and word in found[0].message, found
-    assert "node tree" not in found[0].message  # the IES is named once, as an IES
+    assert "node tree" not in found[0].message  # an IES is named once, as an IES
+    ob.hide_set(True)
+    assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
 
 
 def _emissive(ob, strength=5.0):

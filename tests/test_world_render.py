@@ -219,18 +219,13 @@ def test_sky_on_a_floor_under_a_sphere_matches_cycles_and_follows_the_sun(addon)
     order 6, 256 rays: the preview's EMIT read-back (albedo out) against Cycles' DIFFUSE bake (256
     samples), relative RMS over the floor, within the issue's 10 %; lowering the sun re-renders and
     re-projects the World in the preview with no re-bake."""
-    import prt_addon
     from prt_addon.blender import bake as prt_bake
     from prt_addon.blender import layout
+    from tests.test_area_preview import unlit_shadow_scene
     from tests.test_preview import bake as emit_bake
     from tests.test_preview import cycles
 
-    prt_addon.unregister()  # shadow_scene loads factory settings: register again on its file
-    spec = scenes.shadow_scene()
-    prt_addon.register()
-    scene = bpy.context.scene
-    floor = bpy.data.objects[spec.receivers[0]]
-    bpy.data.objects.remove(bpy.data.objects[spec.light])
+    scene, floor = unlit_shadow_scene()
     world = _sky(scene, math.radians(35.0))
     sky = next(n for n in world.node_tree.nodes if n.type == "TEX_SKY")
     prt_bake.bake_objects(scene, [floor], settings={"order": 6, "samples": 256, "transfer": "SHADOWED",
