@@ -346,7 +346,7 @@ def run(config, out_dir, log=print):
             set_light_radius(spec, base_radius)
             res["radius"] = rows
         results["scenes"][scene_name] = res
-    if config.get("light_types"):
+    if config.get("light_types", {}).get("in_report", True):
         t0 = time.perf_counter()
         results["light_types"] = run_light_types(config, log)
         write_light_types(results["light_types"], out_dir, config["command"], time.perf_counter() - t0)
@@ -724,8 +724,9 @@ def quick_config():
         "radius_scenes": [],
         "radius_orders": [],
         "radii": [],
+        # only with --light-types: the quick report stays within its minute
         "light_types": {"cases": ["area_square", "sky_world"], "floor_cuts": 10, "orders": [2, 6], "samples": 64,
-                        "truth_samples": 128},
+                        "truth_samples": 128, "in_report": False},
     }
 
 

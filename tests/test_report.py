@@ -85,3 +85,34 @@ def test_quick_report_writes_the_table_and_a_plot_in_under_a_minute(tmp_path):
     assert rows[-1]["local_rms"] < rows[0]["local_rms"]
     for r in results["scenes"]["shadow"]["samples"]:
         assert r["ours_noise_rms"] < r["seed_noise_rms"]
+
+
+@pytest.mark.parametrize("case", list(report.LIGHT_TYPES))
+def test_light_type_scenes_hold_exactly_their_light(case):
+    """Each light-type scene is the floor under a sphere lit by that one light (or the Sky World
+    alone), as ``scene_lights`` reads it for the preview."""
+    import bpy
+
+    from prt_addon.blender import scene_lights, world_render
+
+    spec = report.light_type_scene(case, floor_cuts=4)
+    assert spec.receivers == ["Floor"] and spec.occluders == ["Sphere"]
+    lights_ = [ob for ob in bpy.context.scene.objects if ob.type == "LIGHT"]
+    want = report.LIGHT_TYPES[case]
+    if want["type"] == "WORLD":
+        assert lights_ == []
+        sky = next(n for n in bpy.context.scene.world.node_tree.nodes if n.type == "TEX_SKY")
+        assert not sky.sun_disc and sky.sun_elevation == pytest.approx(want["elevation"])
+        return
+    assert [ob.name for ob in lights_] == [spec.light]
+    ob = lights_[0]
+    assert ob.data.type == want["type"] and ob.data.energy == 1000.0
+    assert tuple(ob.location) == pytest.approx((0.0, 0.0, 2.5))
+    renders = world_render.stats["renders"]
+    light_set = scene_lights.collect(bpy.context.scene, 2)
+    assert light_set.slot_kinds == ("S" if want["type"] == "SPOT" else "A") and not np.any(light_set.world)
+    assert world_render.stats["renders"] == renders  # the zeroed World is exact: nothing rendered
+    if want["type"] == "SPOT":
+        np.testing.assert_allclose(light_set.spheres[0].spot_axis, (0.0, 0.0, -1.0), atol=1e-12)  # aimed down
+    else:
+        assert light_set.spheres[0].shape == want["shape"]
