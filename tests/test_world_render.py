@@ -256,3 +256,14 @@ def test_sky_on_a_floor_under_a_sphere_matches_cycles_and_follows_the_sun(addon)
     assert np.linalg.norm(shown[0] - shown[1]) > 0.1 * np.linalg.norm(shown[0])
     np.testing.assert_array_equal(layout.read_transfer(floor.data)[0], stored)
 
+
+
+def test_a_failed_render_is_named_and_leaves_the_world_out(empty_scene, monkeypatch):
+    import sys
+
+    world = _sky(empty_scene, 0.7)
+    monkeypatch.setattr(world_render, "_child_command",
+                        lambda args: [sys.executable, "-c", "import sys; sys.stderr.write('no Cycles here'); sys.exit(3)"])
+    notes = []
+    assert scene_lights.world_sh(world, 2, notes) is None
+    assert len(notes) == 1 and "World 'World'" in notes[0] and "exit 3: no Cycles here" in notes[0], notes

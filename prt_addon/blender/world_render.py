@@ -256,8 +256,9 @@ def _start(world, key) -> _Job:
     blend = os.path.join(folder, "world.blend")
     bpy.data.libraries.write(blend, {world}, path_remap="ABSOLUTE", fake_user=True)
     args = [blend, world.name, os.path.join(folder, "world.npz"), str(key[1]), str(SAMPLES)]
-    proc = subprocess.Popen(_child_command(args), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL)
+    with open(os.path.join(folder, "stderr.txt"), "wb") as err:  # a file: a full pipe would stall the child
+        proc = subprocess.Popen(_child_command(args), stdout=subprocess.DEVNULL, stderr=err,
+                                stdin=subprocess.DEVNULL)
     stats["last_start_ms"] = 1000.0 * (time.perf_counter() - t0)
     return _Job(key, world.name, folder, proc)
 
@@ -267,16 +268,15 @@ def _collect(job: _Job) -> None:
     global generation
     t0 = time.perf_counter()
     try:
-        err = job.proc.stderr.read().decode(errors="replace") if job.proc.stderr else ""
         if job.proc.returncode == 0 and os.path.exists(job.out):
             with np.load(job.out) as data:
                 result = (data["image"].astype(np.float64), data["coeffs"])
         else:
+            with open(os.path.join(job.folder, "stderr.txt"), "rb") as fh:
+                err = fh.read()[-4000:].decode(errors="replace")
             tail = " ".join(err.strip().splitlines()[-2:])[-300:]
             result = f"the Cycles render failed (exit {job.proc.returncode}{': ' + tail if tail else ''})"
     finally:
-        if job.proc.stderr:
-            job.proc.stderr.close()
         shutil.rmtree(job.folder, ignore_errors=True)
     if len(_results) >= _MAX_IMAGES:
         _results.pop(next(iter(_results)))
@@ -319,7 +319,7 @@ def _start_wanted() -> None:
         world = bpy.data.worlds.get(name)
         if world is not None and key not in _results and tree_hash(world) == key[0]:
             _job = _start(world, key)
-            if bpy.app.timers is not None and not bpy.app.timers.is_registered(poll):
+            if not bpy.app.timers.is_registered(poll):
                 bpy.app.timers.register(poll, first_interval=POLL_SECONDS)
 
 
@@ -345,8 +345,6 @@ def cancel() -> None:
     if job is not None:
         job.proc.kill()
         job.proc.wait()
-        if job.proc.stderr:
-            job.proc.stderr.close()
         shutil.rmtree(job.folder, ignore_errors=True)
 
 
@@ -373,12 +371,9 @@ def world_projection(world, order: int, notes: list, blocking: bool | None = Non
     found = _results.get(key)
     if found is None:
         if blocking if blocking is not None else should_block():
-            if _job is not None and _job.key == key:
-                finish()
-            else:
-                finish()
-                if key not in _results:
-                    _wait(_start(world, key))
+            finish()  # a running render (perhaps this one) first
+            if key not in _results:
+                _wait(_start(world, key))
             found = _results.get(key)
         else:
             _wanted.pop(key, None)
