@@ -62,6 +62,19 @@ CASES = {
 }
 
 
+#: The relative tolerance on the sums of an attribute whose bits depend on the machine (below).
+STATS_RTOL = 1e-4
+
+
+def machine_independent(settings: dict) -> bool:
+    """Whether a case's bake is the same bits on every machine. A shadowed bake is: it only asks
+    embree *whether* (and, for shells, how far) a ray hits. An interreflected one also reads each
+    hit's barycentric coordinates, whose last bits depend on the instruction set embree picks at
+    run time: the same code gave other bits on an AVX-512 EPYC than on the machine that wrote the
+    fingerprints (run to run they are identical). Those cases are compared by their sums."""
+    return settings["transfer"] != "INTERREFLECTED"
+
+
 def _digest(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()[:24]
 
@@ -128,7 +141,9 @@ def tree_fingerprint(tree) -> dict:
             "node_count": len(nodes), "driver_count": len(drivers)}
 
 
-def _attributes(mesh) -> dict:
+def _attributes(mesh, exact: bool = True) -> dict:
+    """Each ``prt_*`` attribute: a digest of its float32 bits, or (``exact=False``) its count,
+    sum and sum of squares in float64, compared to a relative ``STATS_RTOL`` by the test."""
     out = {}
     for attr in sorted(mesh.attributes, key=lambda a: a.name):
         if not attr.name.startswith("prt_"):
@@ -137,7 +152,12 @@ def _attributes(mesh) -> dict:
         buf = np.empty(len(attr.data) * width, dtype=np.float32)
         key = "color" if width == 4 else "value"
         attr.data.foreach_get(key, buf)
-        out[attr.name] = f"{attr.domain}:{_digest(buf.tobytes())}"
+        if exact:
+            out[attr.name] = f"{attr.domain}:{_digest(buf.tobytes())}"
+        else:
+            wide = buf.astype(np.float64)
+            out[attr.name] = {"domain": attr.domain, "n": int(wide.size), "sum": float(wide.sum()),
+                              "sumsq": float(np.dot(wide, wide))}
     return out
 
 
@@ -162,11 +182,12 @@ def canonical_faces(mesh) -> None:
     assert list(mesh.materials) == materials
 
 
-def fingerprint_case(name: str) -> dict:
+def fingerprint_case(name: str, **overrides) -> dict:
     import prt_addon
     from prt_addon.blender import bake
 
     scene_kwargs, settings = CASES[name]
+    settings = {**settings, **overrides}
     spec = scenes.BUILDERS[name.split("_")[0]](**scene_kwargs)
     scene = bpy.context.scene
     # bmesh's UV sphere and Suzanne come out with their faces in a run-dependent order, so
@@ -180,9 +201,10 @@ def fingerprint_case(name: str) -> dict:
             setattr(scene.prt, key, value)
         objects = [bpy.data.objects[n] for n in spec.receivers + spec.occluders]
         bake.bake_objects(scene, objects)
+        exact = machine_independent(settings)
         out = {"objects": {}}
         for ob in objects:
-            out["objects"][ob.name] = {"attributes": _attributes(ob.data),
+            out["objects"][ob.name] = {"attributes": _attributes(ob.data, exact),
                                        "meta": _digest(json.dumps(_meta(ob.data), sort_keys=True,
                                                                   default=str).encode())}
         for model in ("LOCAL", "DISTANT"):
@@ -201,7 +223,7 @@ def fingerprint_case(name: str) -> dict:
             out[f"preview_{model}"] = trees
             scene.prt.cpu_preview = True
             bpy.context.view_layer.update()
-            out[f"cpu_{model}"] = {ob.name: _attributes(ob.data).get("prt_shaded") for ob in objects}
+            out[f"cpu_{model}"] = {ob.name: _attributes(ob.data, exact).get("prt_shaded") for ob in objects}
             scene.prt.preview = False
             bpy.context.view_layer.update()
         out["restored"] = {ob.name: [s.material.name if s.material else None for s in ob.material_slots]
