@@ -4,7 +4,7 @@ With the ``bpy`` module::
 
     python scripts/bake.py IN.blend [IN2.blend ...] -o OUT_DIR [--order N] [--samples S]
         [--transfer T] [--bounces B] [--seed K] [--shells K] [--objects NAME ...] [--json SUMMARY.json]
-        [--jobs K] [--shard i/N] [--in-place] [--no-preview]
+        [--jobs K] [--shard i/N] [--in-place] [--no-preview] [--strict]
     python scripts/bake.py merge SHARD.npz [SHARD.npz ...] -o OUT.blend [--json SUMMARY.json]
 
 Inside Blender (options after ``--``; with no input after ``--`` the file Blender opened is
@@ -21,8 +21,13 @@ overwritten unless ``--in-place`` is given.
 ``--shard i/N`` (0 ≤ i < N) bakes the i-th of N contiguous slices of the receivers and writes
 ``OUT_DIR/<name>.shard-i-of-N.npz``; ``merge`` combines all N shards of one input into the
 baked .blend, bit-identical to an unsharded bake (per-receiver randomness depends only on the
-seed and the receiver's index). Exit codes: 0 done, 1 an input or the bake failed, 2 bad
-command line.
+seed and the receiver's index).
+
+An object that cannot be baked (a topology-changing modifier, a linked duplicate, …) is left
+out, named with the reason on stderr and in the summary's ``"skipped"`` list; it still casts
+shadows. ``--strict`` refuses such a file instead, before anything is baked. Exit codes: 0 done
+(also with objects skipped, unless ``--strict``), 1 an input or the bake failed, or nothing in a
+file could be baked, 2 bad command line.
 """
 
 from __future__ import annotations
@@ -126,6 +131,9 @@ def bake_parser() -> argparse.ArgumentParser:
     p.add_argument("--shard", type=_shard, metavar="i/N", help="bake slice i of N of the receivers into a shard file")
     p.add_argument("--in-place", action="store_true", help="overwrite each input with its bake")
     p.add_argument("--no-preview", dest="preview", action="store_false", help="leave the PRT preview off")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1, baking nothing, when an object cannot be baked (a topology-changing modifier, "
+                        "a linked duplicate, ...); without it such objects are skipped and listed in the JSON")
     return p
 
 
@@ -380,16 +388,23 @@ def open_blend(path: str, *, reuse: bool = False):
     return bpy.context.scene
 
 
+def _excluded(ob) -> bool:
+    settings = getattr(ob, "prt", None)
+    return bool(settings is not None and settings.exclude)
+
+
 def resolve_objects(scene, names, path):
-    """The mesh objects to bake in ``scene`` (named, or every visible mesh); CLIError if none."""
+    """The mesh objects to bake in ``scene`` (named, or every visible mesh not excluded from the
+    bake with ``object.prt.exclude``, as Bake All Visible); CLIError if none."""
     where = f"scene '{scene.name}' of '{path}'"
     meshes = [o for o in scene.objects if o.type == "MESH"]
     if not meshes:
         raise CLIError(f"{where} has no mesh objects")
     if not names:
-        visible = [o for o in meshes if o.visible_get()]
+        visible = [o for o in meshes if o.visible_get() and not _excluded(o)]
         if not visible:
-            raise CLIError(f"{where} has no visible mesh objects; name them with --objects")
+            raise CLIError(f"{where} has no visible mesh objects that are not excluded from the bake; "
+                           f"name them with --objects")
         return visible
     missing = [n for n in names if n not in scene.objects]
     if missing:
@@ -414,11 +429,30 @@ def _bake_error(exc, path):
     return CLIError(f"{os.path.basename(path)}: {exc}")
 
 
-def bake_file(addon, path, out, args, label) -> dict:
-    """Bake one input into ``out`` (a .blend, or a shard file with ``--shard``); its summary."""
+def _bake_module(addon):
     from importlib import import_module
 
-    bake = import_module(f"{addon.__name__}.blender.bake")
+    return import_module(f"{addon.__name__}.blender.bake")
+
+
+def check_bakeable(bake, scene, objects, path, strict: bool) -> list:
+    """The ``{"object", "reason"}`` of each of ``objects`` that cannot be baked (``bake.unbakeable``),
+    each told on stderr; CLIError when none can, or with ``strict`` when any cannot."""
+    _good, skipped = bake.unbakeable(objects, bake.depsgraph_of(scene))
+    name = os.path.basename(path)
+    if skipped and (strict or len(skipped) == len(objects)):
+        why = " ".join(item["reason"] for item in skipped)
+        if strict:
+            raise CLIError(f"{name}: --strict: {len(skipped)} object(s) cannot be baked, so nothing is baked. {why}")
+        raise CLIError(f"{name}: {bake.nothing_bakeable_message(skipped)}")
+    for item in skipped:
+        print(f"bake.py: note: {name}: skipped: {item['reason']}", file=sys.stderr)
+    return skipped
+
+
+def bake_file(addon, path, out, args, label) -> dict:
+    """Bake one input into ``out`` (a .blend, or a shard file with ``--shard``); its summary."""
+    bake = _bake_module(addon)
     t0 = time.perf_counter()
     scene = open_blend(path, reuse=True)
     _UNCHANGED.clear()  # the bake below changes the open file
@@ -429,10 +463,11 @@ def bake_file(addon, path, out, args, label) -> dict:
     bar = ProgressBar(label)
     try:
         if args.shard:
-            entry = bake_shard(bake, scene, objects, args.shard, path, out, bar)
+            entry = bake_shard(bake, scene, objects, args.shard, path, out, bar, partial=not args.strict)
         else:
-            report = bake.bake_objects(scene, objects, progress=bar)
-            entry = {"objects": [dict(vars(o)) for o in report.objects], "notes": report.notes}
+            report = bake.bake_objects(scene, objects, progress=bar, partial=not args.strict)
+            entry = {"objects": [dict(vars(o)) for o in report.objects], "notes": report.notes,
+                     "skipped": report.skipped}
             if args.preview:
                 scene.prt.preview = True
             save_blend(out)
@@ -448,12 +483,17 @@ def bake_file(addon, path, out, args, label) -> dict:
     return entry
 
 
-def check_file(path, args) -> "FileWork":
-    """Open ``path`` and check its objects and settings before anything is baked; its work."""
+def check_file(addon, path, args) -> "FileWork":
+    """Open ``path`` and check its objects and settings before anything is baked; its work.
+
+    Objects that cannot be baked are told on stderr (``check_bakeable``; with ``--strict``, or
+    when none can, the run stops here)."""
     t0 = time.perf_counter()
     scene = open_blend(path)
     opened = time.perf_counter() - t0
     objects = resolve_objects(scene, args.objects, path)
+    skipped = {item["object"] for item in check_bakeable(_bake_module(addon), scene, objects, path, args.strict)}
+    objects = [o for o in objects if o.name not in skipped]
     settings = effective_settings(scene, args)
     if args.shard and settings["transfer"] == "INTERREFLECTED":
         print(f"bake.py: note: {os.path.basename(path)}: INTERREFLECTED bounces need transfer at every "
@@ -526,18 +566,19 @@ def _shard_header(path, scene, prepared, index, count):
             "object_rows": [int(len(p.rows)) for p in prepared.arrays.objects]}
 
 
-def bake_shard(bake, scene, objects, shard, path, out, bar) -> dict:
+def bake_shard(bake, scene, objects, shard, path, out, bar, partial=False) -> dict:
     """Compute this shard's receivers with exactly the inputs ``bake_objects`` uses; write an .npz.
 
     ``prepare_bake`` + ``compute_bake(rows=...)``: a receiver's values do not depend on the
     other receivers of a call, so the merged rows equal an unsharded bake bit for bit.
     """
-    prepared = bake.prepare_bake(scene, objects)
+    prepared = bake.prepare_bake(scene, objects, partial=partial)
     index, count = shard
     rows = np.concatenate(shard_rows(prepared.arrays.objects, index, count))
     computed = bake.compute_bake(prepared, rows=rows, progress=bar)
     header = _shard_header(path, scene, prepared, index, count)
-    header.update(parts=[part.figures() for part in computed.parts], notes=computed.notes)
+    header.update(parts=[part.figures() for part in computed.parts], notes=computed.notes,
+                  skipped=prepared.skipped)
     payload = {}
     for j, part in enumerate(computed.parts):
         payload.update({f"rows_{j}": part.rows, f"transfer_{j}": part.transfer, f"stderr_{j}": part.stderr})
@@ -551,7 +592,8 @@ def bake_shard(bake, scene, objects, shard, path, out, bar) -> dict:
     atomic_write(out, write)
     bar(1.0)
     return {"shard": [index, count], "rows": int(len(rows)), "notes": prepared.notes + computed.notes,
-            **{key: sum(p[key] for p in header["parts"]) for key in ("rays", "skipped", "seconds")}}
+            "skipped": prepared.skipped, "skipped_receivers": sum(p["skipped"] for p in header["parts"]),
+            **{key: sum(p[key] for p in header["parts"]) for key in ("rays", "seconds")}}
 
 
 def _read_shard(path, bake):
@@ -571,13 +613,10 @@ def _read_shard(path, bake):
 
 def merge_shards(args) -> dict:
     """Combine every shard of one input into the baked .blend ``args.output``."""
-    from importlib import import_module
-
     for path in args.shards:
         if not os.path.isfile(path):
             raise CLIError(f"shard '{path}' does not exist")
-    addon = load_addon()
-    bake = import_module(f"{addon.__name__}.blender.bake")
+    bake = _bake_module(load_addon())
     shards = [(path,) + _read_shard(path, bake) for path in args.shards]
     first = shards[0][1]
     count = first["count"]
@@ -622,7 +661,8 @@ def merge_shards(args) -> dict:
     save_blend(out)
     objects = [dict(vars(o)) for o in report.objects]
     return {"input": source, "output": out, "scene": scene.name, "settings": report.settings,
-            "shards": count, "objects": objects, "notes": report.notes, "rays": report.rays,
+            "shards": count, "objects": objects, "notes": report.notes, "skipped": first.get("skipped", []),
+            "rays": report.rays,
             "seconds": time.perf_counter() - t0}
 
 
@@ -640,6 +680,8 @@ def _child_command(path, args, json_path):
         options += ["--objects", *args.objects]
     if not args.preview:
         options.append("--no-preview")
+    if args.strict:
+        options.append("--strict")
     options += ["--json", json_path]
     if inside_blender():
         import bpy
@@ -672,7 +714,7 @@ def run_bake(args) -> dict:
     plan = plan_outputs(args)
     addon = load_addon()
     t0 = time.perf_counter()
-    work = [check_file(path, args) for path, _ in plan]
+    work = [check_file(addon, path, args) for path, _ in plan]
     jobs, serial, parallel = choose_jobs(args.jobs, work)
     if args.jobs > 1 and len(plan) > 1 and jobs == 1:
         print(f"bake.py: note: --jobs {args.jobs}: baking the {len(plan)} files one after another "

@@ -41,6 +41,7 @@ __all__ = [
     "add_point_light",
     "add_camera",
     "set_albedo",
+    "select_only",
     "shadow_scene",
     "suzanne_scene",
     "box_scene",
@@ -168,6 +169,15 @@ def set_albedo(obj, albedo) -> bpy.types.Material:
     obj.data.materials.clear()
     obj.data.materials.append(mat)
     return mat
+
+
+def select_only(objects) -> None:
+    """Select exactly ``objects`` in the view layer; the first becomes active (none: no active)."""
+    for ob in bpy.context.view_layer.objects:
+        ob.select_set(False)
+    for ob in objects:
+        ob.select_set(True)
+    bpy.context.view_layer.objects.active = objects[0] if objects else None
 
 
 # --------------------------------------------------------------------------- scenes

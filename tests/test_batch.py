@@ -390,3 +390,70 @@ def test_choose_jobs_never_plans_worse_than_serial():
     assert cli.choose_jobs(8, big, cores=2)[0] == 4  # never more processes than files
     jobs, serial, parallel = cli.choose_jobs(1, big, cores=2)
     assert jobs == 1 and serial == parallel
+
+# --------------------------------------------------------------------------- partial bakes
+
+
+@pytest.fixture(scope="module")
+def mixed_blend(tmp_path_factory):
+    """A floor, a Suzanne with a Subdivision Surface, two linked duplicates (Twin, Twin.R) and a
+    ball excluded from the bake (``object.prt.exclude``, saved with the add-on registered)."""
+    import bpy
+
+    import prt_addon
+    import scenes
+
+    path = tmp_path_factory.mktemp("mixed") / "mixed.blend"
+    scene = scenes.reset()
+    prt_addon.register()
+    try:
+        scenes.zero_world(scene)
+        scenes.add_grid(scene, "Floor", 4.0, 6)
+        monkey = scenes.add_suzanne(scene, "Suzanne", (0.0, 0.0, 0.9), scale=0.5)
+        monkey.modifiers.new("Subdivision", "SUBSURF").levels = 1
+        twin = scenes.add_sphere(scene, "Twin", 0.2, (-1.2, 0.8, 0.4), segments=8, rings=4)
+        twin_r = bpy.data.objects.new("Twin.R", twin.data)
+        scene.collection.objects.link(twin_r)
+        scenes.add_sphere(scene, "Ball", 0.3, (1.2, 0.0, 0.5), segments=8, rings=4).prt.exclude = True
+        scenes.add_point_light(scene, "Light", (0.3, -0.4, 3.0), 0.3, 500.0)
+        bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    finally:
+        prt_addon.unregister()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return path
+
+
+def test_cli_bakes_what_it_can_lists_the_skipped_and_exits_0(mixed_blend, tmp_path):
+    out, summary = tmp_path / "out", tmp_path / "s.json"
+    done = run(mixed_blend, "-o", out, "--order", "2", "--samples", "4", "--json", summary)
+    assert done.returncode == 0, done.stderr
+    (entry,) = json.loads(summary.read_text())["files"]
+    assert [o["name"] for o in entry["objects"]] == ["Floor"]  # Ball is excluded, the rest skipped
+    reasons = {item["object"]: item["reason"] for item in entry["skipped"]}
+    assert sorted(reasons) == ["Suzanne", "Twin", "Twin.R"]
+    assert "the modifier 'Subdivision' changes its topology" in reasons["Suzanne"]
+    assert "shares its mesh 'Twin' with 'Twin.R'" in reasons["Twin"]
+    for reason in reasons.values():
+        assert f"mixed.blend: skipped: {reason}" in done.stderr  # told on stderr too, once each
+        assert done.stderr.count(reason) == 1
+    bakes, _scene = read_bakes(out / "mixed.blend")
+    assert set(bakes) == {"Floor"}
+
+
+def test_cli_strict_refuses_a_file_with_an_object_it_cannot_bake_and_writes_nothing(mixed_blend, tmp_path):
+    out, summary = tmp_path / "out", tmp_path / "s.json"
+    before = digest(mixed_blend)
+    done = run(mixed_blend, "-o", out, "--order", "2", "--samples", "4", "--json", summary, "--strict")
+    assert done.returncode == 1
+    line = error_line(done)
+    assert "mixed.blend: --strict: 3 object(s) cannot be baked, so nothing is baked." in line
+    assert "Object 'Suzanne': the modifier 'Subdivision'" in line and "Object 'Twin.R' shares" in line
+    assert not out.exists() and not summary.exists() and digest(mixed_blend) == before
+    # Strict with only bakeable objects named bakes as usual.
+    done = run(mixed_blend, "-o", out, "--order", "2", "--samples", "4", "--objects", "Floor", "--strict")
+    assert done.returncode == 0, done.stderr
+
+
+def test_cli_help_documents_strict():
+    text = " ".join(cli.bake_parser().format_help().split())
+    assert "--strict exit 1, baking nothing, when an object cannot be baked" in text

@@ -49,12 +49,7 @@ def _material_signature(ob):
     return sorted(out)
 
 
-def _select(objects):
-    for ob in bpy.context.view_layer.objects:
-        ob.select_set(False)
-    for ob in objects:
-        ob.select_set(True)
-    bpy.context.view_layer.objects.active = objects[0] if objects else None
+_select = scenes.select_only
 
 
 @pytest.fixture
@@ -259,7 +254,7 @@ def _event(kind, op=None):
 def _modal_op(scene, objects):
     """The operator's modal state as invoke leaves it (the scene prepared, the worker started)."""
     op = _Op()
-    op._start(bpy.context, jobs.BakeJob(scene, objects), _RecordingUI(), len(objects))
+    op._start(bpy.context, jobs.BakeJob(scene, objects), _RecordingUI())
     return op
 
 

@@ -23,7 +23,7 @@ from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
 from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, TRANSFER_KINDS
 
-__all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
+__all__ = ["bake_objects", "prepare_bake", "unbakeable", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
            "ComputedPart", "ComputedBake", "BakeReport", "ObjectReport", "PRTBakeError"]
 
@@ -57,6 +57,8 @@ class BakeReport:
     objects: list = field(default_factory=list)
     ignored: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    #: objects a partial bake left out, ``{"object": name, "reason": one sentence}`` each
+    skipped: list = field(default_factory=list)
     occluders: int = 0
     rays: int = 0
     seconds: float = 0.0
@@ -174,6 +176,7 @@ class PreparedBake:
     notes: list
     backend: object = None
     seconds: float = 0.0
+    skipped: list = field(default_factory=list)  # see BakeReport.skipped
 
 
 @dataclass
@@ -225,10 +228,37 @@ class ComputedBake:
         return float(sum(part.seconds for part in self.parts))
 
 
-def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake:
+def unbakeable(objects, depsgraph) -> tuple[list, list[dict]]:
+    """(the MESH ``objects`` that can be baked, ``{"object", "reason"}`` for each that cannot).
+
+    The reason is the sentence :func:`scene_data.validate_receiver` gives (the object, the
+    problem, the fix). Reads only: nothing is changed.
+    """
+    good, skipped = [], []
+    for obj in objects:
+        try:
+            scene_data.validate_receiver(obj, depsgraph)
+        except PRTBakeError as exc:
+            skipped.append({"object": obj.name, "reason": str(exc)})
+        else:
+            good.append(obj)
+    return good, skipped
+
+
+def nothing_bakeable_message(skipped) -> str:
+    """The sentence(s) when no object of a partial bake can be baked."""
+    if len(skipped) == 1:
+        return skipped[0]["reason"]
+    return f"None of the {len(skipped)} mesh objects can be baked. " + " ".join(s["reason"] for s in skipped)
+
+
+def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) -> PreparedBake:
     """Settings, validation, extraction and hashes for baking ``objects`` (main thread).
 
-    Raises :class:`PRTBakeError` (one sentence); changes no Blender data.
+    ``partial``: an object that cannot be baked (a topology-changing modifier, a linked
+    duplicate, …: :func:`unbakeable`) is left out and named in ``skipped`` instead of refusing
+    the bake; it still casts shadows on the others when it is visible. Without it, or when no
+    object is left, raises :class:`PRTBakeError` (one sentence per object); changes no Blender data.
     """
     start = time.perf_counter()
     config = resolve_settings(scene, settings)
@@ -239,8 +269,14 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
         listed = f" (ignored: {', '.join(ignored)})" if ignored else ""
         raise PRTBakeError(f"There are no mesh objects to bake{listed}.")
     depsgraph = depsgraph_of(scene)
-    for obj in meshes:
-        scene_data.validate_receiver(obj, depsgraph)
+    skipped = []
+    if partial:
+        meshes, skipped = unbakeable(meshes, depsgraph)
+        if not meshes:
+            raise PRTBakeError(nothing_bakeable_message(skipped))
+    else:
+        for obj in meshes:
+            scene_data.validate_receiver(obj, depsgraph)
     arrays = scene_data.extract(depsgraph, meshes)
     notes = list(arrays.notes)
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
@@ -248,7 +284,7 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
                      "transfer (no rays were cast).")
     if ignored:
         notes.append(f"Not meshes, ignored: {', '.join(ignored)}.")
-    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start)
+    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start, skipped)
 
 
 def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=None) -> ComputedBake:
@@ -369,7 +405,7 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
     seconds = computed.seconds
     backend = ", ".join(sorted({p.backend for p in parts if p.backend != "none"})) or "none"
     rays_per_s = rays / seconds if seconds > 0 else 0.0
-    report = BakeReport(settings=dict(config), ignored=list(prepared.ignored),
+    report = BakeReport(settings=dict(config), ignored=list(prepared.ignored), skipped=list(prepared.skipped),
                         notes=list(dict.fromkeys(prepared.notes + computed.notes)),
                         occluders=len(arrays.occluders), rays=rays, rays_per_s=rays_per_s, backend=backend)
     if shells is not None:
@@ -419,7 +455,8 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
     return report
 
 
-def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None) -> BakeReport:
+def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, backend=None,
+                 partial=False) -> BakeReport:
     """Bake and store transfer for the MESH objects in ``objects``; the :class:`BakeReport`.
 
     Other objects are ignored (``report.ignored``); every visible geometry instance of
@@ -430,11 +467,13 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
     ``backend``: None (embreex, or Blender's BVHTree when embreex is missing — reported),
     ``"embreex"``, ``"bvhtree"`` or a factory ``make(triangle_vertices) -> RayBackend``.
 
-    All or nothing: on an error or a cancel every object keeps its previous bake byte-identical.
+    ``partial``: leave out the objects that cannot be baked, named in ``report.skipped``
+    (:func:`prepare_bake`). All or nothing for the rest: on an error or a cancel every object
+    keeps its previous bake byte-identical.
     Errors raise :class:`PRTBakeError` with one sentence naming the object and the cause. On
     success the report's JSON goes to ``scene.prt.last_bake`` (when the add-on is registered).
     """
-    prepared = prepare_bake(scene, objects, settings=settings, backend=backend)
+    prepared = prepare_bake(scene, objects, settings=settings, backend=backend, partial=partial)
     return commit_bake(scene, prepared, compute_bake(prepared, progress=progress, cancel=cancel))
 
 

@@ -58,9 +58,10 @@ class BakeJob:
     commit). Errors end up in ``error`` as one sentence.
     """
 
-    def __init__(self, scene, objects, *, settings=None, backend=None):
+    def __init__(self, scene, objects, *, settings=None, backend=None, partial=False):
         self.scene = scene
         self.objects = list(objects)
+        self.partial = partial  # leave out what cannot be baked (bake.prepare_bake)
         self.settings = settings
         self.backend = backend
         self.fraction = 0.0
@@ -93,7 +94,8 @@ class BakeJob:
         """Read the scene (main thread); False if it cannot be baked (``error`` says why)."""
         if self._prepared is None and self.error is None:
             self._prepared = self._guarded(bake.prepare_bake, self.scene, self.objects,
-                                           settings=self.settings, backend=self.backend)
+                                           settings=self.settings, backend=self.backend,
+                                           partial=self.partial)
         return self._prepared is not None
 
     def start(self):

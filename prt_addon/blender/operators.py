@@ -89,23 +89,30 @@ def _ignored_message(ignored) -> str:
             f"bake; visible curves, text and metaballs still cast shadows)")
 
 
-def _summary(report, count: int) -> str:
+def _summary(report) -> str:
     seconds = getattr(report, "seconds", None)
     rays_per_s = getattr(report, "rays_per_s", None)
     backend = getattr(report, "backend", None)
-    text = f"Baked {count} object(s)"
+    text = f"Baked {len(report.objects)} object(s)"
     if seconds is not None:
         text += f" in {format_seconds(seconds)}"
     if rays_per_s:
         text += f" ({rays_per_s / 1e6:.2f} Mrays/s"
         text += f", {backend})" if backend else ")"
+    skipped = getattr(report, "skipped", ()) or ()
+    if skipped:
+        text += f"; skipped {len(skipped)} that cannot be baked (named above)"
     return text
 
 
 def report_notes(operator, report) -> None:
-    """The bake's notes (fallbacks, clamped albedo, …) as INFO reports; the panel lists them too."""
+    """The bake's notes (fallbacks, clamped albedo, …) as INFO reports, and one WARNING per
+    object a partial bake left out (its sentence: the object, the problem, the fix); the
+    panel lists them too."""
     for note in getattr(report, "notes", ()) or ():
         operator.report({"INFO"}, str(note))
+    for item in getattr(report, "skipped", ()) or ():
+        operator.report({"WARNING"}, f"Skipped: {item['reason']}")
 
 
 # --- operators ---------------------------------------------------------------------------------
@@ -145,7 +152,7 @@ class PRT_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         printer = ConsoleProgress()
         try:
-            report = bake.bake_objects(context.scene, objects, progress=printer)
+            report = bake.bake_objects(context.scene, objects, progress=printer, partial=self._partial)
         except bake.PRTBakeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -153,7 +160,7 @@ class PRT_OT_bake(bpy.types.Operator):
             self.report({"ERROR"}, unexpected_error(exc))
             return {"CANCELLED"}
         report_notes(self, report)
-        self.report({"INFO"}, _summary(report, len(objects)))
+        self.report({"INFO"}, _summary(report))
         warnings.invalidate()
         return {"FINISHED"}
 
@@ -163,16 +170,21 @@ class PRT_OT_bake(bpy.types.Operator):
         objects = self._targets(context)
         if not objects:
             return {"CANCELLED"}
-        job = BakeJob(context.scene, objects)
+        job = BakeJob(context.scene, objects, partial=self._partial)
         if not job.prepare():  # the scene cannot be baked: say why, start nothing
             self.report({"ERROR"}, job.error)
             return {"CANCELLED"}
-        self._start(context, job, WindowProgress(context), len(objects))
+        self._start(context, job, WindowProgress(context))
         return {"RUNNING_MODAL"}
 
-    def _start(self, context, job, ui, count):
+    @property
+    def _partial(self) -> bool:
+        """All Visible bakes what it can and names the rest; Selected bakes all or nothing."""
+        return self.scope == "VISIBLE"
+
+    def _start(self, context, job, ui):
         global ACTIVE_JOB
-        self._job, self._ui, self._count = job, ui, count
+        self._job, self._ui = job, ui
         ACTIVE_JOB = job
         job.start()
         if ui.window is not None:
@@ -191,7 +203,7 @@ class PRT_OT_bake(bpy.types.Operator):
             self.report({"WARNING"}, "PRT bake cancelled; every object keeps its previous bake.")
             return {"CANCELLED"}
         report_notes(self, job.report)
-        self.report({"INFO"}, _summary(job.report, self._count))
+        self.report({"INFO"}, _summary(job.report))
         warnings.invalidate()
         return {"FINISHED"}
 

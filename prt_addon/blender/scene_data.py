@@ -403,13 +403,42 @@ class _evaluated_mesh:
 # --------------------------------------------------------------------------- validation
 
 
-def _topology_changers(obj) -> list[str]:
+def topology_changers(obj) -> list[str]:
+    """Names of ``obj``'s viewport modifiers that may change its topology (not deform-only)."""
     return [m.name for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
 
 
 def shared_mesh_users(obj) -> list[str]:
     """Names of the other objects that use ``obj``'s mesh (linked duplicates)."""
     return sorted(o.name for o in bpy.data.objects if o.data == obj.data and o != obj)
+
+
+def shared_mesh_problem(obj) -> str | None:
+    """The sentence for a MESH object whose mesh other objects use too (linked duplicates), or None."""
+    others = shared_mesh_users(obj)
+    if not others:
+        return None
+    return (f"Object '{obj.name}' shares its mesh '{obj.data.name}' with {', '.join(repr(o) for o in others)}, "
+            f"so one bake cannot be right for both; make it single-user first "
+            f"(Object > Relations > Make Single User > Object & Data).")
+
+
+def topology_problem(obj, depsgraph) -> str | None:
+    """The sentence for a MESH object whose evaluated mesh has another topology than its own
+    (a Subdivision, Mirror, Array… modifier), so a bake cannot be stored on it; else None."""
+    mesh = obj.data
+    evaluated = obj.evaluated_get(depsgraph).data
+    same = (len(evaluated.vertices) == len(mesh.vertices) and len(evaluated.loops) == len(mesh.loops)
+            and len(evaluated.polygons) == len(mesh.polygons)
+            and np.array_equal(corner_verts(evaluated), corner_verts(mesh)))
+    if same:
+        return None
+    names = topology_changers(obj) or [m.name for m in obj.modifiers if m.show_viewport]
+    what = (f"the modifier{'s' if len(names) > 1 else ''} {', '.join(repr(n) for n in names)} "
+            f"change{'' if len(names) > 1 else 's'}") if names else "its evaluation changes"
+    return (f"Object '{obj.name}': {what} its topology ({len(mesh.vertices)} → "
+            f"{len(evaluated.vertices)} vertices), so the bake could not be stored on its mesh; "
+            f"apply the modifier or turn it off in the viewport before baking.")
 
 
 def validate_receiver(obj, depsgraph) -> None:
@@ -423,30 +452,18 @@ def validate_receiver(obj, depsgraph) -> None:
         raise PRTBakeError(
             f"Object '{obj.name}': its mesh '{mesh.name}' is linked{where} and cannot store the "
             f"bake; make it local first (Object > Relations > Make Local).")
-    others = shared_mesh_users(obj)
-    if others:
-        raise PRTBakeError(
-            f"Object '{obj.name}' shares its mesh '{mesh.name}' with {', '.join(repr(o) for o in others)}, "
-            f"so one bake cannot be right for both; make it single-user first "
-            f"(Object > Relations > Make Single User > Object & Data).")
+    problem = shared_mesh_problem(obj)
+    if problem:
+        raise PRTBakeError(problem)
     if len(mesh.vertices) == 0:
         raise PRTBakeError(f"Object '{obj.name}' has an empty mesh; there is nothing to bake.")
     if len(mesh.polygons) == 0:
         raise PRTBakeError(f"Object '{obj.name}' has no faces, so it has no surface to bake.")
     if _bad_coordinates(mesh_positions(mesh), np.array(obj.matrix_world)):
         raise PRTBakeError(_non_finite_message(obj.name))
-    evaluated = obj.evaluated_get(depsgraph).data
-    same = (len(evaluated.vertices) == len(mesh.vertices) and len(evaluated.loops) == len(mesh.loops)
-            and len(evaluated.polygons) == len(mesh.polygons)
-            and np.array_equal(corner_verts(evaluated), corner_verts(mesh)))
-    if not same:
-        names = _topology_changers(obj) or [m.name for m in obj.modifiers if m.show_viewport]
-        what = (f"the modifier{'s' if len(names) > 1 else ''} {', '.join(repr(n) for n in names)} "
-                f"change{'' if len(names) > 1 else 's'}") if names else "its evaluation changes"
-        raise PRTBakeError(
-            f"Object '{obj.name}': {what} its topology ({len(mesh.vertices)} → "
-            f"{len(evaluated.vertices)} vertices), so the bake could not be stored on its mesh; "
-            f"apply the modifier or turn it off in the viewport before baking.")
+    problem = topology_problem(obj, depsgraph)
+    if problem:
+        raise PRTBakeError(problem)
     if np.linalg.matrix_rank(np.array(obj.matrix_world)[:3, :3]) < 3:
         raise PRTBakeError(f"Object '{obj.name}' has a zero scale on some axis; fix its scale before baking.")
 

@@ -148,6 +148,9 @@ def draw_last_bake(layout, context, scene):
         split.label(text=value)
     for note in data.get("notes", ()) or ():
         draw_wrapped(box, context, str(note), icon="INFO")
+    for item in data.get("skipped", ()) or ():  # objects a Bake All Visible left out
+        if isinstance(item, dict):
+            draw_wrapped(box, context, f"Skipped: {item.get('reason', item.get('object', '?'))}", icon="ERROR")
     if not embreex_available():
         box.label(text="embreex not found: bakes use", icon="ERROR")
         box.label(text="Blender's BVHTree (about 15× slower)", icon="BLANK1")
