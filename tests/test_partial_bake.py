@@ -144,3 +144,102 @@ def test_the_modal_job_bakes_partially_too(mixed):
     assert job.error is None and job.report is not None
     assert [o.name for o in job.report.objects] == ["Floor", "Ball"]
     assert [s["object"] for s in job.report.skipped] == ["Suzanne", "Twin"]
+
+
+# --------------------------------------------------------------------------- the panel beforehand
+
+
+def _draw_panel():
+    from test_ui import _draw  # the panel drawn headless with the strict recording layout
+
+    return _draw()
+
+
+def test_the_panel_lists_what_would_be_skipped_with_its_fixes(mixed):
+    from prt_addon.blender import warnings
+
+    scene, floor, monkey, ball, twin, twin_r = mixed
+    found = {(w.kind, w.object_name): w for w in warnings.collect(scene)}
+    topology = found[("TOPOLOGY", "Suzanne")]
+    assert topology.message.startswith("Object 'Suzanne': the modifier 'Subdivision' changes its topology")
+    assert topology.message.endswith(warnings.SKIPPED_SUFFIX) and topology.fixes == ("APPLY", "EXCLUDE")
+    for name in ("Twin", "Twin.R"):
+        assert found[("SHARED", name)].fixes == ("SINGLE_USER", "EXCLUDE")
+        assert "Make Single User" in found[("SHARED", name)].message
+    assert not [w for w in found.values() if w.object_name in ("Floor", "Ball") and w.fixes]
+    layout = _draw_panel()
+    text = layout.text().replace("\n", " ")
+    assert "Object 'Suzanne': the modifier 'Subdivision' changes its topology" in text
+    buttons = [(idname, label, values["object_name"]) for idname, label, values in layout.operators()
+               if "object_name" in values]
+    assert ("prt.apply_modifiers", "Apply Modifiers", "Suzanne") in buttons
+    assert ("prt.exclude_object", "Exclude", "Suzanne") in buttons
+    assert ("prt.make_single_user", "Make Single User", "Twin") in buttons
+    assert ("prt.make_single_user", "Make Single User", "Twin.R") in buttons
+    # An excluded object is not baked by Bake All Visible, so nothing is said about it.
+    monkey.prt.exclude = True
+    assert ("TOPOLOGY", "Suzanne") not in {(w.kind, w.object_name) for w in warnings.collect(scene)}
+
+
+def test_the_panel_shows_what_the_last_bake_skipped(mixed):
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    text = _draw_panel().text().replace("\n", " ")
+    assert "Skipped: Object 'Suzanne': the modifier 'Subdivision' changes its topology" in text
+
+
+@pytest.mark.parametrize("idname", ["apply_modifiers", "make_single_user", "exclude_object"])
+def test_fix_operators_are_undoable(addon, idname):
+    assert getattr(bpy.ops.prt, idname).get_rna_type().bl_rna  # registered
+    cls = getattr(bpy.types, f"PRT_OT_{idname}")
+    assert cls.bl_options >= {"REGISTER", "UNDO"}
+
+
+def test_apply_fixes_the_topology_and_the_object_bakes(mixed, capfd):
+    scene, floor, monkey, ball, twin, twin_r = mixed
+    deform = monkey.modifiers.new("Wave", "WAVE")  # deforming, below the Subdivision: it stays
+    bpy.context.view_layer.update()
+    capfd.readouterr()
+    assert bpy.ops.prt.apply_modifiers(object_name="Suzanne") == {"FINISHED"}
+    assert "Applied 'Subdivision' to 'Suzanne' (507 → 2012 vertices); it can be baked now." in capfd.readouterr().out
+    assert [m.name for m in monkey.modifiers] == [deform.name]
+    _select([monkey])
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    assert layout.read_transfer(monkey.data)[0].shape[0] == 2012
+
+
+def test_apply_refuses_a_shared_mesh_and_shape_keys_and_changes_nothing(mixed):
+    scene, floor, monkey, ball, twin, twin_r = mixed
+    twin.modifiers.new("Subdivision", "SUBSURF")
+    with pytest.raises(RuntimeError, match=r"'Twin' shares its mesh 'Twin' with other objects, so its modifiers "
+                                           r"cannot be applied; make it single-user first\."):
+        bpy.ops.prt.apply_modifiers(object_name="Twin")
+    assert len(twin.modifiers) == 1 and len(twin.data.vertices) == 8 * 3 + 2
+    monkey.shape_key_add(name="Basis")
+    before = _mesh_state(monkey)
+    with pytest.raises(RuntimeError, match=r"'Suzanne' has shape keys, so Blender cannot apply its modifiers"):
+        bpy.ops.prt.apply_modifiers(object_name="Suzanne")
+    assert _mesh_state(monkey) == before
+    with pytest.raises(RuntimeError, match=r"'Ball' has no modifier that changes its topology\."):
+        bpy.ops.prt.apply_modifiers(object_name="Ball")
+    with pytest.raises(RuntimeError, match=r"'Nope' is not a mesh object in this scene\."):
+        bpy.ops.prt.exclude_object(object_name="Nope")
+
+
+def test_make_single_user_and_exclude_clear_the_warnings_and_the_bake_takes_them(mixed, capfd):
+    from prt_addon.blender import warnings
+
+    scene, floor, monkey, ball, twin, twin_r = mixed
+    capfd.readouterr()
+    assert bpy.ops.prt.make_single_user(object_name="Twin") == {"FINISHED"}
+    out = capfd.readouterr().out
+    assert f"'Twin' now has its own mesh '{twin.data.name}' ('Twin' stays with 'Twin.R')" in out
+    assert twin.data != twin_r.data and twin_r.data.users == 1
+    assert bpy.ops.prt.exclude_object(object_name="Suzanne") == {"FINISHED"}
+    assert "'Suzanne' is excluded from Bake All Visible; it still casts shadows" in capfd.readouterr().out
+    assert monkey.prt.exclude
+    assert not [w for w in warnings.collect(scene) if w.fixes]
+    with pytest.raises(RuntimeError, match=r"'Twin' already has a mesh of its own\."):
+        bpy.ops.prt.make_single_user(object_name="Twin")
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert json.loads(scene.prt.last_bake)["skipped"] == []
+    assert all(layout.has_transfer(ob.data) for ob in (floor, ball, twin, twin_r))

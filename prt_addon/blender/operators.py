@@ -1,4 +1,6 @@
-"""Operators: ``prt.bake``, ``prt.clear``, ``prt.add_light`` and ``prt.subdivide_for_bake``.
+"""Operators: ``prt.bake``, ``prt.clear``, ``prt.add_light``, ``prt.subdivide_for_bake`` and the
+fixes the panel offers for an object Bake All Visible would skip: ``prt.apply_modifiers``,
+``prt.make_single_user``, ``prt.exclude_object``.
 
 ``prt.bake`` has two paths, both built on the bake's three phases (``bake.prepare_bake``,
 ``bake.compute_bake``, ``bake.commit_bake``):
@@ -411,7 +413,118 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (PRT_OT_bake, PRT_OT_clear, PRT_OT_add_light, PRT_OT_subdivide_for_bake)
+# --- fixes for an object Bake All Visible would skip (warnings.FIXES) ---------------------------
+
+
+class _ObjectFix:
+    """An undoable fix for the mesh object ``object_name`` of the scene (the panel's buttons)."""
+
+    bl_options = {"REGISTER", "UNDO"}
+
+    object_name: StringProperty(name="Object", description="The mesh object to fix")
+
+    @classmethod
+    def poll(cls, context):
+        return ACTIVE_JOB is None and context.mode == "OBJECT"
+
+    def execute(self, context):
+        ob = context.scene.objects.get(self.object_name)
+        if ob is None or ob.type != "MESH":
+            self.report({"ERROR"}, f"'{self.object_name}' is not a mesh object in this scene.")
+            return {"CANCELLED"}
+        if ob.library is not None or ob.data.library is not None:
+            self.report({"ERROR"}, f"'{ob.name}' is linked from a library, so it cannot be changed here.")
+            return {"CANCELLED"}
+        try:
+            done = self.fix(context, ob)
+        except FixRefused as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        warnings.invalidate()
+        self.report({"INFO"}, done)
+        return {"FINISHED"}
+
+
+class FixRefused(Exception):
+    """A fix that cannot be made; one sentence, nothing changed."""
+
+
+def modifiers_to_apply(ob) -> list[str]:
+    """The viewport modifiers of ``ob`` from the top of its stack down to its last one that changes
+    the topology (``scene_data.topology_changers``): applied in order, each is first when applied,
+    so the result is the evaluated mesh above that point. Deforming modifiers below it stay."""
+    changers = set(scene_data.topology_changers(ob))
+    shown = [m.name for m in ob.modifiers if m.show_viewport]
+    last = max((k for k, name in enumerate(shown) if name in changers), default=-1)
+    return shown[: last + 1]
+
+
+def apply_modifiers(ob, context=None) -> tuple[list[str], int, int]:
+    """Apply :func:`modifiers_to_apply` of ``ob`` to its mesh; (their names, vertices before, after).
+
+    Refuses (:class:`FixRefused`, nothing changed) a mesh other objects share, one with shape
+    keys (Blender cannot apply a modifier to it), or one without such modifiers."""
+    names = modifiers_to_apply(ob)
+    if not names:
+        raise FixRefused(f"'{ob.name}' has no modifier that changes its topology.")
+    if ob.data.users > 1:
+        raise FixRefused(f"'{ob.name}' shares its mesh '{ob.data.name}' with other objects, so its modifiers "
+                         f"cannot be applied; make it single-user first.")
+    if ob.data.shape_keys is not None:
+        raise FixRefused(f"'{ob.name}' has shape keys, so Blender cannot apply its modifiers; apply or remove "
+                         f"the shape keys first, or exclude it from the bake.")
+    before = len(ob.data.vertices)
+    with (context or bpy.context).temp_override(object=ob, active_object=ob):
+        for k, name in enumerate(names):
+            try:
+                bpy.ops.object.modifier_apply(modifier=name)
+            except RuntimeError as exc:
+                done = f" ({', '.join(repr(n) for n in names[:k])} applied before it; Undo reverts them)" if k else ""
+                raise FixRefused(f"Blender could not apply '{name}' to '{ob.name}': {str(exc).strip()}{done}.") from None
+    return names, before, len(ob.data.vertices)
+
+
+class PRT_OT_apply_modifiers(_ObjectFix, bpy.types.Operator):
+    """Apply the modifiers that change the object's topology (and those above them), so it can be baked"""
+
+    bl_idname = "prt.apply_modifiers"
+    bl_label = "Apply Modifiers for PRT"
+
+    def fix(self, context, ob):
+        names, before, after = apply_modifiers(ob, context)
+        shown = ", ".join(f"'{n}'" for n in names)
+        return f"Applied {shown} to '{ob.name}' ({before} → {after} vertices); it can be baked now."
+
+
+class PRT_OT_make_single_user(_ObjectFix, bpy.types.Operator):
+    """Give the object its own copy of its mesh (like Object > Relations > Make Single User > Object & Data), so it can be baked"""
+
+    bl_idname = "prt.make_single_user"
+    bl_label = "Make Single User for PRT"
+
+    def fix(self, context, ob):
+        others = scene_data.shared_mesh_users(ob)
+        if not others:
+            raise FixRefused(f"'{ob.name}' already has a mesh of its own.")
+        old = ob.data
+        ob.data = old.copy()
+        return (f"'{ob.name}' now has its own mesh '{ob.data.name}' ('{old.name}' stays with "
+                f"{', '.join(repr(o) for o in others)}); it can be baked now.")
+
+
+class PRT_OT_exclude_object(_ObjectFix, bpy.types.Operator):
+    """Leave the object out of Bake All Visible (it still casts shadows on the others)"""
+
+    bl_idname = "prt.exclude_object"
+    bl_label = "Exclude from PRT Bake"
+
+    def fix(self, context, ob):
+        ob.prt.exclude = True
+        return f"'{ob.name}' is excluded from Bake All Visible; it still casts shadows on the others."
+
+
+CLASSES = (PRT_OT_bake, PRT_OT_clear, PRT_OT_add_light, PRT_OT_subdivide_for_bake,
+           PRT_OT_apply_modifiers, PRT_OT_make_single_user, PRT_OT_exclude_object)
 
 
 def unregister():

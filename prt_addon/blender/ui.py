@@ -174,7 +174,8 @@ def draw_lights(layout, context, scene):
 
 
 def draw_warnings(layout, context, scene):
-    """Every warning, wrapped; a coarse mesh gets its Subdivide button."""
+    """Every warning, wrapped; a coarse mesh gets its Subdivide button, an object Bake All
+    Visible would skip its fixes (``warnings.FIXES``)."""
     found, up_to_date = warnings.cached(scene, context.view_layer)
     if not up_to_date:
         _redraw_later()
@@ -189,6 +190,11 @@ def draw_warnings(layout, context, scene):
             op = box.operator("prt.subdivide_for_bake", text=f"Subdivide '{item.object_name}'", icon="MOD_SUBSURF")
             op.object_name = item.object_name
             op.levels = item.levels
+        if item.fixes:
+            row = box.row(align=True)
+            for key in item.fixes:
+                idname, label, icon = warnings.FIXES[key]
+                row.operator(idname, text=label, icon=icon).object_name = item.object_name
 
 
 def _redraw_sidebars():

@@ -19,6 +19,13 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``SETTINGS``: a baked object whose bake used other settings than the panel shows now.
 - ``INSTANCED``: a baked object that collection instances show at other placements: they all
   display its one bake, whose shadows are those of the object's own place.
+- ``TOPOLOGY``: an object Bake All Visible would bake whose modifiers change its topology
+  (``scene_data.topology_problem``): the bake skips it. Fixes (``PRTWarning.fixes``): Apply
+  the modifiers (``prt.apply_modifiers``) or Exclude it (``prt.exclude_object``).
+- ``SHARED``: such an object that shares its mesh with other objects (a linked duplicate,
+  ``scene_data.shared_mesh_problem``): the bake skips it. Fixes: Make Single User
+  (``prt.make_single_user``) or Exclude. (A baked linked duplicate that moved is a ``STALE``
+  warning with the same fixes instead.)
 - ``EEVEE_LIMIT``: the bake's attributes plus the UV maps and colour attributes the material
   reads exceed EEVEE's 14 geometry attributes per material (4 coefficients each); counted by
   ``preview.attribute_budget``, the same count that sends the preview to the CPU path.
@@ -49,12 +56,21 @@ ENCLOSURE_RAYS = 64  # directions tested from a light inside the occluders' join
 ENCLOSED_FRACTION = 0.9  # a light whose directions hit geometry this often is enclosed
 
 
+#: The fixes a warning can offer, each a button in the panel: (operator, label, icon).
+FIXES = {
+    "APPLY": ("prt.apply_modifiers", "Apply Modifiers", "MODIFIER"),
+    "SINGLE_USER": ("prt.make_single_user", "Make Single User", "USER"),
+    "EXCLUDE": ("prt.exclude_object", "Exclude", "HIDE_ON"),
+}
+
+
 @dataclass(frozen=True)
 class PRTWarning:
     kind: str
     message: str
     object_name: str = ""
     levels: int = 0
+    fixes: tuple = ()  # keys of FIXES, offered as buttons for ``object_name``
 
 
 def _view_layer(scene, view_layer):
@@ -118,7 +134,8 @@ def stale_warnings(scene, meshes, depsgraph):
         if others:
             # A linked duplicate showing a bake made for another placement: "bake again" alone
             # would be refused (one mesh cannot hold two bakes), so say what to do first.
-            out.append(PRTWarning("STALE", shared_bake_message(ob, others), ob.name))
+            out.append(PRTWarning("STALE", shared_bake_message(ob, others), ob.name,
+                                  fixes=("SINGLE_USER", "EXCLUDE")))
         elif reason:
             out.append(PRTWarning("STALE", f"The bake of '{ob.name}' is stale: {reason}; bake again.", ob.name))
     return out
@@ -130,6 +147,31 @@ def shared_bake_message(ob, others) -> str:
     return (f"'{ob.name}' shares its mesh '{ob.data.name}' with {names} and shows a bake made "
             f"for another placement; make it single-user (Object > Relations > Make Single User > "
             f"Object & Data) and bake it again.")
+
+
+# --- objects Bake All Visible would skip ----------------------------------------------------
+
+#: Said after the bake's own sentence for an object Bake All Visible will leave out.
+SKIPPED_SUFFIX = " Until then Bake All Visible skips it (it still casts shadows)."
+
+
+def skipped_warnings(receivers, depsgraph, told=frozenset()):
+    """TOPOLOGY and SHARED warnings, with their fixes, for the ``receivers`` (the meshes Bake All
+    Visible bakes) that it would skip; the sentences are the bake's own. ``told``: names that
+    already have a STALE warning about their shared mesh (no second warning for them)."""
+    out = []
+    if depsgraph is None:
+        return out
+    for ob in receivers:
+        if ob.data.is_editmode:
+            continue
+        shared = scene_data.shared_mesh_problem(ob)
+        if shared and ob.name not in told:
+            out.append(PRTWarning("SHARED", shared + SKIPPED_SUFFIX, ob.name, fixes=("SINGLE_USER", "EXCLUDE")))
+        topology = scene_data.topology_problem(ob, depsgraph)
+        if topology:
+            out.append(PRTWarning("TOPOLOGY", topology + SKIPPED_SUFFIX, ob.name, fixes=("APPLY", "EXCLUDE")))
+    return out
 
 
 # --- coarse mesh -----------------------------------------------------------------------------
@@ -462,8 +504,10 @@ def _groups(scene, view_layer):
 
 
 def _geometry_warnings(scene, meshes, occluders, receivers, depsgraph):
-    """The checks that read every vertex (stale hashes, coarse areas) or every instance."""
-    return (stale_warnings(scene, meshes, depsgraph) + instanced_warnings(depsgraph)
+    """The checks that read every vertex (stale hashes, topology, coarse areas) or every instance."""
+    stale = stale_warnings(scene, meshes, depsgraph)
+    told = frozenset(w.object_name for w in stale if w.fixes)
+    return (stale + skipped_warnings(receivers, depsgraph, told) + instanced_warnings(depsgraph)
             + coarse_warnings(receivers, scene_size(occluders), depsgraph))
 
 
@@ -497,7 +541,7 @@ def _order(found):
     return sorted(found, key=lambda w: rank[w.kind])
 
 
-KINDS = ("STALE", "SETTINGS", "INSTANCED", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
+KINDS = ("STALE", "SETTINGS", "TOPOLOGY", "SHARED", "INSTANCED", "COARSE", "LIGHT_INSIDE", "SOFT_FALLOFF", "UNSUPPORTED_LIGHT", "EEVEE_LIMIT")
 
 
 def collect(scene, view_layer=None, depsgraph=None):
