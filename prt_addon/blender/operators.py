@@ -381,43 +381,12 @@ def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
     return before, len(ob.data.vertices)
 
 
-class PRT_OT_subdivide_for_bake(bpy.types.Operator):
-    """Subdivide the mesh (Simple, shape unchanged) so it has enough vertices to hold shadows"""
-
-    bl_idname = "prt.subdivide_for_bake"
-    bl_label = "Subdivide for PRT"
-    bl_options = {"REGISTER", "UNDO"}
-
-    object_name: StringProperty(name="Object", description="The mesh object to subdivide")
-    levels: IntProperty(name="Levels", description="Subdivision levels (each quadruples the face count)", default=2, min=1, max=6)
-
-    @classmethod
-    def poll(cls, context):
-        return ACTIVE_JOB is None and context.mode == "OBJECT"
-
-    def execute(self, context):
-        ob = context.scene.objects.get(self.object_name)
-        if ob is None or ob.type != "MESH":
-            self.report({"ERROR"}, f"'{self.object_name}' is not a mesh object in this scene.")
-            return {"CANCELLED"}
-        if ob.data.library is not None or ob.data.users > 1:
-            self.report({"ERROR"}, f"'{ob.name}': its mesh is linked or shared, so it cannot be subdivided in place.")
-            return {"CANCELLED"}
-        try:
-            before, after = subdivide(ob, self.levels, context)
-        except RuntimeError as exc:
-            self.report({"ERROR"}, f"'{ob.name}' could not be subdivided: {exc}")
-            return {"CANCELLED"}
-        warnings.invalidate()
-        self.report({"INFO"}, f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices)")
-        return {"FINISHED"}
-
-
-# --- fixes for an object Bake All Visible would skip (warnings.FIXES) ---------------------------
+# --- fixes the panel's warnings offer (warnings.FIXES, the coarse mesh's Subdivide) ---------------
 
 
 class _ObjectFix:
-    """An undoable fix for the mesh object ``object_name`` of the scene (the panel's buttons)."""
+    """An undoable fix for the mesh object ``object_name`` of the scene (the panel's buttons):
+    ``fix(context, ob)`` returns what it did, or raises :class:`FixRefused` with nothing changed."""
 
     bl_options = {"REGISTER", "UNDO"}
 
@@ -482,6 +451,24 @@ def apply_modifiers(ob, context=None) -> tuple[list[str], int, int]:
                 done = f" ({', '.join(repr(n) for n in names[:k])} applied before it; Undo reverts them)" if k else ""
                 raise FixRefused(f"Blender could not apply '{name}' to '{ob.name}': {str(exc).strip()}{done}.") from None
     return names, before, len(ob.data.vertices)
+
+
+class PRT_OT_subdivide_for_bake(_ObjectFix, bpy.types.Operator):
+    """Subdivide the mesh (Simple, shape unchanged) so it has enough vertices to hold shadows"""
+
+    bl_idname = "prt.subdivide_for_bake"
+    bl_label = "Subdivide for PRT"
+
+    levels: IntProperty(name="Levels", description="Subdivision levels (each quadruples the face count)", default=2, min=1, max=6)
+
+    def fix(self, context, ob):
+        if ob.data.users > 1:
+            raise FixRefused(f"'{ob.name}': its mesh is shared, so it cannot be subdivided in place.")
+        try:
+            before, after = subdivide(ob, self.levels, context)
+        except RuntimeError as exc:
+            raise FixRefused(f"'{ob.name}' could not be subdivided: {exc}") from None
+        return f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices)"
 
 
 class PRT_OT_apply_modifiers(_ObjectFix, bpy.types.Operator):
