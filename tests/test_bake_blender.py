@@ -431,9 +431,9 @@ def _five(addon):
 
 def test_validation_error_on_the_third_of_five_changes_none(addon):
     objects, before = _five(addon)
-    objects[2].modifiers.new("Subdivision", "SUBSURF")
+    objects[2].modifiers.new("Array", "ARRAY")
     last = addon.prt.last_bake
-    with pytest.raises(PRTBakeError, match="Object 'Ball2': the modifier 'Subdivision' changes its topology"):
+    with pytest.raises(PRTBakeError, match="Object 'Ball2': the modifier 'Array' changes its topology"):
         bake.bake_objects(addon, objects, settings=SHADOWED)
     assert [_state(ob) for ob in objects] == before and addon.prt.last_bake == last
 

@@ -396,7 +396,7 @@ def test_choose_jobs_never_plans_worse_than_serial():
 
 @pytest.fixture(scope="module")
 def mixed_blend(tmp_path_factory):
-    """A floor, a Suzanne with a Subdivision Surface, two linked duplicates (Twin, Twin.R) and a
+    """A floor, a Suzanne with an Array modifier, two linked duplicates (Twin, Twin.R) and a
     ball excluded from the bake (``object.prt.exclude``, saved with the add-on registered)."""
     import bpy
 
@@ -410,7 +410,7 @@ def mixed_blend(tmp_path_factory):
         scenes.zero_world(scene)
         scenes.add_grid(scene, "Floor", 4.0, 6)
         monkey = scenes.add_suzanne(scene, "Suzanne", (0.0, 0.0, 0.9), scale=0.5)
-        monkey.modifiers.new("Subdivision", "SUBSURF").levels = 1
+        monkey.modifiers.new("Array", "ARRAY")
         twin = scenes.add_sphere(scene, "Twin", 0.2, (-1.2, 0.8, 0.4), segments=8, rings=4)
         twin_r = bpy.data.objects.new("Twin.R", twin.data)
         scene.collection.objects.link(twin_r)
@@ -431,7 +431,7 @@ def test_cli_bakes_what_it_can_lists_the_skipped_and_exits_0(mixed_blend, tmp_pa
     assert [o["name"] for o in entry["objects"]] == ["Floor"]  # Ball is excluded, the rest skipped
     reasons = {item["object"]: item["reason"] for item in entry["skipped"]}
     assert sorted(reasons) == ["Suzanne", "Twin", "Twin.R"]
-    assert "the modifier 'Subdivision' changes its topology" in reasons["Suzanne"]
+    assert "the modifier 'Array' changes its topology" in reasons["Suzanne"]
     assert "shares its mesh 'Twin' with 'Twin.R'" in reasons["Twin"]
     for reason in reasons.values():
         assert f"mixed.blend: skipped: {reason}" in done.stderr  # told on stderr too, once each
@@ -447,7 +447,7 @@ def test_cli_strict_refuses_a_file_with_an_object_it_cannot_bake_and_writes_noth
     assert done.returncode == 1
     line = error_line(done)
     assert "mixed.blend: --strict: 3 object(s) cannot be baked, so nothing is baked." in line
-    assert "Object 'Suzanne': the modifier 'Subdivision'" in line and "Object 'Twin.R' shares" in line
+    assert "Object 'Suzanne': the modifier 'Array'" in line and "Object 'Twin.R' shares" in line
     assert not out.exists() and not summary.exists() and digest(mixed_blend) == before
     # Strict with only bakeable objects named bakes as usual.
     done = run(mixed_blend, "-o", out, "--order", "2", "--samples", "4", "--objects", "Floor", "--strict")

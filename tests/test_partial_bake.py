@@ -34,8 +34,9 @@ def _mesh_state(ob):
 
 @pytest.fixture
 def mixed(addon):
-    """A floor under a Suzanne with a Subdivision Surface, a ball beside it, and two linked
-    duplicates (Twin, Twin.R) sharing one mesh; a Point light above. Order 3, 32 samples."""
+    """A floor under a Suzanne with an Array modifier (a topology change the bake cannot store), a
+    ball beside it, and two linked duplicates (Twin, Twin.R) sharing one mesh; a Point light
+    above. Order 3, 32 samples."""
     scene = addon
     scene.prt.order, scene.prt.samples, scene.prt.shells = 3, 32, 1
     floor = scenes.add_grid(scene, "Floor", 4.0, 12)
@@ -50,8 +51,7 @@ def mixed(addon):
     # Suzanne gets a bake first, so "left as it was" is about real attributes, not their absence.
     _select([monkey])
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    modifier = monkey.modifiers.new("Subdivision", "SUBSURF")
-    modifier.levels = 1
+    monkey.modifiers.new("Array", "ARRAY")  # two copies side by side: 507 → 1014 vertices
     bpy.context.view_layer.update()
     _select([])
     return scene, floor, monkey, ball, twin, twin_r
@@ -70,7 +70,7 @@ def test_bake_all_visible_bakes_what_it_can_and_names_the_rest(mixed, capfd):
     reasons = {item["object"]: item["reason"] for item in data["skipped"]}
     assert sorted(reasons) == ["Suzanne", "Twin", "Twin.R"]
     # One sentence per object: the object, the problem, the fix.
-    assert reasons["Suzanne"].startswith("Object 'Suzanne': the modifier 'Subdivision' changes its topology")
+    assert reasons["Suzanne"].startswith("Object 'Suzanne': the modifier 'Array' changes its topology")
     assert "apply the modifier" in reasons["Suzanne"]
     assert reasons["Twin"].startswith("Object 'Twin' shares its mesh 'Twin' with 'Twin.R'")
     assert "Make Single User" in reasons["Twin"]
@@ -82,7 +82,7 @@ def test_bake_all_visible_bakes_what_it_can_and_names_the_rest(mixed, capfd):
 
 
 def test_a_skipped_object_still_casts_its_evaluated_shadow(mixed):
-    """Skipped or excluded, Suzanne occludes through its evaluated (subdivided) triangles: the
+    """Skipped or excluded, Suzanne occludes through its evaluated (arrayed) triangles: the
     floor's bake is bit-identical either way, and differs from one without Suzanne."""
     scene, floor, monkey, ball, twin, twin_r = mixed
     for ob in (twin, twin_r):
@@ -98,7 +98,7 @@ def test_a_skipped_object_still_casts_its_evaluated_shadow(mixed):
     depsgraph = bake.depsgraph_of(scene)
     arrays = scene_data.extract(depsgraph, [floor])
     evaluated_tris = len(monkey.evaluated_get(depsgraph).data.loop_triangles)
-    assert evaluated_tris > 4 * len(monkey.data.loop_triangles) - 1  # level 1: 4× the triangles
+    assert evaluated_tris == 2 * len(monkey.data.loop_triangles)  # both copies occlude
     assert "Suzanne" in arrays.occluders
     monkey.hide_set(True)  # now it casts nothing
     assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
@@ -114,7 +114,7 @@ def test_bake_selected_of_an_object_that_cannot_be_baked_still_refuses(mixed, ca
     last = scene.prt.last_bake
     _select([monkey])
     capfd.readouterr()
-    with pytest.raises(RuntimeError, match=r"Object 'Suzanne': the modifier 'Subdivision' changes its topology"):
+    with pytest.raises(RuntimeError, match=r"Object 'Suzanne': the modifier 'Array' changes its topology"):
         bpy.ops.prt.bake(scope="SELECTED")
     assert _mesh_state(monkey) == before and scene.prt.last_bake == last
     _select([monkey, floor])  # Selected is all or nothing: the floor is not baked either
@@ -161,7 +161,7 @@ def test_the_panel_lists_what_would_be_skipped_with_its_fixes(mixed):
     scene, floor, monkey, ball, twin, twin_r = mixed
     found = {(w.kind, w.object_name): w for w in warnings.collect(scene)}
     topology = found[("TOPOLOGY", "Suzanne")]
-    assert topology.message.startswith("Object 'Suzanne': the modifier 'Subdivision' changes its topology")
+    assert topology.message.startswith("Object 'Suzanne': the modifier 'Array' changes its topology")
     assert topology.message.endswith(warnings.SKIPPED_SUFFIX) and topology.fixes == ("APPLY", "EXCLUDE")
     for name in ("Twin", "Twin.R"):
         assert found[("SHARED", name)].fixes == ("SINGLE_USER", "EXCLUDE")
@@ -169,7 +169,7 @@ def test_the_panel_lists_what_would_be_skipped_with_its_fixes(mixed):
     assert not [w for w in found.values() if w.object_name in ("Floor", "Ball") and w.fixes]
     layout = _draw_panel()
     text = layout.text().replace("\n", " ")
-    assert "Object 'Suzanne': the modifier 'Subdivision' changes its topology" in text
+    assert "Object 'Suzanne': the modifier 'Array' changes its topology" in text
     buttons = [(idname, label, values["object_name"]) for idname, label, values in layout.operators()
                if "object_name" in values]
     assert ("prt.apply_modifiers", "Apply Modifiers", "Suzanne") in buttons
@@ -184,7 +184,7 @@ def test_the_panel_lists_what_would_be_skipped_with_its_fixes(mixed):
 def test_the_panel_shows_what_the_last_bake_skipped(mixed):
     assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
     text = _draw_panel().text().replace("\n", " ")
-    assert "Skipped: Object 'Suzanne': the modifier 'Subdivision' changes its topology" in text
+    assert "Skipped: Object 'Suzanne': the modifier 'Array' changes its topology" in text
 
 
 @pytest.mark.parametrize("idname", ["apply_modifiers", "make_single_user", "exclude_object"])
@@ -196,20 +196,20 @@ def test_fix_operators_are_undoable(addon, idname):
 
 def test_apply_fixes_the_topology_and_the_object_bakes(mixed, capfd):
     scene, floor, monkey, ball, twin, twin_r = mixed
-    deform = monkey.modifiers.new("Wave", "WAVE")  # deforming, below the Subdivision: it stays
+    deform = monkey.modifiers.new("Wave", "WAVE")  # deforming, below the Array: it stays
     bpy.context.view_layer.update()
     capfd.readouterr()
     assert bpy.ops.prt.apply_modifiers(object_name="Suzanne") == {"FINISHED"}
-    assert "Applied 'Subdivision' to 'Suzanne' (507 → 2012 vertices); it can be baked now." in capfd.readouterr().out
+    assert "Applied 'Array' to 'Suzanne' (507 → 1014 vertices); it can be baked now." in capfd.readouterr().out
     assert [m.name for m in monkey.modifiers] == [deform.name]
     _select([monkey])
     assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
-    assert layout.read_transfer(monkey.data)[0].shape[0] == 2012
+    assert layout.read_transfer(monkey.data)[0].shape[0] == 1014
 
 
 def test_apply_refuses_a_shared_mesh_and_shape_keys_and_changes_nothing(mixed):
     scene, floor, monkey, ball, twin, twin_r = mixed
-    twin.modifiers.new("Subdivision", "SUBSURF")
+    twin.modifiers.new("Array", "ARRAY")
     with pytest.raises(RuntimeError, match=r"'Twin' shares its mesh 'Twin' with other objects, so its modifiers "
                                            r"cannot be applied; make it single-user first\."):
         bpy.ops.prt.apply_modifiers(object_name="Twin")
@@ -243,3 +243,83 @@ def test_make_single_user_and_exclude_clear_the_warnings_and_the_bake_takes_them
     assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
     assert json.loads(scene.prt.last_bake)["skipped"] == []
     assert all(layout.has_transfer(ob.data) for ob in (floor, ball, twin, twin_r))
+
+
+# --------------------------------------------------------------------------- baking through a subdivision
+
+
+def _evaluated_positions(ob):
+    bpy.context.view_layer.update()
+    return scene_data.mesh_positions(ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).data).copy()
+
+
+def test_a_subdivision_writes_the_base_vertices_first_on_the_limit_surface(empty_scene):
+    """What the bake through a subdivision rests on: Blender's Subdivision Surface and Multires
+    write the V base vertices first, in order, placed on the limit surface ("Use Limit Surface",
+    on by default), so they do not move with the level."""
+    monkey = scenes.add_suzanne(empty_scene, "Suzanne", (0.0, 0.0, 0.0))
+    base = len(monkey.data.vertices)
+    modifier = monkey.modifiers.new("Subdivision", "SUBSURF")
+    assert modifier.use_limit_surface
+    at = {}
+    for level in (1, 2, 3):
+        modifier.levels = level
+        at[level] = _evaluated_positions(monkey)[:base]
+    # float32 positions of a head 2 m wide: 1e-6 m is a few units of the last place; measured 0.0
+    assert np.abs(at[1] - at[3]).max() <= 1e-6 and np.abs(at[2] - at[3]).max() <= 1e-6
+    assert np.abs(at[3] - scene_data.mesh_positions(monkey.data)).max() > 0.05  # moved onto the surface
+    monkey.modifiers.remove(modifier)
+    multires = monkey.modifiers.new("Multires", "MULTIRES")
+    with bpy.context.temp_override(object=monkey, active_object=monkey):
+        for _ in range(2):
+            bpy.ops.object.multires_subdivide(modifier=multires.name, mode="CATMULL_CLARK")
+    assert np.abs(_evaluated_positions(monkey)[:base] - at[2]).max() <= 1e-5  # measured 2.4e-7
+    # In order: on a flat grid each interior and edge vertex stays where it is (corners round off).
+    grid = scenes.add_grid(empty_scene, "Grid", 2.0, 4)
+    flat = scene_data.mesh_positions(grid.data).copy()
+    grid.modifiers.new("Subdivision", "SUBSURF").levels = 2
+    moved = np.abs(_evaluated_positions(grid)[: len(flat)] - flat).max(axis=1)
+    corners = np.flatnonzero(moved > 1e-6)
+    assert len(corners) == 4 and np.allclose(np.abs(flat[corners, :2]), 1.0)
+
+
+def test_bake_all_visible_bakes_a_subdivided_suzanne_at_its_base_vertices(addon, capfd):
+    from prt_addon.blender import warnings
+
+    scene = addon
+    scene.prt.order, scene.prt.samples = 3, 32
+    scenes.add_grid(scene, "Floor", 4.0, 8)
+    monkey = scenes.add_suzanne(scene, "Suzanne", (0.0, 0.0, 0.9), scale=0.5)
+    monkey.modifiers.new("Subdivision", "SUBSURF").levels = 2
+    scenes.add_point_light(scene, "Light", (0.3, -0.4, 3.0), 0.3, 500.0)
+    bpy.context.view_layer.update()
+    positions = scene_data.mesh_positions(monkey.data).tobytes()
+    assert not [w for w in warnings.collect(scene) if w.object_name == "Suzanne" and w.fixes]
+    capfd.readouterr()
+    assert bpy.ops.prt.bake(scope="VISIBLE") == {"FINISHED"}
+    assert ("Object 'Suzanne' is baked through its modifier 'Subdivision': at its 507 base vertices placed on "
+            "the subdivided surface (7958 vertices occlude)") in capfd.readouterr().out
+    data = json.loads(scene.prt.last_bake)
+    assert data["skipped"] == [] and [o["name"] for o in data["objects"]] == ["Floor", "Suzanne"]
+    transfer, meta = layout.read_transfer(monkey.data)
+    assert transfer.shape == (507, 9) and meta["domain"] == "POINT" and np.all(np.isfinite(transfer))
+    assert scene_data.mesh_positions(monkey.data).tobytes() == positions and len(monkey.modifiers) == 1
+    assert not [w for w in warnings.collect(scene) if w.kind == "STALE"]  # its hashes are the evaluated mesh's
+
+
+def test_bake_through_a_subdivision_against_the_applied_mesh():
+    """The study's figures (scripts/study_subdivision_bake.py): Suzanne, level 2, order 4, a Point
+    light. Measured (seeded, the same on Blender 5.0.1 and 5.3.1): at 512 spp 22.5 % relative RMS
+    of the shaded result on the evaluated mesh through the modifier against the applied mesh's
+    bake, 32.5 % for the cage baked with the modifier off, noise floor 0.8 %; at 128 spp 22.6 %,
+    32.9 % and 2.4 %. The error is the interpolation of 507 vertices' transfer across 7958 (the
+    shading is linear in the transfer), not noise."""
+    import study_subdivision_bake
+
+    figures = study_subdivision_bake.measure(levels=2, order=4, samples=128)
+    assert (figures["base_vertices"], figures["evaluated_vertices"]) == (507, 7958)
+    # The same points, normals and rows: the same rays and the same transfer to the bit.
+    assert figures["rel_rms_base_vertices"] == 0.0
+    assert figures["noise_floor"] < 0.03  # measured 2.4 %: the error below is not noise
+    assert figures["rel_rms"] < 0.25  # measured 22.6 %; 2.4 points above it for Blender releases (4.2, 4.5) not measured here
+    assert figures["rel_rms"] < 0.8 * figures["cage_rel_rms"]  # the limit surface helps: 22.6 against 32.9

@@ -289,9 +289,17 @@ def test_deforming_modifier_is_baked_where_it_renders(empty_scene):
 
 def test_topology_changing_modifier_on_a_baked_object_is_refused(empty_scene):
     ob = _flat_cube()
+    ob.modifiers.new("Mirror", "MIRROR").use_axis = (True, False, False)
+    with pytest.raises(PRTBakeError, match=r"Object 'Cube': the modifier 'Mirror' changes its "
+                                           r"topology \(8 → 16 vertices\)"):
+        sd.validate_receiver(ob, _depsgraph())
+
+
+def test_a_subdivision_of_a_flat_shaded_mesh_is_refused_with_the_smooth_shading_fix(empty_scene):
+    ob = _flat_cube()  # its normals split at every edge: no one normal per base vertex
     ob.modifiers.new("Subdivision", "SUBSURF")
-    with pytest.raises(PRTBakeError, match=r"Object 'Cube': the modifier 'Subdivision' changes its "
-                                           r"topology \(8 → 26 vertices\)"):
+    with pytest.raises(PRTBakeError, match=r"Object 'Cube': the modifier 'Subdivision' subdivides a mesh that is "
+                                           r"not smooth-shaded .*shade it smooth \(Object > Shade Smooth\)"):
         sd.validate_receiver(ob, _depsgraph())
 
 

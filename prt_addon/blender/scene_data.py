@@ -17,8 +17,14 @@ What goes in (decided here, documented in docs/blender_bake.md):
   or one used only by degenerate faces) receives nothing: its transfer is zero.
 * **Baked meshes**: the bake is stored on the original mesh, so its evaluated mesh must keep
   the original topology: deforming modifiers (Armature, Displace, shape keys, …) are baked where
-  they are rendered; a modifier that changes the topology (Subdivision, Mirror, Array, …) is
-  refused with a message naming it.
+  they are rendered; a modifier that changes the topology (Mirror, Array, …) is refused with a
+  message naming it. One exception: when the only such modifier is a Subdivision Surface or
+  Multires (:func:`subdivision_modifier`) on a mesh that evaluates smooth (one normal per
+  vertex), the evaluated mesh's first V vertices are the V base vertices on the subdivided
+  surface (the limit surface with "Use Limit Surface"; Blender's subdivision writes the
+  vertex-vertices first, in order: ``tests/test_partial_bake.py`` checks it). The bake's
+  receivers are those V rows, with the evaluated mesh's positions and normals there, and its
+  triangles occlude; the bake is stored per base vertex and the modifier interpolates it.
 * **Albedo** per triangle (linear RGB in [0, 1]): the material's Principled BSDF (or Diffuse
   BSDF) Base Color default value; a Base Color linked to an Image Texture is the mean of the
   image's pixels (sRGB images decoded to linear); anything else falls back to the material's
@@ -31,7 +37,7 @@ Units: Blender units; positions/normals float64, triangles int64.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import bpy
 import numpy as np
@@ -39,6 +45,8 @@ import numpy as np
 from .materials import DEFAULT_ALBEDO, material_albedo
 
 GEOMETRY_TYPES = frozenset({"MESH", "CURVE", "SURFACE", "FONT", "META"})
+#: Topology-changing modifiers baked through (module docstring, "Baked meshes").
+SUBDIVISION_MODIFIERS = frozenset({"SUBSURF", "MULTIRES"})
 DEFORM_ONLY_MODIFIERS = frozenset({
     "ARMATURE", "CAST", "CORRECTIVE_SMOOTH", "CURVE", "DATA_TRANSFER", "DISPLACE", "HOOK",
     "LAPLACIANDEFORM", "LAPLACIANSMOOTH", "LATTICE", "MESH_CACHE", "MESH_DEFORM", "NORMAL_EDIT",
@@ -408,6 +416,21 @@ def topology_changers(obj) -> list[str]:
     return [m.name for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
 
 
+def subdivision_modifier(obj):
+    """The one Subdivision Surface or Multires modifier of ``obj`` when it is its only viewport
+    modifier that may change the topology, else None."""
+    changers = [m for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
+    return changers[0] if len(changers) == 1 and changers[0].type in SUBDIVISION_MODIFIERS else None
+
+
+def subdivided(obj, evaluated_mesh) -> bool:
+    """True when ``obj`` is baked through its subdivision: :func:`subdivision_modifier`, and its
+    evaluated mesh has more vertices than its own with one normal per vertex (the base vertices
+    first); :func:`topology_problem` has let it through."""
+    return (subdivision_modifier(obj) is not None and len(evaluated_mesh.vertices) > len(obj.data.vertices)
+            and evaluated_mesh.normals_domain == "POINT")
+
+
 def shared_mesh_users(obj) -> list[str]:
     """Names of the other objects that use ``obj``'s mesh (linked duplicates)."""
     return sorted(o.name for o in bpy.data.objects if o.data == obj.data and o != obj)
@@ -431,8 +454,14 @@ def topology_problem(obj, depsgraph) -> str | None:
     same = (len(evaluated.vertices) == len(mesh.vertices) and len(evaluated.loops) == len(mesh.loops)
             and len(evaluated.polygons) == len(mesh.polygons)
             and np.array_equal(corner_verts(evaluated), corner_verts(mesh)))
-    if same:
+    if same or subdivided(obj, evaluated):
         return None
+    modifier = subdivision_modifier(obj)
+    if modifier is not None and len(evaluated.vertices) > len(mesh.vertices):
+        return (f"Object '{obj.name}': the modifier '{modifier.name}' subdivides a mesh that is not "
+                f"smooth-shaded (its normals split at edges or faces), and PRT bakes through a "
+                f"subdivision only with one normal per vertex; shade it smooth (Object > Shade Smooth), "
+                f"or apply the modifier or turn it off in the viewport before baking.")
     names = topology_changers(obj) or [m.name for m in obj.modifiers if m.show_viewport]
     what = (f"the modifier{'s' if len(names) > 1 else ''} {', '.join(repr(n) for n in names)} "
             f"change{'' if len(names) > 1 else 's'}") if names else "its evaluation changes"
@@ -530,6 +559,20 @@ def object_transfer(piece: ObjectSlice, transfer: np.ndarray, rows: np.ndarray |
     return out
 
 
+def _stored_rows(rows: MeshRows, obj, mesh, notes: list) -> MeshRows:
+    """The rows of ``obj``'s evaluated ``mesh`` that receive and store its bake: all of them, or
+    for a bake through a subdivision (:func:`subdivided`) the first V, its V base vertices on the
+    subdivided surface (a note says so)."""
+    if not subdivided(obj, mesh):
+        return rows
+    base = len(obj.data.vertices)  # rows.domain is POINT: subdivided() asks for POINT normals
+    modifier = subdivision_modifier(obj)
+    notes.append(f"Object '{obj.name}' is baked through its modifier '{modifier.name}': at its {base} base "
+                 f"vertices placed on the subdivided surface ({len(mesh.vertices)} vertices occlude); the "
+                 f"modifier interpolates the bake.")
+    return replace(rows, element_rows=rows.element_rows[:base])
+
+
 def _joined(parts, empty_shape, dtype) -> np.ndarray:
     """``np.concatenate(parts)``; the one part itself when there is one (no copy)."""
     if len(parts) == 1:
@@ -609,10 +652,12 @@ def extract(depsgraph, objects) -> SceneArrays:
                 if key is not None:
                     rows_cache[key] = (rows, digest)
             start = add_rows(rows, matrix, name, slot_table(ob), True)
+            if own:
+                stored = _stored_rows(rows, original, mesh, notes)
         occluders.append(name)
         digests.append((_instance_key(instance), matrix_hash(matrix), digest))
         if own:
-            found[original.name_full] = (start, rows, matrix, digest, True)
+            found[original.name_full] = (start, stored, matrix, digest, True)
 
     for key, obj in wanted.items():
         if key in found:
@@ -621,14 +666,17 @@ def extract(depsgraph, objects) -> SceneArrays:
             rows, digest = rows_and_hash(mesh)
             matrix = np.array(obj.matrix_world, dtype=np.float64)
             start = add_rows(rows, matrix, obj.name, np.full((1, 3), DEFAULT_ALBEDO), False)
-            found[key] = (start, rows, matrix, digest, False)
+            found[key] = (start, _stored_rows(rows, obj, mesh, notes), matrix, digest, False)
         notes.append(f"Object '{obj.name}' is hidden or casts no shadow: it is baked as a receiver only.")
 
     pieces, receivers = [], []
     all_normals = _joined(normals, (0, 3), np.float64)
     for obj in objects:
         start, rows, matrix, digest, occludes = found[obj.name_full]
-        local = np.arange(len(rows.positions), dtype=np.int64) + start
+        # POINT: one row per element (all of them, or a subdivision's base vertices, first);
+        # CORNER: every row is some corner's.
+        count = len(rows.element_rows) if rows.domain == "POINT" else len(rows.positions)
+        local = np.arange(count, dtype=np.int64) + start
         has_normal = np.any(all_normals[start : start + len(local)] != 0.0, axis=1)
         element_rows = rows.element_rows + start
         every = bool(has_normal.all())  # the usual case: no masking needed
