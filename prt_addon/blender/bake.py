@@ -284,7 +284,7 @@ def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) 
                      "transfer (no rays were cast).")
     if ignored:
         notes.append(f"Not meshes, ignored: {', '.join(ignored)}.")
-    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start, skipped)
+    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start, skipped=skipped)
 
 
 def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=None) -> ComputedBake:
