@@ -440,6 +440,7 @@ def test_cli_bakes_what_it_can_lists_the_skipped_and_exits_0(mixed_blend, tmp_pa
     assert set(bakes) == {"Floor"}
 
 
+@pytest.mark.slow
 def test_cli_strict_refuses_a_file_with_an_object_it_cannot_bake_and_writes_nothing(mixed_blend, tmp_path):
     out, summary = tmp_path / "out", tmp_path / "s.json"
     before = digest(mixed_blend)
@@ -457,3 +458,20 @@ def test_cli_strict_refuses_a_file_with_an_object_it_cannot_bake_and_writes_noth
 def test_cli_help_documents_strict():
     text = " ".join(cli.bake_parser().format_help().split())
     assert "--strict exit 1, baking nothing, when an object cannot be baked" in text
+
+
+@pytest.mark.slow
+def test_shards_and_their_merge_list_the_skipped_objects(mixed_blend, tmp_path):
+    done = run(mixed_blend, "-o", tmp_path / "shards", "--shard", "0/1", "--order", "2", "--samples", "4",
+               "--json", tmp_path / "0.json")
+    assert done.returncode == 0, done.stderr
+    (entry,) = json.loads((tmp_path / "0.json").read_text())["files"]
+    assert [s["object"] for s in entry["skipped"]] == ["Suzanne", "Twin", "Twin.R"]
+    assert isinstance(entry["skipped_receivers"], int)  # the receivers needing no rays, as before
+    done = run("merge", tmp_path / "shards" / "mixed.shard-0-of-1.npz", "-o", tmp_path / "m.blend",
+               "--json", tmp_path / "m.json")
+    assert done.returncode == 0, done.stderr
+    (merged,) = json.loads((tmp_path / "m.json").read_text())["files"]
+    assert merged["skipped"] == entry["skipped"] and [o["name"] for o in merged["objects"]] == ["Floor"]
+    bakes, _scene = read_bakes(tmp_path / "m.blend")
+    assert set(bakes) == {"Floor"}

@@ -438,6 +438,8 @@ def shared_mesh_users(obj) -> list[str]:
 
 def shared_mesh_problem(obj) -> str | None:
     """The sentence for a MESH object whose mesh other objects use too (linked duplicates), or None."""
+    if obj.data.users <= 1:  # the common case, without a pass over every object of the file
+        return None
     others = shared_mesh_users(obj)
     if not others:
         return None
