@@ -411,15 +411,19 @@ class _evaluated_mesh:
 # --------------------------------------------------------------------------- validation
 
 
+def _changing_modifiers(obj) -> list:
+    return [m for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
+
+
 def topology_changers(obj) -> list[str]:
     """Names of ``obj``'s viewport modifiers that may change its topology (not deform-only)."""
-    return [m.name for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
+    return [m.name for m in _changing_modifiers(obj)]
 
 
 def subdivision_modifier(obj):
     """The one Subdivision Surface or Multires modifier of ``obj`` when it is its only viewport
     modifier that may change the topology, else None."""
-    changers = [m for m in obj.modifiers if m.show_viewport and m.type not in DEFORM_ONLY_MODIFIERS]
+    changers = _changing_modifiers(obj)
     return changers[0] if len(changers) == 1 and changers[0].type in SUBDIVISION_MODIFIERS else None
 
 
