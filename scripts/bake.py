@@ -47,6 +47,8 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SUMMARY_VERSION = 1
+#: Set in the environment of ``--jobs`` child processes: the parent has told the checks' notes.
+CHILD_ENV = "PRT_BAKE_CHILD"
 SHARD_VERSION = 2
 BLEND_MAGICS = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")  # raw, gzip, zstd
 
@@ -445,8 +447,9 @@ def check_bakeable(bake, scene, objects, path, strict: bool) -> list:
         if strict:
             raise CLIError(f"{name}: --strict: {len(skipped)} object(s) cannot be baked, so nothing is baked. {why}")
         raise CLIError(f"{name}: {bake.nothing_bakeable_message(skipped)}")
-    for item in skipped:
-        print(f"bake.py: note: {name}: skipped: {item['reason']}", file=sys.stderr)
+    if not os.environ.get(CHILD_ENV):
+        for item in skipped:
+            print(f"bake.py: note: {name}: skipped: {item['reason']}", file=sys.stderr)
     return skipped
 
 
@@ -696,7 +699,8 @@ def run_parallel(plan, args, jobs: int) -> list:
         def work(item):
             k, (path, _out) = item
             json_path = os.path.join(tmp, f"{k}.json")
-            done = subprocess.run(_child_command(path, args, json_path), stdout=subprocess.DEVNULL)
+            done = subprocess.run(_child_command(path, args, json_path), stdout=subprocess.DEVNULL,
+                                  env={**os.environ, CHILD_ENV: "1"})
             if done.returncode != 0 or not os.path.exists(json_path):
                 return None
             with open(json_path, encoding="utf-8") as fh:

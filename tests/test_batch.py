@@ -475,3 +475,16 @@ def test_shards_and_their_merge_list_the_skipped_objects(mixed_blend, tmp_path):
     assert merged["skipped"] == entry["skipped"] and [o["name"] for o in merged["objects"]] == ["Floor"]
     bakes, _scene = read_bakes(tmp_path / "m.blend")
     assert set(bakes) == {"Floor"}
+
+
+@pytest.mark.slow
+def test_parallel_children_list_the_skipped_objects_without_telling_them_again(mixed_blend, tmp_path, capfd):
+    """The parent tells each skipped object once, while checking; its --jobs children do not."""
+    second = tmp_path / "second.blend"
+    second.write_bytes(mixed_blend.read_bytes())
+    args = cli.parse_bake_args([str(mixed_blend), str(second), "-o", str(tmp_path / "out"),
+                                "--order", "2", "--samples", "4", "--jobs", "2"])
+    capfd.readouterr()
+    files = cli.run_parallel(cli.plan_outputs(args), args, 2)
+    assert [[s["object"] for s in f["skipped"]] for f in files] == [["Suzanne", "Twin", "Twin.R"]] * 2
+    assert "skipped:" not in capfd.readouterr().err
