@@ -323,3 +323,44 @@ def test_bake_through_a_subdivision_against_the_applied_mesh():
     assert figures["noise_floor"] < 0.03  # measured 2.4 %: the error below is not noise
     assert figures["rel_rms"] < 0.25  # measured 22.6 %; 2.4 points above it for Blender releases (4.2, 4.5) not measured here
     assert figures["rel_rms"] < 0.8 * figures["cage_rel_rms"]  # the limit surface helps: 22.6 against 32.9
+
+
+def test_the_cpu_preview_lights_a_subdivided_object_at_its_limit_positions(addon):
+    """The node tree shades the evaluated surface; the CPU preview must light the base vertices
+    where they were baked, on the limit surface, not at the cage's corners. A light 0.35 m off a
+    subdivided cube's corner: the cage corner is 0.4 m nearer it than the limit point."""
+    from prt_addon.blender import cpu_preview, scene_lights
+    from prt_addon.core import shading
+
+    scene = addon
+    scene.prt.order, scene.prt.samples, scene.prt.shells = 3, 32, 1
+    scene.prt.light_model = "LOCAL"
+    bpy.ops.mesh.primitive_cube_add(size=2.0)
+    cube = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    cube.modifiers.new("Subdivision", "SUBSURF").levels = 2
+    scenes.add_point_light(scene, "Light", (1.2, 1.2, 1.2), 0.05, 50.0)
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [cube])
+    transfer, _ = layout.read_transfer(cube.data)
+    light_set = scene_lights.collect(scene, 3)
+    matrix = np.array(cube.matrix_world, dtype=np.float64)
+    limit = _evaluated_positions(cube)[: len(cube.data.vertices)].astype(np.float64)
+    cage = scene_data.mesh_positions(cube.data).astype(np.float64)
+
+    def lit(local):
+        world = local @ matrix[:3, :3].T + matrix[:3, 3]
+        return np.maximum(shading.local_sum(transfer, world, tuple(light_set.spheres)), 0.0)
+
+    got = cpu_preview.cpu_irradiance(scene, cube, light_set)
+    # float64 sums of the same terms in another order: 1e-9 relative
+    np.testing.assert_allclose(got, lit(limit), rtol=1e-9, atol=1e-12)
+    assert np.abs(lit(cage) - lit(limit)).max() > 0.3 * np.abs(lit(limit)).max()  # what the fix changes
+    scene.prt.cpu_preview = True  # the live path: cached reads, written by the handler
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    cpu_preview.finish()
+    stored = np.empty(len(cube.data.vertices) * 4, dtype=np.float32)
+    cube.data.attributes[cpu_preview.CPU_ATTRIBUTE].data.foreach_get("color", stored)
+    # float32 storage of values up to ~10: 1e-6 relative
+    np.testing.assert_allclose(stored.reshape(-1, 4)[:, :3], lit(limit), rtol=1e-6, atol=1e-6)

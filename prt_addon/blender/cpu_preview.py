@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core import lights as core_lights
 from ..core import shading
-from . import bake, bounce_preview, layout, materials, node_group, records, scene_lights, settings
+from . import bake, bounce_preview, layout, materials, node_group, records, scene_data, scene_lights, settings
 
 CPU_ATTRIBUTE = "prt_shaded"
 
@@ -43,10 +43,29 @@ def _read_co(mesh, out) -> None:
         mesh.vertices.foreach_get("co", out)
 
 
-def _local_positions(mesh, domain) -> np.ndarray:
+def receiver_mesh(ob, depsgraph=None):
+    """The mesh whose first ``len(ob.data.vertices)`` vertices are where ``ob`` was baked: its
+    evaluated mesh when it is baked through its subdivision (those vertices on the limit surface,
+    ``scene_data.subdivided``), else ``ob.data``. The node tree shades the evaluated surface, so
+    the CPU preview evaluates the lights there too."""
+    if scene_data.subdivision_modifier(ob) is None:
+        return ob.data
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    evaluated = ob.evaluated_get(depsgraph).data
+    return evaluated if scene_data.subdivided(ob, evaluated) else ob.data
+
+
+def _receiver_co(ob, depsgraph=None) -> np.ndarray:
+    """Object-space positions (V, 3) float32 of ``ob``'s base vertices where they were baked."""
+    mesh = receiver_mesh(ob, depsgraph)
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
     _read_co(mesh, co)
-    co = co.reshape(-1, 3).astype(np.float64)
+    return co.reshape(-1, 3)[:len(ob.data.vertices)]
+
+
+def _local_positions(ob, domain, depsgraph=None) -> np.ndarray:
+    mesh = ob.data
+    co = _receiver_co(ob, depsgraph).astype(np.float64)
     if domain == "CORNER":
         idx = np.empty(len(mesh.loops), dtype=np.int32)
         mesh.loops.foreach_get("vertex_index", idx)
@@ -79,15 +98,18 @@ def _inputs(scene, ob, light_set, depsgraph):
     return spheres, distant, None if window == "none" else window, np.array(placed.matrix_world, dtype=np.float64)
 
 
-def _local_normals(mesh, domain) -> np.ndarray:
-    """Object-space normals (E, 3) float64 of the storage domain (what the zero shell needs)."""
+def _local_normals(ob, domain, depsgraph=None) -> np.ndarray:
+    """Object-space normals (E, 3) float64 of the storage domain (what the zero shell needs),
+    of the surface ``receiver_mesh`` gives."""
     if domain == "CORNER":
+        mesh = ob.data
         nrm = np.empty(len(mesh.loops) * 3, dtype=np.float32)
         mesh.corner_normals.foreach_get("vector", nrm)
     else:
+        mesh = receiver_mesh(ob, depsgraph)
         nrm = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
         mesh.vertex_normals.foreach_get("vector", nrm)
-    return nrm.reshape(-1, 3).astype(np.float64)
+    return nrm.reshape(-1, 3)[:len(ob.data.vertices) if domain != "CORNER" else None].astype(np.float64)
 
 
 def _to_world_normals(local_normals, matrix) -> np.ndarray:
@@ -141,11 +163,11 @@ def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
         light_set = scene_lights.collect(scene, order, depsgraph=depsgraph)
     spheres, distant, window, matrix = _inputs(scene, ob, light_set, depsgraph)
     domain = str(meta["domain"])
-    positions = _local_positions(ob.data, domain) @ matrix[:3, :3].T + matrix[:3, 3]
+    positions = _local_positions(ob, domain, depsgraph) @ matrix[:3, :3].T + matrix[:3, 3]
     shells = _shell_inputs(ob, meta) if spheres else None
     if not spheres:
         return _irradiance(transfer, positions, (), distant, window)
-    normals = _to_world_normals(_local_normals(ob.data, domain), matrix) if shells is not None else None
+    normals = _to_world_normals(_local_normals(ob, domain, depsgraph), matrix) if shells is not None else None
     bounce = bounce_preview.has_bounce(ob)
     total = shading.distant_sum(transfer, distant) + _local_part(
         transfer, shells, positions, normals, spheres, window, bounce)
@@ -295,7 +317,7 @@ def _entry(ob, key, meta):
         if ob is None or _key(ob, layout.read_meta(ob.data)) != key:
             return None  # changed while it was read
         if slot == len(names):
-            _read_co(ob.data, local)
+            local[:] = _receiver_co(ob).ravel()  # the depsgraph of now: this may run in a later step
             yield
             break
         attribute = ob.data.attributes.get(names[slot])
@@ -310,7 +332,7 @@ def _entry(ob, key, meta):
         ob.data.loops.foreach_get("vertex_index", idx)
         local = local[idx]
     shells = _shell_inputs(ob, meta)
-    normals = _local_normals(ob.data, domain) if shells is not None else None
+    normals = _local_normals(ob, domain) if shells is not None else None
     entry = _cache[name] = _Entry(key, packed, order, channels, local, shells, normals)
     stats["reads"] += 1
     return entry
