@@ -1,4 +1,6 @@
-"""Operators: ``prt.bake``, ``prt.clear``, ``prt.add_light`` and ``prt.subdivide_for_bake``.
+"""Operators: ``prt.bake``, ``prt.clear``, ``prt.add_light``, ``prt.subdivide_for_bake`` and the
+fixes the panel offers for an object Bake All Visible would skip: ``prt.apply_modifiers``,
+``prt.make_single_user``, ``prt.exclude_object``.
 
 ``prt.bake`` has two paths, both built on the bake's three phases (``bake.prepare_bake``,
 ``bake.compute_bake``, ``bake.commit_bake``):
@@ -89,23 +91,30 @@ def _ignored_message(ignored) -> str:
             f"bake; visible curves, text and metaballs still cast shadows)")
 
 
-def _summary(report, count: int) -> str:
+def _summary(report) -> str:
     seconds = getattr(report, "seconds", None)
     rays_per_s = getattr(report, "rays_per_s", None)
     backend = getattr(report, "backend", None)
-    text = f"Baked {count} object(s)"
+    text = f"Baked {len(report.objects)} object(s)"
     if seconds is not None:
         text += f" in {format_seconds(seconds)}"
     if rays_per_s:
         text += f" ({rays_per_s / 1e6:.2f} Mrays/s"
         text += f", {backend})" if backend else ")"
+    skipped = getattr(report, "skipped", ()) or ()
+    if skipped:
+        text += f"; skipped {len(skipped)} that cannot be baked (named above)"
     return text
 
 
 def report_notes(operator, report) -> None:
-    """The bake's notes (fallbacks, clamped albedo, …) as INFO reports; the panel lists them too."""
+    """The bake's notes (fallbacks, clamped albedo, …) as INFO reports, and one WARNING per
+    object a partial bake left out (its sentence: the object, the problem, the fix); the
+    panel lists them too."""
     for note in getattr(report, "notes", ()) or ():
         operator.report({"INFO"}, str(note))
+    for item in getattr(report, "skipped", ()) or ():
+        operator.report({"WARNING"}, f"Skipped: {item['reason']}")
 
 
 # --- operators ---------------------------------------------------------------------------------
@@ -145,7 +154,7 @@ class PRT_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         printer = ConsoleProgress()
         try:
-            report = bake.bake_objects(context.scene, objects, progress=printer)
+            report = bake.bake_objects(context.scene, objects, progress=printer, partial=self._partial)
         except bake.PRTBakeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -153,7 +162,7 @@ class PRT_OT_bake(bpy.types.Operator):
             self.report({"ERROR"}, unexpected_error(exc))
             return {"CANCELLED"}
         report_notes(self, report)
-        self.report({"INFO"}, _summary(report, len(objects)))
+        self.report({"INFO"}, _summary(report))
         warnings.invalidate()
         return {"FINISHED"}
 
@@ -163,16 +172,21 @@ class PRT_OT_bake(bpy.types.Operator):
         objects = self._targets(context)
         if not objects:
             return {"CANCELLED"}
-        job = BakeJob(context.scene, objects)
+        job = BakeJob(context.scene, objects, partial=self._partial)
         if not job.prepare():  # the scene cannot be baked: say why, start nothing
             self.report({"ERROR"}, job.error)
             return {"CANCELLED"}
-        self._start(context, job, WindowProgress(context), len(objects))
+        self._start(context, job, WindowProgress(context))
         return {"RUNNING_MODAL"}
 
-    def _start(self, context, job, ui, count):
+    @property
+    def _partial(self) -> bool:
+        """All Visible bakes what it can and names the rest; Selected bakes all or nothing."""
+        return self.scope == "VISIBLE"
+
+    def _start(self, context, job, ui):
         global ACTIVE_JOB
-        self._job, self._ui, self._count = job, ui, count
+        self._job, self._ui = job, ui
         ACTIVE_JOB = job
         job.start()
         if ui.window is not None:
@@ -191,7 +205,7 @@ class PRT_OT_bake(bpy.types.Operator):
             self.report({"WARNING"}, "PRT bake cancelled; every object keeps its previous bake.")
             return {"CANCELLED"}
         report_notes(self, job.report)
-        self.report({"INFO"}, _summary(job.report, self._count))
+        self.report({"INFO"}, _summary(job.report))
         warnings.invalidate()
         return {"FINISHED"}
 
@@ -367,15 +381,16 @@ def subdivide(ob, levels: int, context=None) -> tuple[int, int]:
     return before, len(ob.data.vertices)
 
 
-class PRT_OT_subdivide_for_bake(bpy.types.Operator):
-    """Subdivide the mesh (Simple, shape unchanged) so it has enough vertices to hold shadows"""
+# --- fixes the panel's warnings offer (warnings.FIXES, the coarse mesh's Subdivide) ---------------
 
-    bl_idname = "prt.subdivide_for_bake"
-    bl_label = "Subdivide for PRT"
+
+class _ObjectFix:
+    """An undoable fix for the mesh object ``object_name`` of the scene (the panel's buttons):
+    ``fix(context, ob)`` returns what it did, or raises :class:`FixRefused` with nothing changed."""
+
     bl_options = {"REGISTER", "UNDO"}
 
-    object_name: StringProperty(name="Object", description="The mesh object to subdivide")
-    levels: IntProperty(name="Levels", description="Subdivision levels (each quadruples the face count)", default=2, min=1, max=6)
+    object_name: StringProperty(name="Object", description="The mesh object to fix")
 
     @classmethod
     def poll(cls, context):
@@ -386,20 +401,117 @@ class PRT_OT_subdivide_for_bake(bpy.types.Operator):
         if ob is None or ob.type != "MESH":
             self.report({"ERROR"}, f"'{self.object_name}' is not a mesh object in this scene.")
             return {"CANCELLED"}
-        if ob.data.library is not None or ob.data.users > 1:
-            self.report({"ERROR"}, f"'{ob.name}': its mesh is linked or shared, so it cannot be subdivided in place.")
+        if ob.library is not None or ob.data.library is not None:
+            self.report({"ERROR"}, f"'{ob.name}' is linked from a library, so it cannot be changed here.")
             return {"CANCELLED"}
         try:
-            before, after = subdivide(ob, self.levels, context)
-        except RuntimeError as exc:
-            self.report({"ERROR"}, f"'{ob.name}' could not be subdivided: {exc}")
+            done = self.fix(context, ob)
+        except FixRefused as exc:
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         warnings.invalidate()
-        self.report({"INFO"}, f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices)")
+        self.report({"INFO"}, done)
         return {"FINISHED"}
 
 
-CLASSES = (PRT_OT_bake, PRT_OT_clear, PRT_OT_add_light, PRT_OT_subdivide_for_bake)
+class FixRefused(Exception):
+    """A fix that cannot be made; one sentence, nothing changed."""
+
+
+def modifiers_to_apply(ob) -> list[str]:
+    """The viewport modifiers of ``ob`` from the top of its stack down to its last one that changes
+    the topology (``scene_data.topology_changers``): applied in order, each is first when applied,
+    so the result is the evaluated mesh above that point. Deforming modifiers below it stay."""
+    changers = set(scene_data.topology_changers(ob))
+    shown = [m.name for m in ob.modifiers if m.show_viewport]
+    last = max((k for k, name in enumerate(shown) if name in changers), default=-1)
+    return shown[: last + 1]
+
+
+def apply_modifiers(ob, context=None) -> tuple[list[str], int, int]:
+    """Apply :func:`modifiers_to_apply` of ``ob`` to its mesh; (their names, vertices before, after).
+
+    Refuses (:class:`FixRefused`, nothing changed) a mesh other objects share, one with shape
+    keys (Blender cannot apply a modifier to it), or one without such modifiers."""
+    names = modifiers_to_apply(ob)
+    if not names:
+        raise FixRefused(f"'{ob.name}' has no modifier that changes its topology.")
+    if ob.data.users > 1:
+        raise FixRefused(f"'{ob.name}' shares its mesh '{ob.data.name}' with other objects, so its modifiers "
+                         f"cannot be applied; make it single-user first.")
+    if ob.data.shape_keys is not None:
+        raise FixRefused(f"'{ob.name}' has shape keys, so Blender cannot apply its modifiers; apply or remove "
+                         f"the shape keys first, or exclude it from the bake.")
+    before = len(ob.data.vertices)
+    with (context or bpy.context).temp_override(object=ob, active_object=ob):
+        for k, name in enumerate(names):
+            try:
+                bpy.ops.object.modifier_apply(modifier=name)
+            except RuntimeError as exc:
+                done = f" ({', '.join(repr(n) for n in names[:k])} applied before it; Undo reverts them)" if k else ""
+                raise FixRefused(f"Blender could not apply '{name}' to '{ob.name}': {str(exc).strip()}{done}.") from None
+    return names, before, len(ob.data.vertices)
+
+
+class PRT_OT_subdivide_for_bake(_ObjectFix, bpy.types.Operator):
+    """Subdivide the mesh (Simple, shape unchanged) so it has enough vertices to hold shadows"""
+
+    bl_idname = "prt.subdivide_for_bake"
+    bl_label = "Subdivide for PRT"
+
+    levels: IntProperty(name="Levels", description="Subdivision levels (each quadruples the face count)", default=2, min=1, max=6)
+
+    def fix(self, context, ob):
+        if ob.data.users > 1:
+            raise FixRefused(f"'{ob.name}': its mesh is shared, so it cannot be subdivided in place.")
+        try:
+            before, after = subdivide(ob, self.levels, context)
+        except RuntimeError as exc:
+            raise FixRefused(f"'{ob.name}' could not be subdivided: {exc}") from None
+        return f"Subdivided '{ob.name}' ({self.levels} levels: {before} → {after} vertices)"
+
+
+class PRT_OT_apply_modifiers(_ObjectFix, bpy.types.Operator):
+    """Apply the modifiers that change the object's topology (and those above them), so it can be baked"""
+
+    bl_idname = "prt.apply_modifiers"
+    bl_label = "Apply Modifiers for PRT"
+
+    def fix(self, context, ob):
+        names, before, after = apply_modifiers(ob, context)
+        shown = ", ".join(f"'{n}'" for n in names)
+        return f"Applied {shown} to '{ob.name}' ({before} → {after} vertices); it can be baked now."
+
+
+class PRT_OT_make_single_user(_ObjectFix, bpy.types.Operator):
+    """Give the object its own copy of its mesh (like Object > Relations > Make Single User > Object & Data), so it can be baked"""
+
+    bl_idname = "prt.make_single_user"
+    bl_label = "Make Single User for PRT"
+
+    def fix(self, context, ob):
+        others = scene_data.shared_mesh_users(ob)
+        if not others:
+            raise FixRefused(f"'{ob.name}' already has a mesh of its own.")
+        old = ob.data
+        ob.data = old.copy()
+        return (f"'{ob.name}' now has its own mesh '{ob.data.name}' ('{old.name}' stays with "
+                f"{', '.join(repr(o) for o in others)}); it can be baked now.")
+
+
+class PRT_OT_exclude_object(_ObjectFix, bpy.types.Operator):
+    """Leave the object out of Bake All Visible (it still casts shadows on the others)"""
+
+    bl_idname = "prt.exclude_object"
+    bl_label = "Exclude from PRT Bake"
+
+    def fix(self, context, ob):
+        ob.prt.exclude = True
+        return f"'{ob.name}' is excluded from Bake All Visible; it still casts shadows on the others."
+
+
+CLASSES = (PRT_OT_bake, PRT_OT_clear, PRT_OT_add_light, PRT_OT_subdivide_for_bake,
+           PRT_OT_apply_modifiers, PRT_OT_make_single_user, PRT_OT_exclude_object)
 
 
 def unregister():
