@@ -157,6 +157,7 @@ def test_async_render_never_blocks_and_reports_when_done(empty_scene):
         assert world_render.world_projection(world, 3, notes, blocking=False) is None
         assert 1000.0 * (time.perf_counter() - t0) < 50.0 and world_render.stats["last_start_ms"] < 50.0
         assert world_render.pending() and "being rendered" in notes[0] and "'World'" in notes[0]
+        assert bpy.app.timers.is_registered(world_render.poll)  # the UI collects it from a timer
         slowest = 0.0
         deadline = time.monotonic() + 120.0
         while world_render.pending() and time.monotonic() < deadline:

@@ -319,8 +319,13 @@ def _start_wanted() -> None:
         world = bpy.data.worlds.get(name)
         if world is not None and key not in _results and tree_hash(world) == key[0]:
             _job = _start(world, key)
-            if not bpy.app.timers.is_registered(poll):
-                bpy.app.timers.register(poll, first_interval=POLL_SECONDS)
+    _watch()
+
+
+def _watch() -> None:
+    """Make sure a running render is polled (a persistent timer: a file load keeps it)."""
+    if _job is not None and not bpy.app.timers.is_registered(poll):
+        bpy.app.timers.register(poll, first_interval=POLL_SECONDS, persistent=True)
 
 
 def pending() -> bool:
@@ -380,6 +385,7 @@ def world_projection(world, order: int, notes: list, blocking: bool | None = Non
             _wanted[key] = world.name  # the newest request last
             if _job is None:
                 _start_wanted()
+            _watch()
             notes.append(f"World '{world.name}' is being rendered for its projection; "
                          + ("its previous projection is shown meanwhile." if (world.name, key[1]) in _latest
                             else "it lights the preview once the render is done (a second or two)."))
