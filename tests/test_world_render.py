@@ -268,3 +268,33 @@ def test_a_failed_render_is_named_and_leaves_the_world_out(empty_scene, monkeypa
     notes = []
     assert scene_lights.world_sh(world, 2, notes) is None
     assert len(notes) == 1 and "World 'World'" in notes[0] and "exit 3: no Cycles here" in notes[0], notes
+
+
+@pytest.mark.slow
+def test_the_ui_path_lights_the_preview_when_the_render_lands(addon, monkeypatch):
+    """As in the UI (no blocking): a Sky World set while the preview is on first shows no World and
+    a note; when the child's result is collected, ``handlers.on_world_ready`` re-syncs the preview
+    and the node group's output equals the numpy shading with the projected World (nodes vs numpy
+    measured ≤ 1e-5 relative elsewhere; 1e-4 asserted)."""
+    from tests.test_preview import bake, bake_positions, preview_scene, reference
+
+    scene = addon
+    ob, field, _ = preview_scene(bpy, scene, 3, "LOCAL", 0, subdiv=4)
+    pb = bake_positions(bpy, ob)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    monkeypatch.setattr(world_render, "should_block", lambda: False)
+    world_render.forget()
+    _sky(scene, 0.6)
+    bpy.context.view_layer.update()  # the handler starts the child and returns
+    assert world_render.pending()
+    dark = bake(bpy, ob)
+    assert np.abs(dark).max() < 1e-6  # meanwhile no World: this one was never rendered before
+    deadline = time.monotonic() + 120.0
+    while world_render.pending() and time.monotonic() < deadline:
+        world_render.poll()  # the timer's work; on_ready → handlers.on_world_ready
+        time.sleep(0.05)
+    got = bake(bpy, ob)
+    ref = reference(bpy, scene, ob, field, pb)
+    assert ref.max() > 0.05
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4 * ref.max())
