@@ -306,6 +306,21 @@ def test_scene_features_prt_leaves_out_are_named_once(clean, what):
         assert "'Ball'" in found[0].message and "'Floor'" in found[0].message
 
 
+@pytest.mark.parametrize("kind", ["POINT", "SPOT"])
+def test_shadow_off_is_modelled_for_local_point_and_spot_lights(clean, kind):
+    """Shadow off on a Point or Spot light is shaded with the unshadowed transfer under the Local
+    model (not named); under Distant it is shadowed as baked (named)."""
+    scene, *_ = clean
+    ob = bpy.data.objects.new("Free", bpy.data.lights.new("Free", kind))
+    scene.collection.objects.link(ob)
+    ob.location = (0.0, 0.0, 5.0)
+    ob.data.use_shadow = False
+    assert "UNSUPPORTED_LIGHT" not in [k for k, _ in _kinds(scene)]
+    scene.prt.light_model = "DISTANT"
+    found = [w for w in warnings.collect(scene) if w.kind == "UNSUPPORTED_LIGHT"]
+    assert [w.object_name for w in found] == ["Free"] and "Distant" in found[0].message
+
+
 @pytest.mark.parametrize("kind", ["SPOT", "AREA"])
 def test_spot_and_area_lights_are_prt_lights_not_left_out(clean, kind):
     scene, *_ = clean
@@ -432,12 +447,12 @@ def test_panel_cache_redoes_geometry_checks_only_after_geometry_changes(clean, m
     assert len(calls) == 1  # nothing changed: the O(vertices) checks are not redone
 
     light.location.x += 0.5  # a light moving is not a geometry change ...
-    light.data.use_shadow = False
+    light.visible_diffuse = False  # (a light setting PRT leaves out)
     bpy.context.view_layer.update()
     found, fresh = warnings.cached(scene)
     assert len(calls) == 1 and fresh
     assert [w.kind for w in found] == ["UNSUPPORTED_LIGHT"]  # ... but the light checks are redone
-    light.data.use_shadow = True
+    light.visible_diffuse = True
 
     ball.location.z += 0.3  # the depsgraph handler marks the geometry checks due
     bpy.context.view_layer.update()

@@ -133,7 +133,7 @@ def _local_part(transfer, shells, positions, normals, spheres, window, bounce) -
     With near-light bounces (``bounce``) the lights read the direct shells alone: their bounce
     is ``prt_bounce`` (``bounce_preview``), not the interreflected transfer's."""
     if shells is None:
-        return shading.local_sum(transfer, positions, spheres, window)
+        return shading.local_sum(transfer, positions, spheres, window, normals)
     return shading.local_shells_sum(transfer, shells[0], shells[1], positions, normals, spheres, window,
                                     transfer_bounce=not bounce)
 
@@ -167,7 +167,8 @@ def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     shells = _shell_inputs(ob, meta) if spheres else None
     if not spheres:
         return _irradiance(transfer, positions, (), distant, window)
-    normals = _to_world_normals(_local_normals(ob, domain, depsgraph), matrix) if shells is not None else None
+    needs_normals = shells is not None or any(shading.casts_no_shadow(s) for s in spheres)
+    normals = _to_world_normals(_local_normals(ob, domain, depsgraph), matrix) if needs_normals else None
     bounce = bounce_preview.has_bounce(ob)
     total = shading.distant_sum(transfer, distant) + _local_part(
         transfer, shells, positions, normals, spheres, window, bounce)
@@ -332,7 +333,7 @@ def _entry(ob, key, meta):
         ob.data.loops.foreach_get("vertex_index", idx)
         local = local[idx]
     shells = _shell_inputs(ob, meta)
-    normals = _local_normals(ob, domain) if shells is not None else None
+    normals = _local_normals(ob, domain)  # the zero shell and lights with Shadow off need them
     entry = _cache[name] = _Entry(key, packed, order, channels, local, shells, normals)
     stats["reads"] += 1
     return entry
@@ -341,7 +342,7 @@ def _entry(ob, key, meta):
 def _signature(spheres, distant, window, matrix) -> tuple:
     lights = tuple((s.matrix_world.tobytes(), s.shape, s.size, s.size_y, s.power, tuple(s.color), s.spread)
                    if core_lights.is_area(s) else
-                   (tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff)
+                   (tuple(s.position), s.radius, s.power, tuple(s.color), s.soft_falloff, s.shadow)
                    + (() if s.spot_axis is None else (tuple(s.spot_axis), s.spot_size, s.spot_blend)) for s in spheres)
     return lights, distant.tobytes(), window, matrix.tobytes()
 
@@ -363,6 +364,7 @@ def _object_job(scene, ob, light_set, depsgraph):
     count = len(entry.rgba)
     rotation, offset = matrix[:3, :3].T, matrix[:3, 3]
     shells = entry.shells if spheres else None
+    needs_normals = shells is not None or any(shading.casts_no_shadow(s) for s in spheres)
     # With LOCAL lights the distant part (World, Suns) rarely changes when a light moves: its
     # sum Σ L_i T_i is kept per object and only the local part is shaded again.
     keep = bool(spheres)
@@ -379,7 +381,7 @@ def _object_job(scene, ob, light_set, depsgraph):
         if keep:
             positions = entry.local[lo:hi].astype(np.float64) @ rotation + offset
             part = None if shells is None else (shells[0][lo:hi], shells[1])
-            normals = None if shells is None else _to_world_normals(entry.normals[lo:hi], matrix)
+            normals = _to_world_normals(entry.normals[lo:hi], matrix) if needs_normals else None
             total = _local_part(transfer, part, positions, normals, spheres, window, bounce)
             total += entry.distant_sum[lo:hi]
             entry.rgba[lo:hi, :3] = _clamped(total)

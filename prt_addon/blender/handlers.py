@@ -56,7 +56,7 @@ def _signatures(scene, depsgraph=None):
     lights = scene_lights.signature(scene, depsgraph=depsgraph)
     model, window = settings.light_model_and_window(scene)
     structure = (model, window, settings.cpu_for_all(scene), _bake_signature(scene),
-                 tuple((p[0], p[1]) for p in lights if p[0] != "world"))
+                 tuple((p[0], p[1], p[2]) for p in lights if p[0] != "world"))  # name, type, Shadow
     local = ("POINT", "SPOT", "AREA")  # in drivers under LOCAL
     points = tuple(p for p in lights if p[0] != "world" and p[1] in local)
     distant = tuple(p for p in lights if p[0] == "world" or p[1] not in local)

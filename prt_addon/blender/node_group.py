@@ -182,7 +182,8 @@ def _cap_shape(g: _Graph, x, order, sigma):
 def group_name(order, channels, n_points, window="none", shells=1, stored=0, kinds=""):
     """The shared group's name; one with distance shells (``shells`` K, ``stored`` attribute sets)
     adds ``s{K}`` (SHADOWED: K − 1 stored) or ``s{K}r`` (INTERREFLECTED: all K stored); one whose
-    slots hold Spot or Area lights (``kinds``, a P/S/A letter per slot) adds ``k{kinds}``."""
+    slots hold Spot or Area lights, or lights with Shadow off (``kinds``, a P/S/A/U/V letter per
+    slot, ``scene_lights.SceneLights.slot_kinds``) adds ``k{kinds}``."""
     base = f"{GROUP_PREFIX} o{order} c{channels} p{n_points} {window}"
     if shells > 1 and n_points:
         base += f" s{shells}" + ("r" if stored == shells else "")
@@ -297,7 +298,9 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
     INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells.
     ``kinds`` (a letter per slot): ``S`` slots get the Spot cone factor, ``A`` slots are Area
-    lights shaded by their equivalent cap (:func:`_area_slot`).
+    lights shaded by their equivalent cap (:func:`_area_slot`); ``U`` (Point) and ``V`` (Spot)
+    slots have Shadow off: the unshadowed transfer of the shading normal (:func:`_unshadowed_dot`)
+    instead of the baked one.
     ``bounce``: add the near-light bounces (attribute ``prt_bounce``) before the albedo; the
     Point lights then read the direct shells alone (their bounce is ``prt_bounce``)."""
     use_shells = shells > 1 and n_points > 0
@@ -333,6 +336,7 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
              for nm in names]
     attrs_per_channel = [attrs[c * per:(c + 1) * per] for c in range(channels)]
     shell_attrs = []
+    normal = None
     if use_shells:
         names_s = layout.shell_attribute_names(order, stored)
         per_s = layout.attribute_count(order)
@@ -377,26 +381,32 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
         f = _cap_shape(g, x, order, sigma)
         u = g.vec("NORMALIZE", d_vec)
         ux, uy, uz = g.separate(u)
-        y = _basis(g, ux, uy, uz, order)
-        band = sh.band_of(order)
-        weights = [g.mul(f[band[i]], y[i]) for i in range(n2)]
-        if use_shells:
-            dots = [_transfer_sum(g, weights, sa)[0] for sa in shell_attrs]  # single channel each
-            w = _shell_weights(g, g.sub(g.math("SQRT", d2), r), consts, shells)
-            blended = g.mul(w[0], _unshadowed_dot(g, normal, ux, uy, uz, f, order))
-            for k in range(shells):
-                blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
-            if stored == shells and not bounce:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
-                sums = [g.add(g.sub(part, dots[-1]), blended) for part in _transfer_sum(g, weights, attrs_per_channel)]
-            else:
-                sums = [blended]
+        if kinds[j] in "UV":  # Shadow off: no transfer, no shells, no bounce
+            if normal is None:
+                normal = g.new("ShaderNodeNewGeometry").outputs["Normal"]
+            sums = [_unshadowed_dot(g, normal, ux, uy, uz, f, order)]
         else:
-            sums = _transfer_sum(g, weights, attrs_per_channel)
+            y = _basis(g, ux, uy, uz, order)
+            band = sh.band_of(order)
+            weights = [g.mul(f[band[i]], y[i]) for i in range(n2)]
+            if use_shells:
+                dots = [_transfer_sum(g, weights, sa)[0] for sa in shell_attrs]  # single channel each
+                w = _shell_weights(g, g.sub(g.math("SQRT", d2), r), consts, shells)
+                blended = g.mul(w[0], _unshadowed_dot(g, normal, ux, uy, uz, f, order))
+                for k in range(shells):
+                    blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
+                if stored == shells and not bounce:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
+                    sums = [g.add(g.sub(part, dots[-1]), blended)
+                            for part in _transfer_sum(g, weights, attrs_per_channel)]
+                else:
+                    sums = [blended]
+            else:
+                sums = _transfer_sum(g, weights, attrs_per_channel)
         reach = g.math("MAXIMUM", d_eff, rad.outputs[0])
         inv2 = g.math("DIVIDE", 1.0, g.mul(reach, reach))
         amp = g.vec("MINIMUM", _scale(g, phi.outputs[0], inv2), (core_lights.AMPLITUDE_MAX,) * 3)
         amp = g.vec("MAXIMUM", amp, (-core_lights.AMPLITUDE_MAX,) * 3)  # a negative power subtracts
-        if kinds[j] == "S":
+        if kinds[j] in "SV":
             amp = _scale(g, amp, _spot_cone(g, j, u, x))
         total = g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 

@@ -5,6 +5,8 @@ What counts (so a Cycles or EEVEE render of the same scene is the reference):
 * **Point** lights that are visible in the view layer (``visible_get``) and not disabled for
   renders (``hide_render``): a sphere light at the object's world-space location, radius
   ``shadow_soft_size``, power ``energy`` [W], colour ``color``. Radius 0 is the point limit.
+  *Shadow* off (``use_shadow``): ``SphereLight.shadow`` False, shaded LOCAL with the unshadowed
+  transfer (Point and Spot lights; slot kinds ``U``/``V``).
   **Soft Falloff** (on by default since Blender 4) is modelled: Cycles then lights like a disk
   of radius r facing the receiver, i.e. the cap ``tan α = r/d`` (measured against Cycles: 0.1 %
   at 2 m and 0.24 % at 0.7 m from a 0.5 m light, where the sphere model is 4 % and 11 % off).
@@ -56,9 +58,10 @@ class SceneLights:
 
     @property
     def slot_kinds(self) -> str:
-        """One letter per ``spheres`` slot: ``P`` Point, ``S`` Spot (a cone), ``A`` Area."""
-        return "".join("A" if core_lights.is_area(s) else "S" if s.spot_axis is not None else "P"
-                       for s in self.spheres)
+        """One letter per ``spheres`` slot: ``P`` Point, ``S`` Spot (a cone), ``A`` Area; ``U`` and
+        ``V`` a Point and a Spot with *Shadow* off (shaded with the unshadowed transfer)."""
+        return "".join("A" if core_lights.is_area(s) else ("S" if s.shadow else "V") if s.spot_axis is not None
+                       else "P" if s.shadow else "U" for s in self.spheres)
 
     def distant(self) -> np.ndarray:
         """Sun + World coefficients (n², 3): what every shading point shares."""
@@ -96,6 +99,7 @@ def sphere_light(ob) -> core_lights.SphereLight:
         color=np.array(data.color[:3], dtype=np.float64),
         name=ob.name,
         soft_falloff=compat.soft_falloff(data),
+        shadow=bool(getattr(data, "use_shadow", True)),
     )
 
 
@@ -343,7 +347,7 @@ def signature(scene, view_layer=None, depsgraph=None) -> tuple:
     for original in light_objects(scene, view_layer):
         ob = evaluated(original, depsgraph)
         d = ob.data
-        parts.append((ob.name, d.type, tuple(map(tuple, ob.matrix_world)),
+        parts.append((ob.name, d.type, bool(getattr(d, "use_shadow", True)), tuple(map(tuple, ob.matrix_world)),
                       float(d.energy), tuple(d.color), float(getattr(d, "shadow_soft_size", 0.0)),
                       float(getattr(d, "angle", 0.0)), compat.soft_falloff(d))
                      + ((float(d.spot_size), float(d.spot_blend)) if d.type == "SPOT" else ())

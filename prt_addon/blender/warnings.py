@@ -14,7 +14,8 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
-- ``UNSUPPORTED_LIGHT``: a light setting the PRT preview leaves out (light linking, Shadow off,
+- ``UNSUPPORTED_LIGHT``: a light setting the PRT preview leaves out (light linking, Shadow off on
+  an Area or Sun light or under the Distant model,
   an IES texture or another light node tree, an Area light's spread below 180°, Diffuse ray
   visibility off, a light portal).
 - ``LEFT_OUT``: what else in the scene Cycles renders and PRT does not model, one message each:
@@ -352,9 +353,9 @@ def _light_nodes_used(data) -> bool:
             or any(sock.is_linked for n in nodes if n.type == "EMISSION" for sock in n.inputs))
 
 
-def unsupported_light_warnings(lights):
+def unsupported_light_warnings(lights, model="LOCAL"):
     """What a light has that PRT does not model (every light type is a PRT light): light linking,
-    shadows turned off, an IES texture or another light node tree, an Area light's spread under
+    shadows turned off (except LOCAL Point and Spot lights: the unshadowed transfer), an IES texture or another light node tree, an Area light's spread under
     180°, Diffuse ray visibility off, an Area light used as a portal."""
     out = []
     for light in lights:
@@ -363,8 +364,10 @@ def unsupported_light_warnings(lights):
         link = getattr(light, "light_linking", None)
         if link is not None and (link.receiver_collection is not None or link.blocker_collection is not None):
             left.append("its light linking (it lights and is shadowed by every object)")
-        if not getattr(data, "use_shadow", True):
-            left.append("Shadow turned off (PRT shadows it as baked)")
+        if not getattr(data, "use_shadow", True) and (model != "LOCAL" or data.type not in ("POINT", "SPOT")):
+            # LOCAL Point and Spot lights with Shadow off take the unshadowed transfer
+            left.append("Shadow turned off (PRT shadows it as baked"
+                        + (" under the Distant model)" if data.type in ("POINT", "SPOT") else ")"))
         if _light_tree_has(data, "ShaderNodeTexIES"):
             left.append("its IES texture (PRT lights with the bare light)")
         elif _light_nodes_used(data):
@@ -596,7 +599,7 @@ def _light_warnings(scene, occluders, lights, receivers, depsgraph):
     """The checks that follow lights: bounds, a few rays per light (cached per light position
     and geometry state), light settings and attribute counts."""
     return (light_inside_warnings(scene, lights, occluders, depsgraph, receivers) + soft_falloff_warnings(lights)
-            + unsupported_light_warnings(lights) + left_out_warnings(scene, [ob for ob in occluders if ob.type == "MESH"])
+            + unsupported_light_warnings(lights, settings.light_model_and_window(scene)[0]) + left_out_warnings(scene, [ob for ob in occluders if ob.type == "MESH"])
             + settings_warnings(scene, receivers)
             + eevee_limit_warnings(scene, receivers))
 

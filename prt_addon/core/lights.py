@@ -103,8 +103,12 @@ class SphereLight:
     """A Blender Spot: its world −Z (unit); ``None`` for a Point light (no cone)."""
     spot_size: float = math.pi
     spot_blend: float = 0.0
+    shadow: bool = True
+    """Blender's *Shadow* (``use_shadow``); ``False``: shaded LOCAL with the unshadowed transfer
+    (``shading.unshadowed_sum``), as Cycles lights with it through every occluder."""
 
     def __post_init__(self):
+        self.shadow = bool(self.shadow)
         p = np.asarray(self.position, dtype=np.float64).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"light '{self.name}' has a non-finite position {self.position!r}")

@@ -16,7 +16,7 @@ import numpy as np
 from . import lights as _lights
 from . import sh
 
-__all__ = ["transfer_order", "shade", "local_sum", "local_shells_sum", "distant_sum"]
+__all__ = ["transfer_order", "shade", "local_sum", "local_shells_sum", "unshadowed_sum", "distant_sum"]
 
 
 def transfer_order(transfer) -> int:
@@ -35,14 +35,53 @@ def _dot(transfer: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.einsum("nci,ni->nc", transfer, weights)
 
 
-def local_sum(transfer, positions, spheres, window=None) -> np.ndarray:
-    """``Σ_lights Σ_i L_i(p) T_i(p)`` for sphere lights evaluated at each point → (N, 3)."""
+def casts_no_shadow(light) -> bool:
+    """A Point or Spot light with Blender's *Shadow* off (``SphereLight.shadow``): it is shaded
+    with the unshadowed transfer. (Area lights keep the baked transfer.)"""
+    return not _lights.is_area(light) and not getattr(light, "shadow", True)
+
+
+def unshadowed_sum(positions, normals, spheres, order: int, window=None) -> np.ndarray:
+    """``Σ_lights Σ_i u_i(n) L_i(p)`` (N, 3): each sphere light through the unshadowed transfer
+    ``u(n)`` (the clamped cosine of the shading normal), by the addition theorem
+    (``shells.unshadowed_light_dot``) — no rays, no stored transfer; what the node group does
+    for a slot whose light casts no shadow."""
+    from . import shells as _shells
+
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if n.shape != p.shape:
+        raise ValueError(f"{n.shape[0]} normals for {p.shape[0]} positions")
+    out = np.zeros((p.shape[0], 3))
+    for light in spheres:
+        amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
+        out += amp * _shells.unshadowed_light_dot(n, dirs, shape, order)[:, None]
+    return out
+
+
+def _split_unshadowed(spheres, positions, normals, order, window):
+    """(the lights that take the transfer, their unshadowed companions' sum or 0)."""
+    free = [light for light in spheres if casts_no_shadow(light)]
+    if not free:
+        return list(spheres), 0.0
+    if normals is None:
+        raise ValueError("lights with Shadow off need the shading normals")
+    return [light for light in spheres if not casts_no_shadow(light)], unshadowed_sum(positions, normals, free, order,
+                                                                                     window)
+
+
+def local_sum(transfer, positions, spheres, window=None, normals=None) -> np.ndarray:
+    """``Σ_lights Σ_i L_i(p) T_i(p)`` for sphere lights evaluated at each point → (N, 3).
+
+    A light with *Shadow* off (:func:`casts_no_shadow`) takes the unshadowed transfer of
+    ``normals`` (N, 3, world space) instead of ``transfer``."""
     t = np.asarray(transfer)
     order = transfer_order(t)
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     if p.shape[0] != t.shape[0]:
         raise ValueError(f"{p.shape[0]} positions for {t.shape[0]} transfer vectors")
-    out = np.zeros((t.shape[0], 3))
+    spheres, free = _split_unshadowed(spheres, p, normals, order, window)
+    out = np.zeros((t.shape[0], 3)) + free
     for light in spheres:
         if _lights.is_area(light):  # the equivalent cap, RGB per point (no window, as the nodes)
             c = _lights.area_local_sh(light, p, order)
@@ -68,6 +107,8 @@ def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, win
     out = np.zeros((t.shape[0], 3))
     extra = t.astype(np.float64) - (st[:, -1].astype(np.float64) if t.ndim == 2 else st[:, None, -1].astype(np.float64))
     bounce = transfer_bounce and bool(np.any(extra != 0.0))
+    spheres, free = _split_unshadowed(spheres, positions, normals, transfer_order(t), window)
+    out += free  # Shadow off: no shells, no bounce (as the node group)
     areas = [light for light in spheres if _lights.is_area(light)]
     spheres = [light for light in spheres if not _lights.is_area(light)]
     for light in spheres:
@@ -96,8 +137,11 @@ CHUNK = 8192
 
 
 def shade(transfer, albedo=1.0, *, positions=None, spheres=(), distant=None, window=None,
-          shells=None) -> np.ndarray:
+          shells=None, normals=None) -> np.ndarray:
     """Shaded radiance (N, 3): ``albedo · max(0, local_sum + distant_sum)``.
+
+    ``normals`` (N, 3): the shading normals lights with *Shadow* off need (with ``shells`` they
+    are the shells' normals).
 
     ``shells``: None, or ``(shells_t (N, K, n²), knots (K,), normals (N, 3))`` — the LOCAL sphere
     lights then use the distance shells (:func:`local_shells_sum`).
@@ -129,7 +173,8 @@ def shade(transfer, albedo=1.0, *, positions=None, spheres=(), distant=None, win
             total += local_shells_sum(block, shells[0][lo:hi], shells[1], p[lo:hi],
                                       np.asarray(shells[2])[lo:hi], spheres, window)
         elif len(spheres):
-            total += local_sum(block, p[lo:hi], spheres, window)
+            total += local_sum(block, p[lo:hi], spheres, window,
+                               None if normals is None else np.asarray(normals)[lo:hi])
         if distant is not None:
             total += distant_sum(block, distant)
         np.maximum(total, 0.0, out=total)
