@@ -131,3 +131,19 @@ def test_shadow_off_on_a_floor_under_a_sphere_matches_cycles(addon):
     err = float(np.linalg.norm(got - truth) / np.linalg.norm(truth))
     print(f"Shadow off, order 6, floor under a sphere vs Cycles: {100 * err:.2f} % relative RMS")
     assert err < 0.025
+
+
+def test_live_cpu_preview_follows_a_light_without_shadow(addon):
+    """CPU Preview on (the cached, stepped path): ``prt_shaded`` equals the uncached irradiance for
+    a Spot with Shadow off, moved, and after its Shadow is turned back on."""
+    import bpy
+
+    from tests.test_preview import point, preview_scene
+    from tests.test_spot_preview import live_cpu_case
+
+    ob, _, _ = preview_scene(bpy, addon, 4, "LOCAL", 0, subdiv=8)
+    point(bpy, (0.5, 0.3, 1.5), 0.3, 300.0)
+    bpy.ops.object.light_add(type="SPOT", location=(0.4, -0.3, 1.2))
+    spot = bpy.context.active_object
+    spot.data.energy, spot.data.spot_size, spot.data.use_shadow = 300.0, math.radians(70.0), False
+    live_cpu_case(bpy, addon, ob, spot, (0.3, -0.2, 0.0), lambda: setattr(spot.data, "use_shadow", True))

@@ -333,7 +333,7 @@ def _entry(ob, key, meta):
         ob.data.loops.foreach_get("vertex_index", idx)
         local = local[idx]
     shells = _shell_inputs(ob, meta)
-    normals = _local_normals(ob, domain)  # the zero shell and lights with Shadow off need them
+    normals = _local_normals(ob, domain) if shells is not None else None  # the zero shell needs them
     entry = _cache[name] = _Entry(key, packed, order, channels, local, shells, normals)
     stats["reads"] += 1
     return entry
@@ -365,6 +365,12 @@ def _object_job(scene, ob, light_set, depsgraph):
     rotation, offset = matrix[:3, :3].T, matrix[:3, 3]
     shells = entry.shells if spheres else None
     needs_normals = shells is not None or any(shading.casts_no_shadow(s) for s in spheres)
+    if needs_normals and entry.normals is None:  # a light with Shadow off: read them once, in a step
+        ob = bpy.data.objects.get(name)
+        if ob is None or _key(ob, layout.read_meta(ob.data)) != key:
+            return False
+        entry.normals = _local_normals(ob, domain)
+        yield
     # With LOCAL lights the distant part (World, Suns) rarely changes when a light moves: its
     # sum Σ L_i T_i is kept per object and only the local part is shaded again.
     keep = bool(spheres)
