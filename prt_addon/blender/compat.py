@@ -12,6 +12,8 @@ drops something is handled by what it has. docs/compat.md lists each difference.
   nodeless depending on the release.
 - EEVEE's engine id: ``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x.
 - the extensions API: ``bpy.ops.extensions`` and ``preferences.extensions`` (4.2+ only).
+- the glTF exporter's options: ``export_all_vertex_colors`` is not in every release
+  (:func:`gltf_export_options`).
 - numpy 1.26 (Blender ≤ 5.0) against numpy 2.x (5.1+): see :func:`numpy_major`.
 - the bpy *module* of 4.2 crashes (SIGSEGV, exit −11) and that of 4.5 hangs at interpreter exit
   once a registered property callback has kept ``bpy`` alive: see :func:`exit_crashes` and
@@ -41,6 +43,7 @@ __all__ = [
     "engine_is_eevee",
     "has_extensions_api",
     "numpy_major",
+    "gltf_export_options",
     "exit_crashes",
     "exit_process",
 ]
@@ -165,6 +168,15 @@ def has_extensions_api() -> bool:
     prefs = getattr(bpy.context, "preferences", None)
     return (hasattr(bpy.ops, "extensions") and prefs is not None
             and hasattr(prefs, "extensions"))
+
+
+# --------------------------------------------------------------------------- glTF exporter
+
+
+def gltf_export_options(**wanted) -> dict:
+    """The ``bpy.ops.export_scene.gltf`` options of ``wanted`` that this release's exporter has."""
+    known = bpy.ops.export_scene.gltf.get_rna_type().properties.keys()
+    return {key: value for key, value in wanted.items() if key in known}
 
 
 # --------------------------------------------------------------------------- numpy

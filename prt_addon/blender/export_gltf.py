@@ -1,0 +1,351 @@
+"""Baked PRT objects → a glTF 2.0 binary (.glb), through Blender's own glTF exporter (docs/export.md).
+
+Blender's exporter (``bpy.ops.export_scene.gltf``) writes geometry, materials, textures and
+``KHR_lights_punctual`` exactly as a plain File › Export › glTF 2.0 would. Two things are added
+around it, and both are undone before :func:`export_glb` returns:
+
+* the transfer, rotated into glTF's frame (``core.gltf.to_gltf_coeffs``), as temporary mesh
+  attributes ``_PRT_T{k}`` (``_PRT_TR{k}``/``_PRT_TG{k}``/``_PRT_TB{k}`` coloured,
+  ``_PRT_S{j}_T{k}`` distance shells) that the exporter's "custom attributes" option carries
+  into every primitive with its own vertex split;
+* the preview's material copies swapped back to the user's materials (the albedo an engine reads).
+
+The .glb is then given its ``extras``: ``extras.prt`` at the root (format, SH convention, units,
+shading), per node and mesh, per light, and the World's coefficients in the scene's. It is
+written to a temporary file beside the output and moved into place, so nothing is half-written.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ..core import gltf as core_gltf
+from ..core import sh
+from . import bake, bounce_preview, compat, cpu_preview, layout, materials, scene_lights, settings
+
+ATTRIBUTE_PREFIX = "_PRT_"
+
+
+class ExportError(ValueError):
+    """A bad input to the export: one sentence naming the object or path; nothing was written."""
+
+
+@dataclass
+class ExportReport:
+    path: str
+    objects: list = field(default_factory=list)
+    lights: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+
+
+def gltf_attribute_names(names) -> list[str]:
+    """Layout attribute names (``prt_t0``, ``prt_s1_t2``) → their glTF names (``_PRT_T0``, ``_PRT_S1_T2``)."""
+    return [ATTRIBUTE_PREFIX + str(n)[len("prt_"):].upper() for n in names]
+
+
+def _check_writable(path: str) -> str:
+    path = os.path.abspath(path)
+    folder = os.path.dirname(path)
+    if os.path.isdir(path):
+        raise ExportError(f"Output '{path}' is a folder; give the .glb file to write.")
+    if not os.path.isdir(folder):
+        raise ExportError(f"Output '{path}' cannot be written: its folder '{folder}' does not exist.")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".prt_probe.", dir=folder)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as exc:
+        raise ExportError(f"Output '{path}' cannot be written ({exc.strerror or exc}).") from None
+    return path
+
+
+def resolve_objects(scene, names=None) -> list:
+    """The objects to export: ``names`` (each a baked mesh of ``scene``), else every baked mesh."""
+    if not names:
+        obs = [ob for ob in bake.baked_objects(scene) if ob.visible_get()]
+        if not obs:
+            raise ExportError(f"Scene '{scene.name}' has no baked PRT object to export; bake first.")
+        return sorted(obs, key=lambda ob: ob.name)
+    out = []
+    for name in names:
+        ob = scene.objects.get(name)
+        if ob is None:
+            raise ExportError(f"Scene '{scene.name}' has no object named '{name}'.")
+        if ob.type != "MESH":
+            raise ExportError(f"Object '{name}' is a {ob.type.lower()}, not a mesh; only baked meshes are exported.")
+        if not layout.has_transfer(ob.data):
+            raise ExportError(f"Object '{name}' has no PRT bake; bake it before exporting.")
+        if ob not in out:
+            out.append(ob)
+    return out
+
+
+@dataclass
+class _Baked:
+    ob: object
+    meta: dict
+    transfer: np.ndarray  # (E, n²) or (E, 3, n²) float32, Blender frame
+    shells: object  # (E, J, n²) stored direct shells, or None
+
+
+def _read(scene, obs, warnings) -> list:
+    out = []
+    for ob in obs:
+        try:
+            transfer, meta = layout.read_transfer(ob.data)
+            shells = None
+            groups = layout.stored_shell_attributes(meta)
+            if groups:
+                read = layout.read_shells(ob.data)
+                shells = read[0][:, :len(groups)]
+        except layout.LayoutError as exc:
+            raise ExportError(f"Object '{ob.name}': {exc}") from None
+        stale = bake.staleness(scene, ob, meta)
+        if stale:
+            warnings.append(f"Object '{ob.name}': the bake is stale ({stale}); exported as baked.")
+        if bounce_preview.has_bounce(ob):
+            warnings.append(f"Object '{ob.name}': its near-light bounces are not exported (only the transfer is).")
+        out.append(_Baked(ob, meta, transfer, shells))
+    return out
+
+
+def _gltf_packed(values, order) -> np.ndarray:
+    """(E, n²) or (E, 3, n²) Blender frame → packed (A, E, 4) float32 in glTF's frame."""
+    return layout.pack(core_gltf.to_gltf_coeffs(values, order), order)
+
+
+class _Temporary:
+    """The temporary ``_PRT_*`` attributes and material swaps, undone on exit."""
+
+    def __init__(self, baked):
+        self.baked = baked
+        self.added = []  # (mesh, name)
+        self.slots = []  # (slot, material)
+        self.colors = []  # (mesh, active, default)
+        self.selection = None
+
+    def __enter__(self):
+        try:
+            for item in self.baked:
+                self._attributes(item)
+                for slot in item.ob.material_slots:
+                    original = materials.original_material(slot.material)
+                    if original is not slot.material and original is not None:
+                        self.slots.append((slot, slot.material))
+                        slot.material = original
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _attributes(self, item):
+        mesh, meta = item.ob.data, item.meta
+        if any(m is mesh for m, _a, _d in self.colors):
+            return
+        order, domain = int(meta["order"]), str(meta["domain"])
+        attrs = mesh.attributes
+        self.colors.append((mesh, attrs.active_color_name, attrs.default_color_name))
+        names = layout.attribute_names(order, int(meta["channels"]))
+        packed = [_gltf_packed(item.transfer, order)]
+        if item.shells is not None:
+            names = names + layout.shell_attribute_names(order, item.shells.shape[1])
+            packed += [_gltf_packed(item.shells[:, j], order) for j in range(item.shells.shape[1])]
+        for name, values in zip(gltf_attribute_names(names), np.concatenate(packed)):
+            if attrs.get(name) is not None:
+                raise ExportError(f"Mesh '{mesh.name}' has its own attribute '{name}', a name the PRT export "
+                                  f"needs; rename it before exporting.")
+            attribute = attrs.new(name, "FLOAT_COLOR", domain)
+            self.added.append((mesh, name))
+            attribute.data.foreach_set("color", values.ravel())
+
+    def __exit__(self, *exc):
+        for mesh, name in reversed(self.added):
+            attribute = mesh.attributes.get(name)
+            if attribute is not None:
+                mesh.attributes.remove(attribute)
+        for mesh, active, default in self.colors:
+            attrs = mesh.attributes
+            for key, value in (("active_color_name", active), ("default_color_name", default)):
+                if getattr(attrs, key) != value:
+                    setattr(attrs, key, value)
+        for slot, material in reversed(self.slots):
+            slot.material = material
+        self.added, self.slots, self.colors = [], [], []
+        return False
+
+
+class _Selection:
+    """Select exactly ``obs`` for the exporter's "selected only"; the user's selection is restored."""
+
+    def __init__(self, view_layer, obs):
+        self.view_layer, self.obs = view_layer, obs
+
+    def __enter__(self):
+        self.before = [ob for ob in self.view_layer.objects if ob.select_get(view_layer=self.view_layer)]
+        self.active = self.view_layer.objects.active
+        for ob in self.before:
+            ob.select_set(False, view_layer=self.view_layer)
+        for ob in self.obs:
+            ob.select_set(True, view_layer=self.view_layer)
+        return self
+
+    def __exit__(self, *exc):
+        for ob in self.view_layer.objects:
+            ob.select_set(ob in self.before, view_layer=self.view_layer)
+        self.view_layer.objects.active = self.active
+        return False
+
+
+def _run_exporter(path: str) -> None:
+    """Blender's glTF exporter with its defaults, plus the custom attributes and the lights."""
+    try:
+        # Colour attributes only where a material reads them (else every prt_t* went along as COLOR_n)
+        options = compat.gltf_export_options(export_all_vertex_colors=False)
+        result = bpy.ops.export_scene.gltf(filepath=path, export_format="GLB", use_selection=True,
+                                           export_attributes=True, export_lights=True, **options)
+    except RuntimeError as exc:
+        raise ExportError(f"Blender's glTF exporter failed: {str(exc).strip()}") from None
+    if "FINISHED" not in result or not os.path.isfile(path):
+        raise ExportError("Blender's glTF exporter did not write the file.")
+
+
+def _lists(array) -> list:
+    return np.asarray(array, dtype=np.float64).tolist()
+
+
+def _window_factors(window: str, order: int) -> list:
+    return [1.0] * order if window == "none" else _lists(sh.window_factors(order, window))
+
+
+def _light_extras(ob, light) -> dict:
+    kind = ob.data.type
+    if kind == "SUN":
+        return {"kind": "sun", "strength": light.strength, "angle": light.angle, "color": _lists(light.color),
+                "direction": _lists(core_gltf.to_gltf_points(light.direction))}
+    out = {"kind": kind.lower(), "shaded": kind == "POINT"}
+    if kind in ("POINT", "SPOT"):
+        out.update(radius=light.radius, power=light.power, color=_lists(light.color),
+                   soft_falloff=bool(light.soft_falloff), position=_lists(core_gltf.to_gltf_points(light.position)))
+    if kind == "SPOT":
+        out.update(spot_size=light.spot_size, spot_blend=light.spot_blend)
+    return out
+
+
+def _mesh_extras(item) -> dict:
+    meta, order = item.meta, int(item.meta["order"])
+    names = layout.attribute_names(order, int(meta["channels"]))
+    out = {"layout_version": int(meta["layout_version"]), "order": order, "channels": int(meta["channels"]),
+           "transfer": str(meta.get("transfer", "")), "bounces": int(meta.get("bounces", 0)),
+           "samples": int(meta.get("samples", 0)), "domain": str(meta["domain"]),
+           "attributes": gltf_attribute_names(names), "shells": layout.shell_count(meta)}
+    if item.shells is not None:
+        out.update(shell_attributes=[gltf_attribute_names(g) for g in layout.stored_shell_attributes(meta)],
+                   shell_knots=_lists(layout.shell_knots(meta)))
+    return out
+
+
+def _annotate(doc: dict, scene, baked, light_set, model, window) -> dict:
+    nodes = doc.get("nodes", [])
+    by_name = {str(n.get("name")): i for i, n in enumerate(nodes)}
+    meshes = doc.get("meshes", [])
+    top_order = max(int(item.meta["order"]) for item in baked)
+    for item in baked:
+        index = by_name.get(item.ob.name)
+        if index is None or "mesh" not in nodes[index]:
+            raise ExportError(f"Object '{item.ob.name}' is missing from Blender's glTF export.")
+        mesh = meshes[nodes[index]["mesh"]]
+        wanted = _mesh_extras(item)
+        for prim in mesh.get("primitives", []):
+            missing = [n for n in wanted["attributes"] if n not in prim.get("attributes", {})]
+            if missing:
+                raise ExportError(f"Object '{item.ob.name}': Blender's glTF exporter left out {missing[0]}.")
+        mesh.setdefault("extras", {})["prt"] = wanted
+        order = wanted["order"]
+        centre = cpu_preview.object_center(item.ob)
+        distant = cpu_preview.object_distant(light_set_at(light_set, scene, order), item.ob, model, window)
+        nodes[index].setdefault("extras", {})["prt"] = {
+            "center": _lists(core_gltf.to_gltf_points(centre)),
+            "distant": _lists(core_gltf.to_gltf_coeffs(distant.T, order).T),
+            "window_factors": _window_factors(window, order)}
+    lights_ext = doc.get("extensions", {}).get("KHR_lights_punctual", {}).get("lights", [])
+    described = {name: light for name, light in zip(light_set[top_order].sphere_names, light_set[top_order].spheres)}
+    described.update({s.name: s for s in light_set[top_order].suns})
+    exported = []
+    for node in nodes:
+        ref = node.get("extensions", {}).get("KHR_lights_punctual")
+        ob = bpy.data.objects.get(str(node.get("name")))
+        if ref is None or ob is None or ob.type != "LIGHT" or ob.name not in described:
+            continue
+        lights_ext[ref["light"]].setdefault("extras", {})["prt"] = _light_extras(ob, described[ob.name])
+        exported.append(ob.name)
+    world = light_set[top_order].world
+    world = np.zeros((top_order * top_order, 3)) if world is None else world
+    for gscene in doc.get("scenes", []):
+        gscene.setdefault("extras", {})["prt"] = {
+            "order": top_order, "world": _lists(core_gltf.to_gltf_coeffs(np.asarray(world).T, top_order).T),
+            "distant": _lists(core_gltf.to_gltf_coeffs(light_set[top_order].distant().T, top_order).T)}
+    doc.setdefault("extras", {})["prt"] = {
+        "format_version": core_gltf.FORMAT_VERSION, "generator": "PRT for Blender",
+        "layout_versions": sorted({int(item.meta["layout_version"]) for item in baked}),
+        "sh": core_gltf.sh_convention(), "frame": "glTF world frame (Y up); coefficients do not follow node transforms",
+        "units": {"length": "metre (1 Blender unit)", "power": "W", "sun_strength": "W/m^2",
+                  "radiance": "W/(m^2 sr)", "angle": "radian"},
+        "light_model": model, "window": window, "shading": core_gltf.SHADING}
+    return exported
+
+
+def light_set_at(cache: dict, scene, order: int):
+    """``scene_lights.collect`` once per order."""
+    if order not in cache:
+        cache[order] = scene_lights.collect(scene, order)
+    return cache[order]
+
+
+def export_glb(scene, path: str, names=None) -> ExportReport:
+    """Export the baked objects ``names`` (default: every visible baked mesh) of ``scene``, with
+    the lights, to the .glb ``path``. Raises :class:`ExportError` (nothing written, the scene as
+    it was) on a bad input; a stale bake is a warning in the report."""
+    if bpy.context.scene != scene:
+        raise ExportError(f"Scene '{scene.name}' is not the active scene; make it active to export it.")
+    path = _check_writable(path)
+    obs = resolve_objects(scene, names)
+    report = ExportReport(path, [ob.name for ob in obs])
+    baked = _read(scene, obs, report.warnings)
+    model, window = settings.light_model_and_window(scene)
+    top = max(int(item.meta["order"]) for item in baked)
+    cache: dict = {}
+    top_set = light_set_at(cache, scene, top)
+    lights = scene_lights.light_objects(scene, bpy.context.view_layer)
+    for ob in lights:
+        if ob.data.type in ("SPOT", "AREA"):
+            report.warnings.append(f"Light '{ob.name}': {ob.data.type.title()} lights are exported for glTF but "
+                                   f"not described for PRT shading (Point and Sun lights and the World are).")
+    report.warnings.extend(top_set.notes)
+    folder = os.path.dirname(path)
+    fd, raw = tempfile.mkstemp(prefix=".prt_export.", suffix=".glb", dir=folder)
+    os.close(fd)
+    final = raw[:-4] + ".final.glb"
+    try:
+        with _Temporary(baked), _Selection(bpy.context.view_layer, obs + lights):
+            _run_exporter(raw)
+        with open(raw, "rb") as fh:
+            doc, binary = core_gltf.read_glb(fh.read())
+        report.lights = _annotate(doc, scene, baked, cache, model, window)
+        with open(final, "wb") as fh:
+            fh.write(core_gltf.write_glb(doc, binary))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(final, 0o666 & ~umask)
+        os.replace(final, path)
+    except OSError as exc:
+        raise ExportError(f"Output '{path}' cannot be written ({exc.strerror or exc}).") from None
+    finally:
+        for tmp in (raw, final):
+            if os.path.exists(tmp):
+                os.remove(tmp)
+    return report
