@@ -1,0 +1,468 @@
+"""glTF export (issue 15, docs/export.md): round trip, Blender's own geometry, an independent
+reader against the CPU preview, and bad inputs.
+
+The reader below is written from docs/export.md alone: it parses the .glb and shades in glTF
+coordinates with its own numpy code. It imports nothing of the add-on's shading, SH or lights.
+"""
+
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+# --------------------------------------------------------------------------- scenes
+
+
+def _lit_scene(scene, *, shells=3, transfer="SHADOWED", bounces=0, soft=True, window="NONE", model="LOCAL"):
+    """A floor, a ball (smooth), a flat cube (CORNER domain), a Point light, a Sun and a World."""
+    import bpy
+    import scenes
+
+    from prt_addon.blender import bake, compat
+
+    scenes.zero_world(scene, color=(0.6, 0.7, 1.0), strength=0.3)
+    floor = scenes.add_grid(scene, "Floor", 4.0, 8)
+    ball = scenes.add_sphere(scene, "Ball", 0.5, (-0.4, 0.3, 0.7), segments=12, rings=6)
+    cube = scenes.add_cube(scene, "Cube", 0.6, (0.8, -0.6, 0.3))
+    scenes.set_albedo(floor, 0.8)
+    scenes.set_albedo(ball, (0.8, 0.3, 0.2))
+    scenes.set_albedo(cube, (0.2, 0.6, 0.3))
+    lamp = scenes.add_point_light(scene, "Lamp", (1.1, -0.4, 1.6), 0.3, 600.0, color=(1.0, 0.9, 0.8))
+    compat.set_soft_falloff(lamp.data, soft)
+    sun_data = bpy.data.lights.new("Sun", "SUN")
+    sun_data.energy, sun_data.angle = 2.0, 0.3
+    sun = bpy.data.objects.new("Sun", sun_data)
+    sun.rotation_euler = (0.6, 0.3, 0.4)
+    scene.collection.objects.link(sun)
+    scene.prt.window, scene.prt.light_model = window, model
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [floor, ball, cube], settings={
+        "order": 3, "samples": 64, "transfer": transfer, "bounces": bounces, "shells": shells})
+    return {"Floor": floor, "Ball": ball, "Cube": cube}
+
+
+def _export(scene, path, names=None):
+    from prt_addon.blender import export_gltf
+
+    return export_gltf.export_glb(scene, str(path), names)
+
+
+# --------------------------------------------------------------------------- an independent reader
+
+
+def read_glb(path):
+    data = open(path, "rb").read()
+    magic, version, length = struct.unpack_from("<III", data, 0)
+    assert magic == 0x46546C67 and version == 2 and length == len(data)
+    offset, doc, binary = 12, None, b""
+    while offset < length:
+        size, kind = struct.unpack_from("<II", data, offset)
+        chunk = data[offset + 8: offset + 8 + size]
+        if kind == 0x4E4F534A:
+            doc = json.loads(chunk)
+        elif kind == 0x004E4942:
+            binary = chunk
+        offset += 8 + size
+    return doc, binary
+
+
+_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+_DTYPES = {5126: np.float32, 5125: np.uint32, 5123: np.uint16, 5121: np.uint8}
+
+
+def accessor(doc, binary, index):
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    dtype = np.dtype(_DTYPES[acc["componentType"]])
+    comps = _COMPONENTS[acc["type"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    stride = view.get("byteStride", dtype.itemsize * comps)
+    rows = [np.frombuffer(binary, dtype, comps, start + i * stride) for i in range(acc["count"])]
+    return np.array(rows).reshape(acc["count"], comps) if comps > 1 else np.array(rows).ravel()
+
+
+def _quat_matrix(q):
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def node_matrix(node):
+    if "matrix" in node:
+        return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T
+    m = np.eye(4)
+    m[:3, :3] = _quat_matrix(node.get("rotation", (0, 0, 0, 1))) * np.array(node.get("scale", (1, 1, 1)))
+    m[:3, 3] = node.get("translation", (0, 0, 0))
+    return m
+
+
+def world_matrices(doc):
+    out, parent = {}, {}
+    for i, node in enumerate(doc["nodes"]):
+        for child in node.get("children", []):
+            parent[child] = i
+
+    def world(i):
+        if i not in out:
+            local = node_matrix(doc["nodes"][i])
+            out[i] = local if i not in parent else world(parent[i]) @ local
+        return out[i]
+
+    for i in range(len(doc["nodes"])):
+        world(i)
+    return out
+
+
+def basis(dirs, order):
+    """Real SH with Condon–Shortley phase, index l(l+1)+m (docs/export.md, "SH convention")."""
+    d = np.asarray(dirs, dtype=np.float64)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    z, phi = d[:, 2], np.arctan2(d[:, 1], d[:, 0])
+    out = np.zeros((d.shape[0], order * order))
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    for m in range(order):
+        pmm = (-1.0) ** m * math.prod(range(1, 2 * m, 2)) * s ** m  # P_m^m with (2m−1)!!
+        plm = {m: pmm}
+        if m + 1 < order:
+            plm[m + 1] = z * (2 * m + 1) * pmm
+        for l in range(m + 2, order):
+            plm[l] = (z * (2 * l - 1) * plm[l - 1] - (l + m - 1) * plm[l - 2]) / (l - m)
+        for l in range(m, order):
+            k = math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
+            if m == 0:
+                out[:, l * (l + 1)] = k * plm[l]
+            else:
+                out[:, l * (l + 1) + m] = math.sqrt(2) * k * plm[l] * np.cos(m * phi)
+                out[:, l * (l + 1) - m] = math.sqrt(2) * k * plm[l] * np.sin(m * phi)
+    return out
+
+
+def legendre(c, order):
+    """P_l(c) and P_l'(c), l < order, as (len(c), order) arrays."""
+    p, dp = np.zeros((len(c), order)), np.zeros((len(c), order))
+    p[:, 0] = 1.0
+    if order > 1:
+        p[:, 1], dp[:, 1] = c, 1.0
+    for l in range(1, order - 1):
+        p[:, l + 1] = ((2 * l + 1) * c * p[:, l] - l * p[:, l - 1]) / (l + 1)
+        dp[:, l + 1] = dp[:, l - 1] + (2 * l + 1) * p[:, l]
+    return p, dp
+
+
+def cap_shape(x, order):
+    """f_l of docs/export.md (Point light, per point)."""
+    inside = x >= 1.0
+    xs = np.clip(x, 1e-12, 1.0 - 1e-16)
+    gamma = np.sqrt(1.0 - xs * xs)
+    _p, dp = legendre(gamma, order)
+    f = np.zeros((len(x), order))
+    f[:, 0] = 1.0 / (1.0 + gamma)
+    for l in range(1, order):
+        f[:, l] = dp[:, l] / (l * (l + 1))
+    f[inside] = 0.0
+    f[inside, 0] = 2.0
+    return f
+
+
+def clamped_cosine(order):
+    a = np.zeros(order)
+    a[0] = math.pi
+    if order > 1:
+        a[1] = 2 * math.pi / 3
+    for l in range(2, order, 2):
+        a[l] = 2 * math.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1)) * math.comb(l, l // 2) / 2 ** l
+    return a
+
+
+def shell_weights(s, knots):
+    s = np.clip(s, -1e30, 1e30)
+    ell, lk, kk = np.log(np.maximum(s, 1e-30)), np.log(knots), len(knots)
+    clamp = lambda t: np.minimum(np.maximum(t, 0.0), 1.0)  # noqa: E731
+    w = np.zeros((len(s), kk + 1))
+    w[:, 0] = clamp(1.0 - s / knots[0])
+    for k in range(1, kk + 1):
+        rise = clamp(s / knots[0]) if k == 1 else clamp((ell - lk[k - 2]) / (lk[k - 1] - lk[k - 2]))
+        w[:, k] = np.minimum(rise, clamp((lk[k] - ell) / (lk[k] - lk[k - 1]))) if k < kk else rise
+    return w
+
+
+def unpack(doc, binary, prim, names, order):
+    packed = np.concatenate([accessor(doc, binary, prim["attributes"][n]) for n in names], axis=1)
+    return packed[:, :order * order].astype(np.float64)
+
+
+def read_scene(path):
+    """Per baked node: world positions, normals, transfer, shells, albedo, and the shaded E and L_out."""
+    doc, binary = read_glb(path)
+    worlds = world_matrices(doc)
+    root = doc["extras"]["prt"]
+    lights = []
+    for i, node in enumerate(doc["nodes"]):
+        ref = node.get("extensions", {}).get("KHR_lights_punctual")
+        if ref is None:
+            continue
+        extras = doc["extensions"]["KHR_lights_punctual"]["lights"][ref["light"]].get("extras", {}).get("prt", {})
+        if extras.get("kind") == "point":
+            lights.append(dict(extras, position=worlds[i][:3, 3]))
+    out = {}
+    for i, node in enumerate(doc["nodes"]):
+        if "mesh" not in node or "prt" not in doc["meshes"][node["mesh"]].get("extras", {}):
+            continue
+        mesh = doc["meshes"][node["mesh"]]
+        meta, nprt = mesh["extras"]["prt"], node["extras"]["prt"]
+        order, channels = meta["order"], meta["channels"]
+        per = -(-order * order // 4)
+        prim = mesh["primitives"][0]
+        m = worlds[i]
+        pos_local = accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+        nrm_local = accessor(doc, binary, prim["attributes"]["NORMAL"]).astype(np.float64)
+        p = pos_local @ m[:3, :3].T + m[:3, 3]
+        n = nrm_local @ np.linalg.inv(m[:3, :3])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        names = meta["attributes"]
+        t = np.stack([unpack(doc, binary, prim, names[c * per:(c + 1) * per], order) for c in range(channels)], axis=1)
+        dist = np.array(nprt["distant"])  # (n², 3)
+        sigma = np.array(nprt["window_factors"])
+        bands = np.repeat(np.arange(order), 2 * np.arange(order) + 1)
+        total = np.einsum("nci,ic->nc", t, dist) if channels == 3 else (t[:, 0] @ dist)
+        shells = None
+        if meta["shells"] > 1:
+            stored = [unpack(doc, binary, prim, g, order) for g in meta["shell_attributes"]]
+            if len(stored) < meta["shells"]:
+                stored.append(t[:, 0])
+            shells = np.stack(stored, axis=1)  # (N, K, n²)
+        for light in (lights if root["light_model"] == "LOCAL" else []):
+            v = np.asarray(light["position"]) - p
+            d = np.linalg.norm(v, axis=1)
+            w_hat = v / d[:, None]
+            r, soft = light["radius"], float(light["soft_falloff"])
+            q = np.maximum(np.sqrt(d * d + soft * r * r), 1e-9)
+            amp = np.asarray(light["color"]) * light["power"] / (2 * math.pi * np.maximum(q, r)[:, None] ** 2)
+            f = cap_shape(r / q, order) * sigma
+            lv = basis(w_hat, order) * f[:, bands]  # (N, n²), L = amp · lv
+            if shells is None:
+                lam = np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
+            else:
+                w = shell_weights(d - r, np.array(meta["shell_knots"]))
+                pl, _dp = legendre(np.einsum("ij,ij->i", n, w_hat), order)
+                a = clamped_cosine(order) / math.pi * (2 * np.arange(order) + 1) / (4 * math.pi)
+                unshadowed = (pl * a * f).sum(1)
+                lam = (w[:, 0] * unshadowed + np.einsum("nk,nki,ni->n", w[:, 1:], shells, lv))[:, None]
+                lam = lam + np.einsum("nci,ni->nc", t - shells[:, None, -1], lv)
+            total = total + amp * lam
+        e = np.maximum(total, 0.0)
+        material = doc["materials"][prim["material"]]
+        albedo = np.array(material["pbrMetallicRoughness"].get("baseColorFactor", [1, 1, 1, 1])[:3])
+        out[node["name"]] = {"p": p, "local": pos_local, "n_local": nrm_local, "E": e, "L": albedo * e,
+                             "t": t, "shells": shells, "meta": meta, "prim": prim, "doc": doc}
+    return out
+
+
+# --------------------------------------------------------------------------- matching to Blender
+
+
+def _elements(ob, domain):
+    """Local positions and normals of ``ob``'s storage domain, Blender frame."""
+    mesh = ob.data
+    co = np.array([v.co for v in mesh.vertices], dtype=np.float64)
+    if domain == "POINT":
+        return co, np.array([v.normal for v in mesh.vertices], dtype=np.float64)
+    idx = np.array([loop.vertex_index for loop in mesh.loops])
+    return co[idx], np.array([tuple(c.vector) for c in mesh.corner_normals], dtype=np.float64)
+
+
+def match(ob, domain, gltf_local, gltf_normals):
+    """For each glTF vertex, the Blender element at its position with the nearest normal."""
+    to_blender = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # inverse of (x, y, z) → (x, z, −y)
+    pos, nrm = _elements(ob, domain)
+    gp, gn = gltf_local @ to_blender.T, gltf_normals @ to_blender.T
+    cost = np.linalg.norm(gp[:, None] - pos[None], axis=2) * 1e3 + np.linalg.norm(gn[:, None] - nrm[None], axis=2)
+    best = cost.argmin(axis=1)
+    assert np.max(np.linalg.norm(gp - pos[best], axis=1)) < 1e-6
+    assert np.max(np.linalg.norm(gn - nrm[best], axis=1)) < 1e-4  # glTF normals: float32, normalised again
+    return best
+
+
+def _rotate_back(coeffs, order):
+    """glTF-frame SH vectors → Blender's frame, by least squares on sample directions (no add-on code):
+    Σ c'_i y_i(M ω) = Σ c_i y_i(ω) with M the frame change, so c = Y(ω)⁺ Y(Mω) c'."""
+    rng = np.random.default_rng(1)
+    dirs = rng.normal(size=(400, 3))
+    m = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    y_b, y_g = basis(dirs, order), basis(dirs @ m.T, order)
+    d = np.linalg.lstsq(y_b, y_g, rcond=None)[0]  # y_b @ d = y_g
+    return coeffs @ d.T
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_round_trip_and_blender_geometry(addon, tmp_path):
+    """Exported _PRT_T* and shells rotated back = the mesh attributes (1e-6 relative); every
+    triangle's corners have the positions and normals of Blender's own glTF export."""
+    import bpy
+
+    from prt_addon.blender import layout
+
+    scene = addon
+    obs = _lit_scene(scene)
+    report = _export(scene, tmp_path / "prt.glb")
+    assert sorted(report.objects) == ["Ball", "Cube", "Floor"] and sorted(report.lights) == ["Lamp", "Sun"]
+    read = read_scene(tmp_path / "prt.glb")
+    assert read["Cube"]["meta"]["domain"] == "CORNER" and read["Floor"]["meta"]["domain"] == "POINT"
+    for name, ob in obs.items():
+        got = read[name]
+        transfer, meta = layout.read_transfer(ob.data)
+        shells = layout.read_shells(ob.data)[0]
+        rows = match(ob, meta["domain"], got["local"], got["n_local"])
+        order = int(meta["order"])
+        back = _rotate_back(got["t"][:, 0], order)
+        # float32 in the file (≈6e-8 relative per value) and a float64 rotation each way: 1e-6 relative
+        scale = np.abs(transfer).max()
+        assert np.max(np.abs(back - transfer[rows])) <= 1e-6 * scale, name
+        back_shells = _rotate_back(got["shells"], order)
+        assert np.max(np.abs(back_shells - shells[rows])) <= 1e-6 * np.abs(shells).max(), name
+        # the transfer is not symmetric under the frame change: the rotation did something
+        assert np.max(np.abs(got["t"][:, 0] - transfer[rows])) > 1e-3 * scale
+    # Blender's own export of the same objects, its defaults
+    for ob in bpy.context.view_layer.objects:
+        ob.select_set(ob.name in obs)
+    bpy.ops.export_scene.gltf(filepath=str(tmp_path / "plain.glb"), export_format="GLB", use_selection=True)
+    plain_doc, plain_bin = read_glb(tmp_path / "plain.glb")
+    for name in obs:
+        got = read[name]
+        plain_node = next(n for n in plain_doc["nodes"] if n["name"] == name)
+        plain_prim = plain_doc["meshes"][plain_node["mesh"]]["primitives"][0]
+        ours = got["prim"]
+        for key in ("POSITION", "NORMAL"):
+            a = accessor(got["doc"], _bin_of(tmp_path / "prt.glb"), ours["attributes"][key])
+            b = accessor(plain_doc, plain_bin, plain_prim["attributes"][key])
+            ia = accessor(got["doc"], _bin_of(tmp_path / "prt.glb"), ours["indices"])
+            ib = accessor(plain_doc, plain_bin, plain_prim["indices"])
+            assert np.array_equal(a[ia], b[ib]), (name, key)  # corner by corner, in triangle order
+
+
+def _bin_of(path):
+    return read_glb(path)[1]
+
+
+def _compare_with_cpu_preview(scene, obs, path):
+    from prt_addon.blender import cpu_preview, layout
+
+    read = read_scene(path)
+    for name, ob in obs.items():
+        got = read[name]
+        meta = layout.read_meta(ob.data)
+        rows = match(ob, meta["domain"], got["local"], got["n_local"])
+        want = cpu_preview.cpu_irradiance(scene, ob)[rows]
+        # float32 attributes, positions and normals on both sides; the file's coefficients were
+        # rotated in float64 and stored as float32 (≈6e-8 relative each): 1e-5 relative to the
+        # object's brightest value
+        assert np.max(np.abs(got["E"] - want)) <= 1e-5 * np.abs(want).max(), name
+        assert np.abs(want).max() > 0.0
+        shade = cpu_preview.cpu_shade(scene, ob)[rows]
+        assert np.max(np.abs(got["L"] - shade)) <= 1e-5 * np.abs(shade).max(), name
+    return read
+
+
+def test_independent_reader_shells_soft_falloff_window(addon, tmp_path):
+    """LOCAL Point light (soft falloff) with distance shells, a Sun, a World, Hanning window."""
+    obs = _lit_scene(addon, window="HANNING")
+    _export(addon, tmp_path / "a.glb")
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "a.glb")
+    assert read["Floor"]["meta"]["shells"] == 3 and read["Floor"]["shells"].shape[1] == 3
+    assert read["Floor"]["doc"]["extras"]["prt"]["window"] == "hanning"
+
+
+def test_independent_reader_interreflected_coloured_and_distant(addon, tmp_path):
+    """Coloured interreflected transfer (no shells, hard falloff); then the DISTANT model."""
+    obs = _lit_scene(addon, shells=1, transfer="INTERREFLECTED", bounces=1, soft=False)
+    _export(addon, tmp_path / "b.glb")
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "b.glb")
+    assert read["Floor"]["meta"]["channels"] == 3 and "_PRT_TR0" in read["Floor"]["prim"]["attributes"]
+    addon.prt.light_model = "DISTANT"
+    _export(addon, tmp_path / "c.glb")
+    _compare_with_cpu_preview(addon, obs, tmp_path / "c.glb")
+
+
+def _state(scene):
+    import bpy
+
+    return ({ob.name: sorted(a.name for a in ob.data.attributes) for ob in scene.objects if ob.type == "MESH"},
+            {ob.name: [s.material.name if s.material else "" for s in ob.material_slots] for ob in scene.objects},
+            sorted(ob.name for ob in bpy.context.view_layer.objects if ob.select_get()),
+            {ob.name: (ob.data.attributes.active_color_name, ob.data.attributes.default_color_name)
+             for ob in scene.objects if ob.type == "MESH"})
+
+
+def test_bad_inputs_leave_everything_unchanged(addon, tmp_path):
+    import bpy
+    import scenes
+
+    from prt_addon.blender import export_gltf, preview
+
+    obs = _lit_scene(addon, shells=1)
+    preview.set_enabled(addon, True)
+    extra = scenes.add_sphere(addon, "Unbaked", 0.2, (0, 0, 2))
+    bpy.context.view_layer.update()
+    obs["Ball"].select_set(True)
+    before = _state(addon)
+    out = tmp_path / "out.glb"
+    out.write_bytes(b"previous")
+    cases = [(["Unbaked"], out, "Object 'Unbaked' has no PRT bake"),
+             (["Lamp"], out, "Object 'Lamp' is a light, not a mesh"),
+             (["Nope"], out, "no object named 'Nope'"),
+             (None, tmp_path / "missing" / "x.glb", "does not exist"),
+             (None, "/proc/prt_export_test.glb", "cannot be written"),
+             (None, tmp_path, "is a folder")]
+    for names, path, message in cases:
+        with pytest.raises(export_gltf.ExportError, match=message):
+            _export(addon, path, names)
+        assert _state(addon) == before
+    assert out.read_bytes() == b"previous"  # nothing half-written, the old file kept
+    assert sorted(os.listdir(tmp_path)) == ["out.glb"]
+    report = _export(addon, out)  # the preview is on: the user's materials are what is exported
+    assert _state(addon) == before and extra.name not in report.objects
+    doc, _ = read_glb(out)
+    assert sorted(m["name"] for m in doc["materials"]) == ["Ball_albedo", "Cube_albedo", "Floor_albedo"]
+    assert sorted(os.listdir(tmp_path)) == ["out.glb"]  # no temporary file left
+
+
+def test_stale_bake_is_a_warning(addon, tmp_path):
+    import bpy
+
+    obs = _lit_scene(addon, shells=1)
+    obs["Ball"].location.x += 0.5
+    bpy.context.view_layer.update()
+    report = _export(addon, tmp_path / "s.glb", ["Ball", "Floor"])
+    assert report.objects == ["Ball", "Floor"]
+    assert any("Object 'Ball': the bake is stale" in w for w in report.warnings)
+    assert any("Object 'Floor': the bake is stale" in w for w in report.warnings)  # its occluder moved
+
+
+def test_cli(addon, tmp_path):
+    """scripts/export.py in its own process: exports, and exits 1 with one line on a bad name."""
+    import bpy
+
+    _lit_scene(addon, shells=1)
+    blend = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    cmd = [sys.executable, os.path.join(ROOT, "scripts", "export.py"), str(blend)]
+    bad = subprocess.run(cmd + ["-o", str(tmp_path / "x.glb"), "--objects", "Sun"], capture_output=True, text=True)
+    assert bad.returncode == 1
+    errors = [line for line in bad.stderr.splitlines() if "error" in line]
+    assert errors == ["export.py: error: in.blend: Object 'Sun' is a light, not a mesh; only baked meshes are exported."]
+    assert not (tmp_path / "x.glb").exists()
+    good = subprocess.run(cmd + ["-o", str(tmp_path / "x.glb"), "--objects", "Ball"], capture_output=True, text=True)
+    assert good.returncode == 0, good.stderr
+    doc, _ = read_glb(tmp_path / "x.glb")
+    assert [n["name"] for n in doc["nodes"] if "mesh" in n] == ["Ball"]
