@@ -230,7 +230,9 @@ def read_scene(path):
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         names = meta["attributes"]
         t = np.stack([unpack(doc, binary, prim, names[c * per:(c + 1) * per], order) for c in range(channels)], axis=1)
-        dist = np.array(nprt["distant"])  # (n², 3)
+        local = root["light_model"] == "LOCAL"
+        # LOCAL: the node's distant light; DISTANT: Suns + World, and the Point lights at the centre
+        dist = np.array(nprt["distant"] if local else nprt["shared"])  # (n², 3)
         sigma = np.array(nprt["window_factors"])
         bands = np.repeat(np.arange(order), 2 * np.arange(order) + 1)
         total = np.einsum("nci,ic->nc", t, dist) if channels == 3 else (t[:, 0] @ dist)
@@ -240,8 +242,9 @@ def read_scene(path):
             if len(stored) < meta["shells"]:
                 stored.append(t[:, 0])
             shells = np.stack(stored, axis=1)  # (N, K, n²)
-        for light in (lights if root["light_model"] == "LOCAL" else []):
-            v = np.asarray(light["position"]) - p
+        at = p if local else np.broadcast_to(np.array(nprt["center"]), p.shape)
+        for light in lights:
+            v = np.asarray(light["position"]) - at
             d = np.linalg.norm(v, axis=1)
             w_hat = v / d[:, None]
             r, soft = light["radius"], float(light["soft_falloff"])
@@ -249,7 +252,7 @@ def read_scene(path):
             amp = np.asarray(light["color"]) * light["power"] / (2 * math.pi * np.maximum(q, r)[:, None] ** 2)
             f = cap_shape(r / q, order) * sigma
             lv = basis(w_hat, order) * f[:, bands]  # (N, n²), L = amp · lv
-            if shells is None:
+            if shells is None or not local:
                 lam = np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
             else:
                 w = shell_weights(d - r, np.array(meta["shell_knots"]))

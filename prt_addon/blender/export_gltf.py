@@ -268,9 +268,11 @@ def _annotate(doc: dict, scene, baked, light_set, model, window) -> dict:
         order = wanted["order"]
         centre = cpu_preview.object_center(item.ob)
         distant = cpu_preview.object_distant(light_set_at(light_set, scene, order), item.ob, model, window)
+        shared = cpu_preview.object_distant(light_set_at(light_set, scene, order), item.ob, "LOCAL", window)
         nodes[index].setdefault("extras", {})["prt"] = {
             "center": _lists(core_gltf.to_gltf_points(centre)),
             "distant": _lists(core_gltf.to_gltf_coeffs(distant.T, order).T),
+            "shared": _lists(core_gltf.to_gltf_coeffs(shared.T, order).T),
             "window_factors": _window_factors(window, order)}
     lights_ext = doc.get("extensions", {}).get("KHR_lights_punctual", {}).get("lights", [])
     described = {name: light for name, light in zip(light_set[top_order].sphere_names, light_set[top_order].spheres)}
@@ -308,7 +310,7 @@ def light_set_at(cache: dict, scene, order: int):
 
 def export_glb(scene, path: str, names=None) -> ExportReport:
     """Export the baked objects ``names`` (default: every visible baked mesh) of ``scene``, with
-    the lights, to the .glb ``path``. Raises :class:`ExportError` (nothing written, the scene as
+    the lights and the scene camera, to the .glb ``path``. Raises :class:`ExportError` (nothing written, the scene as
     it was) on a bad input; a stale bake is a warning in the report."""
     if bpy.context.scene != scene:
         raise ExportError(f"Scene '{scene.name}' is not the active scene; make it active to export it.")
@@ -331,7 +333,8 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
     os.close(fd)
     final = raw[:-4] + ".final.glb"
     try:
-        with _Temporary(baked), _Selection(bpy.context.view_layer, obs + lights):
+        camera = [scene.camera] if scene.camera is not None and scene.camera.visible_get() else []
+        with _Temporary(baked), _Selection(bpy.context.view_layer, obs + lights + camera):
             _run_exporter(raw)
         with open(raw, "rb") as fh:
             doc, binary = core_gltf.read_glb(fh.read())
