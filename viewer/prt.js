@@ -1,0 +1,264 @@
+// The PRT viewer: loads a .glb written by scripts/export.py and shades every PRT mesh with the
+// maths of docs/export.md in a ShaderMaterial. Left drag moves the first Point light (in the
+// plane facing the camera); right drag orbits, the wheel zooms.
+//
+// URL parameters (positions in Blender's coordinates, Z up, metres):
+//   model=URL           the .glb (default ../out/demo.glb)
+//   camera=x,y,z        camera position (default: the file's camera, else a view of the scene)
+//   target=x,y,z        where the camera looks (default 0,0,0 or the file camera's direction)
+//   fov=deg             vertical field of view (default: the file's camera, else 40)
+//   light=x,y,z         position of the first Point light (default: as exported)
+//   width=px&height=px  canvas size (default: the window)
+//   background=transparent | world   (default world: the World's colour)
+//   marker=0            hide the light's marker (a small sphere of the light's radius)
+// When a frame with these parameters is on the canvas, window.prtReady is true (and
+// window.prtInfo describes what was loaded); a failure sets window.prtError.
+
+import * as THREE from "three";
+import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { MAX_LIGHTS, vertexShader, fragmentShader } from "./shader.js";
+
+const params = new URLSearchParams(window.location.search);
+const status = document.getElementById("status");
+
+function vec(name) {
+  const text = params.get(name);
+  if (text === null) return null;
+  const v = text.split(",").map(Number);
+  if (v.length !== 3 || v.some((x) => !Number.isFinite(x))) throw new Error(`URL parameter ${name} must be x,y,z`);
+  return new THREE.Vector3(v[0], v[2], -v[1]); // Blender (x, y, z) → glTF (x, z, −y)
+}
+
+function number(name, fallback) {
+  const text = params.get(name);
+  if (text === null) return fallback;
+  const v = Number(text);
+  if (!Number.isFinite(v) || v <= 0) throw new Error(`URL parameter ${name} must be a positive number`);
+  return v;
+}
+
+// Per-vertex PRT data of one primitive → a float texture, and the triangle attributes that let a
+// fragment interpolate any number of coefficients (docs/export.md: attributes are linear per triangle).
+function prtGeometry(geometry, names) {
+  const count = geometry.attributes.position.count;
+  const slots = names.length;
+  const width = 4096;
+  const rows = Math.ceil((count * slots) / width);
+  const data = new Float32Array(width * rows * 4);
+  names.forEach((name, s) => {
+    const attr = geometry.attributes[name.toLowerCase()];
+    if (!attr || attr.itemSize !== 4) throw new Error(`primitive lacks ${name}`);
+    for (let v = 0; v < count; v++) {
+      const o = (v * slots + s) * 4;
+      data[o] = attr.getX(v); data[o + 1] = attr.getY(v); data[o + 2] = attr.getZ(v); data[o + 3] = attr.getW(v);
+    }
+  });
+  const texture = new THREE.DataTexture(data, width, rows, THREE.RGBAFormat, THREE.FloatType);
+  texture.needsUpdate = true;
+  const index = geometry.index ? geometry.index.array : Array.from({ length: count }, (_, i) => i);
+  const flat = new THREE.BufferGeometry();
+  const tri = new Float32Array(index.length * 3);
+  const bary = new Float32Array(index.length * 3);
+  for (let c = 0; c < index.length; c++) {
+    const t = c - (c % 3);
+    tri.set([index[t], index[t + 1], index[t + 2]], c * 3);
+    bary[c * 3 + (c % 3)] = 1;
+  }
+  for (const key of ["position", "normal", "uv"]) {
+    const attr = geometry.attributes[key];
+    if (!attr) continue;
+    const out = new Float32Array(index.length * attr.itemSize);
+    for (let c = 0; c < index.length; c++) {
+      for (let k = 0; k < attr.itemSize; k++) out[c * attr.itemSize + k] = attr.array[index[c] * attr.itemSize + k];
+    }
+    flat.setAttribute(key, new THREE.BufferAttribute(out, attr.itemSize));
+  }
+  if (!flat.attributes.uv) flat.setAttribute("uv", new THREE.BufferAttribute(new Float32Array(index.length * 2), 2));
+  flat.setAttribute("prtTri", new THREE.BufferAttribute(tri, 3));
+  flat.setAttribute("prtBary", new THREE.BufferAttribute(bary, 3));
+  return { flat, texture, width };
+}
+
+function coefficients(list, nn) {
+  return Array.from({ length: nn }, (_, i) => new THREE.Vector3(...(list[i] || [0, 0, 0])));
+}
+
+async function main() {
+  const width = number("width", window.innerWidth);
+  const height = number("height", window.innerHeight);
+  const transparent = params.get("background") === "transparent";
+  const renderer = new THREE.WebGLRenderer({ antialias: true, alpha: true, preserveDrawingBuffer: true });
+  renderer.setPixelRatio(1);
+  renderer.setSize(width, height);
+  renderer.outputColorSpace = THREE.SRGBColorSpace;
+  renderer.toneMapping = THREE.NoToneMapping;
+  document.body.appendChild(renderer.domElement);
+
+  const url = params.get("model") || "../out/demo.glb";
+  const gltf = await new GLTFLoader().loadAsync(url);
+  const json = gltf.parser.json;
+  const root = (json.extras || {}).prt;
+  if (!root) throw new Error(`${url} has no extras.prt: export it with scripts/export.py`);
+  const scene = gltf.scene;
+  scene.updateMatrixWorld(true);
+
+  // Point lights: the nodes whose KHR light has extras.prt.kind == "point"
+  const lights = [];
+  const lightDefs = ((json.extensions || {}).KHR_lights_punctual || {}).lights || [];
+  for (const [object, assoc] of gltf.parser.associations) {
+    if (assoc.nodes === undefined || !object.isObject3D) continue;
+    const node = json.nodes[assoc.nodes];
+    const ref = (node.extensions || {}).KHR_lights_punctual;
+    if (!ref) continue;
+    const extras = (lightDefs[ref.light].extras || {}).prt || {};
+    if (extras.kind !== "point" || lights.length >= MAX_LIGHTS) continue;
+    const phi = new THREE.Vector3(...extras.color).multiplyScalar(extras.power / (2 * Math.PI));
+    lights.push({ object, name: node.name, radius: extras.radius, soft: extras.soft_falloff ? 1 : 0, phi,
+                  position: object.getWorldPosition(new THREE.Vector3()) });
+  }
+  const lightAt = vec("light");
+  if (lightAt && lights.length) lights[0].position.copy(lightAt);
+
+  // PRT meshes: replace their materials by the PRT shader
+  const materials = [];
+  const prtMeshes = [];
+  scene.traverse((object) => {
+    if (!object.isMesh) return;
+    const assoc = gltf.parser.associations.get(object);
+    if (!assoc || assoc.meshes === undefined) return;
+    const meshDef = json.meshes[assoc.meshes];
+    const meta = (meshDef.extras || {}).prt;
+    let nodeIndex = assoc.nodes;
+    for (let o = object; nodeIndex === undefined && o; o = o.parent) {
+      const a = gltf.parser.associations.get(o);
+      if (a && a.nodes !== undefined) nodeIndex = a.nodes;
+    }
+    const nodePrt = nodeIndex !== undefined ? ((json.nodes[nodeIndex].extras || {}).prt) : null;
+    if (!meta || !nodePrt) return;
+    const names = meta.attributes.concat(...(meta.shell_attributes || []));
+    const { flat, texture, width: texWidth } = prtGeometry(object.geometry, names);
+    const stored = (meta.shell_attributes || []).length;
+    const nn = meta.order * meta.order;
+    const source = object.material;
+    const distantModel = root.light_model === "DISTANT";
+    const material = new THREE.ShaderMaterial({
+      glslVersion: THREE.GLSL3,
+      vertexShader,
+      fragmentShader: fragmentShader({ order: meta.order, channels: meta.channels, shells: meta.shells, stored }),
+      uniforms: {
+        uPrt: { value: texture },
+        uPrtWidth: { value: texWidth },
+        uDistant: { value: coefficients(distantModel ? nodePrt.shared : nodePrt.distant, nn) },
+        uWindow: { value: nodePrt.window_factors },
+        uLightCount: { value: lights.length },
+        uLightPos: { value: Array.from({ length: MAX_LIGHTS }, () => new THREE.Vector3()) },
+        uLightPhi: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].phi : new THREE.Vector3())) },
+        uLightRadius: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].radius : 0)) },
+        uLightSoft: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].soft : 0)) },
+        uDistantModel: { value: distantModel },
+        uCenter: { value: new THREE.Vector3(...nodePrt.center) },
+        uKnots: { value: meta.shell_knots || [1.0] },
+        uColor: { value: source && source.color ? source.color.clone() : new THREE.Color(1, 1, 1) },
+        uMap: { value: source && source.map ? source.map : null },
+        uHasMap: { value: Boolean(source && source.map) },
+      },
+    });
+    object.geometry = flat;
+    object.material = material;
+    materials.push(material);
+    prtMeshes.push(object.name || meshDef.name);
+  });
+  if (!prtMeshes.length) throw new Error(`${url} has no PRT mesh`);
+
+  const world = ((json.scenes[json.scene || 0].extras || {}).prt || {}).world;
+  const background = new THREE.Color(0, 0, 0);
+  if (world) background.setRGB(...world[0].map((v) => v / Math.sqrt(4 * Math.PI)), THREE.LinearSRGBColorSpace);
+  renderer.setClearColor(background, transparent ? 0 : 1);
+
+  // camera: URL, else the file's camera, else a view of the scene's bounding box
+  let camera;
+  const fileCamera = gltf.cameras && gltf.cameras[0];
+  const eye = vec("camera");
+  const aim = vec("target");
+  const fov = number("fov", fileCamera && !eye ? fileCamera.fov : 40);
+  camera = new THREE.PerspectiveCamera(fov, width / height, 0.01, 1000);
+  const box = new THREE.Box3().setFromObject(scene);
+  const centre = box.getCenter(new THREE.Vector3());
+  if (eye) {
+    camera.position.copy(eye);
+    camera.lookAt(aim || new THREE.Vector3());
+  } else if (fileCamera) {
+    fileCamera.updateMatrixWorld(true);
+    camera.position.copy(fileCamera.getWorldPosition(new THREE.Vector3()));
+    camera.quaternion.copy(fileCamera.getWorldQuaternion(new THREE.Quaternion()));
+  } else {
+    const size = box.getSize(new THREE.Vector3()).length();
+    camera.position.copy(centre).add(new THREE.Vector3(0.6, 0.5, 0.8).multiplyScalar(size));
+    camera.lookAt(centre);
+  }
+  const orbitTarget = aim || (fileCamera && !eye
+    ? camera.position.clone().add(camera.getWorldDirection(new THREE.Vector3()).multiplyScalar(camera.position.distanceTo(centre)))
+    : eye ? new THREE.Vector3() : centre);
+  const controls = new OrbitControls(camera, renderer.domElement);
+  controls.target.copy(orbitTarget);
+  controls.mouseButtons = { LEFT: null, MIDDLE: THREE.MOUSE.DOLLY, RIGHT: THREE.MOUSE.ROTATE };
+  controls.update();
+
+  // a small marker at the first light
+  const marker = new THREE.Mesh(new THREE.SphereGeometry(1, 16, 8), new THREE.MeshBasicMaterial({ color: 0xfff2cc }));
+  if (lights.length && params.get("marker") !== "0") {
+    marker.scale.setScalar(Math.max(lights[0].radius, 0.02));
+    scene.add(marker);
+  }
+
+  function render() {
+    for (const material of materials) {
+      lights.forEach((light, i) => material.uniforms.uLightPos.value[i].copy(light.position));
+    }
+    if (lights.length) marker.position.copy(lights[0].position);
+    renderer.render(scene, camera);
+  }
+  controls.addEventListener("change", render);
+
+  // drag the light: in the plane through it that faces the camera
+  const ray = new THREE.Raycaster();
+  const plane = new THREE.Plane();
+  const hit = new THREE.Vector3();
+  let dragging = false;
+  const pointer = (event) => {
+    const rect = renderer.domElement.getBoundingClientRect();
+    return new THREE.Vector2(((event.clientX - rect.left) / rect.width) * 2 - 1,
+                             -((event.clientY - rect.top) / rect.height) * 2 + 1);
+  };
+  renderer.domElement.addEventListener("pointerdown", (event) => {
+    if (event.button !== 0 || !lights.length) return;
+    dragging = true;
+    plane.setFromNormalAndCoplanarPoint(camera.getWorldDirection(new THREE.Vector3()), lights[0].position);
+    renderer.domElement.setPointerCapture(event.pointerId);
+  });
+  renderer.domElement.addEventListener("pointermove", (event) => {
+    if (!dragging) return;
+    ray.setFromCamera(pointer(event), camera);
+    if (ray.ray.intersectPlane(plane, hit)) {
+      lights[0].position.copy(hit);
+      render();
+      const p = lights[0].position;
+      status.textContent = `light at ${p.x.toFixed(2)}, ${(-p.z).toFixed(2)}, ${p.y.toFixed(2)} (Blender)`;
+    }
+  });
+  renderer.domElement.addEventListener("pointerup", () => { dragging = false; });
+
+  render();
+  await new Promise((resolve) => requestAnimationFrame(() => { render(); resolve(); }));
+  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name), order: root.layout_versions,
+                     lightModel: root.light_model, width, height };
+  status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point light(s): drag with the left button to move the light, right button to orbit`;
+  window.prtReady = true;
+}
+
+main().catch((error) => {
+  window.prtError = String(error && error.message ? error.message : error);
+  status.textContent = `error: ${window.prtError}`;
+  console.error(error);
+});

@@ -1,0 +1,234 @@
+// GLSL for PRT shading, generated per object for its SH order, channels and shells.
+// The maths is docs/export.md's "Shading" section, evaluated per fragment.
+
+export const MAX_LIGHTS = 8;
+
+export const vertexShader = /* glsl */ `
+  in vec3 prtTri;      // the triangle's three vertex indices (the same on its three corners)
+  in vec3 prtBary;     // this corner's barycentric coordinates (1,0,0), (0,1,0) or (0,0,1)
+  out vec3 vWorld;
+  out vec3 vNormal;
+  out vec2 vUv;
+  out vec3 vBary;
+  flat out ivec3 vTri;
+  void main() {
+    vec4 world = modelMatrix * vec4(position, 1.0);
+    vWorld = world.xyz;
+    vNormal = normalize(transpose(inverse(mat3(modelMatrix))) * normal);
+    vUv = uv;
+    vBary = prtBary;
+    vTri = ivec3(prtTri + 0.5);
+    gl_Position = projectionMatrix * viewMatrix * world;
+  }
+`;
+
+export function fragmentShader({ order, channels, shells, stored }) {
+  const nn = order * order;
+  const per = Math.ceil(nn / 4);
+  const slots = channels * per + stored * per;
+  return /* glsl */ `
+  #define ORDER ${order}
+  #define NN ${nn}
+  #define PER ${per}
+  #define CHANNELS ${channels}
+  #define SHELLS ${shells}
+  #define STORED ${stored}
+  #define SLOTS ${slots}
+  #define MAX_LIGHTS ${MAX_LIGHTS}
+  precision highp float;
+  precision highp int;
+  precision highp sampler2D;
+  uniform sampler2D uPrt;
+  uniform int uPrtWidth;
+  uniform vec3 uDistant[NN];
+  uniform float uWindow[ORDER];
+  uniform int uLightCount;
+  uniform vec3 uLightPos[MAX_LIGHTS];
+  uniform vec3 uLightPhi[MAX_LIGHTS];
+  uniform float uLightRadius[MAX_LIGHTS];
+  uniform float uLightSoft[MAX_LIGHTS];
+  uniform bool uDistantModel;
+  uniform vec3 uCenter;
+  uniform float uKnots[SHELLS];
+  uniform vec3 uColor;
+  uniform sampler2D uMap;
+  uniform bool uHasMap;
+  in vec3 vWorld;
+  in vec3 vNormal;
+  in vec2 vUv;
+  in vec3 vBary;
+  flat in ivec3 vTri;
+  layout(location = 0) out highp vec4 prtColor;
+  #define gl_FragColor prtColor
+
+  vec4 fetchSlot(int v, int s) {
+    int i = v * SLOTS + s;
+    return texelFetch(uPrt, ivec2(i % uPrtWidth, i / uPrtWidth), 0);
+  }
+  vec4 slotAt(int s) {
+    return vBary.x * fetchSlot(vTri.x, s) + vBary.y * fetchSlot(vTri.y, s) + vBary.z * fetchSlot(vTri.z, s);
+  }
+
+  // Real SH, Condon-Shortley phase, index l(l+1)+m, by normalised recurrences (no factorials).
+  void shBasis(vec3 d, out float y[NN]) {
+    float c[ORDER];
+    float s[ORDER];
+    c[0] = 1.0; s[0] = 0.0;                       // cos(m phi) sin^m(theta), sin(m phi) sin^m(theta)
+    for (int m = 1; m < ORDER; m++) {
+      c[m] = d.x * c[m - 1] - d.y * s[m - 1];
+      s[m] = d.x * s[m - 1] + d.y * c[m - 1];
+    }
+    float pmm = 0.28209479177387814;              // normalised P_m^m / sin^m, m = 0
+    for (int m = 0; m < ORDER; m++) {
+      if (m > 0) pmm *= -sqrt(float(2 * m + 1) / float(2 * m));
+      float p2 = 0.0;
+      float p1 = pmm;
+      for (int l = m; l < ORDER; l++) {
+        float p;
+        if (l == m) {
+          p = pmm;
+        } else if (l == m + 1) {
+          p = sqrt(float(2 * m + 3)) * d.z * pmm;
+        } else {
+          float fl = float(l), fm = float(m);
+          float a = sqrt((4.0 * fl * fl - 1.0) / (fl * fl - fm * fm));
+          float b = sqrt(((fl - 1.0) * (fl - 1.0) - fm * fm) / (4.0 * (fl - 1.0) * (fl - 1.0) - 1.0));
+          p = a * (d.z * p1 - b * p2);
+        }
+        if (l > m) { p2 = p1; p1 = p; }
+        int i = l * (l + 1);
+        if (m == 0) {
+          y[i] = p;
+        } else {
+          y[i + m] = 1.4142135623730951 * p * c[m];
+          y[i - m] = 1.4142135623730951 * p * s[m];
+        }
+      }
+    }
+  }
+
+  // f_l of a cap seen with sin(alpha) = x (docs/export.md): stable forms, inside: (2, 0, ...).
+  void capShape(float x, out float f[ORDER]) {
+    if (x >= 1.0) {
+      f[0] = 2.0;
+      for (int l = 1; l < ORDER; l++) f[l] = 0.0;
+      return;
+    }
+    float xs = clamp(x, 1e-12, 1.0 - 1e-7);
+    float g = sqrt((1.0 - xs) * (1.0 + xs));
+    f[0] = 1.0 / (1.0 + g);
+    float p0 = 1.0, p1 = g, dp0 = 0.0, dp1 = 1.0;   // P_l, P_l' at g
+    for (int l = 1; l < ORDER; l++) {
+      f[l] = dp1 / float(l * (l + 1));
+      float dp2 = dp0 + float(2 * l + 1) * p1;
+      float p2 = (float(2 * l + 1) * g * p1 - float(l) * p0) / float(l + 1);
+      dp0 = dp1; dp1 = dp2; p0 = p1; p1 = p2;
+    }
+  }
+
+  // The clamped cosine's zonal factors a_l (docs/export.md).
+  float clampedCosine(int l) {
+    if (l == 0) return 3.141592653589793;
+    if (l == 1) return 2.0943951023931953;
+    if (l % 2 == 1) return 0.0;
+    float central = 1.0;
+    for (int k = 2; k <= l; k += 2) central *= float(k - 1) / float(k);
+    float sign = (l / 2) % 2 == 1 ? 1.0 : -1.0;
+    return 6.283185307179586 * sign / (float(l + 2) * float(l - 1)) * central;
+  }
+
+  void main() {
+    float T[CHANNELS * NN];
+    for (int s = 0; s < CHANNELS * PER; s++) {
+      vec4 v = slotAt(s);
+      int ch = s / PER, k = (s % PER) * 4;
+      for (int j = 0; j < 4; j++) if (k + j < NN) T[ch * NN + k + j] = v[j];
+    }
+    vec3 total = vec3(0.0);
+    for (int i = 0; i < NN; i++) {
+      #if CHANNELS == 3
+      total += uDistant[i] * vec3(T[i], T[NN + i], T[2 * NN + i]);
+      #else
+      total += uDistant[i] * T[i];
+      #endif
+    }
+    #if SHELLS > 1
+    float S[SHELLS * NN];
+    for (int s = 0; s < STORED * PER; s++) {
+      vec4 v = slotAt(CHANNELS * PER + s);
+      int sh = s / PER, k = (s % PER) * 4;
+      for (int j = 0; j < 4; j++) if (k + j < NN) S[sh * NN + k + j] = v[j];
+    }
+    #if STORED < SHELLS
+    for (int i = 0; i < NN; i++) S[(SHELLS - 1) * NN + i] = T[i];   // the infinite shell is the transfer
+    #endif
+    #endif
+    vec3 n = normalize(vNormal);
+    vec3 at = uDistantModel ? uCenter : vWorld;
+    float y[NN];
+    float f[ORDER];
+    for (int li = 0; li < MAX_LIGHTS; li++) {
+      if (li >= uLightCount) break;
+      vec3 v = uLightPos[li] - at;
+      float d = max(length(v), 1e-9);
+      vec3 w = v / d;
+      float r = uLightRadius[li];
+      float q = max(sqrt(d * d + uLightSoft[li] * r * r), 1e-9);
+      float reach = max(q, r);
+      vec3 amp = uLightPhi[li] / (reach * reach);
+      capShape(r / q, f);
+      for (int l = 0; l < ORDER; l++) f[l] *= uWindow[l];
+      shBasis(w, y);
+      for (int l = 0; l < ORDER; l++) for (int m = -l; m <= l; m++) y[l * (l + 1) + m] *= f[l];
+      vec3 lam = vec3(0.0);
+      bool plain = true;
+      #if SHELLS > 1
+      if (!uDistantModel) {
+        plain = false;
+        float sd = clamp(d - r, -1e30, 1e30);
+        float ell = log(max(sd, 1e-30));
+        // the zero shell: the unshadowed transfer, by the addition theorem
+        float pl0 = 1.0, pl1 = dot(n, w), u = 0.0;
+        for (int l = 0; l < ORDER; l++) {
+          float pl = l == 0 ? 1.0 : pl1;
+          u += clampedCosine(l) / 3.141592653589793 * f[l] * float(2 * l + 1) / 12.566370614359172 * pl;
+          if (l >= 1) {
+            float pn = (float(2 * l + 1) * dot(n, w) * pl1 - float(l) * pl0) / float(l + 1);
+            pl0 = pl1; pl1 = pn;
+          }
+        }
+        float sum = clamp(1.0 - sd / uKnots[0], 0.0, 1.0) * u;
+        for (int k = 1; k <= SHELLS; k++) {
+          float rise = k == 1 ? clamp(sd / uKnots[0], 0.0, 1.0)
+                              : clamp((ell - log(uKnots[k - 2])) / (log(uKnots[k - 1]) - log(uKnots[k - 2])), 0.0, 1.0);
+          float wk = rise;
+          if (k < SHELLS) wk = min(rise, clamp((log(uKnots[k]) - ell) / (log(uKnots[k]) - log(uKnots[k - 1])), 0.0, 1.0));
+          float dotk = 0.0;
+          for (int i = 0; i < NN; i++) dotk += S[(k - 1) * NN + i] * y[i];
+          sum += wk * dotk;
+        }
+        lam = vec3(sum);
+        // what the transfer holds beyond the direct infinite shell (interreflected bakes), unshadowed by shells
+        for (int ch = 0; ch < CHANNELS; ch++) {
+          float extra = 0.0;
+          for (int i = 0; i < NN; i++) extra += (T[ch * NN + i] - S[(SHELLS - 1) * NN + i]) * y[i];
+          if (CHANNELS == 1) lam += vec3(extra); else lam[ch] += extra;
+        }
+      }
+      #endif
+      if (plain) {
+        for (int ch = 0; ch < CHANNELS; ch++) {
+          float dt = 0.0;
+          for (int i = 0; i < NN; i++) dt += T[ch * NN + i] * y[i];
+          if (CHANNELS == 1) lam = vec3(dt); else lam[ch] = dt;
+        }
+      }
+      total += amp * lam;
+    }
+    vec3 albedo = uColor;
+    if (uHasMap) albedo *= texture(uMap, vUv).rgb;
+    gl_FragColor = vec4(albedo * max(total, vec3(0.0)), 1.0);
+    #include <colorspace_fragment>
+  }
+`;
+}
