@@ -6,6 +6,7 @@
 Writes into ``--out`` (default ``out/``):
 
 * ``demo.blend``        the baked scene (PRT preview on), written by ``scripts/bake.py``;
+* ``demo.glb``          the same, exported for engines by ``scripts/export.py`` (``make viewer``);
 * ``demo_prt_eevee.png`` an EEVEE render of the PRT preview (materials emit the PRT shading);
 * ``demo_cycles.png``    a Cycles path-traced render of the same scene with its real materials;
 * ``demo_figures.json`` / ``demo_figures.md``  bake figures per object, render times, and the
@@ -69,6 +70,11 @@ def main(argv=None):
         bake_summary = json.load(fh)
 
     baked = os.path.join(out, "demo.blend")
+    log("exporting out/demo.glb with scripts/export.py (make viewer shows it)")
+    done = subprocess.run([sys.executable, os.path.join(HERE, "export.py"), baked, "-o", os.path.join(out, "demo.glb")])
+    if done.returncode != 0:
+        log("the export failed (see the message above)")
+        return done.returncode
     bpy.ops.wm.open_mainfile(filepath=baked, load_ui=False)
     import prt_addon
 

@@ -251,8 +251,15 @@ async function main() {
 
   render();
   await new Promise((resolve) => requestAnimationFrame(() => { render(); resolve(); }));
-  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name), order: root.layout_versions,
-                     lightModel: root.light_model, width, height };
+  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name),
+                     layoutVersions: root.layout_versions, lightModel: root.light_model, width, height };
+  // for tests and scripts: the first light in Blender coordinates, and where it is on the canvas
+  window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);
+  window.prtLightOnCanvas = () => {
+    if (!lights.length) return null;
+    const p = lights[0].position.clone().project(camera);
+    return [(p.x + 1) / 2 * width, (1 - p.y) / 2 * height];
+  };
   status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point light(s): drag with the left button to move the light, right button to orbit`;
   window.prtReady = true;
 }

@@ -1,6 +1,8 @@
 // Screenshots of the viewer in Debian's Chromium, driven by playwright-core (no browser download).
 //   node screenshot.mjs URL OUT.png [URL OUT.png ...]
-// Prints one JSON line per shot ({"out", "info"} or {"out", "error"}); exits 1 on any failure.
+// A URL ending in #drag=DX,DY is first dragged with the left button from the light's place on the
+// canvas by (DX, DY) pixels. Prints one JSON line per shot ({"out", "info", "light"} or
+// {"out", "error"}, "light" the first light in Blender coordinates); exits 1 on any failure.
 import { chromium } from "playwright-core";
 
 const pairs = process.argv.slice(2);
@@ -31,8 +33,21 @@ try {
       console.log(JSON.stringify({ out, error, logs }));
       failed = true;
     } else {
+      const drag = /#drag=(-?[\d.]+),(-?[\d.]+)$/.exec(url);
+      const before = await page.evaluate(() => window.prtLightPosition());
+      if (drag) {
+        const box = await page.locator("canvas").boundingBox();
+        const [x, y] = await page.evaluate(() => window.prtLightOnCanvas());
+        await page.mouse.move(box.x + x, box.y + y);
+        await page.mouse.down();
+        for (let k = 1; k <= 5; k++) {
+          await page.mouse.move(box.x + x + (Number(drag[1]) * k) / 5, box.y + y + (Number(drag[2]) * k) / 5);
+        }
+        await page.mouse.up();
+      }
       await page.locator("canvas").screenshot({ path: out, omitBackground: true });
-      console.log(JSON.stringify({ out, info: await page.evaluate(() => window.prtInfo), logs }));
+      const light = await page.evaluate(() => window.prtLightPosition());
+      console.log(JSON.stringify({ out, info: await page.evaluate(() => window.prtInfo), before, light, logs }));
     }
     await page.close();
   }
