@@ -22,3 +22,19 @@ def unregister():
     from . import blender
 
     blender.unregister()
+
+
+class glTF2ExportUserExtension:  # noqa: N801 - the name Blender's glTF exporter looks up
+    """File › Export › glTF 2.0 with the PRT transfer: the exporter calls these hooks for every
+    enabled add-on that has this class (``blender.export_gltf.GltfExportHook``)."""
+
+    def __init__(self):
+        from .blender.export_gltf import GltfExportHook
+
+        self._hook = GltfExportHook()
+
+    def pre_export_hook(self, export_settings):
+        self._hook.pre_export_hook(export_settings)
+
+    def post_export_hook(self, export_settings):
+        self._hook.post_export_hook(export_settings)

@@ -469,3 +469,38 @@ def test_cli(addon, tmp_path):
     assert good.returncode == 0, good.stderr
     doc, _ = read_glb(tmp_path / "x.glb")
     assert [n["name"] for n in doc["nodes"] if "mesh" in n] == ["Ball"]
+
+
+def test_file_export_gltf_hook(addon, tmp_path):
+    """File › Export › glTF 2.0 (the operator, the add-on enabled): the transfer and extras.prt are
+    in the file when scene.prt.export_gltf is on, not when it is off; the scene is unchanged."""
+    import bpy
+
+    from prt_addon.blender import compat, export_gltf, layout
+
+    obs = _lit_scene(addon, shells=1)
+    assert compat.gltf_export_draw_registry() is None or \
+        compat.gltf_export_draw_registry()["PRT for Blender"] is export_gltf.draw_export
+    entry = bpy.context.preferences.addons.new()
+    entry.module = "prt_addon"  # what enabling the extension does (the exporter asks preferences)
+    try:
+        before = _state(addon)
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.glb"), export_format="GLB")
+        assert _state(addon) == before
+        doc, binary = read_glb(tmp_path / "ui.glb")
+        assert doc["extras"]["prt"]["format_version"] == 1
+        read = read_scene(tmp_path / "ui.glb")
+        transfer, meta = layout.read_transfer(obs["Ball"].data)
+        rows = match(obs["Ball"], "POINT", read["Ball"]["local"], read["Ball"]["n_local"])
+        back = _rotate_back(read["Ball"]["t"][:, 0], 3)
+        assert np.max(np.abs(back - transfer[rows])) <= 1e-6 * np.abs(transfer).max()
+        report = _export(addon, tmp_path / "own.glb")  # the script's export with the hook enabled
+        assert sorted(report.objects) == ["Ball", "Cube", "Floor"]
+        addon.prt.export_gltf = False
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "plain.glb"), export_format="GLB")
+        doc, _ = read_glb(tmp_path / "plain.glb")
+        assert "prt" not in doc.get("extras", {})
+        assert not any(k.startswith("_PRT") for m in doc["meshes"] for p in m["primitives"] for k in p["attributes"])
+        assert _state(addon) == before
+    finally:
+        bpy.context.preferences.addons.remove(entry)

@@ -15,6 +15,7 @@ _MODULES = (
     "handlers",
     "operators",
     "ui",
+    "export_gltf",
 )
 
 

@@ -13,7 +13,9 @@ drops something is handled by what it has. docs/compat.md lists each difference.
 - EEVEE's engine id: ``BLENDER_EEVEE_NEXT`` in 4.2–4.5, ``BLENDER_EEVEE`` in 5.x.
 - the extensions API: ``bpy.ops.extensions`` and ``preferences.extensions`` (4.2+ only).
 - the glTF exporter's options: ``export_all_vertex_colors`` is not in every release
-  (:func:`gltf_export_options`).
+  (:func:`gltf_export_options`); its panel for add-on extensions, a dict of draw functions
+  drawn in collapsible ``layout.panel`` sections (:func:`gltf_export_draw_registry`,
+  :func:`layout_panel`).
 - numpy 1.26 (Blender ≤ 5.0) against numpy 2.x (5.1+): see :func:`numpy_major`.
 - the bpy *module* of 4.2 crashes (SIGSEGV, exit −11) and that of 4.5 hangs at interpreter exit
   once a registered property callback has kept ``bpy`` alive: see :func:`exit_crashes` and
@@ -44,6 +46,8 @@ __all__ = [
     "has_extensions_api",
     "numpy_major",
     "gltf_export_options",
+    "gltf_export_draw_registry",
+    "layout_panel",
     "exit_crashes",
     "exit_process",
 ]
@@ -177,6 +181,25 @@ def gltf_export_options(**wanted) -> dict:
     """The ``bpy.ops.export_scene.gltf`` options of ``wanted`` that this release's exporter has."""
     known = bpy.ops.export_scene.gltf.get_rna_type().properties.keys()
     return {key: value for key, value in wanted.items() if key in known}
+
+
+def gltf_export_draw_registry():
+    """The glTF exporter's dict of add-on draw functions (``exporter_extension_layout_draw``), or None."""
+    try:
+        import io_scene_gltf2
+    except ImportError:
+        return None
+    registry = getattr(io_scene_gltf2, "exporter_extension_layout_draw", None)
+    return registry if isinstance(registry, dict) else None
+
+
+def layout_panel(layout, idname: str):
+    """(header, body) of a collapsible ``layout.panel`` (body None while closed); a plain box
+    where the release has no ``layout.panel``."""
+    if hasattr(layout, "panel"):
+        return layout.panel(idname, default_closed=False)
+    box = layout.box()
+    return box, box
 
 
 # --------------------------------------------------------------------------- numpy

@@ -17,6 +17,7 @@ written to a temporary file beside the output and moved into place, so nothing i
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -249,13 +250,17 @@ def _mesh_extras(item) -> dict:
     return out
 
 
-def _annotate(doc: dict, scene, baked, light_set, model, window) -> dict:
+def _annotate(doc: dict, scene, baked, light_set, model, window, partial=False) -> list:
+    """Add ``extras.prt`` to ``doc`` for ``baked``; returns the lights described. ``partial``: a
+    baked object the exporter left out (File › Export's own selection) is skipped, not an error."""
     nodes = doc.get("nodes", [])
     by_name = {str(n.get("name")): i for i, n in enumerate(nodes)}
     meshes = doc.get("meshes", [])
     top_order = max(int(item.meta["order"]) for item in baked)
     for item in baked:
         index = by_name.get(item.ob.name)
+        if partial and (index is None or "mesh" not in nodes[index]):
+            continue
         if index is None or "mesh" not in nodes[index]:
             raise ExportError(f"Object '{item.ob.name}' is missing from Blender's glTF export.")
         mesh = meshes[nodes[index]["mesh"]]
@@ -301,6 +306,21 @@ def _annotate(doc: dict, scene, baked, light_set, model, window) -> dict:
     return exported
 
 
+def _write_atomic(path: str, data: bytes) -> None:
+    """``data`` into ``path`` through a temporary file beside it (a normal file's mode)."""
+    fd, tmp = tempfile.mkstemp(prefix=".prt_export.", suffix=os.path.splitext(path)[1], dir=os.path.dirname(path))
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
 def light_set_at(cache: dict, scene, order: int):
     """``scene_lights.collect`` once per order."""
     if order not in cache:
@@ -328,27 +348,113 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
             report.warnings.append(f"Light '{ob.name}': {ob.data.type.title()} lights are exported for glTF but "
                                    f"not described for PRT shading (Point and Sun lights and the World are).")
     report.warnings.extend(top_set.notes)
-    folder = os.path.dirname(path)
-    fd, raw = tempfile.mkstemp(prefix=".prt_export.", suffix=".glb", dir=folder)
+    fd, raw = tempfile.mkstemp(prefix=".prt_export.", suffix=".glb", dir=os.path.dirname(path))
     os.close(fd)
-    final = raw[:-4] + ".final.glb"
     try:
         camera = [scene.camera] if scene.camera is not None and scene.camera.visible_get() else []
         with _Temporary(baked), _Selection(bpy.context.view_layer, obs + lights + camera):
-            _run_exporter(raw)
+            _own_export.append(True)  # the File › Export hook stands aside
+            try:
+                _run_exporter(raw)
+            finally:
+                _own_export.pop()
         with open(raw, "rb") as fh:
             doc, binary = core_gltf.read_glb(fh.read())
         report.lights = _annotate(doc, scene, baked, cache, model, window)
-        with open(final, "wb") as fh:
-            fh.write(core_gltf.write_glb(doc, binary))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(final, 0o666 & ~umask)
-        os.replace(final, path)
+        _write_atomic(path, core_gltf.write_glb(doc, binary))
     except OSError as exc:
         raise ExportError(f"Output '{path}' cannot be written ({exc.strerror or exc}).") from None
     finally:
-        for tmp in (raw, final):
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        if os.path.exists(raw):
+            os.remove(raw)
     return report
+
+
+# --------------------------------------------------------------------------- File › Export › glTF 2.0
+
+
+_own_export: list = []  # non-empty while export_glb runs Blender's exporter
+
+
+class GltfExportHook:
+    """The PRT part of Blender's own glTF exporter (its user-extension hooks), when the scene's
+    ``prt.export_gltf`` is on: before the export, the temporary ``_PRT_*`` attributes and the
+    user's materials (and the exporter's custom attributes switched on); after it, the
+    ``extras`` written into the file and everything put back. A timer puts things back too,
+    should the exporter fail between the two hooks."""
+
+    def __init__(self):
+        self.temporary = None
+        self.baked = None
+
+    def pre_export_hook(self, export_settings):
+        scene = bpy.context.scene
+        if (_own_export or not getattr(getattr(scene, "prt", None), "export_gltf", False)
+                or self.temporary is not None):
+            return
+        obs = [ob for ob in bake.baked_objects(scene) if ob.visible_get()]
+        if not obs:
+            return
+        notes: list = []
+        try:
+            self.baked = _read(scene, obs, notes)
+        except ExportError as exc:
+            export_settings["log"].warning(f"PRT: {exc} The PRT transfer is left out.")
+            return
+        for note in notes:
+            export_settings["log"].warning(f"PRT: {note}")
+        export_settings["gltf_attributes"] = True
+        self.temporary = _Temporary(self.baked).__enter__()
+        if not bpy.app.background:
+            bpy.app.timers.register(self._put_back, first_interval=1.0)
+
+    def post_export_hook(self, export_settings):
+        if self.temporary is None:
+            return
+        try:
+            self._put_back()
+            path = export_settings["gltf_filepath"]
+            scene = bpy.context.scene
+            model, window = settings.light_model_and_window(scene)
+            with open(path, "rb") as fh:
+                data = fh.read()
+            glb = export_settings.get("gltf_format") == "GLB"
+            doc, binary = core_gltf.read_glb(data) if glb else (json.loads(data.decode("utf-8")), b"")
+            _annotate(doc, scene, self.baked, {}, model, window, partial=True)
+            _write_atomic(path, core_gltf.write_glb(doc, binary) if glb else json.dumps(doc, indent=1).encode("utf-8"))
+        except (ExportError, OSError, ValueError) as exc:
+            export_settings["log"].error(f"PRT: the glTF file has no PRT metadata: {exc}")
+
+    def _put_back(self):
+        if self.temporary is not None:
+            self.temporary.__exit__(None, None, None)
+            self.temporary = None
+        return None  # a timer: once
+
+
+def draw_export(context, layout) -> None:
+    """The PRT option in File › Export › glTF 2.0 (the exporter's panel for add-on extensions)."""
+    prt = getattr(context.scene, "prt", None)
+    if prt is None:
+        return
+    header, body = compat.layout_panel(layout, "PRT_gltf_export")
+    header.use_property_split = False
+    header.prop(prt, "export_gltf")
+    if body is not None:
+        body.active = prt.export_gltf
+        body.label(text="Transfer as _PRT_* attributes, extras.prt (docs/export.md)")
+
+
+_DRAW_KEY = "PRT for Blender"
+
+
+def register():
+    registry = compat.gltf_export_draw_registry()
+    if registry is not None:
+        registry[_DRAW_KEY] = draw_export
+
+
+def unregister():
+    registry = compat.gltf_export_draw_registry()
+    if registry is not None:
+        registry.pop(_DRAW_KEY, None)

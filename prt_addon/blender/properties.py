@@ -111,6 +111,14 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
         default=BAKE_DEFAULTS["seed"],
         min=0,
     )
+    export_gltf: BoolProperty(
+        name="PRT Transfer",
+        description=(
+            "File › Export › glTF 2.0 adds the baked PRT transfer as _PRT_* vertex attributes, the "
+            "lights' radius and power, the World's SH and the metadata in extras (docs/export.md)"
+        ),
+        default=True,
+    )
     preview: BoolProperty(
         name="PRT Preview",
         description="Baked objects' materials output the PRT shading, in every render engine",
