@@ -504,3 +504,34 @@ def test_file_export_gltf_hook(addon, tmp_path):
         assert _state(addon) == before
     finally:
         bpy.context.preferences.addons.remove(entry)
+
+
+def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monkeypatch):
+    """Blender's exporter failing half-way: the temporary attributes, materials and selection are
+    put back, and no file is left; a Spot or Area light is a warning."""
+    import bpy
+
+    from prt_addon.blender import export_gltf, preview
+
+    _lit_scene(addon, shells=1)
+    area = bpy.data.objects.new("Panel", bpy.data.lights.new("Panel", "AREA"))
+    addon.collection.objects.link(area)
+    preview.set_enabled(addon, True)
+    bpy.context.view_layer.update()
+    before = _state(addon)
+
+    def broken(path):
+        assert any(a.name == "_PRT_T0" for a in bpy.data.objects["Ball"].data.attributes)  # they were there
+        raise export_gltf.ExportError("Blender's glTF exporter failed: simulated.")
+
+    monkeypatch.setattr(export_gltf, "_run_exporter", broken)
+    with pytest.raises(export_gltf.ExportError, match="simulated"):
+        _export(addon, tmp_path / "x.glb")
+    assert _state(addon) == before and os.listdir(tmp_path) == []
+    monkeypatch.undo()
+    report = _export(addon, tmp_path / "x.glb")
+    assert "Light 'Panel': Area lights are not exported (glTF has no area light) and not described for PRT " \
+           "shading." in report.warnings
+    doc, _ = read_glb(tmp_path / "x.glb")
+    kinds = [light.get("extras", {}).get("prt", {}).get("kind") for light in doc["extensions"]["KHR_lights_punctual"]["lights"]]
+    assert kinds == ["point", "sun"]  # Blender's exporter leaves the Area light out

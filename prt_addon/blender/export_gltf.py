@@ -344,9 +344,12 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
     top_set = light_set_at(cache, scene, top)
     lights = scene_lights.light_objects(scene, bpy.context.view_layer)
     for ob in lights:
-        if ob.data.type in ("SPOT", "AREA"):
-            report.warnings.append(f"Light '{ob.name}': {ob.data.type.title()} lights are exported for glTF but "
-                                   f"not described for PRT shading (Point and Sun lights and the World are).")
+        if ob.data.type == "SPOT":
+            report.warnings.append(f"Light '{ob.name}': Spot lights are exported as glTF spot lights but not "
+                                   f"described for PRT shading (Point and Sun lights and the World are).")
+        elif ob.data.type == "AREA":
+            report.warnings.append(f"Light '{ob.name}': Area lights are not exported (glTF has no area light) "
+                                   f"and not described for PRT shading.")
     report.warnings.extend(top_set.notes)
     fd, raw = tempfile.mkstemp(prefix=".prt_export.", suffix=".glb", dir=os.path.dirname(path))
     os.close(fd)
