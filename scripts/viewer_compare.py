@@ -57,13 +57,13 @@ def why_unavailable() -> str | None:
 
 
 class _Handler(http.server.SimpleHTTPRequestHandler):
-    """The repository at /, the compared .glb at /model.glb."""
+    """The repository at /, and the compared .glb files at /model{i}.glb."""
 
-    model = ""
+    models: dict = {}
 
     def translate_path(self, path):
         path = path.split("?", 1)[0]
-        return self.model if path == "/model.glb" else os.path.join(ROOT, path.lstrip("/"))
+        return self.models.get(path) or os.path.join(ROOT, path.lstrip("/"))
 
     def log_message(self, *args):
         pass
@@ -73,27 +73,33 @@ def _csv(v) -> str:
     return ",".join(f"{x:.6g}" for x in v)
 
 
-def viewer_url(port: int, camera, target, light, size=SIZE, fov=FOV) -> str:
-    return (f"http://127.0.0.1:{port}/viewer/?model=/model.glb&width={size[0]}&height={size[1]}"
-            f"&camera={_csv(camera)}&target={_csv(target)}&fov={fov}&light={_csv(light)}"
-            f"&background=transparent&marker=0")
+def shot(model, camera, target, light, out, drag=None, size=SIZE, extra="") -> dict:
+    """One screenshot: the viewer showing ``model`` from ``camera`` (looking at ``target``) with its
+    first light at ``light`` (Blender coordinates), written to ``out``; ``drag`` (dx, dy) pixels the
+    light is dragged by first; ``extra`` more URL parameters."""
+    return {"model": os.path.abspath(model), "camera": camera, "target": target, "light": light, "out": out,
+            "drag": drag, "size": size, "extra": extra}
 
 
-def screenshots(model: str, shots) -> list:
-    """Screenshots of the viewer showing ``model``: ``shots`` is [(camera, target, light, out.png)
-    or (…, out.png, (dx, dy)): the light dragged by (dx, dy) pixels first]; returns the viewer's
-    JSON report per shot. ViewerUnavailable where Chromium cannot start."""
+def screenshots(shots) -> list:
+    """Take ``shots`` (:func:`shot`) in one Chromium session; returns the viewer's JSON report per
+    shot. ViewerUnavailable where Chromium cannot start."""
     why = why_unavailable()
     if why:
         raise ViewerUnavailable(why)
-    handler = type("Handler", (_Handler,), {"model": os.path.abspath(model)})
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    paths = sorted({s["model"] for s in shots})
+    models = {f"/model{i}.glb": path for i, path in enumerate(paths)}
+    route = {path: name for name, path in models.items()}
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), type("Handler", (_Handler,), {"models": models}))
     threading.Thread(target=server.serve_forever, daemon=True).start()
     try:
         args = []
-        for cam, target, light, out, *drag in shots:
-            url = viewer_url(server.server_port, cam, target, light)
-            args += [url + (f"#drag={drag[0][0]},{drag[0][1]}" if drag else ""), out]
+        for s in shots:
+            url = (f"http://127.0.0.1:{server.server_port}/viewer/?model={route[s['model']]}"
+                   f"&width={s['size'][0]}&height={s['size'][1]}&camera={_csv(s['camera'])}"
+                   f"&target={_csv(s['target'])}&fov={FOV}&light={_csv(s['light'])}"
+                   f"&background=transparent&marker=0&ui=0{s['extra']}")
+            args += [url + (f"#drag={s['drag'][0]},{s['drag'][1]}" if s["drag"] else ""), s["out"]]
         done = subprocess.run(["node", os.path.join(VIEWER, "screenshot.mjs"), *args], capture_output=True,
                               text=True, cwd=VIEWER, timeout=600)
     finally:
@@ -149,7 +155,7 @@ def relative_rms(ours, theirs) -> dict:
             "smooth": rms(smooth), "smooth_share": float(smooth.mean())}
 
 
-def demo_baked(order=4, samples=64, shells=3):
+def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0):
     """The demo scene (floor of 24 cuts) baked; returns (scene, spec). Replaces the open file."""
     import bpy
     import scenes
@@ -159,16 +165,14 @@ def demo_baked(order=4, samples=64, shells=3):
     spec = scenes.demo_scene(floor_cuts=24)
     scene = bpy.context.scene
     obs = [bpy.data.objects[n] for n in spec.receivers + spec.occluders]
-    bake.bake_objects(scene, obs, settings={"order": order, "samples": samples, "transfer": "SHADOWED",
-                                            "shells": shells})
+    bake.bake_objects(scene, obs, settings={"order": order, "samples": samples, "transfer": transfer,
+                                            "shells": shells, "bounces": bounces})
     return scene, spec
 
 
-def compare(scene, spec, model: str, folder: str, views=VIEWS, drag=None):
-    """Export ``scene`` to ``model``, render the preview with Cycles and screenshot the viewer per
-    view into ``folder``; returns per view {"cycles", "viewer", "info", relative_rms…}. With
-    ``drag`` (dx, dy) pixels, also the report of the first view with its light dragged by it
-    (``viewer_dragged.png``): returns (entries, that report)."""
+def render_views(scene, spec, model: str, folder: str, views=VIEWS, tag="") -> list:
+    """Export ``scene`` to ``model`` and render the PRT preview with Cycles per view into ``folder``;
+    returns per view {"cycles", "viewer", "shot"} (the viewer's :func:`shot`, not yet taken)."""
     import bpy
     import scenes
 
@@ -177,35 +181,47 @@ def compare(scene, spec, model: str, folder: str, views=VIEWS, drag=None):
     export_gltf.export_glb(scene, model)
     scene.prt.preview = True
     scene.render.film_transparent = True
+    scene.render.dither_intensity = 0.0  # Blender dithers 8-bit output by ±1 level by default
     light = bpy.data.objects[spec.light]
     out = []
     for i, (camera, target, at) in enumerate(views):
         place_camera(scene, camera, target)
         light.location = at
-        path = os.path.join(folder, f"cycles_{i}.png")
+        path = os.path.join(folder, f"cycles{tag}_{i}.png")
         scenes.render(scene, "CYCLES", path, SIZE[0], cycles_samples=16)
-        out.append({"cycles": path, "viewer": os.path.join(folder, f"viewer_{i}.png")})
-    shots = [(c, t, a, o["viewer"]) for (c, t, a), o in zip(views, out)]
-    if drag is not None:
-        shots.append((*views[0], os.path.join(folder, "viewer_dragged.png"), drag))
-    reports = screenshots(model, shots)
-    for entry, report in zip(out, reports):
+        viewer = os.path.join(folder, f"viewer{tag}_{i}.png")
+        out.append({"cycles": path, "viewer": viewer, "shot": shot(model, camera, target, at, viewer)})
+    return out
+
+
+def compare(entries, extra_shots=()) -> list:
+    """Screenshot the viewer for ``entries`` (:func:`render_views`, any number of calls) and
+    ``extra_shots`` in one Chromium session; adds "info" and the relative RMS figures to each
+    entry and returns the reports of ``extra_shots``."""
+    reports = screenshots([e["shot"] for e in entries] + list(extra_shots))
+    for entry, report in zip(entries, reports):
         entry["info"] = report.get("info")
         entry.update(relative_rms(read_png(entry["viewer"]), read_png(entry["cycles"])))
-    return out if drag is None else (out, reports[-1])
+    return reports[len(entries):]
 
 
-def drag_check(model: str, folder: str, dragged: dict, view=VIEWS[0]) -> dict:
-    """After :func:`compare` with ``drag``: show ``view`` with ``light=`` where the drag left the
-    light; returns the light before and after, and the relative RMS of the dragged frame against
-    that one and against the undragged frame of ``view``."""
-    camera, target, _light = view
+def drag_shot(entry: dict, folder: str, drag=(-80, 30)) -> dict:
+    """A :func:`shot` of ``entry``'s view with its light dragged by ``drag`` pixels first."""
+    s = entry["shot"]
+    return shot(s["model"], s["camera"], s["target"], s["light"], os.path.join(folder, "viewer_dragged.png"), drag=drag)
+
+
+def drag_check(entry: dict, dragged: dict, folder: str) -> dict:
+    """After :func:`compare` with a :func:`drag_shot` of ``entry`` (its report ``dragged``): the
+    same view with ``light=`` where the drag left the light. Returns the light before and after, and
+    the relative RMS of the dragged frame against that one and against ``entry``'s undragged one."""
+    s = entry["shot"]
     placed = os.path.join(folder, "viewer_placed.png")
-    screenshots(model, [(camera, target, dragged["light"], placed)])
+    screenshots([shot(s["model"], s["camera"], s["target"], dragged["light"], placed)])
     image = read_png(dragged["out"])
     return {"before": dragged["before"], "after": dragged["light"],
             "against_placed": relative_rms(image, read_png(placed))["covered"],
-            "against_still": relative_rms(image, read_png(os.path.join(folder, "viewer_0.png")))["covered"]}
+            "against_still": relative_rms(image, read_png(entry["viewer"]))["covered"]}
 
 
 def _side_by_side(entries, path) -> None:
@@ -232,6 +248,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=os.path.join(ROOT, "docs", "images"))
     p.add_argument("--order", type=int, default=4)
     p.add_argument("--samples", type=int, default=64)
+    p.add_argument("--bench", type=int, default=20, help="frames timed per size (0: none)")
     args = p.parse_args(argv)
     import tempfile
 
@@ -241,21 +258,28 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     scene, spec = demo_baked(args.order, args.samples)
     with tempfile.TemporaryDirectory() as tmp:
+        model = os.path.join(tmp, "demo.glb")
         try:
-            entries = compare(scene, spec, os.path.join(tmp, "demo.glb"), tmp)
+            entries = render_views(scene, spec, model, tmp)
+            bench = [shot(model, *VIEWS[0], os.path.join(tmp, f"bench_{w}.png"), size=(w, h), extra=f"&bench={args.bench}")
+                     for w, h in ((SIZE, (960, 540)) if args.bench else ())]
+            timed = compare(entries, bench)
         except ViewerUnavailable as exc:
             print(f"viewer_compare: {exc}", file=sys.stderr)
             return 1
         os.makedirs(args.out, exist_ok=True)
         _side_by_side(entries, os.path.join(args.out, "viewer_vs_preview.png"))
+        frame_ms = {f"{b['size'][0]}x{b['size'][1]}": r["info"]["frameMs"] for b, r in zip(bench, timed)}
     figures = {"order": args.order, "samples": args.samples, "size": SIZE, "fov": FOV, "views": VIEWS,
                "relative_rms": [{k: e[k] for k in ("covered", "covered_share", "smooth", "smooth_share")}
-                                for e in entries], "seconds": time.perf_counter() - t0}
+                                for e in entries], "frame_ms": frame_ms, "seconds": time.perf_counter() - t0}
     with open(os.path.join(args.out, "viewer_figures.json"), "w", encoding="utf-8") as fh:
         json.dump(figures, fh, indent=2)
     for i, e in enumerate(entries):
         print(f"view {i}: relative RMS {100 * e['covered']:.2f} % over covered pixels, "
               f"{100 * e['smooth']:.2f} % over smooth ones")
+    for size, ms in frame_ms.items():
+        print(f"viewer frame at {size}: {ms:.0f} ms (this Chromium renders WebGL in software)")
     return 0
 
 

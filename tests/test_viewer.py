@@ -1,5 +1,6 @@
 """The three.js viewer (viewer/, issue 15) against Cycles: a screenshot in headless Chromium of the
-exported demo scene equals a Cycles render of the Blender preview, from two cameras and lights
+exported demo scene equals a Cycles render of the Blender preview, from two cameras and lights; the
+coloured interreflected transfer, LOCAL and DISTANT, from one; and the mouse moves the light
 (scripts/viewer_compare.py does the work; it also makes the README's picture).
 
 Chromium is Debian's (/usr/bin/chromium), driven by the pinned playwright-core in viewer/
@@ -14,29 +15,41 @@ import pytest
 
 @pytest.mark.slow
 def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
-    import viewer_compare
+    import viewer_compare as vc
 
-    why = viewer_compare.why_unavailable()
+    why = vc.why_unavailable()
     if why:
         pytest.skip(f"viewer test skipped: {why}")
-    scene, spec = viewer_compare.demo_baked()  # a new file: the add-on stays registered
+    folder = str(tmp_path)
+    scene, spec = vc.demo_baked()  # SHADOWED, 3 shells; a new file: the add-on stays registered
+    shadowed = vc.render_views(scene, spec, str(tmp_path / "demo.glb"), folder)
+    # coloured interreflected transfer without shells (with shells the preview adds near-light
+    # bounces, which the export does not carry), in the LOCAL and the DISTANT model; order 3, so
+    # that its 3 × 3 attributes stay within EEVEE's 14 and the preview shades per pixel in the
+    # node tree (above, it falls back to the CPU preview: per vertex, clamped before interpolation)
+    scene, spec = vc.demo_baked(order=3, transfer="INTERREFLECTED", bounces=1, shells=1)
+    coloured = vc.render_views(scene, spec, str(tmp_path / "ir.glb"), folder, vc.VIEWS[:1], "_ir")
+    scene.prt.light_model = "DISTANT"
+    distant = vc.render_views(scene, spec, str(tmp_path / "distant.glb"), folder, vc.VIEWS[:1], "_distant")
+    entries = shadowed + coloured + distant
     try:
-        entries, dragged = viewer_compare.compare(scene, spec, str(tmp_path / "demo.glb"), str(tmp_path),
-                                                  drag=(-80, 30))
-    except viewer_compare.ViewerUnavailable as exc:
+        (dragged,) = vc.compare(entries, [vc.drag_shot(shadowed[0], folder)])
+        drag = vc.drag_check(shadowed[0], dragged, folder)
+    except vc.ViewerUnavailable as exc:
         pytest.skip(f"viewer test skipped: {exc}")
     assert sorted(entries[0]["info"]["meshes"]) == ["Cube", "Floor", "Sphere", "Suzanne"]
+    assert coloured[0]["info"]["lightModel"] == "LOCAL" and distant[0]["info"]["lightModel"] == "DISTANT"
     for i, e in enumerate(entries):
         assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
-        # Both display-encoded (sRGB, 8 bits). 5 %: the issue's bound (Cycles at 16 samples only
-        # antialiases: the preview is an emission shader, it adds no lighting noise). Measured
-        # 3.6 % and 2.6 %, most of it on silhouettes and shadow edges, antialiased differently.
+        # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the issue's bound (Cycles
+        # at 16 samples only antialiases: the preview is an emission shader, it adds no lighting
+        # noise). Measured 2.9 % and 2.4 % (shadowed), 1.4 % (coloured, LOCAL and DISTANT), most
+        # of it on shadow edges and where one object's silhouette crosses another.
         assert e["covered"] < 0.05, (i, e["covered"])
         # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
-        # rounding: measured 0.24 % and 0.17 %; 0.95 % and 1.08 % with the distance shells left
-        # out of the viewer's shader. Bound 0.6 %.
+        # rounding: measured 0.11 % and 0.09 % (shadowed), 0.47 % (coloured, LOCAL and DISTANT);
+        # 0.92 % with the distance shells left out of the viewer's shader. Bound 0.6 %.
         assert e["smooth"] < 0.006, (i, e["smooth"])
-    drag = viewer_compare.drag_check(str(tmp_path / "demo.glb"), str(tmp_path), dragged)
     assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
     # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL
     # carries), and no longer the frame of the light where it was

@@ -11,6 +11,8 @@
 //   width=px&height=px  canvas size (default: the window)
 //   background=transparent | world   (default world: the World's colour)
 //   marker=0            hide the light's marker (a small sphere of the light's radius)
+//   ui=0                hide the status line
+//   bench=N             time N frames (the light moved each time) into window.prtInfo.frameMs
 // When a frame with these parameters is on the canvas, window.prtReady is true (and
 // window.prtInfo describes what was loaded); a failure sets window.prtError.
 
@@ -88,6 +90,10 @@ async function main() {
   const width = number("width", window.innerWidth);
   const height = number("height", window.innerHeight);
   const transparent = params.get("background") === "transparent";
+  if (transparent) { // the page's grey would show through
+    document.documentElement.style.background = document.body.style.background = "transparent";
+  }
+  if (params.get("ui") === "0") status.style.display = "none";
   const renderer = new THREE.WebGLRenderer({ antialias: true, alpha: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(1);
   renderer.setSize(width, height);
@@ -145,7 +151,9 @@ async function main() {
     const material = new THREE.ShaderMaterial({
       glslVersion: THREE.GLSL3,
       vertexShader,
-      fragmentShader: fragmentShader({ order: meta.order, channels: meta.channels, shells: meta.shells, stored }),
+      // the bounce term (docs/export.md, Λ_bounce) exists only where the ∞ direct shell is stored apart
+      fragmentShader: fragmentShader({ order: meta.order, channels: meta.channels, shells: meta.shells, stored,
+                                       bounce: meta.shells > 1 && stored === meta.shells }),
       uniforms: {
         uPrt: { value: texture },
         uPrtWidth: { value: texWidth },
@@ -251,8 +259,24 @@ async function main() {
 
   render();
   await new Promise((resolve) => requestAnimationFrame(() => { render(); resolve(); }));
+  let frameMs = null;
+  const bench = Math.floor(number("bench", 0));
+  if (bench > 0 && lights.length) {
+    const gl = renderer.getContext();
+    const start = lights[0].position.clone();
+    const pixel = new Uint8Array(4);
+    const t0 = performance.now();
+    for (let i = 0; i < bench; i++) {
+      lights[0].position.copy(start).add(new THREE.Vector3(0.01 * (i + 1), 0, 0));
+      render();
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel); // waits for the frame
+    }
+    frameMs = (performance.now() - t0) / bench;
+    lights[0].position.copy(start);
+    render();
+  }
   window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name),
-                     layoutVersions: root.layout_versions, lightModel: root.light_model, width, height };
+                     layoutVersions: root.layout_versions, lightModel: root.light_model, width, height, frameMs };
   // for tests and scripts: the first light in Blender coordinates, and where it is on the canvas
   window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);
   window.prtLightOnCanvas = () => {

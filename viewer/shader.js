@@ -6,10 +6,12 @@ export const MAX_LIGHTS = 8;
 export const vertexShader = /* glsl */ `
   in vec3 prtTri;      // the triangle's three vertex indices (the same on its three corners)
   in vec3 prtBary;     // this corner's barycentric coordinates (1,0,0), (0,1,0) or (0,0,1)
-  out vec3 vWorld;
-  out vec3 vNormal;
-  out vec2 vUv;
-  out vec3 vBary;
+  // centroid: with multisampling an edge pixel's centre may lie outside its triangle, and
+  // extrapolated coefficients there (clamped at 0 after the sum) showed as dark dots on edges
+  centroid out vec3 vWorld;
+  centroid out vec3 vNormal;
+  centroid out vec2 vUv;
+  centroid out vec3 vBary;
   flat out ivec3 vTri;
   void main() {
     vec4 world = modelMatrix * vec4(position, 1.0);
@@ -22,7 +24,7 @@ export const vertexShader = /* glsl */ `
   }
 `;
 
-export function fragmentShader({ order, channels, shells, stored }) {
+export function fragmentShader({ order, channels, shells, stored, bounce }) {
   const nn = order * order;
   const per = Math.ceil(nn / 4);
   const slots = channels * per + stored * per;
@@ -34,6 +36,7 @@ export function fragmentShader({ order, channels, shells, stored }) {
   #define SHELLS ${shells}
   #define STORED ${stored}
   #define SLOTS ${slots}
+  #define BOUNCE ${bounce ? 1 : 0}
   #define MAX_LIGHTS ${MAX_LIGHTS}
   precision highp float;
   precision highp int;
@@ -53,10 +56,10 @@ export function fragmentShader({ order, channels, shells, stored }) {
   uniform vec3 uColor;
   uniform sampler2D uMap;
   uniform bool uHasMap;
-  in vec3 vWorld;
-  in vec3 vNormal;
-  in vec2 vUv;
-  in vec3 vBary;
+  centroid in vec3 vWorld;
+  centroid in vec3 vNormal;
+  centroid in vec2 vUv;
+  centroid in vec3 vBary;
   flat in ivec3 vTri;
   layout(location = 0) out highp vec4 prtColor;
   #define gl_FragColor prtColor
@@ -208,12 +211,14 @@ export function fragmentShader({ order, channels, shells, stored }) {
           sum += wk * dotk;
         }
         lam = vec3(sum);
+        #if BOUNCE
         // what the transfer holds beyond the direct infinite shell (interreflected bakes), unshadowed by shells
         for (int ch = 0; ch < CHANNELS; ch++) {
           float extra = 0.0;
           for (int i = 0; i < NN; i++) extra += (T[ch * NN + i] - S[(SHELLS - 1) * NN + i]) * y[i];
           if (CHANNELS == 1) lam += vec3(extra); else lam[ch] += extra;
         }
+        #endif
       }
       #endif
       if (plain) {
