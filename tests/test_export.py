@@ -416,6 +416,7 @@ def test_bad_inputs_leave_everything_unchanged(addon, tmp_path):
     obs = _lit_scene(addon, shells=1)
     preview.set_enabled(addon, True)
     extra = scenes.add_sphere(addon, "Unbaked", 0.2, (0, 0, 2))
+    obs["Cube"].hide_set(True)
     bpy.context.view_layer.update()
     obs["Ball"].select_set(True)
     before = _state(addon)
@@ -424,6 +425,7 @@ def test_bad_inputs_leave_everything_unchanged(addon, tmp_path):
     cases = [(["Unbaked"], out, "Object 'Unbaked' has no PRT bake"),
              (["Lamp"], out, "Object 'Lamp' is a light, not a mesh"),
              (["Nope"], out, "no object named 'Nope'"),
+             (["Cube"], out, "Object 'Cube' is hidden"),
              (None, tmp_path / "missing" / "x.glb", "does not exist"),
              (None, "/proc/prt_export_test.glb", "cannot be written"),
              (None, tmp_path, "is a folder")]
@@ -436,7 +438,7 @@ def test_bad_inputs_leave_everything_unchanged(addon, tmp_path):
     report = _export(addon, out)  # the preview is on: the user's materials are what is exported
     assert _state(addon) == before and extra.name not in report.objects
     doc, _ = read_glb(out)
-    assert sorted(m["name"] for m in doc["materials"]) == ["Ball_albedo", "Cube_albedo", "Floor_albedo"]
+    assert sorted(m["name"] for m in doc["materials"]) == ["Ball_albedo", "Floor_albedo"]  # the Cube is hidden
     assert sorted(os.listdir(tmp_path)) == ["out.glb"]  # no temporary file left
 
 

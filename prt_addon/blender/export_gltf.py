@@ -81,6 +81,8 @@ def resolve_objects(scene, names=None) -> list:
             raise ExportError(f"Object '{name}' is a {ob.type.lower()}, not a mesh; only baked meshes are exported.")
         if not layout.has_transfer(ob.data):
             raise ExportError(f"Object '{name}' has no PRT bake; bake it before exporting.")
+        if not ob.visible_get():
+            raise ExportError(f"Object '{name}' is hidden; Blender's glTF exporter leaves it out, so unhide it.")
         if ob not in out:
             out.append(ob)
     return out
