@@ -537,3 +537,36 @@ def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monke
     doc, _ = read_glb(tmp_path / "x.glb")
     kinds = [light.get("extras", {}).get("prt", {}).get("kind") for light in doc["extensions"]["KHR_lights_punctual"]["lights"]]
     assert kinds == ["point", "sun"]  # Blender's exporter leaves the Area light out
+
+
+def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):
+    """Interreflected with shells: the reader's Λ_bounce (the transfer beyond the direct ∞ shell,
+    lit without shells) equals the add-on's CPU shading with the transfer's own bounce
+    (``shading.local_shells_sum(transfer_bounce=True)``); the preview's near-light bounces
+    replace that term and are not exported, which the export says."""
+    from prt_addon.blender import cpu_preview, layout, scene_lights
+    from prt_addon.core import shading
+
+    obs = _lit_scene(addon, shells=3, transfer="INTERREFLECTED", bounces=1)
+    report = _export(addon, tmp_path / "d.glb")
+    assert "Object 'Floor': its near-light bounces are not exported (only the transfer is)." in report.warnings
+    read = read_scene(tmp_path / "d.glb")
+    for name, ob in obs.items():
+        got = read[name]
+        transfer, meta = layout.read_transfer(ob.data)
+        shells, _radii, _top = layout.read_shells(ob.data)
+        assert got["shells"].shape[1] == 3 and len(got["meta"]["shell_attributes"]) == 3  # the ∞ direct one stored
+        order, domain = int(meta["order"]), str(meta["domain"])
+        lights = scene_lights.collect(addon, order)
+        m = np.array(ob.matrix_world)
+        pos = cpu_preview._local_positions(ob.data, domain) @ m[:3, :3].T + m[:3, 3]
+        nrm = cpu_preview._to_world_normals(cpu_preview._local_normals(ob.data, domain), m)
+        want = shading.distant_sum(transfer, cpu_preview.object_distant(lights, ob, "LOCAL")) + shading.local_shells_sum(
+            transfer, shells, layout.shell_knots(meta), pos, nrm, lights.spheres, transfer_bounce=True)
+        want = np.maximum(want, 0.0)
+        rows = match(ob, domain, got["local"], got["n_local"])
+        # as the other reader tests: float32 data on both sides, 1e-5 relative to the brightest
+        assert np.max(np.abs(got["E"] - want[rows])) <= 1e-5 * np.abs(want).max(), name
+        # the interreflected transfer holds more than the direct ∞ shell: a bounce term to check
+        beyond = transfer.reshape(len(transfer), -1, order * order) - shells[:, None, -1]
+        assert np.abs(beyond).max() > 1e-3 * np.abs(transfer).max(), name
