@@ -105,8 +105,8 @@ def screenshots(shots) -> list:
     finally:
         server.shutdown()
         server.server_close()
-    if done.returncode != 0 and "browserType.launch" in done.stderr:
-        raise ViewerUnavailable(f"Chromium cannot start ({done.stderr.strip().splitlines()[0]})")
+    if done.returncode == 3:  # screenshot.mjs: Chromium cannot start, said in one line
+        raise ViewerUnavailable(done.stderr.strip().splitlines()[-1].removeprefix("screenshot.mjs: "))
     if done.returncode != 0:
         raise RuntimeError(f"viewer/screenshot.mjs failed: {done.stdout}{done.stderr}")
     return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]

@@ -2,7 +2,8 @@
 //   node screenshot.mjs URL OUT.png [URL OUT.png ...]
 // A URL ending in #drag=DX,DY is first dragged with the left button from the light's place on the
 // canvas by (DX, DY) pixels. Prints one JSON line per shot ({"out", "info", "light"} or
-// {"out", "error"}, "light" the first light in Blender coordinates); exits 1 on any failure.
+// {"out", "error"}, "light" the first light in Blender coordinates); exits 1 on any failure, 3 with
+// one line on stderr when Chromium cannot start.
 import { chromium } from "playwright-core";
 
 const pairs = process.argv.slice(2);
@@ -10,14 +11,22 @@ if (pairs.length < 2 || pairs.length % 2) {
   console.error("usage: node screenshot.mjs URL OUT.png [URL OUT.png ...]");
   process.exit(2);
 }
-const browser = await chromium.launch({
-  executablePath: process.env.PRT_CHROMIUM || "/usr/bin/chromium",
-  headless: true,
-  args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
-  // launch() starts Chromium on a fresh, empty profile of its own (Playwright refuses --user-data-dir)
-});
+const executablePath = process.env.PRT_CHROMIUM || "/usr/bin/chromium";
+let browser;
+try {
+  browser = await chromium.launch({
+    executablePath,
+    headless: true,
+    args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
+    // launch() starts Chromium on a fresh, empty profile of its own (Playwright refuses --user-data-dir)
+  });
+} catch (error) {
+  const first = String(error && error.message ? error.message : error).split("\n")[0];
+  console.error(`screenshot.mjs: Chromium cannot start (${executablePath}): ${first}`);
+  process.exit(3);
+}
 let failed = false;
 try {
   for (let i = 0; i < pairs.length; i += 2) {
