@@ -483,6 +483,22 @@ def test_file_export_gltf_hook(addon, tmp_path):
     obs = _lit_scene(addon, shells=1)
     assert compat.gltf_export_draw_registry() is None or \
         compat.gltf_export_draw_registry()["PRT for Blender"] is export_gltf.draw_export
+    drawn = []
+
+    class Layout:  # what draw_export uses of a UILayout (nothing draws headless)
+        use_property_split = active = True
+
+        def panel(self, idname, default_closed=False):
+            return Layout(), Layout()
+
+        def prop(self, data, name):
+            drawn.append((data, name))
+
+        def label(self, text=""):
+            drawn.append(text)
+
+    export_gltf.draw_export(bpy.context, Layout())
+    assert drawn[0] == (addon.prt, "export_gltf") and "docs/export.md" in drawn[1]
     entry = bpy.context.preferences.addons.new()
     entry.module = "prt_addon"  # what enabling the extension does (the exporter asks preferences)
     try:
