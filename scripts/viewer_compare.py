@@ -73,12 +73,13 @@ def _csv(v) -> str:
     return ",".join(f"{x:.6g}" for x in v)
 
 
-def shot(model, camera, target, light, out, drag=None, size=SIZE, extra="") -> dict:
+def shot(model, camera, target, light, out, drag=None, size=SIZE, extra="", pixel_ratio=2) -> dict:
     """One screenshot: the viewer showing ``model`` from ``camera`` (looking at ``target``) with its
     first light at ``light`` (Blender coordinates), written to ``out``; ``drag`` (dx, dy) pixels the
-    light is dragged by first; ``extra`` more URL parameters."""
+    light is dragged by first; ``extra`` more URL parameters; rendered at ``pixel_ratio`` × ``size``
+    (2: 2×2 supersampling, the viewer's antialiasing)."""
     return {"model": os.path.abspath(model), "camera": camera, "target": target, "light": light, "out": out,
-            "drag": drag, "size": size, "extra": extra}
+            "drag": drag, "size": size, "extra": f"&pixelRatio={pixel_ratio}{extra}"}
 
 
 def screenshots(shots) -> list:
@@ -155,14 +156,45 @@ def relative_rms(ours, theirs) -> dict:
             "smooth": rms(smooth), "smooth_share": float(smooth.mean())}
 
 
-def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0):
-    """The demo scene (floor of 24 cuts) baked; returns (scene, spec). Replaces the open file."""
+def texture_floor(floor, size=256) -> None:
+    """Give ``floor`` (a grid in the xy plane) planar UVs and a Base Color image of smooth colour
+    waves (sRGB bytes, low frequency: mipmapping and texel filtering barely differ on it)."""
+    import bpy
+
+    mesh = floor.data
+    co = np.array([v.co for v in mesh.vertices])
+    lo, hi = co.min(axis=0), co.max(axis=0)
+    uv = (co[:, :2] - lo[:2]) / (hi[:2] - lo[:2])
+    idx = np.array([loop.vertex_index for loop in mesh.loops])
+    layer = mesh.uv_layers.new(name="UVMap")
+    layer.data.foreach_set("uv", uv[idx].astype(np.float32).ravel())
+    t = (np.arange(size) + 0.5) / size
+    u, v = np.meshgrid(t, t)
+    rgba = np.ones((size, size, 4), dtype=np.float32)
+    rgba[..., 0] = 0.55 + 0.35 * np.sin(2 * np.pi * u)
+    rgba[..., 1] = 0.55 + 0.35 * np.cos(2 * np.pi * v)
+    rgba[..., 2] = 0.5
+    image = bpy.data.images.new("waves", size, size)
+    image.pixels.foreach_set(rgba.ravel())
+    image.pack()
+    tree = floor.material_slots[0].material.node_tree
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
+    tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+
+
+def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0, textured=False):
+    """The demo scene (floor of 24 cuts; ``textured``: its Base Color an image) baked; returns
+    (scene, spec). Replaces the open file."""
     import bpy
     import scenes
 
     from prt_addon.blender import bake
 
     spec = scenes.demo_scene(floor_cuts=24)
+    if textured:
+        texture_floor(bpy.data.objects["Floor"])
     scene = bpy.context.scene
     obs = [bpy.data.objects[n] for n in spec.receivers + spec.occluders]
     bake.bake_objects(scene, obs, settings={"order": order, "samples": samples, "transfer": transfer,
@@ -261,7 +293,8 @@ def main(argv=None) -> int:
         model = os.path.join(tmp, "demo.glb")
         try:
             entries = render_views(scene, spec, model, tmp)
-            bench = [shot(model, *VIEWS[0], os.path.join(tmp, f"bench_{w}.png"), size=(w, h), extra=f"&bench={args.bench}")
+            bench = [shot(model, *VIEWS[0], os.path.join(tmp, f"bench_{w}.png"), size=(w, h), extra=f"&bench={args.bench}",
+                          pixel_ratio=1)
                      for w, h in ((SIZE, (960, 540)) if args.bench else ())]
             timed = compare(entries, bench)
         except ViewerUnavailable as exc:
@@ -279,7 +312,7 @@ def main(argv=None) -> int:
         print(f"view {i}: relative RMS {100 * e['covered']:.2f} % over covered pixels, "
               f"{100 * e['smooth']:.2f} % over smooth ones")
     for size, ms in frame_ms.items():
-        print(f"viewer frame at {size}: {ms:.0f} ms (this Chromium renders WebGL in software)")
+        print(f"viewer frame at {size} pixels: {ms:.0f} ms (this Chromium renders WebGL in software)")
     return 0
 
 

@@ -26,8 +26,9 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     # coloured interreflected transfer without shells (with shells the preview adds near-light
     # bounces, which the export does not carry), in the LOCAL and the DISTANT model; order 3, so
     # that its 3 × 3 attributes stay within EEVEE's 14 and the preview shades per pixel in the
-    # node tree (above, it falls back to the CPU preview: per vertex, clamped before interpolation)
-    scene, spec = vc.demo_baked(order=3, transfer="INTERREFLECTED", bounces=1, shells=1)
+    # node tree (above, it falls back to the CPU preview: per vertex, clamped before interpolation);
+    # the floor's Base Color is an image, the glTF material's base colour texture in the viewer
+    scene, spec = vc.demo_baked(order=3, transfer="INTERREFLECTED", bounces=1, shells=1, textured=True)
     coloured = vc.render_views(scene, spec, str(tmp_path / "ir.glb"), folder, vc.VIEWS[:1], "_ir")
     scene.prt.light_model = "DISTANT"
     distant = vc.render_views(scene, spec, str(tmp_path / "distant.glb"), folder, vc.VIEWS[:1], "_distant")
@@ -43,12 +44,14 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
         assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
         # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the bound (Cycles
         # at 16 samples only antialiases: the preview is an emission shader, it adds no lighting
-        # noise). Measured 2.9 % and 2.4 % (shadowed), 1.4 % (coloured, LOCAL and DISTANT), most
-        # of it on shadow edges and where one object's silhouette crosses another.
+        # noise; the viewer supersamples 2×2). Measured 3.0 % and 2.5 % (shadowed), 3.3 % and
+        # 2.3 % (coloured and textured, LOCAL and DISTANT), most of it on shadow edges and where
+        # one object's silhouette crosses another.
         assert e["covered"] < 0.05, (i, e["covered"])
         # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
-        # rounding: measured 0.11 % and 0.09 % (shadowed), 0.47 % (coloured, LOCAL and DISTANT);
-        # 0.92 % with the distance shells left out of the viewer's shader. Bound 0.6 %.
+        # rounding and texture filtering: measured 0.15 % and 0.16 % (shadowed), 0.35 % and
+        # 0.25 % (coloured and textured); 0.96 % with the distance shells left out of the
+        # viewer's shader. Bound 0.6 %.
         assert e["smooth"] < 0.006, (i, e["smooth"])
     assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
     # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL

@@ -9,6 +9,7 @@
 //   fov=deg             vertical field of view (default: the file's camera, else 40)
 //   light=x,y,z         position of the first Point light (default: as exported)
 //   width=px&height=px  canvas size (default: the window)
+//   pixelRatio=k        render at k × that size (default: the screen's device pixel ratio)
 //   background=transparent | world   (default world: the World's colour)
 //   marker=0            hide the light's marker (a small sphere of the light's radius)
 //   ui=0                hide the status line
@@ -94,8 +95,11 @@ async function main() {
     document.documentElement.style.background = document.body.style.background = "transparent";
   }
   if (params.get("ui") === "0") status.style.display = "none";
-  const renderer = new THREE.WebGLRenderer({ antialias: true, alpha: true, preserveDrawingBuffer: true });
-  renderer.setPixelRatio(1);
+  // No multisampling: in this Chromium's software WebGL it left dark dots along some triangle
+  // edges (centroid interpolation did not cure it). Edges are smoothed by rendering at
+  // pixelRatio × the canvas size instead (URL pixelRatio=2 in the tests: 2×2 supersampling).
+  const renderer = new THREE.WebGLRenderer({ antialias: false, alpha: true, preserveDrawingBuffer: true });
+  renderer.setPixelRatio(number("pixelRatio", window.devicePixelRatio || 1));
   renderer.setSize(width, height);
   renderer.outputColorSpace = THREE.SRGBColorSpace;
   renderer.toneMapping = THREE.NoToneMapping;
@@ -281,7 +285,7 @@ async function main() {
   window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);
   window.prtLightOnCanvas = () => {
     if (!lights.length) return null;
-    const p = lights[0].position.clone().project(camera);
+    const p = lights[0].position.clone().project(camera); // in CSS pixels of the canvas
     return [(p.x + 1) / 2 * width, (1 - p.y) / 2 * height];
   };
   status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point light(s): drag with the left button to move the light, right button to orbit`;
