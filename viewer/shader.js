@@ -6,8 +6,8 @@ export const MAX_LIGHTS = 8;
 export const vertexShader = /* glsl */ `
   in vec3 prtTri;      // the triangle's three vertex indices (the same on its three corners)
   in vec3 prtBary;     // this corner's barycentric coordinates (1,0,0), (0,1,0) or (0,0,1)
-  // centroid: with multisampling an edge pixel's centre may lie outside its triangle, and
-  // extrapolated coefficients there (clamped at 0 after the sum) showed as dark dots on edges
+  // centroid: with multisampling (off by default, see prt.js) an edge pixel's centre may lie
+  // outside its triangle; extrapolated coefficients there, clamped after the sum, were dark dots
   centroid out vec3 vWorld;
   centroid out vec3 vNormal;
   centroid out vec2 vUv;
