@@ -404,10 +404,10 @@ class GltfExportHook:
         try:
             self.baked = _read(scene, obs, notes)
         except ExportError as exc:
-            export_settings["log"].warning(f"PRT: {exc} The PRT transfer is left out.")
+            _log(export_settings, "warning", f"PRT: {exc} The PRT transfer is left out.")
             return
         for note in notes:
-            export_settings["log"].warning(f"PRT: {note}")
+            _log(export_settings, "warning", f"PRT: {note}")
         export_settings["gltf_attributes"] = True
         self.temporary = _Temporary(self.baked).__enter__()
         if not bpy.app.background:
@@ -428,13 +428,22 @@ class GltfExportHook:
             _annotate(doc, scene, self.baked, {}, model, window, partial=True)
             _write_atomic(path, core_gltf.write_glb(doc, binary) if glb else json.dumps(doc, indent=1).encode("utf-8"))
         except (ExportError, OSError, ValueError) as exc:
-            export_settings["log"].error(f"PRT: the glTF file has no PRT metadata: {exc}")
+            _log(export_settings, "error", f"PRT: the glTF file has no PRT metadata: {exc}")
 
     def _put_back(self):
         if self.temporary is not None:
             self.temporary.__exit__(None, None, None)
             self.temporary = None
         return None  # a timer: once
+
+
+def _log(export_settings, level: str, message: str) -> None:
+    """The exporter's log where it has one (``export_settings["log"]``), else the console."""
+    log = export_settings.get("log")
+    if log is not None and hasattr(log, level):
+        getattr(log, level)(message)
+    else:
+        print(message)
 
 
 def draw_export(context, layout) -> None:
