@@ -322,6 +322,16 @@ def test_round_trip_and_blender_geometry(addon, tmp_path):
     assert sorted(report.objects) == ["Ball", "Cube", "Floor"] and sorted(report.lights) == ["Lamp", "Sun"]
     read = read_scene(tmp_path / "prt.glb")
     assert read["Cube"]["meta"]["domain"] == "CORNER" and read["Floor"]["meta"]["domain"] == "POINT"
+    # docs/export.md: a Point light sits at its node's world translation, a Sun lies along its
+    # node's world +Z (float32 node transforms: 1e-6)
+    doc = read["Ball"]["doc"]
+    worlds = world_matrices(doc)
+    for i, node in enumerate(doc["nodes"]):
+        ref = node.get("extensions", {}).get("KHR_lights_punctual")
+        if ref is not None:
+            extras = doc["extensions"]["KHR_lights_punctual"]["lights"][ref["light"]]["extras"]["prt"]
+            axis, at = (worlds[i][:3, 2], "direction") if extras["kind"] == "sun" else (worlds[i][:3, 3], "position")
+            assert np.allclose(axis, extras[at], atol=1e-6), node["name"]
     for name, ob in obs.items():
         got = read[name]
         transfer, meta = layout.read_transfer(ob.data)
