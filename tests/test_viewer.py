@@ -1,0 +1,63 @@
+"""The three.js viewer (viewer/, issue 15) against Cycles: a screenshot in headless Chromium of the
+exported demo scene equals a Cycles render of the Blender preview, from two cameras and lights; the
+coloured interreflected transfer, LOCAL and DISTANT, from one; and the mouse moves the light
+(scripts/viewer_compare.py does the work; it also makes the README's picture).
+
+Chromium is Debian's (/usr/bin/chromium), driven by the pinned playwright-core in viewer/
+(``scripts/setup_viewer.sh`` installs both). Where either is missing or Chromium cannot start,
+the test is skipped with one line saying why.
+"""
+
+import math
+
+import pytest
+
+
+@pytest.mark.slow
+def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
+    import viewer_compare as vc
+
+    why = vc.why_unavailable()
+    if why:
+        pytest.skip(f"viewer test skipped: {why}")
+    folder = str(tmp_path)
+    scene, spec = vc.demo_baked()  # SHADOWED, 3 shells; a new file: the add-on stays registered
+    shadowed = vc.render_views(scene, spec, str(tmp_path / "demo.glb"), folder)
+    # coloured interreflected transfer without shells (with shells the preview adds near-light
+    # bounces, which the export does not carry), in the LOCAL and the DISTANT model; order 3, so
+    # that its 3 × 3 attributes stay within EEVEE's 14 and the preview shades per pixel in the
+    # node tree (above, it falls back to the CPU preview: per vertex, clamped before interpolation);
+    # the floor's Base Color is an image, the glTF material's base colour texture in the viewer
+    scene, spec = vc.demo_baked(order=3, transfer="INTERREFLECTED", bounces=1, shells=1, textured=True)
+    coloured = vc.render_views(scene, spec, str(tmp_path / "ir.glb"), folder, vc.VIEWS[:1], "_ir")
+    scene.prt.light_model = "DISTANT"
+    distant = vc.render_views(scene, spec, str(tmp_path / "distant.glb"), folder, vc.VIEWS[:1], "_distant")
+    entries = shadowed + coloured + distant
+    try:
+        (dragged,) = vc.compare(entries, [vc.drag_shot(shadowed[0], folder)])
+        drag = vc.drag_check(shadowed[0], dragged, folder)
+    except vc.ViewerUnavailable as exc:
+        pytest.skip(f"viewer test skipped: {exc}")
+    assert sorted(entries[0]["info"]["meshes"]) == ["Cube", "Floor", "Sphere", "Suzanne"]
+    assert coloured[0]["info"]["lightModel"] == "LOCAL" and distant[0]["info"]["lightModel"] == "DISTANT"
+    for i, e in enumerate(entries):
+        assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
+        # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the issue's bound (Cycles
+        # at 16 samples only antialiases: the preview is an emission shader, it adds no lighting
+        # noise; the viewer supersamples 2×2). Measured 3.0 % and 2.5 % (shadowed), 3.3 % and
+        # 2.3 % (coloured and textured, LOCAL and DISTANT), most of it on shadow edges and where
+        # one object's silhouette crosses another.
+        assert e["covered"] < 0.05, (i, e["covered"])
+        # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
+        # rounding and texture filtering: measured 0.15 % and 0.16 % (shadowed), 0.35 % and
+        # 0.25 % (coloured and textured); 0.96 % with the distance shells left out of the
+        # viewer's shader. Bound 0.6 %.
+        assert e["smooth"] < 0.006, (i, e["smooth"])
+    assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
+    # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL
+    # carries), and no longer the frame of the light where it was
+    assert drag["against_placed"] < 0.002 and drag["against_still"] > 0.05, drag
+    print("viewer vs Cycles relative RMS (covered, smooth): "
+          + ", ".join(f"{100 * e['covered']:.2f} %, {100 * e['smooth']:.2f} %" for e in entries)
+          + f"; the drag moved the light {math.dist(drag['before'], drag['after']):.2f} m, its frame against the "
+            f"light placed there {100 * drag['against_placed']:.3f} %")
