@@ -164,7 +164,7 @@ def bench_end_to_end(repeat, sides=(100, 316, 1000)):
             transfer, _ = layout.read_transfer(ob.data)
             light_set = scene_lights.collect(scene, 4)
             spheres, distant, window, m = cpu_preview._inputs(scene, ob, light_set, None)
-            positions = cpu_preview._local_positions(ob.data, "POINT") @ m[:3, :3].T + m[:3, 3]
+            positions = cpu_preview._local_positions(ob, "POINT") @ m[:3, :3].T + m[:3, 3]
             core = median_ms(lambda: cpu_preview._irradiance(transfer, positions, spheres, distant, window),
                              runs)
             cpu_preview.use_timers = True

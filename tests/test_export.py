@@ -585,8 +585,8 @@ def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):
         order, domain = int(meta["order"]), str(meta["domain"])
         lights = scene_lights.collect(addon, order)
         m = np.array(ob.matrix_world)
-        pos = cpu_preview._local_positions(ob.data, domain) @ m[:3, :3].T + m[:3, 3]
-        nrm = cpu_preview._to_world_normals(cpu_preview._local_normals(ob.data, domain), m)
+        pos = cpu_preview._local_positions(ob, domain) @ m[:3, :3].T + m[:3, 3]
+        nrm = cpu_preview._to_world_normals(cpu_preview._local_normals(ob, domain), m)
         want = shading.distant_sum(transfer, cpu_preview.object_distant(lights, ob, "LOCAL")) + shading.local_shells_sum(
             transfer, shells, layout.shell_knots(meta), pos, nrm, lights.spheres, transfer_bounce=True)
         want = np.maximum(want, 0.0)
