@@ -137,6 +137,78 @@ def test_flat_plane_far_from_the_origin_with_loose_vertices(empty_scene):
     assert not np.any(got.normals[-3:])
 
 
+def _coplanar(mesh):
+    return sd._coplanar_normals(sd.face_normals(mesh), sd.triangle_faces(mesh), sd.corner_verts(mesh),
+                                len(mesh.vertices))
+
+
+def test_tilted_flat_grid_with_ngons_triangles_and_loose_vertices(empty_scene):
+    # One plane, tilted: its face normals share one key but differ in their last bits, so each
+    # vertex must take its own first corner's face normal; the n-gons and triangles take the
+    # corner → face map of mixed faces, the loose vertex gets no normal.
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=12, y_subdivisions=9, size=3.0, rotation=(0.3, -0.7, 0.2))
+    bpy.ops.object.transform_apply(rotation=True)
+    grid = _object().data
+    n = len(grid.vertices)
+    quads = [tuple(p.vertices) for p in grid.polygons]
+    points = [tuple(v.co) for v in grid.vertices]
+    normal = np.array(grid.polygons[0].normal)
+    u = np.cross(normal, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(normal, u)
+    ring = [tuple(np.array(points[0]) + 4.0 * u + np.cos(a) * u + np.sin(a) * w) for a in np.arange(7) * 0.9]
+    points += ring + [tuple(np.array(points[0]) + 6.0 * w + x) for x in (0 * u, u, w)] + [(5.0, 5.0, 5.0)]
+    faces = quads + [tuple(range(n, n + 7)), (n + 7, n + 8, n + 9)]
+    mesh = _mesh_from("tilted", points, faces)
+    normals = _rna(mesh.polygon_normals, "vector", 3, np.float32)
+    assert mesh.normals_domain == "FACE" and len(np.unique(normals, axis=0)) > 1  # the case to test
+    assert _coplanar(mesh) is not None  # read without the corner normals
+    got = assert_rows_equal(mesh, "POINT")
+    assert not np.any(got.normals[-1]) and np.all(np.any(got.normals[:-1] != 0.0, axis=1))
+
+
+def test_flat_pieces_facing_different_ways_compare_per_corner(empty_scene):
+    # Two separate planes at right angles: no vertex's normals split, but the faces' keys differ.
+    a = [(x, y, 0.0) for y in range(3) for x in range(3)]
+    b = [(5.0, y, z) for z in range(3) for y in range(3)]
+    quads = [(r * 3 + c, r * 3 + c + 1, r * 3 + c + 4, r * 3 + c + 3) for r in range(2) for c in range(2)]
+    mesh = _mesh_from("two_planes", a + b, quads + [tuple(i + 9 for i in q) for q in quads])
+    assert mesh.normals_domain == "FACE" and _coplanar(mesh) is None
+    assert_rows_equal(mesh, "POINT")
+
+
+def test_flat_grid_larger_than_one_quad_block(empty_scene):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=131, y_subdivisions=130)  # 16 900 quads
+    mesh = _object().data
+    assert len(mesh.polygons) > sd.QUAD_BLOCK and _coplanar(mesh) is not None
+    assert_rows_equal(mesh, "POINT")
+
+
+def test_norms_normal_mask_and_world_transform_equal_the_plain_expressions():
+    rng = np.random.default_rng(7)
+    count = 70001  # more than two blocks of ``blas.matmul``
+    vectors = rng.normal(size=(count, 3)) * 10.0 ** rng.uniform(-3, 3, size=(count, 1))
+    vectors[::97] = 0.0
+    vectors[5::101, 1:] = 0.0
+    assert _same_bits(sd.row_norms(vectors), np.linalg.norm(vectors, axis=1))
+    assert _same_bits(sd.has_normal(vectors), np.any(vectors != 0.0, axis=1))
+    matrix = np.eye(4)
+    matrix[:3, :3] = rng.normal(size=(3, 3))
+    matrix[:3, 3] = rng.normal(size=3) * 100.0
+    tris = rng.integers(0, count, size=(50, 3))
+    rows = sd.MeshRows(vectors, vectors, tris, np.zeros(50, np.int64), np.arange(count), "POINT")
+    p, n, t = sd.to_world(rows, matrix)
+    linear = matrix[:3, :3]
+    assert _same_bits(p, vectors @ linear.T + matrix[:3, 3])
+    plain = vectors @ np.linalg.inv(linear)
+    length = np.linalg.norm(plain, axis=1)
+    ok = length > 1e-12
+    plain[ok] /= length[ok, None]
+    plain[~ok] = 0.0
+    assert _same_bits(n, plain)
+    assert np.array_equal(t, tris if np.linalg.det(linear) >= 0 else tris[:, [0, 2, 1]])
+
+
 # --------------------------------------------------------------------------- normals split
 
 

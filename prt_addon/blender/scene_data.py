@@ -42,6 +42,7 @@ from dataclasses import dataclass, field, replace
 import bpy
 import numpy as np
 
+from ..core import blas
 from .materials import DEFAULT_ALBEDO, material_albedo
 
 GEOMETRY_TYPES = frozenset({"MESH", "CURVE", "SURFACE", "FONT", "META"})
@@ -110,9 +111,20 @@ def corner_verts(mesh) -> np.ndarray:
     return out if out is not None else _get(mesh.loops, "vertex_index", 1, np.int32)
 
 
-def triangle_materials(mesh) -> np.ndarray:
-    """(T,) int32 material index of each loop triangle (its face's)."""
-    faces = _get(mesh.loop_triangle_polygons, "value", 1, np.int32)
+def triangle_faces(mesh) -> np.ndarray:
+    """(T,) int32 face of each loop triangle (reading it computes the triangulation)."""
+    return _get(mesh.loop_triangle_polygons, "value", 1, np.int32)
+
+
+def face_normals(mesh) -> np.ndarray:
+    """(P, 3) float32 face normals."""
+    return _get(mesh.polygon_normals, "vector", 3, np.float32)
+
+
+def triangle_materials(mesh, faces=None) -> np.ndarray:
+    """(T,) int32 material index of each loop triangle (its face's); ``faces``:
+    :func:`triangle_faces` when the caller has read it."""
+    faces = triangle_faces(mesh) if faces is None else faces
     material = _attribute(mesh, "material_index", len(mesh.polygons), 1, np.int32, "value")
     if material is None:  # no attribute: every face uses slot 0
         return np.zeros(len(faces), dtype=np.int32)
@@ -127,7 +139,24 @@ ITEMWISE_TRIANGLES = 1 / 64
 QUAD_MARGIN = 1e-4
 
 
+#: Quads per block of :func:`_convex_quads`: its ~80 temporaries stay in the CPU cache.
+QUAD_BLOCK = 16384
+
+
 def _convex_quads(columns, corners, normals) -> np.ndarray:
+    """:func:`_convex_quad_block` over blocks of :data:`QUAD_BLOCK` quads (each quad's value is
+    computed alone: the same bits in any blocking)."""
+    count = len(normals)
+    if count <= QUAD_BLOCK:
+        return _convex_quad_block(columns, corners, normals)
+    out = np.empty(count, dtype=bool)
+    for s in range(0, count, QUAD_BLOCK):
+        block = slice(s, s + QUAD_BLOCK)
+        out[block] = _convex_quad_block(columns, [c[block] for c in corners], normals[block])
+    return out
+
+
+def _convex_quad_block(columns, corners, normals) -> np.ndarray:
     """(Q,) True where Blender keeps a quad's 0–2 split whichever of its two tests it runs.
 
     ``columns``: the x, y, z float32 columns of the vertex positions; ``corners``: four (Q,)
@@ -158,19 +187,28 @@ def _convex_quads(columns, corners, normals) -> np.ndarray:
     return keep
 
 
-def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
+def _triangles_per_face(faces, face_count: int, corner_count: int):
+    """(P,) int32 loop triangles of each face (a face of k corners has k − 2), or None when
+    ``faces`` does not triangulate ``corner_count`` corners that way."""
+    per_face = np.bincount(faces, minlength=face_count).astype(np.int32)
+    return per_face if int(per_face.sum()) + 2 * face_count == corner_count else None
+
+
+def triangle_corners(mesh, co=None, verts=None, faces=None, normals=None) -> np.ndarray:
     """(T, 3) int32 face-corner indices of each loop triangle, equal to ``loop_triangles.loops``.
 
     Triangles and clearly convex quads are split as Blender splits them (see
     :func:`_convex_quads`); the triangles of other faces are read from ``loop_triangles``, one by
-    one when they are few (reading all of them costs ~0.22 s per million vertices).
+    one when they are few (reading all of them costs ~0.22 s per million vertices). ``co``,
+    ``verts``, ``faces``, ``normals``: :func:`mesh_positions`, :func:`corner_verts`,
+    :func:`triangle_faces` and :func:`face_normals` when the caller has read them.
     """
-    faces = _get(mesh.loop_triangle_polygons, "value", 1, np.int32)  # computes the triangulation
+    faces = triangle_faces(mesh) if faces is None else faces
     co = mesh_positions(mesh) if co is None else co
     verts = corner_verts(mesh) if verts is None else verts
     count = len(faces)
-    per_face = np.bincount(faces, minlength=len(mesh.polygons)).astype(np.int32)
-    if count == 0 or int(per_face.sum()) + 2 * len(per_face) != len(verts):
+    per_face = _triangles_per_face(faces, len(mesh.polygons), len(verts))
+    if count == 0 or per_face is None:
         return _get(mesh.loop_triangles, "loops", 3, np.int32)
     first_tri = np.cumsum(per_face, dtype=np.int32) - per_face
     start = first_tri + 2 * np.arange(len(per_face), dtype=np.int32)  # first corner of each face
@@ -190,7 +228,7 @@ def triangle_corners(mesh, co=None, verts=None) -> np.ndarray:
         unknown = per_face[faces] > 2  # n-gons: Blender's polyfill
     quads = np.arange(len(per_face)) if every else np.flatnonzero(per_face == 2)
     if len(quads):
-        normals = _get(mesh.polygon_normals, "vector", 3, np.float32)
+        normals = face_normals(mesh) if normals is None else normals
         if every:  # one contiguous index array per corner: faster gathers
             corners = np.ascontiguousarray(verts.reshape(-1, 4).T)
         else:
@@ -241,9 +279,12 @@ def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
     """
     co32 = mesh_positions(mesh) if co is None else co
     verts32 = corner_verts(mesh) if verts is None else verts
-    tri_loops = triangle_corners(mesh, co32, verts32)
+    faces = triangle_faces(mesh)
+    flat = mesh.normals_domain == "FACE"
+    normals32 = face_normals(mesh) if flat else None
+    tri_loops = triangle_corners(mesh, co32, verts32, faces, normals32)
     co = co32.astype(np.float64)
-    material = triangle_materials(mesh).astype(np.int64)
+    material = triangle_materials(mesh, faces).astype(np.int64)
     domain = storage_domain(mesh)
     if domain == "POINT":
         normals = _get(mesh.vertex_normals, "vector", 3, np.float32).astype(np.float64)
@@ -252,22 +293,22 @@ def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
         normals[~used] = 0.0
         return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
                         np.arange(len(co), dtype=np.int64), domain)
+    if flat:
+        normals = _coplanar_normals(normals32, faces, verts32, len(co))
+        if normals is not None:
+            return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
+                            np.arange(len(co), dtype=np.int64), "POINT")
     corner_normals = _get(mesh.corner_normals, "vector", 3, np.float32)
     keys = np.empty((3, len(verts32)), dtype=np.int32)  # one contiguous row per component
-    keys.T[:] = np.rint(corner_normals * NORMAL_QUANTUM_INV)  # equal to ~1.5e-5: one row
+    keys.T[:] = _normal_keys(corner_normals)
     first = _first_corners(verts32, len(co))
-    used = first < len(verts32)
     of_first = first[verts32]  # each corner's vertex's first corner
     if all(np.array_equal(k, k[of_first]) for k in keys):
         # Every corner of a vertex has its first corner's normal: the normals do not actually
         # split (e.g. a flat-shaded plane), so the mesh is stored per vertex, with the normal
         # of each vertex's first corner (what the distinct-pairs path below would pick).
-        if used.all():
-            normals = corner_normals[first].astype(np.float64)
-        else:  # loose vertices: no normal
-            normals = np.zeros_like(co)
-            normals[used] = corner_normals[first[used]]
-        return MeshRows(co, normals, verts32[tri_loops].astype(np.int64), material,
+        return MeshRows(co, _first_corner_normals(corner_normals, first, len(verts32)),
+                        verts32[tri_loops].astype(np.int64), material,
                         np.arange(len(co), dtype=np.int64), "POINT")
     del of_first
     pairs = np.empty((len(verts32), 4), dtype=np.int32)
@@ -281,18 +322,81 @@ def mesh_rows(mesh, co=None, verts=None) -> MeshRows:
                     inverse[tri_loops], material, inverse, domain)
 
 
+def _normal_keys(normals: np.ndarray) -> np.ndarray:
+    """Quantised normals: equal keys (to ~1.5e-5 per component) share a row."""
+    return np.rint(normals * NORMAL_QUANTUM_INV)
+
+
+def _first_corner_normals(normals: np.ndarray, first: np.ndarray, corner_count: int) -> np.ndarray:
+    """(V, 3) float64 ``normals[first]``, zero for a vertex without corners (``first`` past the end)."""
+    used = first < corner_count
+    if used.all():
+        return normals[first].astype(np.float64)
+    out = np.zeros((len(first), 3))  # loose vertices: no normal
+    out[used] = normals[first[used]]
+    return out
+
+
+def _coplanar_normals(normals, faces, verts, vertex_count: int):
+    """Per-vertex normals of a FACE-domain mesh whose faces all share one quantised normal (a
+    flat plane), or None for any other mesh (its corner normals are compared instead).
+
+    A FACE-domain mesh's corner normals are its face normals, one copy per corner (Blender's
+    ``Mesh::corner_normals``), so when every face has the same key no vertex's normals split, and
+    each vertex takes the normal of its first corner's face: the corner path's result, without
+    reading and quantising one normal per corner.
+    """
+    if not len(normals):
+        return None
+    # Rounding is monotonic, so every key is equal when the extremes' keys are (a NaN's never is).
+    lo, hi = (np.array([f(c) for c in normals.T]) for f in (np.min, np.max))  # per column: fast
+    if not np.array_equal(_normal_keys(lo), _normal_keys(hi)):
+        return None
+    per_face = _triangles_per_face(faces, len(normals), len(verts))
+    if per_face is None:
+        return None
+    first = _first_corners(verts, vertex_count)
+    if np.all(per_face == 2):  # all quads: corner c is on face c // 4
+        face_of = first // 4
+    else:
+        face_of = np.repeat(np.arange(len(normals), dtype=np.int64), per_face + 2)[np.minimum(first, len(verts) - 1)]
+    face_of[first >= len(verts)] = len(normals)  # a vertex without corners
+    return _first_corner_normals(normals, face_of, len(normals))
+
+
+def row_norms(vectors: np.ndarray) -> np.ndarray:
+    """(N,) ``np.linalg.norm(vectors, axis=1)`` of (N, 3) float64 vectors, to the bit (its sum of
+    three squares is ``(x² + y²) + z²``; ``tests/test_mesh_read.py`` compares), without its two
+    (N, 3) temporaries."""
+    x, y, z = vectors.T
+    out = x * x
+    out += y * y
+    out += z * z
+    return np.sqrt(out, out=out)
+
+
+def has_normal(normals: np.ndarray) -> np.ndarray:
+    """(N,) True where a row of (N, 3) ``normals`` is not all zero (``np.any(normals != 0, axis=1)``)."""
+    x, y, z = normals.T
+    out = x != 0.0
+    out |= y != 0.0
+    out |= z != 0.0
+    return out
+
+
 def to_world(rows: MeshRows, matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World positions, unit world normals (zero stays zero; all zero for a singular matrix) and
     triangles (winding flipped for a mirroring matrix)."""
     m = np.asarray(matrix, dtype=np.float64).reshape(4, 4)
     linear, offset = m[:3, :3], m[:3, 3]
-    positions = rows.positions @ linear.T + offset
+    positions = blas.matmul(rows.positions, linear.T)  # one thread: the whole product's bits
+    positions += offset
     if np.linalg.matrix_rank(linear) < 3:
         # A flattened instance (zero scale on an axis) still occludes but has no defined
         # normals: its rows get zero normals, hence zero transfer if anything samples them.
         return positions, np.zeros_like(positions), rows.triangles
-    normals = rows.normals @ np.linalg.inv(linear)
-    length = np.linalg.norm(normals, axis=1)
+    normals = blas.matmul(rows.normals, np.linalg.inv(linear))
+    length = row_norms(normals)
     ok = length > 1e-12
     if ok.all():
         normals /= length[:, None]
@@ -683,17 +787,17 @@ def extract(depsgraph, objects) -> SceneArrays:
         # CORNER: every row is some corner's.
         count = len(rows.element_rows) if rows.domain == "POINT" else len(rows.positions)
         local = np.arange(count, dtype=np.int64) + start
-        has_normal = np.any(all_normals[start : start + len(local)] != 0.0, axis=1)
+        normal = has_normal(all_normals[start : start + len(local)])
         element_rows = rows.element_rows + start
-        every = bool(has_normal.all())  # the usual case: no masking needed
+        every = bool(normal.all())  # the usual case: no masking needed
         if not every:
-            element_rows = np.where(has_normal[rows.element_rows], element_rows, -1)
-        receivers.append(local if every else local[has_normal])
+            element_rows = np.where(normal[rows.element_rows], element_rows, -1)
+        receivers.append(local if every else local[normal])
         n_extra = extra.get(obj.name_full, 0)
         if n_extra:
             notes.append(instanced_message(obj.name, n_extra))
         pieces.append(ObjectSlice(obj.name, obj, rows.domain, element_rows, receivers[-1],
-                                  0 if every else int((~has_normal).sum()), matrix_hash(matrix), digest, n_extra,
+                                  0 if every else int((~normal).sum()), matrix_hash(matrix), digest, n_extra,
                                   occludes, len(obj.data.vertices)))
     digests.sort()
     return SceneArrays(

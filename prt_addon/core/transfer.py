@@ -37,7 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import sampling, sh
+from . import blas, sampling, sh
 from . import shells as _shells
 from .embree_native import shared_handover_available
 from .geometry import surface_nudge
@@ -76,10 +76,6 @@ CHUNKS_IN_FLIGHT = 3
 PROGRESS_INTERVAL = 0.1
 #: Float64 elements per bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
-#: Multiply-adds per matmul of a chunk's masks by a basis table: at most OpenBLAS's single-thread
-#: bound (65536 × 4), so a block never wakes its worker threads, which spin for about 0.1 s
-#: after each call against embree's on these cores (docs/bake.md, "Measured").
-_GEMM_ELEMENTS = 1 << 18
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
 _BLEND_LO, _BLEND_HI = 0.4, 0.6
 #: A chunk with fewer occluded rays than this fraction sums the table rows of its occluded rays
@@ -756,13 +752,11 @@ class _Bake:
         out_rows = out.reshape(r_count * k_count, width)
         cuts = np.searchsorted(q, np.arange(self.dirset.levels + 1)) * k_count  # rows are sorted by set
         # In blocks small enough that OpenBLAS keeps each product on this thread (its worker
-        # threads would spin against embree's on these cores); exact in any blocking.
-        block = max(1, _GEMM_ELEMENTS // (samples * width))
+        # threads would spin against embree's on these cores, docs/bake.md, "Measured"); the
+        # sums are exact in any blocking.
         for level in range(self.dirset.levels):
             a, e = cuts[level], cuts[level + 1]
-            for s in range(a, e, block):
-                z = min(e, s + block)
-                np.matmul(weights[s:z], self.ytab[level], out=out_rows[s:z])
+            blas.matmul(weights[a:e], self.ytab[level], out=out_rows[a:e])
         return out
 
     # ----------------------------------------------------------------- passes
