@@ -7,6 +7,7 @@ Run from the repository root::
     .venv/bin/python scripts/bench_bake.py --parts s  # the skip test (needs the bpy module)
     .venv/bin/python scripts/bench_bake.py --parts k  # distance shells: 3-shell bake vs raw intersect
     .venv/bin/python scripts/bench_bake.py --parts e --million-cuts 0 --compare-root /tmp/before  # operator
+    .venv/bin/python scripts/bench_bake.py --parts m --repeats 7 --compare-root /tmp/before  # 1M prepare_bake
 
 (a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
     raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
@@ -35,6 +36,9 @@ Run from the repository root::
     against raw ``EmbreeBackend.occluded`` (the issue's comparison) and at the scene's default
     distance shells against raw ``hit_distance`` (the closest-hit queries that bake casts), both in
     every repeat, on the same rays; then ``scripts/bake.py`` as a subprocess.
+
+(m) Only part (e)'s last step: ``prepare_bake`` of a 1M-vertex flat grid and its parts, CPU time
+    (``time.process_time``), in the same children (``--compare-root`` too).
 
 (k) Distance shells (issue 12): the scene of (a), a shadowed order-4, 256-sample bake with
     ``shells=3`` against raw ``EmbreeBackend.intersect(..., with_distance=True)`` (closest hits
@@ -339,7 +343,7 @@ def _timed(fn, *args, **kwargs):
     return out, time.perf_counter() - t0
 
 
-def part_e_child(out_path, repeats, blend_dir, million_cuts):
+def part_e_child(out_path, repeats, blend_dir, million_cuts, million_only="0"):
     """In a fresh process with bpy: the operator, its phases and raw embreex, interleaved; load
     and save of the saved scene; ``prepare_bake`` of a 1M-vertex grid and its parts."""
     import contextlib
@@ -353,63 +357,65 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
 
     repeats, million_cuts = int(repeats), int(million_cuts)
     prt_addon.register()
-    scene, objects = e_scene(bpy)
-    scene.prt.order, scene.prt.samples, scene.prt.transfer = 4, 256, "SHADOWED"
-    prepared = bake.prepare_bake(scene, objects)
-    arrays = prepared.arrays
-    p, n, t = arrays.positions, arrays.normals, arrays.triangles
-    backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
-    stats = type("Stats", (), {"ray_offset": RAY_OFFSET_REL * float(np.linalg.norm(
-        p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
-    # The scene's default bake has distance shells (closest-hit queries, raw reference
-    # ``hit_distance``); the issue's comparison is the classic bake (shells = 1) against raw
-    # occlusion. Both, interleaved in every repeat.
-    default_shells = int(scene.prt.shells)
-    runs = {default_shells: [], 1: []}
-    for _ in range(repeats):
-        for shells in runs:
-            scene.prt.shells = shells
-            c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
-            with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
-                _, op_s = _timed(bpy.ops.prt.bake)
-            op_cpu = time.process_time() - c0
-            report = json.loads(scene.prt.last_bake)
-            prep, prep_s = _timed(bake.prepare_bake, scene, objects)
-            computed, compute_s = _timed(bake.compute_bake, prep)
-            _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
-            cast = backend.occluded if shells == 1 else backend.hit_distance
-            raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
-            for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
-                t0, c0 = time.perf_counter(), time.process_time()
-                cast(o, d)
-                raw_s += time.perf_counter() - t0
-                raw_cpu += time.process_time() - c0
-                raw_rays += o.shape[0]
-            rays = int(report["rays"])
-            runs[shells].append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
-                                 "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
-                                 "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
-                                 "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
-    scene.prt.shells = default_shells
-    result = {"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
-              "runs": runs[1], "shells": default_shells, "runs_shells": runs[default_shells]}
-    # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
-    if blend_dir:
-        loads, saves = [], []
-        path = os.path.join(blend_dir, "e.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
-        for _ in range(3):
-            _, s_load = _timed(bpy.ops.wm.open_mainfile, filepath=path, load_ui=False)
-            _, s_save = _timed(bpy.ops.wm.save_as_mainfile, filepath=os.path.join(blend_dir, "copy.blend"),
-                               copy=True, check_existing=False)
-            loads.append(s_load)
-            saves.append(s_save)
-        result["load"], result["save"] = statistics.median(loads), statistics.median(saves)
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        bpy.ops.mesh.primitive_cube_add()
-        scene = bpy.context.scene
-        scene.prt.order, scene.prt.samples, scene.prt.transfer = 1, 1, "UNSHADOWED"
-        bpy.ops.wm.save_as_mainfile(filepath=os.path.join(blend_dir, "tiny.blend"), check_existing=False)
+    result = {}
+    if not int(million_only):  # part m: only the 1M-vertex prepare_bake below
+        scene, objects = e_scene(bpy)
+        scene.prt.order, scene.prt.samples, scene.prt.transfer = 4, 256, "SHADOWED"
+        prepared = bake.prepare_bake(scene, objects)
+        arrays = prepared.arrays
+        p, n, t = arrays.positions, arrays.normals, arrays.triangles
+        backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
+        stats = type("Stats", (), {"ray_offset": RAY_OFFSET_REL * float(np.linalg.norm(
+            p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
+        # The scene's default bake has distance shells (closest-hit queries, raw reference
+        # ``hit_distance``); the issue's comparison is the classic bake (shells = 1) against raw
+        # occlusion. Both, interleaved in every repeat.
+        default_shells = int(scene.prt.shells)
+        runs = {default_shells: [], 1: []}
+        for _ in range(repeats):
+            for shells in runs:
+                scene.prt.shells = shells
+                c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
+                with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
+                    _, op_s = _timed(bpy.ops.prt.bake)
+                op_cpu = time.process_time() - c0
+                report = json.loads(scene.prt.last_bake)
+                prep, prep_s = _timed(bake.prepare_bake, scene, objects)
+                computed, compute_s = _timed(bake.compute_bake, prep)
+                _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
+                cast = backend.occluded if shells == 1 else backend.hit_distance
+                raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
+                for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    cast(o, d)
+                    raw_s += time.perf_counter() - t0
+                    raw_cpu += time.process_time() - c0
+                    raw_rays += o.shape[0]
+                rays = int(report["rays"])
+                runs[shells].append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
+                                     "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
+                                     "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
+                                     "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
+        scene.prt.shells = default_shells
+        result.update({"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
+                       "runs": runs[1], "shells": default_shells, "runs_shells": runs[default_shells]})
+        # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
+        if blend_dir:
+            loads, saves = [], []
+            path = os.path.join(blend_dir, "e.blend")
+            bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+            for _ in range(3):
+                _, s_load = _timed(bpy.ops.wm.open_mainfile, filepath=path, load_ui=False)
+                _, s_save = _timed(bpy.ops.wm.save_as_mainfile, filepath=os.path.join(blend_dir, "copy.blend"),
+                                   copy=True, check_existing=False)
+                loads.append(s_load)
+                saves.append(s_save)
+            result["load"], result["save"] = statistics.median(loads), statistics.median(saves)
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            bpy.ops.mesh.primitive_cube_add()
+            scene = bpy.context.scene
+            scene.prt.order, scene.prt.samples, scene.prt.transfer = 1, 1, "UNSHADOWED"
+            bpy.ops.wm.save_as_mainfile(filepath=os.path.join(blend_dir, "tiny.blend"), check_existing=False)
     # prepare_bake of a 1M-vertex flat grid (normals do not split), and its parts timed alone.
     if million_cuts:
         bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -421,9 +427,12 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
         matrix = np.array(grid.matrix_world)
         parts = {}
 
-        def part(name, fn, *args):
+        def part(name, fn, *args):  # CPU time of the process: moves less with other jobs' load
+            c0 = time.process_time()
             value, seconds = _timed(fn, *args)
-            parts.setdefault(name, []).append(seconds)
+            parts.setdefault(name, []).append(time.process_time() - c0)
+            if name == "prepare_bake":
+                parts.setdefault("prepare_bake wall", []).append(seconds)
             return value
 
         for _ in range(repeats):
@@ -465,7 +474,7 @@ def _wall(cmd, repeats):
     return statistics.median(times)
 
 
-def part_e(repeats=3, compare_root=None, million_cuts=999):
+def part_e(repeats=3, compare_root=None, million_cuts=999, million_only=False):
     """(e) end to end: ``bpy.ops.prt.bake()`` and its phases against raw embreex on the same rays
     (in a child process with bpy), then ``scripts/bake.py`` as a subprocess. ``compare_root``: a
     checkout (or ``git archive``) of another version whose ``prt_addon`` runs the same child
@@ -479,10 +488,12 @@ def part_e(repeats=3, compare_root=None, million_cuts=999):
             if root is None:
                 continue
             path = os.path.join(tmp, f"{label}.json")
-            _run_child(os.path.abspath(root), [path, str(repeats), tmp if label == "this" else "",
-                                               str(million_cuts)])
+            _run_child(os.path.abspath(root), [path, str(repeats), tmp if label == "this" and not million_only else "",
+                                               str(million_cuts), str(int(million_only))])
             with open(path) as fh:
                 out[label] = json.load(fh)
+        if million_only:
+            return out
         cli = [sys.executable, os.path.join(ROOT, "scripts", "bake.py")]
         summary = os.path.join(tmp, "summary.json")
         out["cli"] = {
@@ -504,7 +515,7 @@ def _print_e(e, repeats):
         return statistics.median(r[key] for r in result["runs"])
 
     for label, both in ((k, e[k]) for k in ("this", "compare") if k in e):
-        tagged = [("", "runs", "occluded", "≥ 85 %")]
+        tagged = [("", "runs", "occluded", "≥ 85 %")] if both.get("runs") else []
         if both.get("runs_shells"):
             tagged.append((f", {both['shells']} shells", "runs_shells", "closest-hit `hit_distance`", ""))
         for extra, key, query, target in tagged:
@@ -526,14 +537,18 @@ def _print_e(e, repeats):
         result = both
         million = result.get("million")
         if million:
+            tag = "(m)" if label == "this" else "(m, compare)"
             parts = million["parts"]
             total = parts.pop("prepare_bake")
+            wall = parts.pop("prepare_bake wall", float("nan"))
             per_m = total / (million["vertices"] / 1e6)
             print(f"| {tag} `prepare_bake`, {million['vertices'] / 1e6:.2f} M-vertex grid ({million['domain']}"
-                  f" normals, stored {million['stored']}) | **{total:.3f} s** ({per_m:.3f} s per M vertices) |"
-                  f" ≤ 0.3 s per M |")
-            print(f"| {tag} its parts, each timed alone | "
+                  f" normals, stored {million['stored']}), CPU time (median of {repeats}) | **{total:.3f} s**"
+                  f" ({per_m:.3f} s per M vertices; wall {wall:.3f} s) | ≤ 0.3 s per M |")
+            print(f"| {tag} its parts, each timed alone (CPU) | "
                   f"{', '.join(f'{k} {v * 1e3:.0f} ms' for k, v in parts.items())} | |")
+    if "cli" not in e:
+        return
     cli = e["cli"]
     print(f"| (e) CLI `scripts/bake.py` on the scene, process start included | {cli['scene']:.2f} s"
           f" (file {cli['file_seconds']:.2f} s: open, bake {cli['bake_seconds']:.2f} s, save) | |")
@@ -551,7 +566,7 @@ def _print_e(e, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e, k, s)")
+    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e, k, m, s)")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats for part a")
     ap.add_argument("--child-c", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--compare-root", metavar="DIR",
@@ -565,7 +580,7 @@ def main(argv=None):
     print(f"command: {os.path.relpath(sys.executable)} scripts/bench_bake.py --parts {args.parts}"
           f" --repeats {args.repeats}"
           + (f" --million-cuts {args.million_cuts}" + (f" --compare-root {args.compare_root}" if args.compare_root else "")
-             if "e" in args.parts else "")
+             if "e" in args.parts or "m" in args.parts else "")
           + f"  (cpu_count={os.cpu_count()},"
           f" load average {os.getloadavg()[0]:.2f} at the start)\n")
     print("| measurement | value | target |")
@@ -610,8 +625,9 @@ def main(argv=None):
         print(f"| (k) shells bake / raw intersect (median; runs {', '.join(f'{r:.0%}' for r in k['ratios'])}) | "
               f"**{k['ratio']:.0%}** | ≥ 85 % |")
         print(f"| (k) CPU time per ray, raw intersect / shells bake (load-independent) | {k['cpu_ratio']:.0%} | |")
-    if "e" in args.parts:
-        _print_e(part_e(args.repeats, args.compare_root, args.million_cuts), args.repeats)
+    if "e" in args.parts or "m" in args.parts:
+        _print_e(part_e(args.repeats, args.compare_root, args.million_cuts, million_only="e" not in args.parts),
+                 args.repeats)
 
 
 if __name__ == "__main__":
