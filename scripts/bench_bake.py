@@ -25,10 +25,10 @@ Run from the repository root::
 (s) The skip test: a lone closed 256 × 128-segment UV sphere (32k vertices, order 4, 1024
     samples, zero rays) against the same sphere's receivers beside a second sphere; and per scene
     of the report (``scripts/scenes.py``: shadow, demo, suzanne, box, as the report builds them,
-    order 4, 256 samples, shadowed) the skip test's own time (``skip.HemisphereTest`` built and
-    queried as the bake does) against the ray time it saves (receivers skipped × samples × the
-    bake's own seconds per ray on that scene) and against the bake's ray time. Medians of
-    ``--repeats`` runs.
+    order 4, 256 samples, shadowed) the skip test's own CPU time (``skip.HemisphereTest`` built
+    and queried as the bake does; median of 21 runs) against the CPU time of the rays it saves
+    (receivers skipped × samples × the bake's own CPU seconds per ray on that scene) and against
+    the bake's. Medians of ``--repeats`` runs.
 
 (e) End to end, in a child process with bpy (``--compare-root DIR`` runs the same child with the
     ``prt_addon`` of DIR right after, for before/after figures): ``bpy.ops.prt.bake()`` and its
@@ -270,25 +270,34 @@ def part_s_spheres(repeats=3):
     return {"vertices": recv.size, "lone": lone_s, "pair": pair_s, "ratio": lone_s / pair_s, "rays": rays}
 
 
-def skip_test_seconds(p, n, t, recv, eps):
-    """The bake's skip test on its own: built over the triangle vertices, queried per block."""
+def skip_test_seconds(p, n, t, recv, eps, inner=21):
+    """The bake's skip test on its own, built over the triangle vertices and queried per block:
+    the median CPU time (``time.process_time``: this process's threads, less moved by other
+    jobs' load than the wall clock) of ``inner`` runs, and the receivers it skips."""
     used = np.zeros(p.shape[0], dtype=bool)
     used[t.ravel()] = True
     used[recv] = True
     centre = 0.5 * (p[used].min(axis=0) + p[used].max(axis=0))
     unit = n / np.where(np.linalg.norm(n, axis=1) > 0, np.linalg.norm(n, axis=1), 1.0)[:, None]
     ok = recv[np.any(n[recv] != 0.0, axis=1)]
-    t0 = time.perf_counter()
-    test = skip.HemisphereTest(p - centre, t, lambda: None)
-    skipped = 0
-    for s in range(0, ok.size, transfer.SKIP_BLOCK):
-        ids = ok[s : s + transfer.SKIP_BLOCK]
-        skipped += int(test.empty(p[ids] - centre, unit[ids], 0.5 * eps, ids).sum())
-    return time.perf_counter() - t0, skipped
+    times = []
+    for _ in range(inner):
+        c0 = time.process_time()
+        test = skip.HemisphereTest(p - centre, t, lambda: None)
+        skipped = 0
+        for s in range(0, ok.size, transfer.SKIP_BLOCK):
+            ids = ok[s : s + transfer.SKIP_BLOCK]
+            if hasattr(test, "empty_at"):  # as the bake calls it (an older prt_addon: as it did)
+                skipped += int(test.empty_at(ids, unit, 0.5 * eps).sum())
+            else:
+                skipped += int(test.empty(p[ids] - centre, unit[ids], 0.5 * eps, ids).sum())
+        times.append(time.process_time() - c0)
+    return statistics.median(times), skipped
 
 
 def part_s_scenes(repeats=3, samples=256):
-    """Per report scene: the skip test's seconds and the ray seconds it saves (medians)."""
+    """Per report scene: the skip test's CPU seconds and the CPU seconds of the rays it saves
+    (receivers skipped × samples × the bake's CPU seconds per ray on that scene), medians."""
     import bpy  # only this part needs Blender's module
 
     import prt_addon
@@ -308,8 +317,9 @@ def part_s_scenes(repeats=3, samples=256):
         p, n, t, recv = arrays.positions, arrays.normals, arrays.triangles, arrays.receivers
         own, per_ray, skipped = [], [], 0
         for _ in range(repeats):
+            c0 = time.process_time()
             res = bake_transfer(p, n, t, order=4, samples=samples, receivers=recv)
-            per_ray.append(res.stats.seconds / max(res.stats.rays, 1))
+            per_ray.append((time.process_time() - c0) / max(res.stats.rays, 1))
             seconds, skipped = skip_test_seconds(p, n, t, recv, res.stats.ray_offset)
             own.append(seconds)
             assert skipped == res.stats.skipped_receivers
@@ -614,7 +624,7 @@ def main(argv=None):
         print(f"| (s) lone / beside a second (median of {args.repeats}) | **{sp['ratio']:.2f}** | < 0.2 |")
         for r in part_s_scenes(args.repeats):
             print(f"| (s) {r['scene']}: {r['vertices']} vertices, {r['skipped']} of {r['receivers']} receivers"
-                  f" skipped; skip test / ray time saved | {r['own'] * 1e3:.1f} ms / {r['saved'] * 1e3:.0f} ms"
+                  f" skipped; skip test / ray time saved (CPU) | {r['own'] * 1e3:.2f} ms / {r['saved'] * 1e3:.2f} ms"
                   f" = **{r['share']:.1%}** ({r['of_bake']:.1%} of the bake's own ray time) | ≤ 10 % |")
         print(f"| (s) load average at the end | {os.getloadavg()[0]:.2f} | |")
     if "k" in args.parts:

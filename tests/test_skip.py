@@ -37,7 +37,19 @@ def _check(p, n, t, normals=None, tol=TOL, receivers=None):
     used = np.unique(t)
     want = skip.empty_brute(p[used], p[ids], nn, tol)
     assert np.array_equal(got, want), np.flatnonzero(got != want)[:10]
+    full = np.zeros_like(p)
+    full[ids] = nn
+    at = np.concatenate([test.empty_at(ids[s : s + 500], full, tol) for s in range(0, ids.size, 500)])
+    assert np.array_equal(at, want)  # what the bake calls: its receivers by index, views when consecutive
     return test, got
+
+
+def test_any_row_of_padded_masks():
+    rng = np.random.default_rng(5)
+    for width in (8, 16, 64):
+        mask = rng.random((300, width)) < 0.02
+        mask[:50] = False
+        assert np.array_equal(skip._any_row(mask), mask.any(axis=1))
 
 
 def _ellipsoid(rng, nu, nv):

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from .blas import GEMM_ELEMENTS
 from .geometry import boundary_vertices
 from .sampling import fibonacci_sphere
 
@@ -226,6 +227,23 @@ def convex_parts(points, triangles, poll=lambda: None):
     return part, (welded, starts, x[by_v]), slack
 
 
+#: The 64 spread directions of the extreme points (``HemisphereTest``).
+SPREAD = fibonacci_sphere(64)
+_SPREAD_ROWS = np.arange(SPREAD.shape[0])
+#: Points per chunk of the extreme-point search: a (64, 3) × (3, chunk) product within
+#: ``blas.GEMM_ELEMENTS``, so OpenBLAS keeps it on the calling thread.
+EXTREME_CHUNK = GEMM_ELEMENTS // (3 * 64)
+
+
+def _any_row(mask: np.ndarray) -> np.ndarray:
+    """``mask.any(axis=1)`` of a C-contiguous (R, 8k) bool array, 8 columns per uint64 compare."""
+    words = mask.view(np.uint64)
+    out = words[:, 0] != 0
+    for k in range(1, words.shape[1]):
+        out |= words[:, k] != 0
+    return out
+
+
 class HemisphereTest:
     """Exact test: does any triangle vertex lie above a receiver's plane ``n·(q − p) = tol``?
 
@@ -252,20 +270,28 @@ class HemisphereTest:
         self.all_points = points
         in_tris = np.zeros(points.shape[0], dtype=bool)
         in_tris[np.asarray(triangles).ravel()] = True
-        geo = points[in_tris]
+        geo = points if in_tris.all() else points[in_tris]  # usually every vertex: no copy
         # The geometry's extreme points along 64 spread directions are real points, so a receiver
-        # that sees one of them above its plane is settled at once.
-        spread = fibonacci_sphere(64)
-        best_val = np.full(spread.shape[0], -np.inf)
-        best_idx = np.zeros(spread.shape[0], dtype=np.int64)
-        for s in range(0, geo.shape[0], 1 << 16):
-            poll()
-            proj = spread @ geo[s : s + (1 << 16)].T  # (64, chunk)
+        # that sees one of them above its plane is settled at once. In chunks that keep OpenBLAS
+        # on this thread: its woken workers cost a small scene's whole test (1–30 ms).
+        best_val = np.full(SPREAD.shape[0], -np.inf)
+        best_idx = np.zeros(SPREAD.shape[0], dtype=np.int64)
+        step = EXTREME_CHUNK
+        for s in range(0, geo.shape[0], step):
+            if s:
+                poll()
+            proj = SPREAD @ geo[s : s + step].T  # (64, chunk)
             arg = proj.argmax(axis=1)
-            val = proj[np.arange(spread.shape[0]), arg]
+            val = proj[_SPREAD_ROWS, arg]
+            if not s:  # the first chunk: nothing to compare with yet
+                best_val, best_idx = val, arg
+                continue
             better = val > best_val
             best_val[better], best_idx[better] = val[better], arg[better] + s
-        self.reps = geo[np.unique(best_idx)]
+        reps = np.unique(best_idx)
+        # Padded to 8 with repeats (which change no answer): a receiver's 8 booleans
+        # are then one uint64, tested at once (``_any_row``).
+        self.reps_t = np.ascontiguousarray(geo[np.resize(reps, 8 * -(-reps.size // 8))].T)
         self.geo, self.count, self.triangles = geo, geo.shape[0], triangles
         self.levels, self.with_parts, self.work = None, False, 0
         self.budget = PAIRS_PER_TRIANGLE * max(1, np.asarray(triangles).shape[0])
@@ -337,11 +363,20 @@ class HemisphereTest:
         out[cand[worst]] = part[cand[worst]]
         return out
 
+    def empty_at(self, ids, normals, tol) -> np.ndarray:
+        """:meth:`empty` of the receivers that are the points ``ids`` of the test's own
+        ``points``, with unit normals ``normals[ids]`` (consecutive ids are read as views)."""
+        ids = np.asarray(ids)
+        if ids.size > 1 and np.all(np.diff(ids) == 1):
+            rows = slice(int(ids[0]), int(ids[-1]) + 1)
+            return self.empty(self.all_points[rows], normals[rows], tol, ids)
+        return self.empty(self.all_points[ids], normals[ids], tol, ids)
+
     def empty(self, p, n, tol, ids=None) -> np.ndarray:
         """(R,) bool: True where no point lies above the receiver's plane (receivers ``p``, unit
         ``n``; ``ids`` their vertex indices, which lets a convex part's own vertices skip it)."""
         base = np.einsum("ij,ij->i", n, p) + tol
-        has = (n @ self.reps.T > base[:, None]).any(axis=1)
+        has = _any_row(n @ self.reps_t > base[:, None])
         rest = np.flatnonzero(~has)
         if rest.size == 0:
             return ~has

@@ -593,7 +593,7 @@ class _Bake:
         for s in range(0, cand.size, SKIP_BLOCK):
             rows = cand[s : s + SKIP_BLOCK]
             ids = self.bake_ids[rows]
-            empty = test.empty(self.pos[ids] - self.centre, self.unit[ids], 0.5 * self.eps, ids)
+            empty = test.empty_at(ids, self.unit, 0.5 * self.eps)  # its points: pos − centre
             skip = rows[empty]
             if skip.size:  # ``direct`` holds their unshadowed transfer already (``_start_direct``)
                 if self.finite is not None:
