@@ -39,6 +39,18 @@ def test_blocked_mask_product_is_the_whole_product(rows, samples, width):
     assert blas.matmul(masks, ytab[0]).tobytes() == whole.tobytes()
 
 
+def test_rows_larger_than_a_block_go_one_by_one():
+    calls = []
+    real = np.matmul
+    a, b = np.ones((5, 4096)), np.ones((4096, 65))  # 4096 samples × order 8 (+ the ones column)
+    try:
+        np.matmul = lambda x, y, out: calls.append(x.shape[0]) or real(x, y, out=out)
+        got = blas.matmul(a, b)
+    finally:
+        np.matmul = real
+    assert calls == [1] * 5 and np.array_equal(got, a @ b)
+
+
 def test_blocks_stay_under_the_single_thread_size():
     calls = []
     real = np.matmul

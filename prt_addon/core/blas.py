@@ -26,12 +26,14 @@ def matmul(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.nd
     if out is None:
         out = np.empty((a.shape[0], b.shape[1]), dtype=np.result_type(a, b))
     rows = a.shape[0]
-    block = max(2, GEMM_ELEMENTS // max(1, a.shape[1] * b.shape[1]))
+    block = max(1, GEMM_ELEMENTS // max(1, a.shape[1] * b.shape[1]))
+    # A one-row block would go to numpy's vector-matrix path (gemv), whose rounding differs
+    # from gemm's: a last row alone joins the block before it (unless a row alone is already
+    # the most one thread takes: then every block is one row).
+    last = block + 1 if block > 1 else 1
     s = 0
     while s < rows:
-        # A one-row block would go to numpy's vector-matrix path (gemv), whose rounding differs
-        # from gemm's: a last row alone joins the block before it.
-        e = rows if rows - s <= block + 1 else s + block
+        e = rows if rows - s <= last else s + block
         np.matmul(a[s:e], b, out=out[s:e])
         s = e
     return out
