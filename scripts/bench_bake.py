@@ -7,6 +7,7 @@ Run from the repository root::
     .venv/bin/python scripts/bench_bake.py --parts s  # the skip test (needs the bpy module)
     .venv/bin/python scripts/bench_bake.py --parts k  # distance shells: 3-shell bake vs raw intersect
     .venv/bin/python scripts/bench_bake.py --parts e --million-cuts 0 --compare-root /tmp/before  # operator
+    .venv/bin/python scripts/bench_bake.py --parts m --repeats 7 --compare-root /tmp/before  # 1M prepare_bake
 
 (a) A shadowed order-4, 256-sample bake of a ~100k-vertex scene (floor + spheres + a box) against
     raw ``EmbreeBackend.occluded`` on the same rays (same origins, directions and chunks), both
@@ -24,10 +25,10 @@ Run from the repository root::
 (s) The skip test: a lone closed 256 × 128-segment UV sphere (32k vertices, order 4, 1024
     samples, zero rays) against the same sphere's receivers beside a second sphere; and per scene
     of the report (``scripts/scenes.py``: shadow, demo, suzanne, box, as the report builds them,
-    order 4, 256 samples, shadowed) the skip test's own time (``skip.HemisphereTest`` built and
-    queried as the bake does) against the ray time it saves (receivers skipped × samples × the
-    bake's own seconds per ray on that scene) and against the bake's ray time. Medians of
-    ``--repeats`` runs.
+    order 4, 256 samples, shadowed) the skip test's own CPU time (``skip.HemisphereTest`` built
+    and queried as the bake does; median of 21 runs) against the CPU time of the rays it saves
+    (receivers skipped × samples × the bake's own CPU seconds per ray on that scene) and against
+    the bake's. Medians of ``--repeats`` runs.
 
 (e) End to end, in a child process with bpy (``--compare-root DIR`` runs the same child with the
     ``prt_addon`` of DIR right after, for before/after figures): ``bpy.ops.prt.bake()`` and its
@@ -35,6 +36,9 @@ Run from the repository root::
     against raw ``EmbreeBackend.occluded`` (the issue's comparison) and at the scene's default
     distance shells against raw ``hit_distance`` (the closest-hit queries that bake casts), both in
     every repeat, on the same rays; then ``scripts/bake.py`` as a subprocess.
+
+(m) Only part (e)'s last step: ``prepare_bake`` of a 1M-vertex flat grid and its parts, CPU time
+    (``time.process_time``), in the same children (``--compare-root`` too).
 
 (k) Distance shells (issue 12): the scene of (a), a shadowed order-4, 256-sample bake with
     ``shells=3`` against raw ``EmbreeBackend.intersect(..., with_distance=True)`` (closest hits
@@ -266,25 +270,34 @@ def part_s_spheres(repeats=3):
     return {"vertices": recv.size, "lone": lone_s, "pair": pair_s, "ratio": lone_s / pair_s, "rays": rays}
 
 
-def skip_test_seconds(p, n, t, recv, eps):
-    """The bake's skip test on its own: built over the triangle vertices, queried per block."""
+def skip_test_seconds(p, n, t, recv, eps, inner=21):
+    """The bake's skip test on its own, built over the triangle vertices and queried per block:
+    the median CPU time (``time.process_time``: this process's threads, less moved by other
+    jobs' load than the wall clock) of ``inner`` runs, and the receivers it skips."""
     used = np.zeros(p.shape[0], dtype=bool)
     used[t.ravel()] = True
     used[recv] = True
     centre = 0.5 * (p[used].min(axis=0) + p[used].max(axis=0))
     unit = n / np.where(np.linalg.norm(n, axis=1) > 0, np.linalg.norm(n, axis=1), 1.0)[:, None]
     ok = recv[np.any(n[recv] != 0.0, axis=1)]
-    t0 = time.perf_counter()
-    test = skip.HemisphereTest(p - centre, t, lambda: None)
-    skipped = 0
-    for s in range(0, ok.size, transfer.SKIP_BLOCK):
-        ids = ok[s : s + transfer.SKIP_BLOCK]
-        skipped += int(test.empty(p[ids] - centre, unit[ids], 0.5 * eps, ids).sum())
-    return time.perf_counter() - t0, skipped
+    times = []
+    for _ in range(inner):
+        c0 = time.process_time()
+        test = skip.HemisphereTest(p - centre, t, lambda: None)
+        skipped = 0
+        for s in range(0, ok.size, transfer.SKIP_BLOCK):
+            ids = ok[s : s + transfer.SKIP_BLOCK]
+            if hasattr(test, "empty_at"):  # as the bake calls it (an older prt_addon: as it did)
+                skipped += int(test.empty_at(ids, unit, 0.5 * eps).sum())
+            else:
+                skipped += int(test.empty(p[ids] - centre, unit[ids], 0.5 * eps, ids).sum())
+        times.append(time.process_time() - c0)
+    return statistics.median(times), skipped
 
 
 def part_s_scenes(repeats=3, samples=256):
-    """Per report scene: the skip test's seconds and the ray seconds it saves (medians)."""
+    """Per report scene: the skip test's CPU seconds and the CPU seconds of the rays it saves
+    (receivers skipped × samples × the bake's CPU seconds per ray on that scene), medians."""
     import bpy  # only this part needs Blender's module
 
     import prt_addon
@@ -304,8 +317,9 @@ def part_s_scenes(repeats=3, samples=256):
         p, n, t, recv = arrays.positions, arrays.normals, arrays.triangles, arrays.receivers
         own, per_ray, skipped = [], [], 0
         for _ in range(repeats):
+            c0 = time.process_time()
             res = bake_transfer(p, n, t, order=4, samples=samples, receivers=recv)
-            per_ray.append(res.stats.seconds / max(res.stats.rays, 1))
+            per_ray.append((time.process_time() - c0) / max(res.stats.rays, 1))
             seconds, skipped = skip_test_seconds(p, n, t, recv, res.stats.ray_offset)
             own.append(seconds)
             assert skipped == res.stats.skipped_receivers
@@ -339,7 +353,7 @@ def _timed(fn, *args, **kwargs):
     return out, time.perf_counter() - t0
 
 
-def part_e_child(out_path, repeats, blend_dir, million_cuts):
+def part_e_child(out_path, repeats, blend_dir, million_cuts, million_only="0"):
     """In a fresh process with bpy: the operator, its phases and raw embreex, interleaved; load
     and save of the saved scene; ``prepare_bake`` of a 1M-vertex grid and its parts."""
     import contextlib
@@ -353,63 +367,65 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
 
     repeats, million_cuts = int(repeats), int(million_cuts)
     prt_addon.register()
-    scene, objects = e_scene(bpy)
-    scene.prt.order, scene.prt.samples, scene.prt.transfer = 4, 256, "SHADOWED"
-    prepared = bake.prepare_bake(scene, objects)
-    arrays = prepared.arrays
-    p, n, t = arrays.positions, arrays.normals, arrays.triangles
-    backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
-    stats = type("Stats", (), {"ray_offset": RAY_OFFSET_REL * float(np.linalg.norm(
-        p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
-    # The scene's default bake has distance shells (closest-hit queries, raw reference
-    # ``hit_distance``); the issue's comparison is the classic bake (shells = 1) against raw
-    # occlusion. Both, interleaved in every repeat.
-    default_shells = int(scene.prt.shells)
-    runs = {default_shells: [], 1: []}
-    for _ in range(repeats):
-        for shells in runs:
-            scene.prt.shells = shells
-            c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
-            with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
-                _, op_s = _timed(bpy.ops.prt.bake)
-            op_cpu = time.process_time() - c0
-            report = json.loads(scene.prt.last_bake)
-            prep, prep_s = _timed(bake.prepare_bake, scene, objects)
-            computed, compute_s = _timed(bake.compute_bake, prep)
-            _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
-            cast = backend.occluded if shells == 1 else backend.hit_distance
-            raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
-            for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
-                t0, c0 = time.perf_counter(), time.process_time()
-                cast(o, d)
-                raw_s += time.perf_counter() - t0
-                raw_cpu += time.process_time() - c0
-                raw_rays += o.shape[0]
-            rays = int(report["rays"])
-            runs[shells].append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
-                                 "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
-                                 "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
-                                 "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
-    scene.prt.shells = default_shells
-    result = {"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
-              "runs": runs[1], "shells": default_shells, "runs_shells": runs[default_shells]}
-    # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
-    if blend_dir:
-        loads, saves = [], []
-        path = os.path.join(blend_dir, "e.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
-        for _ in range(3):
-            _, s_load = _timed(bpy.ops.wm.open_mainfile, filepath=path, load_ui=False)
-            _, s_save = _timed(bpy.ops.wm.save_as_mainfile, filepath=os.path.join(blend_dir, "copy.blend"),
-                               copy=True, check_existing=False)
-            loads.append(s_load)
-            saves.append(s_save)
-        result["load"], result["save"] = statistics.median(loads), statistics.median(saves)
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        bpy.ops.mesh.primitive_cube_add()
-        scene = bpy.context.scene
-        scene.prt.order, scene.prt.samples, scene.prt.transfer = 1, 1, "UNSHADOWED"
-        bpy.ops.wm.save_as_mainfile(filepath=os.path.join(blend_dir, "tiny.blend"), check_existing=False)
+    result = {}
+    if not int(million_only):  # part m: only the 1M-vertex prepare_bake below
+        scene, objects = e_scene(bpy)
+        scene.prt.order, scene.prt.samples, scene.prt.transfer = 4, 256, "SHADOWED"
+        prepared = bake.prepare_bake(scene, objects)
+        arrays = prepared.arrays
+        p, n, t = arrays.positions, arrays.normals, arrays.triangles
+        backend = EmbreeBackend(p[t] - 0.5 * (p.min(0) + p.max(0)))
+        stats = type("Stats", (), {"ray_offset": RAY_OFFSET_REL * float(np.linalg.norm(
+            p[np.unique(t.ravel())].max(0) - p[np.unique(t.ravel())].min(0)))})
+        # The scene's default bake has distance shells (closest-hit queries, raw reference
+        # ``hit_distance``); the issue's comparison is the classic bake (shells = 1) against raw
+        # occlusion. Both, interleaved in every repeat.
+        default_shells = int(scene.prt.shells)
+        runs = {default_shells: [], 1: []}
+        for _ in range(repeats):
+            for shells in runs:
+                scene.prt.shells = shells
+                c0 = time.process_time()  # every thread of the process: moves less with other jobs' load
+                with contextlib.redirect_stdout(io.StringIO()):  # the operator's console progress
+                    _, op_s = _timed(bpy.ops.prt.bake)
+                op_cpu = time.process_time() - c0
+                report = json.loads(scene.prt.last_bake)
+                prep, prep_s = _timed(bake.prepare_bake, scene, objects)
+                computed, compute_s = _timed(bake.compute_bake, prep)
+                _, commit_s = _timed(bake.commit_bake, scene, prep, computed)
+                cast = backend.occluded if shells == 1 else backend.hit_distance
+                raw_s, raw_cpu, raw_rays = 0.0, 0.0, 0
+                for o, d in rays_like_the_bake(p, n, t, 256, 0, stats):
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    cast(o, d)
+                    raw_s += time.perf_counter() - t0
+                    raw_cpu += time.process_time() - c0
+                    raw_rays += o.shape[0]
+                rays = int(report["rays"])
+                runs[shells].append({"op": op_s, "prepare": prep_s, "compute": compute_s, "commit": commit_s,
+                                     "core": computed.seconds, "rays": rays, "raw_rate": raw_rays / raw_s,
+                                     "op_rate": rays / op_s, "core_rate": rays / computed.seconds,
+                                     "cpu_ratio": (raw_cpu / raw_rays) / (op_cpu / rays)})
+        scene.prt.shells = default_shells
+        result.update({"vertices": int(sum(len(o.data.vertices) for o in objects)), "triangles": int(len(t)),
+                       "runs": runs[1], "shells": default_shells, "runs_shells": runs[default_shells]})
+        # The CLI's inputs: this scene and a near-empty one (one cube, order 1, 1 sample, UNSHADOWED).
+        if blend_dir:
+            loads, saves = [], []
+            path = os.path.join(blend_dir, "e.blend")
+            bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+            for _ in range(3):
+                _, s_load = _timed(bpy.ops.wm.open_mainfile, filepath=path, load_ui=False)
+                _, s_save = _timed(bpy.ops.wm.save_as_mainfile, filepath=os.path.join(blend_dir, "copy.blend"),
+                                   copy=True, check_existing=False)
+                loads.append(s_load)
+                saves.append(s_save)
+            result["load"], result["save"] = statistics.median(loads), statistics.median(saves)
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            bpy.ops.mesh.primitive_cube_add()
+            scene = bpy.context.scene
+            scene.prt.order, scene.prt.samples, scene.prt.transfer = 1, 1, "UNSHADOWED"
+            bpy.ops.wm.save_as_mainfile(filepath=os.path.join(blend_dir, "tiny.blend"), check_existing=False)
     # prepare_bake of a 1M-vertex flat grid (normals do not split), and its parts timed alone.
     if million_cuts:
         bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -421,9 +437,12 @@ def part_e_child(out_path, repeats, blend_dir, million_cuts):
         matrix = np.array(grid.matrix_world)
         parts = {}
 
-        def part(name, fn, *args):
+        def part(name, fn, *args):  # CPU time of the process: moves less with other jobs' load
+            c0 = time.process_time()
             value, seconds = _timed(fn, *args)
-            parts.setdefault(name, []).append(seconds)
+            parts.setdefault(name, []).append(time.process_time() - c0)
+            if name == "prepare_bake":
+                parts.setdefault("prepare_bake wall", []).append(seconds)
             return value
 
         for _ in range(repeats):
@@ -465,7 +484,7 @@ def _wall(cmd, repeats):
     return statistics.median(times)
 
 
-def part_e(repeats=3, compare_root=None, million_cuts=999):
+def part_e(repeats=3, compare_root=None, million_cuts=999, million_only=False):
     """(e) end to end: ``bpy.ops.prt.bake()`` and its phases against raw embreex on the same rays
     (in a child process with bpy), then ``scripts/bake.py`` as a subprocess. ``compare_root``: a
     checkout (or ``git archive``) of another version whose ``prt_addon`` runs the same child
@@ -479,10 +498,12 @@ def part_e(repeats=3, compare_root=None, million_cuts=999):
             if root is None:
                 continue
             path = os.path.join(tmp, f"{label}.json")
-            _run_child(os.path.abspath(root), [path, str(repeats), tmp if label == "this" else "",
-                                               str(million_cuts)])
+            _run_child(os.path.abspath(root), [path, str(repeats), tmp if label == "this" and not million_only else "",
+                                               str(million_cuts), str(int(million_only))])
             with open(path) as fh:
                 out[label] = json.load(fh)
+        if million_only:
+            return out
         cli = [sys.executable, os.path.join(ROOT, "scripts", "bake.py")]
         summary = os.path.join(tmp, "summary.json")
         out["cli"] = {
@@ -504,7 +525,7 @@ def _print_e(e, repeats):
         return statistics.median(r[key] for r in result["runs"])
 
     for label, both in ((k, e[k]) for k in ("this", "compare") if k in e):
-        tagged = [("", "runs", "occluded", "≥ 85 %")]
+        tagged = [("", "runs", "occluded", "≥ 85 %")] if both.get("runs") else []
         if both.get("runs_shells"):
             tagged.append((f", {both['shells']} shells", "runs_shells", "closest-hit `hit_distance`", ""))
         for extra, key, query, target in tagged:
@@ -526,14 +547,18 @@ def _print_e(e, repeats):
         result = both
         million = result.get("million")
         if million:
+            tag = "(m)" if label == "this" else "(m, compare)"
             parts = million["parts"]
             total = parts.pop("prepare_bake")
+            wall = parts.pop("prepare_bake wall", float("nan"))
             per_m = total / (million["vertices"] / 1e6)
             print(f"| {tag} `prepare_bake`, {million['vertices'] / 1e6:.2f} M-vertex grid ({million['domain']}"
-                  f" normals, stored {million['stored']}) | **{total:.3f} s** ({per_m:.3f} s per M vertices) |"
-                  f" ≤ 0.3 s per M |")
-            print(f"| {tag} its parts, each timed alone | "
+                  f" normals, stored {million['stored']}), CPU time (median of {repeats}) | **{total:.3f} s**"
+                  f" ({per_m:.3f} s per M vertices; wall {wall:.3f} s) | ≤ 0.3 s per M |")
+            print(f"| {tag} its parts, each timed alone (CPU) | "
                   f"{', '.join(f'{k} {v * 1e3:.0f} ms' for k, v in parts.items())} | |")
+    if "cli" not in e:
+        return
     cli = e["cli"]
     print(f"| (e) CLI `scripts/bake.py` on the scene, process start included | {cli['scene']:.2f} s"
           f" (file {cli['file_seconds']:.2f} s: open, bake {cli['bake_seconds']:.2f} s, save) | |")
@@ -551,7 +576,7 @@ def _print_e(e, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e, k, s)")
+    ap.add_argument("--parts", default="abc", help="which parts to run (any of a, b, c, e, k, m, s)")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats for part a")
     ap.add_argument("--child-c", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--compare-root", metavar="DIR",
@@ -565,7 +590,7 @@ def main(argv=None):
     print(f"command: {os.path.relpath(sys.executable)} scripts/bench_bake.py --parts {args.parts}"
           f" --repeats {args.repeats}"
           + (f" --million-cuts {args.million_cuts}" + (f" --compare-root {args.compare_root}" if args.compare_root else "")
-             if "e" in args.parts else "")
+             if "e" in args.parts or "m" in args.parts else "")
           + f"  (cpu_count={os.cpu_count()},"
           f" load average {os.getloadavg()[0]:.2f} at the start)\n")
     print("| measurement | value | target |")
@@ -599,7 +624,7 @@ def main(argv=None):
         print(f"| (s) lone / beside a second (median of {args.repeats}) | **{sp['ratio']:.2f}** | < 0.2 |")
         for r in part_s_scenes(args.repeats):
             print(f"| (s) {r['scene']}: {r['vertices']} vertices, {r['skipped']} of {r['receivers']} receivers"
-                  f" skipped; skip test / ray time saved | {r['own'] * 1e3:.1f} ms / {r['saved'] * 1e3:.0f} ms"
+                  f" skipped; skip test / ray time saved (CPU) | {r['own'] * 1e3:.2f} ms / {r['saved'] * 1e3:.2f} ms"
                   f" = **{r['share']:.1%}** ({r['of_bake']:.1%} of the bake's own ray time) | ≤ 10 % |")
         print(f"| (s) load average at the end | {os.getloadavg()[0]:.2f} | |")
     if "k" in args.parts:
@@ -610,8 +635,9 @@ def main(argv=None):
         print(f"| (k) shells bake / raw intersect (median; runs {', '.join(f'{r:.0%}' for r in k['ratios'])}) | "
               f"**{k['ratio']:.0%}** | ≥ 85 % |")
         print(f"| (k) CPU time per ray, raw intersect / shells bake (load-independent) | {k['cpu_ratio']:.0%} | |")
-    if "e" in args.parts:
-        _print_e(part_e(args.repeats, args.compare_root, args.million_cuts), args.repeats)
+    if "e" in args.parts or "m" in args.parts:
+        _print_e(part_e(args.repeats, args.compare_root, args.million_cuts, million_only="e" not in args.parts),
+                 args.repeats)
 
 
 if __name__ == "__main__":
