@@ -60,11 +60,11 @@ def five(addon, monkeypatch):
     few milliseconds, so the tests make it report after every chunk of at most 1024 rays, which
     gives the modal bake dozens of progress calls.
     """
-    import prt_addon.core.transfer as transfer
+    import prt_addon.core.scheduler as scheduler
 
-    monkeypatch.setattr(transfer, "PROGRESS_INTERVAL", 0.0)
-    monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1024)
-    monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
+    monkeypatch.setattr(scheduler, "PROGRESS_INTERVAL", 0.0)
+    monkeypatch.setattr(scheduler, "MAX_CHUNK_RAYS", 1024)
+    monkeypatch.setattr(scheduler, "MIN_CHUNK_RAYS", 1024)
     scene = addon
     scene.prt.samples = 128
     scene.prt.order = 3

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from embreex import rtcore, rtcore_scene
 
-from prt_addon.core import embree_native, rays, sampling, sh, transfer
+from prt_addon.core import embree_native, rays, sampling, scheduler, sh, transfer
 from prt_addon.core.rays import BackendUnavailable, EmbreeBackend, make_backend
 from prt_addon.core.transfer import BakeCancelled, bake_transfer
 
@@ -413,8 +413,8 @@ def test_shards_threads_and_chunking_give_bit_identical_rows(monkeypatch):
     sub = bake_transfer(p, n, t, order=4, samples=32, seed=8, receivers=perm,
                         backend=lambda tv: EmbreeBackend(tv, threads=1, chunk=1000))
     assert np.array_equal(sub.transfer, full.transfer[perm])
-    monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1 << 12)
-    monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 64)
+    monkeypatch.setattr(scheduler, "MAX_CHUNK_RAYS", 1 << 12)
+    monkeypatch.setattr(scheduler, "MIN_CHUNK_RAYS", 64)
     small_chunks = bake_transfer(p, n, t, order=4, samples=32, seed=8)
     assert np.array_equal(small_chunks.transfer, full.transfer)
 

@@ -168,14 +168,14 @@ def test_draw_without_a_bake(scene):
 
 
 def test_draw_while_baking_shows_progress_instead_of_buttons(scene, monkeypatch):
-    import prt_addon.core.transfer as transfer
+    import prt_addon.core.scheduler as scheduler
 
     # a bake of a few ms: make the core report after every chunk of ≤ 1024 rays, and hold the
     # worker at its first progress call mid-way, so that the job is really caught mid-way
     # (see tests/test_operators.py)
-    monkeypatch.setattr(transfer, "PROGRESS_INTERVAL", 0.0)
-    monkeypatch.setattr(transfer, "MAX_CHUNK_RAYS", 1024)
-    monkeypatch.setattr(transfer, "MIN_CHUNK_RAYS", 1024)
+    monkeypatch.setattr(scheduler, "PROGRESS_INTERVAL", 0.0)
+    monkeypatch.setattr(scheduler, "MAX_CHUNK_RAYS", 1024)
+    monkeypatch.setattr(scheduler, "MIN_CHUNK_RAYS", 1024)
     gate, reached = _gated_compute(monkeypatch)
     sc, floor, ball = scene
     sc.prt.samples = 256

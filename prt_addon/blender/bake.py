@@ -462,7 +462,7 @@ def bake_objects(scene, objects, *, settings=None, progress=None, cancel=None, b
     Other objects are ignored (``report.ignored``); every visible geometry instance of
     ``scene`` occludes (``scene_data``). ``settings``: None (``scene.prt``), a dict or an object
     with ``order``, ``samples``, ``transfer``, ``bounces``, ``seed``. ``progress(fraction,
-    rays_per_s)`` is called during ray casting at least every ``core.transfer.PROGRESS_INTERVAL``
+    rays_per_s)`` is called during ray casting at least every ``core.scheduler.PROGRESS_INTERVAL``
     s (0.1 s); ``cancel() -> bool`` is polled and a cancel raises ``core.transfer.BakeCancelled``.
     ``backend``: None (embreex, or Blender's BVHTree when embreex is missing — reported),
     ``"embreex"``, ``"bvhtree"`` or a factory ``make(triangle_vertices) -> RayBackend``.

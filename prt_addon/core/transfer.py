@@ -28,16 +28,12 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
-from concurrent.futures import wait as concurrent_wait
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
-from . import blas, sampling, sh
+from . import blas, inputs, sampling, scheduler, sh
 from . import shells as _shells
 from .embree_native import shared_handover_available
 from .geometry import surface_nudge
@@ -52,7 +48,6 @@ __all__ = [
     "BakeCancelled",
     "bake_transfer",
     "RAY_OFFSET_REL",
-    "MAX_CHUNK_RAYS",
     "HIT_STORE_BYTES",
     "chunk_memory_bound",
     "unshadowed_norm",
@@ -62,18 +57,8 @@ KINDS = ("UNSHADOWED", "SHADOWED", "INTERREFLECTED")
 
 #: Ray-origin offset along the normal, as a fraction of the scene's bounding-box diagonal.
 RAY_OFFSET_REL = 1e-5
-#: Upper bound on rays in flight per chunk (sets the peak chunk memory, see ``chunk_memory_bound``).
-MAX_CHUNK_RAYS = 1 << 18
-MIN_CHUNK_RAYS = 1 << 12
-#: Chunks are sized to take about this long, so progress and cancel stay responsive.
-TARGET_CHUNK_SECONDS = 0.08
 #: Receivers per block of the skip test (run during the first pass, see ``_first_chunks``).
 SKIP_BLOCK = 1024
-#: Chunks submitted ahead to a concurrent backend, each cast from its own thread: a third queued
-#: chunk hides the GIL waits between embree calls (docs/bake.md, "Backends").
-CHUNKS_IN_FLIGHT = 3
-#: Progress is reported at most this often (and at least once per chunk after it elapses).
-PROGRESS_INTERVAL = 0.1
 #: Float64 elements per bounce-gather sub-batch (32 MB).
 GATHER_ELEMENTS = 1 << 22
 #: Occluded fractions between which the estimator blends its two forms (see module docstring).
@@ -151,7 +136,7 @@ class TransferBake:
 def chunk_memory_bound(order: int, samples: int, shells: int = 1) -> int:
     """Peak bytes of one bake's temporaries (not counting inputs and the (N, n²) output).
 
-    About 160 bytes per ray of a chunk of at most ``max(MAX_CHUNK_RAYS, samples)`` rays: four
+    About 160 bytes per ray of a chunk of at most ``max(scheduler.MAX_CHUNK_RAYS, samples)`` rays: four
     chunks' float32 origins, directions and blocked flags (25 B a ray each: three being cast, one
     being summed, with its float64 mask), or, for interreflection (cast one chunk at a time), one
     chunk's hit records and their float64 temporaries; plus two gather sub-batches of
@@ -161,7 +146,7 @@ def chunk_memory_bound(order: int, samples: int, shells: int = 1) -> int:
     K > 1, 16 bytes per ray and extra shell more (the hit distances and each shell's mask and
     float64 weights).
     """
-    chunk = max(MAX_CHUNK_RAYS, samples)
+    chunk = max(scheduler.MAX_CHUNK_RAYS, samples)
     gather = max(GATHER_ELEMENTS, 3 * samples * order * order)
     table = sampling.shift_levels(samples, order) * samples * (order * order + 1)
     return int(160 * chunk + 16 * (max(1, shells) - 1) * chunk + 2 * 8 * gather + 8 * table)
@@ -170,41 +155,6 @@ def chunk_memory_bound(order: int, samples: int, shells: int = 1) -> int:
 def unshadowed_norm(order: int) -> float:
     """Euclidean norm of ``clamped_cosine_coeffs(n, order)``, the same for every unit normal."""
     return float(np.linalg.norm(sh.clamped_cosine_coeffs(np.array([0.0, 0.0, 1.0]), order)))
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def _as_points(a, name: str, rows: int | None = None) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (V, 3), got {arr.shape}")
-    if rows is not None and arr.shape[0] != rows:
-        raise ValueError(f"{name} must have {rows} rows (one per position), got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argwhere(~np.isfinite(arr).all(axis=1))[0, 0])
-        raise ValueError(f"{name} row {bad} is not finite")
-    return arr
-
-
-def _as_int(value, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
-def _check_albedo(albedo, tri_count: int) -> np.ndarray:
-    if albedo is None:
-        raise ValueError("INTERREFLECTED transfer needs a per-triangle albedo (T, 3) or (T,)")
-    a = np.asarray(albedo, dtype=np.float64)
-    if a.ndim == 1:
-        a = np.repeat(a[:, None], 3, axis=1)
-    if a.shape != (tri_count, 3):
-        raise ValueError(f"albedo must have shape ({tri_count}, 3) or ({tri_count},), got {np.shape(albedo)}")
-    if not np.all(np.isfinite(a)) or np.any(a < 0.0) or np.any(a > 1.0):
-        bad = int(np.argwhere(~((a >= 0.0) & (a <= 1.0)).all(axis=1))[0, 0])
-        raise ValueError(f"albedo of triangle {bad} is {a[bad].tolist()}: it must be finite and in [0, 1]")
-    return a
 
 
 # --------------------------------------------------------------------------- helpers
@@ -279,9 +229,9 @@ def bake_transfer(
 
     ``backend``: None (embreex), a factory ``make(triangle_vertices (T,3,3) float64) -> backend``
     (given re-centred coordinates — preferred), or a backend instance built over the world-space
-    triangles. ``progress(fraction, rays_per_s)`` is called at least every ``PROGRESS_INTERVAL`` s
-    of work; ``cancel()`` is polled between chunks (each about ``TARGET_CHUNK_SECONDS``) and a True
-    raises ``BakeCancelled``.
+    triangles. ``progress(fraction, rays_per_s)`` is called at least every
+    ``scheduler.PROGRESS_INTERVAL`` s of work; ``cancel()`` is polled between chunks (each about
+    ``scheduler.TARGET_CHUNK_SECONDS``) and a True raises ``BakeCancelled``.
 
     ``shells`` K ≥ 1 distance shells (see the module docstring and ``TransferBake``); 1 is the
     classic bake (visibility to infinity, occlusion queries). Shells need rays: an UNSHADOWED bake,
@@ -291,36 +241,10 @@ def bake_transfer(
     Returns ``TransferBake``: transfer (N, n²), or (N, 3, n²) for interreflection with non-grey
     albedo, float64, in receiver order.
     """
-    clock = ProgressClock(progress, cancel, PROGRESS_INTERVAL)
-    order = sh._check_order(order)
-    samples = _as_int(samples, "samples", 1)
-    bounces = _as_int(bounces, "bounces", 0)
-    shells = _as_int(shells, "shells", 1)
-    if kind not in KINDS:
-        raise ValueError(f"transfer kind must be one of {', '.join(KINDS)}, got {kind!r}")
-    pos = _as_points(positions, "positions")
-    nrm = _as_points(normals, "normals", pos.shape[0])
-    v_count = pos.shape[0]
-    tris = np.asarray(triangles)
-    if tris.size == 0:
-        tris = np.zeros((0, 3), dtype=np.int64)
-    if tris.ndim != 2 or tris.shape[1] != 3 or not np.issubdtype(tris.dtype, np.integer):
-        raise ValueError(f"triangles must be an integer array of shape (T, 3), got {tris.dtype} {tris.shape}")
-    tris = tris.astype(np.int64)
-    if tris.size and (tris.min() < 0 or tris.max() >= v_count):
-        raise ValueError(f"triangle indices must lie in 0..{v_count - 1}")
-    if receivers is None:
-        recv = np.arange(v_count, dtype=np.int64)
-    else:
-        recv = np.asarray(receivers)
-        if recv.ndim != 1 or (recv.size and not np.issubdtype(recv.dtype, np.integer)):
-            raise ValueError("receivers must be a 1-D array of vertex indices")
-        recv = recv.astype(np.int64)
-        if recv.size and (recv.min() < 0 or recv.max() >= v_count):
-            raise ValueError(f"receiver indices must lie in 0..{v_count - 1}")
-    if not (isinstance(min_bounce_fraction, (int, float)) and 0.0 <= min_bounce_fraction < 1.0):
-        raise ValueError(f"min_bounce_fraction must be in [0, 1), got {min_bounce_fraction!r}")
-    rho = _check_albedo(albedo, tris.shape[0]) if kind == "INTERREFLECTED" else None
+    clock = ProgressClock(progress, cancel, scheduler.PROGRESS_INTERVAL)
+    order, samples, bounces, shells, pos, nrm, tris, recv, rho = inputs.checked(
+        positions, normals, triangles, receivers, order=order, samples=samples, kind=kind, bounces=bounces,
+        albedo=albedo, shells=shells, min_bounce_fraction=min_bounce_fraction, kinds=KINDS)
     clock.tick()
     job = _Bake(pos, nrm, tris, recv, order, samples, kind, bounces, rho, seed, clock, min_bounce_fraction,
                 shells, bool(keep_hits))
@@ -376,9 +300,8 @@ class _Bake:
         self.finite = None  # (M, K − 1, n²) the finite shells' direct transfer (K > 1)
         self.stderr = np.zeros(m_count)
         self.visible = np.where(self.ok, 1.0, 0.0)
-        self.chunk_rays = 1 << 15
+        self.passes = scheduler.RayPasses(clock, samples)  # chunk sizes, worker threads, waits
         self.hit_store = []
-        self.ahead = None
         self.rb = None
         self.building = None  # future of the default backend while a worker builds it
         self._stop = threading.Event()
@@ -408,16 +331,16 @@ class _Bake:
                     self._bounce(total)
         finally:
             self._stop.set()  # a backend still being handed over on a worker stops at its next piece
-            building = self.building
+            building, ahead = self.building, self.passes.executor
             if building is not None and not building.done():
                 # Stopped (cancel or error) while embree builds its BVH, which cannot be
                 # interrupted (0.5 s at 2M triangles): return now, the worker closes the backend
                 # when the build ends.
                 building.add_done_callback(_close_built_backend)
-                self.ahead.shutdown(wait=False, cancel_futures=True)
+                ahead.shutdown(wait=False, cancel_futures=True)
             else:
-                if self.ahead is not None:
-                    self.ahead.shutdown(wait=True)
+                if ahead is not None:
+                    ahead.shutdown(wait=True)
                 if self.own_backend:
                     if self.rb is None and building is not None and building.exception() is None:
                         self.rb = building.result()
@@ -500,10 +423,10 @@ class _Bake:
         self.own_backend = backend is None
         if backend is None:
             shift = self.centre
-            self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)  # EmbreeBackend is concurrent
-            self.building = self.ahead.submit(self._build_embree, pos - shift)
+            ahead = self.passes.start_executor()  # EmbreeBackend is concurrent
+            self.building = ahead.submit(self._build_embree, pos - shift)
             if not shared_handover_available():
-                self.rb = self._wait(self.building)
+                self.rb = self.passes.wait(self.building)
         elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
             shift = np.zeros(3)  # a ready backend was built over world-space triangles
             self.rb = backend
@@ -515,8 +438,7 @@ class _Bake:
             # The next chunk's rays are generated (and the last one's accumulated) while the
             # backend casts, when it runs outside the GIL; otherwise strictly in turn. Its first
             # query may build an acceleration structure: start it now, during the nudge.
-            self.ahead = ThreadPoolExecutor(CHUNKS_IN_FLIGHT)
-            self.ahead.submit(self.rb.occluded, *one_ray())
+            self.passes.start_executor().submit(self.rb.occluded, *one_ray())
         self.rel_pos = pos - shift
         self.nudge = surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
         clock.tick()
@@ -531,7 +453,7 @@ class _Bake:
         # ``u``), computed here while embree may still be building its BVH on the worker.
         self._start_direct()
         if self.rb is None:
-            self.rb = self._wait(self.building)
+            self.rb = self.passes.wait(self.building)
 
     def _start_direct(self):
         """Direct transfer of every baked vertex as the unshadowed clamped cosine (no rays)."""
@@ -558,14 +480,6 @@ class _Bake:
             raise
         return rb
 
-    def _wait(self, future):
-        """``future.result()``, reporting progress and polling cancel while it is not done."""
-        while True:
-            try:
-                return future.result(timeout=0.5 * PROGRESS_INTERVAL)
-            except FutureTimeout:
-                self.clock.tick()
-
     def _plan(self):
         """Size the progress bar and decide whether hits are stored, before the skip test runs.
 
@@ -580,7 +494,6 @@ class _Bake:
         self.stats.hits_stored = bool(self.store_ok)
         self.bounce_units = self.bounces * (_STORED_BOUNCE_COST if self.store_ok else 1.0) if self.do_bounce else 0.0
         self.clock.total = max(1.0, self.candidates.size * samples * (1.0 + self.bounce_units))
-        self.unit_cost = 1.0
         self.recv_rows = np.bincount(np.searchsorted(self.bake_ids, self.recv), minlength=self.bake_ids.size)
         if self.k_shells > 1:
             self.finite = np.zeros((self.bake_ids.size, self.k_shells - 1, self.n_sq))
@@ -602,19 +515,12 @@ class _Bake:
                 clock.advance(skip.size * samples * (1.0 + self.bounce_units), 0)
             parts.append(rows[~empty])
             pending = np.concatenate([pending, parts[-1]])
-            while pending.size and (pending.size * samples >= self.chunk_rays or s + SKIP_BLOCK >= cand.size):
-                take = max(1, self.chunk_rays // samples)
+            while pending.size and (pending.size * samples >= self.passes.chunk_rays
+                                    or s + SKIP_BLOCK >= cand.size):
+                take = self.passes.rows_per_chunk()
                 yield pending[:take]
                 pending = pending[take:]
         self.active = np.concatenate(parts) if parts else cand[:0]
-
-    def _chunks(self, rows):
-        """``rows`` in consecutive chunks of about ``chunk_rays`` rays (sized as the pass runs)."""
-        i = 0
-        while i < rows.size:
-            take = max(1, self.chunk_rays // self.samples)
-            yield rows[i : i + take]
-            i += take
 
     # ----------------------------------------------------------------- one chunk
 
@@ -762,44 +668,10 @@ class _Bake:
     # ----------------------------------------------------------------- passes
 
     def _run_pass(self, chunks, with_hits, on_result, with_t=False):
-        """Cast the rays of every row chunk from ``chunks`` once; ``on_result(job, result)``.
-
-        With a concurrent backend ``CHUNKS_IN_FLIGHT`` chunks are submitted ahead, each from its
-        own thread, so the backend's workers never wait for this thread between two chunks
-        (one when hit records are gathered: their temporaries are the larger part of the chunk
-        memory bound). Waiting for a cast polls progress and cancel.
-        """
-        samples, ahead, clock = self.samples, self.ahead, self.clock
-        depth = (1 if with_hits else CHUNKS_IN_FLIGHT) if ahead else 1
-        queue, t_last, more = deque(), None, True
-        try:
-            while more or queue:
-                while more and len(queue) < depth:
-                    rows = next(chunks, None)
-                    if rows is None:
-                        more = False
-                        break
-                    job = self._prepare(rows)
-                    cast = (ahead.submit(self._cast, job, with_hits, with_t) if ahead
-                            else self._cast(job, with_hits, with_t))
-                    queue.append((job, cast))
-                if not queue:
-                    break
-                job, cast = queue.popleft()
-                result = self._wait(cast) if ahead else cast
-                on_result(job, result)
-                k = job.rows.size * samples
-                now = time.perf_counter()
-                if t_last is not None and now > t_last:  # size the next chunks to TARGET_CHUNK_SECONDS
-                    rate = k / (now - t_last)
-                    self.chunk_rays = int(min(MAX_CHUNK_RAYS, max(MIN_CHUNK_RAYS, rate * TARGET_CHUNK_SECONDS)))
-                t_last = now
-                clock.advance(k * self.unit_cost, k)
-        finally:
-            if ahead is not None and queue:  # stopped early
-                for _, cast in queue:
-                    cast.cancel()
-                concurrent_wait([cast for _, cast in queue])
+        """One pass over ``chunks`` (``scheduler.RayPasses.run``): hit records are the larger
+        part of the chunk memory bound, so a pass that gathers them keeps one chunk in flight."""
+        self.passes.run(chunks, self._prepare, lambda job: self._cast(job, with_hits, with_t), on_result,
+                        one_ahead=with_hits)
 
     def _bounce(self, total):
         """Add interreflection bounces into ``total`` (docs/bake.md, "Transfer types")."""
@@ -812,7 +684,7 @@ class _Bake:
         grey = rho[:, 0]
         energy_total = float(direct[:, 0].sum())
         prev = direct
-        self.unit_cost = _STORED_BOUNCE_COST if self.store_ok else 1.0
+        self.passes.unit_cost = _STORED_BOUNCE_COST if self.store_ok else 1.0
         for b in range(1, self.bounces + 1):
             new = np.zeros((m_count, channels, n_sq) if colour else (m_count, n_sq))
 
@@ -840,7 +712,7 @@ class _Bake:
                     gather(rows, hits)
                     self.clock.advance(rows.size * samples * _STORED_BOUNCE_COST, 0)
             else:
-                self._run_pass(self._chunks(self.active), True, lambda job, result: gather(job.rows, result[1]))
+                self._run_pass(self.passes.chunks(self.active), True, lambda job, result: gather(job.rows, result[1]))
             energy = float(np.max(new[..., 0].reshape(m_count, -1).sum(axis=0)))
             total += new
             stats.bounces_done = b
