@@ -1,0 +1,265 @@
+"""Texels as bake receivers: triangles rasterised in UV space (pure numpy, vectorised).
+
+Texel ``(x, y)`` of a ``size × size`` image covers ``[x, x+1] × [y, y+1]`` in pixel units
+(``uv · size``), its centre at ``(x + ½, y + ½)``; row ``y = 0`` is the bottom of the image, as in
+Blender's ``Image.pixels`` and UV space. Rasterisation is **conservative**: a texel is covered
+when its square overlaps a triangle (separating-axis test: the triangle's three edge normals and
+the two axes). Each covered texel is claimed by exactly one triangle — the one nearest to its
+centre in UV space (distance 0 when the centre lies inside), ties to the lowest triangle index —
+and gets that triangle's barycentrics of
+
+* its centre, exactly, when the centre lies inside (or on the edge of) the claiming triangle;
+* otherwise the point of the triangle nearest to its centre (the texel *straddles* an edge),
+  moved towards the centroid by ``INSET`` of the way, so that its ray origin lies strictly inside
+  its own triangle and never inside a neighbouring wall.
+
+Positions and normals are the barycentric blend of the triangle's corner values: smooth or flat
+shading is whatever the corner normals say. Texels no triangle overlaps are not returned (never
+baked). :func:`dilate` fills gutters around the covered texels for filtering.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Texels", "rasterise", "interpolate", "dilate", "uv_problems", "UVProblems", "INSET",
+           "CANDIDATES_PER_BATCH"]
+
+#: Fraction of the way from an edge texel's nearest triangle point to the centroid it is moved
+#: (barycentric, so scale-free): keeps clamped ray origins strictly inside their triangle.
+INSET = 1e-3
+#: Candidate (texel, triangle) pairs examined per vectorised batch (bounds the temporaries:
+#: about 200 bytes a pair).
+CANDIDATES_PER_BATCH = 1 << 21
+#: Barycentric tolerance of "the centre lies inside" (float64 round-off on a shared edge).
+_INSIDE_TOL = 1e-12
+
+
+@dataclass
+class Texels:
+    """Covered texels of one rasterisation, sorted by ``index``.
+
+    ``index`` (K,) int64 ``y · size + x``; ``triangle`` (K,) int64 the claiming triangle;
+    ``bary`` (K, 3) float64 barycentrics in it (all ≥ 0, sum 1); ``centred`` (K,) bool: True when
+    ``bary`` is the exact centre (the centre lies in the triangle), False for a clamped edge texel.
+    """
+
+    size: int
+    index: np.ndarray
+    triangle: np.ndarray
+    bary: np.ndarray
+    centred: np.ndarray
+
+    @property
+    def xy(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.index % self.size, self.index // self.size
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+
+def _as_uv(uv) -> np.ndarray:
+    arr = np.asarray(uv, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[1:] != (3, 2):
+        raise ValueError(f"uv must have shape (T, 3, 2), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("uv must be finite")
+    return arr
+
+
+def _barycentric(p, a, b, c):
+    """Barycentrics (..., 3) of 2-D points ``p`` in triangles ``a, b, c`` (zero-area → NaN)."""
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+        w2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+    return np.stack([1.0 - w1 - w2, w1, w2], axis=-1)
+
+
+def _closest_on_segment(p, a, b):
+    ab = b - a
+    denom = np.einsum("ij,ij->i", ab, ab)
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
+    return t
+
+
+def _nearest_bary(p, a, b, c, bary):
+    """Barycentrics of the point of each triangle nearest to ``p`` (rows where ``bary`` is outside)."""
+    best = np.full(p.shape[0], np.inf)
+    out = np.empty_like(bary)
+    for (i, j), (pa, pb) in (((0, 1), (a, b)), ((1, 2), (b, c)), ((2, 0), (c, a))):
+        t = _closest_on_segment(p, pa, pb)
+        q = pa + t[:, None] * (pb - pa)
+        d = np.einsum("ij,ij->i", p - q, p - q)
+        better = d < best
+        best = np.where(better, d, best)
+        w = np.zeros_like(bary)
+        w[:, i], w[:, j] = 1.0 - t, t
+        out[better] = w[better]
+    return out, np.sqrt(best)
+
+
+def _candidates(lo, hi):
+    """(pair triangle, texel x, texel y) for every texel of each triangle's pixel bbox [lo, hi]."""
+    w = hi[:, 0] - lo[:, 0] + 1
+    h = hi[:, 1] - lo[:, 1] + 1
+    n = np.maximum(w, 0) * np.maximum(h, 0)
+    tri = np.repeat(np.arange(lo.shape[0]), n)
+    start = np.cumsum(n) - n
+    local = np.arange(int(n.sum())) - np.repeat(start, n)
+    ww = np.repeat(w, n)
+    return tri, lo[tri, 0] + local % ww, lo[tri, 1] + local // ww
+
+
+def _overlaps(a, b, c, x, y):
+    """Square ``[x, x+1] × [y, y+1]`` overlaps triangle ``a b c`` (pixel units; bbox overlap given).
+
+    Separating axes of a convex pair in 2-D: the two axes (the bbox test, implied by the caller)
+    and each triangle edge's normal: the square's corner farthest towards the triangle's inside
+    must lie strictly inside the edge's line (a square that only touches is not covered)."""
+    ok = np.ones(x.shape[0], dtype=bool)
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    sign = np.where(area >= 0.0, 1.0, -1.0)
+    for p, q in ((a, b), (b, c), (c, a)):
+        # inward normal of edge p→q for a counter-clockwise triangle, flipped for clockwise ones
+        nx, ny = -(q[:, 1] - p[:, 1]) * sign, (q[:, 0] - p[:, 0]) * sign
+        cx = x + (nx > 0)  # the square's corner farthest along the normal
+        cy = y + (ny > 0)
+        ok &= (cx - p[:, 0]) * nx + (cy - p[:, 1]) * ny > 0.0
+    return ok
+
+
+def rasterise(uv, size: int, *, poll=None) -> Texels:
+    """Conservative rasterisation of triangles ``uv`` (T, 3, 2) into a ``size × size`` grid.
+
+    UVs outside [0, 1] are clipped to the grid (the Blender layer refuses them beforehand).
+    ``poll()`` is called between batches (progress, cancel). Zero-area UV triangles claim nothing.
+    """
+    size = int(size)
+    if size < 1:
+        raise ValueError(f"size must be a positive integer, got {size}")
+    uv = _as_uv(uv)
+    px = uv * size
+    lo = np.clip(np.floor(px.min(axis=1)).astype(np.int64), 0, size - 1)
+    hi = np.clip(np.ceil(px.max(axis=1)).astype(np.int64) - 1, 0, size - 1)
+    area2 = ((px[:, 1, 0] - px[:, 0, 0]) * (px[:, 2, 1] - px[:, 0, 1])
+             - (px[:, 2, 0] - px[:, 0, 0]) * (px[:, 1, 1] - px[:, 0, 1]))
+    live = np.flatnonzero(np.abs(area2) > 1e-12 * max(1.0, float(size)) ** 2)
+    counts = ((hi - lo + 1).prod(axis=1))[live]
+    found = []
+    s = 0
+    while s < live.size:  # batches of triangles whose candidates fit CANDIDATES_PER_BATCH
+        csum = np.cumsum(counts[s:])
+        e = s + max(1, int(np.searchsorted(csum, CANDIDATES_PER_BATCH, side="right")))
+        tris = live[s:e]
+        local_tri, x, y = _candidates(lo[tris], hi[tris])
+        t = tris[local_tri]
+        a, b, c = px[t, 0], px[t, 1], px[t, 2]
+        keep = _overlaps(a, b, c, x, y)
+        t, x, y, a, b, c = t[keep], x[keep], y[keep], a[keep], b[keep], c[keep]
+        centre = np.column_stack([x + 0.5, y + 0.5])
+        bary = _barycentric(centre, a, b, c)
+        inside = np.all(bary >= -_INSIDE_TOL, axis=1)
+        dist = np.zeros(t.size)
+        out = ~inside
+        if np.any(out):
+            near, d = _nearest_bary(centre[out], a[out], b[out], c[out], bary[out])
+            bary[out] = near * (1.0 - INSET) + INSET / 3.0
+            dist[out] = d
+        bary[inside] = np.clip(bary[inside], 0.0, None)
+        bary[inside] /= bary[inside].sum(axis=1, keepdims=True)
+        found.append((y * size + x, t, bary, inside, dist))
+        s = e
+        if poll is not None:
+            poll()
+    if not found:
+        empty = np.zeros(0, dtype=np.int64)
+        return Texels(size, empty, empty.copy(), np.zeros((0, 3)), np.zeros(0, dtype=bool))
+    index, tri, bary, inside, dist = (np.concatenate(parts) for parts in zip(*found))
+    # One claim per texel: nearest triangle first, then the lowest triangle index.
+    order = np.lexsort((tri, dist, index))
+    index, tri, bary, inside = index[order], tri[order], bary[order], inside[order]
+    first = np.ones(index.size, dtype=bool)
+    first[1:] = index[1:] != index[:-1]
+    return Texels(size, index[first], tri[first], bary[first], inside[first])
+
+
+def interpolate(texels: Texels, corner_values) -> np.ndarray:
+    """(K, C) barycentric blend of per-corner values (T, 3, C) at each texel's point."""
+    values = np.asarray(corner_values, dtype=np.float64)
+    return np.einsum("kj,kjc->kc", texels.bary, values[texels.triangle])
+
+
+@dataclass
+class UVProblems:
+    """What is wrong with a UV layout for baking: triangle indices of each kind (sorted)."""
+
+    outside: np.ndarray      #: a corner outside [0, 1]
+    zero_area: np.ndarray    #: no UV area while the 3-D triangle has some
+    overlapping: np.ndarray  #: a texel centre lies strictly inside this and another triangle
+
+    def any(self) -> bool:
+        return bool(self.outside.size or self.zero_area.size or self.overlapping.size)
+
+
+def uv_problems(uv, size: int, areas3d=None) -> UVProblems:
+    """The triangles whose UVs cannot hold a bake at ``size`` (see :class:`UVProblems`).
+
+    Overlap is judged at texel centres strictly inside triangles (shared edges do not count), so
+    it is what the bake would see: two triangles that would want the same texel. ``areas3d``
+    (T,) world-space areas: a UV triangle without area is only a problem when this is > 0.
+    """
+    uv = _as_uv(uv)
+    outside = np.flatnonzero(np.any((uv < 0.0) | (uv > 1.0), axis=(1, 2)))
+    d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    flat = area <= 1e-14
+    if areas3d is not None:
+        flat &= np.asarray(areas3d) > 0.0
+    zero = np.flatnonzero(flat)
+    px = np.clip(uv, 0.0, 1.0) * size
+    lo = np.clip(np.ceil(px.min(axis=1) - 0.5).astype(np.int64), 0, size - 1)
+    hi = np.clip(np.floor(px.max(axis=1) - 0.5).astype(np.int64), 0, size - 1)
+    live = np.flatnonzero(~flat & np.all(hi >= lo, axis=1))
+    tri_local, x, y = _candidates(lo[live], hi[live])
+    t = live[tri_local]
+    bary = _barycentric(np.column_stack([x + 0.5, y + 0.5]), px[t, 0], px[t, 1], px[t, 2])
+    strict = np.all(bary > 1e-9, axis=1)
+    index, t = (y * size + x)[strict], t[strict]
+    order = np.argsort(index, kind="stable")
+    index, t = index[order], t[order]
+    twice = np.flatnonzero(index[1:] == index[:-1])
+    overlapping = np.unique(np.concatenate([t[twice], t[twice + 1]]))
+    return UVProblems(outside, zero, overlapping)
+
+
+def dilate(values: np.ndarray, covered: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Grow ``values`` (H, W, C) from the ``covered`` (H, W) texels into ``steps`` rings of gutter.
+
+    Each step gives every uncovered texel with covered 8-neighbours their mean; the grown
+    texels count as covered for the next step. Covered texels are never changed. Returns the
+    new values and coverage (copies).
+    """
+    out = np.array(values, dtype=np.float64)
+    have = np.array(covered, dtype=bool)
+    h, w = have.shape
+    for _ in range(int(steps)):
+        acc = np.zeros_like(out)
+        cnt = np.zeros((h, w))
+        pv = np.pad(out * have[..., None], ((1, 1), (1, 1), (0, 0)))
+        pc = np.pad(have.astype(np.float64), 1)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy == 0 and dx == 0:
+                    continue
+                acc += pv[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+                cnt += pc[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        grow = ~have & (cnt > 0)
+        if not np.any(grow):
+            break
+        out[grow] = acc[grow] / cnt[grow][:, None]
+        have |= grow
+    return out, have
