@@ -98,6 +98,14 @@ def _transfer(text):
     return value
 
 
+def _target(text):
+    value = text.upper()
+    targets = addon_settings().TARGETS
+    if value not in targets:
+        raise argparse.ArgumentTypeError(f"target must be one of {', '.join(targets)}, got {text!r}")
+    return value
+
+
 def _shard(text):
     try:
         index, count = (int(part) for part in text.split("/"))
@@ -120,6 +128,12 @@ def bake_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_positive_int("seed", 0))
     p.add_argument("--shells", type=_positive_int("shells", 1, limits.MAX_SHELLS),
                    help="distance shells for the Local model's Point lights (1: visibility to infinity)")
+    p.add_argument("--target", type=_target, help="VERTEX (colour attributes) or TEXTURE (image textures)")
+    p.add_argument("--texture-size", "--texture_size", dest="texture_size",
+                   type=_positive_int("texture size", limits.MIN_TEXTURE_SIZE, limits.MAX_TEXTURE_SIZE),
+                   help="pixels per side of each object's coefficient tiles (TEXTURE target)")
+    p.add_argument("--uv-map", "--uv_map", dest="uv_map", metavar="NAME",
+                   help="UV map the TEXTURE target bakes through (default: prt_uv or the active map)")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="mesh objects to bake (default: all visible meshes)")
     p.add_argument("--json", metavar="SUMMARY.json", help="write the figures per file and object")
     p.add_argument("--jobs", type=_positive_int("jobs", 1), default=1, help="files baked in parallel processes")

@@ -157,19 +157,24 @@ def test_uv_problems_finds_overlap_and_out_of_range_but_not_shared_edges():
     assert texels.uv_problems(out, 64).outside.tolist() == [3]
 
 
-def test_dilate_fills_gutters_and_keeps_covered_texels():
+def test_gutters_copy_covered_texels_and_keep_covered_ones():
     rng = np.random.default_rng(5)
     values = rng.normal(size=(20, 20, 4))
     covered = np.zeros((20, 20), dtype=bool)
     covered[5:10, 5:10] = True
-    out, have = texels.dilate(values, covered, 2)
-    np.testing.assert_array_equal(out[covered], values[covered])
-    assert have[3:12, 3:12].all() and not have[2, 5] and not have[12, 12]
-    # A first-ring texel next to one covered texel only (the corner) copies it exactly.
-    np.testing.assert_allclose(out[4, 4], values[5, 5])
-    # A constant field stays constant: no black pulled in.
-    out, _ = texels.dilate(np.ones((20, 20, 1)), covered, 3)
-    assert np.all(out[3:12, 3:12] == 1.0)
+    src = texels.gutter_sources(covered, 2)
+    flat = values.reshape(-1, 4)
+    # Covered texels are their own source; two rings grow, nothing beyond.
+    np.testing.assert_array_equal(src[covered], np.flatnonzero(covered.ravel()))
+    assert (src[3:12, 3:12] >= 0).all() and src[2, 5] == -1 and src[12, 12] == -1
+    # Every gutter texel copies a covered texel within 2 rings (Chebyshev distance ≤ 2).
+    ys, xs = np.nonzero(src >= 0)
+    sy, sx = np.divmod(src[ys, xs], 20)
+    assert covered[sy, sx].all() and np.max(np.maximum(abs(sy - ys), abs(sx - xs))) <= 2
+    # The corner gutter texel copies the corner value exactly; a constant field stays constant.
+    np.testing.assert_array_equal(flat[src[4, 4]], values[5, 5])
+    ones = np.ones(400)
+    assert np.all(ones[src[src >= 0]] == 1.0)
 
 
 def test_rasterise_bad_input():

@@ -18,10 +18,11 @@ import numpy as np
 
 from ..core import rays
 from ..core import transfer as core_transfer
-from . import bounce_preview, layout, scene_data
+from . import bounce_preview, layout, scene_data, texture
 from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
-from .settings import BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, TRANSFER_KINDS
+from .settings import (BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, MAX_TEXTURE_SIZE, MIN_TEXTURE_SIZE,
+                       TARGETS, TRANSFER_KINDS)
 
 __all__ = ["bake_objects", "prepare_bake", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
@@ -88,10 +89,17 @@ def resolve_settings(scene, settings=None) -> dict:
     try:
         out["order"], out["samples"] = int(out["order"]), int(out["samples"])
         out["bounces"], out["seed"] = int(out["bounces"]), int(out["seed"])
-        out["shells"] = int(out["shells"])
+        out["shells"], out["texture_size"] = int(out["shells"]), int(out["texture_size"])
     except (TypeError, ValueError):
-        raise PRTBakeError("The bake settings order, samples, bounces, seed and shells must be integers.") from None
+        raise PRTBakeError("The bake settings order, samples, bounces, seed, shells and texture_size must be "
+                           "integers.") from None
     out["transfer"] = str(out["transfer"]).upper()
+    out["target"], out["uv_map"] = str(out["target"]).upper(), str(out["uv_map"] or "")
+    if out["target"] not in TARGETS:
+        raise PRTBakeError(f"The bake target must be one of {', '.join(TARGETS)}, not {out['target']!r}.")
+    if not MIN_TEXTURE_SIZE <= out["texture_size"] <= MAX_TEXTURE_SIZE:
+        raise PRTBakeError(f"The texture size must be between {MIN_TEXTURE_SIZE} and {MAX_TEXTURE_SIZE} pixels, "
+                           f"not {out['texture_size']}.")
     if not 1 <= out["order"] <= MAX_ORDER:
         raise PRTBakeError(f"The SH order must be between 1 and {MAX_ORDER}, not {out['order']}.")
     if out["samples"] < 1:
@@ -174,6 +182,8 @@ class PreparedBake:
     notes: list
     backend: object = None
     seconds: float = 0.0
+    #: objects baked to an image texture: index in ``arrays.objects`` → ``texture.TextureTexels``
+    textures: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -241,14 +251,21 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
     depsgraph = depsgraph_of(scene)
     for obj in meshes:
         scene_data.validate_receiver(obj, depsgraph)
+    plans = texture.plan(scene, config, meshes)  # refuses what a texture bake cannot do, nothing changed
+    made_notes: list = []
+    if texture.make_missing_uvs(plans, made_notes):
+        depsgraph = depsgraph_of(scene)
     arrays = scene_data.extract(depsgraph, meshes)
-    notes = list(arrays.notes)
+    textures = texture.add_texel_receivers(arrays, plans, depsgraph, config["texture_size"])
+    notes = list(arrays.notes) + made_notes
+    if textures and config["shells"] > 1:
+        notes.append("Objects baked to image textures keep visibility to infinity only (no distance shells yet).")
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
         notes.append("Nothing in the scene casts shadows, so the bake is the exact unshadowed "
                      "transfer (no rays were cast).")
     if ignored:
         notes.append(f"Not meshes, ignored: {', '.join(ignored)}.")
-    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start)
+    return PreparedBake(config, arrays, ignored, notes, backend, time.perf_counter() - start, textures)
 
 
 def compute_bake(prepared: PreparedBake, *, rows=None, progress=None, cancel=None) -> ComputedBake:
@@ -376,7 +393,8 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
         report.shells, report.shell_radii, report.shell_top = int(shells[0].shape[1]), list(shells[1]), shells[2]
     unit_norm = core_transfer.unshadowed_norm(config["order"])
     results = []
-    for piece, (obj_rays, skipped, obj_seconds) in zip(arrays.objects, _object_figures(config, arrays.objects, parts)):
+    for index, (piece, (obj_rays, skipped, obj_seconds)) in enumerate(
+            zip(arrays.objects, _object_figures(config, arrays.objects, parts))):
         values = scene_data.object_transfer(piece, transfer, rows)
         mean_rel = max_rel = 0.0
         if len(piece.rows):
@@ -391,20 +409,21 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
             seconds=obj_seconds, rays_per_s=rays_per_s, backend=backend, skipped=skipped,
             no_normal=piece.no_normal, stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
-        stored = None
-        if shells is not None:
+        stored = prepared.textures.get(index)  # a texture bake: its texels (no shells stored)
+        if shells is not None and stored is None:
             # SHADOWED: the ∞ direct shell is the transfer itself; INTERREFLECTED keeps it too,
             # since the transfer then holds the bounces (docs/architecture.md, layout v2).
             keep = shells[0] if config["transfer"] == "INTERREFLECTED" else shells[0][:, :-1]
             stored = (scene_data.object_transfer(piece, keep, rows), shells[1], shells[2])
         results.append((piece, values, stored))
     del transfer
-    channels = max((o.channels for o in report.objects), default=1)
+    channels = max((o.channels for o, (piece, _v, _s) in zip(report.objects, results)
+                    if piece.domain != "TEXTURE"), default=1)
     needed = layout.attribute_count(config["order"], channels)
     if shells is not None:
         needed = layout.attribute_count(config["order"], channels) + layout.attribute_count(config["order"]) * (
             shells[0].shape[1] - (0 if config["transfer"] == "INTERREFLECTED" else 1))
-    if needed > EEVEE_MAX_ATTRIBUTES:
+    if needed > EEVEE_MAX_ATTRIBUTES and len(prepared.textures) < len(results):
         report.notes.append(
             f"Order {config['order']}{_shells_phrase(shells)} needs {needed} attributes per mesh, more than the "
             f"{EEVEE_MAX_ATTRIBUTES} an EEVEE material can read; the bake is complete, but EEVEE "
@@ -443,10 +462,14 @@ def _shells_phrase(shells) -> str:
 
 
 def _write_all(results, config, occluder_hash, backend: str) -> None:
-    """Write every ``(ObjectSlice, storage-domain values, stored shells or None)``; on any failure
-    put every mesh back."""
-    snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data)) for piece, _values, _shells in results]
-    written = []
+    """Write every ``(ObjectSlice, storage-domain values, stored shells, texels or None)``; on any
+    failure put every mesh back (and remove the images this bake made).
+
+    A texture bake (``stored`` a ``texture.TextureTexels``) writes a new image; the images the
+    meshes had before are removed only once every object is written."""
+    snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data), texture.image_of(piece.obj.data))
+                 for piece, _values, _shells in results]
+    written, made = [], []
     try:
         for piece, values, stored in results:
             meta = {
@@ -457,16 +480,25 @@ def _write_all(results, config, occluder_hash, backend: str) -> None:
                 "occluder_hash": occluder_hash,
             }
             written.append(piece.obj.data)
+            if isinstance(stored, texture.TextureTexels):
+                texture.write_bake(piece, values, stored, config, meta)
+                made.append(texture.image_of(piece.obj.data))
+                continue
             if stored is not None:
                 meta.update(shells=config["shells"], shell_radii=stored[1], shell_top=stored[2])
             layout.write_transfer(piece.obj.data, values, meta, shells=None if stored is None else stored[0])
     except Exception as exc:
-        for mesh, snap in snapshots:
+        for image in made:
+            bpy.data.images.remove(image)
+        for mesh, snap, _image in snapshots:
             if mesh in written:
                 layout.restore(mesh, snap)
         if isinstance(exc, layout.LayoutError):
             raise PRTBakeError(str(exc)) from None
         raise
+    for mesh, _snap, image in snapshots:  # the replaced images
+        if image is not None and texture.image_of(mesh) != image:
+            bpy.data.images.remove(image)
 
 
 def clear_objects(objects) -> list[str]:
@@ -481,7 +513,7 @@ def clear_objects(objects) -> list[str]:
         if obj.data.library is not None or not obj.data.is_editable:
             raise PRTBakeError(f"Object '{obj.name}': its mesh '{obj.data.name}' is linked from a library and cannot be changed.")
     bounce_preview.drop([obj.data for obj in meshes])
-    return [obj.name for obj in meshes if layout.clear_transfer(obj.data)]
+    return [obj.name for obj in meshes if texture.remove_image(obj.data) | layout.clear_transfer(obj.data)]
 
 
 def baked_objects(scene):

@@ -1,4 +1,5 @@
-"""Transfer vectors ↔ mesh attributes: the versioned attribute layout (versions 1 and 2).
+"""Transfer vectors ↔ mesh attributes: the versioned attribute layout (versions 1 and 2; version 3,
+a bake to an image texture, keeps only its metadata here — ``blender.texture`` owns the image).
 
 The layout (attribute names and packing, domains, the ``mesh["prt"]`` metadata) is specified in
 docs/architecture.md, *Attribute layout*. Version 2 adds the distance shells (``prt_s{j}_t{k}``,
@@ -15,7 +16,8 @@ import re
 import numpy as np
 
 LAYOUT_VERSION = 2  #: what a bake with distance shells writes (one without writes version 1)
-READ_VERSIONS = (1, 2)
+READ_VERSIONS = (1, 2, 3)
+TEXTURE_VERSION = 3  #: a bake to an image texture (``blender.texture``; docs/architecture.md)
 META_KEY = "prt"
 DOMAINS = ("POINT", "CORNER")
 #: Names of layout transfer attributes (``prt_t{k}``, ``prt_tr{k}``, ``prt_tg{k}``, ``prt_tb{k}``;
@@ -200,6 +202,21 @@ def write_transfer(mesh, transfer, meta: dict, shells=None) -> list[str]:
     return names
 
 
+def write_texture_meta(mesh, meta: dict) -> None:
+    """Record a texture bake (layout v3) on ``mesh``: its transfer attributes go, the metadata
+    names the image (``blender.texture`` writes it) and how its tiles are laid out."""
+    record = {key: value for key, value in meta.items() if value is not None}
+    record.update(layout_version=TEXTURE_VERSION, target="TEXTURE", domain="TEXTURE", attributes=[],
+                  order=int(meta["order"]), channels=int(meta["channels"]))
+    clear_transfer(mesh)
+    mesh[META_KEY] = record
+
+
+def is_texture(meta: dict) -> bool:
+    """True for the metadata of a bake stored in an image texture (layout v3)."""
+    return meta.get("layout_version") == TEXTURE_VERSION
+
+
 def read_meta(mesh) -> dict:
     """The metadata dict of ``mesh``'s bake; LayoutError if absent or of another version."""
     if not has_transfer(mesh):
@@ -285,6 +302,9 @@ def read_shells(mesh):
 def read_transfer(mesh) -> tuple[np.ndarray, dict]:
     """(transfer float32 (E, n²) or (E, 3, n²), meta) from ``mesh``; LayoutError if invalid."""
     meta = read_meta(mesh)
+    if is_texture(meta):
+        raise LayoutError(f"Mesh '{mesh.name}' is baked to the image '{meta.get('image')}', not to attributes; "
+                          f"read it with blender.texture.read_transfer.")
     try:
         order, channels, domain = int(meta["order"]), int(meta["channels"]), str(meta["domain"])
         names = [str(n) for n in meta["attributes"]]

@@ -4,7 +4,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
 from . import handlers, preview
-from .settings import BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES, MAX_SHELLS
+from .settings import (BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES, MAX_SHELLS, MAX_TEXTURE_SIZE,
+                       MIN_TEXTURE_SIZE, PRT_UV, TEXTURE_SIZE_DEFAULT)
 
 
 def _preview_update(self, context):
@@ -71,6 +72,36 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
         min=1,
         max=MAX_SHELLS,
     )
+    target: EnumProperty(
+        name="Target",
+        description="Where the bake is stored, as Cycles' bake Target (an object may override it)",
+        items=(
+            ("VERTEX", "Color Attributes", "Per vertex, in mesh attributes: detail follows the mesh density"),
+            ("TEXTURE", "Image Textures",
+             "Per texel of a float image through a UV map: shadows independent of the mesh density, "
+             "and any order on EEVEE's GPU path"),
+        ),
+        default="VERTEX",
+    )
+    texture_size: IntProperty(
+        name="Texture Size",
+        description=(
+            "Pixels per side of each object's coefficient tiles (Image Textures target); an image "
+            "holds ceil(order²/4) tiles of this size plus a gutter"
+        ),
+        default=TEXTURE_SIZE_DEFAULT,
+        min=MIN_TEXTURE_SIZE,
+        max=MAX_TEXTURE_SIZE,
+    )
+    uv_map: StringProperty(
+        name="UV Map",
+        description=(
+            f"UV map the Image Textures target bakes through. Empty: '{PRT_UV}' if the object has "
+            f"one, else its active UV map when that has no overlaps, else a new '{PRT_UV}' made "
+            "by Lightmap Pack (a UV map you made is never edited)"
+        ),
+        default="",
+    )
     light_model: EnumProperty(
         name="Light Model",
         description="How Point lights are projected to SH",
@@ -132,6 +163,16 @@ class PRTObjectSettings(bpy.types.PropertyGroup):
             "shadows on the others while it is visible"
         ),
         default=False,
+    )
+    target: EnumProperty(
+        name="Target",
+        description="Where this object's bake is stored",
+        items=(
+            ("SCENE", "Scene", "The scene's bake target"),
+            ("VERTEX", "Color Attributes", "Per vertex, in mesh attributes"),
+            ("TEXTURE", "Image Textures", "Per texel of a float image through a UV map"),
+        ),
+        default="SCENE",
     )
 
 

@@ -14,13 +14,24 @@ MAX_BOUNCES = 16
 #: Distance shells (docs/local_lights.md): 1 is visibility to infinity (classic PRT).
 MAX_SHELLS = 8
 #: The bake settings and their defaults, in the order the CLI and the report list them.
-BAKE_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0, "shells": 3}
+BAKE_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0, "shells": 3,
+                 "target": "VERTEX", "texture_size": 1024, "uv_map": ""}
 #: Geometry attributes one EEVEE material can read: a material reading a 15th fails to compile
 #: (measured; docs/shading.md).
 EEVEE_MAX_ATTRIBUTES = 14
+#: Bake targets (issue 13): per-vertex attributes, or per-texel image textures through a UV map.
+TARGETS = ("VERTEX", "TEXTURE")
+#: ``scene.prt.texture_size``: pixels per side of each object's coefficient tiles.
+TEXTURE_SIZE_DEFAULT, MIN_TEXTURE_SIZE, MAX_TEXTURE_SIZE = 1024, 64, 8192
+#: A texture bake whose images and per-texel working arrays would take more bytes than this
+#: is refused before any ray (``texture.bake_bytes``).
+TEXTURE_MEMORY_CAP = 4 << 30
+#: The UV map a texture bake makes (Lightmap Pack) when an object has no usable one.
+PRT_UV = "prt_uv"
 
 __all__ = ["TRANSFER_KINDS", "MAX_ORDER", "MAX_SAMPLES", "MAX_BOUNCES", "MAX_SHELLS", "BAKE_DEFAULTS",
-           "EEVEE_MAX_ATTRIBUTES", "light_model_and_window", "cpu_for_all"]
+           "EEVEE_MAX_ATTRIBUTES", "TARGETS", "TEXTURE_SIZE_DEFAULT", "MIN_TEXTURE_SIZE", "MAX_TEXTURE_SIZE",
+           "TEXTURE_MEMORY_CAP", "PRT_UV", "light_model_and_window", "cpu_for_all"]
 
 
 def light_model_and_window(scene) -> tuple[str, str]:

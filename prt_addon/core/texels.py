@@ -15,7 +15,7 @@ and gets that triangle's barycentrics of
 
 Positions and normals are the barycentric blend of the triangle's corner values: smooth or flat
 shading is whatever the corner normals say. Texels no triangle overlaps are not returned (never
-baked). :func:`dilate` fills gutters around the covered texels for filtering.
+baked). :func:`gutter_sources` fills gutters around the covered texels for filtering.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Texels", "rasterise", "interpolate", "dilate", "uv_problems", "UVProblems", "INSET",
+__all__ = ["Texels", "rasterise", "interpolate", "gutter_sources", "uv_problems", "UVProblems", "INSET",
            "CANDIDATES_PER_BATCH"]
 
 #: Fraction of the way from an edge texel's nearest triangle point to the centroid it is moved
@@ -236,30 +236,27 @@ def uv_problems(uv, size: int, areas3d=None) -> UVProblems:
     return UVProblems(outside, zero, overlapping)
 
 
-def dilate(values: np.ndarray, covered: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Grow ``values`` (H, W, C) from the ``covered`` (H, W) texels into ``steps`` rings of gutter.
+def gutter_sources(covered: np.ndarray, steps: int) -> np.ndarray:
+    """(H, W) int64: for each texel, the flat index ``y·W + x`` of the covered texel whose value it
+    shows (itself when covered), or −1; ``steps`` rings of gutter grow around ``covered`` (H, W).
 
-    Each step gives every uncovered texel with covered 8-neighbours their mean; the grown
-    texels count as covered for the next step. Covered texels are never changed. Returns the
-    new values and coverage (copies).
+    Each step gives every still-empty texel the source of its first covered 8-neighbour (in a
+    fixed order: edge neighbours before diagonal ones), so gutters copy real values — linear
+    filtering and mipmaps at island borders blend like with like, never with black. Works on
+    the index map alone, so any number of coefficient planes is then one gather.
     """
-    out = np.array(values, dtype=np.float64)
     have = np.array(covered, dtype=bool)
     h, w = have.shape
+    source = np.where(have, np.arange(h * w, dtype=np.int64).reshape(h, w), -1)
+    shifts = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
     for _ in range(int(steps)):
-        acc = np.zeros_like(out)
-        cnt = np.zeros((h, w))
-        pv = np.pad(out * have[..., None], ((1, 1), (1, 1), (0, 0)))
-        pc = np.pad(have.astype(np.float64), 1)
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                if dy == 0 and dx == 0:
-                    continue
-                acc += pv[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-                cnt += pc[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-        grow = ~have & (cnt > 0)
-        if not np.any(grow):
+        padded = np.pad(source, 1, constant_values=-1)
+        grown = source.copy()
+        for dy, dx in shifts:
+            near = padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+            take = (grown < 0) & (near >= 0)
+            grown[take] = near[take]
+        if np.array_equal(grown, source):
             break
-        out[grow] = acc[grow] / cnt[grow][:, None]
-        have |= grow
-    return out, have
+        source = grown
+    return source

@@ -1,0 +1,415 @@
+"""The Image Textures bake target (issue 13): UV maps, texels as receivers, coefficient images.
+
+Per object baked to a texture: the UV map (:func:`resolve_uv_map`), its texels as world-space
+receiver points (:func:`object_texels`, rasterised by ``core.texels``), and one float image
+holding the coefficients as RGBA tiles (:func:`tile_pixels`, :func:`write_image`). The layout
+(layout version 3, ``docs/architecture.md``) is:
+
+* tile ``k`` holds coefficients ``4k … 4k+3`` in ``(r, g, b, a)``, as attribute ``prt_t{k}`` of
+  the vertex layout; ``ceil(n²/4)`` tiles (three sets, red then green then blue, for coloured
+  transfer);
+* tile ``k`` sits at column ``k % columns``, row ``k // columns`` of a grid, each cell
+  ``size + 2·TILE_PAD`` pixels wide, the tile's texel ``(x, y)`` at pixel
+  ``(column·cell + TILE_PAD + x, row·cell + TILE_PAD + y)`` (row 0 at the bottom, as UVs);
+* texels no triangle covers copy the nearest covered texel for ``GUTTER`` rings (UV island
+  gutters), and each tile's outer ``TILE_PAD`` pixels repeat its border, so linear filtering
+  and mipmaps never pull in black or a neighbouring tile;
+* float32, packed into the .blend as OpenEXR (full float: bit-exact after save and reload,
+  ``tests/test_texture_target.py``), colour space Non-Color, alpha Channel Packed.
+
+A shader reads coefficient tile ``k`` at UV ``uv`` from image pixel coordinates
+``origin_k + TILE_PAD + uv · size`` (:func:`tile_transform`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from ..core import texels as core_texels
+from . import layout, scene_data
+from .scene_data import PRTBakeError
+from .settings import PRT_UV, TEXTURE_MEMORY_CAP
+
+__all__ = ["TILE_PAD", "GUTTER", "TextureTexels", "resolve_uv_map", "object_texels", "tile_grid",
+           "image_shape", "bake_bytes", "tile_pixels", "read_tiles", "write_image", "remove_image",
+           "tile_transform", "IMAGE_PREFIX"]
+
+#: Pixels around each tile repeating its border (≥ 2: bilinear filtering and two mip levels).
+TILE_PAD = 4
+#: Rings of UV-island gutter filled from the nearest covered texel.
+GUTTER = 4
+IMAGE_PREFIX = "PRT "
+#: Working bytes per texel and coefficient of a bake (the float64 transfer the core returns,
+#: its float32 copy and the packing): used to refuse a bake before any ray.
+_BYTES_PER_COEFFICIENT = 8 + 4 + 4
+
+
+def tile_grid(tiles: int) -> tuple[int, int]:
+    """(columns, rows) of the tile grid: as square as possible, columns ≥ rows."""
+    columns = max(1, math.ceil(math.sqrt(tiles)))
+    return columns, max(1, math.ceil(tiles / columns))
+
+
+def image_shape(size: int, tiles: int) -> tuple[int, int]:
+    """(width, height) in pixels of an image of ``tiles`` tiles of ``size``²."""
+    columns, rows = tile_grid(tiles)
+    cell = size + 2 * TILE_PAD
+    return columns * cell, rows * cell
+
+
+def bake_bytes(size: int, order: int, channels: int = 1) -> int:
+    """Upper bound on one object's bytes: its float32 RGBA image and the per-texel working arrays
+    (every texel covered)."""
+    tiles = channels * layout.attribute_count(order)
+    width, height = image_shape(size, tiles)
+    return int(width * height * 16 + size * size * channels * order * order * _BYTES_PER_COEFFICIENT)
+
+
+def check_memory(objects_sizes, order: int) -> None:
+    """Refuse (PRTBakeError) a bake whose ``(name, size)`` objects would exceed the memory cap."""
+    total = sum(bake_bytes(size, order) for _name, size in objects_sizes)
+    if total > TEXTURE_MEMORY_CAP:
+        names = ", ".join(f"'{n}'" for n, _s in objects_sizes)
+        raise PRTBakeError(
+            f"The texture bake of {names} at order {order} would need {total / 2**30:.1f} GB for its "
+            f"images and texels, more than the {TEXTURE_MEMORY_CAP / 2**30:.0f} GB cap; lower the "
+            f"Texture Size (scene.prt.texture_size) or the order.")
+
+
+# --------------------------------------------------------------------------- UV maps
+
+
+def _uv_corners(mesh, name: str) -> np.ndarray:
+    layer = mesh.uv_layers.get(name)
+    out = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+    layer.uv.foreach_get("vector", out)
+    return out.reshape(-1, 2).astype(np.float64)
+
+
+def _triangle_uvs(mesh, name: str, tri_loops=None) -> np.ndarray:
+    tri_loops = scene_data.triangle_corners(mesh) if tri_loops is None else tri_loops
+    return _uv_corners(mesh, name)[tri_loops]
+
+
+def _face_count(mesh, triangles) -> int:
+    faces = scene_data._get(mesh.loop_triangle_polygons, "value", 1, np.int32)
+    return int(np.unique(faces[triangles]).size)
+
+
+def uv_problem_sentence(obj, mesh, name: str, size: int) -> str | None:
+    """One sentence on what stops UV map ``name`` of ``obj`` holding a bake at ``size``, or None."""
+    tri_loops = scene_data.triangle_corners(mesh)
+    uv = _triangle_uvs(mesh, name, tri_loops)
+    co = scene_data.mesh_positions(mesh).astype(np.float64)[scene_data.corner_verts(mesh)[tri_loops]]
+    areas = 0.5 * np.linalg.norm(np.cross(co[:, 1] - co[:, 0], co[:, 2] - co[:, 0]), axis=1)
+    problems = core_texels.uv_problems(uv, size, areas)
+    fix = (f"; clear the UV Map setting to let PRT make '{PRT_UV}' by Lightmap Pack, or fix the map"
+           if name != PRT_UV else "; fix the map or remove it so that PRT makes a new one")
+    if problems.outside.size:
+        return (f"Object '{obj.name}': UV map '{name}' has {_face_count(mesh, problems.outside)} face(s) "
+                f"outside the 0–1 UV square{fix}.")
+    if problems.zero_area.size:
+        return (f"Object '{obj.name}': UV map '{name}' has {_face_count(mesh, problems.zero_area)} face(s) "
+                f"with zero UV area (a collapsed island){fix}.")
+    if problems.overlapping.size:
+        return (f"Object '{obj.name}': UV map '{name}' has {_face_count(mesh, problems.overlapping)} "
+                f"overlapping face(s){fix}.")
+    return None
+
+
+def resolve_uv_map(obj, requested: str, size: int, *, create: bool = True) -> tuple[str, bool]:
+    """(name of the UV map ``obj`` bakes through, True when it must be made by Lightmap Pack).
+
+    ``requested`` (``scene.prt.uv_map``): that map, which must exist and be usable. Empty:
+    ``prt_uv`` if present, else the active map when it is usable, else a new ``prt_uv``
+    (``create``; otherwise refused). Changes nothing; raises PRTBakeError with one sentence.
+    """
+    mesh = obj.data
+    if requested:
+        if mesh.uv_layers.get(requested) is None:
+            raise PRTBakeError(f"Object '{obj.name}' has no UV map named '{requested}'.")
+        problem = uv_problem_sentence(obj, mesh, requested, size)
+        if problem:
+            raise PRTBakeError(problem)
+        return requested, False
+    if mesh.uv_layers.get(PRT_UV) is not None:
+        problem = uv_problem_sentence(obj, mesh, PRT_UV, size)
+        if problem:
+            raise PRTBakeError(problem)
+        return PRT_UV, False
+    active = mesh.uv_layers.active
+    if active is not None and uv_problem_sentence(obj, mesh, active.name, size) is None:
+        return active.name, False
+    if not create:
+        why = "has no UV map" if active is None else f"has no usable UV map ('{active.name}' overlaps or leaves 0–1)"
+        raise PRTBakeError(f"Object '{obj.name}' {why}, and making '{PRT_UV}' is not allowed; add a UV map.")
+    return PRT_UV, True
+
+
+def make_prt_uv(obj) -> None:
+    """Add ``prt_uv`` to ``obj``'s mesh by Lightmap Pack (the user's maps and active map kept)."""
+    mesh = obj.data
+    previous = mesh.uv_layers.active_index if mesh.uv_layers.active is not None else -1
+    layer = mesh.uv_layers.new(name=PRT_UV, do_init=False)
+    if layer is None:
+        raise PRTBakeError(f"Object '{obj.name}' cannot take another UV map (Blender's limit is 8).")
+    mesh.uv_layers.active = layer
+    view_layer = bpy.context.view_layer
+    was_active, was_mode = view_layer.objects.active, obj.mode
+    selected = [o for o in view_layer.objects if o.select_get()]
+    try:
+        for o in selected:
+            o.select_set(False)
+        obj.select_set(True)
+        view_layer.objects.active = obj
+        bpy.ops.object.mode_set(mode="EDIT")
+        bpy.ops.mesh.select_all(action="SELECT")
+        bpy.ops.uv.lightmap_pack(PREF_CONTEXT="ALL_FACES", PREF_PACK_IN_ONE=True, PREF_MARGIN_DIV=0.2)
+        bpy.ops.object.mode_set(mode="OBJECT")
+    finally:
+        if obj.mode != was_mode:
+            bpy.ops.object.mode_set(mode=was_mode)
+        obj.select_set(False)
+        for o in selected:
+            o.select_set(True)
+        view_layer.objects.active = was_active
+        if previous >= 0:
+            mesh.uv_layers.active_index = previous
+
+
+# --------------------------------------------------------------------------- texels
+
+
+@dataclass
+class TextureTexels:
+    """One object's texels as receivers: rasterisation, world positions and unit normals."""
+
+    name: str
+    uv_map: str
+    texels: core_texels.Texels
+    positions: np.ndarray  # (K, 3) float64 world
+    normals: np.ndarray    # (K, 3) float64 unit (zero where the blend vanished)
+    make_uv: bool = False
+
+
+def object_texels(obj, depsgraph, uv_map: str, size: int) -> TextureTexels:
+    """The texels of ``obj``'s evaluated mesh through ``uv_map`` at ``size`` (world space)."""
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.data
+    co = scene_data.mesh_positions(mesh).astype(np.float64)
+    verts = scene_data.corner_verts(mesh)
+    tri_loops = scene_data.triangle_corners(mesh, co.astype(np.float32), verts).astype(np.int64)
+    corner_normals = scene_data._get(mesh.corner_normals, "vector", 3, np.float32).astype(np.float64)
+    corners = scene_data.MeshRows(co[verts], corner_normals, tri_loops, np.zeros(len(tri_loops), np.int64),
+                                  np.arange(len(verts), dtype=np.int64), "CORNER")
+    positions, normals, triangles = scene_data.to_world(corners, evaluated.matrix_world)
+    uv = _uv_corners(mesh, uv_map)[triangles]
+    tx = core_texels.rasterise(uv, size)
+    p = core_texels.interpolate(tx, positions[triangles])
+    n = core_texels.interpolate(tx, normals[triangles])
+    length = np.linalg.norm(n, axis=1)
+    n = np.where(length[:, None] > 1e-12, n / np.where(length > 1e-12, length, 1.0)[:, None], 0.0)
+    return TextureTexels(obj.name, uv_map, tx, p, n)
+
+
+# --------------------------------------------------------------------------- images
+
+
+def tile_pixels(values: np.ndarray, tx: core_texels.Texels, order: int) -> np.ndarray:
+    """(height, width, 4) float32 image of per-texel ``values`` (K, n²) or (K, 3, n²) in tiles."""
+    size = tx.size
+    packed = layout.pack(values, order)  # (tiles, K, 4)
+    tiles = packed.shape[0]
+    width, height = image_shape(size, tiles)
+    columns, _rows = tile_grid(tiles)
+    covered = np.zeros(size * size, dtype=bool)
+    covered[tx.index] = True
+    source = core_texels.gutter_sources(covered.reshape(size, size), GUTTER).ravel()
+    filled = source >= 0
+    where = np.searchsorted(tx.index, source[filled])  # row of each shown texel in ``values``
+    image = np.zeros((height, width, 4), dtype=np.float32)
+    cell = size + 2 * TILE_PAD
+    plane = np.zeros((size * size, 4), dtype=np.float32)
+    for k in range(tiles):
+        plane[:] = 0.0
+        plane[filled] = packed[k][where]
+        tile = np.pad(plane.reshape(size, size, 4), ((TILE_PAD, TILE_PAD), (TILE_PAD, TILE_PAD), (0, 0)), mode="edge")
+        row, column = divmod(k, columns)
+        image[row * cell:(row + 1) * cell, column * cell:(column + 1) * cell] = tile
+    return image
+
+
+def read_tiles(pixels: np.ndarray, size: int, order: int, channels: int = 1) -> np.ndarray:
+    """Inverse of :func:`tile_pixels` on every texel: (size², n²) or (size², 3, n²) float32."""
+    tiles = channels * layout.attribute_count(order)
+    columns, _rows = tile_grid(tiles)
+    cell = size + 2 * TILE_PAD
+    packed = np.empty((tiles, size * size, 4), dtype=np.float32)
+    for k in range(tiles):
+        row, column = divmod(k, columns)
+        y0, x0 = row * cell + TILE_PAD, column * cell + TILE_PAD
+        packed[k] = pixels[y0:y0 + size, x0:x0 + size].reshape(-1, 4)
+    return layout.unpack(packed, order, channels)
+
+
+def tile_transform(size: int, tiles: int, k: int) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(scale, offset) in image UV of tile ``k``: image UV = uv · scale + offset."""
+    width, height = image_shape(size, tiles)
+    columns, _rows = tile_grid(tiles)
+    row, column = divmod(k, columns)
+    cell = size + 2 * TILE_PAD
+    return ((size / width, size / height),
+            ((column * cell + TILE_PAD) / width, (row * cell + TILE_PAD) / height))
+
+
+def write_image(name: str, pixels: np.ndarray):
+    """A new float image ``name`` (a free name is chosen) holding ``pixels``, packed; returned."""
+    height, width = pixels.shape[:2]
+    image = bpy.data.images.new(name, width, height, alpha=True, float_buffer=True)
+    image.colorspace_settings.name = "Non-Color"
+    image.alpha_mode = "CHANNEL_PACKED"
+    image.pixels.foreach_set(np.ascontiguousarray(pixels, dtype=np.float32).ravel())
+    image.file_format = "OPEN_EXR"
+    image.use_fake_user = True  # the bake is the mesh's data: kept whether or not a material shows it
+    image.pack()
+    return image
+
+
+def image_of(mesh):
+    """The coefficient image of ``mesh``'s texture bake, or None."""
+    meta = mesh.get(layout.META_KEY)
+    name = meta.get("image") if meta is not None and hasattr(meta, "get") else None
+    return bpy.data.images.get(str(name)) if name else None
+
+
+def remove_image(mesh) -> bool:
+    """Remove the coefficient image of ``mesh``'s texture bake; True if there was one."""
+    image = image_of(mesh)
+    if image is None:
+        return False
+    bpy.data.images.remove(image)
+    return True
+
+
+def read_image(image) -> np.ndarray:
+    """(height, width, 4) float32 pixels of ``image``."""
+    width, height = image.size
+    out = np.empty(width * height * 4, dtype=np.float32)
+    image.pixels.foreach_get(out)
+    return out.reshape(height, width, 4)
+
+
+# --------------------------------------------------------------------------- the bake's side
+
+
+def object_target(obj, config) -> str:
+    """'VERTEX' or 'TEXTURE': ``obj.prt.target`` unless 'SCENE', else the bake's ``target``."""
+    own = str(getattr(getattr(obj, "prt", None), "target", "SCENE"))
+    return own if own in ("VERTEX", "TEXTURE") else str(config.get("target", "VERTEX"))
+
+
+def plan(scene, config, meshes) -> list[tuple]:
+    """``(obj, uv_map, make_prt_uv)`` per object of ``meshes`` baked to a texture, validated.
+
+    Refuses, before anything is changed or any ray cast: interreflection and bake-time shells
+    the texture target does not hold, a bake over the memory cap, a missing or unusable UV map.
+    """
+    chosen = [obj for obj in meshes if object_target(obj, config) == "TEXTURE"]
+    if not chosen:
+        return []
+    if config["transfer"] == "INTERREFLECTED":
+        raise PRTBakeError(
+            f"Object '{chosen[0].name}' bakes to an image texture, which does not hold interreflection "
+            f"yet; use Shadowed transfer or the Color Attributes target.")
+    size = int(config["texture_size"])
+    check_memory([(obj.name, size) for obj in chosen], int(config["order"]))
+    return [(obj, *resolve_uv_map(obj, config["uv_map"], size)) for obj in chosen]
+
+
+def make_missing_uvs(plans, notes: list) -> bool:
+    """Make ``prt_uv`` where the plan says so (main thread); True if any was made."""
+    made = [obj for obj, _name, make in plans if make]
+    for obj in made:
+        make_prt_uv(obj)
+        notes.append(f"Object '{obj.name}' had no usable UV map: PRT made '{PRT_UV}' by Lightmap Pack.")
+    return bool(made)
+
+
+def add_texel_receivers(arrays, plans, depsgraph, size: int) -> dict:
+    """Append the texels of the planned objects to ``arrays`` as receiver rows (no triangles
+    use them, so they occlude nothing) and turn those objects' slices into texel slices.
+
+    A texture object's vertices still occlude but receive nothing; its slice's ``rows`` and
+    ``element_rows`` become its texel rows (−1 for a texel without a normal), ``domain``
+    'TEXTURE'. Returns ``{object index in arrays.objects: TextureTexels}``.
+    """
+    if not plans:
+        return {}
+    index_of = {piece.obj.name_full: k for k, piece in enumerate(arrays.objects)}
+    positions, normals = [arrays.positions], [arrays.normals]
+    count = len(arrays.positions)
+    receivers = np.ones(count, dtype=bool)
+    receivers[:] = False
+    receivers[arrays.receivers] = True
+    out = {}
+    added = []
+    for obj, uv_map, _make in plans:
+        k = index_of[obj.name_full]
+        piece = arrays.objects[k]
+        receivers[piece.rows] = False
+        tt = object_texels(obj, depsgraph, uv_map, size)
+        rows = np.arange(count, count + len(tt.texels), dtype=np.int64)
+        has_normal = np.any(tt.normals != 0.0, axis=1)
+        count += len(rows)
+        positions.append(tt.positions)
+        normals.append(tt.normals)
+        added.append(rows[has_normal])
+        piece.domain = "TEXTURE"
+        piece.element_rows = np.where(has_normal, rows, -1)
+        piece.rows = rows[has_normal]
+        piece.no_normal = int((~has_normal).sum())
+        out[k] = tt
+    arrays.positions = np.concatenate(positions)
+    arrays.normals = np.concatenate(normals)
+    arrays.receivers = np.concatenate([np.flatnonzero(receivers)] + added)
+    return out
+
+
+def write_bake(piece, values, tt: TextureTexels, config, meta: dict) -> None:
+    """Store one object's texel transfer ``values`` (K, n²) as a new coefficient image and the
+    mesh's layout-v3 metadata, replacing its attributes; the previous image (if any) is left for
+    the caller to remove once every object is written (``bake._write_all``: all or nothing)."""
+    order = int(config["order"])
+    pixels = tile_pixels(values, tt.texels, order)
+    mesh = piece.obj.data
+    if not np.all(np.isfinite(pixels)):
+        raise PRTBakeError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
+    tiles = layout.attribute_count(order) * (1 if values.ndim == 2 else values.shape[1])
+    image = write_image(f"{IMAGE_PREFIX}{mesh.name}", pixels)
+    try:
+        columns, rows = tile_grid(tiles)
+        layout.write_texture_meta(mesh, dict(meta, image=image.name, uv_map=tt.uv_map, texture_size=tt.texels.size,
+                                             tiles=tiles, tile_columns=columns, tile_rows=rows, tile_pad=TILE_PAD,
+                                             texels=len(tt.texels), channels=1 if values.ndim == 2 else 3))
+    except BaseException:
+        bpy.data.images.remove(image)
+        raise
+
+
+def read_transfer(mesh) -> tuple[np.ndarray, dict]:
+    """(transfer of every texel (size², n²) or (size², 3, n²) float32, row ``y·size + x``, meta)
+    of ``mesh``'s texture bake; LayoutError if it has none or its image is gone or altered."""
+    meta = layout.read_meta(mesh)
+    if not layout.is_texture(meta):
+        raise layout.LayoutError(f"Mesh '{mesh.name}' is not baked to an image texture.")
+    image = image_of(mesh)
+    order, size, channels = int(meta["order"]), int(meta["texture_size"]), int(meta["channels"])
+    tiles = channels * layout.attribute_count(order)
+    if image is None or tuple(image.size) != image_shape(size, tiles):
+        raise layout.LayoutError(f"Mesh '{mesh.name}': its PRT image '{meta.get('image')}' is missing or "
+                                 f"resized; bake it again.")
+    return read_tiles(read_image(image), size, order, channels), meta
