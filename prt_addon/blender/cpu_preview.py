@@ -428,7 +428,12 @@ def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None, blocking=Tr
         if record is None or not (cpu_all or record.get("fallback")):
             continue
         try:
-            order = int(layout.read_meta(ob.data)["order"])
+            meta = layout.read_meta(ob.data)
+            if layout.is_texture(meta):
+                records.messages[ob.name] = (f"'{ob.name}' is baked to an image texture, which the CPU preview does "
+                                             f"not shade yet; the GPU preview shows it.")
+                continue
+            order = int(meta["order"])
             lights = lights_at(light_sets, scene, order, depsgraph)
             jobs.append(_guard(ob.name, _object_job(scene, ob, lights, depsgraph)))
         except (layout.LayoutError, KeyError, TypeError, ValueError) as exc:

@@ -291,7 +291,38 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none", shells=1, stored=0, kinds="", bounce=False):
+def _texture_sources(g, names, texture):
+    """Image Texture nodes standing in for the transfer's Attribute nodes (same ``Color`` and
+    ``Alpha`` outputs, same order): tile ``k`` of ``texture["image"]`` sampled at the object's UV
+    map ``texture["uv_map"]`` times ``texture["tiles"][k]``'s (scale, offset) — linear, extended at
+    the border, the image Non-Color (``blender.texture``)."""
+    uv = g.new("ShaderNodeUVMap")
+    uv.uv_map = texture["uv_map"]
+    image = bpy.data.images[texture["image"]]
+    nodes = []
+    for name, (scale, offset) in zip(names, texture["tiles"]):
+        at = g.vec("MULTIPLY_ADD", uv.outputs["UV"], (scale[0], scale[1], 1.0), (offset[0], offset[1], 0.0))
+        node = g.new("ShaderNodeTexImage", name=name, label=name, interpolation="Linear", extension="EXTEND")
+        node.image = image
+        g.tree.links.new(at, node.inputs["Vector"])
+        nodes.append(node)
+    return nodes
+
+
+def _same_image(tree, order, channels, texture) -> bool:
+    """False when a texture group's tile nodes no longer show ``texture["image"]`` (re-baked)."""
+    if texture is None:
+        return True
+    node = tree.nodes.get(layout.attribute_names(order, channels)[0])
+    return node is not None and getattr(node, "image", None) is not None and node.image.name == texture["image"]
+
+
+def texture_group_name(base: str, texture) -> str:
+    """A texture bake's group is its object's own (one image per object): the image in the name."""
+    return f"{base} tex {texture['image']}" if texture else base
+
+
+def build_group(order, channels, n_points, window="none", shells=1, stored=0, kinds="", bounce=False, texture=None):
     """The shared shading node group (created once; rebuilt only if it is incomplete).
 
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
@@ -299,12 +330,15 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     ``kinds`` (a letter per slot): ``S`` slots get the Spot cone factor, ``A`` slots are Area
     lights shaded by their equivalent cap (:func:`_area_slot`).
     ``bounce``: add the near-light bounces (attribute ``prt_bounce``) before the albedo; the
-    Point lights then read the direct shells alone (their bounce is ``prt_bounce``)."""
-    use_shells = shells > 1 and n_points > 0
+    Point lights then read the direct shells alone (their bounce is ``prt_bounce``).
+    ``texture`` (a texture bake, layout v3: ``image``, ``uv_map``, ``tiles``): the coefficients come
+    from the image's tiles instead of attributes (:func:`_texture_sources`); no shells."""
+    use_shells = shells > 1 and n_points > 0 and texture is None
     kinds = _kinds(kinds, n_points)
     name = group_name(order, channels, n_points, window, shells, stored, kinds) + (" bounce" if bounce else "")
+    name = texture_group_name(name, texture)
     tree = bpy.data.node_groups.get(name)
-    if tree is not None and tree.get("prt_complete"):
+    if tree is not None and tree.get("prt_complete") and _same_image(tree, order, channels, texture):
         return tree
     if tree is None:
         tree = bpy.data.node_groups.new(name, "ShaderNodeTree")
@@ -329,8 +363,11 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     gout = g.new("NodeGroupOutput")
     names = layout.attribute_names(order, channels)
     per = len(names) // channels
-    attrs = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
-             for nm in names]
+    if texture is not None:
+        attrs = _texture_sources(g, names, texture)
+    else:
+        attrs = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
+                 for nm in names]
     attrs_per_channel = [attrs[c * per:(c + 1) * per] for c in range(channels)]
     shell_attrs = []
     if use_shells:

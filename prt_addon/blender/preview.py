@@ -14,7 +14,8 @@ from __future__ import annotations
 import bpy
 
 from ..core import lights as core_lights
-from . import bake, bounce_preview, compat, cpu_preview, drivers, layout, materials, node_group, records, settings
+from . import (bake, bounce_preview, compat, cpu_preview, drivers, layout, materials, node_group, records, settings,
+               texture)
 from .materials import MATERIAL_KEY
 
 EMISSION_NODE = "PRT Emission"
@@ -38,6 +39,11 @@ def attribute_budget(ob, order, channels, shell_sets=0) -> tuple[int, int]:
     own += int(bounce_preview.has_bounce(ob))  # prt_bounce, the near-light bounces
     return own + others, others
 
+
+
+def texture_budget(ob) -> int:
+    """Geometry attributes a texture bake's preview reads: its UV map, plus the albedo branches'."""
+    return 1 + max((len(materials.albedo_attributes(slot.material)) for slot in ob.material_slots), default=0)
 
 
 def _clear_prt_nodes(tree):
@@ -203,6 +209,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
         try:
             meta = layout.read_meta(ob.data)
             order, channels = int(meta["order"]), int(meta["channels"])
+            spec = texture.shading_spec(ob.data, meta)  # a texture bake: its image's tiles, else None
         except (layout.LayoutError, KeyError, TypeError, ValueError) as exc:
             records.messages[ob.name] = str(exc)
             out.append(str(exc))
@@ -211,7 +218,8 @@ def refresh(scene, cpu_all=False) -> list[str]:
         n_points = len(lights.spheres) if model == "LOCAL" else 0
         k_count, stored = layout.preview_shells(meta, n_points)
         shown = _enable_object(ob)
-        budget = attribute_budget(ob, order, channels, stored)[0]
+        budget = attribute_budget(ob, order, channels, stored)[0] if spec is None else \
+            texture_budget(ob)
         fallback = budget > settings.EEVEE_MAX_ATTRIBUTES
         group = None
         if fallback:
@@ -225,7 +233,7 @@ def refresh(scene, cpu_all=False) -> list[str]:
             records.messages.pop(ob.name, None)
             group = node_group.build_group(order, channels, n_points, window, k_count, stored,
                                            lights.slot_kinds if n_points else "",
-                                           bounce=bounce_preview.has_bounce(ob))
+                                           bounce=bounce_preview.has_bounce(ob), texture=spec)
             drivers.target_lights(group, [scene.objects[name] for name in lights.sphere_names] if n_points else [])
         for mat in shown:
             node = node_group.group_node(mat)

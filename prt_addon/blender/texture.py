@@ -406,10 +406,27 @@ def read_transfer(mesh) -> tuple[np.ndarray, dict]:
     meta = layout.read_meta(mesh)
     if not layout.is_texture(meta):
         raise layout.LayoutError(f"Mesh '{mesh.name}' is not baked to an image texture.")
+    image, size, tiles = _checked_image(mesh, meta)
+    return read_tiles(read_image(image), size, int(meta["order"]), int(meta["channels"])), meta
+
+
+def _checked_image(mesh, meta: dict):
+    """(image, size, tiles) of a texture bake; LayoutError if the image is gone or resized."""
     image = image_of(mesh)
-    order, size, channels = int(meta["order"]), int(meta["texture_size"]), int(meta["channels"])
-    tiles = channels * layout.attribute_count(order)
+    size = int(meta["texture_size"])
+    tiles = int(meta["channels"]) * layout.attribute_count(int(meta["order"]))
     if image is None or tuple(image.size) != image_shape(size, tiles):
         raise layout.LayoutError(f"Mesh '{mesh.name}': its PRT image '{meta.get('image')}' is missing or "
                                  f"resized; bake it again.")
-    return read_tiles(read_image(image), size, order, channels), meta
+    return image, size, tiles
+
+
+def shading_spec(mesh, meta: dict) -> dict | None:
+    """What ``node_group.build_group(texture=…)`` needs for ``mesh``'s texture bake (image name,
+    UV map, per tile its (scale, offset)); None for an attribute bake. LayoutError if the image
+    is gone or resized."""
+    if not layout.is_texture(meta):
+        return None
+    image, size, tiles = _checked_image(mesh, meta)
+    return {"image": image.name, "uv_map": str(meta["uv_map"]),
+            "tiles": [tile_transform(size, tiles, k) for k in range(tiles)]}

@@ -1,0 +1,257 @@
+"""The Image Textures bake target (issue 13): texels baked, stored in one packed float image,
+shaded by the preview through the UV map, and checked against Cycles' own image bakes.
+
+Scenes: a 4-vertex plane (``primitive_plane_add``: its UV map spans 0–1) under a unit cube.
+Cycles reads images back with ``bake.target = 'IMAGE_TEXTURES'``, margin 0, one sample per
+pixel for EMIT (the preview's node values) and many for DIFFUSE (the real light).
+"""
+
+import bpy
+import numpy as np
+import pytest
+
+from prt_addon.blender import bake as prt_bake
+from prt_addon.blender import compat, cpu_preview, layout, texture
+from prt_addon.blender.scene_data import PRTBakeError
+from tests.test_cycles_agreement import diffuse, rel_rms
+from tests.test_preview import cycles, point, world
+
+PLANE_SIZE = 4.0
+
+
+def plane_and_cube(scene, cube_height=0.5, cube=True):
+    world(bpy, scene)
+    bpy.ops.mesh.primitive_plane_add(size=PLANE_SIZE)
+    plane = bpy.context.active_object
+    plane.name = "Floor"
+    diffuse(plane)
+    if cube:
+        bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, cube_height))
+        diffuse(bpy.context.active_object)
+    return plane
+
+
+def settings(order=4, samples=64, size=64, **more):
+    return dict({"order": order, "samples": samples, "transfer": "SHADOWED", "shells": 1, "target": "TEXTURE",
+                 "texture_size": size, "uv_map": ""}, **more)
+
+
+def texel_centres(size):
+    """World positions of the plane's texel centres (its UV map is the 0–1 square on ±2 m)."""
+    c = (np.arange(size) + 0.5) / size * PLANE_SIZE - PLANE_SIZE / 2
+    x, y = np.meshgrid(c, c)
+    return np.column_stack([x.ravel(), y.ravel(), np.zeros(size * size)])
+
+
+def bake_image(ob, kind, size, samples=1):
+    """Cycles bake of ``ob`` into a float image through its active-render UV map → (size², 3),
+    and the coverage (alpha 1 where a triangle was baked, 0 elsewhere: margin 0)."""
+    scene = bpy.context.scene
+    scene.render.bake.target = "IMAGE_TEXTURES"
+    scene.render.bake.margin = 0
+    scene.cycles.samples = samples
+    image = bpy.data.images.new("_bake_target", size, size, alpha=True, float_buffer=True)
+    image.colorspace_settings.name = "Non-Color"
+    image.pixels.foreach_set(np.zeros(size * size * 4, dtype=np.float32))
+    added = []
+    for slot in ob.material_slots:
+        nt = compat.node_tree(slot.material)
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.image = image
+        nt.nodes.active = node
+        added.append((nt, node))
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    ob.select_set(True)
+    bpy.context.view_layer.objects.active = ob
+    try:
+        bpy.ops.object.bake(type=kind)
+        px = np.empty(size * size * 4, dtype=np.float32)
+        image.pixels.foreach_get(px)
+    finally:
+        for nt, node in added:
+            nt.nodes.remove(node)
+        bpy.data.images.remove(image)
+    px = px.reshape(-1, 4).astype(np.float64)
+    return px[:, :3], px[:, 3] > 0.5
+
+
+def direct_diffuse_image(scene, ob, size, samples):
+    b = scene.render.bake
+    b.use_pass_direct, b.use_pass_indirect, b.use_pass_color = True, False, True
+    return bake_image(ob, "DIFFUSE", size, samples)
+
+
+# --------------------------------------------------------------------------- storage
+
+
+def test_texture_bake_stores_one_packed_image_and_reads_back_bit_exact(addon, tmp_path):
+    scene = addon
+    plane = plane_and_cube(scene)
+    report = prt_bake.bake_objects(scene, [plane], settings=settings(order=5, size=64))
+    obj = report.objects[0]
+    assert obj.domain == "TEXTURE" and obj.elements == 64 * 64 and obj.rays == 64 * 64 * 64 - 64 * obj.skipped
+    meta = layout.read_meta(plane.data)
+    assert meta["layout_version"] == layout.TEXTURE_VERSION and meta["uv_map"] == "UVMap"
+    assert meta["tiles"] == 7 and meta["texture_size"] == 64  # ceil(25 / 4)
+    assert not [a for a in plane.data.attributes if layout.TRANSFER_NAME.match(a.name)]
+    image = texture.image_of(plane.data)
+    assert image.packed_file is not None and image.is_float and image.colorspace_settings.name == "Non-Color"
+    assert tuple(image.size) == texture.image_shape(64, 7)
+    values, _ = texture.read_transfer(plane.data)
+    # Under the resting cube the floor is black; far from it, unshadowed (T_00 = √π/2/π·… > 0).
+    centre = values[32 * 64 + 32, 0]
+    corner = values[0, 0]
+    assert abs(centre) < 0.02 and corner > 0.25
+    path = str(tmp_path / "baked.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    again, meta2 = texture.read_transfer(bpy.data.objects["Floor"].data)
+    np.testing.assert_array_equal(again, values)  # OpenEXR full float: bit-exact
+    assert meta2["image"] == meta["image"]
+
+
+def test_rebake_replaces_image_and_clear_removes_it(addon):
+    scene = addon
+    plane = plane_and_cube(scene)
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=3, size=64))
+    first = texture.image_of(plane.data).name
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=4, size=128))
+    assert [im.name for im in bpy.data.images] == [texture.image_of(plane.data).name]
+    assert first not in bpy.data.images or texture.image_of(plane.data).name == first
+    assert layout.read_meta(plane.data)["texture_size"] == 128
+    # Back to the vertex target: attributes again, the image gone.
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=3, target="VERTEX"))
+    assert len(bpy.data.images) == 0 and layout.read_meta(plane.data)["layout_version"] == 1
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=3))
+    assert len(bpy.data.images) == 1
+    assert prt_bake.clear_objects([plane]) == ["Floor"]
+    assert len(bpy.data.images) == 0 and not layout.has_transfer(plane.data)
+
+
+def test_tiles_pad_and_gutters_never_show_black(addon):
+    scene = addon
+    plane = plane_and_cube(scene, cube=False)
+    # A UV island that leaves a gutter: shrink the plane's UVs to the middle half.
+    uv = plane.data.uv_layers["UVMap"]
+    for loop in uv.uv:
+        loop.vector = 0.25 + 0.5 * np.array(loop.vector)
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=2, size=64))
+    pixels = texture.read_image(texture.image_of(plane.data))
+    values, _ = texture.read_transfer(plane.data)
+    y00 = values[:, 0].reshape(64, 64)
+    island = y00[16:48, 16:48]
+    # Unshadowed plane: every island texel is the clamped cosine's T_00 (exact: control variate).
+    assert np.allclose(island, island[0, 0], rtol=1e-6)
+    # The gutter rings copy it; beyond them, zero.
+    assert np.allclose(y00[16 - texture.GUTTER:48 + texture.GUTTER, 12], island[0, 0], rtol=1e-6)
+    assert y00[16 - texture.GUTTER - 1, 30] == 0.0
+    # The tile padding repeats the tile's border (tile 0 at the image's bottom-left corner).
+    assert np.array_equal(pixels[: texture.TILE_PAD, texture.TILE_PAD:texture.TILE_PAD + 64],
+                          np.repeat(pixels[texture.TILE_PAD:texture.TILE_PAD + 1, texture.TILE_PAD:texture.TILE_PAD + 64],
+                                    texture.TILE_PAD, axis=0))
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_bad_input_one_sentence_nothing_written(addon):
+    scene = addon
+    plane = plane_and_cube(scene)
+    with pytest.raises(PRTBakeError, match="texture size must be between 64 and 8192"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(size=32))
+    with pytest.raises(PRTBakeError, match=r"'Floor' at order 16 would need .* GB .*Texture Size"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(order=16, size=8192))
+    with pytest.raises(PRTBakeError, match="'Floor' has no UV map named 'nope'"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(uv_map="nope"))
+    with pytest.raises(PRTBakeError, match="'Floor' bakes to an image texture, which does not hold interreflection"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(transfer="INTERREFLECTED"))
+    bad = plane.data.uv_layers.new(name="bad")
+    for loop in bad.uv:  # the face collapsed to one UV point
+        loop.vector = (0.3, 0.3)
+    with pytest.raises(PRTBakeError, match=r"^Object 'Floor': UV map 'bad' has 1 face\(s\) with zero UV area"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(uv_map="bad"))
+    out = plane.data.uv_layers.new(name="out")
+    for loop in out.uv:
+        loop.vector = (loop.vector[0] * 1.5, loop.vector[1])
+    with pytest.raises(PRTBakeError, match=r"Object 'Floor': UV map 'out' has 1 face\(s\) outside the 0–1 UV square"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(uv_map="out"))
+    assert not layout.has_transfer(plane.data) and len(bpy.data.images) == 0
+    assert [u.name for u in plane.data.uv_layers] == ["UVMap", "bad", "out"]
+
+
+def test_overlapping_active_uv_makes_prt_uv_and_leaves_the_users_map(addon):
+    scene = addon
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    cube = bpy.context.active_object
+    cube.name = "Box"
+    uv = cube.data.uv_layers.active
+    for k, loop in enumerate(uv.uv):  # every face on the same square: all overlap
+        loop.vector = ((0.1, 0.1), (0.9, 0.1), (0.9, 0.9), (0.1, 0.9))[k % 4]
+    kept = np.array([tuple(loop.vector) for loop in uv.uv])
+    sentence = texture.uv_problem_sentence(cube, cube.data, uv.name, 64)
+    assert sentence == ("Object 'Box': UV map 'UVMap' has 6 overlapping face(s); clear the UV Map setting to let "
+                        "PRT make 'prt_uv' by Lightmap Pack, or fix the map.")
+    with pytest.raises(PRTBakeError, match=r"^Object 'Box': UV map 'UVMap' has 6 overlapping face\(s\)"):
+        prt_bake.bake_objects(scene, [cube], settings=settings(uv_map="UVMap"))
+    report = prt_bake.bake_objects(scene, [cube], settings=settings(order=2))
+    assert any("made 'prt_uv' by Lightmap Pack" in n for n in report.notes)
+    assert layout.read_meta(cube.data)["uv_map"] == "prt_uv"
+    assert cube.data.uv_layers.active.name == "UVMap"
+    np.testing.assert_array_equal(np.array([tuple(loop.vector) for loop in uv.uv]), kept)
+    assert texture.uv_problem_sentence(cube, cube.data, "prt_uv", 64) is None
+
+
+# --------------------------------------------------------------------------- shading
+
+
+def test_preview_samples_the_tiles_at_order_12(addon):
+    """The node group's Image Texture tiles give back the texel values: the EMIT bake of the
+    preview (one sample at each pixel centre, where bilinear filtering returns the texel itself)
+    equals the numpy shading of the stored transfer at the texel centres."""
+    scene = addon
+    cycles(scene)
+    plane = plane_and_cube(scene, cube_height=0.8)
+    point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    size = 64
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=12, samples=16, size=size))
+    values, _ = texture.read_transfer(plane.data)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    emit, covered = bake_image(plane, "EMIT", size)
+    assert covered.all()
+    from prt_addon.core import shading
+    spheres, distant, window, _matrix = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, 12), None)
+    ref = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant, window=window)
+    # Measured 0.13 % relative RMS (at most 0.3 % of the peak), following the texel-to-texel
+    # noise of the 16-sample bake rather than any shift: Cycles' bake lands near, not exactly on,
+    # pixel centres. A half-texel shift of the tile UVs measures 3.1 %, a wrong tile far more.
+    err = rel_rms(emit, ref)
+    print(f"order 12 texture preview against numpy shading of its texels: {100 * err:.2f} %")
+    assert err < 0.005
+
+
+@pytest.mark.slow
+def test_order8_texture_agrees_with_cycles_and_beats_vertices(addon):
+    """Issue 13's figure: on the 4-vertex plane under a unit cube, lit by a Point light."""
+    scene = addon
+    cycles(scene)
+    plane = plane_and_cube(scene, cube_height=0.75)
+    point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    size = 64
+    ref, covered = direct_diffuse_image(scene, plane, size, samples=256)
+    errs = {}
+    for target in ("TEXTURE", "VERTEX"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(order=8, samples=256, size=size, target=target))
+        scene.prt.preview = True
+        bpy.context.view_layer.update()
+        emit, _ = bake_image(plane, "EMIT", size)
+        scene.prt.preview = False
+        errs[target] = rel_rms(emit[covered], ref[covered])
+    print(f"order 8 relative RMS vs Cycles DIFFUSE image: texture {100 * errs['TEXTURE']:.1f} %, "
+          f"vertex {100 * errs['VERTEX']:.1f} %")
+    # Measured on 5.3.1: texture 13.8 %, vertex 55.7 % (its 4 vertices hold no shadow). The
+    # texture's error is order 8's band limit: 1024 rays per texel give 13.6 %, order 12 gives
+    # 8.8 %; Cycles' own noise at 256 samples is 0.7 % (against 1024). Bound: 16 %.
+    assert errs["TEXTURE"] < 0.16
+    assert errs["VERTEX"] > 3 * errs["TEXTURE"]
