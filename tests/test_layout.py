@@ -108,8 +108,8 @@ def test_colour_attribute_selection_is_kept(empty_scene):
 def test_other_layout_version_is_refused_with_a_message(empty_scene):
     mesh = _cube().data
     layout.write_transfer(mesh, _random_transfer(8, 2), {"order": 2, "domain": "POINT"})
-    mesh["prt"]["layout_version"] = 3
-    with pytest.raises(layout.LayoutError, match=r"Mesh 'Cube' was baked with attribute layout version 3"):
+    mesh["prt"]["layout_version"] = 4  # 3 is the texture target now (issue 13)
+    with pytest.raises(layout.LayoutError, match=r"Mesh 'Cube' was baked with attribute layout version 4"):
         layout.read_transfer(mesh)
     del mesh["prt"]["layout_version"]
     with pytest.raises(layout.LayoutError, match="version None"):

@@ -15,7 +15,7 @@ import textwrap
 import bpy
 
 from ..core.rays import embreex_available
-from . import jobs, operators, warnings
+from . import jobs, operators, texture, warnings
 
 WRAP_PIXELS_PER_CHAR = 7.0  # rough width of a UI character at 1× scale, for wrapping labels
 DEFAULT_WRAP = 40
@@ -104,6 +104,13 @@ class PRT_PT_panel(bpy.types.Panel):
         sub = col.column()
         sub.enabled = settings.transfer != "UNSHADOWED"
         sub.prop(settings, "shells")
+        col.prop(settings, "target")
+        sub = col.column()
+        sub.enabled = settings.target == "TEXTURE" or _any_texture_override(context)
+        sub.prop(settings, "texture_size")
+        sub.prop(settings, "uv_map")
+        if sub.enabled:
+            sub.label(text=f"Memory per object: up to {texture.bake_bytes(settings.texture_size, settings.order) / 2**20:.0f} MB")
         col.prop(settings, "light_model")
         col.prop(settings, "window")
         col.prop(settings, "cpu_preview")
@@ -128,10 +135,16 @@ class PRT_PT_panel(bpy.types.Panel):
         ob = context.active_object
         if ob is not None and ob.type == "MESH" and hasattr(ob, "prt"):
             layout.prop(ob.prt, "exclude")
+            layout.prop(ob.prt, "target", text="Object Target")
 
         draw_last_bake(layout, context, scene)
         draw_lights(layout, context, scene)
         draw_warnings(layout, context, scene)
+
+
+def _any_texture_override(context) -> bool:
+    ob = context.active_object
+    return ob is not None and hasattr(ob, "prt") and ob.prt.target == "TEXTURE"
 
 
 def draw_last_bake(layout, context, scene):

@@ -39,7 +39,7 @@ from mathutils import Vector
 
 from ..core import lights as core_lights
 from ..core.sampling import fibonacci_sphere
-from . import bake, compat, cpu_preview, layout, preview, scene_data, scene_lights, settings
+from . import bake, compat, cpu_preview, layout, preview, scene_data, scene_lights, settings, texture
 
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
@@ -380,11 +380,15 @@ def eevee_limit_warnings(scene, meshes):
         order, channels, stored, with_shells = int(scene.prt.order), 1, 0, ""
         if layout.has_transfer(mesh):
             meta = mesh[layout.META_KEY]
+            if meta.get("layout_version") == layout.TEXTURE_VERSION:
+                continue  # an image texture: one UV map, no attribute limit
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
             meta_dict = meta.to_dict() if hasattr(meta, "to_dict") else dict(meta)
             k_count, stored = layout.preview_shells(meta_dict, int(points))
             with_shells = f" with {k_count} distance shells" if stored else ""
+        elif texture.object_target(ob, {"target": scene.prt.target}) == "TEXTURE":
+            continue
         needed, other = preview.attribute_budget(ob, order, channels, stored)
         if needed > settings.EEVEE_MAX_ATTRIBUTES:
             fit = max_order_fitting(other, channels + stored)
