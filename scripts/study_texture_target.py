@@ -62,6 +62,7 @@ def run(orders, size, samples) -> list[dict]:
     prt_addon.register()
     scene = bpy.context.scene
     plane = plane_and_cube(scene, cube_height=0.75)
+    bpy.data.objects["Cube"].visible_camera = False  # the camera above sees the floor alone
     point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
     bpy.ops.object.camera_add(location=(0.0, 0.0, 5.0), rotation=(0.0, 0.0, 0.0))
     cam = bpy.context.active_object
@@ -70,6 +71,7 @@ def run(orders, size, samples) -> list[dict]:
     scene.camera = cam
     out = []
     tmp = tempfile.mkdtemp()
+    print("renders in", tmp)
     for order in orders:
         row = {"order": order}
         for target in ("TEXTURE", "VERTEX"):
@@ -90,6 +92,7 @@ def run(orders, size, samples) -> list[dict]:
             spheres, distant, window, _m = cpu_preview._inputs(scene, plane, lights, None)
             ref = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant,
                                 window=window)
+            np.save(os.path.join(tmp, f"eevee_{order}.npy"), px)
             magenta = bool(np.mean((px[:, 0] > 0.9) & (px[:, 1] < 0.1) & (px[:, 2] > 0.9)) > 0.5)
             row["eevee_compiles"] = not magenta
             row["eevee_vs_texels_rel_rms"] = float(np.sqrt(np.mean((px - ref) ** 2)) / np.sqrt(np.mean(ref ** 2)))

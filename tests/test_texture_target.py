@@ -97,6 +97,7 @@ def test_texture_bake_stores_one_packed_image_and_reads_back_bit_exact(addon, tm
     assert not [a for a in plane.data.attributes if layout.TRANSFER_NAME.match(a.name)]
     image = texture.image_of(plane.data)
     assert image.packed_file is not None and image.is_float and image.colorspace_settings.name == "Non-Color"
+    assert not image.use_half_precision and image.alpha_mode == "CHANNEL_PACKED"
     assert tuple(image.size) == texture.image_shape(64, 7)
     values, _ = texture.read_transfer(plane.data)
     # Under the resting cube the floor is black; far from it, unshadowed (T_00 = √π/2/π·… > 0).
@@ -205,7 +206,8 @@ def test_overlapping_active_uv_makes_prt_uv_and_leaves_the_users_map(addon):
 # --------------------------------------------------------------------------- shading
 
 
-def test_preview_samples_the_tiles_at_order_12(addon):
+@pytest.mark.parametrize("order", [3, pytest.param(12, marks=pytest.mark.slow)])
+def test_preview_samples_the_tiles(addon, order):
     """The node group's Image Texture tiles give back the texel values: the EMIT bake of the
     preview (one sample at each pixel centre, where bilinear filtering returns the texel itself)
     equals the numpy shading of the stored transfer at the texel centres."""
@@ -214,20 +216,20 @@ def test_preview_samples_the_tiles_at_order_12(addon):
     plane = plane_and_cube(scene, cube_height=0.8)
     point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
     size = 64
-    prt_bake.bake_objects(scene, [plane], settings=settings(order=12, samples=16, size=size))
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=order, samples=16, size=size))
     values, _ = texture.read_transfer(plane.data)
     scene.prt.preview = True
     bpy.context.view_layer.update()
     emit, covered = bake_image(plane, "EMIT", size)
     assert covered.all()
     from prt_addon.core import shading
-    spheres, distant, window, _matrix = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, 12), None)
+    spheres, distant, window, _matrix = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, order), None)
     ref = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant, window=window)
-    # Measured 0.13 % relative RMS (at most 0.3 % of the peak), following the texel-to-texel
+    # Measured at order 12: 0.13 % relative RMS (at most 0.3 % of the peak), following the texel-to-texel
     # noise of the 16-sample bake rather than any shift: Cycles' bake lands near, not exactly on,
     # pixel centres. A half-texel shift of the tile UVs measures 3.1 %, a wrong tile far more.
     err = rel_rms(emit, ref)
-    print(f"order 12 texture preview against numpy shading of its texels: {100 * err:.2f} %")
+    print(f"order {order} texture preview against numpy shading of its texels: {100 * err:.2f} %")
     assert err < 0.005
 
 
@@ -255,3 +257,58 @@ def test_order8_texture_agrees_with_cycles_and_beats_vertices(addon):
     # 8.8 %; Cycles' own noise at 256 samples is 0.7 % (against 1024). Bound: 16 %.
     assert errs["TEXTURE"] < 0.16
     assert errs["VERTEX"] > 3 * errs["TEXTURE"]
+
+
+def test_shards_of_texels_merge_bit_identical_to_one_bake(addon):
+    """Texel (x, y) gets the same random shift in any subset of receivers (shards)."""
+    scene = addon
+    plane = plane_and_cube(scene)
+    config = settings(order=4, samples=32, size=64)
+    whole = prt_bake.bake_objects(scene, [plane], settings=config)
+    assert whole.objects[0].receivers == 64 * 64
+    values, _ = texture.read_transfer(plane.data)
+    prepared = prt_bake.prepare_bake(scene, [plane], settings=config)
+    rows = prepared.arrays.receivers
+    parts = [prt_bake.compute_bake(prepared, rows=rows[k::3]) for k in range(3)]
+    prt_bake.commit_bake(scene, prepared, prt_bake.ComputedBake.combine(parts))
+    merged, _ = texture.read_transfer(plane.data)
+    np.testing.assert_array_equal(merged, values)
+    assert len(bpy.data.images) == 1
+
+
+@pytest.mark.slow
+def test_texel_and_vertex_at_the_same_point_agree_within_noise(addon):
+    """A texture texel and a vertex of a vertex-target grid, both at the same world point, get the
+    same estimator: they agree within their standard errors."""
+    scene = addon
+    plane = plane_and_cube(scene, cube_height=0.8)
+    size = 64
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=4, samples=256, size=size))
+    values, _ = texture.read_transfer(plane.data)
+    # A grid whose vertices sit on texel centres x, y = 4, 12, …, 60.
+    ids = np.arange(4, size, 8)
+    c = (ids + 0.5) / size * PLANE_SIZE - PLANE_SIZE / 2
+    n = len(ids)
+    verts = [(float(c[i]), float(c[j]), 0.0) for j in range(n) for i in range(n)]
+    faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(n - 1) for i in range(n - 1)]
+    mesh = bpy.data.meshes.new("Grid")
+    mesh.from_pydata(verts, [], faces)
+    grid = bpy.data.objects.new("Grid", mesh)
+    scene.collection.objects.link(grid)
+    plane.hide_set(True)  # the grid replaces the plane as a receiver (the cube alone occludes)
+    plane.hide_render = True
+    report = prt_bake.bake_objects(scene, [grid], settings=settings(order=4, samples=256, target="VERTEX"))
+    t_vertex, _ = layout.read_transfer(grid.data)
+    co = np.array([v.co for v in grid.data.vertices])
+    x = np.rint((co[:, 0] + PLANE_SIZE / 2) / PLANE_SIZE * size - 0.5).astype(int)
+    y = np.rint((co[:, 1] + PLANE_SIZE / 2) / PLANE_SIZE * size - 0.5).astype(int)
+    texel = values[y * size + x]
+    # The grid's vertices are at the texel centres to float32 round-off.
+    np.testing.assert_allclose(texel_centres(size)[y * size + x][:, :2], co[:, :2], atol=1e-5)
+    diff = np.linalg.norm(texel - t_vertex, axis=1)
+    # Each side's standard error is reported per receiver (mean of the vertex bake's, relative
+    # to the unshadowed norm); two independent estimates differ by √2 σ on average: allow 5 σ.
+    from prt_addon.core.transfer import unshadowed_norm
+    sigma = report.objects[0].stderr_max_rel * unshadowed_norm(4)
+    assert np.all(diff <= 5 * np.sqrt(2) * sigma + 1e-6)
+    assert np.sum(diff > 1e-9) > 10  # shadowed texels differ by noise only (not bit-equal: other shifts)

@@ -273,6 +273,7 @@ def write_image(name: str, pixels: np.ndarray):
     image.colorspace_settings.name = "Non-Color"
     image.alpha_mode = "CHANNEL_PACKED"
     image.pixels.foreach_set(np.ascontiguousarray(pixels, dtype=np.float32).ravel())
+    image.use_half_precision = False  # else EEVEE samples it as half floats (Blender's default)
     image.file_format = "OPEN_EXR"
     image.use_fake_user = True  # the bake is the mesh's data: kept whether or not a material shows it
     image.pack()
