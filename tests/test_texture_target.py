@@ -312,3 +312,49 @@ def test_texel_and_vertex_at_the_same_point_agree_within_noise(addon):
     sigma = report.objects[0].stderr_max_rel * unshadowed_norm(4)
     assert np.all(diff <= 5 * np.sqrt(2) * sigma + 1e-6)
     assert np.sum(diff > 1e-9) > 10  # shadowed texels differ by noise only (not bit-equal: other shifts)
+
+
+def test_cube_seams_show_no_dark_lines(addon):
+    """Across the UV seams of a flat-shaded cube, bilinear filtering anywhere inside a face reads
+    no black and no face it does not touch in UV space: edge texels are clamped into their own
+    triangle (its normal, not the neighbouring face's) and gutters copy their own island. (Faces
+    joined by a UV edge blend over one texel there, as any texture does.)"""
+    from prt_addon.blender import scene_data
+    from prt_addon.core import sh
+
+    scene = addon
+    world(bpy, scene)
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    cube = bpy.context.active_object
+    size = 64
+    # A lone convex cube: every texel is skipped by the hemisphere test, so its transfer is the
+    # exact clamped cosine of its face normal (control variate), and any mix-up shows exactly.
+    prt_bake.bake_objects(scene, [cube], settings=settings(order=3, size=size))
+    values, meta = texture.read_transfer(cube.data)
+    assert meta["uv_map"] == "UVMap"
+    mesh = cube.data
+    face_normals = np.array([tuple(p.normal) for p in mesh.polygons])
+    faces = sh.clamped_cosine_coeffs(face_normals, 3).astype(np.float32)
+    # Which face each texel's value is (−1: none, i.e. zero beyond the gutters).
+    dist = np.linalg.norm(values[:, None, :] - faces[None], axis=2)
+    face_of = np.where(dist.min(axis=1) < 1e-6, dist.argmin(axis=1), -1).reshape(size, size)
+    zero = np.all(values == 0.0, axis=1).reshape(size, size)
+    assert np.all((face_of >= 0) | zero)  # every texel is exactly one face's value, or empty
+    # Faces joined in UV space (a shared UV edge or corner: no seam there) may blend where they meet.
+    uv_loops = texture._uv_corners(mesh, "UVMap")
+    corners = [{tuple(np.round(uv_loops[i], 6)) for i in poly.loop_indices} for poly in mesh.polygons]
+    touching = [{g for g in range(len(corners)) if corners[f] & corners[g]} for f in range(len(corners))]
+    assert any(len(t) < len(corners) for t in touching)  # seams exist: some faces do not touch in UV
+    uv = texture._triangle_uvs(mesh, "UVMap")
+    tri_faces = scene_data._get(mesh.loop_triangle_polygons, "value", 1, np.int32)
+    w = np.random.default_rng(0).dirichlet((1.0, 1.0, 1.0), size=300)
+    for t in range(len(uv)):
+        # Bilinear filtering at a point reads the 2 × 2 texels around it (texel centres at integers).
+        p = (w @ uv[t]) * size - 0.5
+        x0, y0 = np.floor(p[:, 0]).astype(int), np.floor(p[:, 1]).astype(int)
+        allowed = np.array(sorted(touching[tri_faces[t]]))
+        for dx in (0, 1):
+            for dy in (0, 1):
+                read = face_of[np.clip(y0 + dy, 0, size - 1), np.clip(x0 + dx, 0, size - 1)]
+                assert np.all(read >= 0), f"triangle {t} reads black"
+                assert np.all(np.isin(read, allowed)), f"triangle {t} reads a face it does not touch in UV"
