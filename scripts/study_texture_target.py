@@ -1,6 +1,10 @@
 """The Image Textures target (issue 13) on EEVEE and Cycles: which orders each renderer can shade,
 how close EEVEE's render is to the stored texels, and the frame time against the vertex target.
 
+EEVEE's sampler limit, measured separately here: a material may bind 32 samplers and EEVEE takes
+2 ("uses too many samplers (34/32)" with 32 distinct images; 24 render). The PRT group reads
+every tile from one image, so it binds one sampler whatever the order.
+
 The scene is the agreement test's (``tests/test_texture_target.py``): a 4-vertex 4 m plane under a
 unit cube, a Point light above. Per order the plane is baked to a ``--size``² texture, the PRT
 preview is rendered by EEVEE from an orthographic camera that maps pixel centres onto texel
@@ -57,6 +61,15 @@ def eevee_render(scene, res, path) -> tuple[np.ndarray, float]:
     return px, seconds
 
 
+def set_interpolation(ob, mode):
+    for slot in ob.material_slots:
+        for node in slot.material.node_tree.nodes:
+            if node.bl_idname == "ShaderNodeGroup" and node.node_tree is not None:
+                for inner in node.node_tree.nodes:
+                    if inner.bl_idname == "ShaderNodeTexImage":
+                        inner.interpolation = mode
+
+
 def run(orders, size, samples) -> list[dict]:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     prt_addon.register()
@@ -87,6 +100,13 @@ def run(orders, size, samples) -> list[dict]:
             row[f"{target.lower()}_eevee_s"] = seconds
             if target != "TEXTURE":
                 continue
+            linear = px
+            # EEVEE's samples land near, not on, pixel centres, and linear filtering then mixes a
+            # texel with its neighbours (the 64-sample texels are noisy): the exactness of the
+            # tiles is checked with Closest, the shipped Linear is reported beside it.
+            set_interpolation(plane, "Closest")
+            px, _seconds = eevee_render(scene, size, path)
+            set_interpolation(plane, "Linear")
             values, _ = texture.read_transfer(plane.data)
             lights = cpu_preview.lights_at({}, scene, order)
             spheres, distant, window, _m = cpu_preview._inputs(scene, plane, lights, None)
@@ -96,12 +116,12 @@ def run(orders, size, samples) -> list[dict]:
             magenta = bool(np.mean((px[:, 0] > 0.9) & (px[:, 1] < 0.1) & (px[:, 2] > 0.9)) > 0.5)
             row["eevee_compiles"] = not magenta
             row["eevee_vs_texels_rel_rms"] = float(np.sqrt(np.mean((px - ref) ** 2)) / np.sqrt(np.mean(ref ** 2)))
+            row["eevee_linear_vs_texels_rel_rms"] = float(np.sqrt(np.mean((linear - ref) ** 2)) / np.sqrt(np.mean(ref ** 2)))
             scene.render.engine = "CYCLES"
             scene.cycles.device = "CPU"
             emit, _covered = bake_image(plane, "EMIT", size)
-            row["cycles_compiles"] = bool(np.abs(emit).max() > 0.0)
+            row["cycles_compiles"] = bool(np.abs(emit).max() > 0.0)  # an SVM stack overflow bakes black
             row["cycles_vs_texels_rel_rms"] = float(np.sqrt(np.mean((emit - ref) ** 2)) / np.sqrt(np.mean(ref ** 2)))
-            row["eevee_vs_cycles_rel_rms"] = float(np.sqrt(np.mean((px - emit) ** 2)) / np.sqrt(np.mean(emit ** 2)))
         print(json.dumps(row), flush=True)
         out.append(row)
     return out
@@ -115,12 +135,13 @@ def main(argv=None):
     p.add_argument("--json", metavar="OUT.json")
     args = p.parse_args(argv)
     rows = run(args.orders, args.size, args.samples)
-    print("| order | EEVEE compiles | EEVEE vs texels | Cycles compiles | EEVEE vs Cycles | EEVEE s (texture) | EEVEE s (vertex) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| order | EEVEE compiles | EEVEE vs texels (Closest) | (Linear) | Cycles compiles | Cycles EMIT vs texels "
+          "| EEVEE s (texture) | EEVEE s (vertex) |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['order']} | {r['eevee_compiles']} | {100 * r['eevee_vs_texels_rel_rms']:.2f} % | "
-              f"{r['cycles_compiles']} | {100 * r['eevee_vs_cycles_rel_rms']:.2f} % | {r['texture_eevee_s']:.2f} | "
-              f"{r['vertex_eevee_s']:.2f} |")
+              f"{100 * r['eevee_linear_vs_texels_rel_rms']:.1f} % | {r['cycles_compiles']} | "
+              f"{100 * r['cycles_vs_texels_rel_rms']:.2f} % | {r['texture_eevee_s']:.2f} | {r['vertex_eevee_s']:.2f} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)
