@@ -358,3 +358,37 @@ def test_cube_seams_show_no_dark_lines(addon):
                 read = face_of[np.clip(y0 + dy, 0, size - 1), np.clip(x0 + dx, 0, size - 1)]
                 assert np.all(read >= 0), f"triangle {t} reads black"
                 assert np.all(np.isin(read, allowed)), f"triangle {t} reads a face it does not touch in UV"
+
+
+# --------------------------------------------------------------------------- batch CLI
+
+from tests.test_batch import blend_dir, run  # noqa: E402,F401  (the CLI runner and its tiny files)
+
+
+def _texture_bakes(path):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return {o.name: texture.read_transfer(o.data) for o in bpy.data.objects
+            if o.type == "MESH" and layout.has_transfer(o.data)}
+
+
+@pytest.mark.slow
+def test_cli_texture_target_and_shards_merge_bit_identically(blend_dir, tmp_path):
+    source = blend_dir / "shadow.blend"
+    common = ["--order", "3", "--samples", "16", "--shells", "1", "--target", "TEXTURE", "--texture-size", "64",
+              "--objects", "Floor"]
+    done = run(source, "-o", tmp_path / "single", *common)
+    assert done.returncode == 0, done.stderr
+    shards = []
+    for i in range(2):
+        done = run(source, "-o", tmp_path / "shards", "--shard", f"{i}/2", *common)
+        assert done.returncode == 0, done.stderr
+        shards.append(tmp_path / "shards" / f"shadow.shard-{i}-of-2.npz")
+    done = run("merge", *shards, "-o", tmp_path / "merged.blend")
+    assert done.returncode == 0, done.stderr
+    single, merged = _texture_bakes(tmp_path / "single" / "shadow.blend"), _texture_bakes(tmp_path / "merged.blend")
+    assert set(single) == set(merged) == {"Floor"}
+    (a, meta_a), (b, meta_b) = single["Floor"], merged["Floor"]
+    assert np.array_equal(a.view(np.uint32), b.view(np.uint32))  # bit for bit
+    assert meta_a["layout_version"] == 3 and meta_a["texture_size"] == 64 and meta_a["uv_map"] == "prt_uv"
+    done = run(source, "-o", tmp_path / "bad", *common[:-2], "--texture-size", "32")
+    assert done.returncode != 0 and "texture size must be between 64 and 8192" in done.stderr
