@@ -392,3 +392,19 @@ def test_cli_texture_target_and_shards_merge_bit_identically(blend_dir, tmp_path
     assert meta_a["layout_version"] == 3 and meta_a["texture_size"] == 64 and meta_a["uv_map"] == "prt_uv"
     done = run(source, "-o", tmp_path / "bad", *common[:-2], "--texture-size", "32")
     assert done.returncode != 0 and "texture size must be between 64 and 8192" in done.stderr
+
+
+def test_a_texture_floor_gets_no_coarse_mesh_or_eevee_warning(addon):
+    from prt_addon.blender import warnings
+
+    scene = addon
+    plane = plane_and_cube(scene)
+    point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    scene.prt.order = 10
+    plane.select_set(True)
+    bpy.context.view_layer.update()
+    assert ("COARSE", "Floor") in [(w.kind, w.object_name) for w in warnings.collect(scene)]
+    plane.prt.target = "TEXTURE"
+    bpy.context.view_layer.update()
+    kinds = [(w.kind, w.object_name) for w in warnings.collect(scene)]
+    assert ("COARSE", "Floor") not in kinds and ("EEVEE_LIMIT", "Floor") not in kinds

@@ -155,11 +155,22 @@ def suggested_levels(spacing: float, size: float) -> int:
     return int(min(MAX_SUGGESTED_LEVELS, math.ceil(math.log2(spacing / target))))
 
 
+def _texture_target(ob) -> bool:
+    """True when ``ob`` is (or will be, by its settings) baked to an image texture."""
+    meta = ob.data.get(layout.META_KEY) if layout.has_transfer(ob.data) else None
+    if meta is not None:
+        return meta.get("layout_version") == layout.TEXTURE_VERSION
+    scene = bpy.context.scene
+    return texture.object_target(ob, {"target": getattr(getattr(scene, "prt", None), "target", "VERTEX")}) == "TEXTURE"
+
+
 def coarse_warnings(meshes, size, depsgraph=None):
     out = []
     if size <= 0.0:
         return out
     for ob in meshes:
+        if _texture_target(ob):
+            continue  # texels hold the shadows, whatever the vertex count
         count, area = _evaluated_mesh_counts(ob, depsgraph)
         if count == 0 or area <= 0.0:
             continue
@@ -378,17 +389,15 @@ def eevee_limit_warnings(scene, meshes):
     for ob in meshes:
         mesh = ob.data
         order, channels, stored, with_shells = int(scene.prt.order), 1, 0, ""
+        if _texture_target(ob):
+            continue  # an image texture: one UV map, no attribute limit
         if layout.has_transfer(mesh):
             meta = mesh[layout.META_KEY]
-            if meta.get("layout_version") == layout.TEXTURE_VERSION:
-                continue  # an image texture: one UV map, no attribute limit
             order = int(meta.get("order", order))
             channels = int(meta.get("channels", 1))
             meta_dict = meta.to_dict() if hasattr(meta, "to_dict") else dict(meta)
             k_count, stored = layout.preview_shells(meta_dict, int(points))
             with_shells = f" with {k_count} distance shells" if stored else ""
-        elif texture.object_target(ob, {"target": scene.prt.target}) == "TEXTURE":
-            continue
         needed, other = preview.attribute_budget(ob, order, channels, stored)
         if needed > settings.EEVEE_MAX_ATTRIBUTES:
             fit = max_order_fitting(other, channels + stored)
