@@ -199,6 +199,7 @@ def test_overlapping_active_uv_makes_prt_uv_and_leaves_the_users_map(addon):
     assert any("made 'prt_uv' by Lightmap Pack" in n for n in report.notes)
     assert layout.read_meta(cube.data)["uv_map"] == "prt_uv"
     assert cube.data.uv_layers.active.name == "UVMap"
+    uv = cube.data.uv_layers["UVMap"]  # adding a layer reallocates them: fetch it again
     np.testing.assert_array_equal(np.array([tuple(loop.vector) for loop in uv.uv]), kept)
     assert texture.uv_problem_sentence(cube, cube.data, "prt_uv", 64) is None
 
