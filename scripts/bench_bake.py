@@ -87,15 +87,16 @@ def efficiency_scene(n_floor=25):
 # --------------------------------------------------------------------------- (a) throughput
 
 
-def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18):
-    """Yield (origins, dirs) float32 chunks: the rays ``bake_transfer`` casts (same recipe)."""
-    used = np.unique(t.ravel())
+def rays_like_the_bake(p, n, t, samples, seed, stats, chunk=1 << 18, ids=None):
+    """Yield (origins, dirs) float32 chunks: the rays ``bake_transfer`` casts (same recipe) for the
+    receiver rows ``ids`` (default: every row)."""
+    ids = np.arange(p.shape[0]) if ids is None else np.asarray(ids)
+    used = np.union1d(np.unique(t.ravel()), ids)
     lo, hi = p[used].min(axis=0), p[used].max(axis=0)
     centre = 0.5 * (lo + hi)
     eps = RAY_OFFSET_REL * float(np.linalg.norm(hi - lo))
     assert math.isclose(eps, stats.ray_offset)
     dirset = sampling.DirectionSet(samples, sampling.shift_levels(samples, 4))
-    ids = np.arange(p.shape[0])
     step = max(1, chunk // samples)
     for s in range(0, ids.size, step):
         by_set, q, k = dirset.shifts_by_set(ids[s : s + step], seed)  # as the bake orders a chunk
