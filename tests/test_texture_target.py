@@ -207,11 +207,15 @@ def test_overlapping_active_uv_makes_prt_uv_and_leaves_the_users_map(addon):
 # --------------------------------------------------------------------------- shading
 
 
-@pytest.mark.parametrize("order", [3, pytest.param(12, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("order", [3, 6])
 def test_preview_samples_the_tiles(addon, order):
     """The node group's Image Texture tiles give back the texel values: the EMIT bake of the
     preview (one sample at each pixel centre, where bilinear filtering returns the texel itself)
-    equals the numpy shading of the stored transfer at the texel centres."""
+    equals the numpy shading of the stored transfer at the texel centres.
+
+    Order 6 is the highest whose LOCAL preview Cycles compiles in Blender 5.0.1 (order 7 runs out
+    of its SVM stack, as the vertex group does at order 8; 5.3.1 compiles order 14, measured 0.13 %
+    there at order 12): ``scripts/study_texture_target.py`` measures EEVEE to order 16."""
     scene = addon
     cycles(scene)
     plane = plane_and_cube(scene, cube_height=0.8)
@@ -236,21 +240,34 @@ def test_preview_samples_the_tiles(addon, order):
 
 @pytest.mark.slow
 def test_order8_texture_agrees_with_cycles_and_beats_vertices(addon):
-    """Issue 13's figure: on the 4-vertex plane under a unit cube, lit by a Point light."""
+    """Issue 13's figure: on the 4-vertex plane under a unit cube, lit by a Point light.
+
+    The vertex target is read back through Cycles' EMIT bake of its preview (at order 8 the CPU
+    preview's attribute). The texture target is read as its preview shades it, the numpy shading
+    of the stored texels at the texel centres: ``test_preview_samples_the_tiles`` pins the node
+    path to it (0.03 %), and on 5.3.1 the Cycles EMIT read-back of this order-8 preview measured
+    the same figure, 13.8 %; Cycles in Blender 5.0.1 cannot compile an order-8 LOCAL group (SVM
+    stack), so the read-back through nodes is not what this test relies on."""
+    from prt_addon.core import shading
+
     scene = addon
     cycles(scene)
     plane = plane_and_cube(scene, cube_height=0.75)
     point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
-    size = 64
+    size, order = 64, 8
     ref, covered = direct_diffuse_image(scene, plane, size, samples=256)
+    assert covered.all()
     errs = {}
-    for target in ("TEXTURE", "VERTEX"):
-        prt_bake.bake_objects(scene, [plane], settings=settings(order=8, samples=256, size=size, target=target))
-        scene.prt.preview = True
-        bpy.context.view_layer.update()
-        emit, _ = bake_image(plane, "EMIT", size)
-        scene.prt.preview = False
-        errs[target] = rel_rms(emit[covered], ref[covered])
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=order, samples=256, size=size))
+    values, _ = texture.read_transfer(plane.data)
+    spheres, distant, window, _m = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, order), None)
+    shaded = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant, window=window)
+    errs["TEXTURE"] = rel_rms(shaded, ref)
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=order, samples=256, size=size, target="VERTEX"))
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    emit, _ = bake_image(plane, "EMIT", size)
+    errs["VERTEX"] = rel_rms(emit, ref)
     print(f"order 8 relative RMS vs Cycles DIFFUSE image: texture {100 * errs['TEXTURE']:.1f} %, "
           f"vertex {100 * errs['VERTEX']:.1f} %")
     # Measured on 5.3.1: texture 13.8 %, vertex 55.7 % (its 4 vertices hold no shadow). The
