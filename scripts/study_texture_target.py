@@ -101,7 +101,8 @@ def run(orders, size, samples) -> list[dict]:
             if target != "TEXTURE":
                 continue
             linear = px
-            # EEVEE's samples land near, not on, pixel centres, and linear filtering then mixes a
+            # EEVEE's samples of this frame land half a pixel off the pixel centres (a texel
+            # checkerboard renders 0.511 / 0.489 with Linear here), so linear filtering mixes each
             # texel with its neighbours (the 64-sample texels are noisy): the exactness of the
             # tiles is checked with Closest, the shipped Linear is reported beside it.
             set_interpolation(plane, "Closest")
