@@ -426,3 +426,36 @@ def test_a_texture_floor_gets_no_coarse_mesh_or_eevee_warning(addon):
     bpy.context.view_layer.update()
     kinds = [(w.kind, w.object_name) for w in warnings.collect(scene)]
     assert ("COARSE", "Floor") not in kinds and ("EEVEE_LIMIT", "Floor") not in kinds
+
+
+def test_operators_bake_and_clear_with_the_scene_target(addon):
+    scene = addon
+    plane = plane_and_cube(scene)
+    scene.prt.target, scene.prt.texture_size, scene.prt.order, scene.prt.samples = "TEXTURE", 64, 3, 16
+    for ob in scene.objects:
+        ob.select_set(ob == plane)
+    assert bpy.ops.prt.bake(scope="SELECTED") == {"FINISHED"}
+    assert layout.read_meta(plane.data)["layout_version"] == layout.TEXTURE_VERSION
+    scene.prt.preview = True  # the preview shows it (GPU path: one UV map read, no CPU fallback)
+    assert [n.name for n in plane.material_slots[0].material.node_tree.nodes if n.name == "PRT Preview"]
+    assert bpy.ops.prt.clear(scope="SELECTED") == {"FINISHED"}
+    assert not layout.has_transfer(plane.data) and len(bpy.data.images) == 0
+
+
+def test_both_targets_in_one_bake_and_one_preview(addon):
+    scene = addon
+    plane = plane_and_cube(scene)
+    cube = bpy.data.objects["Cube"]
+    point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    plane.prt.target = "TEXTURE"  # the scene's target stays VERTEX: the cube bakes per vertex
+    report = prt_bake.bake_objects(scene, [plane, cube], settings=settings(order=3, target="VERTEX"))
+    assert [(o.name, o.domain) for o in report.objects] == [("Floor", "TEXTURE"), ("Cube", "CORNER")]
+    assert layout.read_meta(plane.data)["layout_version"] == layout.TEXTURE_VERSION
+    assert layout.read_meta(cube.data)["layout_version"] == 1 and layout.read_transfer(cube.data)[0].shape == (24, 9)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    from prt_addon.blender import node_group
+    trees = {ob.name: node_group.group_node(ob.material_slots[0].material).node_tree for ob in (plane, cube)}
+    assert trees["Floor"] is not trees["Cube"] and "tex" in trees["Floor"].name and "tex" not in trees["Cube"].name
+    assert any(n.bl_idname == "ShaderNodeTexImage" for n in trees["Floor"].nodes)
+    assert not any(n.bl_idname == "ShaderNodeTexImage" for n in trees["Cube"].nodes)
