@@ -195,6 +195,12 @@ def test_overlapping_active_uv_makes_prt_uv_and_leaves_the_users_map(addon):
                         "PRT make 'prt_uv' by Lightmap Pack, or fix the map.")
     with pytest.raises(PRTBakeError, match=r"^Object 'Box': UV map 'UVMap' has 6 overlapping face\(s\)"):
         prt_bake.bake_objects(scene, [cube], settings=settings(uv_map="UVMap"))
+    scene.prt.make_uv = False  # no permission to add prt_uv: refused, nothing added
+    with pytest.raises(PRTBakeError, match=r"^Object 'Box' has no usable UV map \('UVMap' overlaps or leaves 0–1\), "
+                                           r"and making 'prt_uv' is not allowed"):
+        prt_bake.bake_objects(scene, [cube], settings=settings(order=2))
+    assert [u.name for u in cube.data.uv_layers] == ["UVMap"] and not layout.has_transfer(cube.data)
+    scene.prt.make_uv = True
     report = prt_bake.bake_objects(scene, [cube], settings=settings(order=2))
     assert any("made 'prt_uv' by Lightmap Pack" in n for n in report.notes)
     assert layout.read_meta(cube.data)["uv_map"] == "prt_uv"

@@ -102,6 +102,14 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
         ),
         default="",
     )
+    make_uv: BoolProperty(
+        name="Make prt_uv",
+        description=(
+            f"Image Textures: when an object has no usable UV map, add '{PRT_UV}' to it by Lightmap "
+            "Pack (off: such an object is refused)"
+        ),
+        default=True,
+    )
     light_model: EnumProperty(
         name="Light Model",
         description="How Point lights are projected to SH",

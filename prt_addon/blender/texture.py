@@ -146,7 +146,8 @@ def resolve_uv_map(obj, requested: str, size: int, *, create: bool = True) -> tu
         return active.name, False
     if not create:
         why = "has no UV map" if active is None else f"has no usable UV map ('{active.name}' overlaps or leaves 0–1)"
-        raise PRTBakeError(f"Object '{obj.name}' {why}, and making '{PRT_UV}' is not allowed; add a UV map.")
+        raise PRTBakeError(f"Object '{obj.name}' {why}, and making '{PRT_UV}' is not allowed; turn on Make "
+                           f"prt_uv (scene.prt.make_uv) or add a UV map.")
     return PRT_UV, True
 
 
@@ -328,7 +329,8 @@ def plan(scene, config, meshes) -> list[tuple]:
             f"yet; use Shadowed transfer or the Color Attributes target.")
     size = int(config["texture_size"])
     check_memory([(obj.name, size) for obj in chosen], int(config["order"]))
-    return [(obj, *resolve_uv_map(obj, config["uv_map"], size)) for obj in chosen]
+    create = bool(getattr(getattr(scene, "prt", None), "make_uv", True))
+    return [(obj, *resolve_uv_map(obj, config["uv_map"], size, create=create)) for obj in chosen]
 
 
 def make_missing_uvs(plans, notes: list) -> bool:
@@ -353,8 +355,7 @@ def add_texel_receivers(arrays, plans, depsgraph, size: int) -> dict:
     index_of = {piece.obj.name_full: k for k, piece in enumerate(arrays.objects)}
     positions, normals = [arrays.positions], [arrays.normals]
     count = len(arrays.positions)
-    receivers = np.ones(count, dtype=bool)
-    receivers[:] = False
+    receivers = np.zeros(count, dtype=bool)
     receivers[arrays.receivers] = True
     out = {}
     added = []

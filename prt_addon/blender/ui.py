@@ -109,6 +109,7 @@ class PRT_PT_panel(bpy.types.Panel):
         sub.enabled = settings.target == "TEXTURE" or _any_texture_override(context)
         sub.prop(settings, "texture_size")
         sub.prop(settings, "uv_map")
+        sub.prop(settings, "make_uv")
         if sub.enabled:
             sub.label(text=f"Memory per object: up to {texture.bake_bytes(settings.texture_size, settings.order) / 2**20:.0f} MB")
         col.prop(settings, "light_model")
