@@ -351,9 +351,9 @@ def test_clear_with_the_preview_on_then_undo_and_redo(addon):
 # --------------------------------------------------------------------------- other layout versions
 
 
-@pytest.mark.parametrize("version", [0, 3, None])
+@pytest.mark.parametrize("version", [0, 4, None])  # 3 is the texture target (issue 13)
 def test_a_file_baked_with_another_layout_version_is_refused_with_a_message(addon, tmp_path, version):
-    # A file whose 'Ball' was baked with layout version 0 or 3 (or before versioning: no key)
+    # A file whose 'Ball' was baked with layout version 0 or 4 (or before versioning: no key)
     # is loaded and the preview turned on: nothing raises, the ball keeps the user's material
     # (its bake cannot be read), the floor's preview works, the panel says what is wrong and
     # how to fix it, and re-baking replaces the old bake with a version-1 one bit-identical to
