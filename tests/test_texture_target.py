@@ -165,8 +165,9 @@ def test_bad_input_one_sentence_nothing_written(addon):
         prt_bake.bake_objects(scene, [plane], settings=settings(order=16, size=8192))
     with pytest.raises(PRTBakeError, match="'Floor' has no UV map named 'nope'"):
         prt_bake.bake_objects(scene, [plane], settings=settings(uv_map="nope"))
-    with pytest.raises(PRTBakeError, match="'Floor' bakes to an image texture, which does not hold interreflection"):
-        prt_bake.bake_objects(scene, [plane], settings=settings(transfer="INTERREFLECTED"))
+    with pytest.raises(PRTBakeError, match="'Floor' bakes to an image texture, which does not hold the near-light "
+                                           "bounces of Interreflected transfer with distance shells yet; set Shells to 1"):
+        prt_bake.bake_objects(scene, [plane], settings=settings(transfer="INTERREFLECTED", shells=3))
     bad = plane.data.uv_layers.new(name="bad")
     for loop in bad.uv:  # the face collapsed to one UV point
         loop.vector = (0.3, 0.3)
@@ -300,7 +301,6 @@ def test_shards_of_texels_merge_bit_identical_to_one_bake(addon):
     assert len(bpy.data.images) == 1
 
 
-@pytest.mark.slow
 def test_texel_and_vertex_at_the_same_point_agree_within_noise(addon):
     """A texture texel and a vertex of a vertex-target grid, both at the same world point, get the
     same estimator: they agree within their standard errors."""
@@ -465,3 +465,34 @@ def test_both_targets_in_one_bake_and_one_preview(addon):
     assert trees["Floor"] is not trees["Cube"] and "tex" in trees["Floor"].name and "tex" not in trees["Cube"].name
     assert any(n.bl_idname == "ShaderNodeTexImage" for n in trees["Floor"].nodes)
     assert not any(n.bl_idname == "ShaderNodeTexImage" for n in trees["Cube"].nodes)
+
+
+def test_interreflection_bleeds_colour_into_three_tile_sets(addon):
+    """Interreflected (1 shell): texels gather the hit triangles' vertex transfer; a red cube
+    bleeds red onto the floor, stored as three tile sets the preview reads per channel."""
+    from prt_addon.core import shading
+
+    scene = addon
+    cycles(scene)
+    plane = plane_and_cube(scene, cube=False)
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.75))
+    diffuse(bpy.context.active_object, (0.9, 0.1, 0.1))
+    point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    size, order = 64, 3
+    report = prt_bake.bake_objects(scene, [plane], settings=settings(order=order, samples=64, size=size,
+                                                                     transfer="INTERREFLECTED", bounces=2))
+    assert report.objects[0].channels == 3
+    meta = layout.read_meta(plane.data)
+    assert meta["channels"] == 3 and meta["tiles"] == 3 * 3 and meta["bounces"] == 2
+    values, _ = texture.read_transfer(plane.data)
+    assert values.shape == (size * size, 3, order * order)
+    under = (32 * size + 32)  # the texel under the cube's centre: lit only by the red bounce
+    assert values[under, 0, 0] > 3 * values[under, 1, 0] > 0.0
+    assert np.isclose(values[under, 1, 0], values[under, 2, 0], rtol=1e-6)  # green = blue (red cube, grey floor)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    emit, _ = bake_image(plane, "EMIT", size)
+    spheres, distant, window, _m = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, order), None)
+    ref = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant, window=window)
+    # The three tile sets are read per channel (measured 0.03 % as for one channel).
+    assert rel_rms(emit, ref) < 0.005

@@ -6,8 +6,8 @@ holding the coefficients as RGBA tiles (:func:`tile_pixels`, :func:`write_image`
 (layout version 3, ``docs/architecture.md``) is:
 
 * tile ``k`` holds coefficients ``4k … 4k+3`` in ``(r, g, b, a)``, as attribute ``prt_t{k}`` of
-  the vertex layout; ``ceil(n²/4)`` tiles (three sets, red then green then blue, for coloured
-  transfer);
+  the vertex layout; ``ceil(n²/4)`` tiles, three sets of them (red, then green, then blue, as
+  ``prt_tr*``, ``prt_tg*``, ``prt_tb*``) for coloured interreflected transfer;
 * tile ``k`` sits at column ``k % columns``, row ``k // columns`` of a grid, each cell
   ``size + 2·TILE_PAD`` pixels wide, the tile's texel ``(x, y)`` at pixel
   ``(column·cell + TILE_PAD + x, row·cell + TILE_PAD + y)`` (row 0 at the bottom, as UVs);
@@ -317,16 +317,19 @@ def object_target(obj, config) -> str:
 def plan(scene, config, meshes) -> list[tuple]:
     """``(obj, uv_map, make_prt_uv)`` per object of ``meshes`` baked to a texture, validated.
 
-    Refuses, before anything is changed or any ray cast: interreflection and bake-time shells
-    the texture target does not hold, a bake over the memory cap, a missing or unusable UV map.
+    Refuses, before anything is changed or any ray cast: interreflection with distance shells
+    (near-light bounces, which the texture target does not hold), a bake over the memory cap, a
+    missing or unusable UV map. Interreflection with one shell is baked: a texel's bounces gather
+    the hit triangle's *vertex* transfer (the core bakes every triangle vertex for them).
     """
     chosen = [obj for obj in meshes if object_target(obj, config) == "TEXTURE"]
     if not chosen:
         return []
-    if config["transfer"] == "INTERREFLECTED":
+    if config["transfer"] == "INTERREFLECTED" and int(config["shells"]) > 1:
         raise PRTBakeError(
-            f"Object '{chosen[0].name}' bakes to an image texture, which does not hold interreflection "
-            f"yet; use Shadowed transfer or the Color Attributes target.")
+            f"Object '{chosen[0].name}' bakes to an image texture, which does not hold the near-light "
+            f"bounces of Interreflected transfer with distance shells yet; set Shells to 1 or use the "
+            f"Color Attributes target.")
     size = int(config["texture_size"])
     check_memory([(obj.name, size) for obj in chosen], int(config["order"]))
     create = bool(getattr(getattr(scene, "prt", None), "make_uv", True))
