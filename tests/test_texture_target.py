@@ -496,3 +496,39 @@ def test_interreflection_bleeds_colour_into_three_tile_sets(addon):
     ref = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant, window=window)
     # The three tile sets are read per channel (measured 0.03 % as for one channel).
     assert rel_rms(emit, ref) < 0.005
+
+
+def test_distance_shells_are_stored_as_tiles_and_shaded_by_the_preview(addon):
+    """Shells = 3 (SHADOWED): the two finite shells follow the transfer's tiles in the image, and
+    the preview's LOCAL Point light blends them exactly as ``core.shading`` does."""
+    from prt_addon.core import shading
+
+    scene = addon
+    cycles(scene)
+    plane = plane_and_cube(scene, cube_height=0.75)
+    point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    size, order = 64, 2
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=order, samples=64, size=size, shells=3))
+    meta = layout.read_meta(plane.data)
+    assert meta["shells"] == 3 and meta["tiles"] == 3 and meta["transfer_tiles"] == 1
+    assert list(meta["shell_attributes"]) == ["prt_s0_t0", "prt_s1_t0"]
+    values, _ = texture.read_transfer(plane.data)
+    shells_t, radii, top = texture.read_shells(plane.data)
+    assert shells_t.shape == (size * size, 3, order * order) and len(radii) == 2
+    np.testing.assert_array_equal(shells_t[:, -1], values)  # SHADOWED: the ∞ shell is the transfer
+    # Near the cube the nearest shell misses occluders the ∞ one counts.
+    assert np.max(np.abs(shells_t[:, 0] - shells_t[:, -1])) > 0.05
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    emit, _ = bake_image(plane, "EMIT", size)
+    spheres, distant, window, _m = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, order), None)
+    normals = np.tile([0.0, 0.0, 1.0], (size * size, 1))
+    ref = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant, window=window,
+                        shells=(shells_t, layout.shell_knots(meta), normals))
+    no_shells = shading.shade(values, 0.8, positions=texel_centres(size), spheres=spheres, distant=distant)
+    effect, err = rel_rms(no_shells, ref), rel_rms(emit, ref)
+    print(f"shells change the shading by {100 * effect:.2f} %; preview against numpy: {100 * err:.3f} %")
+    # Measured: the shells change it by 0.66 % here (the cube sits between light and floor); the
+    # preview matches numpy to 0.03 % as in the tile test, so the bound (0.2 %) tells them apart.
+    assert effect > 0.004
+    assert err < 0.002

@@ -258,8 +258,6 @@ def prepare_bake(scene, objects, *, settings=None, backend=None) -> PreparedBake
     arrays = scene_data.extract(depsgraph, meshes)
     textures = texture.add_texel_receivers(arrays, plans, depsgraph, config["texture_size"])
     notes = list(arrays.notes) + made_notes
-    if textures and config["shells"] > 1:
-        notes.append("Objects baked to image textures keep visibility to infinity only (no distance shells yet).")
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
         notes.append("Nothing in the scene casts shadows, so the bake is the exact unshadowed "
                      "transfer (no rays were cast).")
@@ -409,12 +407,14 @@ def commit_bake(scene, prepared: PreparedBake, computed: ComputedBake) -> BakeRe
             seconds=obj_seconds, rays_per_s=rays_per_s, backend=backend, skipped=skipped,
             no_normal=piece.no_normal, stderr_mean_rel=mean_rel, stderr_max_rel=max_rel,
             channels=1 if values.ndim == 2 else values.shape[1]))
-        stored = prepared.textures.get(index)  # a texture bake: its texels (no shells stored)
-        if shells is not None and stored is None:
+        stored = None
+        if shells is not None:
             # SHADOWED: the ∞ direct shell is the transfer itself; INTERREFLECTED keeps it too,
             # since the transfer then holds the bounces (docs/architecture.md, layout v2).
             keep = shells[0] if config["transfer"] == "INTERREFLECTED" else shells[0][:, :-1]
             stored = (scene_data.object_transfer(piece, keep, rows), shells[1], shells[2])
+        if index in prepared.textures:  # a texture bake: its texels and shells go to one image
+            stored = texture.TextureResult(prepared.textures[index], stored)
         results.append((piece, values, stored))
     del transfer
     channels = max((o.channels for o, (piece, _v, _s) in zip(report.objects, results)
@@ -465,7 +465,7 @@ def _write_all(results, config, occluder_hash, backend: str) -> None:
     """Write every ``(ObjectSlice, storage-domain values, stored shells, texels or None)``; on any
     failure put every mesh back (and remove the images this bake made).
 
-    A texture bake (``stored`` a ``texture.TextureTexels``) writes a new image; the images the
+    A texture bake (``stored`` a ``texture.TextureResult``) writes a new image; the images the
     meshes had before are removed only once every object is written."""
     snapshots = [(piece.obj.data, layout.snapshot(piece.obj.data), texture.image_of(piece.obj.data))
                  for piece, _values, _shells in results]
@@ -480,7 +480,7 @@ def _write_all(results, config, occluder_hash, backend: str) -> None:
                 "occluder_hash": occluder_hash,
             }
             written.append(piece.obj.data)
-            if isinstance(stored, texture.TextureTexels):
+            if isinstance(stored, texture.TextureResult):
                 texture.write_bake(piece, values, stored, config, meta)
                 made.append(texture.image_of(piece.obj.data))
                 continue

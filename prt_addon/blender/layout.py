@@ -234,8 +234,9 @@ def read_meta(mesh) -> dict:
 
 
 def shell_count(meta: dict) -> int:
-    """Distance shells K of a bake's metadata (1 for version 1: visibility to infinity only)."""
-    return int(meta.get("shells", 1)) if meta.get("layout_version") == 2 else 1
+    """Distance shells K of a bake's metadata (1 for version 1: visibility to infinity only; a
+    texture bake, version 3, records them as version 2 does)."""
+    return int(meta.get("shells", 1)) if meta.get("layout_version") in (2, TEXTURE_VERSION) else 1
 
 
 def shell_knots(meta: dict):

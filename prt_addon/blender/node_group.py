@@ -291,16 +291,21 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def _texture_sources(g, names, texture):
-    """Image Texture nodes standing in for the transfer's Attribute nodes (same ``Color`` and
-    ``Alpha`` outputs, same order): tile ``k`` of ``texture["image"]`` sampled at the object's UV
-    map ``texture["uv_map"]`` times ``texture["tiles"][k]``'s (scale, offset) — linear, extended at
+def _coefficient_sources(g, names, texture):
+    """The nodes the coefficients ``names`` (packing order) are read from: Attribute nodes of those
+    names, or — a texture bake (``texture``) — Image Texture nodes with the same ``Color`` and
+    ``Alpha`` outputs: tile ``names[k]`` of ``texture["image"]`` sampled at the object's UV map
+    ``texture["uv_map"]`` times ``texture["tiles"][name]``'s (scale, offset), linear, extended at
     the border, the image Non-Color (``blender.texture``)."""
+    if texture is None:
+        return [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
+                for nm in names]
     uv = g.new("ShaderNodeUVMap")
     uv.uv_map = texture["uv_map"]
     image = bpy.data.images[texture["image"]]
     nodes = []
-    for name, (scale, offset) in zip(names, texture["tiles"]):
+    for name in names:
+        scale, offset = texture["tiles"][name]
         at = g.vec("MULTIPLY_ADD", uv.outputs["UV"], (scale[0], scale[1], 1.0), (offset[0], offset[1], 0.0))
         node = g.new("ShaderNodeTexImage", name=name, label=name, interpolation="Linear", extension="EXTEND")
         node.image = image
@@ -332,8 +337,8 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     ``bounce``: add the near-light bounces (attribute ``prt_bounce``) before the albedo; the
     Point lights then read the direct shells alone (their bounce is ``prt_bounce``).
     ``texture`` (a texture bake, layout v3: ``image``, ``uv_map``, ``tiles``): the coefficients come
-    from the image's tiles instead of attributes (:func:`_texture_sources`); no shells."""
-    use_shells = shells > 1 and n_points > 0 and texture is None
+    from the image's tiles instead of attributes (:func:`_coefficient_sources`), the shells too."""
+    use_shells = shells > 1 and n_points > 0
     kinds = _kinds(kinds, n_points)
     name = group_name(order, channels, n_points, window, shells, stored, kinds) + (" bounce" if bounce else "")
     name = texture_group_name(name, texture)
@@ -363,18 +368,13 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     gout = g.new("NodeGroupOutput")
     names = layout.attribute_names(order, channels)
     per = len(names) // channels
-    if texture is not None:
-        attrs = _texture_sources(g, names, texture)
-    else:
-        attrs = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
-                 for nm in names]
+    attrs = _coefficient_sources(g, names, texture)
     attrs_per_channel = [attrs[c * per:(c + 1) * per] for c in range(channels)]
     shell_attrs = []
     if use_shells:
         names_s = layout.shell_attribute_names(order, stored)
         per_s = layout.attribute_count(order)
-        nodes_s = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
-                   for nm in names_s]
+        nodes_s = _coefficient_sources(g, names_s, texture)
         shell_attrs = [[nodes_s[j * per_s:(j + 1) * per_s]] for j in range(stored)]
         if stored == shells - 1:
             shell_attrs.append(attrs_per_channel)  # SHADOWED: the ∞ direct shell is prt_t*

@@ -35,7 +35,8 @@ from .scene_data import PRTBakeError
 from .settings import PRT_UV, TEXTURE_MEMORY_CAP
 
 __all__ = ["TILE_PAD", "GUTTER", "TextureTexels", "resolve_uv_map", "object_texels", "tile_grid",
-           "image_shape", "bake_bytes", "tile_pixels", "read_tiles", "write_image", "remove_image",
+           "image_shape", "bake_bytes", "tile_pixels", "read_tiles", "write_image", "remove_image", "read_shells",
+           "TextureResult", "tile_names",
            "tile_transform", "IMAGE_PREFIX"]
 
 #: Pixels around each tile repeating its border (≥ 2: bilinear filtering and two mip levels).
@@ -61,17 +62,18 @@ def image_shape(size: int, tiles: int) -> tuple[int, int]:
     return columns * cell, rows * cell
 
 
-def bake_bytes(size: int, order: int, channels: int = 1) -> int:
-    """Upper bound on one object's bytes: its float32 RGBA image and the per-texel working arrays
-    (every texel covered)."""
-    tiles = channels * layout.attribute_count(order)
+def bake_bytes(size: int, order: int, sets: int = 1) -> int:
+    """Upper bound on one object's bytes: its float32 RGBA image of ``sets`` coefficient sets (the
+    transfer's channels plus the stored distance shells) and the per-texel working arrays (every
+    texel covered)."""
+    tiles = sets * layout.attribute_count(order)
     width, height = image_shape(size, tiles)
-    return int(width * height * 16 + size * size * channels * order * order * _BYTES_PER_COEFFICIENT)
+    return int(width * height * 16 + size * size * sets * order * order * _BYTES_PER_COEFFICIENT)
 
 
-def check_memory(objects_sizes, order: int) -> None:
+def check_memory(objects_sizes, order: int, sets: int = 1) -> None:
     """Refuse (PRTBakeError) a bake whose ``(name, size)`` objects would exceed the memory cap."""
-    total = sum(bake_bytes(size, order) for _name, size in objects_sizes)
+    total = sum(bake_bytes(size, order, sets) for _name, size in objects_sizes)
     if total > TEXTURE_MEMORY_CAP:
         names = ", ".join(f"'{n}'" for n, _s in objects_sizes)
         raise PRTBakeError(
@@ -220,10 +222,10 @@ def object_texels(obj, depsgraph, uv_map: str, size: int) -> TextureTexels:
 # --------------------------------------------------------------------------- images
 
 
-def tile_pixels(values: np.ndarray, tx: core_texels.Texels, order: int) -> np.ndarray:
-    """(height, width, 4) float32 image of per-texel ``values`` (K, n²) or (K, 3, n²) in tiles."""
+def tile_pixels(packed: np.ndarray, tx: core_texels.Texels) -> np.ndarray:
+    """(height, width, 4) float32 image of per-texel coefficients ``packed`` (tiles, K, 4) as
+    ``layout.pack`` makes them, tile after tile."""
     size = tx.size
-    packed = layout.pack(values, order)  # (tiles, K, 4)
     tiles = packed.shape[0]
     width, height = image_shape(size, tiles)
     columns, _rows = tile_grid(tiles)
@@ -244,17 +246,17 @@ def tile_pixels(values: np.ndarray, tx: core_texels.Texels, order: int) -> np.nd
     return image
 
 
-def read_tiles(pixels: np.ndarray, size: int, order: int, channels: int = 1) -> np.ndarray:
-    """Inverse of :func:`tile_pixels` on every texel: (size², n²) or (size², 3, n²) float32."""
-    tiles = channels * layout.attribute_count(order)
+def read_tiles(pixels: np.ndarray, size: int, tiles: int, first: int, count: int) -> np.ndarray:
+    """Tiles ``first … first + count − 1`` of an image of ``tiles`` on every texel, as
+    ``layout.pack`` made them: (count, size², 4) float32 (:func:`tile_pixels` backwards)."""
     columns, _rows = tile_grid(tiles)
     cell = size + 2 * TILE_PAD
-    packed = np.empty((tiles, size * size, 4), dtype=np.float32)
-    for k in range(tiles):
-        row, column = divmod(k, columns)
+    packed = np.empty((count, size * size, 4), dtype=np.float32)
+    for k in range(count):
+        row, column = divmod(first + k, columns)
         y0, x0 = row * cell + TILE_PAD, column * cell + TILE_PAD
         packed[k] = pixels[y0:y0 + size, x0:x0 + size].reshape(-1, 4)
-    return layout.unpack(packed, order, channels)
+    return packed
 
 
 def tile_transform(size: int, tiles: int, k: int) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -331,7 +333,8 @@ def plan(scene, config, meshes) -> list[tuple]:
             f"bounces of Interreflected transfer with distance shells yet; set Shells to 1 or use the "
             f"Color Attributes target.")
     size = int(config["texture_size"])
-    check_memory([(obj.name, size) for obj in chosen], int(config["order"]))
+    sets = 1 if config["transfer"] == "UNSHADOWED" else max(1, int(config["shells"]))  # transfer + K − 1 shells
+    check_memory([(obj.name, size) for obj in chosen], int(config["order"]), sets)
     create = bool(getattr(getattr(scene, "prt", None), "make_uv", True))
     return [(obj, *resolve_uv_map(obj, config["uv_map"], size, create=create)) for obj in chosen]
 
@@ -384,25 +387,50 @@ def add_texel_receivers(arrays, plans, depsgraph, size: int) -> dict:
     return out
 
 
-def write_bake(piece, values, tt: TextureTexels, config, meta: dict) -> None:
-    """Store one object's texel transfer ``values`` (K, n²) as a new coefficient image and the
-    mesh's layout-v3 metadata, replacing its attributes; the previous image (if any) is left for
-    the caller to remove once every object is written (``bake._write_all``: all or nothing)."""
-    order = int(config["order"])
-    pixels = tile_pixels(values, tt.texels, order)
+@dataclass
+class TextureResult:
+    """What ``bake.commit_bake`` hands :func:`write_bake` for one texture object: its texels and
+    the distance shells to store (``(values (K, J, n²), radii, top)``, or None)."""
+
+    texels: TextureTexels
+    shells: tuple | None = None
+
+
+def write_bake(piece, values, result: TextureResult, config, meta: dict) -> None:
+    """Store one object's texel transfer ``values`` (K, n²) or (K, 3, n²) — and its stored
+    distance shells — as a new coefficient image and the mesh's layout-v3 metadata, replacing its
+    attributes; the previous image (if any) is left for the caller to remove once every object is
+    written (``bake._write_all``: all or nothing)."""
+    order, tt = int(config["order"]), result.texels
+    channels = 1 if values.ndim == 2 else values.shape[1]
+    packed = [layout.pack(values, order)]
+    record = dict(meta, uv_map=tt.uv_map, texture_size=tt.texels.size, tile_pad=TILE_PAD, texels=len(tt.texels),
+                  channels=channels, transfer_tiles=len(packed[0]))
+    if result.shells is not None:
+        stored, radii, top = result.shells
+        packed += [layout.pack(stored[:, j], order) for j in range(stored.shape[1])]
+        record.update(shells=int(config["shells"]), shell_radii=[float(r) for r in radii], shell_top=float(top),
+                      shell_attributes=layout.shell_attribute_names(order, stored.shape[1]))
+    packed = np.concatenate(packed)
+    pixels = tile_pixels(packed, tt.texels)
     mesh = piece.obj.data
     if not np.all(np.isfinite(pixels)):
         raise PRTBakeError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
-    tiles = layout.attribute_count(order) * (1 if values.ndim == 2 else values.shape[1])
     image = write_image(f"{IMAGE_PREFIX}{mesh.name}", pixels)
     try:
-        columns, rows = tile_grid(tiles)
-        layout.write_texture_meta(mesh, dict(meta, image=image.name, uv_map=tt.uv_map, texture_size=tt.texels.size,
-                                             tiles=tiles, tile_columns=columns, tile_rows=rows, tile_pad=TILE_PAD,
-                                             texels=len(tt.texels), channels=1 if values.ndim == 2 else 3))
+        columns, rows = tile_grid(len(packed))
+        layout.write_texture_meta(mesh, dict(record, image=image.name, tiles=len(packed), tile_columns=columns,
+                                             tile_rows=rows))
     except BaseException:
         bpy.data.images.remove(image)
         raise
+
+
+def tile_names(meta: dict) -> list[str]:
+    """Every tile's name in image order: the transfer's (as its attributes would be named), then
+    the stored shells' (``shell_attributes``)."""
+    return layout.attribute_names(int(meta["order"]), int(meta["channels"])) + \
+        [str(n) for n in (meta.get("shell_attributes") or ())]
 
 
 def read_transfer(mesh) -> tuple[np.ndarray, dict]:
@@ -412,15 +440,38 @@ def read_transfer(mesh) -> tuple[np.ndarray, dict]:
     if not layout.is_texture(meta):
         raise layout.LayoutError(f"Mesh '{mesh.name}' is not baked to an image texture.")
     image, size, tiles = _checked_image(mesh, meta)
-    return read_tiles(read_image(image), size, int(meta["order"]), int(meta["channels"])), meta
+    order, channels = int(meta["order"]), int(meta["channels"])
+    count = channels * layout.attribute_count(order)
+    return layout.unpack(read_tiles(read_image(image), size, tiles, 0, count), order, channels), meta
+
+
+def read_shells(mesh):
+    """The distance shells of ``mesh``'s texture bake, as ``layout.read_shells`` for attributes:
+    ``(shells (size², K, n²) float32, radii (K − 1,), shell_top)``, the last the ∞ (direct) one;
+    None without shells."""
+    transfer, meta = read_transfer(mesh)
+    k_count = layout.shell_count(meta)
+    if k_count < 2:
+        return None
+    image, size, tiles = _checked_image(mesh, meta)
+    order, per = int(meta["order"]), layout.attribute_count(int(meta["order"]))
+    groups = layout.stored_shell_attributes(meta)
+    pixels = read_image(image)
+    out = np.empty((size * size, k_count, order * order), dtype=np.float32)
+    first = int(meta["transfer_tiles"])
+    for j in range(len(groups)):
+        out[:, j] = layout.unpack(read_tiles(pixels, size, tiles, first + j * per, per), order, 1)
+    if len(groups) == k_count - 1:
+        out[:, -1] = transfer  # SHADOWED: the ∞ direct shell is the transfer
+    return out, np.array([float(r) for r in meta["shell_radii"]]), float(meta["shell_top"])
 
 
 def _checked_image(mesh, meta: dict):
     """(image, size, tiles) of a texture bake; LayoutError if the image is gone or resized."""
     image = image_of(mesh)
     size = int(meta["texture_size"])
-    tiles = int(meta["channels"]) * layout.attribute_count(int(meta["order"]))
-    if image is None or tuple(image.size) != image_shape(size, tiles):
+    tiles = len(tile_names(meta))
+    if int(meta.get("tiles", -1)) != tiles or image is None or tuple(image.size) != image_shape(size, tiles):
         raise layout.LayoutError(f"Mesh '{mesh.name}': its PRT image '{meta.get('image')}' is missing or "
                                  f"resized; bake it again.")
     return image, size, tiles
@@ -434,4 +485,4 @@ def shading_spec(mesh, meta: dict) -> dict | None:
         return None
     image, size, tiles = _checked_image(mesh, meta)
     return {"image": image.name, "uv_map": str(meta["uv_map"]),
-            "tiles": [tile_transform(size, tiles, k) for k in range(tiles)]}
+            "tiles": {name: tile_transform(size, tiles, k) for k, name in enumerate(tile_names(meta))}}
