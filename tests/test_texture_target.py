@@ -532,3 +532,17 @@ def test_distance_shells_are_stored_as_tiles_and_shaded_by_the_preview(addon):
     # preview matches numpy to 0.03 % as in the tile test, so the bound (0.2 %) tells them apart.
     assert effect > 0.004
     assert err < 0.002
+
+
+def test_editing_the_uv_map_makes_the_texture_bake_stale(addon):
+    scene = addon
+    plane = plane_and_cube(scene)
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=2))
+    bpy.context.view_layer.update()
+    meta = layout.read_meta(plane.data)
+    assert prt_bake.staleness(scene, plane, meta) is None
+    uv = plane.data.uv_layers["UVMap"]
+    uv.uv[0].vector = (0.1, 0.0)
+    plane.data.update()
+    bpy.context.view_layer.update()
+    assert prt_bake.staleness(scene, plane, meta) == "its UV map 'UVMap' changed"

@@ -555,6 +555,9 @@ def staleness(scene, obj, meta, depsgraph=None, occluders_now=None) -> str | Non
     stored = meta.get("mesh_hash")
     if stored is not None and stored != scene_data.mesh_hash(evaluated.data):
         return "its mesh changed"
+    stored = meta.get("uv_hash")  # a texture bake: the UV map it was baked through
+    if stored is not None and stored != texture.uv_hash(evaluated.data, str(meta.get("uv_map"))):
+        return f"its UV map '{meta.get('uv_map')}' changed"
     stored = meta.get("occluder_hash")
     if meta.get("transfer") == "UNSHADOWED" or stored is None:
         return None

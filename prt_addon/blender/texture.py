@@ -92,6 +92,14 @@ def _uv_corners(mesh, name: str) -> np.ndarray:
     return out.reshape(-1, 2).astype(np.float64)
 
 
+def uv_hash(mesh, name: str) -> str | None:
+    """Hash of UV map ``name`` of ``mesh`` (None when it has no such map): a texture bake stores
+    it, so that editing the map makes the bake stale (``bake.staleness``)."""
+    if mesh.uv_layers.get(name) is None:
+        return None
+    return scene_data._digest(_uv_corners(mesh, name).astype(np.float32))
+
+
 def _triangle_uvs(mesh, name: str, tri_loops=None) -> np.ndarray:
     tri_loops = scene_data.triangle_corners(mesh) if tri_loops is None else tri_loops
     return _uv_corners(mesh, name)[tri_loops]
@@ -196,7 +204,7 @@ class TextureTexels:
     texels: core_texels.Texels
     positions: np.ndarray  # (K, 3) float64 world
     normals: np.ndarray    # (K, 3) float64 unit (zero where the blend vanished)
-    make_uv: bool = False
+    uv_hash: str = ""      # ``uv_hash`` of the map at bake time
 
 
 def object_texels(obj, depsgraph, uv_map: str, size: int) -> TextureTexels:
@@ -216,7 +224,7 @@ def object_texels(obj, depsgraph, uv_map: str, size: int) -> TextureTexels:
     n = core_texels.interpolate(tx, normals[triangles])
     length = np.linalg.norm(n, axis=1)
     n = np.where(length[:, None] > 1e-12, n / np.where(length > 1e-12, length, 1.0)[:, None], 0.0)
-    return TextureTexels(obj.name, uv_map, tx, p, n)
+    return TextureTexels(obj.name, uv_map, tx, p, n, uv_hash(mesh, uv_map))
 
 
 # --------------------------------------------------------------------------- images
@@ -404,7 +412,7 @@ def write_bake(piece, values, result: TextureResult, config, meta: dict) -> None
     order, tt = int(config["order"]), result.texels
     channels = 1 if values.ndim == 2 else values.shape[1]
     packed = [layout.pack(values, order)]
-    record = dict(meta, uv_map=tt.uv_map, texture_size=tt.texels.size, tile_pad=TILE_PAD, texels=len(tt.texels),
+    record = dict(meta, uv_map=tt.uv_map, uv_hash=tt.uv_hash, texture_size=tt.texels.size, tile_pad=TILE_PAD, texels=len(tt.texels),
                   channels=channels, transfer_tiles=len(packed[0]))
     if result.shells is not None:
         stored, radii, top = result.shells
