@@ -361,6 +361,47 @@ def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
     return out
 
 
+def cycles_image_bake(obj, kind, size, samples=1, uv_map=None):
+    """Cycles bake of ``obj`` into a ``size``² float image through ``uv_map`` (default: its
+    active-render UV map) → ((size², 3) float64, (size²,) bool coverage: alpha 1 where a triangle
+    was baked, margin 0). ``kind``: a ``bpy.ops.object.bake`` type (``EMIT`` reads what the
+    material's nodes compute; ``DIFFUSE`` with the scene's pass settings)."""
+    scene = bpy.context.scene
+    scene.render.bake.target = "IMAGE_TEXTURES"
+    scene.render.bake.margin = 0
+    scene.cycles.samples = samples
+    image = bpy.data.images.new("_bake_target", size, size, alpha=True, float_buffer=True)
+    image.colorspace_settings.name = "Non-Color"
+    image.pixels.foreach_set(np.zeros(size * size * 4, dtype=np.float32))
+    mesh = obj.data
+    render_uv = next((layer.name for layer in mesh.uv_layers if layer.active_render), None)
+    if uv_map is not None:
+        mesh.uv_layers[uv_map].active_render = True
+    added = []
+    for slot in obj.material_slots:
+        nt = compat.node_tree(slot.material)
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.image = image
+        nt.nodes.active = node
+        added.append((nt, node))
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    try:
+        bpy.ops.object.bake(type=kind)
+        px = np.empty(size * size * 4, dtype=np.float32)
+        image.pixels.foreach_get(px)
+    finally:
+        for nt, node in added:
+            nt.nodes.remove(node)
+        bpy.data.images.remove(image)
+        if render_uv is not None:
+            mesh.uv_layers[render_uv].active_render = True
+    px = px.reshape(-1, 4).astype(np.float64)
+    return px[:, :3], px[:, 3] > 0.5
+
+
 def _pass_filter(indirect):
     return {"DIRECT", "INDIRECT"} if indirect else {"DIRECT"}
 

@@ -37,7 +37,8 @@ import prt_addon  # noqa: E402
 from prt_addon.blender import bake as prt_bake  # noqa: E402
 from prt_addon.blender import compat, cpu_preview, texture  # noqa: E402
 from prt_addon.core import shading  # noqa: E402
-from tests.test_texture_target import PLANE_SIZE, bake_image, plane_and_cube, texel_centres  # noqa: E402
+from scenes import cycles_image_bake as bake_image  # noqa: E402
+from tests.test_texture_target import PLANE_SIZE, plane_and_cube, texel_centres  # noqa: E402
 from tests.test_preview import point  # noqa: E402
 
 

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 
 from prt_addon.blender import bake as prt_bake
-from prt_addon.blender import compat, cpu_preview, layout, texture
+from prt_addon.blender import cpu_preview, layout, texture
 from prt_addon.blender.scene_data import PRTBakeError
 from tests.test_cycles_agreement import diffuse, rel_rms
 from tests.test_preview import cycles, point, world
+
+from scenes import cycles_image_bake as bake_image  # noqa: E402  (scripts/scenes.py)
 
 PLANE_SIZE = 4.0
 
@@ -41,39 +43,6 @@ def texel_centres(size):
     c = (np.arange(size) + 0.5) / size * PLANE_SIZE - PLANE_SIZE / 2
     x, y = np.meshgrid(c, c)
     return np.column_stack([x.ravel(), y.ravel(), np.zeros(size * size)])
-
-
-def bake_image(ob, kind, size, samples=1):
-    """Cycles bake of ``ob`` into a float image through its active-render UV map → (size², 3),
-    and the coverage (alpha 1 where a triangle was baked, 0 elsewhere: margin 0)."""
-    scene = bpy.context.scene
-    scene.render.bake.target = "IMAGE_TEXTURES"
-    scene.render.bake.margin = 0
-    scene.cycles.samples = samples
-    image = bpy.data.images.new("_bake_target", size, size, alpha=True, float_buffer=True)
-    image.colorspace_settings.name = "Non-Color"
-    image.pixels.foreach_set(np.zeros(size * size * 4, dtype=np.float32))
-    added = []
-    for slot in ob.material_slots:
-        nt = compat.node_tree(slot.material)
-        node = nt.nodes.new("ShaderNodeTexImage")
-        node.image = image
-        nt.nodes.active = node
-        added.append((nt, node))
-    for other in bpy.context.view_layer.objects:
-        other.select_set(False)
-    ob.select_set(True)
-    bpy.context.view_layer.objects.active = ob
-    try:
-        bpy.ops.object.bake(type=kind)
-        px = np.empty(size * size * 4, dtype=np.float32)
-        image.pixels.foreach_get(px)
-    finally:
-        for nt, node in added:
-            nt.nodes.remove(node)
-        bpy.data.images.remove(image)
-    px = px.reshape(-1, 4).astype(np.float64)
-    return px[:, :3], px[:, 3] > 0.5
 
 
 def direct_diffuse_image(scene, ob, size, samples):
