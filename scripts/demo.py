@@ -44,20 +44,27 @@ def main(argv=None):
     p.add_argument("--samples", type=int, default=256)
     p.add_argument("--resolution", type=int, default=640, help="render width in pixels")
     p.add_argument("--cycles-samples", type=int, default=32)
+    p.add_argument("--texture-size", type=int, default=512, help="the floor's texture size (Image Textures)")
     args = p.parse_args(argv)
     out = os.path.abspath(args.out)
     os.makedirs(os.path.join(out, "demo_source"), exist_ok=True)
     t_start = time.perf_counter()
 
-    log("building the scene")
-    spec = scenes.demo_scene()
+    log("building the scene (the floor: a plain 4-vertex plane baked to an image texture)")
+    spec = scenes.demo_scene(floor_cuts=1)
+    import prt_addon
+
+    prt_addon.register()  # the floor's own bake target, saved with the file
+    bpy.data.objects["Floor"].prt.target = "TEXTURE"
     source = os.path.join(out, "demo_source", "demo.blend")
     bpy.ops.wm.save_as_mainfile(filepath=source, check_existing=False)
+    prt_addon.unregister()
 
     log(f"baking order {args.order}, {args.samples} samples with scripts/bake.py")
     summary_path = os.path.join(out, "demo_bake.json")
     cmd = [sys.executable, os.path.join(HERE, "bake.py"), source, "-o", out,
            "--order", str(args.order), "--samples", str(args.samples), "--transfer", "SHADOWED",
+           "--texture-size", str(args.texture_size),
            "--objects", *spec.receivers, *spec.occluders, "--json", summary_path]
     t0 = time.perf_counter()
     done = subprocess.run(cmd)
@@ -70,8 +77,6 @@ def main(argv=None):
 
     baked = os.path.join(out, "demo.blend")
     bpy.ops.wm.open_mainfile(filepath=baked, load_ui=False)
-    import prt_addon
-
     prt_addon.register()
     try:
         scene = bpy.context.scene
@@ -100,26 +105,45 @@ def main(argv=None):
 
 
 def floor_error(scene, spec, order):
-    """CPU PRT shading of the baked floor against a Cycles DIFFUSE vertex bake (white, direct)."""
-    from prt_addon.blender import layout
+    """CPU PRT shading of the baked floor against a Cycles DIFFUSE bake (white, direct): per vertex
+    for a vertex bake, per texel (an image bake through the same UV map) for a texture bake."""
+    from prt_addon.blender import layout, texture
     from prt_addon.core import lights, shading
 
     floor = bpy.data.objects["Floor"]
-    transfer, meta = layout.read_transfer(floor.data)
-    if meta["domain"] != "POINT":
-        return None
+    meta = layout.read_meta(floor.data)
+    if layout.is_texture(meta):
+        transfer, _ = texture.read_transfer(floor.data)
+        size = int(meta["texture_size"])
+        tt = texture.object_texels(floor, bpy.context.evaluated_depsgraph_get(), str(meta["uv_map"]), size)
+        positions = np.zeros((size * size, 3))
+        positions[tt.texels.index] = tt.positions
+    else:
+        transfer, meta = layout.read_transfer(floor.data)
+        if meta["domain"] != "POINT":
+            return None
+        positions = scenes.vertex_positions(floor)
     light_obj = bpy.data.objects[spec.light]
     light = lights.SphereLight(np.array(light_obj.matrix_world.translation), light_obj.data.shadow_soft_size,
                                light_obj.data.energy, np.array(light_obj.data.color))
     bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
     world = lights.world_sh(np.array(bg.inputs["Color"].default_value[:3]), bg.inputs["Strength"].default_value,
                             int(meta["order"]))
-    pred = shading.shade(transfer.astype(np.float64), 1.0, positions=scenes.vertex_positions(floor),
-                         spheres=[light], distant=world)
+    pred = shading.shade(transfer.astype(np.float64), 1.0, positions=positions, spheres=[light], distant=world)
     t0 = time.perf_counter()
-    truth = scenes.cycles_diffuse_bake(scene, [floor], samples=1024)["Floor"]
+    if layout.is_texture(meta):
+        scenes.diffuse_bake_settings(scene, samples=256)
+        truth, covered = scenes.cycles_image_bake(floor, "DIFFUSE", size, samples=256, uv_map=str(meta["uv_map"]))
+        inside = np.zeros(size * size, dtype=bool)
+        inside[tt.texels.index[tt.texels.centred]] = True  # texel centres on the floor, both baked
+        pred, truth = pred[inside & covered], truth[inside & covered]
+        samples = 256
+    else:
+        truth = scenes.cycles_diffuse_bake(scene, [floor], samples=1024)["Floor"]
+        samples = 1024
     seconds = time.perf_counter() - t0
-    return {"vertices": len(pred), "order": int(meta["order"]), "cycles_samples": 1024,
+    return {"vertices": len(pred), "order": int(meta["order"]), "cycles_samples": samples,
+            "target": "TEXTURE" if layout.is_texture(meta) else "VERTEX",
             "cycles_seconds": seconds,
             "relative_rms": float(np.linalg.norm(pred - truth) / np.linalg.norm(truth)),
             "max_relative_to_peak": float(np.max(np.abs(pred - truth)) / np.max(truth))}
@@ -138,9 +162,10 @@ def figures_markdown(f):
               f"({f['cycles_samples']} samples): {f['cycles_seconds']:.1f} s; total {f['total_seconds']:.0f} s."]
     e = f.get("floor_error")
     if e:
-        lines.append(f"Floor ({e['vertices']} vertices, order {e['order']}): relative RMS "
+        what = "texels" if e.get("target") == "TEXTURE" else "vertices"
+        lines.append(f"Floor ({e['vertices']} {what}, order {e['order']}): relative RMS "
                      f"{100 * e['relative_rms']:.1f} %, max {100 * e['max_relative_to_peak']:.1f} % of the peak, "
-                     f"against a Cycles DIFFUSE vertex bake at {e['cycles_samples']} samples.")
+                     f"against a Cycles DIFFUSE {what[:-1]} bake at {e['cycles_samples']} samples.")
     return "\n".join(lines) + "\n"
 
 

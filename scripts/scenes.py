@@ -312,15 +312,9 @@ def vertex_normals(obj) -> np.ndarray:
 # --------------------------------------------------------------------------- ground truth
 
 
-def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
-                        attribute="cycles_gt") -> dict:
-    """Cycles DIFFUSE vertex-colour bake of ``objects`` with the colour pass off.
-
-    With the colour pass off Cycles returns the outgoing radiance of a white diffuse surface,
-    ``(1/π) ∫ L V max(0, n·ω) dω``, which is exactly PRT's ``Σ L_i T_i`` (albedo left out).
-    ``indirect=True`` adds the indirect pass (interreflections with each hit surface's albedo).
-    Returns ``{name: (V, 3) float64}`` per POINT, the attribute is removed afterwards.
-    """
+def diffuse_bake_settings(scene, *, samples, indirect=False, bounces=8) -> None:
+    """Cycles settings of a ground-truth DIFFUSE bake: CPU, no denoising or clamping, the direct
+    pass (and the indirect one with ``indirect``), the colour pass off (a white surface), margin 0."""
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = int(samples)
@@ -335,11 +329,23 @@ def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
     if hasattr(scene.cycles, "use_light_tree"):
         scene.cycles.use_light_tree = True
     bake = scene.render.bake
-    bake.target = "VERTEX_COLORS"
     bake.use_pass_direct = True
     bake.use_pass_indirect = bool(indirect)
     bake.use_pass_color = False
     bake.margin = 0
+
+
+def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
+                        attribute="cycles_gt") -> dict:
+    """Cycles DIFFUSE vertex-colour bake of ``objects`` with the colour pass off.
+
+    With the colour pass off Cycles returns the outgoing radiance of a white diffuse surface,
+    ``(1/π) ∫ L V max(0, n·ω) dω``, which is exactly PRT's ``Σ L_i T_i`` (albedo left out).
+    ``indirect=True`` adds the indirect pass (interreflections with each hit surface's albedo).
+    Returns ``{name: (V, 3) float64}`` per POINT, the attribute is removed afterwards.
+    """
+    diffuse_bake_settings(scene, samples=samples, indirect=indirect, bounces=bounces)
+    scene.render.bake.target = "VERTEX_COLORS"
     out = {}
     view_layer = bpy.context.view_layer
     view_layer.update()  # objects linked since the last update cannot be selected before it
