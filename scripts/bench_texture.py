@@ -2,7 +2,7 @@
 rays, the phases' times, peak memory, progress intervals and cancel latency.
 
 The scene is the agreement test's: a 4-vertex 4 m plane under a unit cube (``tests/test_texture_target.py``),
-baked SHADOWED at ``--order`` with ``--samples`` rays per texel into a ``--size``² texture through
+(or, ``--occluder suzanne``, a 3-times subdivided Suzanne), baked SHADOWED at ``--order`` with ``--samples`` rays per texel into a ``--size``² texture through
 ``bake.prepare_bake`` / ``compute_bake`` / ``commit_bake``. Raw embreex casts the same rays
 (``bench_bake.rays_like_the_bake`` on the texel rows, 64k-ray calls on the default backend, all
 cores) in the same run; medians of ``--repeats``. Peak memory is ``ru_maxrss`` of this process.
@@ -35,14 +35,17 @@ from bench_bake import rays_like_the_bake  # noqa: E402
 from prt_addon.blender import bake as prt_bake  # noqa: E402
 from prt_addon.core.rays import EmbreeBackend  # noqa: E402
 from prt_addon.core.transfer import RAY_OFFSET_REL, BakeCancelled  # noqa: E402
+import scenes  # noqa: E402
 from tests.test_texture_target import plane_and_cube  # noqa: E402
 
 
-def run(size, order, samples, repeats) -> dict:
+def run(size, order, samples, repeats, occluder="cube") -> dict:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     prt_addon.register()
     scene = bpy.context.scene
-    plane = plane_and_cube(scene, cube_height=0.75)
+    plane = plane_and_cube(scene, cube_height=0.75, cube=occluder == "cube")
+    if occluder == "suzanne":  # a heavier occluder (62k triangles), where a ray costs embree more
+        scenes.add_suzanne(scene, "Suzanne", (0.0, 0.0, 0.8), subdivisions=3)
     config = {"order": order, "samples": samples, "transfer": "SHADOWED", "shells": 1, "target": "TEXTURE",
               "texture_size": size, "uv_map": ""}
     rows = []
@@ -88,7 +91,8 @@ def run(size, order, samples, repeats) -> dict:
     out = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
     out.update(ratio=statistics.median(r["bake_rate"] / r["raw_rate"] for r in rows), cancel_s=cancel_s,
                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-               size=size, order=order, samples=samples, repeats=repeats)
+               size=size, order=order, samples=samples, repeats=repeats, occluder=occluder,
+               triangles=int(len(prepared.arrays.triangles)))
     return out
 
 
@@ -98,9 +102,10 @@ def main(argv=None):
     ap.add_argument("--order", type=int, default=4)
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--occluder", choices=("cube", "suzanne"), default="cube")
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
-    out = run(args.size, args.order, args.samples, args.repeats)
+    out = run(args.size, args.order, args.samples, args.repeats, args.occluder)
     print(json.dumps(out, indent=1))
     if args.json:
         with open(args.json, "w") as fh:
