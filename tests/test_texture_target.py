@@ -515,3 +515,45 @@ def test_editing_the_uv_map_makes_the_texture_bake_stale(addon):
     plane.data.update()
     bpy.context.view_layer.update()
     assert prt_bake.staleness(scene, plane, meta) == "its UV map 'UVMap' changed"
+
+
+def test_cpu_preview_writes_a_shaded_image_and_moves_with_the_light(addon):
+    """CPU Preview on: a texture bake's irradiance per texel goes to 'PRT Shaded <mesh>' (through
+    the bake's UV map), equal to core.shading at the texel centres; a light move rewrites it; the
+    preview off removes it."""
+    from prt_addon.core import shading
+
+    scene = addon
+    plane = plane_and_cube(scene, cube_height=0.75)
+    light = point(bpy, (0.6, 0.4, 2.5), radius=0.3, power=500.0)
+    size, order = 64, 4
+    prt_bake.bake_objects(scene, [plane], settings=settings(order=order, samples=32, size=size, shells=3))
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    cpu_preview.write_cpu(scene)
+
+    def shaded():
+        image = texture.shaded_image(plane.data)
+        assert image is not None and tuple(image.size) == (size, size)
+        return texture.read_image(image).reshape(-1, 4)[:, :3].astype(np.float64)
+
+    def expected():
+        values, meta = texture.read_transfer(plane.data)
+        shells_t, _r, _t = texture.read_shells(plane.data)
+        spheres, distant, window, _m = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, order), None)
+        normals = np.tile([0.0, 0.0, 1.0], (size * size, 1))
+        return shading.shade(values, 1.0, positions=texel_centres(size), spheres=spheres, distant=distant,
+                             window=window, shells=(shells_t, layout.shell_knots(meta), normals))
+
+    # float32 image against float64 shading: 1e-6 relative.
+    np.testing.assert_allclose(shaded(), expected(), rtol=1e-5, atol=1e-6)
+    before = shaded()
+    light.location = (-0.8, 0.2, 2.0)
+    bpy.context.view_layer.update()
+    cpu_preview.write_cpu(scene)
+    after = shaded()
+    assert rel_rms(after, before) > 0.05
+    np.testing.assert_allclose(after, expected(), rtol=1e-5, atol=1e-6)
+    scene.prt.preview = False
+    assert texture.shaded_image(plane.data) is None

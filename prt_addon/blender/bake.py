@@ -513,6 +513,8 @@ def clear_objects(objects) -> list[str]:
         if obj.data.library is not None or not obj.data.is_editable:
             raise PRTBakeError(f"Object '{obj.name}': its mesh '{obj.data.name}' is linked from a library and cannot be changed.")
     bounce_preview.drop([obj.data for obj in meshes])
+    for obj in meshes:
+        texture.remove_shaded(obj.data)
     return [obj.name for obj in meshes if texture.remove_image(obj.data) | layout.clear_transfer(obj.data)]
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core import lights as core_lights
 from ..core import shading
-from . import bake, bounce_preview, layout, materials, node_group, records, scene_lights, settings
+from . import bake, bounce_preview, layout, materials, node_group, records, scene_lights, settings, texture
 
 CPU_ATTRIBUTE = "prt_shaded"
 
@@ -152,6 +152,33 @@ def cpu_irradiance(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     return bounce_preview.add_cpu(scene, ob, _clamped(total), 1.0, light_set, depsgraph)
 
 
+_texels: dict = {}  # object name → ((image, texture size, world matrix), texture.TextureTexels)
+
+
+def texture_irradiance(scene, ob, light_set=None, depsgraph=None):
+    """What the CPU preview writes for a texture bake (layout v3): the irradiance
+    ``max(0, Σ_i L_i T_i)`` (K, 3) at the K covered texels (world positions now, distance shells
+    when baked) and those texels (``texture.TextureTexels``, rasterised once per placement)."""
+    transfer, meta = texture.read_transfer(ob.data)
+    order, size = int(meta["order"]), int(meta["texture_size"])
+    if light_set is None or light_set.order != order:
+        light_set = scene_lights.collect(scene, order, depsgraph=depsgraph)
+    spheres, distant, window, matrix = _inputs(scene, ob, light_set, depsgraph)
+    key = (str(meta["image"]), size, matrix.tobytes())
+    cached = _texels.get(ob.name_full)
+    if cached is None or cached[0] != key:
+        graph = depsgraph if depsgraph is not None else bake.depsgraph_of(scene)
+        cached = _texels[ob.name_full] = (key, texture.object_texels(ob, graph, str(meta["uv_map"]), size))
+    tt = cached[1]
+    index = tt.texels.index
+    shells = None
+    if spheres and layout.shell_count(meta) > 1:
+        shells_t, _radii, _top = texture.read_shells(ob.data)
+        shells = (shells_t[index], layout.shell_knots(meta), tt.normals)
+    return shading.shade(transfer[index], 1.0, positions=tt.positions, spheres=spheres, distant=distant,
+                         window=window, shells=shells), tt
+
+
 def cpu_shade(scene, ob, light_set=None, depsgraph=None) -> np.ndarray:
     """What the CPU preview shows for an untextured ``ob`` (E, 3): ``cpu_irradiance`` times the
     albedo the bake reads (``materials.element_albedo``; an image's mean, so only a reference)."""
@@ -254,11 +281,13 @@ def forget(name=None) -> None:
     """Drop the cached reads of object ``name`` (or of all; after re-bake, undo, load)."""
     if name is None:
         _cache.clear()
+        _texels.clear()
         _pending.clear()
         if bpy.app.timers.is_registered(_timer_step):
             bpy.app.timers.unregister(_timer_step)
     else:
         _cache.pop(name, None)
+        _texels.pop(name, None)
 
 
 _PROBES = 16  # transfer values sampled into the key: a re-bake with the same metadata shows too
@@ -423,15 +452,20 @@ def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None, blocking=Tr
     cpu_all = cpu_all or settings.cpu_for_all(scene)
     light_sets = {} if light_sets is None else light_sets
     jobs = []
+    written = 0
     for ob in bake.baked_objects(scene):
         record = records.record(ob)
         if record is None or not (cpu_all or record.get("fallback")):
             continue
         try:
             meta = layout.read_meta(ob.data)
-            if layout.is_texture(meta):
-                records.messages[ob.name] = (f"'{ob.name}' is baked to an image texture, which the CPU preview does "
-                                             f"not shade yet; the GPU preview shows it.")
+            if layout.is_texture(meta):  # never a fallback: shaded when every object is asked for
+                if cpu_all:
+                    order = int(meta["order"])
+                    irradiance, tt = texture_irradiance(scene, ob, lights_at(light_sets, scene, order, depsgraph),
+                                                        depsgraph)
+                    texture.write_shaded(ob.data, irradiance, tt.texels)
+                    written += 1
                 continue
             order = int(meta["order"])
             lights = lights_at(light_sets, scene, order, depsgraph)
@@ -440,7 +474,8 @@ def write_cpu(scene, cpu_all=False, light_sets=None, depsgraph=None, blocking=Tr
             records.messages[ob.name] = str(exc)
     _pending.clear()  # a newer update supersedes what a timer had left
     timers = _timers_wanted(blocking)
-    written, done = _run(jobs, STEP_MS if timers else None)
+    count, done = _run(jobs, STEP_MS if timers else None)
+    written += count
     if not done:
         _pending.extend(jobs)
         if not bpy.app.timers.is_registered(_timer_step):

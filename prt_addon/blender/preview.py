@@ -181,6 +181,7 @@ def _disable_object(ob) -> None:
     del ob[records.RECORD_KEY]
     if cpu_preview.CPU_ATTRIBUTE in mesh.attributes:
         mesh.attributes.remove(mesh.attributes[cpu_preview.CPU_ATTRIBUTE])
+    texture.remove_shaded(mesh)  # a texture bake's CPU preview image
     records.messages.pop(ob.name, None)
 
 

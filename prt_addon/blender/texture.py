@@ -494,3 +494,40 @@ def shading_spec(mesh, meta: dict) -> dict | None:
     image, size, tiles = _checked_image(mesh, meta)
     return {"image": image.name, "uv_map": str(meta["uv_map"]),
             "tiles": {name: tile_transform(size, tiles, k) for k, name in enumerate(tile_names(meta))}}
+
+
+# --------------------------------------------------------------------------- the CPU preview's image
+
+SHADED_PREFIX = "PRT Shaded "
+
+
+def shaded_image(mesh):
+    """The CPU preview's shaded image of ``mesh``'s texture bake (``PRT Shaded <mesh>``), or None."""
+    return bpy.data.images.get(SHADED_PREFIX + mesh.name)
+
+
+def write_shaded(mesh, irradiance: np.ndarray, tx: core_texels.Texels):
+    """Write the CPU preview's irradiance per covered texel (K, 3) into ``PRT Shaded <mesh>``, a
+    ``size``² float image through the bake's UV map (gutters as for the coefficients; not packed:
+    it is remade from the bake); returns the image."""
+    size = tx.size
+    rgba = np.zeros((1, len(tx), 4), dtype=np.float32)
+    rgba[0, :, :3] = irradiance
+    rgba[0, :, 3] = 1.0
+    tile = tile_pixels(rgba, tx)[TILE_PAD:TILE_PAD + size, TILE_PAD:TILE_PAD + size]
+    image = shaded_image(mesh)
+    if image is None or tuple(image.size) != (size, size):
+        if image is not None:
+            bpy.data.images.remove(image)
+        image = bpy.data.images.new(SHADED_PREFIX + mesh.name, size, size, alpha=True, float_buffer=True)
+        image.colorspace_settings.name = "Non-Color"
+        image.use_half_precision = False
+    image.pixels.foreach_set(np.ascontiguousarray(tile).ravel())
+    image.update()
+    return image
+
+
+def remove_shaded(mesh) -> None:
+    image = shaded_image(mesh)
+    if image is not None:
+        bpy.data.images.remove(image)
