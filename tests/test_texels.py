@@ -194,3 +194,22 @@ def test_batches_give_the_same_result(monkeypatch):
     pieces = texels.rasterise(uv, 64)
     for name in ("index", "triangle", "bary", "centred"):
         np.testing.assert_array_equal(getattr(whole, name), getattr(pieces, name))
+
+
+def test_large_triangles_are_rasterised_in_bands(monkeypatch):
+    """A triangle bigger than a batch is cut into row bands: the same texels as in one piece."""
+    uv = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], [[0.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
+                   [[0.2, 0.7], [0.25, 0.7], [0.2, 0.75]]])
+    whole = texels.rasterise(uv, 96)
+    monkeypatch.setattr(texels, "CANDIDATES_PER_BATCH", 500)  # 5 rows of 96 texels a band
+    banded = texels.rasterise(uv, 96)
+    for name in ("index", "triangle", "bary", "centred"):
+        np.testing.assert_array_equal(getattr(whole, name), getattr(banded, name))
+    assert len(banded) == 96 * 96
+    # The overlap finder cuts its centres into the same bands.
+    grid = _grid_triangles(4)
+    grid[5] += 0.05
+    small = texels.uv_problems(grid, 96).overlapping
+    monkeypatch.setattr(texels, "CANDIDATES_PER_BATCH", 1 << 21)
+    np.testing.assert_array_equal(small, texels.uv_problems(grid, 96).overlapping)
+    assert small.size >= 2

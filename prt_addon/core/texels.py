@@ -114,6 +114,22 @@ def _candidates(lo, hi):
     return tri, lo[tri, 0] + local % ww, lo[tri, 1] + local // ww
 
 
+def _bands(tris, lo, hi):
+    """Each triangle's pixel bbox ``[lo, hi]`` cut into bands of whole rows of at most
+    ``CANDIDATES_PER_BATCH`` texels (one band for a small triangle): (triangle, band lo, band hi)."""
+    w = hi[:, 0] - lo[:, 0] + 1
+    h = hi[:, 1] - lo[:, 1] + 1
+    rows = np.maximum(1, CANDIDATES_PER_BATCH // np.maximum(w, 1))
+    count = -(-h // rows)
+    band = np.repeat(np.arange(tris.size), count)
+    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    blo = lo[band].copy()
+    bhi = hi[band].copy()
+    blo[:, 1] = lo[band, 1] + k * rows[band]
+    bhi[:, 1] = np.minimum(hi[band, 1], blo[:, 1] + rows[band] - 1)
+    return tris[band], blo, bhi
+
+
 def _overlaps(a, b, c, x, y):
     """Square ``[x, x+1] × [y, y+1]`` overlaps triangle ``a b c`` (pixel units; bbox overlap given).
 
@@ -148,15 +164,15 @@ def rasterise(uv, size: int, *, poll=None) -> Texels:
     area2 = ((px[:, 1, 0] - px[:, 0, 0]) * (px[:, 2, 1] - px[:, 0, 1])
              - (px[:, 2, 0] - px[:, 0, 0]) * (px[:, 1, 1] - px[:, 0, 1]))
     live = np.flatnonzero(np.abs(area2) > 1e-12 * max(1.0, float(size)) ** 2)
-    counts = ((hi - lo + 1).prod(axis=1))[live]
+    band_tri, band_lo, band_hi = _bands(live, lo[live], hi[live])
+    counts = (band_hi - band_lo + 1).prod(axis=1)
     found = []
     s = 0
-    while s < live.size:  # batches of triangles whose candidates fit CANDIDATES_PER_BATCH
+    while s < band_tri.size:  # batches of bands whose candidates fit CANDIDATES_PER_BATCH
         csum = np.cumsum(counts[s:])
         e = s + max(1, int(np.searchsorted(csum, CANDIDATES_PER_BATCH, side="right")))
-        tris = live[s:e]
-        local_tri, x, y = _candidates(lo[tris], hi[tris])
-        t = tris[local_tri]
+        local_tri, x, y = _candidates(band_lo[s:e], band_hi[s:e])
+        t = band_tri[s:e][local_tri]
         a, b, c = px[t, 0], px[t, 1], px[t, 2]
         keep = _overlaps(a, b, c, x, y)
         t, x, y, a, b, c = t[keep], x[keep], y[keep], a[keep], b[keep], c[keep]
@@ -224,11 +240,19 @@ def uv_problems(uv, size: int, areas3d=None) -> UVProblems:
     lo = np.clip(np.ceil(px.min(axis=1) - 0.5).astype(np.int64), 0, size - 1)
     hi = np.clip(np.floor(px.max(axis=1) - 0.5).astype(np.int64), 0, size - 1)
     live = np.flatnonzero(~flat & np.all(hi >= lo, axis=1))
-    tri_local, x, y = _candidates(lo[live], hi[live])
-    t = live[tri_local]
-    bary = _barycentric(np.column_stack([x + 0.5, y + 0.5]), px[t, 0], px[t, 1], px[t, 2])
-    strict = np.all(bary > 1e-9, axis=1)
-    index, t = (y * size + x)[strict], t[strict]
+    band_tri, band_lo, band_hi = _bands(live, lo[live], hi[live])
+    counts = (band_hi - band_lo + 1).prod(axis=1)
+    parts, s = [], 0
+    while s < band_tri.size:  # batches of at most CANDIDATES_PER_BATCH texel centres
+        e = s + max(1, int(np.searchsorted(np.cumsum(counts[s:]), CANDIDATES_PER_BATCH, side="right")))
+        tri_local, x, y = _candidates(band_lo[s:e], band_hi[s:e])
+        t = band_tri[s:e][tri_local]
+        bary = _barycentric(np.column_stack([x + 0.5, y + 0.5]), px[t, 0], px[t, 1], px[t, 2])
+        strict = np.all(bary > 1e-9, axis=1)
+        parts.append(((y * size + x)[strict], t[strict]))
+        s = e
+    index = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, dtype=np.int64)
+    t = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, dtype=np.int64)
     order = np.argsort(index, kind="stable")
     index, t = index[order], t[order]
     twice = np.flatnonzero(index[1:] == index[:-1])
