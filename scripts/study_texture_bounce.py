@@ -7,7 +7,8 @@ to a ``--size``² texture) sits under a red unit cube lit by a Point light; the 
 shape at every ``--levels`` of simple subdivision (flat faces), only its vertex count changes. Per
 level the floor's shading (LOCAL, ``core.shading`` of its texels) is compared with a Cycles
 DIFFUSE image bake with direct and indirect light (``--cycles-samples``), and with the finest
-level (the vertex-gather error alone, without the band limit).
+level (the vertex-gather error alone, without the band limit), beside the finest level baked with
+another seed (the noise floor of that comparison).
 
     python scripts/study_texture_bounce.py --levels 0 2 4 --order 6 --samples 256 --size 64
 """
@@ -44,7 +45,8 @@ def rel_rms(a, b):
 def run(levels, order, samples, size, cycles_samples):
     rows, shaded = [], {}
     truth = None
-    for level in levels:
+    finest = max(levels)
+    for level, seed in [(level, 0) for level in levels] + [(finest, 1)]:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         prt_addon.register()
         scene = bpy.context.scene
@@ -62,17 +64,16 @@ def run(levels, order, samples, size, cycles_samples):
             truth, _covered = scenes.cycles_image_bake(plane, "DIFFUSE", size, samples=cycles_samples)
         report = prt_bake.bake_objects(scene, [plane], settings={
             "order": order, "samples": samples, "transfer": "INTERREFLECTED", "bounces": 3, "shells": 1,
-            "target": "TEXTURE", "texture_size": size, "uv_map": ""})
+            "target": "TEXTURE", "texture_size": size, "uv_map": "", "seed": seed})
         values, _ = texture.read_transfer(plane.data)
         spheres, distant, window, _m = cpu_preview._inputs(scene, plane, cpu_preview.lights_at({}, scene, order), None)
-        shaded[level] = shading.shade(values, 1.0, positions=texel_centres(size), spheres=spheres, distant=distant,
+        shaded[level, seed] = shading.shade(values, 1.0, positions=texel_centres(size), spheres=spheres, distant=distant,
                                       window=window)
-        rows.append({"level": level, "cube_vertices": len(cube.data.vertices), "rays": report.rays,
-                     "vs_cycles": rel_rms(shaded[level], truth)})
+        rows.append({"level": level, "seed": seed, "cube_vertices": len(cube.data.vertices), "rays": report.rays,
+                     "vs_cycles": rel_rms(shaded[level, seed], truth)})
         prt_addon.unregister()
-    finest = shaded[max(levels)]
-    for row in rows:
-        row["vs_finest"] = rel_rms(shaded[row["level"]], finest)
+    for row in rows:  # the seed-1 row against the seed-0 one is the noise floor of this comparison
+        row["vs_finest"] = rel_rms(shaded[row["level"], row["seed"]], shaded[finest, 0])
     return rows
 
 
@@ -86,10 +87,11 @@ def main(argv=None):
     p.add_argument("--json", metavar="OUT.json")
     args = p.parse_args(argv)
     rows = run(args.levels, args.order, args.samples, args.size, args.cycles_samples)
-    print("| cube subdivision | cube vertices | vs Cycles (direct + indirect) | vs the finest cube |")
-    print("|---|---|---|---|")
+    print("| cube subdivision | seed | cube vertices | vs Cycles (direct + indirect) | vs the finest cube (seed 0) |")
+    print("|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['level']} | {r['cube_vertices']} | {100 * r['vs_cycles']:.1f} % | {100 * r['vs_finest']:.2f} % |")
+        print(f"| {r['level']} | {r['seed']} | {r['cube_vertices']} | {100 * r['vs_cycles']:.1f} % | "
+              f"{100 * r['vs_finest']:.2f} % |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)
