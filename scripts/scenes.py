@@ -374,15 +374,9 @@ def vertex_normals(obj) -> np.ndarray:
 # --------------------------------------------------------------------------- ground truth
 
 
-def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
-                        attribute="cycles_gt") -> dict:
-    """Cycles DIFFUSE vertex-colour bake of ``objects`` with the colour pass off.
-
-    With the colour pass off Cycles returns the outgoing radiance of a white diffuse surface,
-    ``(1/π) ∫ L V max(0, n·ω) dω``, which is exactly PRT's ``Σ L_i T_i`` (albedo left out).
-    ``indirect=True`` adds the indirect pass (interreflections with each hit surface's albedo).
-    Returns ``{name: (V, 3) float64}`` per POINT, the attribute is removed afterwards.
-    """
+def diffuse_bake_settings(scene, *, samples, indirect=False, bounces=8) -> None:
+    """Cycles settings of a ground-truth DIFFUSE bake: CPU, no denoising or clamping, the direct
+    pass (and the indirect one with ``indirect``), the colour pass off (a white surface), margin 0."""
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
     scene.cycles.samples = int(samples)
@@ -397,11 +391,23 @@ def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
     if hasattr(scene.cycles, "use_light_tree"):
         scene.cycles.use_light_tree = True
     bake = scene.render.bake
-    bake.target = "VERTEX_COLORS"
     bake.use_pass_direct = True
     bake.use_pass_indirect = bool(indirect)
     bake.use_pass_color = False
     bake.margin = 0
+
+
+def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
+                        attribute="cycles_gt") -> dict:
+    """Cycles DIFFUSE vertex-colour bake of ``objects`` with the colour pass off.
+
+    With the colour pass off Cycles returns the outgoing radiance of a white diffuse surface,
+    ``(1/π) ∫ L V max(0, n·ω) dω``, which is exactly PRT's ``Σ L_i T_i`` (albedo left out).
+    ``indirect=True`` adds the indirect pass (interreflections with each hit surface's albedo).
+    Returns ``{name: (V, 3) float64}`` per POINT, the attribute is removed afterwards.
+    """
+    diffuse_bake_settings(scene, samples=samples, indirect=indirect, bounces=bounces)
+    scene.render.bake.target = "VERTEX_COLORS"
     out = {}
     view_layer = bpy.context.view_layer
     view_layer.update()  # objects linked since the last update cannot be selected before it
@@ -421,6 +427,47 @@ def cycles_diffuse_bake(scene, objects, *, samples, indirect=False, bounces=8,
         out[obj.name] = values.reshape(-1, 4)[:, :3].astype(np.float64)
         mesh.color_attributes.remove(mesh.color_attributes[attribute])
     return out
+
+
+def cycles_image_bake(obj, kind, size, samples=1, uv_map=None):
+    """Cycles bake of ``obj`` into a ``size``² float image through ``uv_map`` (default: its
+    active-render UV map) → ((size², 3) float64, (size²,) bool coverage: alpha 1 where a triangle
+    was baked, margin 0). ``kind``: a ``bpy.ops.object.bake`` type (``EMIT`` reads what the
+    material's nodes compute; ``DIFFUSE`` with the scene's pass settings)."""
+    scene = bpy.context.scene
+    scene.render.bake.target = "IMAGE_TEXTURES"
+    scene.render.bake.margin = 0
+    scene.cycles.samples = samples
+    image = bpy.data.images.new("_bake_target", size, size, alpha=True, float_buffer=True)
+    image.colorspace_settings.name = "Non-Color"
+    image.pixels.foreach_set(np.zeros(size * size * 4, dtype=np.float32))
+    mesh = obj.data
+    render_uv = next((layer.name for layer in mesh.uv_layers if layer.active_render), None)
+    if uv_map is not None:
+        mesh.uv_layers[uv_map].active_render = True
+    added = []
+    for slot in obj.material_slots:
+        nt = compat.node_tree(slot.material)
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.image = image
+        nt.nodes.active = node
+        added.append((nt, node))
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    try:
+        bpy.ops.object.bake(type=kind)
+        px = np.empty(size * size * 4, dtype=np.float32)
+        image.pixels.foreach_get(px)
+    finally:
+        for nt, node in added:
+            nt.nodes.remove(node)
+        bpy.data.images.remove(image)
+        if render_uv is not None:
+            mesh.uv_layers[render_uv].active_render = True
+    px = px.reshape(-1, 4).astype(np.float64)
+    return px[:, :3], px[:, 3] > 0.5
 
 
 def _pass_filter(indirect):

@@ -292,7 +292,43 @@ def _as_vector(g, sums):
     return g.combine(*sums)
 
 
-def build_group(order, channels, n_points, window="none", shells=1, stored=0, kinds="", bounce=False):
+def _coefficient_sources(g, names, texture):
+    """The nodes the coefficients ``names`` (packing order) are read from: Attribute nodes of those
+    names, or — a texture bake (``texture``) — Image Texture nodes with the same ``Color`` and
+    ``Alpha`` outputs: tile ``names[k]`` of ``texture["image"]`` sampled at the object's UV map
+    ``texture["uv_map"]`` times ``texture["tiles"][name]``'s (scale, offset), linear, extended at
+    the border, the image Non-Color (``blender.texture``)."""
+    if texture is None:
+        return [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
+                for nm in names]
+    uv = g.new("ShaderNodeUVMap")
+    uv.uv_map = texture["uv_map"]
+    image = bpy.data.images[texture["image"]]
+    nodes = []
+    for name in names:
+        scale, offset = texture["tiles"][name]
+        at = g.vec("MULTIPLY_ADD", uv.outputs["UV"], (scale[0], scale[1], 1.0), (offset[0], offset[1], 0.0))
+        node = g.new("ShaderNodeTexImage", name=name, label=name, interpolation="Linear", extension="EXTEND")
+        node.image = image
+        g.tree.links.new(at, node.inputs["Vector"])
+        nodes.append(node)
+    return nodes
+
+
+def _same_image(tree, order, channels, texture) -> bool:
+    """False when a texture group's tile nodes no longer show ``texture["image"]`` (re-baked)."""
+    if texture is None:
+        return True
+    node = tree.nodes.get(layout.attribute_names(order, channels)[0])
+    return node is not None and getattr(node, "image", None) is not None and node.image.name == texture["image"]
+
+
+def texture_group_name(base: str, texture) -> str:
+    """A texture bake's group is its object's own (one image per object): the image in the name."""
+    return f"{base} tex {texture['image']}" if texture else base
+
+
+def build_group(order, channels, n_points, window="none", shells=1, stored=0, kinds="", bounce=False, texture=None):
     """The shared shading node group (created once; rebuilt only if it is incomplete).
 
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
@@ -302,12 +338,15 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     slots have Shadow off: the unshadowed transfer of the shading normal (:func:`_unshadowed_dot`)
     instead of the baked one.
     ``bounce``: add the near-light bounces (attribute ``prt_bounce``) before the albedo; the
-    Point lights then read the direct shells alone (their bounce is ``prt_bounce``)."""
+    Point lights then read the direct shells alone (their bounce is ``prt_bounce``).
+    ``texture`` (a texture bake, layout v3: ``image``, ``uv_map``, ``tiles``): the coefficients come
+    from the image's tiles instead of attributes (:func:`_coefficient_sources`), the shells too."""
     use_shells = shells > 1 and n_points > 0
     kinds = _kinds(kinds, n_points)
     name = group_name(order, channels, n_points, window, shells, stored, kinds) + (" bounce" if bounce else "")
+    name = texture_group_name(name, texture)
     tree = bpy.data.node_groups.get(name)
-    if tree is not None and tree.get("prt_complete"):
+    if tree is not None and tree.get("prt_complete") and _same_image(tree, order, channels, texture):
         return tree
     if tree is None:
         tree = bpy.data.node_groups.new(name, "ShaderNodeTree")
@@ -332,16 +371,14 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     gout = g.new("NodeGroupOutput")
     names = layout.attribute_names(order, channels)
     per = len(names) // channels
-    attrs = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
-             for nm in names]
+    attrs = _coefficient_sources(g, names, texture)
     attrs_per_channel = [attrs[c * per:(c + 1) * per] for c in range(channels)]
     shell_attrs = []
     normal = None
     if use_shells:
         names_s = layout.shell_attribute_names(order, stored)
         per_s = layout.attribute_count(order)
-        nodes_s = [g.new("ShaderNodeAttribute", attribute_type="GEOMETRY", attribute_name=nm, name=nm, label=nm)
-                   for nm in names_s]
+        nodes_s = _coefficient_sources(g, names_s, texture)
         shell_attrs = [[nodes_s[j * per_s:(j + 1) * per_s]] for j in range(stored)]
         if stored == shells - 1:
             shell_attrs.append(attrs_per_channel)  # SHADOWED: the ∞ direct shell is prt_t*

@@ -51,7 +51,8 @@ from mathutils import Vector
 
 from ..core import lights as core_lights
 from ..core.sampling import fibonacci_sphere
-from . import bake, compat, cpu_preview, layout, materials, preview, scene_data, scene_lights, settings
+from . import (bake, compat, cpu_preview, layout, materials, preview, scene_data, scene_lights, settings,
+               texture)
 
 COARSE_FRACTION = 1.0 / 16.0  # vertex spacing above this fraction of the scene size is too coarse
 TARGET_FRACTION = 1.0 / 48.0  # spacing the suggested subdivision aims at
@@ -202,11 +203,22 @@ def suggested_levels(spacing: float, size: float) -> int:
     return int(min(MAX_SUGGESTED_LEVELS, math.ceil(math.log2(spacing / target))))
 
 
+def _texture_target(ob) -> bool:
+    """True when ``ob`` is (or will be, by its settings) baked to an image texture."""
+    meta = ob.data.get(layout.META_KEY) if layout.has_transfer(ob.data) else None
+    if meta is not None:
+        return meta.get("layout_version") == layout.TEXTURE_VERSION
+    scene = bpy.context.scene
+    return texture.object_target(ob, {"target": getattr(getattr(scene, "prt", None), "target", "VERTEX")}) == "TEXTURE"
+
+
 def coarse_warnings(meshes, size, depsgraph=None):
     out = []
     if size <= 0.0:
         return out
     for ob in meshes:
+        if _texture_target(ob):
+            continue  # texels hold the shadows, whatever the vertex count
         count, area = _evaluated_mesh_counts(ob, depsgraph)
         if count == 0 or area <= 0.0:
             continue
@@ -487,6 +499,8 @@ def eevee_limit_warnings(scene, meshes):
     for ob in meshes:
         mesh = ob.data
         order, channels, stored, with_shells = int(scene.prt.order), 1, 0, ""
+        if _texture_target(ob):
+            continue  # an image texture: one UV map, no attribute limit
         if layout.has_transfer(mesh):
             meta = mesh[layout.META_KEY]
             order = int(meta.get("order", order))
