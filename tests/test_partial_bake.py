@@ -364,3 +364,33 @@ def test_the_cpu_preview_lights_a_subdivided_object_at_its_limit_positions(addon
     cube.data.attributes[cpu_preview.CPU_ATTRIBUTE].data.foreach_get("color", stored)
     # float32 storage of values up to ~10: 1e-6 relative
     np.testing.assert_allclose(stored.reshape(-1, 4)[:, :3], lit(limit), rtol=1e-6, atol=1e-6)
+
+
+def test_the_texture_target_bakes_through_a_subdivision_as_the_applied_mesh(addon):
+    """With the texture target a subdivided object is baked at the texels of its subdivided
+    surface, through the UV map as the modifier interpolates it: the same image, to the bit, as
+    a bake of the same object with the modifier applied (the same triangles, UVs and texels)."""
+    from prt_addon.blender import texture
+
+    scene = addon
+    scene.prt.order, scene.prt.samples, scene.prt.target, scene.prt.texture_size = 3, 32, "TEXTURE", 64
+    scenes.add_grid(scene, "Floor", 4.0, 1)  # occludes only: the cube is the one baked
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.8))
+    cube = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    cube.modifiers.new("Subdivision", "SUBSURF").levels = 2
+    bpy.context.view_layer.update()
+    report = bake.bake_objects(scene, [cube])
+    assert any(f"Object '{cube.name}' is baked through its modifier 'Subdivision' into its image" in n
+               for n in report.notes)
+    through, meta = texture.read_transfer(cube.data)
+    # The cube's own map is fine on the cage but leaves the 0–1 square once the modifier smooths
+    # it (UV Smooth: Keep Boundaries), and the texels are rasterised from the smoothed UVs.
+    assert meta["domain"] == "TEXTURE" and meta["uv_map"] == "prt_uv" and np.any(through != 0.0)
+    assert texture.uv_problem_sentence(cube, cube.data, "UVMap", 64) is None
+    with bpy.context.temp_override(object=cube, active_object=cube, selected_objects=[cube]):
+        bpy.ops.object.modifier_apply(modifier="Subdivision")
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [cube])
+    applied, _ = texture.read_transfer(cube.data)
+    assert through.shape == applied.shape and np.array_equal(through, applied)

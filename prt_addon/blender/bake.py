@@ -287,11 +287,12 @@ def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) 
     else:
         for obj in meshes:
             scene_data.validate_receiver(obj, depsgraph)
-    plans = texture.plan(scene, config, meshes)  # refuses what a texture bake cannot do, nothing changed
+    plans = texture.plan(scene, config, meshes, depsgraph)  # refuses what a texture bake cannot do, nothing changed
     made_notes: list = []
     if texture.make_missing_uvs(plans, made_notes):
         depsgraph = depsgraph_of(scene)
-    arrays = scene_data.extract(depsgraph, meshes)
+        texture.check_made_uvs(plans, depsgraph, int(config["texture_size"]))
+    arrays = scene_data.extract(depsgraph, meshes, {obj.name_full: uv_map for obj, uv_map, _ in plans})
     textures = texture.add_texel_receivers(arrays, plans, depsgraph, config["texture_size"])
     notes = list(arrays.notes) + made_notes
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:

@@ -669,17 +669,24 @@ def object_transfer(piece: ObjectSlice, transfer: np.ndarray, rows: np.ndarray |
     return out
 
 
-def _stored_rows(rows: MeshRows, obj, mesh, notes: list) -> MeshRows:
+def _stored_rows(rows: MeshRows, obj, mesh, notes: list, uv_maps: dict) -> MeshRows:
     """The rows of ``obj``'s evaluated ``mesh`` that receive and store its bake: all of them, or
     for a bake through a subdivision (:func:`subdivided`) the first V, its V base vertices on the
-    subdivided surface (a note says so)."""
+    subdivided surface (a note says so). ``uv_maps``: the objects baked to an image texture (name
+    → UV map), whose texels on the subdivided surface receive instead (``texture``)."""
     if not subdivided(obj, mesh):
         return rows
     base = len(obj.data.vertices)  # rows.domain is POINT: subdivided() asks for POINT normals
     modifier = subdivision_modifier(obj)
-    notes.append(f"Object '{obj.name}' is baked through its modifier '{modifier.name}': at its {base} base "
-                 f"vertices placed on the subdivided surface ({len(mesh.vertices)} vertices occlude); the "
-                 f"modifier interpolates the bake.")
+    uv_map = uv_maps.get(obj.name_full)
+    if uv_map is not None:
+        notes.append(f"Object '{obj.name}' is baked through its modifier '{modifier.name}' into its image: "
+                     f"at the texels of the subdivided surface ({len(mesh.vertices)} vertices), through the "
+                     f"UV map '{uv_map}' as the modifier interpolates it.")
+    else:
+        notes.append(f"Object '{obj.name}' is baked through its modifier '{modifier.name}': at its {base} base "
+                     f"vertices placed on the subdivided surface ({len(mesh.vertices)} vertices occlude); the "
+                     f"modifier interpolates the bake.")
     return replace(rows, element_rows=rows.element_rows[:base])
 
 
@@ -700,8 +707,10 @@ def _sorted_unique(parts) -> np.ndarray:
     return np.unique(joined)
 
 
-def extract(depsgraph, objects) -> SceneArrays:
-    """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``."""
+def extract(depsgraph, objects, uv_maps: dict | None = None) -> SceneArrays:
+    """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``;
+    ``uv_maps`` names the UV map of each object baked to an image texture (for its notes)."""
+    uv_maps = uv_maps or {}
     wanted = {obj.name_full: obj for obj in objects}
     positions, normals, triangles, albedo = [], [], [], []
     occluders, notes, digests = [], [], []
@@ -763,7 +772,7 @@ def extract(depsgraph, objects) -> SceneArrays:
                     rows_cache[key] = (rows, digest)
             start = add_rows(rows, matrix, name, slot_table(ob), True)
             if own:
-                stored = _stored_rows(rows, original, mesh, notes)
+                stored = _stored_rows(rows, original, mesh, notes, uv_maps)
         occluders.append(name)
         digests.append((_instance_key(instance), matrix_hash(matrix), digest))
         if own:
@@ -776,7 +785,7 @@ def extract(depsgraph, objects) -> SceneArrays:
             rows, digest = rows_and_hash(mesh)
             matrix = np.array(obj.matrix_world, dtype=np.float64)
             start = add_rows(rows, matrix, obj.name, np.full((1, 3), DEFAULT_ALBEDO), False)
-            found[key] = (start, _stored_rows(rows, obj, mesh, notes), matrix, digest, False)
+            found[key] = (start, _stored_rows(rows, obj, mesh, notes, uv_maps), matrix, digest, False)
         notes.append(f"Object '{obj.name}' is hidden or casts no shadow: it is baked as a receiver only.")
 
     pieces, receivers = [], []

@@ -131,28 +131,36 @@ def uv_problem_sentence(obj, mesh, name: str, size: int) -> str | None:
     return None
 
 
-def resolve_uv_map(obj, requested: str, size: int, *, create: bool = True) -> tuple[str, bool]:
+def uv_mesh(obj, depsgraph=None):
+    """The mesh whose UVs the texels are rasterised from (:func:`object_texels`): the evaluated
+    one, where a modifier (a Subdivision Surface smooths UVs) may have moved them; ``obj.data``
+    without a depsgraph."""
+    return obj.data if depsgraph is None else obj.evaluated_get(depsgraph).data
+
+
+def resolve_uv_map(obj, requested: str, size: int, *, create: bool = True, depsgraph=None) -> tuple[str, bool]:
     """(name of the UV map ``obj`` bakes through, True when it must be made by Lightmap Pack).
 
     ``requested`` (``scene.prt.uv_map``): that map, which must exist and be usable. Empty:
     ``prt_uv`` if present, else the active map when it is usable, else a new ``prt_uv``
-    (``create``; otherwise refused). Changes nothing; raises PRTBakeError with one sentence.
+    (``create``; otherwise refused). A map is usable when its UVs on :func:`uv_mesh` are.
+    Changes nothing; raises PRTBakeError with one sentence.
     """
-    mesh = obj.data
+    mesh, uvs = obj.data, uv_mesh(obj, depsgraph)
     if requested:
         if mesh.uv_layers.get(requested) is None:
             raise PRTBakeError(f"Object '{obj.name}' has no UV map named '{requested}'.")
-        problem = uv_problem_sentence(obj, mesh, requested, size)
+        problem = uv_problem_sentence(obj, uvs, requested, size)
         if problem:
             raise PRTBakeError(problem)
         return requested, False
     if mesh.uv_layers.get(PRT_UV) is not None:
-        problem = uv_problem_sentence(obj, mesh, PRT_UV, size)
+        problem = uv_problem_sentence(obj, uvs, PRT_UV, size)
         if problem:
             raise PRTBakeError(problem)
         return PRT_UV, False
     active = mesh.uv_layers.active
-    if active is not None and uv_problem_sentence(obj, mesh, active.name, size) is None:
+    if active is not None and uv_problem_sentence(obj, uvs, active.name, size) is None:
         return active.name, False
     if not create:
         why = "has no UV map" if active is None else f"has no usable UV map ('{active.name}' overlaps or leaves 0–1)"
@@ -324,7 +332,7 @@ def object_target(obj, config) -> str:
     return own if own in ("VERTEX", "TEXTURE") else str(config.get("target", "VERTEX"))
 
 
-def plan(scene, config, meshes) -> list[tuple]:
+def plan(scene, config, meshes, depsgraph=None) -> list[tuple]:
     """``(obj, uv_map, make_prt_uv)`` per object of ``meshes`` baked to a texture, validated.
 
     Refuses, before anything is changed or any ray cast: interreflection with distance shells
@@ -344,7 +352,8 @@ def plan(scene, config, meshes) -> list[tuple]:
     sets = 1 if config["transfer"] == "UNSHADOWED" else max(1, int(config["shells"]))  # transfer + K − 1 shells
     check_memory([(obj.name, size) for obj in chosen], int(config["order"]), sets)
     create = bool(getattr(getattr(scene, "prt", None), "make_uv", True))
-    return [(obj, *resolve_uv_map(obj, config["uv_map"], size, create=create)) for obj in chosen]
+    return [(obj, *resolve_uv_map(obj, config["uv_map"], size, create=create, depsgraph=depsgraph))
+            for obj in chosen]
 
 
 def make_missing_uvs(plans, notes: list) -> bool:
@@ -354,6 +363,20 @@ def make_missing_uvs(plans, notes: list) -> bool:
         make_prt_uv(obj)
         notes.append(f"Object '{obj.name}' had no usable UV map: PRT made '{PRT_UV}' by Lightmap Pack.")
     return bool(made)
+
+
+def check_made_uvs(plans, depsgraph, size: int) -> None:
+    """Refuse, removing every ``prt_uv`` just made, when one is unusable on its evaluated mesh (a
+    Subdivision Surface that smooths UVs can push a packed island out of the 0–1 square)."""
+    for obj, name, made in plans:
+        problem = uv_problem_sentence(obj, uv_mesh(obj, depsgraph), name, size) if made else None
+        if problem:
+            for other, _name, other_made in plans:
+                layer = other.data.uv_layers.get(PRT_UV) if other_made else None
+                if layer is not None:
+                    other.data.uv_layers.remove(layer)
+            raise PRTBakeError(f"{problem[:-1]} once its modifiers are applied; set the Subdivision "
+                               f"Surface's UV Smooth to Keep Corners or None, or apply the modifier.")
 
 
 def add_texel_receivers(arrays, plans, depsgraph, size: int) -> dict:
