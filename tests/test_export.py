@@ -183,6 +183,26 @@ def clamped_cosine(order):
     return a
 
 
+def spot_cone(light, w_hat, x):
+    """A Spot's cone factor (docs/export.md, "A Spot light"): 1 for a Point light."""
+    if light["kind"] != "spot":
+        return np.ones(len(w_hat))
+    axis = np.asarray(light["axis"], dtype=np.float64)
+    gamma = np.arccos(np.clip(-w_hat @ (axis / np.linalg.norm(axis)), -1.0, 1.0))
+    alpha = np.arcsin(np.clip(x, 0.0, 1.0))
+    size, blend = min(max(light["spot_size"], 0.0), math.pi), min(max(light["spot_blend"], 0.0), 1.0)
+    cos_half = math.cos(size / 2)
+    width = (1.0 - cos_half) * blend
+    inv_width = 1.0 / width if width > 1e-30 else 1e30
+
+    def g(angle):
+        t = np.clip((np.cos(np.clip(angle, 0.0, math.pi)) - cos_half) * inv_width, 0.0, 1.0)
+        return t * t * (3.0 - 2.0 * t)
+
+    b = alpha / math.sqrt(2.0)
+    return 0.25 * g(np.abs(gamma - b)) + 0.5 * g(gamma) + 0.25 * g(gamma + b)
+
+
 def shell_weights(s, knots):
     s = np.clip(s, -1e30, 1e30)
     ell, lk, kk = np.log(np.maximum(s, 1e-30)), np.log(knots), len(knots)
@@ -211,7 +231,7 @@ def read_scene(path):
         if ref is None:
             continue
         extras = doc["extensions"]["KHR_lights_punctual"]["lights"][ref["light"]].get("extras", {}).get("prt", {})
-        if extras.get("kind") == "point":
+        if extras.get("kind") in ("point", "spot"):
             lights.append(dict(extras, position=worlds[i][:3, 3]))
     out = {}
     for i, node in enumerate(doc["nodes"]):
@@ -250,6 +270,7 @@ def read_scene(path):
             r, soft = light["radius"], float(light["soft_falloff"])
             q = np.maximum(np.sqrt(d * d + soft * r * r), 1e-9)
             amp = np.asarray(light["color"]) * light["power"] / (2 * math.pi * np.maximum(q, r)[:, None] ** 2)
+            amp = amp * spot_cone(light, w_hat, r / q)[:, None]
             f = cap_shape(r / q, order) * sigma
             lv = basis(w_hat, order) * f[:, bands]  # (N, n²), L = amp · lv
             if shells is None or not local:
@@ -405,6 +426,61 @@ def test_independent_reader_interreflected_coloured_and_distant(addon, tmp_path)
     addon.prt.light_model = "DISTANT"
     _export(addon, tmp_path / "c.glb")
     _compare_with_cpu_preview(addon, obs, tmp_path / "c.glb")
+
+
+def _add_spot(scene, name="Cone", location=(0.3, 0.2, 2.2), rotation=(0.25, -0.15, 0.0), size=60.0, blend=0.3,
+              radius=0.2, power=800.0, soft=True):
+    import bpy
+
+    from prt_addon.blender import compat
+
+    data = bpy.data.lights.new(name, "SPOT")
+    data.spot_size, data.spot_blend, data.shadow_soft_size = math.radians(size), blend, radius
+    data.energy, data.color = power, (0.9, 1.0, 0.8)
+    compat.set_soft_falloff(data, soft)
+    ob = bpy.data.objects.new(name, data)
+    ob.location, ob.rotation_euler = location, rotation
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+    return ob
+
+
+def test_independent_reader_spot_local_shells_and_distant(addon, tmp_path):
+    """A Spot (radius, soft falloff) with the Point light, Sun and World: its cone in the reader,
+    from docs/export.md alone, equals the CPU preview in the LOCAL model with distance shells and
+    in the DISTANT model (the cone at the object's centre); the glTF spot's cone angles are
+    Blender's exporter's mapping, and the axis in extras is the node's world −Z."""
+    obs = _lit_scene(addon)
+    cone = _add_spot(addon)
+    report = _export(addon, tmp_path / "s.glb")
+    assert not any("Spot" in w for w in report.warnings) and "Cone" in report.lights
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "s.glb")
+    doc = read["Floor"]["doc"]
+    worlds = world_matrices(doc)
+    index = next(i for i, n in enumerate(doc["nodes"]) if n.get("name") == "Cone")
+    light = doc["extensions"]["KHR_lights_punctual"]["lights"][doc["nodes"][index]["extensions"]["KHR_lights_punctual"]["light"]]
+    extras = light["extras"]["prt"]
+    assert light["type"] == "spot" and extras["kind"] == "spot" and extras["shaded"] is True
+    half = cone.data.spot_size / 2  # io_scene_gltf2's light_spots.py: outer S/2, inner S/2·(1 − blend)
+    assert light["spot"]["outerConeAngle"] == pytest.approx(half, rel=1e-6)
+    assert light["spot"]["innerConeAngle"] == pytest.approx(half * (1 - cone.data.spot_blend), rel=1e-6)
+    minus_z = -worlds[index][:3, 2] / np.linalg.norm(worlds[index][:3, 2])
+    assert np.allclose(extras["axis"], minus_z, atol=1e-6)  # the node's rotation is stored as float32
+    # the cone edge crosses the floor, so a reader without the cone would fail above
+    p = read["Floor"]["p"]
+    v = np.asarray(extras["position"]) - p
+    w_hat = v / np.linalg.norm(v, axis=1, keepdims=True)
+    f = spot_cone(extras, w_hat, np.full(len(p), 0.0))
+    assert f.min() == 0.0 and f.max() == 1.0 and np.any((f > 0.05) & (f < 0.95))
+    addon.prt.light_model = "DISTANT"
+    _export(addon, tmp_path / "t.glb")
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "t.glb")
+    centre = np.array(read["Floor"]["doc"]["nodes"][doc["nodes"].index(next(
+        n for n in doc["nodes"] if n.get("name") == "Floor"))]["extras"]["prt"]["center"])
+    v = np.asarray(extras["position"]) - centre
+    d = np.linalg.norm(v)
+    at_centre = spot_cone(extras, (v / d)[None], np.array([extras["radius"] / math.hypot(d, extras["radius"])]))
+    assert 0.05 < at_centre[0] < 0.95  # the Floor's centre is across the blend: the DISTANT cone matters
 
 
 def _state(scene):

@@ -230,12 +230,13 @@ def _light_extras(ob, light) -> dict:
     if kind == "SUN":
         return {"kind": "sun", "strength": light.strength, "angle": light.angle, "color": _lists(light.color),
                 "direction": _lists(core_gltf.to_gltf_points(light.direction))}
-    out = {"kind": kind.lower(), "shaded": kind == "POINT"}
+    out = {"kind": kind.lower(), "shaded": kind in ("POINT", "SPOT")}
     if kind in ("POINT", "SPOT"):
         out.update(radius=light.radius, power=light.power, color=_lists(light.color),
                    soft_falloff=bool(light.soft_falloff), position=_lists(core_gltf.to_gltf_points(light.position)))
-    if kind == "SPOT":
-        out.update(spot_size=light.spot_size, spot_blend=light.spot_blend)
+    if kind == "SPOT":  # the cone of core.lights.spot_cone, its axis the node's world −Z (docs/export.md)
+        out.update(axis=_lists(core_gltf.to_gltf_points(light.spot_axis)), spot_size=light.spot_size,
+                   spot_blend=light.spot_blend)
     return out
 
 
@@ -346,10 +347,7 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
     top_set = light_set_at(cache, scene, top)
     lights = scene_lights.light_objects(scene, bpy.context.view_layer)
     for ob in lights:
-        if ob.data.type == "SPOT":
-            report.warnings.append(f"Light '{ob.name}': Spot lights are exported as glTF spot lights but not "
-                                   f"described for PRT shading (Point and Sun lights and the World are).")
-        elif ob.data.type == "AREA":
+        if ob.data.type == "AREA":
             report.warnings.append(f"Light '{ob.name}': Area lights are not exported (glTF has no area light) "
                                    f"and not described for PRT shading.")
     report.warnings.extend(top_set.notes)

@@ -91,4 +91,4 @@ def sh_convention() -> dict:
 #: The shading formula, as written into ``extras.prt.shading`` (docs/export.md explains each term).
 SHADING = ("L_out = albedo * max(0, sum over lights of sum_i L_i T_i); LOCAL sphere lights per point: "
            "L_lm = A * f_l(x) * w_l * y_lm(dir), A = color*power/(2*pi*max(q,r)^2), q^2 = d^2 + soft*r^2 "
-           "(soft = 1 with soft falloff), x = r/q; with shells T is blended at s = d - r; DISTANT: World + Suns")
+           "(soft = 1 with soft falloff), x = r/q; a Spot multiplies A by its cone factor (docs/export.md); with shells T is blended at s = d - r; DISTANT: World + Suns")
