@@ -202,6 +202,23 @@ def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0, te
     return scene, spec
 
 
+def make_spot(scene, spec, location=VIEWS[0][2], aim=(-0.3, 0.2, 0.0), size=70.0, blend=0.25) -> None:
+    """Turn the demo's light into a Spot at ``location`` aimed at ``aim`` (spot size ``size``
+    degrees, ``blend``), its radius and power kept: the cone's edge crosses the floor and the
+    objects. The preview is switched off; :func:`render_views` switches it on again."""
+    import bpy
+    from mathutils import Vector
+
+    scene.prt.preview = False
+    light = bpy.data.objects[spec.light]
+    light.data.type = "SPOT"
+    data = light.data
+    data.spot_size, data.spot_blend = math.radians(size), blend
+    light.location = location
+    light.rotation_euler = (Vector(aim) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    bpy.context.view_layer.update()
+
+
 def render_views(scene, spec, model: str, folder: str, views=VIEWS, tag="") -> list:
     """Export ``scene`` to ``model`` and render the PRT preview with Cycles per view into ``folder``;
     returns per view {"cycles", "viewer", "shot"} (the viewer's :func:`shot`, not yet taken)."""

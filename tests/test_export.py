@@ -612,7 +612,7 @@ def test_file_export_gltf_hook(addon, tmp_path):
 
 def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monkeypatch):
     """Blender's exporter failing half-way: the temporary attributes, materials and selection are
-    put back, and no file is left; a Spot or Area light is a warning."""
+    put back, and no file is left; an Area light is a warning."""
     import bpy
 
     from prt_addon.blender import export_gltf, preview

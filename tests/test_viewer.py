@@ -1,6 +1,7 @@
 """The three.js viewer (viewer/, issue 15) against Cycles: a screenshot in headless Chromium of the
 exported demo scene equals a Cycles render of the Blender preview, from two cameras and lights; the
-coloured interreflected transfer, LOCAL and DISTANT, from one; and the mouse moves the light
+coloured interreflected transfer, LOCAL and DISTANT, from one; the demo's light turned into a Spot
+(with shells per vertex; coloured, LOCAL per pixel and DISTANT), from one; and the mouse moves the light
 (scripts/viewer_compare.py does the work; it also makes the README's picture).
 
 Chromium is Debian's (/usr/bin/chromium), driven by the pinned playwright-core in viewer/
@@ -23,6 +24,9 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     folder = str(tmp_path)
     scene, spec = vc.demo_baked()  # SHADOWED, 3 shells; a new file: the add-on stays registered
     shadowed = vc.render_views(scene, spec, str(tmp_path / "demo.glb"), folder)
+    # the same bake lit by a Spot (its cone per fragment, with the distance shells) from the first view
+    vc.make_spot(scene, spec)
+    spot = vc.render_views(scene, spec, str(tmp_path / "spot.glb"), folder, vc.VIEWS[:1], "_spot")
     # coloured interreflected transfer without shells (with shells the preview adds near-light
     # bounces, which the export does not carry), in the LOCAL and the DISTANT model; order 3, so
     # that its 3 × 3 attributes stay within EEVEE's 14 and the preview shades per pixel in the
@@ -32,26 +36,37 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     coloured = vc.render_views(scene, spec, str(tmp_path / "ir.glb"), folder, vc.VIEWS[:1], "_ir")
     scene.prt.light_model = "DISTANT"
     distant = vc.render_views(scene, spec, str(tmp_path / "distant.glb"), folder, vc.VIEWS[:1], "_distant")
-    entries = shadowed + coloured + distant
+    # and lit by the Spot: in the DISTANT model (its cone at each object's centre), then LOCAL, where
+    # at order 3 the preview evaluates the cone per pixel in the node tree, as the viewer does
+    vc.make_spot(scene, spec)
+    spot_distant = vc.render_views(scene, spec, str(tmp_path / "spot_d.glb"), folder, vc.VIEWS[:1], "_spot_distant")
+    scene.prt.light_model = "LOCAL"
+    spot_ir = vc.render_views(scene, spec, str(tmp_path / "spot_ir.glb"), folder, vc.VIEWS[:1], "_spot_ir")
+    entries = shadowed + spot + coloured + distant + spot_distant + spot_ir
     try:
         (dragged,) = vc.compare(entries, [vc.drag_shot(shadowed[0], folder)])
         drag = vc.drag_check(shadowed[0], dragged, folder)
     except vc.ViewerUnavailable as exc:
         pytest.skip(f"viewer test skipped: {exc}")
     assert sorted(entries[0]["info"]["meshes"]) == ["Cube", "Floor", "Sphere", "Suzanne"]
+    assert shadowed[0]["info"]["lightKinds"] == ["point"] and spot[0]["info"]["lightKinds"] == ["spot"]
     assert coloured[0]["info"]["lightModel"] == "LOCAL" and distant[0]["info"]["lightModel"] == "DISTANT"
+    assert spot_distant[0]["info"]["lightModel"] == "DISTANT" and spot_ir[0]["info"]["lightKinds"] == ["spot"]
     for i, e in enumerate(entries):
         assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
         # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the issue's bound (Cycles
         # at 16 samples only antialiases: the preview is an emission shader, it adds no lighting
         # noise; the viewer supersamples 2×2). Measured 3.0 % and 2.5 % (shadowed), 3.3 % and
         # 2.3 % (coloured and textured, LOCAL and DISTANT), most of it on shadow edges and where
-        # one object's silhouette crosses another.
+        # one object's silhouette crosses another. Spot: 4.1 % (shadowed, order 4: there the
+        # preview is the CPU one, its cone per vertex, the viewer's per fragment), 2.0 % and 4.2 %
+        # (coloured, DISTANT and LOCAL); without the cone in the viewer's shader it fails this bound.
         assert e["covered"] < 0.05, (i, e["covered"])
         # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
         # rounding and texture filtering: measured 0.15 % and 0.16 % (shadowed), 0.35 % and
         # 0.25 % (coloured and textured); 0.96 % with the distance shells left out of the
-        # viewer's shader. Bound 0.6 %.
+        # viewer's shader. Spot: 0.28 %, 0.24 % and 0.56 % (±1 level of 8 bits on a darker scene,
+        # outside the cone: the relative figure's denominator is smaller). Bound 0.6 %.
         assert e["smooth"] < 0.006, (i, e["smooth"])
     assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
     # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL

@@ -1,13 +1,13 @@
 // The PRT viewer: loads a .glb written by scripts/export.py and shades every PRT mesh with the
-// maths of docs/export.md in a ShaderMaterial. Left drag moves the first Point light (in the
-// plane facing the camera); right drag orbits, the wheel zooms.
+// maths of docs/export.md in a ShaderMaterial. Left drag moves the first Point or Spot light (in
+// the plane facing the camera; a Spot keeps its aim); right drag orbits, the wheel zooms.
 //
 // URL parameters (positions in Blender's coordinates, Z up, metres):
 //   model=URL           the .glb (default ../out/demo.glb)
 //   camera=x,y,z        camera position (default: the file's camera, else a view of the scene)
 //   target=x,y,z        where the camera looks (default 0,0,0 or the file camera's direction)
 //   fov=deg             vertical field of view (default: the file's camera, else 40)
-//   light=x,y,z         position of the first Point light (default: as exported)
+//   light=x,y,z         position of the first Point or Spot light (default: as exported)
 //   width=px&height=px  canvas size (default: the window)
 //   pixelRatio=k        render at k × that size (default: the screen's device pixel ratio)
 //   background=transparent | world   (default world: the World's colour)
@@ -83,6 +83,14 @@ function prtGeometry(geometry, names) {
   return { flat, texture, width };
 }
 
+// A Spot's cone constants for the shader: (cos(S/2), 1/((1 − cos(S/2))·b), 1), a hard edge as 1e30
+// (docs/export.md, "A Spot light").
+function spotCone(size, blend) {
+  const cosHalf = Math.cos(0.5 * Math.min(Math.max(size, 0), Math.PI));
+  const width = (1 - cosHalf) * Math.min(Math.max(blend, 0), 1);
+  return new THREE.Vector3(cosHalf, width > 1e-30 ? 1 / width : 1e30, 1);
+}
+
 function coefficients(list, nn) {
   return Array.from({ length: nn }, (_, i) => new THREE.Vector3(...(list[i] || [0, 0, 0])));
 }
@@ -113,7 +121,7 @@ async function main() {
   const scene = gltf.scene;
   scene.updateMatrixWorld(true);
 
-  // Point lights: the nodes whose KHR light has extras.prt.kind == "point"
+  // Point and Spot lights: the nodes whose KHR light has extras.prt.kind "point" or "spot"
   const lights = [];
   const lightDefs = ((json.extensions || {}).KHR_lights_punctual || {}).lights || [];
   for (const [object, assoc] of gltf.parser.associations) {
@@ -122,9 +130,12 @@ async function main() {
     const ref = (node.extensions || {}).KHR_lights_punctual;
     if (!ref) continue;
     const extras = (lightDefs[ref.light].extras || {}).prt || {};
-    if (extras.kind !== "point" || lights.length >= MAX_LIGHTS) continue;
+    if ((extras.kind !== "point" && extras.kind !== "spot") || lights.length >= MAX_LIGHTS) continue;
     const phi = new THREE.Vector3(...extras.color).multiplyScalar(extras.power / (2 * Math.PI));
-    lights.push({ object, name: node.name, radius: extras.radius, soft: extras.soft_falloff ? 1 : 0, phi,
+    // a Spot shines along its node's world −Z (as KHR_lights_punctual; extras.prt.axis says the same)
+    const axis = new THREE.Vector3().setFromMatrixColumn(object.matrixWorld, 2).normalize().negate();
+    lights.push({ object, name: node.name, kind: extras.kind, radius: extras.radius, soft: extras.soft_falloff ? 1 : 0, phi, axis,
+                  cone: extras.kind === "spot" ? spotCone(extras.spot_size, extras.spot_blend) : new THREE.Vector3(),
                   position: object.getWorldPosition(new THREE.Vector3()) });
   }
   const lightAt = vec("light");
@@ -168,6 +179,8 @@ async function main() {
         uLightPhi: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].phi : new THREE.Vector3())) },
         uLightRadius: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].radius : 0)) },
         uLightSoft: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].soft : 0)) },
+        uLightAxis: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].axis : new THREE.Vector3(0, -1, 0))) },
+        uLightCone: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].cone : new THREE.Vector3())) },
         uDistantModel: { value: distantModel },
         uCenter: { value: new THREE.Vector3(...nodePrt.center) },
         uKnots: { value: meta.shell_knots || [1.0] },
@@ -279,7 +292,7 @@ async function main() {
     lights[0].position.copy(start);
     render();
   }
-  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name),
+  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name), lightKinds: lights.map((l) => l.kind),
                      layoutVersions: root.layout_versions, lightModel: root.light_model, width, height, frameMs };
   // for tests and scripts: the first light in Blender coordinates, and where it is on the canvas
   window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);
@@ -288,7 +301,7 @@ async function main() {
     const p = lights[0].position.clone().project(camera); // in CSS pixels of the canvas
     return [(p.x + 1) / 2 * width, (1 - p.y) / 2 * height];
   };
-  status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point light(s): drag with the left button to move the light, right button to orbit`;
+  status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point or Spot light(s): drag with the left button to move the light, right button to orbit`;
   window.prtReady = true;
 }
 

@@ -50,6 +50,8 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   uniform vec3 uLightPhi[MAX_LIGHTS];
   uniform float uLightRadius[MAX_LIGHTS];
   uniform float uLightSoft[MAX_LIGHTS];
+  uniform vec3 uLightAxis[MAX_LIGHTS];  // a Spot's axis (the direction it shines along)
+  uniform vec3 uLightCone[MAX_LIGHTS];  // a Spot's (cos(S/2), 1/((1 - cos(S/2)) b), 1); (0, 0, 0): a Point light
   uniform bool uDistantModel;
   uniform vec3 uCenter;
   uniform float uKnots[SHELLS];
@@ -140,6 +142,19 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
     return 6.283185307179586 * sign / (float(l + 2) * float(l - 1)) * central;
   }
 
+  // Cycles' spot cone: a smoothstep in cos(theta) (docs/export.md, "A Spot light").
+  float spotEdge(float theta, vec2 cone) {
+    float t = clamp((cos(clamp(theta, 0.0, 3.141592653589793)) - cone.x) * cone.y, 0.0, 1.0);
+    return t * t * (3.0 - 2.0 * t);
+  }
+  // The cone factor for the unit direction lightToPoint, averaged over the light's angular radius
+  // asin(x) by three angles (weights 1/4, 1/2, 1/4).
+  float spotCone(vec3 lightToPoint, vec3 axis, vec2 cone, float x) {
+    float gamma = acos(clamp(dot(lightToPoint, axis), -1.0, 1.0));
+    float b = asin(min(x, 1.0)) * 0.7071067811865476;
+    return 0.25 * spotEdge(abs(gamma - b), cone) + 0.5 * spotEdge(gamma, cone) + 0.25 * spotEdge(gamma + b, cone);
+  }
+
   void main() {
     float T[CHANNELS * NN];
     for (int s = 0; s < CHANNELS * PER; s++) {
@@ -179,6 +194,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
       float q = max(sqrt(d * d + uLightSoft[li] * r * r), 1e-9);
       float reach = max(q, r);
       vec3 amp = uLightPhi[li] / (reach * reach);
+      if (uLightCone[li].z > 0.5) amp *= spotCone(-w, uLightAxis[li], uLightCone[li].xy, r / q);
       capShape(r / q, f);
       for (int l = 0; l < ORDER; l++) f[l] *= uWindow[l];
       shBasis(w, y);
