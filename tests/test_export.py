@@ -203,6 +203,32 @@ def spot_cone(light, w_hat, x):
     return 0.25 * g(np.abs(gamma - b)) + 0.5 * g(gamma) + 0.25 * g(gamma + b)
 
 
+def area_cap(light, p):
+    """An Area light's LOCAL shading (docs/export.md, "An Area light"): per point the unit
+    direction of its irradiance vector, x = sin α of the cap of its solid angle, and where it lights."""
+    verts, normal = np.asarray(light["vertices"], dtype=np.float64), np.asarray(light["normal"], dtype=np.float64)
+    a = verts[None, :, :] - p[:, None, :]  # (N, K, 3) point → vertex
+    omega = np.zeros(len(p))
+    for i in range(1, len(verts) - 1):  # fan of triangles (0, i, i+1): Van Oosterom and Strackee
+        u, v, w = a[:, 0], a[:, i], a[:, i + 1]
+        lu, lv, lw = (np.linalg.norm(z, axis=1) for z in (u, v, w))
+        det = np.einsum("nk,nk->n", u, np.cross(v, w))
+        den = lu * lv * lw + np.einsum("nk,nk->n", u, v) * lw + np.einsum("nk,nk->n", v, w) * lu \
+            + np.einsum("nk,nk->n", w, u) * lv
+        omega += 2.0 * np.arctan2(det, den)
+    omega = np.abs(omega)
+    unit = a / np.linalg.norm(a, axis=2, keepdims=True)
+    nxt = np.roll(unit, -1, axis=1)
+    cross = np.cross(unit, nxt)
+    theta = np.arctan2(np.linalg.norm(cross, axis=2), np.einsum("nkc,nkc->nk", unit, nxt))
+    vec = 0.5 * np.einsum("nk,nkc->nc", theta, cross / np.maximum(np.linalg.norm(cross, axis=2, keepdims=True), 1e-300))
+    vec *= np.sign(np.einsum("nc,nc->n", vec, verts.mean(axis=0) - p))[:, None]  # towards the light
+    lit = ((p - verts.mean(axis=0)) @ normal > 0.0) & (omega > 0.0) & np.any(vec != 0.0, axis=1)
+    f = np.clip(omega / (2 * math.pi), 0.0, 1.0)
+    x = np.sqrt(np.maximum(f * (2.0 - f), 0.0))
+    return vec / np.maximum(np.linalg.norm(vec, axis=1, keepdims=True), 1e-300), x, lit
+
+
 def shell_weights(s, knots):
     s = np.clip(s, -1e30, 1e30)
     ell, lk, kk = np.log(np.maximum(s, 1e-30)), np.log(knots), len(knots)
@@ -283,6 +309,18 @@ def read_scene(path):
                 lam = (w[:, 0] * unshadowed + np.einsum("nk,nki,ni->n", w[:, 1:], shells, lv))[:, None]
                 lam = lam + np.einsum("nci,ni->nc", t - shells[:, None, -1], lv)
             total = total + amp * lam
+        if local:  # Area lights: the equivalent cap, no window and no shells (the whole transfer)
+            for light in doc["scenes"][doc.get("scene", 0)]["extras"]["prt"].get("area_lights", []):
+                if "vertices" not in light:
+                    continue
+                w_hat, x, lit = area_cap(light, p)
+                lv = basis(w_hat, order) * (2 * math.pi * x[:, None] ** 2 * cap_shape(x, order))[:, bands]
+                lv[~lit] = 0.0
+                lam = np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
+                total = total + np.asarray(light["radiance"]) * lam
+        else:  # DISTANT: the Area lights projected at the centre
+            total = total + (np.einsum("nci,ic->nc", t, np.array(nprt["areas"])) if channels == 3
+                             else t[:, 0] @ np.array(nprt["areas"]))
         e = np.maximum(total, 0.0)
         material = doc["materials"][prim["material"]]
         albedo = np.array(material["pbrMetallicRoughness"].get("baseColorFactor", [1, 1, 1, 1])[:3])
@@ -483,6 +521,53 @@ def test_independent_reader_spot_local_shells_and_distant(addon, tmp_path):
     assert 0.05 < at_centre[0] < 0.95  # the Floor's centre is across the blend: the DISTANT cone matters
 
 
+def _add_area(scene, name, shape, location, rotation, size, size_y=None, power=300.0, spread=180.0):
+    import bpy
+
+    data = bpy.data.lights.new(name, "AREA")
+    data.shape, data.size, data.energy, data.color = shape, size, power, (1.0, 0.85, 0.7)
+    if size_y is not None:
+        data.size_y = size_y
+    data.spread = math.radians(spread)
+    ob = bpy.data.objects.new(name, data)
+    ob.location, ob.rotation_euler = location, rotation
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+    return ob
+
+
+def test_independent_reader_area_lights_local_and_distant(addon, tmp_path):
+    """A Rectangle (tilted) and a Disk (spread 90°) with the Point light, Sun and World: the
+    reader's Area lights (the equivalent cap of the exported polygon in LOCAL, the node's
+    ``areas`` in DISTANT) equal the CPU preview; the exported polygon is the light's, in glTF's frame."""
+    from prt_addon.core import gltf as core_gltf
+
+    obs = _lit_scene(addon)
+    panel = _add_area(addon, "Panel", "RECTANGLE", (-0.9, -0.7, 1.4), (0.5, -0.3, 0.2), 0.8, 0.4)
+    _add_area(addon, "Round", "DISK", (0.9, 0.9, 1.1), (-0.4, 0.2, 0.0), 0.6, power=200.0, spread=90.0)
+    report = _export(addon, tmp_path / "a.glb")
+    assert {"Panel", "Round"} <= set(report.lights)
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "a.glb")
+    doc = read["Floor"]["doc"]
+    areas = {a["name"]: a for a in doc["scenes"][0]["extras"]["prt"]["area_lights"]}
+    rect = areas["Panel"]
+    m = np.array(rect["matrix"]).reshape(4, 4).T  # column-major
+    corners = np.array([[-0.4, -0.2, 0, 1], [0.4, -0.2, 0, 1], [0.4, 0.2, 0, 1], [-0.4, 0.2, 0, 1]]) @ m.T
+    assert np.allclose(rect["vertices"], corners[:, :3], atol=1e-9) and len(areas["Round"]["vertices"]) == 8
+    assert np.allclose(rect["normal"], -m[:3, 2] / np.linalg.norm(m[:3, 2]), atol=1e-9)  # it emits along −Z
+    assert np.allclose(m[:3, 3], core_gltf.to_gltf_points(np.array(panel.matrix_world.translation)), atol=1e-9)
+    # c·P/(π A); Blender stores the sizes as float32 (0.4 → 0.4000000059…): 1e-6 relative
+    assert rect["radiance"][0] == pytest.approx(300.0 / (math.pi * 0.8 * 0.4), rel=1e-6)
+    # the Area lights matter: the floor under the panel is lit by it (the reader without it would fail)
+    w_hat, x, lit = area_cap(rect, read["Floor"]["p"])
+    assert lit.mean() > 0.3 and x.max() > 0.1
+    addon.prt.light_model = "DISTANT"
+    _export(addon, tmp_path / "b.glb")
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "b.glb")
+    node = next(n for n in read["Floor"]["doc"]["nodes"] if n.get("name") == "Floor")
+    assert np.abs(np.array(node["extras"]["prt"]["areas"])).max() > 0.1 * np.abs(np.array(node["extras"]["prt"]["distant"])).max()
+
+
 def _state(scene):
     import bpy
 
@@ -612,7 +697,7 @@ def test_file_export_gltf_hook(addon, tmp_path):
 
 def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monkeypatch):
     """Blender's exporter failing half-way: the temporary attributes, materials and selection are
-    put back, and no file is left; an Area light is a warning."""
+    put back, and no file is left; then the export carries the Area light in the scene's extras."""
     import bpy
 
     from prt_addon.blender import export_gltf, preview
@@ -634,11 +719,11 @@ def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monke
     assert _state(addon) == before and os.listdir(tmp_path) == []
     monkeypatch.undo()
     report = _export(addon, tmp_path / "x.glb")
-    assert "Light 'Panel': Area lights are not exported (glTF has no area light) and not described for PRT " \
-           "shading." in report.warnings
+    assert "Panel" in report.lights and not any("Area" in w for w in report.warnings)
     doc, _ = read_glb(tmp_path / "x.glb")
     kinds = [light.get("extras", {}).get("prt", {}).get("kind") for light in doc["extensions"]["KHR_lights_punctual"]["lights"]]
-    assert kinds == ["point", "sun"]  # Blender's exporter leaves the Area light out
+    assert kinds == ["point", "sun"]  # Blender's exporter leaves the Area light out …
+    assert [a["name"] for a in doc["scenes"][0]["extras"]["prt"]["area_lights"]] == ["Panel"]  # … the PRT extras have it
 
 
 def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):

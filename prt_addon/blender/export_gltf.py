@@ -26,6 +26,7 @@ import bpy
 import numpy as np
 
 from ..core import gltf as core_gltf
+from ..core import lights as core_lights
 from ..core import sh
 from . import bake, bounce_preview, compat, cpu_preview, layout, materials, scene_lights, settings
 
@@ -240,6 +241,23 @@ def _light_extras(ob, light) -> dict:
     return out
 
 
+def _area_extras(light) -> dict:
+    """An Area light for the scene's ``extras.prt.area_lights`` (glTF's frame): its Blender
+    parameters, and the polygon, emitting normal, area and radiance its LOCAL shading uses."""
+    m = core_gltf.BLENDER_TO_GLTF @ np.asarray(light.matrix_world, dtype=np.float64)[:3]
+    matrix = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
+    out = {"name": light.name, "shape": light.shape, "size": light.size, "size_y": light.size_y,
+           "power": light.power, "color": _lists(light.color), "spread": light.spread,
+           "matrix": _lists(matrix.T.ravel())}  # column-major, as a glTF node's matrix
+    slot = core_lights.area_local_slot(light)
+    if slot is not None:
+        verts, normal, area = slot.polygon()
+        out.update(vertices=_lists(core_gltf.to_gltf_points(verts)),
+                   normal=_lists(core_gltf.to_gltf_points(normal / np.linalg.norm(normal))), area=area,
+                   radiance=_lists(slot.radiance))
+    return out
+
+
 def _mesh_extras(item) -> dict:
     meta, order = item.meta, int(item.meta["order"])
     names = layout.attribute_names(order, int(meta["channels"]))
@@ -277,10 +295,13 @@ def _annotate(doc: dict, scene, baked, light_set, model, window, partial=False) 
         centre = cpu_preview.object_center(item.ob)
         distant = cpu_preview.object_distant(light_set_at(light_set, scene, order), item.ob, model, window)
         shared = cpu_preview.object_distant(light_set_at(light_set, scene, order), item.ob, "LOCAL", window)
+        areas = core_lights.project_distant(order, [s for s in light_set_at(light_set, scene, order).spheres
+                                                    if core_lights.is_area(s)], center=centre)
         nodes[index].setdefault("extras", {})["prt"] = {
             "center": _lists(core_gltf.to_gltf_points(centre)),
             "distant": _lists(core_gltf.to_gltf_coeffs(distant.T, order).T),
             "shared": _lists(core_gltf.to_gltf_coeffs(shared.T, order).T),
+            "areas": _lists(core_gltf.to_gltf_coeffs(areas.T, order).T),
             "window_factors": _window_factors(window, order)}
     lights_ext = doc.get("extensions", {}).get("KHR_lights_punctual", {}).get("lights", [])
     described = {name: light for name, light in zip(light_set[top_order].sphere_names, light_set[top_order].spheres)}
@@ -295,10 +316,13 @@ def _annotate(doc: dict, scene, baked, light_set, model, window, partial=False) 
         exported.append(ob.name)
     world = light_set[top_order].world
     world = np.zeros((top_order * top_order, 3)) if world is None else world
+    areas = [_area_extras(s) for s in light_set[top_order].spheres if core_lights.is_area(s)]
     for gscene in doc.get("scenes", []):
         gscene.setdefault("extras", {})["prt"] = {
             "order": top_order, "world": _lists(core_gltf.to_gltf_coeffs(np.asarray(world).T, top_order).T),
-            "distant": _lists(core_gltf.to_gltf_coeffs(light_set[top_order].distant().T, top_order).T)}
+            "distant": _lists(core_gltf.to_gltf_coeffs(light_set[top_order].distant().T, top_order).T),
+            "area_lights": areas}
+    exported += [a["name"] for a in areas]
     doc.setdefault("extras", {})["prt"] = {
         "format_version": core_gltf.FORMAT_VERSION, "generator": "PRT for Blender",
         "layout_versions": sorted({int(item.meta["layout_version"]) for item in baked}),
@@ -346,10 +370,6 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
     cache: dict = {}
     top_set = light_set_at(cache, scene, top)
     lights = scene_lights.light_objects(scene, bpy.context.view_layer)
-    for ob in lights:
-        if ob.data.type == "AREA":
-            report.warnings.append(f"Light '{ob.name}': Area lights are not exported (glTF has no area light) "
-                                   f"and not described for PRT shading.")
     report.warnings.extend(top_set.notes)
     fd, raw = tempfile.mkstemp(prefix=".prt_export.", suffix=".glb", dir=os.path.dirname(path))
     os.close(fd)

@@ -43,6 +43,7 @@ __all__ = [
     "sphere_light_terms",
     "spot_cone",
     "is_area",
+    "area_local_slot",
     "area_local_sh",
     "sphere_light_sh",
     "sun_sh",
@@ -205,16 +206,24 @@ def is_area(light) -> bool:
     return hasattr(light, "shape") and hasattr(light, "matrix_world")
 
 
+def area_local_slot(light):
+    """The Area light a LOCAL slot shades: ``light`` with its 8-vertex polygon (a Square or
+    Rectangle keeps its 4 corners) and spread 180°; ``None`` when its area is under
+    :data:`AREA_MIN` (dark)."""
+    from dataclasses import replace
+
+    slot = replace(light, sides=AREA_SLOT_SIDES, spread=math.pi)
+    return slot if slot.polygon()[2] >= AREA_MIN else None  # else: float noise times a huge radiance
+
+
 def area_local_sh(light, points, order: int) -> np.ndarray:
     """What the node group evaluates for a LOCAL Area light (N, n², 3): the equivalent cap
     (``light_shapes.area_light_cap_sh``, exact solid angle along the irradiance vector) of its
     8-vertex polygon, spread taken as 180° (``scene_lights`` names a narrower one)."""
-    from dataclasses import replace
-
     from .light_shapes import area_light_cap_sh
 
-    slot = replace(light, sides=AREA_SLOT_SIDES, spread=math.pi)
-    if not slot.polygon()[2] >= AREA_MIN:  # its solid angle is float noise times a huge radiance
+    slot = area_local_slot(light)
+    if slot is None:
         return np.zeros((np.asarray(points).reshape(-1, 3).shape[0], order * order, 3))
     return area_light_cap_sh(slot, points, order)
 
