@@ -466,20 +466,27 @@ def test_independent_reader_interreflected_coloured_and_distant(addon, tmp_path)
     _compare_with_cpu_preview(addon, obs, tmp_path / "c.glb")
 
 
-def _add_spot(scene, name="Cone", location=(0.3, 0.2, 2.2), rotation=(0.25, -0.15, 0.0), size=60.0, blend=0.3,
-              radius=0.2, power=800.0, soft=True):
+def _add_light(scene, name, kind, location, rotation, **props):
+    """A light object ``kind`` with its data's ``props`` set, linked and evaluated."""
     import bpy
 
-    from prt_addon.blender import compat
-
-    data = bpy.data.lights.new(name, "SPOT")
-    data.spot_size, data.spot_blend, data.shadow_soft_size = math.radians(size), blend, radius
-    data.energy, data.color = power, (0.9, 1.0, 0.8)
-    compat.set_soft_falloff(data, soft)
+    data = bpy.data.lights.new(name, kind)
+    for key, value in props.items():
+        setattr(data, key, value)
     ob = bpy.data.objects.new(name, data)
     ob.location, ob.rotation_euler = location, rotation
     scene.collection.objects.link(ob)
     bpy.context.view_layer.update()
+    return ob
+
+
+def _add_spot(scene, name="Cone", location=(0.3, 0.2, 2.2), rotation=(0.25, -0.15, 0.0), size=60.0, blend=0.3,
+              radius=0.2, power=800.0, soft=True):
+    from prt_addon.blender import compat
+
+    ob = _add_light(scene, name, "SPOT", location, rotation, spot_size=math.radians(size), spot_blend=blend,
+                    shadow_soft_size=radius, energy=power, color=(0.9, 1.0, 0.8))
+    compat.set_soft_falloff(ob.data, soft)
     return ob
 
 
@@ -522,18 +529,9 @@ def test_independent_reader_spot_local_shells_and_distant(addon, tmp_path):
 
 
 def _add_area(scene, name, shape, location, rotation, size, size_y=None, power=300.0, spread=180.0):
-    import bpy
-
-    data = bpy.data.lights.new(name, "AREA")
-    data.shape, data.size, data.energy, data.color = shape, size, power, (1.0, 0.85, 0.7)
-    if size_y is not None:
-        data.size_y = size_y
-    data.spread = math.radians(spread)
-    ob = bpy.data.objects.new(name, data)
-    ob.location, ob.rotation_euler = location, rotation
-    scene.collection.objects.link(ob)
-    bpy.context.view_layer.update()
-    return ob
+    return _add_light(scene, name, "AREA", location, rotation, shape=shape, size=size,
+                      size_y=size if size_y is None else size_y, energy=power, color=(1.0, 0.85, 0.7),
+                      spread=math.radians(spread))
 
 
 def test_independent_reader_area_lights_local_and_distant(addon, tmp_path):
