@@ -219,6 +219,23 @@ def make_spot(scene, spec, location=VIEWS[0][2], aim=(-0.3, 0.2, 0.0), size=70.0
     bpy.context.view_layer.update()
 
 
+def add_area(scene, name="Panel", location=(-2.2, -1.6, 1.6), aim=(-0.6, 0.2, 0.4), size=(1.2, 0.6),
+             power=300.0):
+    """A Rectangle Area light at ``location`` facing ``aim``. The preview is switched off;
+    :func:`render_views` switches it on again."""
+    import bpy
+    from mathutils import Vector
+
+    scene.prt.preview = False
+    data = bpy.data.lights.new(name, "AREA")
+    data.shape, (data.size, data.size_y), data.energy, data.color = "RECTANGLE", size, power, (1.0, 0.8, 0.6)
+    ob = bpy.data.objects.new(name, data)
+    ob.location = location
+    ob.rotation_euler = (Vector(aim) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+
+
 def render_views(scene, spec, model: str, folder: str, views=VIEWS, tag="") -> list:
     """Export ``scene`` to ``model`` and render the PRT preview with Cycles per view into ``folder``;
     returns per view {"cycles", "viewer", "shot"} (the viewer's :func:`shot`, not yet taken)."""

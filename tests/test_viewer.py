@@ -1,7 +1,8 @@
 """The three.js viewer (viewer/, issue 15) against Cycles: a screenshot in headless Chromium of the
 exported demo scene equals a Cycles render of the Blender preview, from two cameras and lights; the
 coloured interreflected transfer, LOCAL and DISTANT, from one; the demo's light turned into a Spot
-(with shells per vertex; coloured, LOCAL per pixel and DISTANT), from one; and the mouse moves the light
+(shadowed, with shells), then a Spot and an Area light (coloured, DISTANT and LOCAL), from one;
+and the mouse moves the light
 (scripts/viewer_compare.py does the work; it also makes the README's picture).
 
 Chromium is Debian's (/usr/bin/chromium), driven by the pinned playwright-core in viewer/
@@ -36,9 +37,11 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     coloured = vc.render_views(scene, spec, str(tmp_path / "ir.glb"), folder, vc.VIEWS[:1], "_ir")
     scene.prt.light_model = "DISTANT"
     distant = vc.render_views(scene, spec, str(tmp_path / "distant.glb"), folder, vc.VIEWS[:1], "_distant")
-    # and lit by the Spot: in the DISTANT model (its cone at each object's centre), then LOCAL, where
-    # at order 3 the preview evaluates the cone per pixel in the node tree, as the viewer does
+    # and lit by the Spot and an Area light: in the DISTANT model (the cone at each object's centre,
+    # the Area light's exact polygon there), then LOCAL, where at order 3 the preview evaluates the
+    # cone and the Area light's equivalent cap per pixel in the node tree, as the viewer does
     vc.make_spot(scene, spec)
+    vc.add_area(scene)
     spot_distant = vc.render_views(scene, spec, str(tmp_path / "spot_d.glb"), folder, vc.VIEWS[:1], "_spot_distant")
     scene.prt.light_model = "LOCAL"
     spot_ir = vc.render_views(scene, spec, str(tmp_path / "spot_ir.glb"), folder, vc.VIEWS[:1], "_spot_ir")
@@ -52,6 +55,7 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     assert shadowed[0]["info"]["lightKinds"] == ["point"] and spot[0]["info"]["lightKinds"] == ["spot"]
     assert coloured[0]["info"]["lightModel"] == "LOCAL" and distant[0]["info"]["lightModel"] == "DISTANT"
     assert spot_distant[0]["info"]["lightModel"] == "DISTANT" and spot_ir[0]["info"]["lightKinds"] == ["spot"]
+    assert spot_ir[0]["info"]["areas"] == ["Panel"] and shadowed[0]["info"]["areas"] == []
     for i, e in enumerate(entries):
         assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
         # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the issue's bound (Cycles
@@ -59,14 +63,16 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
         # noise; the viewer supersamples 2×2). Measured 3.0 % and 2.5 % (shadowed), 3.3 % and
         # 2.3 % (coloured and textured, LOCAL and DISTANT), most of it on shadow edges and where
         # one object's silhouette crosses another. Spot: 4.1 % (shadowed, order 4: there the
-        # preview is the CPU one, its cone per vertex, the viewer's per fragment), 2.0 % and 4.2 %
-        # (coloured, DISTANT and LOCAL); without the cone in the viewer's shader it fails this bound.
+        # preview is the CPU one, its cone per vertex, the viewer's per fragment); Spot and Area
+        # light, coloured: 1.7 % (DISTANT) and 3.3 % (LOCAL). Without the cone in the viewer's
+        # shader the first fails this bound; without the Area light the last reads 33 %.
         assert e["covered"] < 0.05, (i, e["covered"])
         # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
         # rounding and texture filtering: measured 0.15 % and 0.16 % (shadowed), 0.35 % and
         # 0.25 % (coloured and textured); 0.96 % with the distance shells left out of the
-        # viewer's shader. Spot: 0.28 %, 0.24 % and 0.56 % (±1 level of 8 bits on a darker scene,
-        # outside the cone: the relative figure's denominator is smaller). Bound 0.6 %.
+        # viewer's shader. Spot: 0.28 %; Spot and Area light 0.27 % and 0.53 % (±1 level of 8
+        # bits on a darker scene outside the cone: the relative figure's denominator is smaller).
+        # Bound 0.6 %.
         assert e["smooth"] < 0.006, (i, e["smooth"])
     assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
     # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL

@@ -20,7 +20,7 @@
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
-import { MAX_LIGHTS, vertexShader, fragmentShader } from "./shader.js";
+import { MAX_LIGHTS, MAX_AREAS, AREA_SIDES, vertexShader, fragmentShader } from "./shader.js";
 
 const params = new URLSearchParams(window.location.search);
 const status = document.getElementById("status");
@@ -138,6 +138,12 @@ async function main() {
                   cone: extras.kind === "spot" ? spotCone(extras.spot_size, extras.spot_blend) : new THREE.Vector3(),
                   position: object.getWorldPosition(new THREE.Vector3()) });
   }
+  // Area lights: the scene's extras.prt.area_lights (they have no node; vertices in glTF's frame)
+  const sceneExtras = (json.scenes[json.scene || 0].extras || {}).prt || {};
+  const areas = (sceneExtras.area_lights || []).filter((a) => a.vertices && a.vertices.length <= AREA_SIDES)
+    .slice(0, MAX_AREAS);
+  const areaVerts = Array.from({ length: MAX_AREAS * AREA_SIDES }, () => new THREE.Vector3());
+  areas.forEach((a, i) => a.vertices.forEach((v, j) => areaVerts[i * AREA_SIDES + j].set(...v)));
   const lightAt = vec("light");
   if (lightAt && lights.length) lights[0].position.copy(lightAt);
 
@@ -172,7 +178,15 @@ async function main() {
       uniforms: {
         uPrt: { value: texture },
         uPrtWidth: { value: texWidth },
-        uDistant: { value: coefficients(distantModel ? nodePrt.shared : nodePrt.distant, nn) },
+        // DISTANT: the Suns and World, the Area lights at the centre, and (below, per fragment) the
+        // Point and Spot lights re-projected at the centre
+        uDistant: { value: distantModel ? coefficients(nodePrt.shared, nn).map((c, i) => c.add(new THREE.Vector3(...((nodePrt.areas || [])[i] || [0, 0, 0]))))
+                                        : coefficients(nodePrt.distant, nn) },
+        uAreaCount: { value: distantModel ? 0 : areas.length },
+        uAreaSides: { value: Array.from({ length: MAX_AREAS }, (_, i) => (areas[i] ? areas[i].vertices.length : 0)) },
+        uAreaVerts: { value: areaVerts },
+        uAreaNormal: { value: Array.from({ length: MAX_AREAS }, (_, i) => new THREE.Vector3(...(areas[i] ? areas[i].normal : [0, 0, 1]))) },
+        uAreaRadiance: { value: Array.from({ length: MAX_AREAS }, (_, i) => new THREE.Vector3(...(areas[i] ? areas[i].radiance : [0, 0, 0]))) },
         uWindow: { value: nodePrt.window_factors },
         uLightCount: { value: lights.length },
         uLightPos: { value: Array.from({ length: MAX_LIGHTS }, () => new THREE.Vector3()) },
@@ -196,7 +210,7 @@ async function main() {
   });
   if (!prtMeshes.length) throw new Error(`${url} has no PRT mesh`);
 
-  const world = ((json.scenes[json.scene || 0].extras || {}).prt || {}).world;
+  const world = sceneExtras.world;
   const background = new THREE.Color(0, 0, 0);
   if (world) background.setRGB(...world[0].map((v) => v / Math.sqrt(4 * Math.PI)), THREE.LinearSRGBColorSpace);
   renderer.setClearColor(background, transparent ? 0 : 1);
@@ -292,7 +306,7 @@ async function main() {
     lights[0].position.copy(start);
     render();
   }
-  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name), lightKinds: lights.map((l) => l.kind),
+  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name), lightKinds: lights.map((l) => l.kind), areas: areas.map((a) => a.name),
                      layoutVersions: root.layout_versions, lightModel: root.light_model, width, height, frameMs };
   // for tests and scripts: the first light in Blender coordinates, and where it is on the canvas
   window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);

@@ -2,6 +2,8 @@
 // The maths is docs/export.md's "Shading" section, evaluated per fragment.
 
 export const MAX_LIGHTS = 8;
+export const MAX_AREAS = 4;
+export const AREA_SIDES = 8; // an Area light's polygon: at most 8 vertices (docs/export.md)
 
 export const vertexShader = /* glsl */ `
   in vec3 prtTri;      // the triangle's three vertex indices (the same on its three corners)
@@ -38,6 +40,8 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   #define SLOTS ${slots}
   #define BOUNCE ${bounce ? 1 : 0}
   #define MAX_LIGHTS ${MAX_LIGHTS}
+  #define MAX_AREAS ${MAX_AREAS}
+  #define AREA_SIDES ${AREA_SIDES}
   precision highp float;
   precision highp int;
   precision highp sampler2D;
@@ -52,6 +56,11 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   uniform float uLightSoft[MAX_LIGHTS];
   uniform vec3 uLightAxis[MAX_LIGHTS];  // a Spot's axis (the direction it shines along)
   uniform vec3 uLightCone[MAX_LIGHTS];  // a Spot's (cos(S/2), 1/((1 - cos(S/2)) b), 1); (0, 0, 0): a Point light
+  uniform int uAreaCount;                             // LOCAL Area lights (DISTANT: in uDistant)
+  uniform int uAreaSides[MAX_AREAS];
+  uniform vec3 uAreaVerts[MAX_AREAS * AREA_SIDES];
+  uniform vec3 uAreaNormal[MAX_AREAS];
+  uniform vec3 uAreaRadiance[MAX_AREAS];
   uniform bool uDistantModel;
   uniform vec3 uCenter;
   uniform float uKnots[SHELLS];
@@ -155,6 +164,38 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
     return 0.25 * spotEdge(abs(gamma - b), cone) + 0.5 * spotEdge(gamma, cone) + 0.25 * spotEdge(gamma + b, cone);
   }
 
+  // An Area light seen from p: its solid angle (returned) and the direction of its irradiance
+  // vector (dir), 0 where p is not on its emitting side (docs/export.md, "An Area light").
+  float areaCap(int ai, vec3 p, out vec3 dir) {
+    int k = uAreaSides[ai];
+    int base = ai * AREA_SIDES;
+    vec3 mean = vec3(0.0);
+    for (int j = 0; j < AREA_SIDES; j++) if (j < k) mean += uAreaVerts[base + j];
+    mean /= float(k);
+    dir = vec3(0.0);
+    if (dot(p - mean, uAreaNormal[ai]) <= 0.0) return 0.0;
+    vec3 a0 = uAreaVerts[base] - p;
+    float l0 = length(a0), omega = 0.0;
+    for (int j = 1; j < AREA_SIDES - 1; j++) {      // fan of triangles: Van Oosterom and Strackee
+      if (j + 1 >= k) break;
+      vec3 aj = uAreaVerts[base + j] - p, an = uAreaVerts[base + j + 1] - p;
+      float lj = length(aj), ln = length(an);
+      omega += 2.0 * atan(dot(a0, cross(aj, an)), l0 * lj * ln + dot(a0, aj) * ln + dot(aj, an) * l0 + dot(an, a0) * lj);
+    }
+    vec3 e = vec3(0.0);
+    for (int j = 0; j < AREA_SIDES; j++) {
+      if (j >= k) break;
+      vec3 aj = normalize(uAreaVerts[base + j] - p), an = normalize(uAreaVerts[base + (j + 1) % k] - p);
+      vec3 c = cross(aj, an);
+      float lc = length(c);
+      if (lc > 0.0) e += 0.5 * atan(lc, dot(aj, an)) * c / lc;
+    }
+    if (dot(e, mean - p) < 0.0) e = -e;
+    if (!(length(e) > 0.0)) return 0.0;
+    dir = normalize(e);
+    return abs(omega);
+  }
+
   void main() {
     float T[CHANNELS * NN];
     for (int s = 0; s < CHANNELS * PER; s++) {
@@ -245,6 +286,24 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
         }
       }
       total += amp * lam;
+    }
+    for (int ai = 0; ai < MAX_AREAS; ai++) {        // the equivalent cap, no window, no shells
+      if (ai >= uAreaCount) break;
+      vec3 dir;
+      float omega = areaCap(ai, vWorld, dir);
+      if (!(omega > 0.0)) continue;
+      float h = clamp(omega / 6.283185307179586, 0.0, 1.0);
+      float x = sqrt(max(h * (2.0 - h), 0.0));
+      capShape(x, f);
+      shBasis(dir, y);
+      for (int l = 0; l < ORDER; l++) for (int m = -l; m <= l; m++) y[l * (l + 1) + m] *= 6.283185307179586 * x * x * f[l];
+      vec3 lam = vec3(0.0);
+      for (int ch = 0; ch < CHANNELS; ch++) {
+        float dt = 0.0;
+        for (int i = 0; i < NN; i++) dt += T[ch * NN + i] * y[i];
+        if (CHANNELS == 1) lam = vec3(dt); else lam[ch] = dt;
+      }
+      total += uAreaRadiance[ai] * lam;
     }
     vec3 albedo = uColor;
     if (uHasMap) albedo *= texture(uMap, vUv).rgb;
