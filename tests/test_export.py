@@ -526,6 +526,11 @@ def test_independent_reader_spot_local_shells_and_distant(addon, tmp_path):
     d = np.linalg.norm(v)
     at_centre = spot_cone(extras, (v / d)[None], np.array([extras["radius"] / math.hypot(d, extras["radius"])]))
     assert 0.05 < at_centre[0] < 0.95  # the Floor's centre is across the blend: the DISTANT cone matters
+    addon.prt.light_model = "LOCAL"
+    cone.data.use_shadow = False  # the preview's unshadowed light, which the file cannot say: a warning
+    report = _export(addon, tmp_path / "u.glb")
+    assert report.warnings == ["Light 'Cone': its Shadow is off, which the preview lights with the unshadowed "
+                               "transfer; the file does not say so, so a reader shades it with the baked shadows."]
 
 
 def _add_area(scene, name, shape, location, rotation, size, size_y=None, power=300.0, spread=180.0):

@@ -130,7 +130,8 @@ async function main() {
     const ref = (node.extensions || {}).KHR_lights_punctual;
     if (!ref) continue;
     const extras = (lightDefs[ref.light].extras || {}).prt || {};
-    if ((extras.kind !== "point" && extras.kind !== "spot") || lights.length >= MAX_LIGHTS) continue;
+    if (extras.kind !== "point" && extras.kind !== "spot") continue;
+    if (lights.length >= MAX_LIGHTS) { console.warn(`PRT viewer: light ${node.name} left out (at most ${MAX_LIGHTS})`); continue; }
     const phi = new THREE.Vector3(...extras.color).multiplyScalar(extras.power / (2 * Math.PI));
     // a Spot shines along its node's world −Z (as KHR_lights_punctual; extras.prt.axis says the same)
     const axis = new THREE.Vector3().setFromMatrixColumn(object.matrixWorld, 2).normalize().negate();
@@ -140,8 +141,9 @@ async function main() {
   }
   // Area lights: the scene's extras.prt.area_lights (they have no node; vertices in glTF's frame)
   const sceneExtras = (json.scenes[json.scene || 0].extras || {}).prt || {};
-  const areas = (sceneExtras.area_lights || []).filter((a) => a.vertices && a.vertices.length <= AREA_SIDES)
-    .slice(0, MAX_AREAS);
+  const areas = (sceneExtras.area_lights || []).filter((a) => a.vertices && a.vertices.length <= AREA_SIDES);
+  if (areas.length > MAX_AREAS) console.warn(`PRT viewer: ${areas.length - MAX_AREAS} Area light(s) left out (at most ${MAX_AREAS})`);
+  areas.splice(MAX_AREAS);
   const areaVerts = Array.from({ length: MAX_AREAS * AREA_SIDES }, () => new THREE.Vector3());
   areas.forEach((a, i) => a.vertices.forEach((v, j) => areaVerts[i * AREA_SIDES + j].set(...v)));
   const lightAt = vec("light");

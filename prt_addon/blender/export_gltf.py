@@ -27,7 +27,7 @@ import numpy as np
 
 from ..core import gltf as core_gltf
 from ..core import lights as core_lights
-from ..core import sh
+from ..core import sh, shading
 from . import bake, bounce_preview, compat, cpu_preview, layout, materials, scene_lights, settings
 
 ATTRIBUTE_PREFIX = "_PRT_"
@@ -371,6 +371,11 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
     top_set = light_set_at(cache, scene, top)
     lights = scene_lights.light_objects(scene, bpy.context.view_layer)
     report.warnings.extend(top_set.notes)
+    if model == "LOCAL":
+        report.warnings.extend(
+            f"Light '{name}': its Shadow is off, which the preview lights with the unshadowed transfer; "
+            f"the file does not say so, so a reader shades it with the baked shadows."
+            for name, light in zip(top_set.sphere_names, top_set.spheres) if shading.casts_no_shadow(light))
     fd, raw = tempfile.mkstemp(prefix=".prt_export.", suffix=".glb", dir=os.path.dirname(path))
     os.close(fd)
     try:
