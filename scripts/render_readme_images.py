@@ -12,6 +12,9 @@ renders:
 * ``light_moved.png``   the same bake with the light in two places: the shadows follow, no re-bake;
 * ``prt_vs_cycles.png`` the PRT preview of an Interreflected bake (EEVEE) next to Cycles path
   tracing of the scene's real materials (direct and indirect light);
+* ``texture_target.png`` the demo with its floor a plain 4-vertex plane, order 8: the Color
+  Attributes target (four vertices hold no shadow), the Image Textures target (the floor's
+  texels hold the cube's contact shadow) and Cycles;
 * ``figures.json``      settings, bake figures and render times of this run.
 
 The first EEVEE render compiles shaders (about 30 s here); the later ones take a few seconds.
@@ -40,16 +43,18 @@ def log(msg):
     print(f"render_readme_images: {msg}", file=sys.stderr, flush=True)
 
 
-def side_by_side(left, right, titles, path):
-    """Two PNGs next to each other with a caption over each (matplotlib, 150 dpi)."""
+def side_by_side(left, right, titles, path, *more):
+    """PNGs next to each other (``left``, ``right``, then ``more``) with a caption over each
+    (matplotlib, 150 dpi)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    images = [plt.imread(p) for p in (left, right)]
+    images = [plt.imread(p) for p in (left, right, *more)]
     height, width = images[0].shape[:2]
-    fig, axes = plt.subplots(1, 2, figsize=(2 * width / 150, height / 150 + 0.35), dpi=150)
+    count = len(images)
+    fig, axes = plt.subplots(1, count, figsize=(count * width / 150, height / 150 + 0.35), dpi=150)
     for ax, image, title in zip(axes, images, titles):
         ax.imshow(image)
         ax.set_title(title, fontsize=8)
@@ -70,6 +75,39 @@ def bake(scene, transfer, order, samples) -> dict:
     return json.loads(scene.prt.last_bake)
 
 
+def texture_pictures(args, raw, out, figures) -> None:
+    """``texture_target.png``: the demo on a 4-vertex floor at order 8, per vertex, per texel,
+    and Cycles (the same scene as ``make demo``)."""
+    import prt_addon
+
+    spec = scenes.demo_scene(floor_cuts=1)
+    prt_addon.register()
+    try:
+        scene = bpy.context.scene
+        eevee = scenes.eevee_engine()
+        floor = bpy.data.objects["Floor"]
+        scene.prt.texture_size = args.texture_size
+        renders = figures["renders"]
+        for target in ("VERTEX", "TEXTURE"):
+            floor.prt.target = target
+            log(f"4-vertex floor, {target} target, Shadowed order 8")
+            figures[f"floor_{target.lower()}_bake"] = bake(scene, "SHADOWED", 8, args.samples)
+            scene.prt.preview = True
+            renders[f"floor_{target.lower()}"] = scenes.render(
+                scene, eevee, os.path.join(raw, f"floor_{target.lower()}.png"), args.resolution, 0)
+            scene.prt.preview = False
+        renders["floor_cycles"] = scenes.render(scene, "CYCLES", os.path.join(raw, "floor_cycles.png"),
+                                                args.resolution, args.cycles_samples)
+        figures["floor_light"] = spec.light
+    finally:
+        prt_addon.unregister()
+    side_by_side(os.path.join(raw, "floor_vertex.png"), os.path.join(raw, "floor_texture.png"),
+                 ["Color Attributes: 4 floor vertices, order 8",
+                  f"Image Textures: {args.texture_size}² texels, order 8",
+                  f"Cycles path tracing ({args.cycles_samples} samples)"],
+                 os.path.join(out, "texture_target.png"), os.path.join(raw, "floor_cycles.png"))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=os.path.join(ROOT, "docs", "images"))
@@ -78,6 +116,7 @@ def main(argv=None) -> int:
     p.add_argument("--resolution", type=int, default=480, help="render width in pixels")
     p.add_argument("--bounces", type=int, default=2, help="bounces of the Interreflected bake")
     p.add_argument("--cycles-samples", type=int, default=64)
+    p.add_argument("--texture-size", type=int, default=512, help="the 4-vertex floor's image (texture_target.png)")
     args = p.parse_args(argv)
     out = os.path.abspath(args.out)
     raw = os.path.join(ROOT, "build", "readme_renders")  # single renders; only the pairs are kept
@@ -142,6 +181,7 @@ def main(argv=None) -> int:
                  [f"PRT in EEVEE (interreflected, order {args.order})",
                   f"Cycles path tracing ({args.cycles_samples} samples)"],
                  os.path.join(out, "prt_vs_cycles.png"))
+    texture_pictures(args, raw, out, figures)
     figures["total_seconds"] = time.perf_counter() - t_start
     with open(os.path.join(out, "figures.json"), "w", encoding="utf-8") as fh:
         json.dump(figures, fh, indent=2)
