@@ -672,6 +672,9 @@ def test_file_export_gltf_hook(addon, tmp_path):
             drawn.append(text)
 
     export_gltf.draw_export(bpy.context, Layout())
+    if not compat.gltf_export_hooks():  # Blender 4.2: the option says where the PRT export is
+        assert drawn == ["PRT: use File › Export › PRT glTF 2.0 (.glb) on this Blender release"]
+        return  # tests/test_export_operator.py exports through that operator on every release
     assert drawn[0] == (addon.prt, "export_gltf") and "docs/export.md" in drawn[1]
     entry = bpy.context.preferences.addons.new()
     entry.module = "prt_addon"  # what enabling the extension does (the exporter asks preferences)

@@ -54,6 +54,7 @@ __all__ = [
     "numpy_major",
     "gltf_export_options",
     "gltf_export_draw_registry",
+    "gltf_export_hooks",
     "layout_panel",
     "exit_crashes",
     "exit_process",
@@ -219,6 +220,26 @@ def gltf_export_draw_registry():
         return None
     registry = getattr(io_scene_gltf2, "exporter_extension_layout_draw", None)
     return registry if isinstance(registry, dict) else None
+
+
+def gltf_export_hooks() -> bool:
+    """Whether the glTF exporter calls an add-on's ``glTF2ExportUserExtension.pre_export_hook`` and
+    ``post_export_hook`` (after the file is written), which the PRT option of File › Export ›
+    glTF 2.0 needs: 4.3 and later. Blender 4.2's exporter has module-level callbacks instead and
+    calls the last one before it writes the file, so there the PRT export is its own operator
+    (``prt.export_glb``, File › Export › PRT glTF 2.0)."""
+    global _GLTF_HOOKS
+    if _GLTF_HOOKS is None:
+        try:
+            import io_scene_gltf2
+            with open(io_scene_gltf2.__file__, encoding="utf-8") as fh:
+                _GLTF_HOOKS = "'post_export_hook'" in fh.read()
+        except (ImportError, OSError, TypeError):
+            _GLTF_HOOKS = False
+    return _GLTF_HOOKS
+
+
+_GLTF_HOOKS = None
 
 
 def layout_panel(layout, idname: str):

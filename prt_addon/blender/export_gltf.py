@@ -476,6 +476,9 @@ def draw_export(context, layout) -> None:
         return
     header, body = compat.layout_panel(layout, "PRT_gltf_export")
     header.use_property_split = False
+    if not compat.gltf_export_hooks():  # Blender 4.2: the exporter cannot carry it (compat)
+        header.label(text="PRT: use File › Export › PRT glTF 2.0 (.glb) on this Blender release")
+        return
     header.prop(prt, "export_gltf")
     if body is not None:
         body.active = prt.export_gltf

@@ -27,7 +27,7 @@ import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 from mathutils import Vector
 
-from . import bake, scene_data, warnings
+from . import bake, export_gltf, scene_data, warnings
 from . import compat
 from .jobs import BakeJob, ConsoleProgress, format_seconds, unexpected_error
 
@@ -510,11 +510,51 @@ class PRT_OT_exclude_object(_ObjectFix, bpy.types.Operator):
         return f"'{ob.name}' is excluded from Bake All Visible; it still casts shadows on the others."
 
 
+class PRT_OT_export_glb(bpy.types.Operator):
+    """Export the baked objects, their lights and the camera to a .glb with the PRT transfer
+    (docs/export.md)"""
+
+    bl_idname = "prt.export_glb"
+    bl_label = "PRT glTF 2.0 (.glb)"
+    bl_options = {"REGISTER"}
+
+    filepath: StringProperty(subtype="FILE_PATH")  # noqa: F821 - bpy annotations
+    filter_glob: StringProperty(default="*.glb", options={"HIDDEN"})  # noqa: F821
+
+    def invoke(self, context, event):
+        if not self.filepath:
+            stem = bpy.path.display_name_from_filepath(bpy.data.filepath) or "untitled"
+            self.filepath = f"{stem}.glb"
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        path = bpy.path.ensure_ext(bpy.path.abspath(self.filepath), ".glb")
+        try:
+            report = export_gltf.export_glb(context.scene, path)
+        except export_gltf.ExportError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        for warning in report.warnings:
+            self.report({"WARNING"}, warning)
+        self.report({"INFO"}, f"Exported {len(report.objects)} PRT object(s) to '{report.path}'.")
+        return {"FINISHED"}
+
+
+def _export_menu(self, context):
+    self.layout.operator(PRT_OT_export_glb.bl_idname, text=PRT_OT_export_glb.bl_label)
+
+
 CLASSES = (PRT_OT_bake, PRT_OT_clear, PRT_OT_add_light, PRT_OT_subdivide_for_bake,
-           PRT_OT_apply_modifiers, PRT_OT_make_single_user, PRT_OT_exclude_object)
+           PRT_OT_apply_modifiers, PRT_OT_make_single_user, PRT_OT_exclude_object, PRT_OT_export_glb)
+
+
+def register():
+    bpy.types.TOPBAR_MT_file_export.append(_export_menu)
 
 
 def unregister():
+    bpy.types.TOPBAR_MT_file_export.remove(_export_menu)
     global ACTIVE_JOB
     if ACTIVE_JOB is not None:
         ACTIVE_JOB.request_cancel()
