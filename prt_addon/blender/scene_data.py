@@ -386,14 +386,18 @@ def occluder_hash(depsgraph) -> str:
 
 
 class _evaluated_mesh:
-    """Context manager: the evaluated mesh of an evaluated object (to_mesh for curves etc.)."""
+    """Context manager: the evaluated mesh of an evaluated object (to_mesh for curves etc., and
+    for a mesh in Edit Mode: its evaluated ``.data`` is an edit-mesh wrapper that reads as 0
+    vertices, so it would silently cast no shadow)."""
 
     def __init__(self, ob):
         self.ob = ob
         self.temporary = False
 
     def __enter__(self):
-        if self.ob.type == "MESH":
+        original = self.ob.original
+        in_edit_mode = original is not None and original.type == "MESH" and original.data.is_editmode
+        if self.ob.type == "MESH" and not in_edit_mode:
             return self.ob.data
         try:
             mesh = self.ob.to_mesh()
