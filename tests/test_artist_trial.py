@@ -33,3 +33,34 @@ def test_an_object_in_edit_mode_still_casts_its_shadow(addon):
     # Same geometry, same rays, same seed: the bake equals the one with the floor in Object
     # Mode to float32 round-off (the positions come through another read of the same mesh).
     np.testing.assert_allclose(transfer, reference, atol=1e-6)
+
+
+def test_a_lamp_inside_a_wall_is_named_even_with_shells(addon):
+    """A Point light pushed into a 0.3 m thick wall: Cycles lights nothing outside the wall,
+    while the shells (which count an occluder this near the light only in part) let about half of
+    it through (measured: floor mean 1.2 against Cycles' 0). With shells the enclosure warning
+    was silenced for Point lights, so nothing said so; a lamp in the middle of a room is not
+    named."""
+    from prt_addon.blender import warnings
+
+    scenes.shadow_scene(floor_cuts=8)
+    scene = bpy.context.scene
+    assert scene.prt.shells > 1 and scene.prt.light_model == "LOCAL"  # the defaults
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(1.5, 0.0, 1.0))
+    bpy.context.active_object.name = "Wall"
+    bpy.context.active_object.scale = (0.3, 3.0, 2.0)
+    light = scene.objects["Light"]
+    light.data.shadow_soft_size = 0.05
+    light.location = (1.5, 0.0, 1.0)
+    bpy.context.view_layer.update()
+    found = [w for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"]
+    assert [w.object_name for w in found] == ["Light"]
+    assert "inside 'Wall'" in found[0].message and "move the light out" in found[0].message
+    light.data.shadow_soft_size = 0.5  # the sphere pokes out of both faces: not inside any more
+    bpy.context.view_layer.update()
+    assert "LIGHT_INSIDE" not in [w.kind for w in warnings.collect(scene)]
+    light.data.shadow_soft_size = 0.05
+    light.location = (-0.5, 0.0, 2.5)  # in the open, above the sphere
+    bpy.context.view_layer.update()
+    assert "LIGHT_INSIDE" not in [w.kind for w in warnings.collect(scene)]
+

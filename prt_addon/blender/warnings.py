@@ -12,6 +12,8 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``LIGHT_INSIDE``: a light that geometry surrounds (≥ 90 % of 64 directions from it hit
   something, tested only for lights inside the occluders' joint bounding box); PRT's visibility
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
+  With distance shells a Point or Spot light is named only when it is inside a closed mesh
+  (those directions hit the backs of faces): its light leaks through in part.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
 - ``UNSUPPORTED_LIGHT``: a light setting the PRT preview leaves out (light linking, Shadow off on
@@ -235,21 +237,39 @@ def enclosure(scene, depsgraph, point) -> tuple[float, list[str]]:
     ``ENCLOSURE_RAYS`` rays through ``scene.ray_cast`` (Blender's own BVH of the evaluated
     meshes, cached by Blender until the geometry changes).
     """
+    distances, hit, _back = _enclosure_rays(scene, depsgraph, point)
+    return _enclosed_by(distances, hit)
+
+
+def _enclosure_rays(scene, depsgraph, point) -> tuple[np.ndarray, list, np.ndarray]:
+    """Per direction: the distance to the first shadow-casting hit (``inf`` for a miss), the
+    name of the object hit (None for a miss), and whether the ray hit the back of a face."""
     origin = Vector(point)
-    hits, names = 0, {}
-    for d in _DIRECTIONS:
+    distances, hit = np.full(len(_DIRECTIONS), np.inf), [None] * len(_DIRECTIONS)
+    back = np.zeros(len(_DIRECTIONS), dtype=bool)
+    for k, d in enumerate(_DIRECTIONS):
         direction = Vector(d)
         start = origin
         for _ in range(_PASS_LIMIT):  # objects that cast no shadow (Ray Visibility) are passed through
-            found, location, _nrm, _index, ob, _matrix = scene.ray_cast(depsgraph, start, direction)
+            found, location, normal, _index, ob, _matrix = scene.ray_cast(depsgraph, start, direction)
             if not found or getattr(ob, "visible_shadow", True):
                 break
             start = location + direction * (1e-5 * max(1.0, location.length))
         if found:
-            hits += 1
-            name = ob.original.name if ob.original is not None else ob.name
-            names[name] = names.get(name, 0) + 1
-    return hits / len(_DIRECTIONS), sorted(names, key=lambda n: -names[n])
+            distances[k] = (location - origin).length
+            hit[k] = ob.original.name if ob.original is not None else ob.name
+            back[k] = normal.dot(direction) > 0.0
+    return distances, hit, back
+
+
+def _enclosed_by(distances, hit, back=None) -> tuple[float, list[str]]:
+    """(share of directions hitting geometry — only the backs of faces when ``back`` (the third
+    item of :func:`_enclosure_rays`) is given —, the names hit, most first)."""
+    counted = np.isfinite(distances) if back is None else back
+    names: dict = {}
+    for name in np.asarray(hit, dtype=object)[counted]:
+        names[name] = names.get(name, 0) + 1
+    return float(np.mean(counted)), sorted(names, key=lambda n: -names[n])
 
 
 def shells_make_enclosure_moot(scene, receivers=()) -> bool:
@@ -277,7 +297,10 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     Only a light inside the occluders' joint bounding box can be surrounded (outside it, a whole
     half-space of directions is free), so only those lights cast rays. Point and Spot lights are
     left out when distance shells shade them (:func:`shells_make_enclosure_moot`): with shells the
-    warning holds for Area lights, the Distant model and bakes with 1 shell only.
+    warning holds for Area lights, the Distant model and bakes with 1 shell only. Such a Point or
+    Spot light is still named when it is *inside* a closed mesh: ≥ ``ENCLOSED_FRACTION`` of the
+    directions hit the back of a face, beyond the light's radius (a lamp inside a wall): the
+    shells count so near an occluder only in part, and its light leaks through.
     """
     out = []
     moot = shells_make_enclosure_moot(scene, receivers)
@@ -287,7 +310,7 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     lo = [min(b[0][i] for b in boxes) for i in range(3)]
     hi = [max(b[1][i] for b in boxes) for i in range(3)]
     for light in lights:
-        if light.data.type == "SUN" or (moot and light.data.type in ("POINT", "SPOT")):
+        if light.data.type == "SUN":
             continue
         p = light.matrix_world.translation
         if not all(lo[i] < p[i] < hi[i] for i in range(3)):
@@ -296,18 +319,32 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
         if key not in _enclosure_cache:
             if len(_enclosure_cache) > 256:  # a light being dragged leaves a trail of positions
                 _enclosure_cache.clear()
-            _enclosure_cache[key] = enclosure(scene, depsgraph, p)
-        fraction, names = _enclosure_cache[key]
-        if fraction >= ENCLOSED_FRACTION:
-            shown = ", ".join(f"'{n}'" for n in names[:3])
-            out.append(PRTWarning(
-                "LIGHT_INSIDE",
-                f"Light '{light.name}' is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions "
-                f"from it hit geometry): PRT's shadows reach past the light, so surfaces with geometry "
-                f"behind the light get nothing from it (a light in a closed room lights nothing); move "
-                f"it out or open the enclosure — or, for a Point or Spot light, use the Local light model and "
-                f"bake with 2 or more Shells, which count only what lies in front of the light.",
-                light.name))
+            _enclosure_cache[key] = _enclosure_rays(scene, depsgraph, p)
+        distances, hit, back = _enclosure_cache[key]
+        inside = moot and light.data.type in ("POINT", "SPOT")
+        if inside:
+            # Shells count only what lies in front of the light, but an occluder much nearer to
+            # the light than to the surface falls between two shells and counts in part: a lamp
+            # inside a wall or a closed shade leaks (Cycles: nothing gets through).
+            radius = float(getattr(light.data, "shadow_soft_size", 0.0))
+            fraction, names = _enclosed_by(distances, hit, back & (distances > radius))
+        else:
+            fraction, names = _enclosed_by(distances, hit)
+        if fraction < ENCLOSED_FRACTION:
+            continue
+        shown = ", ".join(f"'{n}'" for n in names[:3])
+        if inside:
+            why = (f"is inside {shown} ({100.0 * fraction:.0f}% of the directions from it hit the inside of "
+                   f"its faces): the distance shells count an occluder this near the light only in part, so "
+                   f"PRT lets part of its light through to the surfaces outside (Cycles lets none through); "
+                   f"move the light out of it.")
+        else:
+            why = (f"is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions from it hit geometry): "
+                   f"PRT's shadows reach past the light, so surfaces with geometry behind the light get nothing "
+                   f"from it (a light in a closed room lights nothing); move it out or open the enclosure — "
+                   f"or, for a Point or Spot light, use the Local light model and bake with 2 or more Shells, "
+                   f"which count only what lies in front of the light.")
+        out.append(PRTWarning("LIGHT_INSIDE", f"Light '{light.name}' {why}", light.name))
     return out
 
 
