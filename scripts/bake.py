@@ -148,11 +148,17 @@ def merge_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_bake_args(options, *, opened_file: str = ""):
-    """Parse and check the bake options; raise :class:`CLIError` with one sentence if bad."""
+def parse_bake_args(options, *, opened_file: str = "", inside_blender: bool = False):
+    """Parse and check the bake options; raise :class:`CLIError` with one sentence if bad.
+
+    ``inside_blender`` with no ``opened_file``: Blender runs the script on an unsaved file."""
     args = bake_parser().parse_args(options)
     if not args.inputs and opened_file:
         args.inputs = [opened_file]
+    if not args.inputs and inside_blender:
+        raise CLIError("Blender has no saved file open and no input .blend file follows '--': the bake reads "
+                       "files from disk, so save the file first and pass it, e.g. "
+                       "blender -b shot.blend -P scripts/bake.py -- -o OUT_DIR", 2)
     if not args.inputs:
         raise CLIError("no input .blend file given", 2)
     if args.in_place and args.output:
@@ -745,7 +751,7 @@ def main(argv=None) -> int:
             args = merge_parser().parse_args(options[1:])
             summary = {"version": SUMMARY_VERSION, "tool": "prt-bake merge", "files": [merge_shards(args)]}
         else:
-            args = parse_bake_args(options, opened_file=opened)
+            args = parse_bake_args(options, opened_file=opened, inside_blender=in_blender)
             summary = run_bake(args)
         if args.json:
             write_json(os.path.abspath(args.json), summary)

@@ -3,6 +3,7 @@ of the trial): each test failed before its fix."""
 
 import bpy
 import numpy as np
+import pytest
 
 import scenes
 from prt_addon.blender import bake
@@ -64,3 +65,18 @@ def test_a_lamp_inside_a_wall_is_named_even_with_shells(addon):
     bpy.context.view_layer.update()
     assert "LIGHT_INSIDE" not in [w.kind for w in warnings.collect(scene)]
 
+
+
+def test_the_cli_inside_blender_on_an_unsaved_file_says_so():
+    """``blender -b -P scripts/bake.py -- -o out`` with no file: it said only "no input .blend
+    file given", which reads as a wrong command line when the artist meant the open scene."""
+    import bake as cli
+
+    options, opened = cli.split_invocation(["blender", "-b", "-P", "bake.py", "--", "-o", "out"],
+                                           inside_blender=True, opened_file="")
+    with pytest.raises(cli.CLIError) as info:
+        cli.parse_bake_args(options, opened_file=opened, inside_blender=True)
+    assert info.value.code == 2
+    assert "no saved file open" in str(info.value) and "save the file first" in str(info.value)
+    with pytest.raises(cli.CLIError, match="no input .blend file given"):  # the bpy module: unchanged
+        cli.parse_bake_args(["-o", "out"])
