@@ -33,7 +33,7 @@ import bmesh  # noqa: E402
 import numpy as np  # noqa: E402
 
 import scenes  # noqa: E402
-from prt_addon.blender import compat  # noqa: E402
+from prt_addon.blender import compat, layout  # noqa: E402
 
 
 def _active():
@@ -220,16 +220,16 @@ def lowpoly():
     ball.name = "Ball"
     _diffuse(ball, (0.2, 0.5, 0.8))
     _point("Light", (0.3, 0.2, 2.5), 0.4, 800.0)
-    if hasattr(floor, "prt") and hasattr(floor.prt, "target"):
-        floor.prt.target = "TEXTURE"
-    return scene, [ball.name]  # the floor's texels are compared by tests, not here
+    floor.prt.target = "TEXTURE"  # Object Target; the scene's stays Color Attributes
+    return scene, [floor.name, ball.name]
 
 
 BUILDERS = {"interior": interior, "mm": millimetre, "km": kilometre, "lowpoly": lowpoly}
 
 
 def rel_rms(got, ref) -> float:
-    return float(np.sqrt(np.mean((got - ref) ** 2)) / np.sqrt(np.mean(ref ** 2)))
+    with np.errstate(invalid="ignore", divide="ignore"):  # a light that lights nothing here: NaN, left out
+        return float(np.sqrt(np.mean((got - ref) ** 2)) / np.sqrt(np.mean(ref ** 2)))
 
 
 def measure(name, out_dir, cycles_samples):
@@ -266,13 +266,44 @@ def _background(scene):
     return next((n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND"), None)
 
 
+#: Pixels per side of the images a texture-target object is compared through (its preview read
+#: at their centres, whatever the bake's Texture Size).
+COMPARE_SIZE = 128
+
+
+def _texture_images(scene, ob, cycles_samples):
+    """(preview, Cycles) (texels, 3) of a texture-target object through its bake's UV map: the
+    preview's EMIT bake (irradiance × the material's colour) against Cycles' direct DIFFUSE bake
+    with the colour pass on, over the texels both cover."""
+    uv_map = layout.read_meta(ob.data)["uv_map"]
+    was = scene.prt.preview
+    bake = scene.render.bake
+    bake.use_pass_direct, bake.use_pass_indirect, bake.use_pass_color = True, False, True
+    scene.render.engine = "CYCLES"
+    scene.prt.preview = False
+    bpy.context.view_layer.update()
+    ref, covered = scenes.cycles_image_bake(ob, "DIFFUSE", COMPARE_SIZE, cycles_samples, uv_map=uv_map)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    got, shown = scenes.cycles_image_bake(ob, "EMIT", COMPARE_SIZE, 1, uv_map=uv_map)
+    scene.prt.preview = was
+    bpy.context.view_layer.update()
+    both = covered & shown
+    return got[both], ref[both]
+
+
 def _compare(scene, objs, cycles_samples):
-    """{receiver: (vertices, relative RMS)} and "all": the CPU preview's irradiance against
-    Cycles' direct diffuse bake (colour pass off: irradiance / π of a white surface)."""
+    """{receiver: (vertices or texels, relative RMS)} and "all": the CPU preview's irradiance
+    against Cycles' direct diffuse bake (colour pass off: irradiance / π of a white surface);
+    texture-target objects through :func:`_texture_images`."""
     from prt_addon.blender import cpu_preview
 
-    shaded = {ob.name: cpu_preview.cpu_irradiance(scene, ob) for ob in objs}
-    ref = scenes.cycles_diffuse_bake(scene, objs, samples=cycles_samples)
+    vertex = [ob for ob in objs if layout.read_meta(ob.data).get("target", "VERTEX") != "TEXTURE"]
+    shaded = {ob.name: cpu_preview.cpu_irradiance(scene, ob) for ob in vertex}
+    ref = scenes.cycles_diffuse_bake(scene, vertex, samples=cycles_samples)
+    for ob in objs:
+        if ob not in vertex:
+            shaded[ob.name], ref[ob.name] = _texture_images(scene, ob, cycles_samples)
     out = {ob.name: (len(ref[ob.name]), rel_rms(shaded[ob.name], ref[ob.name])) for ob in objs}
     got = np.concatenate([shaded[ob.name] for ob in objs])
     want = np.concatenate([ref[ob.name] for ob in objs])
