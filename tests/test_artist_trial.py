@@ -80,3 +80,19 @@ def test_the_cli_inside_blender_on_an_unsaved_file_says_so():
     assert "no saved file open" in str(info.value) and "save the file first" in str(info.value)
     with pytest.raises(cli.CLIError, match="no input .blend file given"):  # the bpy module: unchanged
         cli.parse_bake_args(["-o", "out"])
+
+
+def test_a_subdivided_object_on_the_texture_target_is_not_said_to_be_baked_at_its_base_vertices(addon):
+    """Its texels lie on the subdivided surface (the evaluated mesh through its UV map); the
+    report said it was baked "at its 266 base vertices … the modifier interpolates the bake",
+    which holds for Color Attributes only."""
+    scenes.shadow_scene(floor_cuts=4)
+    scene = bpy.context.scene
+    sphere = scene.objects["Sphere"]
+    sphere.modifiers.new("Subdivision", "SUBSURF")
+    settings = {"order": 2, "samples": 8, "transfer": "SHADOWED", "shells": 1, "texture_size": 64}
+    notes = bake.bake_objects(scene, [sphere], settings=dict(settings, target="VERTEX")).notes
+    assert any("base vertices" in n for n in notes)  # Color Attributes: true, and said
+    notes = bake.bake_objects(scene, [sphere], settings=dict(settings, target="TEXTURE")).notes
+    assert not any("base vertices" in n for n in notes), notes
+    assert any("prt_uv" in n for n in notes)  # the bake itself is reported as before

@@ -704,9 +704,13 @@ def _sorted_unique(parts) -> np.ndarray:
     return np.unique(joined)
 
 
-def extract(depsgraph, objects) -> SceneArrays:
-    """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``."""
+def extract(depsgraph, objects, textured=()) -> SceneArrays:
+    """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``.
+
+    ``textured``: those of ``objects`` baked to an image (their rows are replaced by texels
+    afterwards, so a subdivision is not baked through at their base vertices, nor noted)."""
     wanted = {obj.name_full: obj for obj in objects}
+    textured = {obj.name_full for obj in textured}
     positions, normals, triangles, albedo = [], [], [], []
     occluders, notes, digests = [], [], []
     found: dict[str, tuple] = {}
@@ -767,7 +771,7 @@ def extract(depsgraph, objects) -> SceneArrays:
                     rows_cache[key] = (rows, digest)
             start = add_rows(rows, matrix, name, slot_table(ob), True)
             if own:
-                stored = _stored_rows(rows, original, mesh, notes)
+                stored = rows if original.name_full in textured else _stored_rows(rows, original, mesh, notes)
         occluders.append(name)
         digests.append((_instance_key(instance), matrix_hash(matrix), digest))
         if own:
@@ -780,7 +784,8 @@ def extract(depsgraph, objects) -> SceneArrays:
             rows, digest = rows_and_hash(mesh)
             matrix = np.array(obj.matrix_world, dtype=np.float64)
             start = add_rows(rows, matrix, obj.name, np.full((1, 3), DEFAULT_ALBEDO), False)
-            found[key] = (start, _stored_rows(rows, obj, mesh, notes), matrix, digest, False)
+            stored = rows if key in textured else _stored_rows(rows, obj, mesh, notes)
+            found[key] = (start, stored, matrix, digest, False)
         notes.append(f"Object '{obj.name}' is hidden or casts no shadow: it is baked as a receiver only.")
 
     pieces, receivers = [], []
