@@ -522,8 +522,19 @@ def check_file(addon, path, args) -> "FileWork":
         print(f"bake.py: note: {os.path.basename(path)}: INTERREFLECTED bounces need transfer at every "
               f"vertex, so each shard bakes the whole scene (sharding saves no time)", file=sys.stderr)
     passes = {"UNSHADOWED": 0, "SHADOWED": 1}.get(settings["transfer"], 1 + settings["bounces"])
-    receivers = sum(len(o.data.vertices) for o in objects)
+    receivers = sum(receiver_count(addon, o, settings) for o in objects)
     return FileWork(opened, receivers * settings["samples"] * passes)
+
+
+def receiver_count(addon, obj, settings) -> int:
+    """Receivers ``obj`` will bake: its vertices, or on the Image Textures target its texels —
+    at most Texture Size² (all of them for a UV map that fills the square, as a plane's does)."""
+    from importlib import import_module
+
+    texture = import_module(f"{addon.__name__}.blender.texture")
+    if texture.object_target(obj, settings) == "TEXTURE":
+        return int(settings["texture_size"]) ** 2
+    return len(obj.data.vertices)
 
 
 # --------------------------------------------------------------------------- jobs

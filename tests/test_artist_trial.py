@@ -96,3 +96,19 @@ def test_a_subdivided_object_on_the_texture_target_is_not_said_to_be_baked_at_it
     notes = bake.bake_objects(scene, [sphere], settings=dict(settings, target="TEXTURE")).notes
     assert not any("base vertices" in n for n in notes), notes
     assert any("prt_uv" in n for n in notes)  # the bake itself is reported as before
+
+
+def test_the_cli_estimates_a_texture_objects_texels_not_its_vertices(addon):
+    """``--jobs`` plans from the rays each file will cast. A 4-vertex floor on the Image
+    Textures target bakes up to Texture Size² texels: counted as 4 receivers, a folder whose
+    bakes took 37 s was estimated at 1.5 s."""
+    import bake as cli
+    import prt_addon
+
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    floor = bpy.context.active_object
+    settings = {"target": "VERTEX", "texture_size": 256}
+    assert cli.receiver_count(prt_addon, floor, settings) == 4
+    assert cli.receiver_count(prt_addon, floor, dict(settings, target="TEXTURE")) == 256 ** 2
+    floor.prt.target = "TEXTURE"  # the object's own target wins over the scene's
+    assert cli.receiver_count(prt_addon, floor, settings) == 256 ** 2
