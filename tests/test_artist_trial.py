@@ -112,3 +112,26 @@ def test_the_cli_estimates_a_texture_objects_texels_not_its_vertices(addon):
     assert cli.receiver_count(prt_addon, floor, dict(settings, target="TEXTURE")) == 256 ** 2
     floor.prt.target = "TEXTURE"  # the object's own target wins over the scene's
     assert cli.receiver_count(prt_addon, floor, settings) == 256 ** 2
+
+
+def test_a_shadowed_bake_does_not_report_a_textured_materials_mean_albedo(addon):
+    """A floor with an image texture, Shadowed bake: the report said "albedo is the mean of image
+    'Tiles'", which reads as if the texture were flattened; only bounces use an albedo (the
+    preview multiplies by the texture itself). Interreflected still says it."""
+    from prt_addon.blender import compat
+
+    scenes.shadow_scene(floor_cuts=4)
+    scene = bpy.context.scene
+    floor = scene.objects["Floor"]
+    image = bpy.data.images.new("Tiles", 8, 8)
+    material = floor.data.materials[0]
+    tree = compat.node_tree(material)
+    node = tree.nodes.new("ShaderNodeTexImage")
+    node.image = image
+    bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
+    tree.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+    settings = {"order": 2, "samples": 8, "shells": 1}
+    notes = bake.bake_objects(scene, [floor], settings=dict(settings, transfer="SHADOWED")).notes
+    assert not any("Tiles" in n for n in notes), notes
+    notes = bake.bake_objects(scene, [floor], settings=dict(settings, transfer="INTERREFLECTED")).notes
+    assert any("albedo is the mean of image 'Tiles'" in n for n in notes), notes

@@ -291,7 +291,8 @@ def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) 
     made_notes: list = []
     if texture.make_missing_uvs(plans, made_notes):
         depsgraph = depsgraph_of(scene)
-    arrays = scene_data.extract(depsgraph, meshes, [plan[0] for plan in plans])
+    arrays = scene_data.extract(depsgraph, meshes, [plan[0] for plan in plans],
+                                albedo_used=config["transfer"] == "INTERREFLECTED")
     textures = texture.add_texel_receivers(arrays, plans, depsgraph, config["texture_size"])
     notes = list(arrays.notes) + made_notes
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:

@@ -704,11 +704,13 @@ def _sorted_unique(parts) -> np.ndarray:
     return np.unique(joined)
 
 
-def extract(depsgraph, objects, textured=()) -> SceneArrays:
+def extract(depsgraph, objects, textured=(), albedo_used=True) -> SceneArrays:
     """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``.
 
     ``textured``: those of ``objects`` baked to an image (their rows are replaced by texels
-    afterwards, so a subdivision is not baked through at their base vertices, nor noted)."""
+    afterwards, so a subdivision is not baked through at their base vertices, nor noted).
+    ``albedo_used`` False (a bake without bounces): materials are not read, and the albedo is
+    ``DEFAULT_ALBEDO`` everywhere, so no albedo note tells of a value nothing uses."""
     wanted = {obj.name_full: obj for obj in objects}
     textured = {obj.name_full for obj in textured}
     positions, normals, triangles, albedo = [], [], [], []
@@ -738,6 +740,8 @@ def extract(depsgraph, objects, textured=()) -> SceneArrays:
         return start
 
     def slot_table(ob) -> np.ndarray:
+        if not albedo_used:
+            return np.full((1, 3), DEFAULT_ALBEDO)
         table = []
         for slot in ob.material_slots:
             material = slot.material
