@@ -135,3 +135,34 @@ def test_a_shadowed_bake_does_not_report_a_textured_materials_mean_albedo(addon)
     assert not any("Tiles" in n for n in notes), notes
     notes = bake.bake_objects(scene, [floor], settings=dict(settings, transfer="INTERREFLECTED")).notes
     assert any("albedo is the mean of image 'Tiles'" in n for n in notes), notes
+
+
+def test_export_of_a_scene_with_a_texture_target_object(addon, tmp_path):
+    """The export and the texture target came in separately: a scene with one Image Textures
+    object could not be exported at all ("… read it with blender.texture.read_transfer"). Now
+    that object goes out without its transfer, with a warning; alone, it is refused in one
+    sentence and nothing is written."""
+    from prt_addon.blender import export_gltf
+    from prt_addon.core import gltf as core_gltf
+
+    scenes.shadow_scene(floor_cuts=4)
+    scene = bpy.context.scene
+    floor, sphere = scene.objects["Floor"], scene.objects["Sphere"]
+    settings = {"order": 2, "samples": 8, "transfer": "SHADOWED", "shells": 1, "texture_size": 64}
+    bake.bake_objects(scene, [sphere], settings=settings)
+    floor.prt.target = "TEXTURE"
+    bake.bake_objects(scene, [floor], settings=settings)
+    path = str(tmp_path / "mixed.glb")
+    report = export_gltf.export_glb(scene, path)
+    assert report.objects == ["Sphere"]
+    assert any("'Floor' is baked to an image texture" in w for w in report.warnings)
+    with open(path, "rb") as fh:
+        doc, _binary = core_gltf.read_glb(fh.read())
+    attributes = {m["name"]: set(m["primitives"][0]["attributes"]) for m in doc["meshes"]}
+    by_node = {n["name"]: doc["meshes"][n["mesh"]]["name"] for n in doc["nodes"] if "mesh" in n}
+    assert "_PRT_T0" in attributes[by_node["Sphere"]]
+    assert not any(a.startswith("_PRT") for a in attributes[by_node["Floor"]])  # there, without PRT
+    alone = str(tmp_path / "floor.glb")
+    with pytest.raises(export_gltf.ExportError, match=r"^'Floor' is baked to an image texture .*Color Attributes"):
+        export_gltf.export_glb(scene, alone, names=["Floor"])
+    assert not (tmp_path / "floor.glb").exists()
