@@ -314,7 +314,7 @@ def _compare(scene, objs, cycles_samples):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=os.path.join(ROOT, "out", "trial"))
-    parser.add_argument("--scenes", nargs="+", default=["interior", "mm", "km"], choices=sorted(BUILDERS))
+    parser.add_argument("--scenes", nargs="+", default=["interior", "mm", "km", "lowpoly"], choices=sorted(BUILDERS))
     parser.add_argument("--cycles-samples", type=int, default=256)
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
