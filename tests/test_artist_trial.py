@@ -166,3 +166,26 @@ def test_export_of_a_scene_with_a_texture_target_object(addon, tmp_path):
     with pytest.raises(export_gltf.ExportError, match=r"^'Floor' is baked to an image texture .*Color Attributes"):
         export_gltf.export_glb(scene, alone, names=["Floor"])
     assert not (tmp_path / "floor.glb").exists()
+
+
+def test_an_area_light_in_a_room_is_told_to_become_a_point_or_spot_light(addon):
+    """The trial interior's Area panel under the ceiling lit nothing (98 % off Cycles): with the
+    default shells the warning told it to bake with 2 or more Shells "for a Point or Spot light",
+    which the artist already had; the way out is another light type."""
+    from prt_addon.blender import warnings
+
+    scenes.shadow_scene(floor_cuts=4)
+    scene = bpy.context.scene
+    bpy.ops.mesh.primitive_cube_add(size=8.0, location=(0.0, 0.0, 3.9))
+    room = bpy.context.active_object
+    room.data.flip_normals()  # a room: its faces look inwards
+    bpy.ops.object.light_add(type="AREA", location=(0.0, 0.0, 3.0))
+    panel = bpy.context.active_object
+    bpy.context.view_layer.update()
+    found = {w.object_name: w.message for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"}
+    assert "Area lights take no distance shells" in found[panel.name]
+    assert "Light" not in found  # the Point light is shaded with the shells: no warning
+    scene.prt.shells = 1  # without shells, the old advice (shells) is the right one for every type
+    warnings.invalidate()
+    found = {w.object_name: w.message for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"}
+    assert "2 or more Shells" in found[panel.name] and "Area lights take" not in found[panel.name]

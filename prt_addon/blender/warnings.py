@@ -354,8 +354,11 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
             why = (f"is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions from it hit geometry): "
                    f"PRT's shadows reach past the light, so surfaces with geometry behind the light get nothing "
                    f"from it (a light in a closed room lights nothing); move it out or open the enclosure — "
-                   f"or, for a Point or Spot light, use the Local light model and bake with 2 or more Shells, "
-                   f"which count only what lies in front of the light.")
+                   + (f"or use a Point or Spot light instead: Area lights take no distance shells, while Point and "
+                      f"Spot lights under the Local model with 2 or more Shells count only what lies in front of "
+                      f"them." if moot and light.data.type == "AREA" else
+                      f"or, for a Point or Spot light, use the Local light model and bake with 2 or more Shells, "
+                      f"which count only what lies in front of the light."))
         out.append(PRTWarning("LIGHT_INSIDE", f"Light '{light.name}' {why}", light.name))
     return out
 
