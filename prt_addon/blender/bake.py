@@ -292,7 +292,8 @@ def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) 
     if texture.make_missing_uvs(plans, made_notes):
         depsgraph = depsgraph_of(scene)
         texture.check_made_uvs(plans, depsgraph, int(config["texture_size"]))
-    arrays = scene_data.extract(depsgraph, meshes, {obj.name_full: uv_map for obj, uv_map, _ in plans})
+    arrays = scene_data.extract(depsgraph, meshes, {obj.name_full: uv_map for obj, uv_map, _ in plans},
+                                albedo_used=config["transfer"] == "INTERREFLECTED")
     textures = texture.add_texel_receivers(arrays, plans, depsgraph, config["texture_size"])
     notes = list(arrays.notes) + made_notes
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
