@@ -19,12 +19,12 @@ properties (survive save, reload and undo; not mesh attributes):
   float32 (rows without a normal: weight 0).
 
 Bytes: ``4·c·C² + M·(36 + 4·(c − 1) + 4·K·n²)`` on the scene (C ≤ 1024; M ≤ 4·C source
-vertices) and ``32·E`` per mesh (k = 4). Run time (:func:`write`, from the handlers on a Point
+vertices) and ``32·E`` per mesh (k = 4). Run time (:func:`write`, from the handlers on a LOCAL
 light change only): the direct light ``E`` at the M sources from their shells
-(``shells.local_shell_sum``, every LOCAL Point light, clamped), ``a = A E`` (one bincount per
+(``shells.local_shell_sum``, every LOCAL Point, Spot and Area light, clamped), ``a = A E`` (one bincount per
 channel), ``B_c = Qc a`` and per element ``B = Σ_k wts·B_c[idx]`` into the FLOAT_COLOR attribute
 ``prt_bounce`` (white-surface radiance; the node group adds it before the albedo). Sun and World
-bounces are already in ``prt_t*`` (the interreflected ∞ transfer), so only Point lights feed it;
+bounces are already in ``prt_t*`` (the interreflected ∞ transfer), so only the LOCAL lights feed it;
 in the DISTANT model it is zero.
 
 ``_first_pass`` is the one place that produces the hits and shells: until ``core.transfer``
@@ -41,7 +41,6 @@ import math
 import bpy
 import numpy as np
 
-from ..core import lights as core_lights
 from ..core import bounce as core_bounce
 from ..core import shells as core_shells
 from . import layout, scene_lights, settings
@@ -409,16 +408,13 @@ def has_bounce(ob) -> bool:
 
 
 def cluster_light(op, spheres, window="none") -> np.ndarray:
-    """``B_c`` (C, 3): every bounce of the Point and Spot lights' direct light, per cluster.
-
-    Area lights are left out of the near-light bounces (they are not shaded through the
-    distance shells); their bounce is the interreflected transfer's, as for Sun and World."""
+    """``B_c`` (C, 3): every bounce of the LOCAL lights' (Point, Spot, Area) direct light, per
+    cluster; each light's direct light at the sources through the distance shells, as it is
+    shaded (``shells.local_shell_sum``)."""
     shells_t = op["src_shells"]
     total = np.zeros((shells_t.shape[0], 3))
     win = None if window == "none" else window
     for light in spheres:
-        if core_lights.is_area(light):
-            continue
         total += core_shells.local_shell_sum(shells_t, op["src_positions"], op["src_normals"], light,
                                              op["knots"], window=win)
     e = np.maximum(total, 0.0)

@@ -45,6 +45,7 @@ __all__ = [
     "is_area",
     "area_local_slot",
     "area_local_sh",
+    "area_local_terms",
     "sphere_light_sh",
     "sun_sh",
     "world_sh",
@@ -210,22 +211,62 @@ def area_local_slot(light):
     """The Area light a LOCAL slot shades: ``light`` with its 8-vertex polygon (a Square or
     Rectangle keeps its 4 corners) and spread 180°; ``None`` when its area is under
     :data:`AREA_MIN` (dark)."""
-    from dataclasses import replace
-
-    slot = replace(light, sides=AREA_SLOT_SIDES, spread=math.pi)
+    slot = _as_slot(light)
     return slot if slot.polygon()[2] >= AREA_MIN else None  # else: float noise times a huge radiance
 
 
-def area_local_sh(light, points, order: int) -> np.ndarray:
-    """What the node group evaluates for a LOCAL Area light (N, n², 3): the equivalent cap
-    (``light_shapes.area_light_cap_sh``, exact solid angle along the irradiance vector) of its
-    8-vertex polygon, spread taken as 180° (``scene_lights`` names a narrower one)."""
-    from .light_shapes import area_light_cap_sh
+def area_local_terms(light, points, order: int):
+    """Factored SH of a LOCAL Area light's equivalent cap seen from ``points`` (N, 3), as
+    :func:`sphere_light_terms` factors a sphere light, plus its shell distance.
 
+    Returns ``(amplitude (N, 3), shape (N, order), unit direction (N, 3), s (N,))`` with
+    ``L_lm = amplitude · shape_l · y_lm(direction)``: the cap of the 8-vertex polygon's exact
+    solid angle Ω (``sin α = x``, ``x² = f(2 − f)``, ``f = Ω/2π``) along its irradiance vector,
+    ``amplitude = L_e·2π·x²``, ``shape = _cap_shape(x)`` (``light_shapes.area_light_cap_sh``'s
+    cap, spread taken as 180°). ``s = |c − p| − r`` is the distance to the sphere that encloses
+    the light (``c`` the polygon's centroid, ``r`` the largest ``|v_k − c|``): only occluders
+    nearer than it can block the light, so the distance shells take it as a Point light's
+    ``d − r`` (``core.shells.local_shell_sum``). A dark slot (area under :data:`AREA_MIN`) has
+    amplitude 0; so has a point on or behind the light's plane (one-sided)."""
+    from . import light_shapes as _ls
+    from .shells import light_shell_distance
+
+    order = sh._check_order(order)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     slot = area_local_slot(light)
-    if slot is None:
-        return np.zeros((np.asarray(points).reshape(-1, 3).shape[0], order * order, 3))
-    return area_light_cap_sh(slot, points, order)
+    full = _as_slot(light) if slot is None else slot
+    verts, normal, _area = full.polygon()
+    centre = verts.mean(axis=0)
+    s = light_shell_distance(centre, float(np.max(np.linalg.norm(verts - centre, axis=1))), p)
+    amp = np.zeros((p.shape[0], 3))
+    unit = np.zeros((p.shape[0], 3))
+    unit[:, 2] = 1.0
+    x = np.zeros(p.shape[0])
+    if slot is not None:
+        omega = _ls.polygon_solid_angle(verts, normal, p)
+        direction = _ls.polygon_vector_irradiance(verts, normal, p)
+        length = np.linalg.norm(direction, axis=1)
+        ok = (omega > 0.0) & (length > 0.0)
+        f = np.clip(omega / (2.0 * math.pi), 0.0, 1.0)  # 1 − cos α
+        x = np.where(ok, np.sqrt(np.maximum(f * (2.0 - f), 0.0)), 0.0)
+        unit[ok] = direction[ok] / length[ok, None]
+        amp = slot.radiance[None, :] * (2.0 * math.pi * x * x)[:, None]
+    return amp, _cap_shape(x, order), unit, s
+
+
+def _as_slot(light):
+    """``light`` with the node group's :data:`AREA_SLOT_SIDES`-vertex polygon and spread 180°."""
+    from dataclasses import replace
+
+    return replace(light, sides=AREA_SLOT_SIDES, spread=math.pi)
+
+
+def area_local_sh(light, points, order: int) -> np.ndarray:
+    """What the node group evaluates for a LOCAL Area light (N, n², 3): the equivalent cap of its
+    8-vertex polygon (:func:`area_local_terms`, exact solid angle along the irradiance vector),
+    spread taken as 180° (``scene_lights`` names a narrower one)."""
+    amp, shape, unit, _s = area_local_terms(light, points, order)
+    return sh.zonal_to_coeffs(shape, unit, order)[:, :, None] * amp[:, None, :]
 
 
 def spot_cone(light: SphereLight, dirs) -> np.ndarray:

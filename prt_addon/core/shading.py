@@ -95,11 +95,12 @@ def local_sum(transfer, positions, spheres, window=None, normals=None) -> np.nda
 
 def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, window=None,
                      transfer_bounce=True) -> np.ndarray:
-    """``local_sum`` with distance shells (N, 3): each sphere light blended over ``shells_t``
-    (N, K, n², the direct shells, the last ∞) at its ``s = d − r`` by ``core.shells.local_shell_sum``
-    (the implicit zero shell from ``normals``); when ``transfer`` holds more than the ∞ direct
-    shell (INTERREFLECTED), the transfer's bounce ``(T − T_∞,direct)·L`` is added on top unless
-    ``transfer_bounce`` is False (near-light bounces replace it) — the node group's maths."""
+    """``local_sum`` with distance shells (N, 3): each LOCAL light (Point, Spot, Area) blended
+    over ``shells_t`` (N, K, n², the direct shells, the last ∞) at its shell distance by
+    ``core.shells.local_shell_sum`` (the implicit zero shell from ``normals``); when ``transfer``
+    holds more than the ∞ direct shell (INTERREFLECTED), the transfer's bounce ``(T − T_∞,direct)·L``
+    is added on top unless ``transfer_bounce`` is False (near-light bounces replace it) — the
+    node group's maths."""
     from . import shells as _shells
 
     t = np.asarray(transfer)
@@ -109,14 +110,10 @@ def local_shells_sum(transfer, shells_t, knots, positions, normals, spheres, win
     bounce = transfer_bounce and bool(np.any(extra != 0.0))
     spheres, free = _split_unshadowed(spheres, positions, normals, transfer_order(t), window)
     out += free  # Shadow off: no shells, no bounce (as the node group)
-    areas = [light for light in spheres if _lights.is_area(light)]
-    spheres = [light for light in spheres if not _lights.is_area(light)]
     for light in spheres:
         out += _shells.local_shell_sum(st, positions, normals, light, knots, window=window)
     if bounce:
         out += local_sum(extra, positions, spheres, window)
-    if areas:  # Area lights take no shells: the whole transfer, as the node group
-        out += local_sum(t, positions, areas, window)
     return out
 
 

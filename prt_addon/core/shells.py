@@ -41,6 +41,7 @@ __all__ = [
     "light_shell_distance",
     "blend_shells",
     "local_shell_sum",
+    "shell_terms_sum",
     "unshadowed_light_dot",
     "shell_transfer_reference",
     "trace_hits",
@@ -200,26 +201,41 @@ def unshadowed_light_dot(normals, light_dirs, shape, order: int, unit_vectors: b
 
 
 def local_shell_sum(shells_t, positions, normals, light, knots, zero_shell: bool = True, window=None) -> np.ndarray:
-    """``Σ_i L_i T_i(s)`` (N, 3) of one LOCAL sphere light with shells interpolated at its
-    ``s = d − r`` — the CPU preview's (and the bounce source's) direct light; the node tree
+    """``Σ_i L_i T_i(s)`` (N, 3) of one LOCAL light with shells interpolated at its shell
+    distance ``s`` — the CPU preview's (and the bounce source's) direct light; the node tree
     computes the same per shading point. Not clamped (clamp the sum over all lights).
 
-    Per point: the light's factored SH ``A·f_l·y_lm(ω̂)`` (``lights.sphere_light_terms``), one dot
-    product per stored shell, the zero shell by :func:`unshadowed_light_dot`, and the weights of
-    :func:`shell_weights` on those K+1 scalars (cheaper than blending the vectors first).
+    A sphere (Point, Spot) light: its factored SH ``A·f_l·y_lm(ω̂)`` (``lights.sphere_light_terms``)
+    and ``s = d − r``; an Area light: its equivalent cap factored the same way and ``s`` to the
+    sphere enclosing its polygon (``lights.area_local_terms``; no window, as the node group).
+    Then :func:`shell_terms_sum`.
     """
     from . import lights as _lights
 
     t = np.asarray(shells_t)
-    n_sq = t.shape[-1]
-    order = int(round(math.sqrt(n_sq)))
+    order = int(round(math.sqrt(t.shape[-1])))
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
-    dist = np.sqrt(np.einsum("ij,ij->i", dirs, dirs))
-    unit = dirs / np.maximum(dist, 1e-300)[:, None]
+    if _lights.is_area(light):
+        amp, shape, unit, s = _lights.area_local_terms(light, p, order)
+    else:
+        amp, shape, dirs = _lights.sphere_light_terms(light, p, order, window)
+        dist = np.sqrt(np.einsum("ij,ij->i", dirs, dirs))
+        unit = dirs / np.maximum(dist, 1e-300)[:, None]
+        s = dist - float(light.radius)
+    return shell_terms_sum(t, normals, amp, shape, unit, s, knots, zero_shell)
+
+
+def shell_terms_sum(shells_t, normals, amp, shape, unit, s, knots, zero_shell: bool = True) -> np.ndarray:
+    """``amp · Σ_k w_k(s) (T_k · f_l y_lm(unit))`` (N, 3) for a light factored as
+    ``L_lm = amp · shape_l · y_lm(unit)`` (``amp`` (N, 3), ``shape`` (N, order), ``unit`` (N, 3)
+    unit vectors) at shell distance ``s`` (N,): one dot product per stored shell, the zero shell
+    by :func:`unshadowed_light_dot`, and the weights of :func:`shell_weights` on those K+1
+    scalars (cheaper than blending the vectors first)."""
+    t = np.asarray(shells_t)
+    order = int(round(math.sqrt(t.shape[-1])))
     y = sh.zonal_to_coeffs(shape, unit, order)
     dots = np.matmul(t, y[:, :, None])[:, :, 0]  # (N, K)
-    w = shell_weights(dist - float(light.radius), knots, zero_shell)
+    w = shell_weights(s, knots, zero_shell)
     total = np.einsum("nk,nk->n", w[:, 1:], dots)
     if zero_shell:
         total += w[:, 0] * unshadowed_light_dot(normals, unit, shape, order, unit_vectors=True)
