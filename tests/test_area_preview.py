@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from prt_addon.blender import cpu_preview, layout, node_group, scene_lights
-from prt_addon.core import light_shapes, lights
-from tests.test_preview import bake, bake_positions, point, preview_scene, reference, rel_err, world
+from prt_addon.blender import cpu_preview, layout, materials, node_group, scene_lights
+from prt_addon.core import light_shapes, lights, shading
+from tests.test_preview import (bake, bake_positions, point, preview_scene, reference, rel_err, shells_floor,
+                                shells_read_back, world)
 
 
 def area(bpy, loc, rotation=(0.0, 0.0, 0.0), shape="SQUARE", size=1.0, size_y=0.5, power=300.0,
@@ -180,3 +181,34 @@ def test_live_cpu_preview_follows_a_rotated_area_light(addon, model):
     ob, _, _ = preview_scene(bpy, addon, 4, model, 0, subdiv=12)
     lamp = area(bpy, (0.3, 0.2, 0.9), (0.35, -0.2, 0.3), "RECTANGLE", 1.0, 0.6)
     live_cpu_case(bpy, addon, ob, lamp, (-0.6, 0.3, 1.0), lambda: setattr(lamp.data, "shape", "ELLIPSE"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind,order,shape", [("SHADOWED", 4, "RECTANGLE"), ("INTERREFLECTED", 3, "DISK")])
+def test_area_shell_nodes_equal_numpy(addon, kind, order, shape):
+    """Area lights with distance shells: the group (Cycles EMIT read-back) equals
+    ``shading.shade(shells=…)`` (the CPU maths, ``core.shells.local_shell_sum``) in float64 to
+    1e-4 relative, as the Point lights' shells test (float32 nodes; 5.1e-5 and 2.0e-5 measured):
+    a light whose enclosing sphere holds part of the grid (s < 0 there), one between the knots,
+    one beyond the ∞ shell's knot (s > D = 3 m: the ∞ shell alone), and a Point light beside
+    them; INTERREFLECTED with its bounce on top."""
+    import bpy
+
+    scene = addon
+    ob, field, fields = shells_floor(bpy, scene, order, kind)
+    area(bpy, (0.3, 0.2, 0.15), (0.2, -0.1, 0.0), shape, 0.8, 0.5, 200.0, name="Near")
+    area(bpy, (-1.2, 0.8, 1.6), (0.6, 0.3, 0.2), shape, 1.0, 0.6, 600.0, name="Mid")
+    area(bpy, (4.0, -3.0, 3.5), (-0.4, -0.5, 0.3), shape, 1.0, 0.6, 6e3, name="Far")
+    point(bpy, (0.5, -0.4, 0.7), 0.1, 40.0)
+    group, got, ref = shells_read_back(bpy, scene, ob, field, fields, order)
+    assert group.get("prt_shells") == 3 and " s3" in group.name and " kAAAP" in group.name
+    assert np.all(np.isfinite(got)) and ref.max() > 0.05
+    err = rel_err(got, ref)
+    print(f"{kind} {shape}: Area shells nodes vs numpy, max relative error {err.max():.2e}")
+    assert err.max() < 1e-4
+    # the shells matter here: the whole transfer instead of them gives another picture
+    ls = scene_lights.collect(scene, order)
+    pb = bake_positions(bpy, ob)
+    plain = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
+                          distant=cpu_preview.object_distant(ls, ob, "LOCAL"))
+    assert rel_err(plain, ref).max() > 1e-2

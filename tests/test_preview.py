@@ -912,6 +912,18 @@ def write_affine_shells(ob, order, kind="SHADOWED"):
     return transfer, fields
 
 
+def shells_floor(bpy, scene, order, kind):
+    """(grid, its transfer field, its shell fields): a LOCAL Cycles scene with a World and a
+    12×12 floor written by :func:`write_affine_shells`."""
+    cycles(scene)
+    scene.prt.light_model = "LOCAL"
+    ob = grid(bpy, 12)
+    field, fields = write_affine_shells(ob, order, kind)
+    material(bpy, ob)
+    world(bpy, scene, (0.1, 0.2, 0.3))
+    return ob, field, fields
+
+
 def shells_read_back(bpy, scene, ob, field, fields, order):
     """(the preview's group, its EMIT read-back, ``shading.shade(shells=…)`` at the bake points)
     of a floor written by :func:`write_affine_shells` (normals +z)."""
@@ -942,12 +954,7 @@ def test_shell_nodes_equal_numpy_at_every_edge(addon, kind, order):
     import bpy
 
     scene = addon
-    cycles(scene)
-    scene.prt.light_model = "LOCAL"
-    ob = grid(bpy, 12)
-    field, fields = write_affine_shells(ob, order, kind)
-    material(bpy, ob)
-    world(bpy, scene, (0.1, 0.2, 0.3))
+    ob, field, fields = shells_floor(bpy, scene, order, kind)
     specs = [((0.3, 0.2, 0.05), 0.3, 20.0),                 # r > d near (0.3, 0.2): s < 0
              ((0.0, 0.0, 0.4 + 0.1), 0.1, 40.0),            # s = R_1 exactly above the centre
              ((-1.2, 0.8, 1.6), 0.2, 300.0),               # between knots

@@ -7,13 +7,13 @@ point from its position, radius, ``Φ = colour·power/(2π)`` and Soft Falloff (
 ``drivers`` keep equal to the light), with the factorisation of ``core/lights.py``:
 ``L_lm = Φ/max(q, r)² · f_l(sin α) · y_lm(ω̂)``, ``sin α = r/q``, ``q² = d² + s·r²``.
 
-With distance shells (layout v2, ``shells`` K > 1, LOCAL Point lights present) each light is
-dotted with every stored shell and blended by the weights of ``core.shells.shell_weights`` at
-``s = d − r`` (docs/local_lights.md 1.3), the implicit zero shell (the unshadowed transfer) from
+With distance shells (layout v2, ``shells`` K > 1, LOCAL lights present) each light is dotted
+with every stored shell and blended by the weights of ``core.shells.shell_weights`` at
+``s = d − r`` (docs/local_lights.md 1.3; an Area light: to the sphere enclosing its polygon), the implicit zero shell (the unshadowed transfer) from
 ``n·ω̂`` by the addition theorem (``shells.unshadowed_light_dot``). The knots differ per object
 (each bake's own diagonal), so they are group inputs set per preview material
 (:func:`shell_inputs`); Sun, World and DISTANT lights read ``prt_t*`` only. For INTERREFLECTED
-the Point lights keep today's bounce, ``(T − T_∞,direct)·L``, on top of the shells' direct light.
+the LOCAL lights keep today's bounce, ``(T − T_∞,direct)·L``, on top of the shells' direct light.
 """
 
 from __future__ import annotations
@@ -332,7 +332,7 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     """The shared shading node group (created once; rebuilt only if it is incomplete).
 
     ``shells`` K > 1 and ``stored`` shell attribute sets (K − 1 for SHADOWED, K for
-    INTERREFLECTED; layout v2): the Point lights are shaded with the distance shells.
+    INTERREFLECTED; layout v2): the LOCAL lights (Point, Spot, Area) are shaded with the distance shells.
     ``kinds`` (a letter per slot): ``S`` slots get the Spot cone factor, ``A`` slots are Area
     lights shaded by their equivalent cap (:func:`_area_slot`); ``U`` (Point) and ``V`` (Spot)
     slots have Shadow off: the unshadowed transfer of the shading normal (:func:`_unshadowed_dot`)
@@ -401,9 +401,21 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     sigma = list(core_lights._window_factors(window, order)) if window != "none" else [1.0] * order
     if n_points:
         position = g.new("ShaderNodeNewGeometry").outputs["Position"]
+
+    def shelled(weights, dist, unit, f):
+        """A light's ``Σ L·T`` through the shells at distance ``dist`` (one channel)."""
+        dots = [_transfer_sum(g, weights, sa)[0] for sa in shell_attrs]  # single channel each
+        w = _shell_weights(g, dist, consts, shells)
+        blended = g.mul(w[0], _unshadowed_dot(g, normal, *unit, f, order))
+        for k in range(shells):
+            blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
+        if stored == shells and not bounce:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
+            return [g.add(g.sub(part, dots[-1]), blended) for part in _transfer_sum(g, weights, attrs_per_channel)]
+        return [blended]
+
     for j in range(n_points):
         if kinds[j] == "A":
-            total = _area_slot(g, j, position, order, attrs_per_channel, total)
+            total = _area_slot(g, j, position, order, attrs_per_channel, total, shelled if use_shells else None)
             continue
         pos = g.new("ShaderNodeCombineXYZ", name=f"light{j}_pos", label=f"light {j} position")
         rad = g.new("ShaderNodeValue", name=f"light{j}_radius", label=f"light {j} radius")
@@ -427,16 +439,7 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
             band = sh.band_of(order)
             weights = [g.mul(f[band[i]], y[i]) for i in range(n2)]
             if use_shells:
-                dots = [_transfer_sum(g, weights, sa)[0] for sa in shell_attrs]  # single channel each
-                w = _shell_weights(g, g.sub(g.math("SQRT", d2), r), consts, shells)
-                blended = g.mul(w[0], _unshadowed_dot(g, normal, ux, uy, uz, f, order))
-                for k in range(shells):
-                    blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
-                if stored == shells and not bounce:  # INTERREFLECTED: today's bounce on top, (T − T_∞,direct)·L
-                    sums = [g.add(g.sub(part, dots[-1]), blended)
-                            for part in _transfer_sum(g, weights, attrs_per_channel)]
-                else:
-                    sums = [blended]
+                sums = shelled(weights, g.sub(g.math("SQRT", d2), r), (ux, uy, uz), f)
             else:
                 sums = _transfer_sum(g, weights, attrs_per_channel)
         reach = g.math("MAXIMUM", d_eff, rad.outputs[0])
@@ -462,12 +465,15 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
     return tree
 
 
-def _area_slot(g, j, position, order, attrs_per_channel, total):
-    """Slot ``j``'s Area light (``core.lights.area_local_sh``): a cap of radiance ``L_e`` with the
-    8-vertex polygon's exact solid angle Ω (a fan of Van Oosterom–Strackee triangles) along its
-    irradiance vector ``½ Σ_e Θ_e n_e``, one-sided (Ω = 0 on or behind the plane); the whole
-    transfer (no shells). Value nodes kept by drivers: ``light{j}_v0 … v7`` (world vertices),
-    ``light{j}_n`` (the emitting normal, −Z), ``light{j}_le`` (``c·P/π``) and ``light{j}_area``."""
+def _area_slot(g, j, position, order, attrs_per_channel, total, shelled=None):
+    """Slot ``j``'s Area light (``core.lights.area_local_terms``): a cap of radiance ``L_e`` with
+    the 8-vertex polygon's exact solid angle Ω (a fan of Van Oosterom–Strackee triangles) along
+    its irradiance vector ``½ Σ_e Θ_e n_e``, one-sided (Ω = 0 on or behind the plane). Without
+    shells it takes the whole transfer; with them (``shelled``, ``build_group``'s shell blend) the
+    shells at ``s = |c − p| − r``, ``c`` the vertices' mean (the polygon's centroid: a Square or
+    Rectangle with its edge midpoints, the equal-area octagon) and ``r`` the largest ``|v_k − c|``.
+    Value nodes kept by drivers: ``light{j}_v0 … v7`` (world vertices), ``light{j}_n`` (the
+    emitting normal, −Z), ``light{j}_le`` (``c·P/π``) and ``light{j}_area``."""
     verts = [g.new("ShaderNodeCombineXYZ", name=f"light{j}_v{k}", label=f"light {j} vertex {k}")
              for k in range(core_lights.AREA_SLOT_SIDES)]
     normal = g.new("ShaderNodeCombineXYZ", name=f"light{j}_n", label=f"light {j} emitting normal")
@@ -510,7 +516,19 @@ def _area_slot(g, j, position, order, attrs_per_channel, total):
     ux, uy, uz = g.separate(g.vec("NORMALIZE", _scale(g, vector, toward)))
     y = _basis(g, ux, uy, uz, order)
     band = sh.band_of(order)
-    sums = _transfer_sum(g, [g.mul(shape[band[i]], y[i]) for i in range(order * order)], attrs_per_channel)
+    weights = [g.mul(shape[band[i]], y[i]) for i in range(order * order)]
+    if shelled is None:
+        sums = _transfer_sum(g, weights, attrs_per_channel)
+    else:
+        centre = verts[0].outputs[0]
+        for v in verts[1:]:
+            centre = g.vec("ADD", centre, v.outputs[0])
+        centre = _scale(g, centre, 1.0 / k_count)
+        reach = g.vec("LENGTH", g.vec("SUBTRACT", verts[0].outputs[0], centre), out=1)
+        for v in verts[1:]:
+            reach = g.math("MAXIMUM", reach, g.vec("LENGTH", g.vec("SUBTRACT", v.outputs[0], centre), out=1))
+        dist = g.sub(g.vec("LENGTH", g.vec("SUBTRACT", centre, position), out=1), reach)
+        sums = shelled(weights, dist, (ux, uy, uz), shape)
     amp = _scale(g, radiance, g.mul(g.mul(x, x), 2.0 * math.pi))
     return g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
 
