@@ -168,10 +168,11 @@ def test_export_of_a_scene_with_a_texture_target_object(addon, tmp_path):
     assert not (tmp_path / "floor.glb").exists()
 
 
-def test_an_area_light_in_a_room_is_told_to_become_a_point_or_spot_light(addon):
-    """The trial interior's Area panel under the ceiling lit nothing (98 % off Cycles): with the
-    default shells the warning told it to bake with 2 or more Shells "for a Point or Spot light",
-    which the artist already had; the way out is another light type."""
+def test_an_area_light_in_a_room_is_shaded_with_the_shells_and_not_warned(addon):
+    """The trial interior's Area panel under the ceiling lit nothing (98 % off Cycles) while Area
+    lights took no distance shells; now they do, so with the default shells the panel in a room
+    is no longer named, like the Point light beside it. Without shells the advice to bake with
+    shells holds for it too."""
     from prt_addon.blender import warnings
 
     scenes.shadow_scene(floor_cuts=4)
@@ -183,9 +184,8 @@ def test_an_area_light_in_a_room_is_told_to_become_a_point_or_spot_light(addon):
     panel = bpy.context.active_object
     bpy.context.view_layer.update()
     found = {w.object_name: w.message for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"}
-    assert "Area lights take no distance shells" in found[panel.name]
-    assert "Light" not in found  # the Point light is shaded with the shells: no warning
+    assert panel.name not in found and "Light" not in found  # both shaded with the shells
     scene.prt.shells = 1  # without shells, the old advice (shells) is the right one for every type
     warnings.invalidate()
     found = {w.object_name: w.message for w in warnings.collect(scene) if w.kind == "LIGHT_INSIDE"}
-    assert "2 or more Shells" in found[panel.name] and "Area lights take" not in found[panel.name]
+    assert "2 or more Shells" in found[panel.name] and "Point, Spot or Area light" in found[panel.name]

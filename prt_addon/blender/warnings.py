@@ -12,7 +12,7 @@ object name, and for a coarse mesh the suggested subdivision levels). Kinds:
 - ``LIGHT_INSIDE``: a light that geometry surrounds (≥ 90 % of 64 directions from it hit
   something, tested only for lights inside the occluders' joint bounding box); PRT's visibility
   reaches past the light to infinity, so in a closed room the light's contribution goes dark.
-  With distance shells a Point or Spot light is named only when it is inside a closed mesh
+  With distance shells a Point, Spot or Area light is named only when it is inside a closed mesh
   (those directions hit the backs of faces): its light leaks through in part.
 - ``SOFT_FALLOFF``: a Point light whose Soft Falloff setting the projection does not model
   (``soft_falloff_modelled``; today both settings are modelled, so it stays silent).
@@ -307,12 +307,13 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
     """Lights that geometry surrounds in ≥ ``ENCLOSED_FRACTION`` of all directions.
 
     Only a light inside the occluders' joint bounding box can be surrounded (outside it, a whole
-    half-space of directions is free), so only those lights cast rays. Point and Spot lights are
-    left out when distance shells shade them (:func:`shells_make_enclosure_moot`): with shells the
-    warning holds for Area lights, the Distant model and bakes with 1 shell only. Such a Point or
-    Spot light is still named when it is *inside* a closed mesh: ≥ ``ENCLOSED_FRACTION`` of the
-    directions hit the back of a face, beyond the light's radius (a lamp inside a wall): the
-    shells count so near an occluder only in part, and its light leaks through.
+    half-space of directions is free), so only those lights cast rays. Point, Spot and Area
+    lights are left out when distance shells shade them (:func:`shells_make_enclosure_moot`):
+    with shells the warning holds for the Distant model and bakes with 1 shell only. Such a light
+    is still named when it is *inside* a closed mesh: ≥ ``ENCLOSED_FRACTION`` of the directions
+    hit the back of a face, beyond the light's radius (an Area light's: the sphere enclosing it,
+    :func:`_light_reach`; a lamp inside a wall): the shells count so near an occluder only in
+    part, and its light leaks through.
     """
     out = []
     moot = shells_make_enclosure_moot(scene, receivers)
@@ -333,13 +334,12 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
                 _enclosure_cache.clear()
             _enclosure_cache[key] = _enclosure_rays(scene, depsgraph, p)
         distances, hit, back = _enclosure_cache[key]
-        inside = moot and light.data.type in ("POINT", "SPOT")
+        inside = moot and light.data.type in ("POINT", "SPOT", "AREA")
         if inside:
             # Shells count only what lies in front of the light, but an occluder much nearer to
             # the light than to the surface falls between two shells and counts in part: a lamp
             # inside a wall or a closed shade leaks (Cycles: nothing gets through).
-            radius = float(getattr(light.data, "shadow_soft_size", 0.0))
-            fraction, names = _enclosed_by(distances, hit, back & (distances > radius))
+            fraction, names = _enclosed_by(distances, hit, back & (distances > _light_reach(light)))
         else:
             fraction, names = _enclosed_by(distances, hit)
         if fraction < ENCLOSED_FRACTION:
@@ -354,13 +354,21 @@ def light_inside_warnings(scene, lights, occluders, depsgraph, receivers=()):
             why = (f"is enclosed by {shown} ({100.0 * fraction:.0f}% of the directions from it hit geometry): "
                    f"PRT's shadows reach past the light, so surfaces with geometry behind the light get nothing "
                    f"from it (a light in a closed room lights nothing); move it out or open the enclosure — "
-                   + (f"or use a Point or Spot light instead: Area lights take no distance shells, while Point and "
-                      f"Spot lights under the Local model with 2 or more Shells count only what lies in front of "
-                      f"them." if moot and light.data.type == "AREA" else
-                      f"or, for a Point or Spot light, use the Local light model and bake with 2 or more Shells, "
-                      f"which count only what lies in front of the light."))
+                   f"or, for a Point, Spot or Area light, use the Local light model and bake with 2 or more "
+                   f"Shells, which count only what lies in front of the light.")
         out.append(PRTWarning("LIGHT_INSIDE", f"Light '{light.name}' {why}", light.name))
     return out
+
+
+def _light_reach(light) -> float:
+    """The radius [m] of the sphere a Point, Spot or Area light fills: its radius, or half an Area
+    light's world-space diagonal (its corners; a Disk's equal-area octagon reaches less far)."""
+    d = light.data
+    if d.type != "AREA":
+        return float(getattr(d, "shadow_soft_size", 0.0))
+    sx, sy, _ = light.matrix_world.to_scale()
+    size_y = d.size_y if d.shape in ("RECTANGLE", "ELLIPSE") else d.size
+    return 0.5 * math.hypot(d.size * sx, size_y * sy)
 
 
 def soft_falloff_modelled() -> frozenset:
