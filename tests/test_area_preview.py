@@ -131,6 +131,19 @@ def unlit_shadow_scene():
     return bpy.context.scene, bpy.data.objects[spec.receivers[0]]
 
 
+def preview_error(bpy, scene, floor, truth) -> float:
+    """Relative RMS of the preview's EMIT read-back of ``floor`` (albedo 0.8 taken out) against
+    Cycles' ``truth``."""
+    from tests.test_preview import bake as emit_bake
+    from tests.test_preview import cycles
+
+    cycles(scene)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    got = emit_bake(bpy, floor) / 0.8
+    return float(np.linalg.norm(got - truth) / np.linalg.norm(truth))
+
+
 @pytest.mark.slow
 def test_area_lights_on_a_floor_under_a_sphere_match_cycles_at_order_6(addon):
     """``scenes.shadow_scene`` with its Point light replaced by each Area shape (1 m², 2.5 m up,
@@ -140,8 +153,6 @@ def test_area_lights_on_a_floor_under_a_sphere_match_cycles_at_order_6(addon):
     import scenes
 
     from prt_addon.blender import bake as prt_bake
-    from tests.test_preview import bake as emit_bake
-    from tests.test_preview import cycles
 
     scene, floor = unlit_shadow_scene()
     prt_bake.bake_objects(scene, [floor], settings={"order": 6, "samples": 256, "transfer": "SHADOWED",
@@ -153,18 +164,15 @@ def test_area_lights_on_a_floor_under_a_sphere_match_cycles_at_order_6(addon):
         scene.prt.preview = False
         bpy.context.view_layer.update()
         truth = scenes.cycles_diffuse_bake(scene, [floor], samples=128)[floor.name]
-        cycles(scene)
-        scene.prt.preview = True
-        bpy.context.view_layer.update()
-        got = emit_bake(bpy, floor) / 0.8
-        errors[shape] = float(np.linalg.norm(got - truth) / np.linalg.norm(truth))
+        errors[shape] = preview_error(bpy, scene, floor, truth)
     print("area lights, order 6, floor under a sphere vs Cycles (relative RMS):",
           {k: f"{100 * e:.1f} %" for k, e in errors.items()})
     assert all(e < 0.15 for e in errors.values()), errors
 
 
 def test_area_with_distance_shells_nodes_equal_numpy(addon):
-    """With distance shells an Area light takes the whole transfer (no shells), nodes and CPU alike."""
+    """With distance shells an Area light takes them at its enclosing sphere's distance, nodes and
+    CPU alike (more cases: :func:`test_area_shell_nodes_equal_numpy`)."""
     import bpy
 
     from tests.test_spot_preview import shells_case
@@ -212,3 +220,40 @@ def test_area_shell_nodes_equal_numpy(addon, kind, order, shape):
     plain = shading.shade(field(pb), materials.element_albedo(ob, "POINT"), positions=pb, spheres=ls.spheres,
                           distant=cpu_preview.object_distant(ls, ob, "LOCAL"))
     assert rel_err(plain, ref).max() > 1e-2
+
+
+def test_area_light_under_a_ceiling_matches_cycles_with_shells(addon):
+    """The artist trial's worst case, small: a 4 m floor, a ceiling 2.5 m up, a 0.8 m Area panel
+    0.2 m under it facing down (500 W), SHADOWED order 4, 256 rays. Without shells (the ∞ shell:
+    what Area lights took before) the ceiling blocks the panel: 97.8 % off Cycles' DIFFUSE bake
+    (direct, 64 samples; relative RMS over the floor). With the default 3 shells the panel is
+    only occluded by what lies in front of its enclosing sphere: 97.8 % → 7.0 % measured (2 s);
+    the bound 15 % leaves room for Cycles' noise and the shells' log interpolation (the ceiling falls
+    between two knots, so part of it still counts, as for a Point light: docs/local_lights.md)."""
+    import bpy
+    import prt_addon
+    import scenes
+
+    from prt_addon.blender import bake as prt_bake
+
+    prt_addon.unregister()  # reset loads factory settings: register again on its file
+    scene = scenes.reset()
+    prt_addon.register()
+    scenes.zero_world(scene)
+    floor = scenes.add_grid(scene, "Floor", 4.0, 16)
+    ceiling = scenes.add_grid(scene, "Ceiling", 4.0, 2, location=(0.0, 0.0, 2.5), rotation=(math.pi, 0.0, 0.0))
+    for ob in (floor, ceiling):
+        scenes.set_albedo(ob, 0.8)
+    area(bpy, (0.0, 0.0, 2.3), (0.0, 0.0, 0.0), "SQUARE", 0.8, 0.8, 500.0, (1.0, 1.0, 1.0))
+    bpy.context.view_layer.update()
+    scene.prt.preview = False
+    truth = scenes.cycles_diffuse_bake(scene, [floor], samples=64)[floor.name]
+    errors = {}
+    for count in (1, 3):
+        scene.prt.preview = False
+        prt_bake.bake_objects(scene, [floor], settings={"order": 4, "samples": 256, "transfer": "SHADOWED",
+                                                        "seed": 0, "shells": count})
+        errors[count] = preview_error(bpy, scene, floor, truth)
+    print("Area panel under a ceiling vs Cycles (relative RMS), by shells:",
+          {k: f"{100 * e:.1f} %" for k, e in errors.items()})
+    assert errors[1] > 0.9 and errors[3] < 0.15, errors

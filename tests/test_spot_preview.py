@@ -193,14 +193,9 @@ def test_spot_aimed_down_matches_cycles_inside_the_cone_and_at_the_blend(addon):
 def shells_case(bpy, scene, add_light, kinds):
     """A SHADOWED 3-shell floor (order 4) lit by ``add_light()`` and a Point light, read back:
     the group (named ``… s3 k{kinds}``) equals ``shading.shade(shells=…)``."""
-    from tests.test_preview import shells_read_back, write_affine_shells
+    from tests.test_preview import shells_floor, shells_read_back
 
-    cycles(scene)
-    scene.prt.light_model = "LOCAL"
-    ob = grid(bpy, 12)
-    field, fields = write_affine_shells(ob, 4, "SHADOWED")
-    material(bpy, ob)
-    world(bpy, scene, (0.1, 0.2, 0.3))
+    ob, field, fields = shells_floor(bpy, scene, 4, "SHADOWED")
     add_light()
     point(bpy, (-1.2, 0.8, 1.6), 0.2, 300.0)
     group, got, ref = shells_read_back(bpy, scene, ob, field, fields, 4)
