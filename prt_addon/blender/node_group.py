@@ -9,8 +9,8 @@ point from its position, radius, ``Φ = colour·power/(2π)`` and Soft Falloff (
 
 With distance shells (layout v2, ``shells`` K > 1, LOCAL lights present) each light is dotted
 with every stored shell and blended by the weights of ``core.shells.shell_weights`` at
-``s = d − r`` (docs/local_lights.md 1.3; an Area light: to the sphere enclosing its polygon), the implicit zero shell (the unshadowed transfer) from
-``n·ω̂`` by the addition theorem (``shells.unshadowed_light_dot``). The knots differ per object
+``s = d − r`` (docs/local_lights.md 1.3; an Area light: to the sphere enclosing its polygon),
+the implicit zero shell (the unshadowed transfer) from ``n·ω̂`` by the addition theorem (``shells.unshadowed_light_dot``). The knots differ per object
 (each bake's own diagonal), so they are group inputs set per preview material
 (:func:`shell_inputs`); Sun, World and DISTANT lights read ``prt_t*`` only. For INTERREFLECTED
 the LOCAL lights keep today's bounce, ``(T − T_∞,direct)·L``, on top of the shells' direct light.
