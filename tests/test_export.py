@@ -289,6 +289,18 @@ def read_scene(path):
                 stored.append(t[:, 0])
             shells = np.stack(stored, axis=1)  # (N, K, n²)
         at = p if local else np.broadcast_to(np.array(nprt["center"]), p.shape)
+
+        def light_sum(lv, f, w_hat, s):
+            """Λ (N, c) of a light ``L = amplitude · lv`` (``lv = f_l y_lm(ω̂)``) at shell distance ``s``."""
+            if shells is None or not local:
+                return np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
+            w = shell_weights(s, np.array(meta["shell_knots"]))
+            pl, _dp = legendre(np.einsum("ij,ij->i", n, w_hat), order)
+            a = clamped_cosine(order) / math.pi * (2 * np.arange(order) + 1) / (4 * math.pi)
+            unshadowed = (pl * a * f).sum(1)
+            lam = (w[:, 0] * unshadowed + np.einsum("nk,nki,ni->n", w[:, 1:], shells, lv))[:, None]
+            return lam + np.einsum("nci,ni->nc", t - shells[:, None, -1], lv)
+
         for light in lights:
             v = np.asarray(light["position"]) - at
             d = np.linalg.norm(v, axis=1)
@@ -299,25 +311,18 @@ def read_scene(path):
             amp = amp * spot_cone(light, w_hat, r / q)[:, None]
             f = cap_shape(r / q, order) * sigma
             lv = basis(w_hat, order) * f[:, bands]  # (N, n²), L = amp · lv
-            if shells is None or not local:
-                lam = np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
-            else:
-                w = shell_weights(d - r, np.array(meta["shell_knots"]))
-                pl, _dp = legendre(np.einsum("ij,ij->i", n, w_hat), order)
-                a = clamped_cosine(order) / math.pi * (2 * np.arange(order) + 1) / (4 * math.pi)
-                unshadowed = (pl * a * f).sum(1)
-                lam = (w[:, 0] * unshadowed + np.einsum("nk,nki,ni->n", w[:, 1:], shells, lv))[:, None]
-                lam = lam + np.einsum("nci,ni->nc", t - shells[:, None, -1], lv)
-            total = total + amp * lam
-        if local:  # Area lights: the equivalent cap, no window and no shells (the whole transfer)
+            total = total + amp * light_sum(lv, f, w_hat, d - r)
+        if local:  # Area lights: the equivalent cap, no window; shells at the enclosing sphere's distance
             for light in doc["scenes"][doc.get("scene", 0)]["extras"]["prt"].get("area_lights", []):
                 if "vertices" not in light:
                     continue
                 w_hat, x, lit = area_cap(light, p)
-                lv = basis(w_hat, order) * (2 * math.pi * x[:, None] ** 2 * cap_shape(x, order))[:, bands]
-                lv[~lit] = 0.0
-                lam = np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
-                total = total + np.asarray(light["radiance"]) * lam
+                f = 2 * math.pi * x[:, None] ** 2 * cap_shape(x, order)
+                f[~lit] = 0.0
+                verts = np.asarray(light["vertices"], dtype=np.float64)
+                c = verts.mean(axis=0)
+                s = np.linalg.norm(c - p, axis=1) - np.linalg.norm(verts - c, axis=1).max()
+                total = total + np.asarray(light["radiance"]) * light_sum(basis(w_hat, order) * f[:, bands], f, w_hat, s)
         else:  # DISTANT: the Area lights projected at the centre
             total = total + (np.einsum("nci,ic->nc", t, np.array(nprt["areas"])) if channels == 3
                              else t[:, 0] @ np.array(nprt["areas"]))
