@@ -403,9 +403,10 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
         position = g.new("ShaderNodeNewGeometry").outputs["Position"]
 
     def shelled(weights, dist, unit, f):
-        """A light's ``Σ L·T`` through the shells at distance ``dist`` (one channel)."""
+        """A light's ``Σ L·T`` through the shells at the distance ``dist()`` builds (one channel;
+        called after the dot products, so a Point slot's nodes keep their order: golden)."""
         dots = [_transfer_sum(g, weights, sa)[0] for sa in shell_attrs]  # single channel each
-        w = _shell_weights(g, dist, consts, shells)
+        w = _shell_weights(g, dist(), consts, shells)
         blended = g.mul(w[0], _unshadowed_dot(g, normal, *unit, f, order))
         for k in range(shells):
             blended = g.math("MULTIPLY_ADD", w[k + 1], dots[k], blended)
@@ -439,7 +440,7 @@ def build_group(order, channels, n_points, window="none", shells=1, stored=0, ki
             band = sh.band_of(order)
             weights = [g.mul(f[band[i]], y[i]) for i in range(n2)]
             if use_shells:
-                sums = shelled(weights, g.sub(g.math("SQRT", d2), r), (ux, uy, uz), f)
+                sums = shelled(weights, lambda: g.sub(g.math("SQRT", d2), r), (ux, uy, uz), f)
             else:
                 sums = _transfer_sum(g, weights, attrs_per_channel)
         reach = g.math("MAXIMUM", d_eff, rad.outputs[0])
@@ -520,14 +521,16 @@ def _area_slot(g, j, position, order, attrs_per_channel, total, shelled=None):
     if shelled is None:
         sums = _transfer_sum(g, weights, attrs_per_channel)
     else:
-        centre = verts[0].outputs[0]
-        for v in verts[1:]:
-            centre = g.vec("ADD", centre, v.outputs[0])
-        centre = _scale(g, centre, 1.0 / k_count)
-        reach = g.vec("LENGTH", g.vec("SUBTRACT", verts[0].outputs[0], centre), out=1)
-        for v in verts[1:]:
-            reach = g.math("MAXIMUM", reach, g.vec("LENGTH", g.vec("SUBTRACT", v.outputs[0], centre), out=1))
-        dist = g.sub(g.vec("LENGTH", g.vec("SUBTRACT", centre, position), out=1), reach)
+        def dist():  # |c − p| − r: c the vertices' mean, r the farthest vertex from it
+            centre = verts[0].outputs[0]
+            for v in verts[1:]:
+                centre = g.vec("ADD", centre, v.outputs[0])
+            centre = _scale(g, centre, 1.0 / k_count)
+            reach = g.vec("LENGTH", g.vec("SUBTRACT", verts[0].outputs[0], centre), out=1)
+            for v in verts[1:]:
+                reach = g.math("MAXIMUM", reach, g.vec("LENGTH", g.vec("SUBTRACT", v.outputs[0], centre), out=1))
+            return g.sub(g.vec("LENGTH", g.vec("SUBTRACT", centre, position), out=1), reach)
+
         sums = shelled(weights, dist, (ux, uy, uz), shape)
     amp = _scale(g, radiance, g.mul(g.mul(x, x), 2.0 * math.pi))
     return g.vec("MULTIPLY_ADD", amp, _as_vector(g, sums), total)
