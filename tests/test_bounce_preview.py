@@ -496,3 +496,32 @@ def test_the_eevee_warning_and_the_preview_count_prt_bounce_alike(addon):
     assert "needs 17 geometry attributes" in records.messages[floor.name]
     found = [w for w in warnings.collect(scene) if w.kind == "EEVEE_LIMIT" and w.object_name == floor.name]
     assert found and "needs 17 attributes" in found[0].message
+
+
+def test_an_area_light_feeds_the_near_light_bounces(addon):
+    """Area lights take the shells, so they feed ``prt_bounce`` like Point lights (before, they
+    were left out): adding a panel in the box raises the bounce, moving it changes it, and with
+    the Point light at 0 W the bounce is the panel's alone, still lit."""
+    from prt_addon.blender import bounce_preview
+
+    spec, objs = small_box(addon)
+    scene = bpy.context.scene
+    bake_d2i(scene, objs, order=3)
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    first = np.concatenate([bounce_values(ob) for ob in objs])
+    bpy.ops.object.light_add(type="AREA", location=(0.3, -0.2, 1.5))
+    panel = bpy.context.active_object
+    panel.data.size, panel.data.energy = 0.6, 400.0
+    writes = bounce_preview.stats["writes"]
+    bpy.context.view_layer.update()
+    assert bounce_preview.stats["writes"] > writes
+    with_panel = np.concatenate([bounce_values(ob) for ob in objs])
+    assert with_panel.min() >= 0.0 and with_panel.sum() > 1.2 * first.sum()
+    panel.location = (-0.6, 0.5, 1.0)
+    bpy.context.view_layer.update()
+    assert not np.allclose(np.concatenate([bounce_values(ob) for ob in objs]), with_panel)
+    bpy.data.objects[spec.light].data.energy = 0.0
+    bpy.context.view_layer.update()
+    alone = np.concatenate([bounce_values(ob) for ob in objs])
+    assert alone.max() > 0.0
