@@ -96,6 +96,19 @@ def _positive_int(name, low, high=None):
     return convert
 
 
+def _texel_density(high):
+    def convert(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"texel density must be a number (texels per metre), got {text!r}") from None
+        if not 0.0 <= value <= high:  # also refuses nan
+            raise argparse.ArgumentTypeError(f"texel density must be between 0 (off) and {high:g}, got {text}")
+        return value
+
+    return convert
+
+
 def _transfer(text):
     value = text.upper()
     kinds = addon_settings().TRANSFER_KINDS
@@ -138,7 +151,12 @@ def bake_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", type=_target, help="VERTEX (colour attributes) or TEXTURE (image textures)")
     p.add_argument("--texture-size", "--texture_size", dest="texture_size",
                    type=_positive_int("texture size", limits.MIN_TEXTURE_SIZE, limits.MAX_TEXTURE_SIZE),
-                   help="pixels per side of each object's coefficient tiles (TEXTURE target)")
+                   help="pixels per side of each object's coefficient tiles (TEXTURE target; with "
+                        "--texel-density, the most an object gets)")
+    p.add_argument("--texel-density", "--texel_density", dest="texel_density", metavar="D",
+                   type=_texel_density(limits.MAX_TEXEL_DENSITY),
+                   help="texels per metre: size each object's tiles from its area, size = ceil(D * sqrt(world "
+                        "area / UV area)), a multiple of 4, at least 64, at most --texture-size (0: off)")
     p.add_argument("--uv-map", "--uv_map", dest="uv_map", metavar="NAME",
                    help="UV map the TEXTURE target bakes through (default: prt_uv or the active map)")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="mesh objects to bake (default: all visible meshes)")

@@ -213,3 +213,39 @@ def test_large_triangles_are_rasterised_in_bands(monkeypatch):
     monkeypatch.setattr(texels, "CANDIDATES_PER_BATCH", 1 << 21)
     np.testing.assert_array_equal(small, texels.uv_problems(grid, 96).overlapping)
     assert small.size >= 2
+
+
+# --------------------------------------------------------------------------- sizes from a texel density
+
+
+def test_triangle_areas_in_the_plane_and_in_space():
+    flat = np.array([[[0.0, 0.0], [2.0, 0.0], [0.0, 3.0]], [[0.0, 0.0], [0.0, 3.0], [2.0, 0.0]]])
+    np.testing.assert_array_equal(texels.triangle_areas(flat), [3.0, 3.0])  # either winding
+    tilted = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 1.0], [0.0, 2.0, 0.0]]])
+    assert texels.triangle_areas(tilted)[0] == pytest.approx(np.sqrt(2.0), rel=1e-15)  # ½·|(1,0,1)|·2
+
+
+def test_size_for_density_of_a_two_metre_square_with_a_full_uv_square():
+    assert texels.size_for_density(4.0, 1.0, 64.0, 8192) == 128  # 64 · sqrt(4 / 1)
+    assert texels.size_for_density(4.0, 1.0, 64.5, 8192) == 132  # 129 → the next multiple of 4
+
+
+def test_size_for_density_is_the_smallest_multiple_of_4_that_reaches_the_density():
+    rng = np.random.default_rng(3)
+    for world, uv, density in zip(rng.uniform(0.01, 400.0, 200), rng.uniform(0.05, 1.0, 200),
+                                  rng.uniform(1.0, 300.0, 200)):
+        size = texels.size_for_density(world, uv, density, 1 << 20)
+        assert size % 4 == 0 and size >= 64
+
+        def reached(s):
+            return s * np.sqrt(uv / world) >= density * (1 - 1e-12)  # round-off of the product
+
+        assert reached(size)
+        assert size == 64 or not reached(size - 4)
+
+
+def test_size_for_density_floor_cap_and_no_uv_area():
+    assert texels.size_for_density(1e-4, 1.0, 64.0, 8192) == 64  # 0.64 texels → at least 64
+    assert texels.size_for_density(100.0, 0.5, 64.0, 1024) == 908  # 64·sqrt(200) ≈ 905.1 → 908 ≤ 1024
+    assert texels.size_for_density(100.0, 0.5, 64.0, 900) == 900  # never above what was asked
+    assert texels.size_for_density(4.0, 0.0, 64.0, 512) == 512  # no UV area: the size asked

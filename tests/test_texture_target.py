@@ -130,7 +130,7 @@ def test_bad_input_one_sentence_nothing_written(addon):
     plane = plane_and_cube(scene)
     with pytest.raises(PRTBakeError, match="texture size must be between 64 and 8192"):
         prt_bake.bake_objects(scene, [plane], settings=settings(size=32))
-    with pytest.raises(PRTBakeError, match=r"'Floor' at order 16 would need .* GB .*Texture Size"):
+    with pytest.raises(PRTBakeError, match=r"'Floor' \(8192²\) at order 16 would need .* GB .*Texture Size"):
         prt_bake.bake_objects(scene, [plane], settings=settings(order=16, size=8192))
     with pytest.raises(PRTBakeError, match="'Floor' has no UV map named 'nope'"):
         prt_bake.bake_objects(scene, [plane], settings=settings(uv_map="nope"))

@@ -21,8 +21,8 @@ from ..core import transfer as core_transfer
 from . import bounce_preview, layout, scene_data, texture
 from .bvh_backend import make_bvh_backend
 from .scene_data import PRTBakeError
-from .settings import (BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, MAX_TEXTURE_SIZE, MIN_TEXTURE_SIZE,
-                       TARGETS, TRANSFER_KINDS)
+from .settings import (BAKE_DEFAULTS, EEVEE_MAX_ATTRIBUTES, MAX_ORDER, MAX_SHELLS, MAX_TEXEL_DENSITY, MAX_TEXTURE_SIZE,
+                       MIN_TEXTURE_SIZE, TARGETS, TRANSFER_KINDS)
 
 __all__ = ["bake_objects", "prepare_bake", "unbakeable", "compute_bake", "commit_bake", "clear_objects", "baked_objects", "staleness",
            "depsgraph_of", "resolve_settings", "split_objects", "apportion", "PreparedBake",
@@ -95,6 +95,14 @@ def resolve_settings(scene, settings=None) -> dict:
     except (TypeError, ValueError):
         raise PRTBakeError("The bake settings order, samples, bounces, seed, shells and texture_size must be "
                            "integers.") from None
+    try:
+        out["texel_density"] = float(out["texel_density"])
+    except (TypeError, ValueError):
+        raise PRTBakeError(f"The texel density must be a number of texels per metre, not "
+                           f"{out['texel_density']!r}.") from None
+    if not 0.0 <= out["texel_density"] <= MAX_TEXEL_DENSITY:  # also refuses NaN
+        raise PRTBakeError(f"The texel density must be between 0 (off) and {MAX_TEXEL_DENSITY:g} texels per "
+                           f"metre, not {out['texel_density']}.")
     out["transfer"] = str(out["transfer"]).upper()
     out["target"], out["uv_map"] = str(out["target"]).upper(), str(out["uv_map"] or "")
     if out["target"] not in TARGETS:
@@ -291,9 +299,9 @@ def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) 
     made_notes: list = []
     if texture.make_missing_uvs(plans, made_notes):
         depsgraph = depsgraph_of(scene)
-        texture.check_made_uvs(plans, depsgraph, int(config["texture_size"]))
-    arrays = scene_data.extract(depsgraph, meshes, {obj.name_full: uv_map for obj, uv_map, _ in plans})
-    textures = texture.add_texel_receivers(arrays, plans, depsgraph, config["texture_size"])
+        texture.check_made_uvs(plans, depsgraph, config)
+    arrays = scene_data.extract(depsgraph, meshes, {p.obj.name_full: p.uv_map for p in plans})
+    textures = texture.add_texel_receivers(arrays, plans, depsgraph)
     notes = list(arrays.notes) + made_notes
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:
         notes.append("Nothing in the scene casts shadows, so the bake is the exact unshadowed "

@@ -1,11 +1,11 @@
 """Scene settings at ``scene.prt`` (saved with the .blend file)."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from . import handlers, preview
-from .settings import (BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES, MAX_SHELLS, MAX_TEXTURE_SIZE,
-                       MIN_TEXTURE_SIZE, PRT_UV, TEXTURE_SIZE_DEFAULT)
+from .settings import (BAKE_DEFAULTS, MAX_BOUNCES, MAX_ORDER, MAX_SAMPLES, MAX_SHELLS, MAX_TEXEL_DENSITY,
+                       MAX_TEXTURE_SIZE, MIN_TEXTURE_SIZE, PRT_UV, TEXTURE_SIZE_DEFAULT)
 
 
 def _preview_update(self, context):
@@ -92,6 +92,19 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
         default=TEXTURE_SIZE_DEFAULT,
         min=MIN_TEXTURE_SIZE,
         max=MAX_TEXTURE_SIZE,
+    )
+    texel_density: FloatProperty(
+        name="Texel Density",
+        description=(
+            "Texels per metre (Image Textures target): each object's tiles get the smallest size, "
+            "a multiple of 4 and at least 64, that gives this density over its surface through its "
+            "UV map, size = ceil(density × sqrt(world area / UV area)), never above Texture Size. "
+            "0: every object at Texture Size"
+        ),
+        default=BAKE_DEFAULTS["texel_density"],
+        min=0.0,
+        max=MAX_TEXEL_DENSITY,
+        soft_max=1024.0,
     )
     uv_map: StringProperty(
         name="UV Map",
@@ -189,6 +202,17 @@ class PRTObjectSettings(bpy.types.PropertyGroup):
             ("TEXTURE", "Image Textures", "Per texel of a float image through a UV map"),
         ),
         default="SCENE",
+    )
+    texture_size: IntProperty(
+        name="Texture Size",
+        description=(
+            "This object's own pixels per side of its coefficient tiles (Image Textures target), "
+            f"{MIN_TEXTURE_SIZE} to {MAX_TEXTURE_SIZE}, whatever the scene's Texture Size and Texel "
+            "Density say. 0: from the scene"
+        ),
+        default=0,
+        min=0,
+        max=MAX_TEXTURE_SIZE,
     )
 
 

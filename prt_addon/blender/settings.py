@@ -15,7 +15,8 @@ MAX_BOUNCES = 16
 MAX_SHELLS = 8
 #: The bake settings and their defaults, in the order the CLI and the report list them.
 BAKE_DEFAULTS = {"order": 4, "samples": 256, "transfer": "SHADOWED", "bounces": 2, "seed": 0, "shells": 3,
-                 "target": "VERTEX", "texture_size": 1024, "uv_map": ""}
+                 "target": "VERTEX", "texture_size": 1024, "uv_map": "",
+                 "texel_density": 0.0}
 #: Geometry attributes one EEVEE material can read: a material reading a 15th fails to compile
 #: (measured; docs/shading.md).
 EEVEE_MAX_ATTRIBUTES = 14
@@ -23,6 +24,9 @@ EEVEE_MAX_ATTRIBUTES = 14
 TARGETS = ("VERTEX", "TEXTURE")
 #: ``scene.prt.texture_size``: pixels per side of each object's coefficient tiles.
 TEXTURE_SIZE_DEFAULT, MIN_TEXTURE_SIZE, MAX_TEXTURE_SIZE = 1024, 64, 8192
+#: ``scene.prt.texel_density`` (texels per metre; 0 = off, every object at ``texture_size``):
+#: sizes each object's image from its area (``texture.object_texture_size``).
+MAX_TEXEL_DENSITY = 1e6
 #: A texture bake whose images and per-texel working arrays would take more bytes than this
 #: is refused before any ray (``texture.bake_bytes``).
 TEXTURE_MEMORY_CAP = 4 << 30
@@ -31,6 +35,7 @@ PRT_UV = "prt_uv"
 
 __all__ = ["TRANSFER_KINDS", "MAX_ORDER", "MAX_SAMPLES", "MAX_BOUNCES", "MAX_SHELLS", "BAKE_DEFAULTS",
            "EEVEE_MAX_ATTRIBUTES", "TARGETS", "TEXTURE_SIZE_DEFAULT", "MIN_TEXTURE_SIZE", "MAX_TEXTURE_SIZE",
+           "MAX_TEXEL_DENSITY",
            "TEXTURE_MEMORY_CAP", "PRT_UV", "light_model_and_window", "cpu_for_all"]
 
 

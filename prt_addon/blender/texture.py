@@ -32,12 +32,13 @@ import numpy as np
 from ..core import texels as core_texels
 from . import layout, scene_data
 from .scene_data import PRTBakeError
-from .settings import PRT_UV, TEXTURE_MEMORY_CAP
+from .settings import MAX_TEXTURE_SIZE, MIN_TEXTURE_SIZE, PRT_UV, TEXTURE_MEMORY_CAP
 
 __all__ = ["TILE_PAD", "GUTTER", "TextureTexels", "resolve_uv_map", "object_texels", "tile_grid",
            "image_shape", "bake_bytes", "tile_pixels", "read_tiles", "write_image", "remove_image", "read_shells",
            "TextureResult", "tile_names",
-           "tile_transform", "IMAGE_PREFIX"]
+           "tile_transform", "IMAGE_PREFIX", "TexturePlan", "object_texture_size", "planned_size", "memory_sets",
+           "memory_figures"]
 
 #: Pixels around each tile repeating its border (≥ 2: bilinear filtering and two mip levels).
 TILE_PAD = 4
@@ -71,15 +72,22 @@ def bake_bytes(size: int, order: int, sets: int = 1) -> int:
     return int(width * height * 16 + size * size * sets * order * order * _BYTES_PER_COEFFICIENT)
 
 
+def memory_sets(config) -> int:
+    """Coefficient sets per texel that :func:`bake_bytes` counts for a bake of ``config``: the
+    transfer and its K − 1 stored distance shells (one set without rays)."""
+    return 1 if config["transfer"] == "UNSHADOWED" else max(1, int(config["shells"]))
+
+
 def check_memory(objects_sizes, order: int, sets: int = 1) -> None:
     """Refuse (PRTBakeError) a bake whose ``(name, size)`` objects would exceed the memory cap."""
     total = sum(bake_bytes(size, order, sets) for _name, size in objects_sizes)
     if total > TEXTURE_MEMORY_CAP:
-        names = ", ".join(f"'{n}'" for n, _s in objects_sizes)
+        names = ", ".join(f"'{n}' ({s}²)" for n, s in objects_sizes)
         raise PRTBakeError(
             f"The texture bake of {names} at order {order} would need {total / 2**30:.1f} GB for its "
             f"images and texels, more than the {TEXTURE_MEMORY_CAP / 2**30:.0f} GB cap; lower the "
-            f"Texture Size (scene.prt.texture_size) or the order.")
+            f"Texture Size (scene.prt.texture_size), the Texel Density (scene.prt.texel_density), "
+            f"an object's own Texture Size (object.prt.texture_size) or the order.")
 
 
 # --------------------------------------------------------------------------- UV maps
@@ -115,7 +123,7 @@ def uv_problem_sentence(obj, mesh, name: str, size: int) -> str | None:
     tri_loops = scene_data.triangle_corners(mesh)
     uv = _triangle_uvs(mesh, name, tri_loops)
     co = scene_data.mesh_positions(mesh).astype(np.float64)[scene_data.corner_verts(mesh)[tri_loops]]
-    areas = 0.5 * np.linalg.norm(np.cross(co[:, 1] - co[:, 0], co[:, 2] - co[:, 0]), axis=1)
+    areas = core_texels.triangle_areas(co)
     problems = core_texels.uv_problems(uv, size, areas)
     fix = (f"; clear the UV Map setting to let PRT make '{PRT_UV}' by Lightmap Pack, or fix the map"
            if name != PRT_UV else "; fix the map or remove it so that PRT makes a new one")
@@ -138,29 +146,31 @@ def uv_mesh(obj, depsgraph=None):
     return obj.data if depsgraph is None else obj.evaluated_get(depsgraph).data
 
 
-def resolve_uv_map(obj, requested: str, size: int, *, create: bool = True, depsgraph=None) -> tuple[str, bool]:
+def resolve_uv_map(obj, requested: str, size, *, create: bool = True, depsgraph=None) -> tuple[str, bool]:
     """(name of the UV map ``obj`` bakes through, True when it must be made by Lightmap Pack).
 
     ``requested`` (``scene.prt.uv_map``): that map, which must exist and be usable. Empty:
     ``prt_uv`` if present, else the active map when it is usable, else a new ``prt_uv``
-    (``create``; otherwise refused). A map is usable when its UVs on :func:`uv_mesh` are.
+    (``create``; otherwise refused). A map is usable when its UVs on :func:`uv_mesh` are, at
+    ``size`` pixels: a number, or a function of the map's name (:func:`object_texture_size`).
     Changes nothing; raises PRTBakeError with one sentence.
     """
     mesh, uvs = obj.data, uv_mesh(obj, depsgraph)
+    size_of = size if callable(size) else (lambda _name: size)
     if requested:
         if mesh.uv_layers.get(requested) is None:
             raise PRTBakeError(f"Object '{obj.name}' has no UV map named '{requested}'.")
-        problem = uv_problem_sentence(obj, uvs, requested, size)
+        problem = uv_problem_sentence(obj, uvs, requested, size_of(requested))
         if problem:
             raise PRTBakeError(problem)
         return requested, False
     if mesh.uv_layers.get(PRT_UV) is not None:
-        problem = uv_problem_sentence(obj, uvs, PRT_UV, size)
+        problem = uv_problem_sentence(obj, uvs, PRT_UV, size_of(PRT_UV))
         if problem:
             raise PRTBakeError(problem)
         return PRT_UV, False
     active = mesh.uv_layers.active
-    if active is not None and uv_problem_sentence(obj, uvs, active.name, size) is None:
+    if active is not None and uv_problem_sentence(obj, uvs, active.name, size_of(active.name)) is None:
         return active.name, False
     if not create:
         why = "has no UV map" if active is None else f"has no usable UV map ('{active.name}' overlaps or leaves 0–1)"
@@ -332,13 +342,86 @@ def object_target(obj, config) -> str:
     return own if own in ("VERTEX", "TEXTURE") else str(config.get("target", "VERTEX"))
 
 
-def plan(scene, config, meshes, depsgraph=None) -> list[tuple]:
-    """``(obj, uv_map, make_prt_uv)`` per object of ``meshes`` baked to a texture, validated.
+def object_texture_size(obj, uv_map, config, depsgraph=None) -> int:
+    """Pixels per side of ``obj``'s tiles when it bakes through UV map ``uv_map``: the one home of
+    this figure (the bake, the memory cap, the panel and the CLI all ask here).
+
+    ``obj.prt.texture_size`` when set (> 0: the object's own size, as asked); else, with a texel
+    density ``config["texel_density"]`` > 0 (texels per metre), ``core.texels.size_for_density``
+    of the world-space area of :func:`uv_mesh` and the area its UV map covers — ``ceil(density ·
+    sqrt(world area / UV area))``, a multiple of 4, at least 64, never above
+    ``config["texture_size"]``; else (or without that map yet) ``config["texture_size"]``.
+    Raises PRTBakeError for an object's own size outside 64–8192.
+    """
+    own = int(getattr(getattr(obj, "prt", None), "texture_size", 0) or 0)
+    if own:
+        if not MIN_TEXTURE_SIZE <= own <= MAX_TEXTURE_SIZE:
+            raise PRTBakeError(f"Object '{obj.name}': its Texture Size (object.prt.texture_size) must be 0 (the "
+                               f"scene's) or between {MIN_TEXTURE_SIZE} and {MAX_TEXTURE_SIZE} pixels, not {own}.")
+        return own
+    largest = int(config["texture_size"])
+    density = float(config.get("texel_density", 0.0) or 0.0)
+    mesh = uv_mesh(obj, depsgraph)
+    if density <= 0.0 or not uv_map or mesh.uv_layers.get(uv_map) is None:
+        return largest
+    evaluated = obj if depsgraph is None else obj.evaluated_get(depsgraph)
+    m = np.asarray(evaluated.matrix_world, dtype=np.float64).reshape(4, 4)
+    tri_loops = scene_data.triangle_corners(mesh)
+    co = scene_data.mesh_positions(mesh).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+    world = core_texels.triangle_areas(co[scene_data.corner_verts(mesh)[tri_loops]]).sum()
+    uv = core_texels.triangle_areas(_triangle_uvs(mesh, uv_map, tri_loops)).sum()
+    return core_texels.size_for_density(world, uv, density, largest)
+
+
+def _first_choice(obj, requested: str):
+    """The UV map :func:`resolve_uv_map` tries first for ``obj`` (None: a ``prt_uv`` to be made)."""
+    layers = obj.data.uv_layers
+    if requested:
+        return requested
+    if layers.get(PRT_UV) is not None:
+        return PRT_UV
+    return layers.active.name if layers.active is not None else None
+
+
+def planned_size(obj, config, depsgraph=None) -> int:
+    """:func:`object_texture_size` through the map ``obj`` would first try (``config["texture_size"]``,
+    the most it can get, when it has none yet): what the panel shows before the bake."""
+    return object_texture_size(obj, _first_choice(obj, str(config.get("uv_map") or "")), config, depsgraph)
+
+
+def memory_figures(config, objects, depsgraph=None) -> list[tuple[str, int, int]]:
+    """``(name, size, bytes)`` of each of ``objects`` that bakes to a texture under ``config``:
+    its :func:`planned_size` and :func:`bake_bytes` as the memory cap counts them (the panel's
+    figures, before the bake)."""
+    order, sets = int(config["order"]), memory_sets(config)
+    out = []
+    for obj in objects:
+        if obj.type == "MESH" and object_target(obj, config) == "TEXTURE":
+            size = planned_size(obj, config, depsgraph)
+            out.append((obj.name, size, bake_bytes(size, order, sets)))
+    return out
+
+
+@dataclass
+class TexturePlan:
+    """One object baked to a texture: its UV map, whether PRT makes it (``prt_uv``), its size."""
+
+    obj: object
+    uv_map: str
+    make: bool
+    size: int
+
+
+def plan(scene, config, meshes, depsgraph=None) -> list[TexturePlan]:
+    """A :class:`TexturePlan` per object of ``meshes`` baked to a texture, validated.
 
     Refuses, before anything is changed or any ray cast: interreflection with distance shells
-    (near-light bounces, which the texture target does not hold), a bake over the memory cap, a
-    missing or unusable UV map. Interreflection with one shell is baked: a texel's bounces gather
-    the hit triangle's *vertex* transfer (the core bakes every triangle vertex for them).
+    (near-light bounces, which the texture target does not hold), a bake over the memory cap (at
+    each object's :func:`object_texture_size`), a missing or unusable UV map. Interreflection with
+    one shell is baked: a texel's bounces gather the hit triangle's *vertex* transfer (the core
+    bakes every triangle vertex for them). An object whose ``prt_uv`` is still to be made is
+    planned (and its memory counted) at the scene's size, the most it can get; it is sized from
+    the new map by :func:`check_made_uvs`.
     """
     chosen = [obj for obj in meshes if object_target(obj, config) == "TEXTURE"]
     if not chosen:
@@ -348,38 +431,49 @@ def plan(scene, config, meshes, depsgraph=None) -> list[tuple]:
             f"Object '{chosen[0].name}' bakes to an image texture, which does not hold the near-light "
             f"bounces of Interreflected transfer with distance shells yet; set Shells to 1 or use the "
             f"Color Attributes target.")
-    size = int(config["texture_size"])
-    sets = 1 if config["transfer"] == "UNSHADOWED" else max(1, int(config["shells"]))  # transfer + K − 1 shells
-    check_memory([(obj.name, size) for obj in chosen], int(config["order"]), sets)
+    order, sets = int(config["order"]), memory_sets(config)
+    # before the UV maps' (costlier) checks: a bake far over the cap is refused at once
+    check_memory([(obj.name, planned_size(obj, config, depsgraph)) for obj in chosen], order, sets)
     create = bool(getattr(getattr(scene, "prt", None), "make_uv", True))
-    return [(obj, *resolve_uv_map(obj, config["uv_map"], size, create=create, depsgraph=depsgraph))
-            for obj in chosen]
+    plans = []
+    for obj in chosen:
+        def size_of(name, obj=obj):
+            return object_texture_size(obj, name, config, depsgraph)
+        name, make = resolve_uv_map(obj, config["uv_map"], size_of, create=create, depsgraph=depsgraph)
+        plans.append(TexturePlan(obj, name, make, size_of(None if make else name)))
+    check_memory([(p.obj.name, p.size) for p in plans], order, sets)
+    return plans
 
 
 def make_missing_uvs(plans, notes: list) -> bool:
     """Make ``prt_uv`` where the plan says so (main thread); True if any was made."""
-    made = [obj for obj, _name, make in plans if make]
+    made = [p.obj for p in plans if p.make]
     for obj in made:
         make_prt_uv(obj)
         notes.append(f"Object '{obj.name}' had no usable UV map: PRT made '{PRT_UV}' by Lightmap Pack.")
     return bool(made)
 
 
-def check_made_uvs(plans, depsgraph, size: int) -> None:
-    """Refuse, removing every ``prt_uv`` just made, when one is unusable on its evaluated mesh (a
-    Subdivision Surface that smooths UVs can push a packed island out of the 0–1 square)."""
-    for obj, name, made in plans:
-        problem = uv_problem_sentence(obj, uv_mesh(obj, depsgraph), name, size) if made else None
+def check_made_uvs(plans, depsgraph, config) -> None:
+    """Size every ``prt_uv`` just made from its own area (:func:`object_texture_size`, never more
+    than planned), and refuse, removing every ``prt_uv`` just made, when one is unusable on its
+    evaluated mesh (a Subdivision Surface that smooths UVs can push a packed island out of the
+    0–1 square)."""
+    for p in plans:
+        if not p.make:
+            continue
+        p.size = min(p.size, object_texture_size(p.obj, p.uv_map, config, depsgraph))
+        problem = uv_problem_sentence(p.obj, uv_mesh(p.obj, depsgraph), p.uv_map, p.size)
         if problem:
-            for other, _name, other_made in plans:
-                layer = other.data.uv_layers.get(PRT_UV) if other_made else None
+            for other in plans:
+                layer = other.obj.data.uv_layers.get(PRT_UV) if other.make else None
                 if layer is not None:
-                    other.data.uv_layers.remove(layer)
+                    other.obj.data.uv_layers.remove(layer)
             raise PRTBakeError(f"{problem[:-1]} once its modifiers are applied; set the Subdivision "
                                f"Surface's UV Smooth to Keep Corners or None, or apply the modifier.")
 
 
-def add_texel_receivers(arrays, plans, depsgraph, size: int) -> dict:
+def add_texel_receivers(arrays, plans, depsgraph) -> dict:
     """Append the texels of the planned objects to ``arrays`` as receiver rows (no triangles
     use them, so they occlude nothing) and turn those objects' slices into texel slices.
 
@@ -396,11 +490,11 @@ def add_texel_receivers(arrays, plans, depsgraph, size: int) -> dict:
     receivers[arrays.receivers] = True
     out = {}
     added = []
-    for obj, uv_map, _make in plans:
-        k = index_of[obj.name_full]
+    for p in plans:
+        k = index_of[p.obj.name_full]
         piece = arrays.objects[k]
         receivers[piece.rows] = False
-        tt = object_texels(obj, depsgraph, uv_map, size)
+        tt = object_texels(p.obj, depsgraph, p.uv_map, p.size)
         rows = np.arange(count, count + len(tt.texels), dtype=np.int64)
         has_normal = np.any(tt.normals != 0.0, axis=1)
         count += len(rows)

@@ -15,7 +15,9 @@ import textwrap
 import bpy
 
 from ..core.rays import embreex_available
-from . import jobs, operators, texture, warnings
+from . import bake, jobs, operators, texture, warnings
+from .scene_data import PRTBakeError
+from .settings import TEXTURE_MEMORY_CAP
 
 WRAP_PIXELS_PER_CHAR = 7.0  # rough width of a UI character at 1× scale, for wrapping labels
 DEFAULT_WRAP = 40
@@ -108,10 +110,11 @@ class PRT_PT_panel(bpy.types.Panel):
         sub = col.column()
         sub.enabled = settings.target == "TEXTURE" or _any_texture_override(context)
         sub.prop(settings, "texture_size")
+        sub.prop(settings, "texel_density")
         sub.prop(settings, "uv_map")
         sub.prop(settings, "make_uv")
         if sub.enabled:
-            sub.label(text=f"Memory per object: up to {texture.bake_bytes(settings.texture_size, settings.order) / 2**20:.0f} MB")
+            draw_texture_memory(sub, context, scene)
         col.prop(settings, "light_model")
         col.prop(settings, "window")
         col.prop(settings, "cpu_preview")
@@ -137,10 +140,37 @@ class PRT_PT_panel(bpy.types.Panel):
         if ob is not None and ob.type == "MESH" and hasattr(ob, "prt"):
             layout.prop(ob.prt, "exclude")
             layout.prop(ob.prt, "target", text="Object Target")
+            row = layout.row()
+            row.enabled = ob.prt.target == "TEXTURE" or (ob.prt.target == "SCENE" and settings.target == "TEXTURE")
+            row.prop(ob.prt, "texture_size", text="Object Texture Size")
 
         draw_last_bake(layout, context, scene)
         draw_lights(layout, context, scene)
         draw_warnings(layout, context, scene)
+
+
+#: Objects the panel lists one by one in the texture memory figures (the rest are summed).
+_MEMORY_LINES = 4
+
+
+def draw_texture_memory(layout, context, scene) -> None:
+    """Each selected texture object's size and memory (``texture.memory_figures``, the figures
+    the memory cap checks), and their total."""
+    try:
+        config = bake.resolve_settings(scene)
+        figures = texture.memory_figures(config, context.selected_objects, context.evaluated_depsgraph_get())
+    except PRTBakeError as exc:
+        layout.label(text=str(exc), icon="ERROR")
+        return
+    if not figures:
+        layout.label(text="No selected object bakes to a texture")
+        return
+    for name, size, nbytes in figures[:_MEMORY_LINES]:
+        layout.label(text=f"{name}: {size}² px, up to {nbytes / 2**20:.0f} MB")
+    if len(figures) > _MEMORY_LINES:
+        layout.label(text=f"… and {len(figures) - _MEMORY_LINES} more")
+    total = sum(f[2] for f in figures)
+    layout.label(text=f"Selected: up to {total / 2**20:.0f} MB of the {TEXTURE_MEMORY_CAP / 2**30:.0f} GB cap")
 
 
 def _any_texture_override(context) -> bool:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Texels", "rasterise", "interpolate", "gutter_sources", "uv_problems", "UVProblems", "INSET",
-           "CANDIDATES_PER_BATCH"]
+           "CANDIDATES_PER_BATCH", "triangle_areas", "size_for_density", "SMALLEST_DENSITY_SIZE", "SIZE_STEP"]
 
 #: Fraction of the way from an edge texel's nearest triangle point to the centroid it is moved
 #: (barycentric, so scale-free): keeps clamped ray origins strictly inside their triangle.
@@ -33,6 +33,8 @@ INSET = 1e-3
 #: Candidate (texel, triangle) pairs examined per vectorised batch (bounds the temporaries:
 #: about 200 bytes a pair).
 CANDIDATES_PER_BATCH = 1 << 21
+#: A size from a texel density is at least this and a multiple of ``SIZE_STEP`` (:func:`size_for_density`).
+SMALLEST_DENSITY_SIZE, SIZE_STEP = 64, 4
 #: Barycentric tolerance of "the centre lies inside" (float64 round-off on a shared edge).
 _INSIDE_TOL = 1e-12
 
@@ -209,6 +211,34 @@ def interpolate(texels: Texels, corner_values) -> np.ndarray:
     return np.einsum("kj,kjc->kc", texels.bary, values[texels.triangle])
 
 
+def triangle_areas(corners) -> np.ndarray:
+    """(T,) areas of triangles ``corners`` (T, 3, 2) in the plane or (T, 3, 3) in space."""
+    c = np.asarray(corners, dtype=np.float64)
+    d1, d2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    if c.shape[-1] == 2:
+        return 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    return 0.5 * np.linalg.norm(np.cross(d1, d2), axis=1)
+
+
+def size_for_density(world_area: float, uv_area: float, density: float, largest: int) -> int:
+    """Pixels per side that give at least ``density`` texels per metre over a surface of
+    ``world_area`` m² whose UV islands cover ``uv_area`` of the unit square.
+
+    A ``size``² image puts ``size² · uv_area`` texels on ``world_area``, so its density is
+    ``size · sqrt(uv_area / world_area)``: the size is ``ceil(density · sqrt(world_area /
+    uv_area))`` rounded up to a multiple of ``SIZE_STEP``, at least ``SMALLEST_DENSITY_SIZE``,
+    never above ``largest`` (which wins over both). No UV area: ``largest``.
+    """
+    largest = int(largest)
+    if not uv_area > 0.0 or not np.isfinite(world_area) or world_area < 0.0:
+        return largest
+    need = float(density) * np.sqrt(float(world_area) / float(uv_area))
+    # 1e-9 of a texel: 64 · sqrt(4 / 1) is 128, not 128.00000000000003 after round-off
+    size = int(np.ceil(need - 1e-9))
+    size = -(-size // SIZE_STEP) * SIZE_STEP
+    return min(largest, max(SMALLEST_DENSITY_SIZE, size))
+
+
 @dataclass
 class UVProblems:
     """What is wrong with a UV layout for baking: triangle indices of each kind (sorted)."""
@@ -230,9 +260,7 @@ def uv_problems(uv, size: int, areas3d=None) -> UVProblems:
     """
     uv = _as_uv(uv)
     outside = np.flatnonzero(np.any((uv < 0.0) | (uv > 1.0), axis=(1, 2)))
-    d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-    area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
-    flat = area <= 1e-14
+    flat = triangle_areas(uv) <= 1e-14
     if areas3d is not None:
         flat &= np.asarray(areas3d) > 0.0
     zero = np.flatnonzero(flat)
