@@ -419,6 +419,27 @@ def test_shards_threads_and_chunking_give_bit_identical_rows(monkeypatch):
     assert np.array_equal(small_chunks.transfer, full.transfer)
 
 
+def test_set_up_in_steps_gives_bit_identical_bakes(monkeypatch):
+    """The whole-array set-up (normals, bounds, re-centring) runs in steps of ``_SETUP_ROWS`` rows
+    with progress between them (4 M texel rows); steps of 7 rows give the same bits as one step,
+    for shadowed transfer with shells and interreflection over a subset of receivers."""
+    p, n, t = shadow_scene(12, 3.0)
+    n[5] = 0.0  # a degenerate normal among the steps
+    rows = np.arange(0, p.shape[0], 3)
+    alb = np.full(t.shape[0], 0.5)
+    cases = [dict(order=3, samples=16, seed=3, shells=3),
+             dict(order=3, samples=16, seed=3, receivers=rows, kind="INTERREFLECTED", bounces=1, albedo=alb)]
+    whole = [bake_transfer(p, n, t, **kw) for kw in cases]
+    monkeypatch.setattr(transfer, "_SETUP_ROWS", 7)
+    stamps = []
+    steps = [bake_transfer(p, n, t, progress=lambda f, r: stamps.append(f), **kw) for kw in cases]
+    for a, b in zip(whole, steps):
+        assert np.array_equal(a.transfer, b.transfer) and np.array_equal(a.stderr, b.stderr)
+        assert a.stats.ray_offset == b.stats.ray_offset
+    assert np.array_equal(whole[0].shells, steps[0].shells)
+    assert stamps and stamps[-1] == 1.0
+
+
 def test_interreflected_shards_are_bit_identical():
     p, n, t = box(5, 1.0, top=False)
     kw = dict(order=3, samples=32, kind="INTERREFLECTED", bounces=2, albedo=np.full(t.shape[0], 0.6), seed=2)

@@ -73,6 +73,9 @@ HIT_STORE_BYTES = 1 << 30
 #: Rays per embreex call for the default backend: 4 calls per full chunk over 2 threads, each
 #: taking and giving back the GIL (docs/bake.md, "Backends": 32k and 128k are no faster).
 _EMBREE_CHUNK = 1 << 16
+#: Rows per step of the whole-array set-up over positions (bounds, offsets): progress and
+#: cancel are polled between steps (a texture bake has millions of receiver rows).
+_SETUP_ROWS = 1 << 20
 
 
 @dataclass
@@ -267,7 +270,13 @@ class _Bake:
         v_count = pos.shape[0]
         length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
         degenerate = length == 0.0
-        self.unit = nrm / np.where(degenerate, 1.0, length)[:, None]
+        clock.tick()  # each step over every row: ~0.1 s at 4 M rows (a 2048² texture)
+        self.unit = np.empty_like(nrm)
+        for s in range(0, v_count, _SETUP_ROWS):  # element-wise: the same bits as at once
+            np.divide(nrm[s : s + _SETUP_ROWS], np.where(degenerate[s : s + _SETUP_ROWS], 1.0,
+                                                       length[s : s + _SETUP_ROWS])[:, None],
+                      out=self.unit[s : s + _SETUP_ROWS])
+            clock.tick()
 
         self.rho, self.bounces = rho, bounces
         self.do_bounce = rho is not None and bounces > 0 and tris.shape[0] > 0 and float(rho.max()) > 0.0
@@ -292,6 +301,10 @@ class _Bake:
             wanted |= self.in_tris
         self.wanted = wanted
         self.bake_ids = np.flatnonzero(wanted)  # sorted, unique
+        # the baked row of each receiver (the identity, without a search, when they are the same)
+        same = self.bake_ids.size == recv.size and np.array_equal(self.bake_ids, recv)
+        self.recv_at = np.arange(recv.size) if same else np.searchsorted(self.bake_ids, recv)
+        clock.tick()
         m_count = self.bake_ids.size
         self.stats.baked_vertices = int(m_count)
         self.stats.degenerate_receivers = int(np.count_nonzero(degenerate[recv]))
@@ -300,6 +313,7 @@ class _Bake:
         self.finite = None  # (M, K − 1, n²) the finite shells' direct transfer (K > 1)
         self.stderr = np.zeros(m_count)
         self.visible = np.where(self.ok, 1.0, 0.0)
+        clock.tick()
         self.passes = scheduler.RayPasses(clock, samples)  # chunk sizes, worker threads, waits
         self.hit_store = []
         self.rb = None
@@ -316,7 +330,7 @@ class _Bake:
         if self.kind == "UNSHADOWED" or self.tris.shape[0] == 0:
             self._start_direct()
             if self.kind != "UNSHADOWED":
-                self.stats.skipped_receivers = int(np.count_nonzero(self.ok[np.searchsorted(self.bake_ids, self.recv)]))
+                self.stats.skipped_receivers = int(np.count_nonzero(self.ok[self.recv_at]))
             return self._finish(self.direct)
         try:
             self._set_up_frame()
@@ -350,16 +364,19 @@ class _Bake:
 
     def _finish(self, total) -> TransferBake:
         stats, clock = self.stats, self.clock
-        where = np.searchsorted(self.bake_ids, self.recv)
+        where = self.recv_at
+        clock.tick()
         stats.seconds = time.perf_counter() - clock.t0
         stats.rays = int(clock.rays)
         stats.rays_per_s = stats.rays / stats.seconds if stats.seconds > 0 else 0.0
         if stats.rays:
             stats.backend = str(getattr(self.rb, "name", type(self.rb).__name__))
         rel = self.stderr[where] / unshadowed_norm(self.order)
+        clock.tick()
         finite = rel[np.isfinite(rel)]
         stats.stderr_mean_rel = float(finite.mean()) if finite.size else float("nan")
         stats.stderr_max_rel = float(finite.max()) if finite.size else float("nan")
+        clock.tick()
         if clock.progress is not None:
             clock.progress(1.0, stats.rays_per_s)
         extra = {"shell_top": self.shell_top, "hits": self._hit_records() if self.keep_hits else None}
@@ -397,7 +414,12 @@ class _Bake:
         """Scene centre and ray offset ε (the core re-centres in float64 before any float32 cast)."""
         pos = self.pos
         used = self.in_tris | self.wanted
-        lo, hi = pos[used].min(axis=0), pos[used].max(axis=0)
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for s in range(0, pos.shape[0], _SETUP_ROWS):  # min and max are exact: the same bounds as at once
+            block = pos[s : s + _SETUP_ROWS][used[s : s + _SETUP_ROWS]]
+            if block.shape[0]:
+                lo, hi = np.minimum(lo, block.min(axis=0)), np.maximum(hi, block.max(axis=0))
+            self.clock.tick()
         self.centre = 0.5 * (lo + hi)
         diag = float(np.linalg.norm(hi - lo))
         self.eps = RAY_OFFSET_REL * (diag if diag > 0.0 else 1.0)
@@ -421,10 +443,14 @@ class _Bake:
         """
         pos, tris, clock = self.pos, self.tris, self.clock
         self.own_backend = backend is None
+        centred = np.empty_like(pos)  # pos − centre, one copy for the BVH, origins, nudge, skip test
+        for s in range(0, pos.shape[0], _SETUP_ROWS):
+            np.subtract(pos[s : s + _SETUP_ROWS], self.centre, out=centred[s : s + _SETUP_ROWS])
+            clock.tick()
         if backend is None:
             shift = self.centre
             ahead = self.passes.start_executor()  # EmbreeBackend is concurrent
-            self.building = ahead.submit(self._build_embree, pos - shift)
+            self.building = ahead.submit(self._build_embree, centred)
             if not shared_handover_available():
                 self.rb = self.passes.wait(self.building)
         elif hasattr(backend, "occluded") and hasattr(backend, "intersect"):
@@ -439,8 +465,8 @@ class _Bake:
             # backend casts, when it runs outside the GIL; otherwise strictly in turn. Its first
             # query may build an acceleration structure: start it now, during the nudge.
             self.passes.start_executor().submit(self.rb.occluded, *one_ray())
-        self.rel_pos = pos - shift
-        self.nudge = surface_nudge(pos - self.centre, self.unit, tris, self.eps, clock.tick)
+        self.rel_pos = centred if shift is self.centre else pos - shift
+        self.nudge = surface_nudge(centred, self.unit, tris, self.eps, clock.tick)
         clock.tick()
         self.tri_unit = self.unit[tris] if self.do_bounce or self.keep_hits else None  # (T, 3, 3), front-face test
         self.dirset = sampling.DirectionSet(self.samples, sampling.shift_levels(self.samples, self.order))
@@ -448,7 +474,7 @@ class _Bake:
         # A column of ones after the basis: the product then also counts each receiver's
         # occluded rays (exactly: integers), in place of a reduction over the mask.
         self.ytab = np.concatenate([ytab, np.ones(ytab.shape[:2] + (1,))], axis=2)
-        self.hemi = HemisphereTest(pos - self.centre, tris, clock.tick)
+        self.hemi = HemisphereTest(centred, tris, clock.tick)
         # Every row starts as its unshadowed transfer (what a skipped row keeps, and the blend's
         # ``u``), computed here while embree may still be building its BVH on the worker.
         self._start_direct()
@@ -489,12 +515,14 @@ class _Bake:
         """
         samples = self.samples
         self.candidates = np.flatnonzero(self.ok)
+        self.clock.tick()
         self.active = self.candidates[:0]  # rows that got rays, known after the first pass
         self.store_ok = self.keep_hits or (self.do_bounce and self.candidates.size * samples * 12 <= HIT_STORE_BYTES)
         self.stats.hits_stored = bool(self.store_ok)
         self.bounce_units = self.bounces * (_STORED_BOUNCE_COST if self.store_ok else 1.0) if self.do_bounce else 0.0
         self.clock.total = max(1.0, self.candidates.size * samples * (1.0 + self.bounce_units))
-        self.recv_rows = np.bincount(np.searchsorted(self.bake_ids, self.recv), minlength=self.bake_ids.size)
+        self.recv_rows = np.bincount(self.recv_at, minlength=self.bake_ids.size)
+        self.clock.tick()
         if self.k_shells > 1:
             self.finite = np.zeros((self.bake_ids.size, self.k_shells - 1, self.n_sq))
 
