@@ -122,6 +122,31 @@ def test_tiles_pad_and_gutters_never_show_black(addon):
                                     texture.TILE_PAD, axis=0))
 
 
+def test_tile_pixels_pads_each_tile_as_numpy_edge_padding():
+    """Tiles are padded in place in the image (no per-tile copy): bit for bit what ``np.pad``'s
+    "edge" mode gives, corners included, for 5 tiles of random values on a partly covered grid."""
+    from prt_addon.core import texels as core_texels
+
+    size, tiles = 16, 5
+    rng = np.random.default_rng(4)
+    index = np.sort(rng.choice(size * size, 150, replace=False))
+    tx = core_texels.Texels(size, index, np.zeros(150, np.int64), np.full((150, 3), 1 / 3), np.ones(150, bool))
+    packed = rng.standard_normal((tiles, 150, 4)).astype(np.float32)
+    image = texture.tile_pixels(packed, tx)
+    source = core_texels.gutter_sources(np.isin(np.arange(size * size), index).reshape(size, size),
+                                        texture.GUTTER).ravel()
+    columns, _rows = texture.tile_grid(tiles)
+    cell = size + 2 * texture.TILE_PAD
+    for k in range(tiles):
+        plane = np.zeros((size * size, 4), np.float32)
+        plane[source >= 0] = packed[k][np.searchsorted(index, source[source >= 0])]
+        want = np.pad(plane.reshape(size, size, 4), ((texture.TILE_PAD,) * 2, (texture.TILE_PAD,) * 2, (0, 0)),
+                      mode="edge")
+        row, column = divmod(k, columns)
+        assert np.array_equal(image[row * cell:(row + 1) * cell, column * cell:(column + 1) * cell], want)
+    assert image.shape[:2] == texture.image_shape(size, tiles)[::-1]
+
+
 # --------------------------------------------------------------------------- bad input
 
 

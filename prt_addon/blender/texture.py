@@ -261,14 +261,19 @@ def tile_pixels(packed: np.ndarray, tx: core_texels.Texels) -> np.ndarray:
     filled = source >= 0
     where = np.searchsorted(tx.index, source[filled])  # row of each shown texel in ``values``
     image = np.zeros((height, width, 4), dtype=np.float32)
-    cell = size + 2 * TILE_PAD
+    cell, pad = size + 2 * TILE_PAD, TILE_PAD
     plane = np.zeros((size * size, 4), dtype=np.float32)
     for k in range(tiles):
         plane[:] = 0.0
         plane[filled] = packed[k][where]
-        tile = np.pad(plane.reshape(size, size, 4), ((TILE_PAD, TILE_PAD), (TILE_PAD, TILE_PAD), (0, 0)), mode="edge")
         row, column = divmod(k, columns)
-        image[row * cell:(row + 1) * cell, column * cell:(column + 1) * cell] = tile
+        tile = image[row * cell:(row + 1) * cell, column * cell:(column + 1) * cell]  # a view: filled in place
+        tile[pad:pad + size, pad:pad + size] = plane.reshape(size, size, 4)
+        # the border repeated outwards, rows then columns (corners from the corner texel), as np.pad's "edge"
+        tile[:pad, pad:pad + size] = tile[pad, pad:pad + size]
+        tile[pad + size:, pad:pad + size] = tile[pad + size - 1, pad:pad + size]
+        tile[:, :pad] = tile[:, pad:pad + 1]
+        tile[:, pad + size:] = tile[:, pad + size - 1:pad + size]
     return image
 
 
@@ -479,7 +484,8 @@ def add_texel_receivers(arrays, plans, depsgraph) -> dict:
 
     A texture object's vertices still occlude but receive nothing; its slice's ``rows`` and
     ``element_rows`` become its texel rows (−1 for a texel without a normal), ``domain``
-    'TEXTURE'. Returns ``{object index in arrays.objects: TextureTexels}``.
+    'TEXTURE'. Returns ``{object index in arrays.objects: TextureTexels}``, whose positions and
+    normals are then views of ``arrays``' rows (one copy of them: 200 MB at 2048²).
     """
     if not plans:
         return {}
@@ -505,10 +511,15 @@ def add_texel_receivers(arrays, plans, depsgraph) -> dict:
         piece.element_rows = np.where(has_normal, rows, -1)
         piece.rows = rows[has_normal]
         piece.no_normal = int((~has_normal).sum())
-        out[k] = tt
+        out[k] = (tt, rows[0] if rows.size else count)
     arrays.positions = np.concatenate(positions)
     arrays.normals = np.concatenate(normals)
     arrays.receivers = np.concatenate([np.flatnonzero(receivers)] + added)
+    del positions, normals
+    for k, (tt, start) in out.items():
+        end = start + len(tt.texels)
+        tt.positions, tt.normals = arrays.positions[start:end], arrays.normals[start:end]
+        out[k] = tt
     return out
 
 
@@ -536,15 +547,17 @@ def write_bake(piece, values, result: TextureResult, config, meta: dict) -> None
         packed += [layout.pack(stored[:, j], order) for j in range(stored.shape[1])]
         record.update(shells=int(config["shells"]), shell_radii=[float(r) for r in radii], shell_top=float(top),
                       shell_attributes=layout.shell_attribute_names(order, stored.shape[1]))
-    packed = np.concatenate(packed)
+    packed = packed[0] if len(packed) == 1 else np.concatenate(packed)  # one set: no copy
+    tiles = len(packed)
     pixels = tile_pixels(packed, tt.texels)
+    del packed  # before Blender's copy of the image (268 MB at 2048², order 4)
     mesh = piece.obj.data
     if not np.all(np.isfinite(pixels)):
         raise PRTBakeError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
     image = write_image(f"{IMAGE_PREFIX}{mesh.name}", pixels)
     try:
-        columns, rows = tile_grid(len(packed))
-        layout.write_texture_meta(mesh, dict(record, image=image.name, tiles=len(packed), tile_columns=columns,
+        columns, rows = tile_grid(tiles)
+        layout.write_texture_meta(mesh, dict(record, image=image.name, tiles=tiles, tile_columns=columns,
                                              tile_rows=rows))
     except BaseException:
         bpy.data.images.remove(image)
