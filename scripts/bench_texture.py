@@ -5,7 +5,9 @@ The scene is the agreement test's: a 4-vertex 4 m plane under a unit cube (``tes
 (or, ``--occluder suzanne``, a 3-times subdivided Suzanne), baked SHADOWED at ``--order`` with ``--samples`` rays per texel into a ``--size``² texture through
 ``bake.prepare_bake`` / ``compute_bake`` / ``commit_bake``. Raw embreex casts the same rays
 (``bench_bake.rays_like_the_bake`` on the texel rows, 64k-ray calls on the default backend, all
-cores) in the same run; medians of ``--repeats``. Peak memory is ``ru_maxrss`` of this process.
+cores) in the same run; medians of ``--repeats``. Peak memory is ``ru_maxrss`` of this process:
+``bake_peak_rss_mb`` once the first bake is written (prepare, rays, image: Blender included), and
+``peak_rss_mb`` at the end (the raw-embreex reference and the cancel run too).
 
     python scripts/bench_texture.py --size 1024 --order 4 --samples 64 --repeats 3
 """
@@ -59,6 +61,7 @@ def run(size, order, samples, repeats, occluder="cube") -> dict:
         t0 = time.perf_counter()
         prt_bake.commit_bake(scene, prepared, computed)
         t_commit = time.perf_counter() - t0
+        bake_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # before the reference rays
         arrays = prepared.arrays
         p, n, t = arrays.positions, arrays.normals, arrays.triangles
         used = np.union1d(np.unique(t.ravel()), arrays.receivers)  # the bake's frame: triangles and receivers
@@ -76,7 +79,7 @@ def run(size, order, samples, repeats, occluder="cube") -> dict:
         rows.append({"prepare_s": t_prepare, "compute_s": part.seconds, "commit_s": t_commit,
                      "rays": part.rays, "texels": int(len(arrays.receivers)), "skipped": part.skipped,
                      "bake_rate": part.rays / part.seconds, "raw_rate": raw_rays / raw_s,
-                     "max_progress_gap_s": max(gaps) if gaps else 0.0})
+                     "max_progress_gap_s": max(gaps) if gaps else 0.0, "bake_peak_rss_mb": bake_peak})
     # Cancel latency: Esc one second into the compute.
     prepared = prt_bake.prepare_bake(scene, [plane], settings=config)
     asked = []

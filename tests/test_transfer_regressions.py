@@ -55,3 +55,21 @@ def test_boundary_vertices():
     assert not geometry.boundary_vertices(tet, 4).any()
     fin = np.vstack([tet, [[0, 1, 4]]])
     assert set(np.flatnonzero(geometry.boundary_vertices(fin, 5))) == {0, 1, 4}
+
+
+def test_boundary_vertices_past_the_tag_steps():
+    """Tags are drawn in steps of 2²⁰ vertices (progress between them, a texture bake has
+    millions of rows): a grid whose vertices straddle a step boundary is read the same, and the
+    tags are the same stream as one draw."""
+    idx = np.arange(16).reshape(4, 4) + (1 << 20) - 6  # rows 2²⁰ − 6 … 2²⁰ + 9
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    grid = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)])
+    polls = []
+    boundary = geometry.boundary_vertices(grid, (1 << 20) + 10, poll=lambda: polls.append(1))
+    assert sorted(np.flatnonzero(~boundary[idx.ravel()])) == [5, 6, 9, 10]
+    assert not boundary[: idx.min()].any() and len(polls) >= 2
+    whole = np.random.default_rng(0x5EED).integers(1, 1 << 62, size=(1 << 20) + 10, dtype=np.int64)
+    rng = np.random.default_rng(0x5EED)
+    steps = np.concatenate([rng.integers(1, 1 << 62, size=1 << 20, dtype=np.int64),
+                            rng.integers(1, 1 << 62, size=10, dtype=np.int64)])
+    assert np.array_equal(whole, steps)

@@ -18,7 +18,12 @@ def boundary_vertices(tris, v_count: int, poll=None) -> np.ndarray:
     open or non-manifold edge leaves its tags in (a false 0 has probability ~2^-64). O(T), no
     sort: 0.1 s for 2M triangles.
     """
-    tag = np.random.default_rng(0x5EED).integers(1, 1 << 62, size=v_count, dtype=np.int64)
+    rng = np.random.default_rng(0x5EED)
+    tag = np.empty(v_count, dtype=np.int64)
+    for s in range(0, v_count, 1 << 20):  # drawn in steps (the same stream as at once), polled between
+        if poll is not None:
+            poll()
+        tag[s : s + (1 << 20)] = rng.integers(1, 1 << 62, size=min(1 << 20, v_count - s), dtype=np.int64)
     acc = np.zeros(v_count, dtype=np.int64)
     for s in range(0, tris.shape[0], 1 << 18):  # ~30 ms a step at 2M triangles; poll between
         if poll is not None:

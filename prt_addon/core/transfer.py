@@ -300,6 +300,7 @@ class _Bake:
         if self.do_bounce:
             wanted |= self.in_tris
         self.wanted = wanted
+        clock.tick()
         self.bake_ids = np.flatnonzero(wanted)  # sorted, unique
         # the baked row of each receiver (the identity, without a search, when they are the same)
         same = self.bake_ids.size == recv.size and np.array_equal(self.bake_ids, recv)
