@@ -75,7 +75,7 @@ HIT_STORE_BYTES = 1 << 30
 _EMBREE_CHUNK = 1 << 16
 #: Rows per step of the whole-array set-up over positions (bounds, offsets): progress and
 #: cancel are polled between steps (a texture bake has millions of receiver rows).
-_SETUP_ROWS = 1 << 20
+_SETUP_ROWS = 1 << 18
 
 
 @dataclass
