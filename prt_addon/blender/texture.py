@@ -300,8 +300,9 @@ def tile_transform(size: int, tiles: int, k: int) -> tuple[tuple[float, float], 
             ((column * cell + TILE_PAD) / width, (row * cell + TILE_PAD) / height))
 
 
-def write_image(name: str, pixels: np.ndarray):
-    """A new float image ``name`` (a free name is chosen) holding ``pixels``, packed; returned."""
+def write_image(name: str, pixels: np.ndarray, *, pack: bool = True):
+    """A new float image ``name`` (a free name is chosen) holding ``pixels``, packed (``pack``;
+    else the caller packs it, having dropped ``pixels``); returned."""
     height, width = pixels.shape[:2]
     image = bpy.data.images.new(name, width, height, alpha=True, float_buffer=True)
     image.colorspace_settings.name = "Non-Color"
@@ -310,7 +311,8 @@ def write_image(name: str, pixels: np.ndarray):
     image.use_half_precision = False  # else EEVEE samples it as half floats (Blender's default)
     image.file_format = "OPEN_EXR"
     image.use_fake_user = True  # the bake is the mesh's data: kept whether or not a material shows it
-    image.pack()
+    if pack:
+        image.pack()
     return image
 
 
@@ -554,8 +556,10 @@ def write_bake(piece, values, result: TextureResult, config, meta: dict) -> None
     mesh = piece.obj.data
     if not np.all(np.isfinite(pixels)):
         raise PRTBakeError(f"Mesh '{mesh.name}': the transfer holds NaN or infinite values.")
-    image = write_image(f"{IMAGE_PREFIX}{mesh.name}", pixels)
+    image = write_image(f"{IMAGE_PREFIX}{mesh.name}", pixels, pack=False)
+    del pixels  # Blender holds them now: not beside the packed file's buffers too
     try:
+        image.pack()
         columns, rows = tile_grid(tiles)
         layout.write_texture_meta(mesh, dict(record, image=image.name, tiles=tiles, tile_columns=columns,
                                              tile_rows=rows))
