@@ -28,7 +28,7 @@ import numpy as np
 from ..core import gltf as core_gltf
 from ..core import lights as core_lights
 from ..core import sh, shading
-from . import bake, bounce_preview, compat, cpu_preview, layout, materials, scene_lights, settings
+from . import bake, bounce_preview, compat, cpu_preview, layout, materials, scene_lights, settings, texture
 
 ATTRIBUTE_PREFIX = "_PRT_"
 
@@ -95,15 +95,22 @@ class _Baked:
     meta: dict
     transfer: np.ndarray  # (E, n²) or (E, 3, n²) float32, Blender frame
     shells: object  # (E, J, n²) stored direct shells, or None
+    pixels: object = None  # a texture bake's (height, width, 4) float32 image, Blender frame, or None
 
 
 def _read(scene, obs, warnings) -> list:
     out = []
     for ob in obs:
         try:
-            transfer, meta = layout.read_transfer(ob.data)
-            shells = None
-            groups = layout.stored_shell_attributes(meta)
+            pixels = None
+            if layout.is_texture(layout.read_meta(ob.data)):  # the atlas carries the shells too
+                transfer, meta = texture.read_transfer(ob.data)
+                pixels, shells = texture.read_image(texture.image_of(ob.data)), None
+                groups = []
+            else:
+                transfer, meta = layout.read_transfer(ob.data)
+                shells = None
+                groups = layout.stored_shell_attributes(meta)
             if groups:
                 read = layout.read_shells(ob.data)
                 shells = read[0][:, :len(groups)]
@@ -114,7 +121,7 @@ def _read(scene, obs, warnings) -> list:
             warnings.append(f"Object '{ob.name}': the bake is stale ({stale}); exported as baked.")
         if bounce_preview.has_bounce(ob):
             warnings.append(f"Object '{ob.name}': its near-light bounces are not exported (only the transfer is).")
-        out.append(_Baked(ob, meta, transfer, shells))
+        out.append(_Baked(ob, meta, transfer, shells, pixels))
     return out
 
 
@@ -149,8 +156,8 @@ class _Temporary:
 
     def _attributes(self, item):
         mesh, meta = item.ob.data, item.meta
-        if any(m is mesh for m, _a, _d in self.colors):
-            return
+        if item.pixels is not None or any(m is mesh for m, _a, _d in self.colors):
+            return  # a texture bake goes as an atlas (_add_atlases), through its UV map's TEXCOORD
         order, domain = int(meta["order"]), str(meta["domain"])
         attrs = mesh.attributes
         self.colors.append((mesh, attrs.active_color_name, attrs.default_color_name))
@@ -265,10 +272,84 @@ def _mesh_extras(item) -> dict:
            "transfer": str(meta.get("transfer", "")), "bounces": int(meta.get("bounces", 0)),
            "samples": int(meta.get("samples", 0)), "domain": str(meta["domain"]),
            "attributes": gltf_attribute_names(names), "shells": layout.shell_count(meta)}
-    if item.shells is not None:
+    if item.shells is not None or (item.pixels is not None and layout.shell_count(meta) > 1):
         out.update(shell_attributes=[gltf_attribute_names(g) for g in layout.stored_shell_attributes(meta)],
                    shell_knots=_lists(layout.shell_knots(meta)))
+    if item.pixels is not None:
+        out.update(target="TEXTURE", uv_map=str(meta["uv_map"]), texcoord=texcoord_name(item.ob.data, meta))
     return out
+
+
+def texcoord_name(mesh, meta: dict) -> str:
+    """The primitive attribute of a texture bake's UV map: Blender's exporter writes every UV map,
+    ``uv_layers[i]`` as ``TEXCOORD_i`` (as ``(u, 1 − v)``)."""
+    return f"TEXCOORD_{mesh.uv_layers.find(str(meta['uv_map']))}"
+
+
+def gltf_atlas(pixels: np.ndarray, meta: dict) -> np.ndarray:
+    """A texture bake's image (height, width, 4) float32 → the atlas the .glb holds: every pixel
+    of every tile set (transfer channels, stored shells; pads and gutters too) rotated into glTF's
+    frame with ``core.gltf.to_gltf_coeffs``, rows flipped so that the first row is glTF's
+    ``v = 0`` (glTF's image convention; docs/export.md)."""
+    order, size = int(meta["order"]), int(meta["texture_size"])
+    names = texture.tile_names(meta)
+    per, cell = layout.attribute_count(order), size + 2 * texture.TILE_PAD
+    columns, _rows = texture.tile_grid(len(names))
+    out = np.array(pixels, dtype=np.float32, copy=True)
+    for first in range(0, len(names), per):
+        spots = [divmod(k, columns) for k in range(first, first + per)]
+        block = np.stack([pixels[r * cell:(r + 1) * cell, c * cell:(c + 1) * cell].reshape(-1, 4) for r, c in spots])
+        rotated = _gltf_packed(layout.unpack(block, order, 1), order)
+        for (r, c), values in zip(spots, rotated):
+            out[r * cell:(r + 1) * cell, c * cell:(c + 1) * cell] = values.reshape(cell, cell, 4)
+    return np.ascontiguousarray(out[::-1])
+
+
+def atlas_tiles(meta: dict) -> dict:
+    """Per tile (its glTF name), ``{"scale", "offset"}``: the atlas coordinate of a glTF texcoord
+    ``t`` in that tile is ``t · scale + offset`` (0–1 over the atlas, first row at 0)."""
+    size, names = int(meta["texture_size"]), texture.tile_names(meta)
+    out = {}
+    for k, name in enumerate(gltf_attribute_names(names)):
+        (sx, sy), (ox, oy) = texture.tile_transform(size, len(names), k)
+        out[name] = {"scale": [sx, sy], "offset": [ox, 1.0 - sy - oy]}  # v_glTF = 1 − v_Blender
+    return out
+
+
+def _add_atlases(doc: dict, binary: bytes, baked) -> bytes:
+    """Append each exported texture bake's atlas (float32 RGBA, :func:`gltf_atlas`) to the BIN
+    chunk as a buffer view, described in its mesh's ``extras.prt.atlas``; the new BIN chunk."""
+    nodes, meshes = doc.get("nodes", []), doc.get("meshes", [])
+    by_name = {str(n.get("name")): n for n in nodes}
+    chunks, length = [bytes(binary)], len(binary)
+    for item in baked:
+        node = by_name.get(item.ob.name)
+        if item.pixels is None or node is None or "mesh" not in node:
+            continue
+        extras = meshes[node["mesh"]].get("extras", {}).get("prt")
+        if extras is None or "atlas" in extras:
+            continue  # left out by the exporter's own selection, or a mesh shared by two objects
+        data = gltf_atlas(item.pixels, item.meta).tobytes()
+        pad = -length % 16
+        chunks.append(b"\0" * pad)
+        length += pad
+        if not doc.get("buffers"):
+            doc["buffers"] = [{"byteLength": 0}]
+        views = doc.setdefault("bufferViews", [])
+        views.append({"buffer": 0, "byteOffset": length, "byteLength": len(data), "name": f"PRT atlas {item.ob.data.name}"})
+        chunks.append(data)
+        length += len(data)
+        height, width = item.pixels.shape[:2]
+        meta = item.meta
+        extras["atlas"] = {
+            "bufferView": len(views) - 1, "width": width, "height": height,
+            "format": "RGBA float32 little-endian, row-major, 16 bytes per pixel, first row at texcoord v = 0",
+            "texture_size": int(meta["texture_size"]), "tile_pad": texture.TILE_PAD, "gutter": texture.GUTTER,
+            "tile_columns": texture.tile_grid(len(texture.tile_names(meta)))[0],
+            "tile_rows": texture.tile_grid(len(texture.tile_names(meta)))[1], "tiles": atlas_tiles(meta)}
+    if len(chunks) > 1:
+        doc["buffers"][0]["byteLength"] = length
+    return b"".join(chunks)
 
 
 def _annotate(doc: dict, scene, baked, light_set, model, window, partial=False) -> list:
@@ -287,7 +368,8 @@ def _annotate(doc: dict, scene, baked, light_set, model, window, partial=False) 
         mesh = meshes[nodes[index]["mesh"]]
         wanted = _mesh_extras(item)
         for prim in mesh.get("primitives", []):
-            missing = [n for n in wanted["attributes"] if n not in prim.get("attributes", {})]
+            missing = [n for n in ([wanted["texcoord"]] if item.pixels is not None else wanted["attributes"])
+                       if n not in prim.get("attributes", {})]
             if missing:
                 raise ExportError(f"Object '{item.ob.name}': Blender's glTF exporter left out {missing[0]}.")
         mesh.setdefault("extras", {})["prt"] = wanted
@@ -389,6 +471,7 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
         with open(raw, "rb") as fh:
             doc, binary = core_gltf.read_glb(fh.read())
         report.lights = _annotate(doc, scene, baked, cache, model, window)
+        binary = _add_atlases(doc, binary, baked)
         _write_atomic(path, core_gltf.write_glb(doc, binary))
     except OSError as exc:
         raise ExportError(f"Output '{path}' cannot be written ({exc.strerror or exc}).") from None
@@ -449,6 +532,10 @@ class GltfExportHook:
             glb = export_settings.get("gltf_format") == "GLB"
             doc, binary = core_gltf.read_glb(data) if glb else (json.loads(data.decode("utf-8")), b"")
             _annotate(doc, scene, self.baked, {}, model, window, partial=True)
+            if glb:
+                binary = _add_atlases(doc, binary, self.baked)
+            else:
+                _drop_texture_extras(doc, self.baked, export_settings)
             _write_atomic(path, core_gltf.write_glb(doc, binary) if glb else json.dumps(doc, indent=1).encode("utf-8"))
         except (ExportError, OSError, ValueError) as exc:
             _log(export_settings, "error", f"PRT: the glTF file has no PRT metadata: {exc}")
@@ -458,6 +545,19 @@ class GltfExportHook:
             self.temporary.__exit__(None, None, None)
             self.temporary = None
         return None  # a timer: once
+
+
+def _drop_texture_extras(doc: dict, baked, export_settings) -> None:
+    """A .gltf (not .glb): its buffers are not ours to extend, so texture bakes go without PRT
+    metadata, each named in the exporter's log."""
+    for node in doc.get("nodes", []):
+        item = next((b for b in baked if b.pixels is not None and b.ob.name == node.get("name")), None)
+        if item is None or "mesh" not in node:
+            continue
+        doc["meshes"][node["mesh"]].get("extras", {}).pop("prt", None)
+        node.get("extras", {}).pop("prt", None)
+        _log(export_settings, "warning", f"PRT: Object '{item.ob.name}' is baked to an image texture, which "
+                                         f"only a .glb carries; it is exported without its transfer.")
 
 
 def _log(export_settings, level: str, message: str) -> None:
