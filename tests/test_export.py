@@ -271,11 +271,18 @@ def read_scene(path):
         m = worlds[i]
         pos_local = accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
         nrm_local = accessor(doc, binary, prim["attributes"]["NORMAL"]).astype(np.float64)
+        texels = None
+        if meta.get("target") == "TEXTURE":  # shaded at the atlas's texel centres
+            texels, pos_local, nrm_local = texel_centres(doc, binary, prim, meta, pos_local, nrm_local)
+            fetch = atlas_reader(doc, binary, meta, texels["uv"])
+        else:
+            def fetch(group):
+                return unpack(doc, binary, prim, group, order)
         p = pos_local @ m[:3, :3].T + m[:3, 3]
         n = nrm_local @ np.linalg.inv(m[:3, :3])
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         names = meta["attributes"]
-        t = np.stack([unpack(doc, binary, prim, names[c * per:(c + 1) * per], order) for c in range(channels)], axis=1)
+        t = np.stack([fetch(names[c * per:(c + 1) * per]) for c in range(channels)], axis=1)
         local = root["light_model"] == "LOCAL"
         # LOCAL: the node's distant light; DISTANT: Suns + World, and the Point lights at the centre
         dist = np.array(nprt["distant"] if local else nprt["shared"])  # (n², 3)
@@ -284,7 +291,7 @@ def read_scene(path):
         total = np.einsum("nci,ic->nc", t, dist) if channels == 3 else (t[:, 0] @ dist)
         shells = None
         if meta["shells"] > 1:
-            stored = [unpack(doc, binary, prim, g, order) for g in meta["shell_attributes"]]
+            stored = [fetch(g) for g in meta["shell_attributes"]]
             if len(stored) < meta["shells"]:
                 stored.append(t[:, 0])
             shells = np.stack(stored, axis=1)  # (N, K, n²)
@@ -325,8 +332,62 @@ def read_scene(path):
         material = doc["materials"][prim["material"]]
         albedo = np.array(material["pbrMetallicRoughness"].get("baseColorFactor", [1, 1, 1, 1])[:3])
         out[node["name"]] = {"p": p, "local": pos_local, "n_local": nrm_local, "E": e, "L": albedo * e,
-                             "t": t, "shells": shells, "meta": meta, "prim": prim, "doc": doc}
+                             "t": t, "shells": shells, "meta": meta, "prim": prim, "doc": doc, "texels": texels}
     return out
+
+
+def texel_centres(doc, binary, prim, meta, pos_local, nrm_local):
+    """docs/export.md, "Texture-target bakes": the centres of the tile's texels, in glTF texcoords,
+    that a triangle of the primitive covers, with the position and normal interpolated there."""
+    size = meta["atlas"]["texture_size"]
+    c = (np.arange(size) + 0.5) / size
+    u, v = np.meshgrid(c, c)  # texel (x, y): x across, y down the atlas (v = 0 first)
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    tex = accessor(doc, binary, prim["attributes"][meta["texcoord"]]).astype(np.float64)
+    tris = accessor(doc, binary, prim["indices"]).reshape(-1, 3)
+    index = np.full(len(uv), -1)
+    bary = np.zeros((len(uv), 3))
+    for k, (a, b, cc) in enumerate(tris):
+        e1, e2, d = tex[b] - tex[a], tex[cc] - tex[a], uv - tex[a]
+        det = e1[0] * e2[1] - e1[1] * e2[0]
+        if abs(det) < 1e-20:
+            continue
+        w1 = (d[:, 0] * e2[1] - d[:, 1] * e2[0]) / det
+        w2 = (e1[0] * d[:, 1] - e1[1] * d[:, 0]) / det
+        inside = (w1 >= -1e-9) & (w2 >= -1e-9) & (w1 + w2 <= 1 + 1e-9) & (index < 0)
+        index[inside] = k
+        bary[inside] = np.column_stack([1 - w1 - w2, w1, w2])[inside]
+    keep = np.flatnonzero(index >= 0)
+    corners = tris[index[keep]]
+    w = bary[keep][:, :, None]
+    pos = (pos_local[corners] * w).sum(1)
+    nrm = (nrm_local[corners] * w).sum(1)
+    return {"uv": uv[keep], "texel": keep, "size": size}, pos, nrm
+
+
+def atlas_pixels(doc, binary, meta):
+    atlas = meta["atlas"]
+    view = doc["bufferViews"][atlas["bufferView"]]
+    data = np.frombuffer(binary, np.float32, atlas["width"] * atlas["height"] * 4, view.get("byteOffset", 0))
+    return data.reshape(atlas["height"], atlas["width"], 4).astype(np.float64)
+
+
+def atlas_reader(doc, binary, meta, uv):
+    """Coefficients at texcoords ``uv`` from the atlas, nearest pixel (texel centres: what a linear
+    filter gives there too)."""
+    pixels, atlas = atlas_pixels(doc, binary, meta), meta["atlas"]
+    order = meta["order"]
+
+    def fetch(group):
+        out = []
+        for name in group:
+            tile = atlas["tiles"][name]
+            a = uv * np.array(tile["scale"]) + np.array(tile["offset"])
+            x = np.floor(a[:, 0] * atlas["width"]).astype(int)
+            y = np.floor(a[:, 1] * atlas["height"]).astype(int)
+            out.append(pixels[y, x])
+        return np.concatenate(out, axis=1)[:, :order * order]
+    return fetch
 
 
 # --------------------------------------------------------------------------- matching to Blender
@@ -760,3 +821,120 @@ def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):
         # the interreflected transfer holds more than the direct ∞ shell: a bounce term to check
         beyond = transfer.reshape(len(transfer), -1, order * order) - shells[:, None, -1]
         assert np.abs(beyond).max() > 1e-3 * np.abs(transfer).max(), name
+
+
+# --------------------------------------------------------------------------- texture-target bakes
+
+
+def _texture_scene(scene, shells=2, size=64):
+    """A 4-vertex floor baked to an image through its second UV map 'Bake' (the first one turned
+    a quarter), under a flat cube baked per corner; a Point light, a Sun and a World."""
+    import bpy
+    import scenes
+
+    from prt_addon.blender import bake
+
+    scenes.zero_world(scene, color=(0.6, 0.7, 1.0), strength=0.3)
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    floor = bpy.context.active_object
+    floor.name = floor.data.name = "Floor"
+    first = floor.data.uv_layers[0]
+    turned = floor.data.uv_layers.new(name="Bake")
+    for a, b in zip(first.uv, turned.uv):
+        b.vector = (1.0 - a.vector[1], a.vector[0])
+    floor.data.uv_layers.active = first
+    cube = scenes.add_cube(scene, "Cube", 1.0, (0.3, -0.2, 0.5))
+    scenes.set_albedo(floor, 0.8)
+    scenes.set_albedo(cube, (0.2, 0.6, 0.3))
+    scenes.add_point_light(scene, "Lamp", (1.1, -0.4, 1.6), 0.3, 600.0, color=(1.0, 0.9, 0.8))
+    sun_data = bpy.data.lights.new("Sun", "SUN")
+    sun_data.energy, sun_data.angle = 2.0, 0.3
+    sun = bpy.data.objects.new("Sun", sun_data)
+    sun.rotation_euler = (0.6, 0.3, 0.4)
+    scene.collection.objects.link(sun)
+    floor.prt.target = "TEXTURE"  # the scene's target stays VERTEX: the cube bakes per corner
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [floor, cube], settings={
+        "order": 3, "samples": 32, "transfer": "SHADOWED", "shells": shells, "target": "VERTEX",
+        "texture_size": size, "uv_map": "Bake"})
+    return {"Floor": floor, "Cube": cube}
+
+
+def _blender_texels(got):
+    """The reader's texels (rows from glTF's v = 0) → Blender's texel rows ``y·size + x`` (y from v = 0 at the bottom)."""
+    size, keep = got["texels"]["size"], got["texels"]["texel"]
+    return (size - 1 - keep // size) * size + keep % size
+
+
+def test_texture_target_atlas_texcoord_and_reader_with_a_vertex_object(addon, tmp_path):
+    """A texture floor and a vertex cube in one file: the floor's TEXCOORD is its 'Bake' map
+    (not the active one), its atlas rotated back equals the stored image at every covered texel
+    (transfer and shells, 1e-6 relative), the reader shading its texel centres equals the CPU
+    preview's 'PRT Shaded Floor' image (1e-5 relative), and the cube still matches per corner."""
+    import bpy
+
+    from prt_addon.blender import cpu_preview, texture
+
+    scene = addon
+    obs = _texture_scene(scene)
+    floor = obs["Floor"]
+    report = _export(scene, tmp_path / "t.glb")
+    assert report.objects == ["Cube", "Floor"]
+    read = read_scene(tmp_path / "t.glb")
+    got = read["Floor"]
+    meta = got["meta"]
+    assert meta["target"] == "TEXTURE" and meta["uv_map"] == "Bake" and meta["texcoord"] == "TEXCOORD_1"
+    assert meta["shells"] == 2 and len(meta["shell_attributes"]) == 1
+    assert not [n for n in got["prim"]["attributes"] if n.startswith("_PRT_")]
+    # the TEXCOORD is Blender's 'Bake' map as (u, 1 − v), vertex by vertex (float32: exact)
+    doc, binary = read_glb(tmp_path / "t.glb")
+    tex = accessor(doc, binary, got["prim"]["attributes"]["TEXCOORD_1"])
+    pos = accessor(doc, binary, got["prim"]["attributes"]["POSITION"])
+    mesh = floor.data
+    for corner in mesh.loops:
+        co = mesh.vertices[corner.vertex_index].co
+        row = np.argmin(np.linalg.norm(pos - np.array([co.x, co.z, -co.y]), axis=1))
+        u, v = mesh.uv_layers["Bake"].uv[corner.index].vector
+        assert np.array_equal(tex[row], np.float32([u, 1.0 - v]))
+    # the atlas at the texel centres, rotated back, is the stored image (float32 stored, float64
+    # rotation each way: 1e-6 relative to the largest value)
+    rows = _blender_texels(got)
+    transfer, _meta = texture.read_transfer(mesh)
+    shells = texture.read_shells(mesh)[0]
+    assert len(rows) == 64 * 64  # the floor's map covers the whole square
+    back = _rotate_back(got["t"][:, 0], 3)
+    assert np.max(np.abs(back - transfer[rows])) <= 1e-6 * np.abs(transfer).max()
+    back_shells = _rotate_back(got["shells"][:, 0], 3)
+    assert np.max(np.abs(back_shells - shells[rows, 0])) <= 1e-6 * np.abs(shells[:, 0]).max()
+    assert np.max(np.abs(got["t"][:, 0] - transfer[rows])) > 1e-3 * np.abs(transfer).max()  # it was rotated
+    # the reader's shading at the texel centres = the CPU preview's shaded image there: float32
+    # coefficients, positions and image on both sides, 1e-5 relative to the brightest texel
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    cpu_preview.write_cpu(scene)
+    shaded = texture.read_image(texture.shaded_image(mesh)).reshape(-1, 4)[:, :3]
+    want = shaded[rows]
+    assert np.abs(want).max() > 0.0 and np.ptp(want[:, 0]) > 0.1 * np.abs(want).max()  # lit and shadowed
+    assert np.max(np.abs(got["E"] - want)) <= 1e-5 * np.abs(want).max()
+    _compare_with_cpu_preview(scene, {"Cube": obs["Cube"]}, tmp_path / "t.glb")
+    assert not [im for im in doc.get("images", []) if im.get("name", "").startswith("PRT")]  # no PNG of it
+    assert texture.image_of(mesh) is not None and not [
+        a for a in mesh.attributes if a.name.startswith("_PRT_")]  # the export left nothing behind
+
+
+def test_cli_exports_a_texture_bake(addon, tmp_path):
+    """What `make demo` runs (scripts/demo.py): scripts/export.py in its own process on a .blend
+    whose floor is baked to an image; the atlas is in the .glb."""
+    import bpy
+
+    _texture_scene(addon, shells=1)
+    blend = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    cmd = [sys.executable, os.path.join(ROOT, "scripts", "export.py"), str(blend), "-o", str(tmp_path / "x.glb")]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    doc, binary = read_glb(tmp_path / "x.glb")
+    meta = next(m["extras"]["prt"] for m in doc["meshes"] if m.get("extras", {}).get("prt", {}).get("target"))
+    pixels = atlas_pixels(doc, binary, meta)
+    assert pixels.shape == (meta["atlas"]["height"], meta["atlas"]["width"], 4) and np.abs(pixels).max() > 0.1
