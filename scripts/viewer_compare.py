@@ -184,21 +184,25 @@ def texture_floor(floor, size=256) -> None:
     tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
 
 
-def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0, textured=False):
+def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0, textured=False, floor_texture=0):
     """The demo scene (floor of 24 cuts; ``textured``: its Base Color an image) baked; returns
-    (scene, spec). Replaces the open file."""
+    (scene, spec). ``floor_texture``: the floor a 4-vertex plane baked to an image of that size
+    (the Image Textures target, as in `make demo`). Replaces the open file."""
     import bpy
     import scenes
 
     from prt_addon.blender import bake
 
-    spec = scenes.demo_scene(floor_cuts=24)
+    spec = scenes.demo_scene(floor_cuts=1 if floor_texture else 24)
     if textured:
         texture_floor(bpy.data.objects["Floor"])
+    if floor_texture:
+        bpy.data.objects["Floor"].prt.target = "TEXTURE"
     scene = bpy.context.scene
     obs = [bpy.data.objects[n] for n in spec.receivers + spec.occluders]
     bake.bake_objects(scene, obs, settings={"order": order, "samples": samples, "transfer": transfer,
-                                            "shells": shells, "bounces": bounces})
+                                            "shells": shells, "bounces": bounces,
+                                            "texture_size": floor_texture or 64})
     return scene, spec
 
 

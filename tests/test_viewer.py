@@ -2,7 +2,7 @@
 exported demo scene equals a Cycles render of the Blender preview, from two cameras and lights; the
 coloured interreflected transfer, LOCAL and DISTANT, from one; the demo's light turned into a Spot
 (shadowed, with shells), then a Spot and an Area light (coloured, DISTANT and LOCAL), from one;
-and the mouse moves the light
+the demo's 4-vertex floor baked to an image texture, from one; and the mouse moves the light
 (scripts/viewer_compare.py does the work; it also makes the README's picture).
 
 Chromium is Debian's (/usr/bin/chromium), driven by the pinned playwright-core in viewer/
@@ -45,7 +45,11 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     spot_distant = vc.render_views(scene, spec, str(tmp_path / "spot_d.glb"), folder, vc.VIEWS[:1], "_spot_distant")
     scene.prt.light_model = "LOCAL"
     spot_ir = vc.render_views(scene, spec, str(tmp_path / "spot_ir.glb"), folder, vc.VIEWS[:1], "_spot_ir")
-    entries = shadowed + spot + coloured + distant + spot_distant + spot_ir
+    # the demo's own floor: a 4-vertex plane baked to a 256² image (its UV map made by Lightmap
+    # Pack), shaded per fragment from the exported atlas through its TEXCOORD
+    scene, spec = vc.demo_baked(floor_texture=256)
+    tex = vc.render_views(scene, spec, str(tmp_path / "tex.glb"), folder, vc.VIEWS[:1], "_tex")
+    entries = shadowed + spot + coloured + distant + spot_distant + spot_ir + tex
     try:
         (dragged,) = vc.compare(entries, [vc.drag_shot(shadowed[0], folder)])
         drag = vc.drag_check(shadowed[0], dragged, folder)
@@ -56,6 +60,7 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     assert coloured[0]["info"]["lightModel"] == "LOCAL" and distant[0]["info"]["lightModel"] == "DISTANT"
     assert spot_distant[0]["info"]["lightModel"] == "DISTANT" and spot_ir[0]["info"]["lightKinds"] == ["spot"]
     assert spot_ir[0]["info"]["areas"] == ["Panel"] and shadowed[0]["info"]["areas"] == []
+    assert tex[0]["info"]["textureMeshes"] == ["Floor"] and shadowed[0]["info"]["textureMeshes"] == []
     for i, e in enumerate(entries):
         assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
         # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the bound (Cycles
@@ -65,14 +70,15 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
         # one object's silhouette crosses another. Spot: 4.1 % (shadowed, order 4: there the
         # preview is the CPU one, its cone per vertex, the viewer's per fragment); Spot and Area
         # light, coloured: 1.7 % (DISTANT) and 3.3 % (LOCAL). Without the cone in the viewer's
-        # shader the first fails this bound; without the Area light the last reads 33 %.
+        # shader the first fails this bound; without the Area light the last reads 33 %. The
+        # texture floor: 3.2 % (14.4 % with the atlas read upside down within its tiles).
         assert e["covered"] < 0.05, (i, e["covered"])
         # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
         # rounding and texture filtering: measured 0.15 % and 0.16 % (shadowed), 0.35 % and
         # 0.25 % (coloured and textured); 0.96 % with the distance shells left out of the
         # viewer's shader. Spot: 0.28 %; Spot and Area light 0.27 % and 0.53 % (±1 level of 8
         # bits on a darker scene outside the cone: the relative figure's denominator is smaller).
-        # Bound 0.6 %.
+        # The texture floor: 0.24 % (11.1 % read upside down). Bound 0.6 %.
         assert e["smooth"] < 0.006, (i, e["smooth"])
     assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
     # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL

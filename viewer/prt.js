@@ -43,11 +43,13 @@ function number(name, fallback) {
 
 // Per-vertex PRT data of one primitive → a float texture, and the triangle attributes that let a
 // fragment interpolate any number of coefficients (docs/export.md: attributes are linear per triangle).
-function prtGeometry(geometry, names) {
+// A texture bake (uvName: three.js's name of its TEXCOORD) takes no names: its coefficients are in
+// its atlas (atlasTexture), and its UVs go along as prtUv.
+function prtGeometry(geometry, names, uvName = null) {
   const count = geometry.attributes.position.count;
   const slots = names.length;
   const width = 4096;
-  const rows = Math.ceil((count * slots) / width);
+  const rows = Math.max(1, Math.ceil((count * slots) / width));
   const data = new Float32Array(width * rows * 4);
   names.forEach((name, s) => {
     const attr = geometry.attributes[name.toLowerCase()];
@@ -68,16 +70,19 @@ function prtGeometry(geometry, names) {
     tri.set([index[t], index[t + 1], index[t + 2]], c * 3);
     bary[c * 3 + (c % 3)] = 1;
   }
-  for (const key of ["position", "normal", "uv"]) {
-    const attr = geometry.attributes[key];
+  if (uvName && !geometry.attributes[uvName]) throw new Error(`primitive lacks its texture bake's UV map (${uvName})`);
+  for (const [key, from] of [["position", "position"], ["normal", "normal"], ["uv", "uv"], ["prtUv", uvName]]) {
+    const attr = from && geometry.attributes[from];
     if (!attr) continue;
     const out = new Float32Array(index.length * attr.itemSize);
     for (let c = 0; c < index.length; c++) {
-      for (let k = 0; k < attr.itemSize; k++) out[c * attr.itemSize + k] = attr.array[index[c] * attr.itemSize + k];
+      for (let k = 0; k < attr.itemSize; k++) out[c * attr.itemSize + k] = attr.getComponent(index[c], k);
     }
     flat.setAttribute(key, new THREE.BufferAttribute(out, attr.itemSize));
   }
-  if (!flat.attributes.uv) flat.setAttribute("uv", new THREE.BufferAttribute(new Float32Array(index.length * 2), 2));
+  for (const key of ["uv", "prtUv"]) {
+    if (!flat.attributes[key]) flat.setAttribute(key, new THREE.BufferAttribute(new Float32Array(index.length * 2), 2));
+  }
   flat.setAttribute("prtTri", new THREE.BufferAttribute(tri, 3));
   flat.setAttribute("prtBary", new THREE.BufferAttribute(bary, 3));
   return { flat, texture, width };
@@ -149,9 +154,28 @@ async function main() {
   const lightAt = vec("light");
   if (lightAt && lights.length) lights[0].position.copy(lightAt);
 
+  // Texture bakes: each atlas (extras.prt.atlas, RGBA float32, first row at v = 0) as a float texture
+  const atlases = new Map();
+  for (const [index, meshDef] of (json.meshes || []).entries()) {
+    const atlas = ((meshDef.extras || {}).prt || {}).atlas;
+    if (!atlas) continue;
+    const bytes = await gltf.parser.getDependency("bufferView", atlas.bufferView);
+    const data = new Float32Array(bytes.slice(0), 0, atlas.width * atlas.height * 4);
+    const texture = new THREE.DataTexture(data, atlas.width, atlas.height, THREE.RGBAFormat, THREE.FloatType);
+    texture.needsUpdate = true;
+    atlases.set(index, texture);
+  }
+  // a tile's (scale, offset) per slot, in the order of the slots (attributes, then shells)
+  const tileUniform = (meta, names) => names.map((name) => {
+    const tile = meta.atlas.tiles[name];
+    return new THREE.Vector4(tile.scale[0], tile.scale[1], tile.offset[0], tile.offset[1]);
+  });
+  const uvAttribute = (texcoord) => (texcoord === "TEXCOORD_0" ? "uv" : `uv${Number(texcoord.slice(9))}`);
+
   // PRT meshes: replace their materials by the PRT shader
   const materials = [];
   const prtMeshes = [];
+  const prtTextureMeshes = [];
   scene.traverse((object) => {
     if (!object.isMesh) return;
     const assoc = gltf.parser.associations.get(object);
@@ -166,7 +190,11 @@ async function main() {
     const nodePrt = nodeIndex !== undefined ? ((json.nodes[nodeIndex].extras || {}).prt) : null;
     if (!meta || !nodePrt) return;
     const names = meta.attributes.concat(...(meta.shell_attributes || []));
-    const { flat, texture, width: texWidth } = prtGeometry(object.geometry, names);
+    const textured = meta.target === "TEXTURE";
+    if (textured && !atlases.has(assoc.meshes)) throw new Error(`mesh ${meshDef.name} is baked to a texture but has no atlas`);
+    const geometry = prtGeometry(object.geometry, textured ? [] : names, textured ? uvAttribute(meta.texcoord) : null);
+    const { flat, width: texWidth } = geometry;
+    const texture = textured ? atlases.get(assoc.meshes) : geometry.texture;
     const stored = (meta.shell_attributes || []).length;
     const nn = meta.order * meta.order;
     const source = object.material;
@@ -176,9 +204,10 @@ async function main() {
       vertexShader,
       // the bounce term (docs/export.md, Λ_bounce) exists only where the ∞ direct shell is stored apart
       fragmentShader: fragmentShader({ order: meta.order, channels: meta.channels, shells: meta.shells, stored,
-                                       bounce: meta.shells > 1 && stored === meta.shells }),
+                                       bounce: meta.shells > 1 && stored === meta.shells, texture: textured }),
       uniforms: {
         uPrt: { value: texture },
+        uTile: { value: textured ? tileUniform(meta, names) : [] },
         uPrtWidth: { value: texWidth },
         // DISTANT: the Suns and World, the Area lights at the centre, and (below, per fragment) the
         // Point and Spot lights re-projected at the centre
@@ -209,6 +238,7 @@ async function main() {
     object.material = material;
     materials.push(material);
     prtMeshes.push(object.name || meshDef.name);
+    if (textured) prtTextureMeshes.push(object.name || meshDef.name);
   });
   if (!prtMeshes.length) throw new Error(`${url} has no PRT mesh`);
 
@@ -308,7 +338,7 @@ async function main() {
     lights[0].position.copy(start);
     render();
   }
-  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name), lightKinds: lights.map((l) => l.kind), areas: areas.map((a) => a.name),
+  window.prtInfo = { model: url, meshes: prtMeshes, textureMeshes: prtTextureMeshes, lights: lights.map((l) => l.name), lightKinds: lights.map((l) => l.kind), areas: areas.map((a) => a.name),
                      layoutVersions: root.layout_versions, lightModel: root.light_model, width, height, frameMs };
   // for tests and scripts: the first light in Blender coordinates, and where it is on the canvas
   window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);

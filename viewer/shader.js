@@ -8,12 +8,14 @@ export const AREA_SIDES = 8; // an Area light's polygon: at most 8 vertices (doc
 export const vertexShader = /* glsl */ `
   in vec3 prtTri;      // the triangle's three vertex indices (the same on its three corners)
   in vec3 prtBary;     // this corner's barycentric coordinates (1,0,0), (0,1,0) or (0,0,1)
+  in vec2 prtUv;       // a texture bake: its UV map (extras.prt.texcoord), glTF's (u, 1 - v)
   // centroid: with multisampling (off by default, see prt.js) an edge pixel's centre may lie
   // outside its triangle; extrapolated coefficients there, clamped after the sum, were dark dots
   centroid out vec3 vWorld;
   centroid out vec3 vNormal;
   centroid out vec2 vUv;
   centroid out vec3 vBary;
+  centroid out vec2 vPrtUv;
   flat out ivec3 vTri;
   void main() {
     vec4 world = modelMatrix * vec4(position, 1.0);
@@ -21,12 +23,13 @@ export const vertexShader = /* glsl */ `
     vNormal = normalize(transpose(inverse(mat3(modelMatrix))) * normal);
     vUv = uv;
     vBary = prtBary;
+    vPrtUv = prtUv;
     vTri = ivec3(prtTri + 0.5);
     gl_Position = projectionMatrix * viewMatrix * world;
   }
 `;
 
-export function fragmentShader({ order, channels, shells, stored, bounce }) {
+export function fragmentShader({ order, channels, shells, stored, bounce, texture = false }) {
   const nn = order * order;
   const per = Math.ceil(nn / 4);
   const slots = channels * per + stored * per;
@@ -39,6 +42,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   #define STORED ${stored}
   #define SLOTS ${slots}
   #define BOUNCE ${bounce ? 1 : 0}
+  #define TEXTURE ${texture ? 1 : 0}
   #define MAX_LIGHTS ${MAX_LIGHTS}
   #define MAX_AREAS ${MAX_AREAS}
   #define AREA_SIDES ${AREA_SIDES}
@@ -71,10 +75,27 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   centroid in vec3 vNormal;
   centroid in vec2 vUv;
   centroid in vec3 vBary;
+  centroid in vec2 vPrtUv;
   flat in ivec3 vTri;
   layout(location = 0) out highp vec4 prtColor;
   #define gl_FragColor prtColor
 
+  #if TEXTURE
+  // docs/export.md, "Texture-target bakes": tile s at atlas coordinate uv * scale + offset, filtered
+  // linearly here by four texel fetches (float textures need no filtering extension that way)
+  uniform vec4 uTile[SLOTS];   // per slot (scale.x, scale.y, offset.x, offset.y)
+  vec4 slotAt(int s) {
+    ivec2 size = textureSize(uPrt, 0);
+    vec2 p = (vPrtUv * uTile[s].xy + uTile[s].zw) * vec2(size) - 0.5;
+    vec2 b = floor(p);
+    vec2 f = p - b;
+    ivec2 i0 = clamp(ivec2(b), ivec2(0), size - 1);
+    ivec2 i1 = clamp(ivec2(b) + 1, ivec2(0), size - 1);
+    vec4 low = mix(texelFetch(uPrt, i0, 0), texelFetch(uPrt, ivec2(i1.x, i0.y), 0), f.x);
+    vec4 high = mix(texelFetch(uPrt, ivec2(i0.x, i1.y), 0), texelFetch(uPrt, i1, 0), f.x);
+    return mix(low, high, f.y);
+  }
+  #else
   vec4 fetchSlot(int v, int s) {
     int i = v * SLOTS + s;
     return texelFetch(uPrt, ivec2(i % uPrtWidth, i / uPrtWidth), 0);
@@ -82,6 +103,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   vec4 slotAt(int s) {
     return vBary.x * fetchSlot(vTri.x, s) + vBary.y * fetchSlot(vTri.y, s) + vBary.z * fetchSlot(vTri.z, s);
   }
+  #endif
 
   // Real SH, Condon-Shortley phase, index l(l+1)+m, by normalised recurrences (no factorials).
   void shBasis(vec3 d, out float y[NN]) {
