@@ -938,3 +938,31 @@ def test_cli_exports_a_texture_bake(addon, tmp_path):
     meta = next(m["extras"]["prt"] for m in doc["meshes"] if m.get("extras", {}).get("prt", {}).get("target"))
     pixels = atlas_pixels(doc, binary, meta)
     assert pixels.shape == (meta["atlas"]["height"], meta["atlas"]["width"], 4) and np.abs(pixels).max() > 0.1
+
+
+def test_file_export_hook_carries_the_atlas_in_a_glb_only(addon, tmp_path):
+    """File › Export › glTF 2.0 with the add-on enabled: a .glb has the texture floor's atlas (it
+    rotates back to the stored image); a .gltf (separate buffers) leaves the floor's extras.prt
+    out and keeps the vertex cube's; the scene is unchanged."""
+    import bpy
+
+    from prt_addon.blender import texture
+
+    obs = _texture_scene(addon, shells=1)
+    entry = bpy.context.preferences.addons.new()
+    entry.module = "prt_addon"
+    try:
+        before = _state(addon)
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.glb"), export_format="GLB")
+        assert _state(addon) == before
+        got = read_scene(tmp_path / "ui.glb")["Floor"]
+        transfer, _meta = texture.read_transfer(obs["Floor"].data)
+        back = _rotate_back(got["t"][:, 0], 3)
+        assert np.max(np.abs(back - transfer[_blender_texels(got)])) <= 1e-6 * np.abs(transfer).max()
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.gltf"), export_format="GLTF_SEPARATE")
+        assert _state(addon) == before
+        doc = json.loads((tmp_path / "ui.gltf").read_text())
+        extras = {n["name"]: doc["meshes"][n["mesh"]].get("extras", {}) for n in doc["nodes"] if "mesh" in n}
+        assert "prt" not in extras["Floor"] and "prt" in extras["Cube"]
+    finally:
+        bpy.context.preferences.addons.remove(entry)
