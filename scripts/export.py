@@ -2,7 +2,7 @@
 
 With the ``bpy`` module::
 
-    python scripts/export.py IN.blend -o OUT.glb [--objects NAME ...]
+    python scripts/export.py IN.blend -o OUT.glb [--objects NAME ...] [--atlas float32|float16]
 
 Inside Blender (options after ``--``; the file Blender opened is exported)::
 
@@ -32,6 +32,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("input", nargs="?", help="the .blend file (inside Blender: the file it opened)")
     p.add_argument("-o", "--output", required=True, help="the .glb file to write")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="baked mesh objects to export (default: all)")
+    p.add_argument("--atlas", choices=("float32", "float16"), default="float32",
+                   help="texture bakes' atlas precision (float32: exact; float16: half the bytes)")
     return p
 
 
@@ -56,7 +58,7 @@ def main(argv=None) -> int:
         export_gltf = __import__(addon.__name__ + ".blender.export_gltf", fromlist=["export_gltf"])
         bpy.context.view_layer.update()
         try:
-            report = export_gltf.export_glb(bpy.context.scene, output, args.objects)
+            report = export_gltf.export_glb(bpy.context.scene, output, args.objects, args.atlas)
         except export_gltf.ExportError as exc:
             raise bake_cli.CLIError(f"{os.path.basename(source)}: {exc}") from None
         for warning in report.warnings:

@@ -49,10 +49,10 @@ def _lit_scene(scene, *, shells=3, transfer="SHADOWED", bounces=0, soft=True, wi
     return {"Floor": floor, "Ball": ball, "Cube": cube}
 
 
-def _export(scene, path, names=None):
+def _export(scene, path, names=None, atlas="float32"):
     from prt_addon.blender import export_gltf
 
-    return export_gltf.export_glb(scene, str(path), names)
+    return export_gltf.export_glb(scene, str(path), names, atlas)
 
 
 # --------------------------------------------------------------------------- an independent reader
@@ -368,7 +368,8 @@ def texel_centres(doc, binary, prim, meta, pos_local, nrm_local):
 def atlas_pixels(doc, binary, meta):
     atlas = meta["atlas"]
     view = doc["bufferViews"][atlas["bufferView"]]
-    data = np.frombuffer(binary, np.float32, atlas["width"] * atlas["height"] * 4, view.get("byteOffset", 0))
+    dtype = {"float32": np.float32, "float16": np.float16}[atlas["component_type"]]
+    data = np.frombuffer(binary, dtype, atlas["width"] * atlas["height"] * 4, view.get("byteOffset", 0))
     return data.reshape(atlas["height"], atlas["width"], 4).astype(np.float64)
 
 
@@ -826,6 +827,9 @@ def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):
 # --------------------------------------------------------------------------- texture-target bakes
 
 
+HALF_ERROR = 1e-3
+
+
 def _texture_scene(scene, shells=2, size=64):
     """A 4-vertex floor baked to an image through its second UV map 'Bake' (the first one turned
     a quarter), under a flat cube baked per corner; a Point light, a Sun and a World."""
@@ -918,6 +922,13 @@ def test_texture_target_atlas_texcoord_and_reader_with_a_vertex_object(addon, tm
     assert np.abs(want).max() > 0.0 and np.ptp(want[:, 0]) > 0.1 * np.abs(want).max()  # lit and shadowed
     assert np.max(np.abs(got["E"] - want)) <= 1e-5 * np.abs(want).max()
     _compare_with_cpu_preview(scene, {"Cube": obs["Cube"]}, tmp_path / "t.glb")
+    # the half-float atlas: half the bytes; 11-bit mantissas (4.9e-4 relative per value) give
+    # HALF_ERROR of the brightest texel at most (measured 2.3e-4; 3.7e-4 on the coefficients)
+    _export(scene, tmp_path / "h.glb", atlas="float16")
+    half = read_scene(tmp_path / "h.glb")["Floor"]
+    assert half["meta"]["atlas"]["component_type"] == "float16"
+    assert np.max(np.abs(half["E"] - want)) <= HALF_ERROR * np.abs(want).max()
+    assert np.max(np.abs(half["E"] - want)) > 1e-5 * np.abs(want).max()  # it is not the float32 atlas
     assert not [im for im in doc.get("images", []) if im.get("name", "").startswith("PRT")]  # no PNG of it
     assert texture.image_of(mesh) is not None and not [
         a for a in mesh.attributes if a.name.startswith("_PRT_")]  # the export left nothing behind
@@ -966,3 +977,18 @@ def test_file_export_hook_carries_the_atlas_in_a_glb_only(addon, tmp_path):
         assert "prt" not in extras["Floor"] and "prt" in extras["Cube"]
     finally:
         bpy.context.preferences.addons.remove(entry)
+
+
+def test_atlas_precision_refusals_write_nothing(addon, tmp_path, monkeypatch):
+    """An unknown atlas precision, and an atlas beyond the half-float range (the range lowered
+    here: a real transfer stays near 1), each refuse in one sentence; no file is written."""
+    from prt_addon.blender import export_gltf
+
+    _texture_scene(addon, shells=1)
+    before = _state(addon)
+    with pytest.raises(export_gltf.ExportError, match=r"^Atlas precision 'float8' is not one of float32, float16\.$"):
+        _export(addon, tmp_path / "a.glb", atlas="float8")
+    monkeypatch.setattr(export_gltf, "_HALF_MAX", 1e-3)
+    with pytest.raises(export_gltf.ExportError, match=r"^Object 'Floor': its transfer exceeds the half-float range"):
+        _export(addon, tmp_path / "b.glb", atlas="float16")
+    assert sorted(os.listdir(tmp_path)) == [] and _state(addon) == before

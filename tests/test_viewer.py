@@ -49,6 +49,13 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     # Pack), shaded per fragment from the exported atlas through its TEXCOORD
     scene, spec = vc.demo_baked(floor_texture=256)
     tex = vc.render_views(scene, spec, str(tmp_path / "tex.glb"), folder, vc.VIEWS[:1], "_tex")
+    # and its half-float atlas, against the same Cycles image
+    from prt_addon.blender import export_gltf
+
+    scene.prt.preview = False
+    export_gltf.export_glb(scene, str(tmp_path / "tex16.glb"), atlas="float16")
+    half = str(tmp_path / "viewer_tex16_0.png")
+    tex.append(dict(tex[0], viewer=half, shot=vc.shot(str(tmp_path / "tex16.glb"), *vc.VIEWS[0], half)))
     entries = shadowed + spot + coloured + distant + spot_distant + spot_ir + tex
     try:
         (dragged,) = vc.compare(entries, [vc.drag_shot(shadowed[0], folder)])
@@ -60,7 +67,8 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
     assert coloured[0]["info"]["lightModel"] == "LOCAL" and distant[0]["info"]["lightModel"] == "DISTANT"
     assert spot_distant[0]["info"]["lightModel"] == "DISTANT" and spot_ir[0]["info"]["lightKinds"] == ["spot"]
     assert spot_ir[0]["info"]["areas"] == ["Panel"] and shadowed[0]["info"]["areas"] == []
-    assert tex[0]["info"]["textureMeshes"] == ["Floor"] and shadowed[0]["info"]["textureMeshes"] == []
+    assert tex[0]["info"]["textureMeshes"] == tex[1]["info"]["textureMeshes"] == ["Floor"]
+    assert shadowed[0]["info"]["textureMeshes"] == []
     for i, e in enumerate(entries):
         assert e["covered_share"] > 0.3 and e["smooth_share"] > 0.2  # the scene fills the view
         # Both display-encoded (sRGB, 8 bits, Blender's dither off). 5 %: the bound (Cycles
@@ -71,14 +79,15 @@ def test_viewer_matches_cycles_render_of_the_preview(addon, tmp_path):
         # preview is the CPU one, its cone per vertex, the viewer's per fragment); Spot and Area
         # light, coloured: 1.7 % (DISTANT) and 3.3 % (LOCAL). Without the cone in the viewer's
         # shader the first fails this bound; without the Area light the last reads 33 %. The
-        # texture floor: 3.2 % (14.4 % with the atlas read upside down within its tiles).
+        # texture floor: 3.2 % (14.4 % with the atlas read upside down within its tiles), the
+        # same with its half-float atlas.
         assert e["covered"] < 0.05, (i, e["covered"])
         # Where the Cycles image is smooth, both evaluate the same maths and differ by 8-bit
         # rounding and texture filtering: measured 0.15 % and 0.16 % (shadowed), 0.35 % and
         # 0.25 % (coloured and textured); 0.96 % with the distance shells left out of the
         # viewer's shader. Spot: 0.28 %; Spot and Area light 0.27 % and 0.53 % (±1 level of 8
         # bits on a darker scene outside the cone: the relative figure's denominator is smaller).
-        # The texture floor: 0.24 % (11.1 % read upside down). Bound 0.6 %.
+        # The texture floor: 0.24 % (11.1 % read upside down), half floats 0.24 %. Bound 0.6 %.
         assert e["smooth"] < 0.006, (i, e["smooth"])
     assert math.dist(drag["before"], drag["after"]) > 0.5  # the mouse moved the light
     # the dragged frame is the frame of a light placed there by URL (up to the 6 digits the URL

@@ -154,14 +154,16 @@ async function main() {
   const lightAt = vec("light");
   if (lightAt && lights.length) lights[0].position.copy(lightAt);
 
-  // Texture bakes: each atlas (extras.prt.atlas, RGBA float32, first row at v = 0) as a float texture
+  // Texture bakes: each atlas (extras.prt.atlas, RGBA float32 or float16, first row at v = 0) as a float texture
   const atlases = new Map();
   for (const [index, meshDef] of (json.meshes || []).entries()) {
     const atlas = ((meshDef.extras || {}).prt || {}).atlas;
     if (!atlas) continue;
     const bytes = await gltf.parser.getDependency("bufferView", atlas.bufferView);
-    const data = new Float32Array(bytes.slice(0), 0, atlas.width * atlas.height * 4);
-    const texture = new THREE.DataTexture(data, atlas.width, atlas.height, THREE.RGBAFormat, THREE.FloatType);
+    const half = atlas.component_type === "float16";
+    const data = new (half ? Uint16Array : Float32Array)(bytes.slice(0), 0, atlas.width * atlas.height * 4);
+    const texture = new THREE.DataTexture(data, atlas.width, atlas.height, THREE.RGBAFormat,
+                                          half ? THREE.HalfFloatType : THREE.FloatType);
     texture.needsUpdate = true;
     atlases.set(index, texture);
   }

@@ -316,9 +316,15 @@ def atlas_tiles(meta: dict) -> dict:
     return out
 
 
-def _add_atlases(doc: dict, binary: bytes, baked) -> bytes:
-    """Append each exported texture bake's atlas (float32 RGBA, :func:`gltf_atlas`) to the BIN
-    chunk as a buffer view, described in its mesh's ``extras.prt.atlas``; the new BIN chunk."""
+#: Atlas precisions: numpy type and bytes per pixel (docs/export.md, "Texture-target bakes").
+ATLAS_PRECISIONS = {"float32": np.float32, "float16": np.float16}
+_HALF_MAX = 65504.0
+
+
+def _add_atlases(doc: dict, binary: bytes, baked, precision: str = "float32") -> bytes:
+    """Append each exported texture bake's atlas (RGBA, :func:`gltf_atlas`, in ``precision``) to the
+    BIN chunk as a buffer view, described in its mesh's ``extras.prt.atlas``; the new BIN chunk.
+    ExportError if a value does not fit a half float."""
     nodes, meshes = doc.get("nodes", []), doc.get("meshes", [])
     by_name = {str(n.get("name")): n for n in nodes}
     chunks, length = [bytes(binary)], len(binary)
@@ -329,7 +335,11 @@ def _add_atlases(doc: dict, binary: bytes, baked) -> bytes:
         extras = meshes[node["mesh"]].get("extras", {}).get("prt")
         if extras is None or "atlas" in extras:
             continue  # left out by the exporter's own selection, or a mesh shared by two objects
-        data = gltf_atlas(item.pixels, item.meta).tobytes()
+        atlas = gltf_atlas(item.pixels, item.meta)
+        if precision == "float16" and np.abs(atlas).max() > _HALF_MAX:
+            raise ExportError(f"Object '{item.ob.name}': its transfer exceeds the half-float range "
+                              f"({_HALF_MAX:g}); export its atlas as float32.")
+        data = atlas.astype(ATLAS_PRECISIONS[precision]).tobytes()
         pad = -length % 16
         chunks.append(b"\0" * pad)
         length += pad
@@ -343,7 +353,9 @@ def _add_atlases(doc: dict, binary: bytes, baked) -> bytes:
         meta = item.meta
         extras["atlas"] = {
             "bufferView": len(views) - 1, "width": width, "height": height,
-            "format": "RGBA float32 little-endian, row-major, 16 bytes per pixel, first row at texcoord v = 0",
+            "component_type": precision,
+            "format": f"RGBA {precision} little-endian, row-major, {4 * np.dtype(ATLAS_PRECISIONS[precision]).itemsize} "
+                      f"bytes per pixel, first row at texcoord v = 0",
             "texture_size": int(meta["texture_size"]), "tile_pad": texture.TILE_PAD, "gutter": texture.GUTTER,
             "tile_columns": texture.tile_grid(len(texture.tile_names(meta)))[0],
             "tile_rows": texture.tile_grid(len(texture.tile_names(meta)))[1], "tiles": atlas_tiles(meta)}
@@ -437,10 +449,13 @@ def light_set_at(cache: dict, scene, order: int):
     return cache[order]
 
 
-def export_glb(scene, path: str, names=None) -> ExportReport:
+def export_glb(scene, path: str, names=None, atlas: str = "float32") -> ExportReport:
     """Export the baked objects ``names`` (default: every visible baked mesh) of ``scene``, with
-    the lights and the scene camera, to the .glb ``path``. Raises :class:`ExportError` (nothing written, the scene as
+    the lights and the scene camera, to the .glb ``path``; texture bakes' atlases in ``atlas``
+    precision (``float32``: exact, or ``float16``). Raises :class:`ExportError` (nothing written, the scene as
     it was) on a bad input; a stale bake is a warning in the report."""
+    if atlas not in ATLAS_PRECISIONS:
+        raise ExportError(f"Atlas precision '{atlas}' is not one of {', '.join(ATLAS_PRECISIONS)}.")
     if bpy.context.scene != scene:
         raise ExportError(f"Scene '{scene.name}' is not the active scene; make it active to export it.")
     path = _check_writable(path)
@@ -471,7 +486,7 @@ def export_glb(scene, path: str, names=None) -> ExportReport:
         with open(raw, "rb") as fh:
             doc, binary = core_gltf.read_glb(fh.read())
         report.lights = _annotate(doc, scene, baked, cache, model, window)
-        binary = _add_atlases(doc, binary, baked)
+        binary = _add_atlases(doc, binary, baked, atlas)
         _write_atomic(path, core_gltf.write_glb(doc, binary))
     except OSError as exc:
         raise ExportError(f"Output '{path}' cannot be written ({exc.strerror or exc}).") from None
