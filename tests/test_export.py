@@ -980,8 +980,11 @@ def test_file_export_hook_carries_the_atlas_in_a_glb_only(addon, tmp_path):
 
 
 def test_atlas_precision_refusals_write_nothing(addon, tmp_path, monkeypatch):
-    """An unknown atlas precision, and an atlas beyond the half-float range (the range lowered
-    here: a real transfer stays near 1), each refuse in one sentence; no file is written."""
+    """An unknown atlas precision, an atlas beyond the half-float range (the range lowered here: a
+    real transfer stays near 1) and a texture bake whose UV map was removed each refuse in one
+    sentence; no file is written."""
+    import bpy
+
     from prt_addon.blender import export_gltf
 
     _texture_scene(addon, shells=1)
@@ -991,4 +994,11 @@ def test_atlas_precision_refusals_write_nothing(addon, tmp_path, monkeypatch):
     monkeypatch.setattr(export_gltf, "_HALF_MAX", 1e-3)
     with pytest.raises(export_gltf.ExportError, match=r"^Object 'Floor': its transfer exceeds the half-float range"):
         _export(addon, tmp_path / "b.glb", atlas="float16")
+    assert sorted(os.listdir(tmp_path)) == [] and _state(addon) == before
+    mesh = bpy.data.objects["Floor"].data
+    mesh.uv_layers.remove(mesh.uv_layers["Bake"])
+    before = _state(addon)
+    with pytest.raises(export_gltf.ExportError,
+                       match=r"^Object 'Floor': the UV map 'Bake' its texture bake reads through is gone; bake it again\.$"):
+        _export(addon, tmp_path / "c.glb")
     assert sorted(os.listdir(tmp_path)) == [] and _state(addon) == before

@@ -105,6 +105,9 @@ def _read(scene, obs, warnings) -> list:
             pixels = None
             if layout.is_texture(layout.read_meta(ob.data)):  # the atlas carries the shells too
                 transfer, meta = texture.read_transfer(ob.data)
+                if ob.data.uv_layers.get(str(meta["uv_map"])) is None:
+                    raise ExportError(f"Object '{ob.name}': the UV map '{meta['uv_map']}' its texture bake "
+                                      f"reads through is gone; bake it again.")
                 pixels, shells = texture.read_image(texture.image_of(ob.data)), None
                 groups = []
             else:
