@@ -319,7 +319,7 @@ def atlas_tiles(meta: dict) -> dict:
     return out
 
 
-#: Atlas precisions: numpy type and bytes per pixel (docs/export.md, "Texture-target bakes").
+#: Atlas precisions (``--atlas``) and their numpy types (docs/export.md, "Texture-target bakes").
 ATLAS_PRECISIONS = {"float32": np.float32, "float16": np.float16}
 _HALF_MAX = 65504.0
 
