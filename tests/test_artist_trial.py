@@ -140,8 +140,8 @@ def test_a_shadowed_bake_does_not_report_a_textured_materials_mean_albedo(addon)
 def test_export_of_a_scene_with_a_texture_target_object(addon, tmp_path):
     """The export and the texture target came in separately: a scene with one Image Textures
     object could not be exported at all ("… read it with blender.texture.read_transfer"). Now
-    that object goes out without its transfer, with a warning; alone, it is refused in one
-    sentence and nothing is written."""
+    both objects go out with their PRT data: the vertex object as attributes, the texture object
+    as its atlas (tests/test_export.py checks the atlas's values), alone as well as together."""
     from prt_addon.blender import export_gltf
     from prt_addon.core import gltf as core_gltf
 
@@ -152,20 +152,17 @@ def test_export_of_a_scene_with_a_texture_target_object(addon, tmp_path):
     bake.bake_objects(scene, [sphere], settings=settings)
     floor.prt.target = "TEXTURE"
     bake.bake_objects(scene, [floor], settings=settings)
-    path = str(tmp_path / "mixed.glb")
-    report = export_gltf.export_glb(scene, path)
-    assert report.objects == ["Sphere"]
-    assert any("'Floor' is baked to an image texture" in w for w in report.warnings)
-    with open(path, "rb") as fh:
-        doc, _binary = core_gltf.read_glb(fh.read())
-    attributes = {m["name"]: set(m["primitives"][0]["attributes"]) for m in doc["meshes"]}
-    by_node = {n["name"]: doc["meshes"][n["mesh"]]["name"] for n in doc["nodes"] if "mesh" in n}
-    assert "_PRT_T0" in attributes[by_node["Sphere"]]
-    assert not any(a.startswith("_PRT") for a in attributes[by_node["Floor"]])  # there, without PRT
-    alone = str(tmp_path / "floor.glb")
-    with pytest.raises(export_gltf.ExportError, match=r"^'Floor' is baked to an image texture .*Color Attributes"):
-        export_gltf.export_glb(scene, alone, names=["Floor"])
-    assert not (tmp_path / "floor.glb").exists()
+    for name, names in (("mixed.glb", None), ("floor.glb", ["Floor"])):
+        report = export_gltf.export_glb(scene, str(tmp_path / name), names=names)
+        assert sorted(report.objects) == (["Floor", "Sphere"] if names is None else ["Floor"])
+        with open(tmp_path / name, "rb") as fh:
+            doc, _binary = core_gltf.read_glb(fh.read())
+        meshes = {doc["meshes"][n["mesh"]]["name"]: doc["meshes"][n["mesh"]] for n in doc["nodes"] if "mesh" in n}
+        by_node = {n["name"]: doc["meshes"][n["mesh"]]["name"] for n in doc["nodes"] if "mesh" in n}
+        floor_mesh = meshes[by_node["Floor"]]
+        assert floor_mesh["extras"]["prt"]["target"] == "TEXTURE" and "atlas" in floor_mesh["extras"]["prt"]
+        if names is None:
+            assert "_PRT_T0" in meshes[by_node["Sphere"]]["primitives"][0]["attributes"]
 
 
 def test_an_area_light_in_a_room_is_told_to_become_a_point_or_spot_light(addon):

@@ -98,23 +98,6 @@ class _Baked:
     pixels: object = None  # a texture bake's (height, width, 4) float32 image, Blender frame, or None
 
 
-def _split_textured(obs, warnings) -> tuple[list, list]:
-    """(objects baked to attributes, objects baked to an image texture); a warning for each of
-    the second, which are exported without their transfer (glTF carries per-vertex attributes)."""
-    kept, textured = [], []
-    for ob in obs:
-        try:
-            on_image = layout.is_texture(layout.read_meta(ob.data))
-        except layout.LayoutError:
-            on_image = False  # ``_read`` names the problem
-        (textured if on_image else kept).append(ob)
-        if on_image:
-            warnings.append(f"Object '{ob.name}' is baked to an image texture (Image Textures target), which "
-                            f"the export does not carry: it is exported without its PRT transfer; bake it "
-                            f"to Color Attributes to export it.")
-    return kept, textured
-
-
 def _read(scene, obs, warnings) -> list:
     out = []
     for ob in obs:
@@ -479,14 +462,8 @@ def export_glb(scene, path: str, names=None, atlas: str = "float32") -> ExportRe
     if bpy.context.scene != scene:
         raise ExportError(f"Scene '{scene.name}' is not the active scene; make it active to export it.")
     path = _check_writable(path)
-    report = ExportReport(path)
-    obs, textured = _split_textured(resolve_objects(scene, names), report.warnings)
-    if not obs:
-        shown = ", ".join(f"'{ob.name}'" for ob in textured)
-        raise ExportError(f"{shown} {'is' if len(textured) == 1 else 'are'} baked to an image texture (Image "
-                          f"Textures target), which the export does not carry; bake to Color Attributes to "
-                          f"export the transfer.")
-    report.objects = [ob.name for ob in obs]
+    obs = resolve_objects(scene, names)
+    report = ExportReport(path, [ob.name for ob in obs])
     baked = _read(scene, obs, report.warnings)
     model, window = settings.light_model_and_window(scene)
     top = max(int(item.meta["order"]) for item in baked)
@@ -503,7 +480,7 @@ def export_glb(scene, path: str, names=None, atlas: str = "float32") -> ExportRe
     os.close(fd)
     try:
         camera = [scene.camera] if scene.camera is not None and scene.camera.visible_get() else []
-        with _Temporary(baked), _Selection(bpy.context.view_layer, obs + textured + lights + camera):
+        with _Temporary(baked), _Selection(bpy.context.view_layer, obs + lights + camera):
             _own_export.append(True)  # the File › Export hook stands aside
             try:
                 _run_exporter(raw)
@@ -548,10 +525,7 @@ class GltfExportHook:
         if not obs:
             return
         notes: list = []
-        obs, _textured = _split_textured(obs, notes)
         try:
-            if not obs:
-                raise ExportError("No object is baked to Color Attributes.")
             self.baked = _read(scene, obs, notes)
         except ExportError as exc:
             _log(export_settings, "warning", f"PRT: {exc} The PRT transfer is left out.")
