@@ -180,11 +180,17 @@ def merge_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_bake_args(options, *, opened_file: str = ""):
-    """Parse and check the bake options; raise :class:`CLIError` with one sentence if bad."""
+def parse_bake_args(options, *, opened_file: str = "", inside_blender: bool = False):
+    """Parse and check the bake options; raise :class:`CLIError` with one sentence if bad.
+
+    ``inside_blender`` with no ``opened_file``: Blender runs the script on an unsaved file."""
     args = bake_parser().parse_args(options)
     if not args.inputs and opened_file:
         args.inputs = [opened_file]
+    if not args.inputs and inside_blender:
+        raise CLIError("Blender has no saved file open and no input .blend file follows '--': the bake reads "
+                       "files from disk, so save the file first and pass it, e.g. "
+                       "blender -b shot.blend -P scripts/bake.py -- -o OUT_DIR", 2)
     if not args.inputs:
         raise CLIError("no input .blend file given", 2)
     if args.in_place and args.output:
@@ -534,8 +540,19 @@ def check_file(addon, path, args) -> "FileWork":
         print(f"bake.py: note: {os.path.basename(path)}: INTERREFLECTED bounces need transfer at every "
               f"vertex, so each shard bakes the whole scene (sharding saves no time)", file=sys.stderr)
     passes = {"UNSHADOWED": 0, "SHADOWED": 1}.get(settings["transfer"], 1 + settings["bounces"])
-    receivers = sum(len(o.data.vertices) for o in objects)
+    receivers = sum(receiver_count(addon, o, settings) for o in objects)
     return FileWork(opened, receivers * settings["samples"] * passes)
+
+
+def receiver_count(addon, obj, settings) -> int:
+    """Receivers ``obj`` will bake: its vertices, or on the Image Textures target its texels —
+    at most Texture Size² (all of them for a UV map that fills the square, as a plane's does)."""
+    from importlib import import_module
+
+    texture = import_module(f"{addon.__name__}.blender.texture")
+    if texture.object_target(obj, settings) == "TEXTURE":
+        return int(settings["texture_size"]) ** 2
+    return len(obj.data.vertices)
 
 
 # --------------------------------------------------------------------------- jobs
@@ -777,7 +794,7 @@ def main(argv=None) -> int:
             args = merge_parser().parse_args(options[1:])
             summary = {"version": SUMMARY_VERSION, "tool": "prt-bake merge", "files": [merge_shards(args)]}
         else:
-            args = parse_bake_args(options, opened_file=opened)
+            args = parse_bake_args(options, opened_file=opened, inside_blender=in_blender)
             summary = run_bake(args)
         if args.json:
             write_json(os.path.abspath(args.json), summary)

@@ -184,22 +184,60 @@ def texture_floor(floor, size=256) -> None:
     tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
 
 
-def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0, textured=False):
+def demo_baked(order=4, samples=64, shells=3, transfer="SHADOWED", bounces=0, textured=False, floor_texture=0):
     """The demo scene (floor of 24 cuts; ``textured``: its Base Color an image) baked; returns
-    (scene, spec). Replaces the open file."""
+    (scene, spec). ``floor_texture``: the floor a 4-vertex plane baked to an image of that size
+    (the Image Textures target, as in `make demo`). Replaces the open file."""
     import bpy
     import scenes
 
     from prt_addon.blender import bake
 
-    spec = scenes.demo_scene(floor_cuts=24)
+    spec = scenes.demo_scene(floor_cuts=1 if floor_texture else 24)
     if textured:
         texture_floor(bpy.data.objects["Floor"])
+    if floor_texture:
+        bpy.data.objects["Floor"].prt.target = "TEXTURE"
     scene = bpy.context.scene
     obs = [bpy.data.objects[n] for n in spec.receivers + spec.occluders]
     bake.bake_objects(scene, obs, settings={"order": order, "samples": samples, "transfer": transfer,
-                                            "shells": shells, "bounces": bounces})
+                                            "shells": shells, "bounces": bounces,
+                                            "texture_size": floor_texture or 64})
     return scene, spec
+
+
+def make_spot(scene, spec, location=VIEWS[0][2], aim=(-0.3, 0.2, 0.0), size=70.0, blend=0.25) -> None:
+    """Turn the demo's light into a Spot at ``location`` aimed at ``aim`` (spot size ``size``
+    degrees, ``blend``), its radius and power kept: the cone's edge crosses the floor and the
+    objects. The preview is switched off; :func:`render_views` switches it on again."""
+    import bpy
+    from mathutils import Vector
+
+    scene.prt.preview = False
+    light = bpy.data.objects[spec.light]
+    light.data.type = "SPOT"
+    data = light.data
+    data.spot_size, data.spot_blend = math.radians(size), blend
+    light.location = location
+    light.rotation_euler = (Vector(aim) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    bpy.context.view_layer.update()
+
+
+def add_area(scene, name="Panel", location=(-2.2, -1.6, 1.6), aim=(-0.6, 0.2, 0.4), size=(1.2, 0.6),
+             power=300.0):
+    """A Rectangle Area light at ``location`` facing ``aim``. The preview is switched off;
+    :func:`render_views` switches it on again."""
+    import bpy
+    from mathutils import Vector
+
+    scene.prt.preview = False
+    data = bpy.data.lights.new(name, "AREA")
+    data.shape, (data.size, data.size_y), data.energy, data.color = "RECTANGLE", size, power, (1.0, 0.8, 0.6)
+    ob = bpy.data.objects.new(name, data)
+    ob.location = location
+    ob.rotation_euler = (Vector(aim) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
 
 
 def render_views(scene, spec, model: str, folder: str, views=VIEWS, tag="") -> list:

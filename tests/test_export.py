@@ -49,10 +49,10 @@ def _lit_scene(scene, *, shells=3, transfer="SHADOWED", bounces=0, soft=True, wi
     return {"Floor": floor, "Ball": ball, "Cube": cube}
 
 
-def _export(scene, path, names=None):
+def _export(scene, path, names=None, atlas="float32"):
     from prt_addon.blender import export_gltf
 
-    return export_gltf.export_glb(scene, str(path), names)
+    return export_gltf.export_glb(scene, str(path), names, atlas)
 
 
 # --------------------------------------------------------------------------- an independent reader
@@ -183,6 +183,52 @@ def clamped_cosine(order):
     return a
 
 
+def spot_cone(light, w_hat, x):
+    """A Spot's cone factor (docs/export.md, "A Spot light"): 1 for a Point light."""
+    if light["kind"] != "spot":
+        return np.ones(len(w_hat))
+    axis = np.asarray(light["axis"], dtype=np.float64)
+    gamma = np.arccos(np.clip(-w_hat @ (axis / np.linalg.norm(axis)), -1.0, 1.0))
+    alpha = np.arcsin(np.clip(x, 0.0, 1.0))
+    size, blend = min(max(light["spot_size"], 0.0), math.pi), min(max(light["spot_blend"], 0.0), 1.0)
+    cos_half = math.cos(size / 2)
+    width = (1.0 - cos_half) * blend
+    inv_width = 1.0 / width if width > 1e-30 else 1e30
+
+    def g(angle):
+        t = np.clip((np.cos(np.clip(angle, 0.0, math.pi)) - cos_half) * inv_width, 0.0, 1.0)
+        return t * t * (3.0 - 2.0 * t)
+
+    b = alpha / math.sqrt(2.0)
+    return 0.25 * g(np.abs(gamma - b)) + 0.5 * g(gamma) + 0.25 * g(gamma + b)
+
+
+def area_cap(light, p):
+    """An Area light's LOCAL shading (docs/export.md, "An Area light"): per point the unit
+    direction of its irradiance vector, x = sin α of the cap of its solid angle, and where it lights."""
+    verts, normal = np.asarray(light["vertices"], dtype=np.float64), np.asarray(light["normal"], dtype=np.float64)
+    a = verts[None, :, :] - p[:, None, :]  # (N, K, 3) point → vertex
+    omega = np.zeros(len(p))
+    for i in range(1, len(verts) - 1):  # fan of triangles (0, i, i+1): Van Oosterom and Strackee
+        u, v, w = a[:, 0], a[:, i], a[:, i + 1]
+        lu, lv, lw = (np.linalg.norm(z, axis=1) for z in (u, v, w))
+        det = np.einsum("nk,nk->n", u, np.cross(v, w))
+        den = lu * lv * lw + np.einsum("nk,nk->n", u, v) * lw + np.einsum("nk,nk->n", v, w) * lu \
+            + np.einsum("nk,nk->n", w, u) * lv
+        omega += 2.0 * np.arctan2(det, den)
+    omega = np.abs(omega)
+    unit = a / np.linalg.norm(a, axis=2, keepdims=True)
+    nxt = np.roll(unit, -1, axis=1)
+    cross = np.cross(unit, nxt)
+    theta = np.arctan2(np.linalg.norm(cross, axis=2), np.einsum("nkc,nkc->nk", unit, nxt))
+    vec = 0.5 * np.einsum("nk,nkc->nc", theta, cross / np.maximum(np.linalg.norm(cross, axis=2, keepdims=True), 1e-300))
+    vec *= np.sign(np.einsum("nc,nc->n", vec, verts.mean(axis=0) - p))[:, None]  # towards the light
+    lit = ((p - verts.mean(axis=0)) @ normal > 0.0) & (omega > 0.0) & np.any(vec != 0.0, axis=1)
+    f = np.clip(omega / (2 * math.pi), 0.0, 1.0)
+    x = np.sqrt(np.maximum(f * (2.0 - f), 0.0))
+    return vec / np.maximum(np.linalg.norm(vec, axis=1, keepdims=True), 1e-300), x, lit
+
+
 def shell_weights(s, knots):
     s = np.clip(s, -1e30, 1e30)
     ell, lk, kk = np.log(np.maximum(s, 1e-30)), np.log(knots), len(knots)
@@ -211,7 +257,7 @@ def read_scene(path):
         if ref is None:
             continue
         extras = doc["extensions"]["KHR_lights_punctual"]["lights"][ref["light"]].get("extras", {}).get("prt", {})
-        if extras.get("kind") == "point":
+        if extras.get("kind") in ("point", "spot"):
             lights.append(dict(extras, position=worlds[i][:3, 3]))
     out = {}
     for i, node in enumerate(doc["nodes"]):
@@ -225,11 +271,18 @@ def read_scene(path):
         m = worlds[i]
         pos_local = accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
         nrm_local = accessor(doc, binary, prim["attributes"]["NORMAL"]).astype(np.float64)
+        texels = None
+        if meta.get("target") == "TEXTURE":  # shaded at the atlas's texel centres
+            texels, pos_local, nrm_local = texel_centres(doc, binary, prim, meta, pos_local, nrm_local)
+            fetch = atlas_reader(doc, binary, meta, texels["uv"])
+        else:
+            def fetch(group):
+                return unpack(doc, binary, prim, group, order)
         p = pos_local @ m[:3, :3].T + m[:3, 3]
         n = nrm_local @ np.linalg.inv(m[:3, :3])
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         names = meta["attributes"]
-        t = np.stack([unpack(doc, binary, prim, names[c * per:(c + 1) * per], order) for c in range(channels)], axis=1)
+        t = np.stack([fetch(names[c * per:(c + 1) * per]) for c in range(channels)], axis=1)
         local = root["light_model"] == "LOCAL"
         # LOCAL: the node's distant light; DISTANT: Suns + World, and the Point lights at the centre
         dist = np.array(nprt["distant"] if local else nprt["shared"])  # (n², 3)
@@ -238,7 +291,7 @@ def read_scene(path):
         total = np.einsum("nci,ic->nc", t, dist) if channels == 3 else (t[:, 0] @ dist)
         shells = None
         if meta["shells"] > 1:
-            stored = [unpack(doc, binary, prim, g, order) for g in meta["shell_attributes"]]
+            stored = [fetch(g) for g in meta["shell_attributes"]]
             if len(stored) < meta["shells"]:
                 stored.append(t[:, 0])
             shells = np.stack(stored, axis=1)  # (N, K, n²)
@@ -250,6 +303,7 @@ def read_scene(path):
             r, soft = light["radius"], float(light["soft_falloff"])
             q = np.maximum(np.sqrt(d * d + soft * r * r), 1e-9)
             amp = np.asarray(light["color"]) * light["power"] / (2 * math.pi * np.maximum(q, r)[:, None] ** 2)
+            amp = amp * spot_cone(light, w_hat, r / q)[:, None]
             f = cap_shape(r / q, order) * sigma
             lv = basis(w_hat, order) * f[:, bands]  # (N, n²), L = amp · lv
             if shells is None or not local:
@@ -262,12 +316,79 @@ def read_scene(path):
                 lam = (w[:, 0] * unshadowed + np.einsum("nk,nki,ni->n", w[:, 1:], shells, lv))[:, None]
                 lam = lam + np.einsum("nci,ni->nc", t - shells[:, None, -1], lv)
             total = total + amp * lam
+        if local:  # Area lights: the equivalent cap, no window and no shells (the whole transfer)
+            for light in doc["scenes"][doc.get("scene", 0)]["extras"]["prt"].get("area_lights", []):
+                if "vertices" not in light:
+                    continue
+                w_hat, x, lit = area_cap(light, p)
+                lv = basis(w_hat, order) * (2 * math.pi * x[:, None] ** 2 * cap_shape(x, order))[:, bands]
+                lv[~lit] = 0.0
+                lam = np.einsum("nci,ni->nc", t, lv) if channels == 3 else (t[:, 0] * lv).sum(1)[:, None]
+                total = total + np.asarray(light["radiance"]) * lam
+        else:  # DISTANT: the Area lights projected at the centre
+            total = total + (np.einsum("nci,ic->nc", t, np.array(nprt["areas"])) if channels == 3
+                             else t[:, 0] @ np.array(nprt["areas"]))
         e = np.maximum(total, 0.0)
         material = doc["materials"][prim["material"]]
         albedo = np.array(material["pbrMetallicRoughness"].get("baseColorFactor", [1, 1, 1, 1])[:3])
         out[node["name"]] = {"p": p, "local": pos_local, "n_local": nrm_local, "E": e, "L": albedo * e,
-                             "t": t, "shells": shells, "meta": meta, "prim": prim, "doc": doc}
+                             "t": t, "shells": shells, "meta": meta, "prim": prim, "doc": doc, "texels": texels}
     return out
+
+
+def texel_centres(doc, binary, prim, meta, pos_local, nrm_local):
+    """docs/export.md, "Texture-target bakes": the centres of the tile's texels, in glTF texcoords,
+    that a triangle of the primitive covers, with the position and normal interpolated there."""
+    size = meta["atlas"]["texture_size"]
+    c = (np.arange(size) + 0.5) / size
+    u, v = np.meshgrid(c, c)  # texel (x, y): x across, y down the atlas (v = 0 first)
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    tex = accessor(doc, binary, prim["attributes"][meta["texcoord"]]).astype(np.float64)
+    tris = accessor(doc, binary, prim["indices"]).reshape(-1, 3)
+    index = np.full(len(uv), -1)
+    bary = np.zeros((len(uv), 3))
+    for k, (a, b, cc) in enumerate(tris):
+        e1, e2, d = tex[b] - tex[a], tex[cc] - tex[a], uv - tex[a]
+        det = e1[0] * e2[1] - e1[1] * e2[0]
+        if abs(det) < 1e-20:
+            continue
+        w1 = (d[:, 0] * e2[1] - d[:, 1] * e2[0]) / det
+        w2 = (e1[0] * d[:, 1] - e1[1] * d[:, 0]) / det
+        inside = (w1 >= -1e-9) & (w2 >= -1e-9) & (w1 + w2 <= 1 + 1e-9) & (index < 0)
+        index[inside] = k
+        bary[inside] = np.column_stack([1 - w1 - w2, w1, w2])[inside]
+    keep = np.flatnonzero(index >= 0)
+    corners = tris[index[keep]]
+    w = bary[keep][:, :, None]
+    pos = (pos_local[corners] * w).sum(1)
+    nrm = (nrm_local[corners] * w).sum(1)
+    return {"uv": uv[keep], "texel": keep, "size": size}, pos, nrm
+
+
+def atlas_pixels(doc, binary, meta):
+    atlas = meta["atlas"]
+    view = doc["bufferViews"][atlas["bufferView"]]
+    dtype = {"float32": np.float32, "float16": np.float16}[atlas["component_type"]]
+    data = np.frombuffer(binary, dtype, atlas["width"] * atlas["height"] * 4, view.get("byteOffset", 0))
+    return data.reshape(atlas["height"], atlas["width"], 4).astype(np.float64)
+
+
+def atlas_reader(doc, binary, meta, uv):
+    """Coefficients at texcoords ``uv`` from the atlas, nearest pixel (texel centres: what a linear
+    filter gives there too)."""
+    pixels, atlas = atlas_pixels(doc, binary, meta), meta["atlas"]
+    order = meta["order"]
+
+    def fetch(group):
+        out = []
+        for name in group:
+            tile = atlas["tiles"][name]
+            a = uv * np.array(tile["scale"]) + np.array(tile["offset"])
+            x = np.floor(a[:, 0] * atlas["width"]).astype(int)
+            y = np.floor(a[:, 1] * atlas["height"]).astype(int)
+            out.append(pixels[y, x])
+        return np.concatenate(out, axis=1)[:, :order * order]
+    return fetch
 
 
 # --------------------------------------------------------------------------- matching to Blender
@@ -407,6 +528,111 @@ def test_independent_reader_interreflected_coloured_and_distant(addon, tmp_path)
     _compare_with_cpu_preview(addon, obs, tmp_path / "c.glb")
 
 
+def _add_light(scene, name, kind, location, rotation, **props):
+    """A light object ``kind`` with its data's ``props`` set, linked and evaluated."""
+    import bpy
+
+    data = bpy.data.lights.new(name, kind)
+    for key, value in props.items():
+        setattr(data, key, value)
+    ob = bpy.data.objects.new(name, data)
+    ob.location, ob.rotation_euler = location, rotation
+    scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+    return ob
+
+
+def _add_spot(scene, name="Cone", location=(0.3, 0.2, 2.2), rotation=(0.25, -0.15, 0.0), size=60.0, blend=0.3,
+              radius=0.2, power=800.0, soft=True):
+    from prt_addon.blender import compat
+
+    ob = _add_light(scene, name, "SPOT", location, rotation, spot_size=math.radians(size), spot_blend=blend,
+                    shadow_soft_size=radius, energy=power, color=(0.9, 1.0, 0.8))
+    compat.set_soft_falloff(ob.data, soft)
+    return ob
+
+
+def test_independent_reader_spot_local_shells_and_distant(addon, tmp_path):
+    """A Spot (radius, soft falloff) with the Point light, Sun and World: its cone in the reader,
+    from docs/export.md alone, equals the CPU preview in the LOCAL model with distance shells and
+    in the DISTANT model (the cone at the object's centre); the glTF spot's cone angles are
+    Blender's exporter's mapping, and the axis in extras is the node's world −Z."""
+    obs = _lit_scene(addon)
+    cone = _add_spot(addon)
+    report = _export(addon, tmp_path / "s.glb")
+    assert not any("Spot" in w for w in report.warnings) and "Cone" in report.lights
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "s.glb")
+    doc = read["Floor"]["doc"]
+    worlds = world_matrices(doc)
+    index = next(i for i, n in enumerate(doc["nodes"]) if n.get("name") == "Cone")
+    light = doc["extensions"]["KHR_lights_punctual"]["lights"][doc["nodes"][index]["extensions"]["KHR_lights_punctual"]["light"]]
+    extras = light["extras"]["prt"]
+    assert light["type"] == "spot" and extras["kind"] == "spot" and extras["shaded"] is True
+    half = cone.data.spot_size / 2  # io_scene_gltf2's light_spots.py: outer S/2, inner S/2·(1 − blend)
+    assert light["spot"]["outerConeAngle"] == pytest.approx(half, rel=1e-6)
+    assert light["spot"]["innerConeAngle"] == pytest.approx(half * (1 - cone.data.spot_blend), rel=1e-6)
+    minus_z = -worlds[index][:3, 2] / np.linalg.norm(worlds[index][:3, 2])
+    assert np.allclose(extras["axis"], minus_z, atol=1e-6)  # the node's rotation is stored as float32
+    # the cone edge crosses the floor, so a reader without the cone would fail above
+    p = read["Floor"]["p"]
+    v = np.asarray(extras["position"]) - p
+    w_hat = v / np.linalg.norm(v, axis=1, keepdims=True)
+    f = spot_cone(extras, w_hat, np.full(len(p), 0.0))
+    assert f.min() == 0.0 and f.max() == 1.0 and np.any((f > 0.05) & (f < 0.95))
+    addon.prt.light_model = "DISTANT"
+    _export(addon, tmp_path / "t.glb")
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "t.glb")
+    centre = np.array(read["Floor"]["doc"]["nodes"][doc["nodes"].index(next(
+        n for n in doc["nodes"] if n.get("name") == "Floor"))]["extras"]["prt"]["center"])
+    v = np.asarray(extras["position"]) - centre
+    d = np.linalg.norm(v)
+    at_centre = spot_cone(extras, (v / d)[None], np.array([extras["radius"] / math.hypot(d, extras["radius"])]))
+    assert 0.05 < at_centre[0] < 0.95  # the Floor's centre is across the blend: the DISTANT cone matters
+    addon.prt.light_model = "LOCAL"
+    cone.data.use_shadow = False  # the preview's unshadowed light, which the file cannot say: a warning
+    report = _export(addon, tmp_path / "u.glb")
+    assert report.warnings == ["Light 'Cone': its Shadow is off, which the preview lights with the unshadowed "
+                               "transfer; the file does not say so, so a reader shades it with the baked shadows."]
+
+
+def _add_area(scene, name, shape, location, rotation, size, size_y=None, power=300.0, spread=180.0):
+    return _add_light(scene, name, "AREA", location, rotation, shape=shape, size=size,
+                      size_y=size if size_y is None else size_y, energy=power, color=(1.0, 0.85, 0.7),
+                      spread=math.radians(spread))
+
+
+def test_independent_reader_area_lights_local_and_distant(addon, tmp_path):
+    """A Rectangle (tilted) and a Disk (spread 90°) with the Point light, Sun and World: the
+    reader's Area lights (the equivalent cap of the exported polygon in LOCAL, the node's
+    ``areas`` in DISTANT) equal the CPU preview; the exported polygon is the light's, in glTF's frame."""
+    from prt_addon.core import gltf as core_gltf
+
+    obs = _lit_scene(addon)
+    panel = _add_area(addon, "Panel", "RECTANGLE", (-0.9, -0.7, 1.4), (0.5, -0.3, 0.2), 0.8, 0.4)
+    _add_area(addon, "Round", "DISK", (0.9, 0.9, 1.1), (-0.4, 0.2, 0.0), 0.6, power=200.0, spread=90.0)
+    report = _export(addon, tmp_path / "a.glb")
+    assert {"Panel", "Round"} <= set(report.lights)
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "a.glb")
+    doc = read["Floor"]["doc"]
+    areas = {a["name"]: a for a in doc["scenes"][0]["extras"]["prt"]["area_lights"]}
+    rect = areas["Panel"]
+    m = np.array(rect["matrix"]).reshape(4, 4).T  # column-major
+    corners = np.array([[-0.4, -0.2, 0, 1], [0.4, -0.2, 0, 1], [0.4, 0.2, 0, 1], [-0.4, 0.2, 0, 1]]) @ m.T
+    assert np.allclose(rect["vertices"], corners[:, :3], atol=1e-9) and len(areas["Round"]["vertices"]) == 8
+    assert np.allclose(rect["normal"], -m[:3, 2] / np.linalg.norm(m[:3, 2]), atol=1e-9)  # it emits along −Z
+    assert np.allclose(m[:3, 3], core_gltf.to_gltf_points(np.array(panel.matrix_world.translation)), atol=1e-9)
+    # c·P/(π A); Blender stores the sizes as float32 (0.4 → 0.4000000059…): 1e-6 relative
+    assert rect["radiance"][0] == pytest.approx(300.0 / (math.pi * 0.8 * 0.4), rel=1e-6)
+    # the Area lights matter: the floor under the panel is lit by it (the reader without it would fail)
+    w_hat, x, lit = area_cap(rect, read["Floor"]["p"])
+    assert lit.mean() > 0.3 and x.max() > 0.1
+    addon.prt.light_model = "DISTANT"
+    _export(addon, tmp_path / "b.glb")
+    read = _compare_with_cpu_preview(addon, obs, tmp_path / "b.glb")
+    node = next(n for n in read["Floor"]["doc"]["nodes"] if n.get("name") == "Floor")
+    assert np.abs(np.array(node["extras"]["prt"]["areas"])).max() > 0.1 * np.abs(np.array(node["extras"]["prt"]["distant"])).max()
+
+
 def _state(scene):
     import bpy
 
@@ -508,6 +734,9 @@ def test_file_export_gltf_hook(addon, tmp_path):
             drawn.append(text)
 
     export_gltf.draw_export(bpy.context, Layout())
+    if not compat.gltf_export_hooks():  # Blender 4.2: the option says where the PRT export is
+        assert drawn == ["PRT: use File › Export › PRT glTF 2.0 (.glb) on this Blender release"]
+        return  # tests/test_export_operator.py exports through that operator on every release
     assert drawn[0] == (addon.prt, "export_gltf") and "docs/export.md" in drawn[1]
     entry = bpy.context.preferences.addons.new()
     entry.module = "prt_addon"  # what enabling the extension does (the exporter asks preferences)
@@ -536,7 +765,7 @@ def test_file_export_gltf_hook(addon, tmp_path):
 
 def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monkeypatch):
     """Blender's exporter failing half-way: the temporary attributes, materials and selection are
-    put back, and no file is left; a Spot or Area light is a warning."""
+    put back, and no file is left; then the export carries the Area light in the scene's extras."""
     import bpy
 
     from prt_addon.blender import export_gltf, preview
@@ -558,11 +787,11 @@ def test_failure_inside_the_exporter_puts_everything_back(addon, tmp_path, monke
     assert _state(addon) == before and os.listdir(tmp_path) == []
     monkeypatch.undo()
     report = _export(addon, tmp_path / "x.glb")
-    assert "Light 'Panel': Area lights are not exported (glTF has no area light) and not described for PRT " \
-           "shading." in report.warnings
+    assert "Panel" in report.lights and not any("Area" in w for w in report.warnings)
     doc, _ = read_glb(tmp_path / "x.glb")
     kinds = [light.get("extras", {}).get("prt", {}).get("kind") for light in doc["extensions"]["KHR_lights_punctual"]["lights"]]
-    assert kinds == ["point", "sun"]  # Blender's exporter leaves the Area light out
+    assert kinds == ["point", "sun"]  # Blender's exporter leaves the Area light out …
+    assert [a["name"] for a in doc["scenes"][0]["extras"]["prt"]["area_lights"]] == ["Panel"]  # … the PRT extras have it
 
 
 def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):
@@ -596,3 +825,183 @@ def test_independent_reader_interreflected_shells_bounce_term(addon, tmp_path):
         # the interreflected transfer holds more than the direct ∞ shell: a bounce term to check
         beyond = transfer.reshape(len(transfer), -1, order * order) - shells[:, None, -1]
         assert np.abs(beyond).max() > 1e-3 * np.abs(transfer).max(), name
+
+
+# --------------------------------------------------------------------------- texture-target bakes
+
+
+HALF_ERROR = 1e-3
+
+
+def _texture_scene(scene, shells=2, size=64):
+    """A 4-vertex floor baked to an image through its second UV map 'Bake' (the first one turned
+    a quarter), under a flat cube baked per corner; a Point light, a Sun and a World."""
+    import bpy
+    import scenes
+
+    from prt_addon.blender import bake
+
+    scenes.zero_world(scene, color=(0.6, 0.7, 1.0), strength=0.3)
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    floor = bpy.context.active_object
+    floor.name = floor.data.name = "Floor"
+    first = floor.data.uv_layers[0]
+    turned = floor.data.uv_layers.new(name="Bake")
+    for a, b in zip(first.uv, turned.uv):
+        b.vector = (1.0 - a.vector[1], a.vector[0])
+    floor.data.uv_layers.active = first
+    cube = scenes.add_cube(scene, "Cube", 1.0, (0.3, -0.2, 0.5))
+    scenes.set_albedo(floor, 0.8)
+    scenes.set_albedo(cube, (0.2, 0.6, 0.3))
+    scenes.add_point_light(scene, "Lamp", (1.1, -0.4, 1.6), 0.3, 600.0, color=(1.0, 0.9, 0.8))
+    sun_data = bpy.data.lights.new("Sun", "SUN")
+    sun_data.energy, sun_data.angle = 2.0, 0.3
+    sun = bpy.data.objects.new("Sun", sun_data)
+    sun.rotation_euler = (0.6, 0.3, 0.4)
+    scene.collection.objects.link(sun)
+    floor.prt.target = "TEXTURE"  # the scene's target stays VERTEX: the cube bakes per corner
+    bpy.context.view_layer.update()
+    bake.bake_objects(scene, [floor, cube], settings={
+        "order": 3, "samples": 32, "transfer": "SHADOWED", "shells": shells, "target": "VERTEX",
+        "texture_size": size, "uv_map": "Bake"})
+    return {"Floor": floor, "Cube": cube}
+
+
+def _blender_texels(got):
+    """The reader's texels (rows from glTF's v = 0) → Blender's texel rows ``y·size + x`` (y from v = 0 at the bottom)."""
+    size, keep = got["texels"]["size"], got["texels"]["texel"]
+    return (size - 1 - keep // size) * size + keep % size
+
+
+def test_texture_target_atlas_texcoord_and_reader_with_a_vertex_object(addon, tmp_path):
+    """A texture floor and a vertex cube in one file: the floor's TEXCOORD is its 'Bake' map
+    (not the active one), its atlas rotated back equals the stored image at every covered texel
+    (transfer and shells, 1e-6 relative), the reader shading its texel centres equals the CPU
+    preview's 'PRT Shaded Floor' image (1e-5 relative), and the cube still matches per corner."""
+    import bpy
+
+    from prt_addon.blender import cpu_preview, texture
+
+    scene = addon
+    obs = _texture_scene(scene)
+    floor = obs["Floor"]
+    report = _export(scene, tmp_path / "t.glb")
+    assert report.objects == ["Cube", "Floor"]
+    read = read_scene(tmp_path / "t.glb")
+    got = read["Floor"]
+    meta = got["meta"]
+    assert meta["target"] == "TEXTURE" and meta["uv_map"] == "Bake" and meta["texcoord"] == "TEXCOORD_1"
+    assert meta["shells"] == 2 and len(meta["shell_attributes"]) == 1
+    assert not [n for n in got["prim"]["attributes"] if n.startswith("_PRT_")]
+    # the TEXCOORD is Blender's 'Bake' map as (u, 1 − v), vertex by vertex (float32: exact)
+    doc, binary = read_glb(tmp_path / "t.glb")
+    tex = accessor(doc, binary, got["prim"]["attributes"]["TEXCOORD_1"])
+    pos = accessor(doc, binary, got["prim"]["attributes"]["POSITION"])
+    mesh = floor.data
+    for corner in mesh.loops:
+        co = mesh.vertices[corner.vertex_index].co
+        row = np.argmin(np.linalg.norm(pos - np.array([co.x, co.z, -co.y]), axis=1))
+        u, v = mesh.uv_layers["Bake"].uv[corner.index].vector
+        assert np.array_equal(tex[row], np.float32([u, 1.0 - v]))
+    # the atlas at the texel centres, rotated back, is the stored image (float32 stored, float64
+    # rotation each way: 1e-6 relative to the largest value)
+    rows = _blender_texels(got)
+    transfer, _meta = texture.read_transfer(mesh)
+    shells = texture.read_shells(mesh)[0]
+    assert len(rows) == 64 * 64  # the floor's map covers the whole square
+    back = _rotate_back(got["t"][:, 0], 3)
+    assert np.max(np.abs(back - transfer[rows])) <= 1e-6 * np.abs(transfer).max()
+    back_shells = _rotate_back(got["shells"][:, 0], 3)
+    assert np.max(np.abs(back_shells - shells[rows, 0])) <= 1e-6 * np.abs(shells[:, 0]).max()
+    assert np.max(np.abs(got["t"][:, 0] - transfer[rows])) > 1e-3 * np.abs(transfer).max()  # it was rotated
+    # the reader's shading at the texel centres = the CPU preview's shaded image there: float32
+    # coefficients, positions and image on both sides, 1e-5 relative to the brightest texel
+    scene.prt.cpu_preview = True
+    scene.prt.preview = True
+    bpy.context.view_layer.update()
+    cpu_preview.write_cpu(scene)
+    shaded = texture.read_image(texture.shaded_image(mesh)).reshape(-1, 4)[:, :3]
+    want = shaded[rows]
+    assert np.abs(want).max() > 0.0 and np.ptp(want[:, 0]) > 0.1 * np.abs(want).max()  # lit and shadowed
+    assert np.max(np.abs(got["E"] - want)) <= 1e-5 * np.abs(want).max()
+    _compare_with_cpu_preview(scene, {"Cube": obs["Cube"]}, tmp_path / "t.glb")
+    # the half-float atlas: half the bytes; 11-bit mantissas (4.9e-4 relative per value) give
+    # HALF_ERROR of the brightest texel at most (measured 2.3e-4; 3.7e-4 on the coefficients)
+    _export(scene, tmp_path / "h.glb", atlas="float16")
+    half = read_scene(tmp_path / "h.glb")["Floor"]
+    assert half["meta"]["atlas"]["component_type"] == "float16"
+    assert np.max(np.abs(half["E"] - want)) <= HALF_ERROR * np.abs(want).max()
+    assert np.max(np.abs(half["E"] - want)) > 1e-5 * np.abs(want).max()  # it is not the float32 atlas
+    assert not [im for im in doc.get("images", []) if im.get("name", "").startswith("PRT")]  # no PNG of it
+    assert texture.image_of(mesh) is not None and not [
+        a for a in mesh.attributes if a.name.startswith("_PRT_")]  # the export left nothing behind
+
+
+def test_cli_exports_a_texture_bake(addon, tmp_path):
+    """What `make demo` runs (scripts/demo.py): scripts/export.py in its own process on a .blend
+    whose floor is baked to an image; the atlas is in the .glb."""
+    import bpy
+
+    _texture_scene(addon, shells=1)
+    blend = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    cmd = [sys.executable, os.path.join(ROOT, "scripts", "export.py"), str(blend), "-o", str(tmp_path / "x.glb")]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    doc, binary = read_glb(tmp_path / "x.glb")
+    meta = next(m["extras"]["prt"] for m in doc["meshes"] if m.get("extras", {}).get("prt", {}).get("target"))
+    pixels = atlas_pixels(doc, binary, meta)
+    assert pixels.shape == (meta["atlas"]["height"], meta["atlas"]["width"], 4) and np.abs(pixels).max() > 0.1
+
+
+def test_file_export_hook_carries_the_atlas_in_a_glb_only(addon, tmp_path):
+    """File › Export › glTF 2.0 with the add-on enabled: a .glb has the texture floor's atlas (it
+    rotates back to the stored image); a .gltf (separate buffers) leaves the floor's extras.prt
+    out and keeps the vertex cube's; the scene is unchanged."""
+    import bpy
+
+    from prt_addon.blender import texture
+
+    obs = _texture_scene(addon, shells=1)
+    entry = bpy.context.preferences.addons.new()
+    entry.module = "prt_addon"
+    try:
+        before = _state(addon)
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.glb"), export_format="GLB")
+        assert _state(addon) == before
+        got = read_scene(tmp_path / "ui.glb")["Floor"]
+        transfer, _meta = texture.read_transfer(obs["Floor"].data)
+        back = _rotate_back(got["t"][:, 0], 3)
+        assert np.max(np.abs(back - transfer[_blender_texels(got)])) <= 1e-6 * np.abs(transfer).max()
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.gltf"), export_format="GLTF_SEPARATE")
+        assert _state(addon) == before
+        doc = json.loads((tmp_path / "ui.gltf").read_text())
+        extras = {n["name"]: doc["meshes"][n["mesh"]].get("extras", {}) for n in doc["nodes"] if "mesh" in n}
+        assert "prt" not in extras["Floor"] and "prt" in extras["Cube"]
+    finally:
+        bpy.context.preferences.addons.remove(entry)
+
+
+def test_atlas_precision_refusals_write_nothing(addon, tmp_path, monkeypatch):
+    """An unknown atlas precision, an atlas beyond the half-float range (the range lowered here: a
+    real transfer stays near 1) and a texture bake whose UV map was removed each refuse in one
+    sentence; no file is written."""
+    import bpy
+
+    from prt_addon.blender import export_gltf
+
+    _texture_scene(addon, shells=1)
+    before = _state(addon)
+    with pytest.raises(export_gltf.ExportError, match=r"^Atlas precision 'float8' is not one of float32, float16\.$"):
+        _export(addon, tmp_path / "a.glb", atlas="float8")
+    monkeypatch.setattr(export_gltf, "_HALF_MAX", 1e-3)
+    with pytest.raises(export_gltf.ExportError, match=r"^Object 'Floor': its transfer exceeds the half-float range"):
+        _export(addon, tmp_path / "b.glb", atlas="float16")
+    assert sorted(os.listdir(tmp_path)) == [] and _state(addon) == before
+    mesh = bpy.data.objects["Floor"].data
+    mesh.uv_layers.remove(mesh.uv_layers["Bake"])
+    before = _state(addon)
+    with pytest.raises(export_gltf.ExportError,
+                       match=r"^Object 'Floor': the UV map 'Bake' its texture bake reads through is gone; bake it again\.$"):
+        _export(addon, tmp_path / "c.glb")
+    assert sorted(os.listdir(tmp_path)) == [] and _state(addon) == before

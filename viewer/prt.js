@@ -1,13 +1,13 @@
 // The PRT viewer: loads a .glb written by scripts/export.py and shades every PRT mesh with the
-// maths of docs/export.md in a ShaderMaterial. Left drag moves the first Point light (in the
-// plane facing the camera); right drag orbits, the wheel zooms.
+// maths of docs/export.md in a ShaderMaterial. Left drag moves the first Point or Spot light (in
+// the plane facing the camera; a Spot keeps its aim); right drag orbits, the wheel zooms.
 //
 // URL parameters (positions in Blender's coordinates, Z up, metres):
 //   model=URL           the .glb (default ../out/demo.glb)
 //   camera=x,y,z        camera position (default: the file's camera, else a view of the scene)
 //   target=x,y,z        where the camera looks (default 0,0,0 or the file camera's direction)
 //   fov=deg             vertical field of view (default: the file's camera, else 40)
-//   light=x,y,z         position of the first Point light (default: as exported)
+//   light=x,y,z         position of the first Point or Spot light (default: as exported)
 //   width=px&height=px  canvas size (default: the window)
 //   pixelRatio=k        render at k × that size (default: the screen's device pixel ratio)
 //   background=transparent | world   (default world: the World's colour)
@@ -20,7 +20,7 @@
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
-import { MAX_LIGHTS, vertexShader, fragmentShader } from "./shader.js";
+import { MAX_LIGHTS, MAX_AREAS, AREA_SIDES, vertexShader, fragmentShader } from "./shader.js";
 
 const params = new URLSearchParams(window.location.search);
 const status = document.getElementById("status");
@@ -43,11 +43,13 @@ function number(name, fallback) {
 
 // Per-vertex PRT data of one primitive → a float texture, and the triangle attributes that let a
 // fragment interpolate any number of coefficients (docs/export.md: attributes are linear per triangle).
-function prtGeometry(geometry, names) {
+// A texture bake (uvName: three.js's name of its TEXCOORD) takes no names: its coefficients are in
+// its atlas (atlasTexture), and its UVs go along as prtUv.
+function prtGeometry(geometry, names, uvName = null) {
   const count = geometry.attributes.position.count;
   const slots = names.length;
   const width = 4096;
-  const rows = Math.ceil((count * slots) / width);
+  const rows = Math.max(1, Math.ceil((count * slots) / width));
   const data = new Float32Array(width * rows * 4);
   names.forEach((name, s) => {
     const attr = geometry.attributes[name.toLowerCase()];
@@ -68,19 +70,30 @@ function prtGeometry(geometry, names) {
     tri.set([index[t], index[t + 1], index[t + 2]], c * 3);
     bary[c * 3 + (c % 3)] = 1;
   }
-  for (const key of ["position", "normal", "uv"]) {
-    const attr = geometry.attributes[key];
+  if (uvName && !geometry.attributes[uvName]) throw new Error(`primitive lacks its texture bake's UV map (${uvName})`);
+  for (const [key, from] of [["position", "position"], ["normal", "normal"], ["uv", "uv"], ["prtUv", uvName]]) {
+    const attr = from && geometry.attributes[from];
     if (!attr) continue;
     const out = new Float32Array(index.length * attr.itemSize);
     for (let c = 0; c < index.length; c++) {
-      for (let k = 0; k < attr.itemSize; k++) out[c * attr.itemSize + k] = attr.array[index[c] * attr.itemSize + k];
+      for (let k = 0; k < attr.itemSize; k++) out[c * attr.itemSize + k] = attr.getComponent(index[c], k);
     }
     flat.setAttribute(key, new THREE.BufferAttribute(out, attr.itemSize));
   }
-  if (!flat.attributes.uv) flat.setAttribute("uv", new THREE.BufferAttribute(new Float32Array(index.length * 2), 2));
+  for (const key of ["uv", "prtUv"]) {
+    if (!flat.attributes[key]) flat.setAttribute(key, new THREE.BufferAttribute(new Float32Array(index.length * 2), 2));
+  }
   flat.setAttribute("prtTri", new THREE.BufferAttribute(tri, 3));
   flat.setAttribute("prtBary", new THREE.BufferAttribute(bary, 3));
   return { flat, texture, width };
+}
+
+// A Spot's cone constants for the shader: (cos(S/2), 1/((1 − cos(S/2))·b), 1), a hard edge as 1e30
+// (docs/export.md, "A Spot light").
+function spotCone(size, blend) {
+  const cosHalf = Math.cos(0.5 * Math.min(Math.max(size, 0), Math.PI));
+  const width = (1 - cosHalf) * Math.min(Math.max(blend, 0), 1);
+  return new THREE.Vector3(cosHalf, width > 1e-30 ? 1 / width : 1e30, 1);
 }
 
 function coefficients(list, nn) {
@@ -113,7 +126,7 @@ async function main() {
   const scene = gltf.scene;
   scene.updateMatrixWorld(true);
 
-  // Point lights: the nodes whose KHR light has extras.prt.kind == "point"
+  // Point and Spot lights: the nodes whose KHR light has extras.prt.kind "point" or "spot"
   const lights = [];
   const lightDefs = ((json.extensions || {}).KHR_lights_punctual || {}).lights || [];
   for (const [object, assoc] of gltf.parser.associations) {
@@ -122,17 +135,49 @@ async function main() {
     const ref = (node.extensions || {}).KHR_lights_punctual;
     if (!ref) continue;
     const extras = (lightDefs[ref.light].extras || {}).prt || {};
-    if (extras.kind !== "point" || lights.length >= MAX_LIGHTS) continue;
+    if (extras.kind !== "point" && extras.kind !== "spot") continue;
+    if (lights.length >= MAX_LIGHTS) { console.warn(`PRT viewer: light ${node.name} left out (at most ${MAX_LIGHTS})`); continue; }
     const phi = new THREE.Vector3(...extras.color).multiplyScalar(extras.power / (2 * Math.PI));
-    lights.push({ object, name: node.name, radius: extras.radius, soft: extras.soft_falloff ? 1 : 0, phi,
+    // a Spot shines along its node's world −Z (as KHR_lights_punctual; extras.prt.axis says the same)
+    const axis = new THREE.Vector3().setFromMatrixColumn(object.matrixWorld, 2).normalize().negate();
+    lights.push({ object, name: node.name, kind: extras.kind, radius: extras.radius, soft: extras.soft_falloff ? 1 : 0, phi, axis,
+                  cone: extras.kind === "spot" ? spotCone(extras.spot_size, extras.spot_blend) : new THREE.Vector3(),
                   position: object.getWorldPosition(new THREE.Vector3()) });
   }
+  // Area lights: the scene's extras.prt.area_lights (they have no node; vertices in glTF's frame)
+  const sceneExtras = (json.scenes[json.scene || 0].extras || {}).prt || {};
+  const areas = (sceneExtras.area_lights || []).filter((a) => a.vertices && a.vertices.length <= AREA_SIDES);
+  if (areas.length > MAX_AREAS) console.warn(`PRT viewer: ${areas.length - MAX_AREAS} Area light(s) left out (at most ${MAX_AREAS})`);
+  areas.splice(MAX_AREAS);
+  const areaVerts = Array.from({ length: MAX_AREAS * AREA_SIDES }, () => new THREE.Vector3());
+  areas.forEach((a, i) => a.vertices.forEach((v, j) => areaVerts[i * AREA_SIDES + j].set(...v)));
   const lightAt = vec("light");
   if (lightAt && lights.length) lights[0].position.copy(lightAt);
+
+  // Texture bakes: each atlas (extras.prt.atlas, RGBA float32 or float16, first row at v = 0) as a float texture
+  const atlases = new Map();
+  for (const [index, meshDef] of (json.meshes || []).entries()) {
+    const atlas = ((meshDef.extras || {}).prt || {}).atlas;
+    if (!atlas) continue;
+    const bytes = await gltf.parser.getDependency("bufferView", atlas.bufferView);
+    const half = atlas.component_type === "float16";
+    const data = new (half ? Uint16Array : Float32Array)(bytes.slice(0), 0, atlas.width * atlas.height * 4);
+    const texture = new THREE.DataTexture(data, atlas.width, atlas.height, THREE.RGBAFormat,
+                                          half ? THREE.HalfFloatType : THREE.FloatType);
+    texture.needsUpdate = true;
+    atlases.set(index, texture);
+  }
+  // a tile's (scale, offset) per slot, in the order of the slots (attributes, then shells)
+  const tileUniform = (meta, names) => names.map((name) => {
+    const tile = meta.atlas.tiles[name];
+    return new THREE.Vector4(tile.scale[0], tile.scale[1], tile.offset[0], tile.offset[1]);
+  });
+  const uvAttribute = (texcoord) => (texcoord === "TEXCOORD_0" ? "uv" : `uv${Number(texcoord.slice(9))}`);
 
   // PRT meshes: replace their materials by the PRT shader
   const materials = [];
   const prtMeshes = [];
+  const prtTextureMeshes = [];
   scene.traverse((object) => {
     if (!object.isMesh) return;
     const assoc = gltf.parser.associations.get(object);
@@ -147,7 +192,11 @@ async function main() {
     const nodePrt = nodeIndex !== undefined ? ((json.nodes[nodeIndex].extras || {}).prt) : null;
     if (!meta || !nodePrt) return;
     const names = meta.attributes.concat(...(meta.shell_attributes || []));
-    const { flat, texture, width: texWidth } = prtGeometry(object.geometry, names);
+    const textured = meta.target === "TEXTURE";
+    if (textured && !atlases.has(assoc.meshes)) throw new Error(`mesh ${meshDef.name} is baked to a texture but has no atlas`);
+    const geometry = prtGeometry(object.geometry, textured ? [] : names, textured ? uvAttribute(meta.texcoord) : null);
+    const { flat, width: texWidth } = geometry;
+    const texture = textured ? atlases.get(assoc.meshes) : geometry.texture;
     const stored = (meta.shell_attributes || []).length;
     const nn = meta.order * meta.order;
     const source = object.material;
@@ -157,17 +206,28 @@ async function main() {
       vertexShader,
       // the bounce term (docs/export.md, Λ_bounce) exists only where the ∞ direct shell is stored apart
       fragmentShader: fragmentShader({ order: meta.order, channels: meta.channels, shells: meta.shells, stored,
-                                       bounce: meta.shells > 1 && stored === meta.shells }),
+                                       bounce: meta.shells > 1 && stored === meta.shells, texture: textured }),
       uniforms: {
         uPrt: { value: texture },
+        uTile: { value: textured ? tileUniform(meta, names) : [] },
         uPrtWidth: { value: texWidth },
-        uDistant: { value: coefficients(distantModel ? nodePrt.shared : nodePrt.distant, nn) },
+        // DISTANT: the Suns and World, the Area lights at the centre, and (below, per fragment) the
+        // Point and Spot lights re-projected at the centre
+        uDistant: { value: distantModel ? coefficients(nodePrt.shared, nn).map((c, i) => c.add(new THREE.Vector3(...((nodePrt.areas || [])[i] || [0, 0, 0]))))
+                                        : coefficients(nodePrt.distant, nn) },
+        uAreaCount: { value: distantModel ? 0 : areas.length },
+        uAreaSides: { value: Array.from({ length: MAX_AREAS }, (_, i) => (areas[i] ? areas[i].vertices.length : 0)) },
+        uAreaVerts: { value: areaVerts },
+        uAreaNormal: { value: Array.from({ length: MAX_AREAS }, (_, i) => new THREE.Vector3(...(areas[i] ? areas[i].normal : [0, 0, 1]))) },
+        uAreaRadiance: { value: Array.from({ length: MAX_AREAS }, (_, i) => new THREE.Vector3(...(areas[i] ? areas[i].radiance : [0, 0, 0]))) },
         uWindow: { value: nodePrt.window_factors },
         uLightCount: { value: lights.length },
         uLightPos: { value: Array.from({ length: MAX_LIGHTS }, () => new THREE.Vector3()) },
         uLightPhi: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].phi : new THREE.Vector3())) },
         uLightRadius: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].radius : 0)) },
         uLightSoft: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].soft : 0)) },
+        uLightAxis: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].axis : new THREE.Vector3(0, -1, 0))) },
+        uLightCone: { value: Array.from({ length: MAX_LIGHTS }, (_, i) => (lights[i] ? lights[i].cone : new THREE.Vector3())) },
         uDistantModel: { value: distantModel },
         uCenter: { value: new THREE.Vector3(...nodePrt.center) },
         uKnots: { value: meta.shell_knots || [1.0] },
@@ -180,10 +240,11 @@ async function main() {
     object.material = material;
     materials.push(material);
     prtMeshes.push(object.name || meshDef.name);
+    if (textured) prtTextureMeshes.push(object.name || meshDef.name);
   });
   if (!prtMeshes.length) throw new Error(`${url} has no PRT mesh`);
 
-  const world = ((json.scenes[json.scene || 0].extras || {}).prt || {}).world;
+  const world = sceneExtras.world;
   const background = new THREE.Color(0, 0, 0);
   if (world) background.setRGB(...world[0].map((v) => v / Math.sqrt(4 * Math.PI)), THREE.LinearSRGBColorSpace);
   renderer.setClearColor(background, transparent ? 0 : 1);
@@ -279,7 +340,7 @@ async function main() {
     lights[0].position.copy(start);
     render();
   }
-  window.prtInfo = { model: url, meshes: prtMeshes, lights: lights.map((l) => l.name),
+  window.prtInfo = { model: url, meshes: prtMeshes, textureMeshes: prtTextureMeshes, lights: lights.map((l) => l.name), lightKinds: lights.map((l) => l.kind), areas: areas.map((a) => a.name),
                      layoutVersions: root.layout_versions, lightModel: root.light_model, width, height, frameMs };
   // for tests and scripts: the first light in Blender coordinates, and where it is on the canvas
   window.prtLightPosition = () => (lights.length ? [lights[0].position.x, -lights[0].position.z, lights[0].position.y] : null);
@@ -288,7 +349,7 @@ async function main() {
     const p = lights[0].position.clone().project(camera); // in CSS pixels of the canvas
     return [(p.x + 1) / 2 * width, (1 - p.y) / 2 * height];
   };
-  status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point light(s): drag with the left button to move the light, right button to orbit`;
+  status.textContent = `${prtMeshes.length} PRT meshes, ${lights.length} Point or Spot light(s): drag with the left button to move the light, right button to orbit`;
   window.prtReady = true;
 }
 

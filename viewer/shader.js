@@ -2,16 +2,20 @@
 // The maths is docs/export.md's "Shading" section, evaluated per fragment.
 
 export const MAX_LIGHTS = 8;
+export const MAX_AREAS = 4;
+export const AREA_SIDES = 8; // an Area light's polygon: at most 8 vertices (docs/export.md)
 
 export const vertexShader = /* glsl */ `
   in vec3 prtTri;      // the triangle's three vertex indices (the same on its three corners)
   in vec3 prtBary;     // this corner's barycentric coordinates (1,0,0), (0,1,0) or (0,0,1)
+  in vec2 prtUv;       // a texture bake: its UV map (extras.prt.texcoord), glTF's (u, 1 - v)
   // centroid: with multisampling (off by default, see prt.js) an edge pixel's centre may lie
   // outside its triangle; extrapolated coefficients there, clamped after the sum, were dark dots
   centroid out vec3 vWorld;
   centroid out vec3 vNormal;
   centroid out vec2 vUv;
   centroid out vec3 vBary;
+  centroid out vec2 vPrtUv;
   flat out ivec3 vTri;
   void main() {
     vec4 world = modelMatrix * vec4(position, 1.0);
@@ -19,12 +23,13 @@ export const vertexShader = /* glsl */ `
     vNormal = normalize(transpose(inverse(mat3(modelMatrix))) * normal);
     vUv = uv;
     vBary = prtBary;
+    vPrtUv = prtUv;
     vTri = ivec3(prtTri + 0.5);
     gl_Position = projectionMatrix * viewMatrix * world;
   }
 `;
 
-export function fragmentShader({ order, channels, shells, stored, bounce }) {
+export function fragmentShader({ order, channels, shells, stored, bounce, texture = false }) {
   const nn = order * order;
   const per = Math.ceil(nn / 4);
   const slots = channels * per + stored * per;
@@ -37,7 +42,10 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   #define STORED ${stored}
   #define SLOTS ${slots}
   #define BOUNCE ${bounce ? 1 : 0}
+  #define TEXTURE ${texture ? 1 : 0}
   #define MAX_LIGHTS ${MAX_LIGHTS}
+  #define MAX_AREAS ${MAX_AREAS}
+  #define AREA_SIDES ${AREA_SIDES}
   precision highp float;
   precision highp int;
   precision highp sampler2D;
@@ -50,6 +58,13 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   uniform vec3 uLightPhi[MAX_LIGHTS];
   uniform float uLightRadius[MAX_LIGHTS];
   uniform float uLightSoft[MAX_LIGHTS];
+  uniform vec3 uLightAxis[MAX_LIGHTS];  // a Spot's axis (the direction it shines along)
+  uniform vec3 uLightCone[MAX_LIGHTS];  // a Spot's (cos(S/2), 1/((1 - cos(S/2)) b), 1); (0, 0, 0): a Point light
+  uniform int uAreaCount;                             // LOCAL Area lights (DISTANT: in uDistant)
+  uniform int uAreaSides[MAX_AREAS];
+  uniform vec3 uAreaVerts[MAX_AREAS * AREA_SIDES];
+  uniform vec3 uAreaNormal[MAX_AREAS];
+  uniform vec3 uAreaRadiance[MAX_AREAS];
   uniform bool uDistantModel;
   uniform vec3 uCenter;
   uniform float uKnots[SHELLS];
@@ -60,10 +75,27 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   centroid in vec3 vNormal;
   centroid in vec2 vUv;
   centroid in vec3 vBary;
+  centroid in vec2 vPrtUv;
   flat in ivec3 vTri;
   layout(location = 0) out highp vec4 prtColor;
   #define gl_FragColor prtColor
 
+  #if TEXTURE
+  // docs/export.md, "Texture-target bakes": tile s at atlas coordinate uv * scale + offset, filtered
+  // linearly here by four texel fetches (float textures need no filtering extension that way)
+  uniform vec4 uTile[SLOTS];   // per slot (scale.x, scale.y, offset.x, offset.y)
+  vec4 slotAt(int s) {
+    ivec2 size = textureSize(uPrt, 0);
+    vec2 p = (vPrtUv * uTile[s].xy + uTile[s].zw) * vec2(size) - 0.5;
+    vec2 b = floor(p);
+    vec2 f = p - b;
+    ivec2 i0 = clamp(ivec2(b), ivec2(0), size - 1);
+    ivec2 i1 = clamp(ivec2(b) + 1, ivec2(0), size - 1);
+    vec4 low = mix(texelFetch(uPrt, i0, 0), texelFetch(uPrt, ivec2(i1.x, i0.y), 0), f.x);
+    vec4 high = mix(texelFetch(uPrt, ivec2(i0.x, i1.y), 0), texelFetch(uPrt, i1, 0), f.x);
+    return mix(low, high, f.y);
+  }
+  #else
   vec4 fetchSlot(int v, int s) {
     int i = v * SLOTS + s;
     return texelFetch(uPrt, ivec2(i % uPrtWidth, i / uPrtWidth), 0);
@@ -71,6 +103,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
   vec4 slotAt(int s) {
     return vBary.x * fetchSlot(vTri.x, s) + vBary.y * fetchSlot(vTri.y, s) + vBary.z * fetchSlot(vTri.z, s);
   }
+  #endif
 
   // Real SH, Condon-Shortley phase, index l(l+1)+m, by normalised recurrences (no factorials).
   void shBasis(vec3 d, out float y[NN]) {
@@ -140,6 +173,51 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
     return 6.283185307179586 * sign / (float(l + 2) * float(l - 1)) * central;
   }
 
+  // Cycles' spot cone: a smoothstep in cos(theta) (docs/export.md, "A Spot light").
+  float spotEdge(float theta, vec2 cone) {
+    float t = clamp((cos(clamp(theta, 0.0, 3.141592653589793)) - cone.x) * cone.y, 0.0, 1.0);
+    return t * t * (3.0 - 2.0 * t);
+  }
+  // The cone factor for the unit direction lightToPoint, averaged over the light's angular radius
+  // asin(x) by three angles (weights 1/4, 1/2, 1/4).
+  float spotCone(vec3 lightToPoint, vec3 axis, vec2 cone, float x) {
+    float gamma = acos(clamp(dot(lightToPoint, axis), -1.0, 1.0));
+    float b = asin(min(x, 1.0)) * 0.7071067811865476;
+    return 0.25 * spotEdge(abs(gamma - b), cone) + 0.5 * spotEdge(gamma, cone) + 0.25 * spotEdge(gamma + b, cone);
+  }
+
+  // An Area light seen from p: its solid angle (returned) and the direction of its irradiance
+  // vector (dir), 0 where p is not on its emitting side (docs/export.md, "An Area light").
+  float areaCap(int ai, vec3 p, out vec3 dir) {
+    int k = uAreaSides[ai];
+    int base = ai * AREA_SIDES;
+    vec3 mean = vec3(0.0);
+    for (int j = 0; j < AREA_SIDES; j++) if (j < k) mean += uAreaVerts[base + j];
+    mean /= float(k);
+    dir = vec3(0.0);
+    if (dot(p - mean, uAreaNormal[ai]) <= 0.0) return 0.0;
+    vec3 a0 = uAreaVerts[base] - p;
+    float l0 = length(a0), omega = 0.0;
+    for (int j = 1; j < AREA_SIDES - 1; j++) {      // fan of triangles: Van Oosterom and Strackee
+      if (j + 1 >= k) break;
+      vec3 aj = uAreaVerts[base + j] - p, an = uAreaVerts[base + j + 1] - p;
+      float lj = length(aj), ln = length(an);
+      omega += 2.0 * atan(dot(a0, cross(aj, an)), l0 * lj * ln + dot(a0, aj) * ln + dot(aj, an) * l0 + dot(an, a0) * lj);
+    }
+    vec3 e = vec3(0.0);
+    for (int j = 0; j < AREA_SIDES; j++) {
+      if (j >= k) break;
+      vec3 aj = normalize(uAreaVerts[base + j] - p), an = normalize(uAreaVerts[base + (j + 1) % k] - p);
+      vec3 c = cross(aj, an);
+      float lc = length(c);
+      if (lc > 0.0) e += 0.5 * atan(lc, dot(aj, an)) * c / lc;
+    }
+    if (dot(e, mean - p) < 0.0) e = -e;
+    if (!(length(e) > 0.0)) return 0.0;
+    dir = normalize(e);
+    return abs(omega);
+  }
+
   void main() {
     float T[CHANNELS * NN];
     for (int s = 0; s < CHANNELS * PER; s++) {
@@ -179,6 +257,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
       float q = max(sqrt(d * d + uLightSoft[li] * r * r), 1e-9);
       float reach = max(q, r);
       vec3 amp = uLightPhi[li] / (reach * reach);
+      if (uLightCone[li].z > 0.5) amp *= spotCone(-w, uLightAxis[li], uLightCone[li].xy, r / q);
       capShape(r / q, f);
       for (int l = 0; l < ORDER; l++) f[l] *= uWindow[l];
       shBasis(w, y);
@@ -229,6 +308,24 @@ export function fragmentShader({ order, channels, shells, stored, bounce }) {
         }
       }
       total += amp * lam;
+    }
+    for (int ai = 0; ai < MAX_AREAS; ai++) {        // the equivalent cap, no window, no shells
+      if (ai >= uAreaCount) break;
+      vec3 dir;
+      float omega = areaCap(ai, vWorld, dir);
+      if (!(omega > 0.0)) continue;
+      float h = clamp(omega / 6.283185307179586, 0.0, 1.0);
+      float x = sqrt(max(h * (2.0 - h), 0.0));
+      capShape(x, f);
+      shBasis(dir, y);
+      for (int l = 0; l < ORDER; l++) for (int m = -l; m <= l; m++) y[l * (l + 1) + m] *= 6.283185307179586 * x * x * f[l];
+      vec3 lam = vec3(0.0);
+      for (int ch = 0; ch < CHANNELS; ch++) {
+        float dt = 0.0;
+        for (int i = 0; i < NN; i++) dt += T[ch * NN + i] * y[i];
+        if (CHANNELS == 1) lam = vec3(dt); else lam[ch] = dt;
+      }
+      total += uAreaRadiance[ai] * lam;
     }
     vec3 albedo = uColor;
     if (uHasMap) albedo *= texture(uMap, vUv).rgb;

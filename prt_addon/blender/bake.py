@@ -300,7 +300,8 @@ def prepare_bake(scene, objects, *, settings=None, backend=None, partial=False) 
     if texture.make_missing_uvs(plans, made_notes):
         depsgraph = depsgraph_of(scene)
         texture.check_made_uvs(plans, depsgraph, config)
-    arrays = scene_data.extract(depsgraph, meshes, {p.obj.name_full: p.uv_map for p in plans})
+    arrays = scene_data.extract(depsgraph, meshes, {p.obj.name_full: p.uv_map for p in plans},
+                                albedo_used=config["transfer"] == "INTERREFLECTED")
     textures = texture.add_texel_receivers(arrays, plans, depsgraph)
     notes = list(arrays.notes) + made_notes
     if config["transfer"] != "UNSHADOWED" and len(arrays.triangles) == 0:

@@ -490,14 +490,18 @@ def occluder_hash(depsgraph) -> str:
 
 
 class _evaluated_mesh:
-    """Context manager: the evaluated mesh of an evaluated object (to_mesh for curves etc.)."""
+    """Context manager: the evaluated mesh of an evaluated object (to_mesh for curves etc., and
+    for a mesh in Edit Mode: its evaluated ``.data`` is an edit-mesh wrapper that reads as 0
+    vertices, so it would silently cast no shadow)."""
 
     def __init__(self, ob):
         self.ob = ob
         self.temporary = False
 
     def __enter__(self):
-        if self.ob.type == "MESH":
+        original = self.ob.original
+        in_edit_mode = original is not None and original.type == "MESH" and original.data.is_editmode
+        if self.ob.type == "MESH" and not in_edit_mode:
             return self.ob.data
         try:
             mesh = self.ob.to_mesh()
@@ -707,9 +711,11 @@ def _sorted_unique(parts) -> np.ndarray:
     return np.unique(joined)
 
 
-def extract(depsgraph, objects, uv_maps: dict | None = None) -> SceneArrays:
+def extract(depsgraph, objects, uv_maps: dict | None = None, albedo_used: bool = True) -> SceneArrays:
     """Collect occluders and the rows of ``objects`` (MESH objects, validated) from ``depsgraph``;
-    ``uv_maps`` names the UV map of each object baked to an image texture (for its notes)."""
+    ``uv_maps`` names the UV map of each object baked to an image texture (for its notes).
+    ``albedo_used`` False (a bake without bounces): materials are not read, and the albedo is
+    ``DEFAULT_ALBEDO`` everywhere, so no albedo note tells of a value nothing uses."""
     uv_maps = uv_maps or {}
     wanted = {obj.name_full: obj for obj in objects}
     positions, normals, triangles, albedo = [], [], [], []
@@ -739,6 +745,8 @@ def extract(depsgraph, objects, uv_maps: dict | None = None) -> SceneArrays:
         return start
 
     def slot_table(ob) -> np.ndarray:
+        if not albedo_used:
+            return np.full((1, 3), DEFAULT_ALBEDO)
         table = []
         for slot in ob.material_slots:
             material = slot.material
