@@ -546,12 +546,13 @@ def check_file(addon, path, args) -> "FileWork":
 
 def receiver_count(addon, obj, settings) -> int:
     """Receivers ``obj`` will bake: its vertices, or on the Image Textures target its texels —
-    at most Texture Size² (all of them for a UV map that fills the square, as a plane's does)."""
+    at most its size² (``texture.planned_size``: the scene's, its own or from the texel density;
+    all of them for a UV map that fills the square, as a plane's does)."""
     from importlib import import_module
 
     texture = import_module(f"{addon.__name__}.blender.texture")
     if texture.object_target(obj, settings) == "TEXTURE":
-        return int(settings["texture_size"]) ** 2
+        return int(texture.planned_size(obj, settings)) ** 2
     return len(obj.data.vertices)
 
 

@@ -136,3 +136,14 @@ def test_cli_texel_density_sizes_the_floor_from_its_area(blend_dir, tmp_path):  
     assert layout.read_meta(mesh)["texture_size"] == want and want < 512
     done = run(source, "-o", tmp_path / "bad", "--target", "TEXTURE", "--texel-density", "-1")
     assert done.returncode != 0 and "texel density must be between 0 (off) and" in done.stderr
+
+
+def test_the_cli_plans_its_jobs_with_each_objects_size(addon):
+    import bake as cli  # scripts/bake.py
+    import prt_addon
+
+    floor = plane("Floor", 4.0)
+    settings = {"target": "TEXTURE", "texture_size": 1024, "uv_map": "", "texel_density": 32.0}
+    assert cli.receiver_count(prt_addon, floor, settings) == 128 ** 2  # 32 · sqrt(16 m² / 1)
+    floor.prt.texture_size = 80
+    assert cli.receiver_count(prt_addon, floor, settings) == 80 ** 2
