@@ -218,6 +218,58 @@ export function fragmentShader({ order, channels, shells, stored, bounce, textur
     return abs(omega);
   }
 
+  #if SHELLS > 1
+  // A LOCAL light's transfer dot with the distance shells at s = d − r (d − r of the sphere that
+  // holds an Area light): the zero shell (the unshadowed transfer, by the addition theorem) and the
+  // stored shells blended linearly in log distance; y is the light's basis times its cap shape f.
+  vec3 shellLight(float s, vec3 n, vec3 w, float f[ORDER], float y[NN], float S[SHELLS * NN], float T[CHANNELS * NN]) {
+    float sd = clamp(s, -1e30, 1e30);
+    float ell = log(max(sd, 1e-30));
+    float pl0 = 1.0, pl1 = dot(n, w), u = 0.0;
+    for (int l = 0; l < ORDER; l++) {
+      float pl = l == 0 ? 1.0 : pl1;
+      u += clampedCosine(l) / 3.141592653589793 * f[l] * float(2 * l + 1) / 12.566370614359172 * pl;
+      if (l >= 1) {
+        float pn = (float(2 * l + 1) * dot(n, w) * pl1 - float(l) * pl0) / float(l + 1);
+        pl0 = pl1; pl1 = pn;
+      }
+    }
+    float sum = clamp(1.0 - sd / uKnots[0], 0.0, 1.0) * u;
+    for (int k = 1; k <= SHELLS; k++) {
+      float rise = k == 1 ? clamp(sd / uKnots[0], 0.0, 1.0)
+                          : clamp((ell - log(uKnots[k - 2])) / (log(uKnots[k - 1]) - log(uKnots[k - 2])), 0.0, 1.0);
+      float wk = rise;
+      if (k < SHELLS) wk = min(rise, clamp((log(uKnots[k]) - ell) / (log(uKnots[k]) - log(uKnots[k - 1])), 0.0, 1.0));
+      float dotk = 0.0;
+      for (int i = 0; i < NN; i++) dotk += S[(k - 1) * NN + i] * y[i];
+      sum += wk * dotk;
+    }
+    vec3 lam = vec3(sum);
+    #if BOUNCE
+    // what the transfer holds beyond the direct infinite shell (interreflected bakes), unshadowed by shells
+    for (int ch = 0; ch < CHANNELS; ch++) {
+      float extra = 0.0;
+      for (int i = 0; i < NN; i++) extra += (T[ch * NN + i] - S[(SHELLS - 1) * NN + i]) * y[i];
+      if (CHANNELS == 1) lam += vec3(extra); else lam[ch] += extra;
+    }
+    #endif
+    return lam;
+  }
+  #endif
+
+  // The shell distance of an Area light from p: |c − p| − r, c the mean of its vertices and r the
+  // farthest vertex from c (the sphere that holds it), as a Point light's d − r.
+  float areaShellDistance(int ai, vec3 p) {
+    int k = uAreaSides[ai];
+    int base = ai * AREA_SIDES;
+    vec3 mean = vec3(0.0);
+    for (int j = 0; j < AREA_SIDES; j++) if (j < k) mean += uAreaVerts[base + j];
+    mean /= float(k);
+    float r = 0.0;
+    for (int j = 0; j < AREA_SIDES; j++) if (j < k) r = max(r, length(uAreaVerts[base + j] - mean));
+    return length(mean - p) - r;
+  }
+
   void main() {
     float T[CHANNELS * NN];
     for (int s = 0; s < CHANNELS * PER; s++) {
@@ -267,37 +319,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce, textur
       #if SHELLS > 1
       if (!uDistantModel) {
         plain = false;
-        float sd = clamp(d - r, -1e30, 1e30);
-        float ell = log(max(sd, 1e-30));
-        // the zero shell: the unshadowed transfer, by the addition theorem
-        float pl0 = 1.0, pl1 = dot(n, w), u = 0.0;
-        for (int l = 0; l < ORDER; l++) {
-          float pl = l == 0 ? 1.0 : pl1;
-          u += clampedCosine(l) / 3.141592653589793 * f[l] * float(2 * l + 1) / 12.566370614359172 * pl;
-          if (l >= 1) {
-            float pn = (float(2 * l + 1) * dot(n, w) * pl1 - float(l) * pl0) / float(l + 1);
-            pl0 = pl1; pl1 = pn;
-          }
-        }
-        float sum = clamp(1.0 - sd / uKnots[0], 0.0, 1.0) * u;
-        for (int k = 1; k <= SHELLS; k++) {
-          float rise = k == 1 ? clamp(sd / uKnots[0], 0.0, 1.0)
-                              : clamp((ell - log(uKnots[k - 2])) / (log(uKnots[k - 1]) - log(uKnots[k - 2])), 0.0, 1.0);
-          float wk = rise;
-          if (k < SHELLS) wk = min(rise, clamp((log(uKnots[k]) - ell) / (log(uKnots[k]) - log(uKnots[k - 1])), 0.0, 1.0));
-          float dotk = 0.0;
-          for (int i = 0; i < NN; i++) dotk += S[(k - 1) * NN + i] * y[i];
-          sum += wk * dotk;
-        }
-        lam = vec3(sum);
-        #if BOUNCE
-        // what the transfer holds beyond the direct infinite shell (interreflected bakes), unshadowed by shells
-        for (int ch = 0; ch < CHANNELS; ch++) {
-          float extra = 0.0;
-          for (int i = 0; i < NN; i++) extra += (T[ch * NN + i] - S[(SHELLS - 1) * NN + i]) * y[i];
-          if (CHANNELS == 1) lam += vec3(extra); else lam[ch] += extra;
-        }
-        #endif
+        lam = shellLight(d - r, n, w, f, y, S, T);
       }
       #endif
       if (plain) {
@@ -309,7 +331,7 @@ export function fragmentShader({ order, channels, shells, stored, bounce, textur
       }
       total += amp * lam;
     }
-    for (int ai = 0; ai < MAX_AREAS; ai++) {        // the equivalent cap, no window, no shells
+    for (int ai = 0; ai < MAX_AREAS; ai++) {        // the equivalent cap (no window), with the shells
       if (ai >= uAreaCount) break;
       vec3 dir;
       float omega = areaCap(ai, vWorld, dir);
@@ -318,14 +340,18 @@ export function fragmentShader({ order, channels, shells, stored, bounce, textur
       float x = sqrt(max(h * (2.0 - h), 0.0));
       capShape(x, f);
       shBasis(dir, y);
-      for (int l = 0; l < ORDER; l++) for (int m = -l; m <= l; m++) y[l * (l + 1) + m] *= 6.283185307179586 * x * x * f[l];
+      for (int l = 0; l < ORDER; l++) for (int m = -l; m <= l; m++) y[l * (l + 1) + m] *= f[l];
       vec3 lam = vec3(0.0);
+      #if SHELLS > 1
+      lam = shellLight(areaShellDistance(ai, vWorld), n, dir, f, y, S, T);
+      #else
       for (int ch = 0; ch < CHANNELS; ch++) {
         float dt = 0.0;
         for (int i = 0; i < NN; i++) dt += T[ch * NN + i] * y[i];
         if (CHANNELS == 1) lam = vec3(dt); else lam[ch] = dt;
       }
-      total += uAreaRadiance[ai] * lam;
+      #endif
+      total += uAreaRadiance[ai] * (6.283185307179586 * x * x) * lam;
     }
     vec3 albedo = uColor;
     if (uHasMap) albedo *= texture(uMap, vUv).rgb;
