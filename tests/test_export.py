@@ -965,19 +965,28 @@ def test_file_export_hook_carries_the_atlas_in_a_glb_only(addon, tmp_path):
     out and keeps the vertex cube's; the scene is unchanged."""
     import bpy
 
-    from prt_addon.blender import texture
+    from prt_addon.blender import compat, texture
 
     obs = _texture_scene(addon, shells=1)
-    entry = bpy.context.preferences.addons.new()
-    entry.module = "prt_addon"
-    try:
-        before = _state(addon)
-        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.glb"), export_format="GLB")
-        assert _state(addon) == before
-        got = read_scene(tmp_path / "ui.glb")["Floor"]
+
+    def atlas_rotates_back(path):
+        got = read_scene(path)["Floor"]
         transfer, _meta = texture.read_transfer(obs["Floor"].data)
         back = _rotate_back(got["t"][:, 0], 3)
         assert np.max(np.abs(back - transfer[_blender_texels(got)])) <= 1e-6 * np.abs(transfer).max()
+
+    before = _state(addon)
+    if not compat.gltf_export_hooks():  # Blender 4.2: File › Export › PRT glTF 2.0 carries it
+        assert bpy.ops.prt.export_glb(filepath=str(tmp_path / "ui.glb")) == {"FINISHED"}
+        assert _state(addon) == before
+        atlas_rotates_back(tmp_path / "ui.glb")
+        return
+    entry = bpy.context.preferences.addons.new()
+    entry.module = "prt_addon"
+    try:
+        bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.glb"), export_format="GLB")
+        assert _state(addon) == before
+        atlas_rotates_back(tmp_path / "ui.glb")
         bpy.ops.export_scene.gltf(filepath=str(tmp_path / "ui.gltf"), export_format="GLTF_SEPARATE")
         assert _state(addon) == before
         doc = json.loads((tmp_path / "ui.gltf").read_text())
