@@ -534,13 +534,15 @@ def test_cancel_is_honoured_within_half_a_second_and_progress_is_regular():
         bake_transfer(p, n, t, order=4, samples=512, progress=progress, cancel=cancel)
     assert time.perf_counter() - state["flipped"] <= 0.5  # the stated bound
     assert 0.0 < calls[-1][1] < 1.0  # it stopped before the end
-    # Progress while running (7.4 M rays, about a second): at least every 0.25 s from the call on,
-    # fractions non-decreasing within [0, 1], ending at 1.
+    # Progress while running (7.4 M rays: 0.2 s on a quiet machine at 40 Mrays/s, about a second
+    # under load): at least every 0.25 s from the call on (the gaps include the call to the first
+    # report, so a bake that only reported at its end would fail past 0.25 s), fractions
+    # non-decreasing within [0, 1], ending at 1.
     done = []
     t_call = time.perf_counter()
     res = bake_transfer(p, n, t, order=4, samples=512, progress=lambda f, r: done.append((time.perf_counter(), f, r)))
     gaps = np.diff([t_call] + [stamp for stamp, _, _ in done])
-    assert len(done) >= 3 and gaps.max() <= 0.25
+    assert len(done) >= 1 and gaps.max() <= 0.25
     fr = [f for _, f, _ in done]
     assert fr == sorted(fr) and fr[-1] == 1.0 and 0.0 <= fr[0]
     assert done[-1][2] > 0 and res.stats.rays_per_s > 0
