@@ -17,6 +17,15 @@ def _shading_update(self, context):
     handlers.sync(self.id_data)
 
 
+#: The bake targets, as Cycles' bake Target (the scene's setting; an object adds "Scene").
+TARGET_ITEMS = (
+    ("VERTEX", "Color Attributes", "Per vertex, in mesh attributes: detail follows the mesh density"),
+    ("TEXTURE", "Image Textures",
+     "Per texel of a float image through a UV map: shadows independent of the mesh density, "
+     "and any order on EEVEE's GPU path"),
+)
+
+
 class PRTSceneSettings(bpy.types.PropertyGroup):
     order: IntProperty(
         name="Order",
@@ -75,12 +84,7 @@ class PRTSceneSettings(bpy.types.PropertyGroup):
     target: EnumProperty(
         name="Target",
         description="Where the bake is stored, as Cycles' bake Target (an object may override it)",
-        items=(
-            ("VERTEX", "Color Attributes", "Per vertex, in mesh attributes: detail follows the mesh density"),
-            ("TEXTURE", "Image Textures",
-             "Per texel of a float image through a UV map: shadows independent of the mesh density, "
-             "and any order on EEVEE's GPU path"),
-        ),
+        items=TARGET_ITEMS,
         default="VERTEX",
     )
     texture_size: IntProperty(
@@ -196,11 +200,7 @@ class PRTObjectSettings(bpy.types.PropertyGroup):
     target: EnumProperty(
         name="Target",
         description="Where this object's bake is stored",
-        items=(
-            ("SCENE", "Scene", "The scene's bake target"),
-            ("VERTEX", "Color Attributes", "Per vertex, in mesh attributes"),
-            ("TEXTURE", "Image Textures", "Per texel of a float image through a UV map"),
-        ),
+        items=(("SCENE", "Scene", "The scene's bake target"),) + TARGET_ITEMS,
         default="SCENE",
     )
     texture_size: IntProperty(
